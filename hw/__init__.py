@@ -1,0 +1,1 @@
+"""Hardware abstraction: thin lifecycle-checked interfaces and the backends behind them."""

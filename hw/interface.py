@@ -1,0 +1,387 @@
+"""Thin hardware interfaces, after ros2_control's ``SystemInterface``.
+
+A backend implements one :class:`RobotSystem` (lifecycle + control-cycle ``read``/``write``)
+and exposes the devices a behaviour needs through narrow protocols: :class:`Arm`,
+:class:`Gripper`, :class:`ForceTorqueSensor`, :class:`RGBDCamera`, :class:`Clock`.
+
+Lifecycle (enforced once, here in the base class, never in the backends):
+
+========== =================================================================
+state      allowed
+========== =================================================================
+UNCONFIGURED  ``configure()`` only
+INACTIVE      reads (joint state, wrench, images, gripper width); ``activate()``
+ACTIVE        reads and commands (joint targets, gripper moves, ``step()``)
+FINALIZED     nothing
+========== =================================================================
+
+Kinematics and trajectories live above the adapter (``taskctl.motion``), shared by every
+backend: an adapter takes joint position targets and returns joint state, wrench and images.
+Frames: ``W`` world (the bench), ``H`` the hand flange (``panda_hand``), ``C`` the camera
+optical frame (z forward, x right, y down). Units: SI (m, s, N, N m, rad).
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, TypeVar, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from taskctl.errors import LifecycleError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+class State(enum.Enum):
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    FINALIZED = "finalized"
+
+
+class ReturnType(enum.Enum):
+    """What a control-cycle call returns instead of throwing (ros2_control's return_type)."""
+
+    OK = "ok"
+    ERROR = "error"
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits of the arm (rad, rad/s, rad/s^2, rad/s^3, N m)."""
+
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+    acceleration: NDArray[np.float64]
+    jerk: NDArray[np.float64]
+    effort: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class JointState:
+    position: NDArray[np.float64]  # rad
+    velocity: NDArray[np.float64]  # rad/s
+    stamp: float  # s, clock time of the reading
+
+
+@dataclass(frozen=True)
+class Wrench:
+    """Force (N) and torque (N m) acting on the tool, expressed in ``frame``.
+
+    Sign convention: the force the environment applies to the tool. Pressing the gear
+    down onto the peg gives a positive ``force[2]`` in the world-aligned ``hand_z_up``
+    reading, i.e. ``fz > 0`` means "pushed up by contact".
+    """
+
+    force: NDArray[np.float64]
+    torque: NDArray[np.float64]
+    frame: str
+    stamp: float
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    near: float = 0.05  # m, closest valid depth
+    far: float = 2.0  # m, farthest valid depth
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def scaled(self, width: int, height: int) -> CameraIntrinsics:
+        sx, sy = width / self.width, height / self.height
+        return CameraIntrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx,
+                                self.cy * sy, self.near, self.far)
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    rgb: NDArray[np.uint8]  # (H, W, 3)
+    depth: NDArray[np.float32]  # (H, W) metres along the optical axis; 0 where invalid
+    intrinsics: CameraIntrinsics
+    stamp: float
+    X_WC: NDArray[np.float64] | None = None  # 4x4 camera pose at capture, if the backend knows it
+
+
+def requires(*states: State) -> Callable[[F], F]:
+    """Guard a public method of a :class:`RobotSystem` (or a device bound to one)."""
+
+    def deco(fn: F) -> F:
+        @functools.wraps(fn)
+        def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
+            system = self if isinstance(self, RobotSystem) else self.system
+            if system.state not in states:
+                allowed = " or ".join(s.name for s in states)
+                raise LifecycleError(
+                    f"{type(self).__name__}.{fn.__name__}() needs state {allowed}, "
+                    f"but the system is {system.state.name}; call "
+                    + ("activate()" if State.ACTIVE in states else "configure()")
+                    + " first"
+                )
+            return fn(self, *args, **kwargs)
+
+        return wrapper  # type: ignore[return-value]
+
+    return deco
+
+
+READ = (State.INACTIVE, State.ACTIVE)
+COMMAND = (State.ACTIVE,)
+
+
+class Device(ABC):
+    """A device bound to a system; its public methods check the system's state."""
+
+    def __init__(self, system: RobotSystem) -> None:
+        self.system = system
+
+
+class Arm(Device):
+    """Joint state in; joint position targets (with velocity feed-forward) out."""
+
+    joint_names: tuple[str, ...]
+    limits: JointLimits
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @requires(*READ)
+    def read(self) -> JointState:
+        return self._read()
+
+    @requires(*COMMAND)
+    def command(self, position: NDArray[np.float64], velocity: NDArray[np.float64] | None = None) -> ReturnType:
+        """Set the joint position target for the coming control period.
+
+        Targets outside the joint limits, of the wrong shape or not finite are refused
+        (``ReturnType.ERROR``, the previous target is held).
+        """
+        q = np.asarray(position, dtype=float)
+        if q.shape != (self.dof,) or not np.all(np.isfinite(q)):
+            return ReturnType.ERROR
+        if np.any(q < self.limits.lower - 1e-9) or np.any(q > self.limits.upper + 1e-9):
+            return ReturnType.ERROR
+        v = np.zeros(self.dof) if velocity is None else np.asarray(velocity, dtype=float)
+        if v.shape != (self.dof,) or not np.all(np.isfinite(v)):
+            return ReturnType.ERROR
+        v = np.clip(v, -self.limits.velocity, self.limits.velocity)
+        return self._command(q, v)
+
+    @requires(*COMMAND)
+    def hold(self) -> ReturnType:
+        """Stop: command the measured position with zero velocity."""
+        return self._command(self._read().position, np.zeros(self.dof))
+
+    @abstractmethod
+    def _read(self) -> JointState: ...
+
+    @abstractmethod
+    def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType: ...
+
+
+class Gripper(Device):
+    """A parallel gripper. Widths are the distance between the fingers (m)."""
+
+    max_width: float
+
+    @requires(*READ)
+    def width(self) -> float:
+        return self._width()
+
+    @requires(*COMMAND)
+    def move(self, width: float, speed: float = 0.1) -> ReturnType:
+        if not (0.0 <= width <= self.max_width) or not speed > 0:
+            return ReturnType.ERROR
+        return self._move(width, speed)
+
+    @requires(*COMMAND)
+    def grasp(self, width: float, force: float, speed: float = 0.05) -> ReturnType:
+        """Close towards ``width`` until the fingers squeeze with ``force`` (N)."""
+        if not (0.0 <= width <= self.max_width) or not force > 0 or not speed > 0:
+            return ReturnType.ERROR
+        return self._grasp(width, force, speed)
+
+    @requires(*COMMAND)
+    def release(self, width: float | None = None) -> ReturnType:
+        return self._move(self.max_width if width is None else width, 0.1)
+
+    @requires(*READ)
+    def is_moving(self) -> bool:
+        return self._is_moving()
+
+    @abstractmethod
+    def _width(self) -> float: ...
+
+    @abstractmethod
+    def _move(self, width: float, speed: float) -> ReturnType: ...
+
+    @abstractmethod
+    def _grasp(self, width: float, force: float, speed: float) -> ReturnType: ...
+
+    @abstractmethod
+    def _is_moving(self) -> bool: ...
+
+
+class ForceTorqueSensor(Device):
+    """A wrist force/torque sensor with bias removal.
+
+    ``read()`` returns the bias-removed wrench. ``zero()`` stores the current raw reading
+    as the bias (e.g. to remove the held gear's weight before an approach).
+    """
+
+    frame: str
+
+    def __init__(self, system: RobotSystem) -> None:
+        super().__init__(system)
+        self._bias_f = np.zeros(3)
+        self._bias_t = np.zeros(3)
+
+    @requires(*READ)
+    def read(self) -> Wrench:
+        w = self._read_raw()
+        return Wrench(w.force - self._bias_f, w.torque - self._bias_t, w.frame, w.stamp)
+
+    @requires(*READ)
+    def read_raw(self) -> Wrench:
+        return self._read_raw()
+
+    @requires(*READ)
+    def zero(self) -> Wrench:
+        w = self._read_raw()
+        if not (np.all(np.isfinite(w.force)) and np.all(np.isfinite(w.torque))):
+            return w  # never store a NaN bias
+        self._bias_f, self._bias_t = w.force.copy(), w.torque.copy()
+        return w
+
+    @property
+    def bias(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return self._bias_f.copy(), self._bias_t.copy()
+
+    @abstractmethod
+    def _read_raw(self) -> Wrench: ...
+
+
+class RGBDCamera(Device):
+    """A wrist RGB-D camera. Its pose comes from kinematics: ``X_WC = X_WH @ X_HC``."""
+
+    intrinsics: CameraIntrinsics
+    X_HC: NDArray[np.float64]  # 4x4 mount: camera optical frame in the hand frame
+
+    @requires(*READ)
+    def capture(self) -> RGBDFrame | None:
+        """One frame, or ``None`` when the camera dropped it (a real camera can)."""
+        return self._capture()
+
+    @abstractmethod
+    def _capture(self) -> RGBDFrame | None: ...
+
+
+class Clock(Protocol):
+    """Simulated or wall time (s)."""
+
+    def now(self) -> float: ...
+
+
+@runtime_checkable
+class GroundTruth(Protocol):
+    """Simulator-only ground truth, for evaluation and sampling; ``None`` on real hardware."""
+
+    def gear_pose(self) -> NDArray[np.float64]: ...  # 4x4 X_W(held gear)
+    def peg_top(self) -> NDArray[np.float64]: ...  # (3,) peg axis point at its top face, world
+    def seated(self) -> bool: ...
+    def meshed(self) -> bool: ...
+
+
+@dataclass
+class RobotSystem(ABC):
+    """One robot cell: lifecycle, the control cycle and its devices.
+
+    The control cycle is ``step()``: send the latest commands, let one control period pass
+    (in simulation: step the physics; on hardware: wait for the next cycle) and read.
+    """
+
+    control_period: float = 0.004  # s
+    state: State = field(default=State.UNCONFIGURED, init=False)
+
+    # Devices, created by the backend in _on_configure.
+    arm: Arm = field(init=False)
+    gripper: Gripper = field(init=False)
+    ft: ForceTorqueSensor = field(init=False)
+    camera: RGBDCamera = field(init=False)
+    truth: GroundTruth | None = field(default=None, init=False)
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def configure(self) -> None:
+        self._transition((State.UNCONFIGURED,), State.INACTIVE, self._on_configure, "configure")
+
+    def activate(self) -> None:
+        self._transition((State.INACTIVE,), State.ACTIVE, self._on_activate, "activate")
+
+    def deactivate(self) -> None:
+        self._transition((State.ACTIVE,), State.INACTIVE, self._on_deactivate, "deactivate")
+
+    def cleanup(self) -> None:
+        self._transition((State.INACTIVE,), State.UNCONFIGURED, self._on_cleanup, "cleanup")
+
+    def shutdown(self) -> None:
+        """From any state: stop motion if active, release resources. Idempotent."""
+        if self.state is State.FINALIZED:
+            return
+        if self.state is State.ACTIVE:
+            self.deactivate()
+        self._on_shutdown()
+        self.state = State.FINALIZED
+
+    def _transition(self, frm: tuple[State, ...], to: State, hook: Callable[[], None], name: str) -> None:
+        if self.state not in frm:
+            raise LifecycleError(
+                f"{type(self).__name__}.{name}() is not allowed in state {self.state.name} "
+                f"(allowed from {', '.join(s.name for s in frm)})"
+            )
+        hook()
+        self.state = to
+
+    # -- control cycle -------------------------------------------------------------------
+    @requires(*COMMAND)
+    def step(self) -> ReturnType:
+        return self._step()
+
+    @requires(*READ, State.UNCONFIGURED)
+    def now(self) -> float:
+        return self._now()
+
+    # -- hooks for backends ----------------------------------------------------------------
+    @abstractmethod
+    def _on_configure(self) -> None: ...
+
+    def _on_activate(self) -> None:
+        """Default: hold the current position."""
+
+    def _on_deactivate(self) -> None:
+        """Default: nothing (backends stop motion here)."""
+
+    def _on_cleanup(self) -> None:
+        """Default: nothing."""
+
+    def _on_shutdown(self) -> None:
+        """Default: nothing."""
+
+    @abstractmethod
+    def _step(self) -> ReturnType: ...
+
+    @abstractmethod
+    def _now(self) -> float: ...

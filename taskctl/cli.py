@@ -1,0 +1,57 @@
+"""The ``taskctl`` command line.
+
+Each verb lives in ``taskctl/commands/<verb>.py`` and defines ``register(subparsers)``,
+which adds its parser and sets ``func`` (``args -> exit code``). Errors the product raises
+on purpose (:class:`TaskCtlError`) become one line on stderr and exit code 2 (usage, config,
+model, data) or 1 (a run that failed); nothing prints a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from taskctl.errors import TaskCtlError
+
+#: The verb modules, in the order ``taskctl --help`` lists them.
+COMMAND_MODULES: tuple[str, ...] = (
+    "taskctl.commands.bench",
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, as argparse but shorter
+        self.exit(2, f"taskctl: error: {message} (see taskctl --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="taskctl", description=__doc__.splitlines()[0] if __doc__ else None)
+    from taskctl import __version__
+
+    parser.add_argument("--version", action="version", version=f"taskctl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except TaskCtlError as exc:
+        print(f"taskctl: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("taskctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,49 @@
+"""One error hierarchy for the whole product.
+
+Every message says what was wrong and how to fix it; the CLI prints ``str(error)`` as one
+line and exits with ``exit_code``.
+"""
+
+from __future__ import annotations
+
+
+class TaskCtlError(Exception):
+    """Base of every error taskctl raises on purpose."""
+
+    exit_code = 2
+
+
+class ConfigError(TaskCtlError):
+    """A config, task or scene file (or a ``--set`` override) is malformed or invalid."""
+
+
+class TreeError(ConfigError):
+    """A task-tree file describes an invalid tree (unknown node, bad parameter, cycle)."""
+
+
+class ModelError(TaskCtlError):
+    """A model file (weights, manifest) is missing, corrupt, mismatched or unsafe."""
+
+
+class DatasetError(TaskCtlError):
+    """A dataset file (grid file, synthetic image set) is missing or of the wrong shape."""
+
+
+class HardwareError(TaskCtlError):
+    """A hardware adapter refused a call (wrong lifecycle state, bad command, dead sensor)."""
+
+    exit_code = 1
+
+
+class LifecycleError(HardwareError):
+    """A call was made in a lifecycle state that does not allow it."""
+
+
+class SafetyError(HardwareError):
+    """A safety limit (force, workspace, joint) was violated; motion has been stopped."""
+
+
+class MotionError(TaskCtlError):
+    """A motion could not be planned (unreachable pose, IK failure, invalid trajectory input)."""
+
+    exit_code = 1
