@@ -1,0 +1,479 @@
+"""The pybullet backend: the Franka Panda cell with real contact physics.
+
+- Panda from ``pybullet_data``'s ``franka_panda/panda.urdf`` with its published limits; the
+  arm tracks joint position targets (with velocity feed-forward, extrapolated within the
+  control period) through pybullet's position motors at the 1 kHz physics rate.
+- The gripper closes its two fingers with force; once they squeeze the gear and stop, the
+  gear is held by a rigid constraint at the pose it was gripped in (grasp offsets are real)
+  and the fingers stop colliding with it (their contacts would only fight the constraint
+  inside the solver). Contact stiffness gives proportional forces: about 75 N per mm of
+  over-travel on a steel stop (measured), so force-guarded moves must be slow near contact.
+- The wrist force/torque sensor is pybullet's joint reaction at ``panda_hand_joint``
+  (everything below the flange: hand, fingers, held gear), re-expressed as the wrench the
+  environment applies to the tool, with world-aligned axes (``frame = "hand_world_aligned"``).
+- The wrist RGB-D camera renders with TinyRenderer (headless) at RealSense D415 intrinsics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+from numpy.typing import NDArray
+
+from hw.interface import (
+    Arm,
+    CameraIntrinsics,
+    ForceTorqueSensor,
+    Gripper,
+    JointLimits,
+    JointState,
+    ReturnType,
+    RGBDCamera,
+    RGBDFrame,
+    RobotSystem,
+    Wrench,
+)
+from hw.pybullet.scene import Cell, SceneConfig, build_cell, held_gear_spec, pose_matrix
+from taskctl.config import nonnegative, positive
+from taskctl.errors import HardwareError
+
+PANDA_URDF = "franka_panda/panda.urdf"
+ARM_JOINTS = tuple(range(7))
+FINGER_JOINTS = (9, 10)
+HAND_LINK = 8
+#: Joint-space ready pose, gripper pointing down.
+Q_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+# Franka's published limits (rad/s, rad/s^2, rad/s^3).
+VEL_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+ACC_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraConfig:
+    """RealSense D415 colour intrinsics at 640 x 480 (fx = fy = 615), scaled to ``width`` x ``height``."""
+
+    width: int = positive(320)
+    height: int = positive(240)
+    fx: float = positive(615.0)  # px at 640 x 480
+    fy: float = positive(615.0)
+    cx: float = positive(320.0)
+    cy: float = positive(240.0)
+    near: float = positive(0.05)  # m
+    far: float = positive(2.0)  # m
+    mount_xyz: tuple[float, float, float] = (0.065, 0.0, 0.03)  # m, optical centre in the hand frame
+    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, optical frame w.r.t. the hand
+    depth_noise: float = nonnegative(0.0)  # m, std of Gaussian depth noise
+    rgb_noise: float = nonnegative(0.0)  # std of Gaussian pixel noise (0-255)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PandaConfig:
+    q_start: tuple[float, ...] = tuple(float(v) for v in Q_READY)  # rad
+    position_gain: float = positive(1.0)  # pybullet motor gain (see notes/motion.md)
+    velocity_gain: float = positive(1.0)
+    finger_force: float = positive(20.0)  # N per finger
+    render_robot: bool = False  # draw the arm in camera images (slower; the wrist camera rarely sees it)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BackendConfig:
+    gui: bool = False
+    control_period: float = positive(0.004)  # s
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    panda: PandaConfig = field(default_factory=PandaConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+
+def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
+    return np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rpy))).reshape(3, 3)
+
+
+class PandaArm(Arm):
+    joint_names = tuple(f"panda_joint{i + 1}" for i in range(7))
+
+    def __init__(self, system: PybulletSystem, limits: JointLimits) -> None:
+        super().__init__(system)
+        self.limits = limits
+        self._sys = system
+
+    def _read(self) -> JointState:
+        return self._sys._joint_state()
+
+    def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType:
+        self._sys._q_cmd, self._sys._v_cmd = q.copy(), v.copy()
+        self._sys._t_cmd = self._sys._time
+        return ReturnType.OK
+
+
+class PandaGripper(Gripper):
+    max_width = 0.08
+
+    def __init__(self, system: PybulletSystem) -> None:
+        super().__init__(system)
+        self._sys = system
+
+    def _width(self) -> float:
+        s = p.getJointStates(self._sys.robot, FINGER_JOINTS, physicsClientId=self._sys.cid)
+        return float(s[0][0] + s[1][0])
+
+    def _move(self, width: float, speed: float) -> ReturnType:
+        self._sys._release()
+        self._sys._finger_goal = (width / 2, speed, self._sys.cfg.panda.finger_force * 3, False)
+        return ReturnType.OK
+
+    def _grasp(self, width: float, force: float, speed: float) -> ReturnType:
+        self._sys._finger_goal = (width / 2, speed, force, True)
+        return ReturnType.OK
+
+    def _is_moving(self) -> bool:
+        s = p.getJointStates(self._sys.robot, FINGER_JOINTS, physicsClientId=self._sys.cid)
+        return abs(s[0][1]) + abs(s[1][1]) > 1e-3
+
+    def holding(self) -> bool:
+        """Whether the grasp constraint holds the gear (the simulator's view)."""
+        return self._sys._grasp_cid is not None
+
+
+class WristFT(ForceTorqueSensor):
+    frame = "hand_world_aligned"
+
+    def __init__(self, system: PybulletSystem) -> None:
+        super().__init__(system)
+        self._sys = system
+
+    def _read_raw(self) -> Wrench:
+        return self._sys._wrench()
+
+
+class WristCamera(RGBDCamera):
+    def __init__(self, system: PybulletSystem, cfg: CameraConfig) -> None:
+        super().__init__(system)
+        self._sys = system
+        self.cfg = cfg
+        s = cfg.width / 640.0
+        self.intrinsics = CameraIntrinsics(cfg.width, cfg.height, cfg.fx * s, cfg.fy * cfg.height / 480.0,
+                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far)
+        X = np.eye(4)
+        X[:3, :3] = _rpy_matrix(cfg.mount_rpy)
+        X[:3, 3] = cfg.mount_xyz
+        self.X_HC = X
+        self._rng = np.random.default_rng(system.cfg.scene.seed + 17)
+        self.drop_next = 0  # frames to drop (fault injection)
+
+    def pose(self) -> NDArray[np.float64]:
+        """X_WC from the simulator's hand pose (the backend's own forward kinematics)."""
+        return self._sys.hand_pose() @ self.X_HC
+
+    def _capture(self) -> RGBDFrame | None:
+        if self.drop_next > 0:
+            self.drop_next -= 1
+            return None
+        X_WC = self.pose()
+        rgb, depth, _ = self._sys.render(X_WC, self.intrinsics)
+        if self.cfg.rgb_noise > 0:
+            rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
+        if self.cfg.depth_noise > 0:
+            valid = depth > 0
+            depth = np.where(valid, depth + self._rng.normal(0, self.cfg.depth_noise, depth.shape), 0).astype(np.float32)
+        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=self.intrinsics, stamp=self._sys._time, X_WC=X_WC)
+
+
+class CellTruth:
+    """Ground truth of the simulated cell (evaluation, sampling, tests)."""
+
+    def __init__(self, system: PybulletSystem) -> None:
+        self._sys = system
+
+    @property
+    def cell(self) -> Cell:
+        return self._sys.cell
+
+    def gear_pose(self) -> NDArray[np.float64]:
+        pos, quat = p.getBasePositionAndOrientation(self._sys.cell.gear, physicsClientId=self._sys.cid)
+        # base position is the centre of mass: shift back to the bottom-face frame
+        X = pose_matrix(pos, quat)
+        X[:3, 3] -= X[:3, :3] @ np.array([0, 0, self._sys.gear_spec.face_width / 2])
+        return X
+
+    def peg_top(self) -> NDArray[np.float64]:
+        c = self._sys.cell
+        return np.array([c.peg_axis_xy[0], c.peg_axis_xy[1], c.peg_top_z])
+
+    def lateral_error(self) -> float:
+        """Distance (m) between the gear's axis and the peg's axis."""
+        return float(np.linalg.norm(self.gear_pose()[:2, 3] - self._sys.cell.peg_axis_xy))
+
+    def seated(self) -> bool:
+        """The gear's bore is over the peg and the gear is down on it (>= 2 mm below the peg top)."""
+        X = self.gear_pose()
+        c = self._sys.cell
+        return self.lateral_error() < 0.5e-3 and X[2, 3] < c.peg_top_z - 2e-3
+
+    def meshed(self) -> bool:
+        """Seated and down within 1 mm of the shoulder: only possible with the teeth in mesh."""
+        X = self.gear_pose()
+        return self.seated() and X[2, 3] < self._sys.cell.shoulder_top_z + 1e-3 and abs(X[2, 2]) > 0.999
+
+    def gear_yaw_error(self) -> float:
+        """Signed yaw (rad) of the held gear from the nearest meshing phase."""
+        X = self.gear_pose()
+        yaw = math.atan2(X[1, 0], X[0, 0])
+        pitch = self._sys.gear_spec.pitch_angle
+        return float((yaw - self._sys.cell.mesh_phase + pitch / 2) % pitch - pitch / 2)
+
+
+class PybulletSystem(RobotSystem):
+    """The simulated cell. Build with :func:`hw.registry.create` or directly from a BackendConfig."""
+
+    def __init__(self, cfg: BackendConfig | None = None) -> None:
+        cfg = cfg or BackendConfig()
+        super().__init__(control_period=cfg.control_period)
+        self.cfg = cfg
+        self.cid = -1
+        self._time = 0.0
+        self.gear_spec = held_gear_spec(cfg.scene.parts)
+        n = cfg.control_period / cfg.scene.physics.time_step
+        if abs(n - round(n)) > 1e-9 or round(n) < 1:
+            raise HardwareError(
+                f"control_period {cfg.control_period} s is not a whole number of physics steps "
+                f"({cfg.scene.physics.time_step} s); choose a multiple"
+            )
+        self._substeps = int(round(n))
+        self.faults: dict[str, Any] = {}
+
+    # -- lifecycle hooks ----------------------------------------------------------------
+    def _on_configure(self) -> None:
+        cfg = self.cfg
+        self.cid = p.connect(p.GUI if cfg.gui else p.DIRECT)
+        cid = self.cid
+        if cfg.gui:
+            p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=cid)
+        ph = cfg.scene.physics
+        p.setTimeStep(ph.time_step, physicsClientId=cid)
+        p.setGravity(0, 0, -ph.gravity, physicsClientId=cid)
+        p.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations, deterministicOverlappingPairs=1,
+                                    physicsClientId=cid)
+        flags = p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
+        if not (cfg.panda.render_robot or cfg.gui):
+            flags |= p.URDF_IGNORE_VISUAL_SHAPES
+        self.robot = p.loadURDF(f"{pybullet_data.getDataPath()}/{PANDA_URDF}", (0, 0, 0), useFixedBase=True,
+                                flags=flags, physicsClientId=cid)
+        info = [p.getJointInfo(self.robot, j, physicsClientId=cid) for j in ARM_JOINTS]
+        limits = JointLimits(
+            lower=np.array([i[8] for i in info]), upper=np.array([i[9] for i in info]),
+            velocity=VEL_LIMITS.copy(), acceleration=ACC_LIMITS.copy(), jerk=JERK_LIMITS.copy(),
+            effort=np.array([i[10] for i in info]),
+        )
+        q0 = np.array(cfg.panda.q_start, dtype=float)
+        if q0.shape != (7,):
+            raise HardwareError(f"panda.q_start: expected 7 joint angles, got {len(q0)}")
+        for j, q in zip(ARM_JOINTS, q0, strict=True):
+            p.resetJointState(self.robot, j, q, physicsClientId=cid)
+        for j in FINGER_JOINTS:
+            p.resetJointState(self.robot, j, 0.04, physicsClientId=cid)
+            p.changeDynamics(self.robot, j, lateralFriction=1.0, physicsClientId=cid)
+        p.enableJointForceTorqueSensor(self.robot, HAND_LINK, True, physicsClientId=cid)
+        self.cell = build_cell(cid, cfg.scene)
+        self._q_cmd, self._v_cmd, self._t_cmd = q0.copy(), np.zeros(7), 0.0
+        self._finger_goal: tuple[float, float, float, bool] = (0.04, 0.1, 60.0, False)
+        self._finger_pos = 0.04
+        self._grasp_cid: int | None = None
+        self._X_HG = np.eye(4)  # gear in hand at grasp
+        self.arm = PandaArm(self, limits)
+        self.gripper = PandaGripper(self)
+        self.ft = WristFT(self)
+        self.camera = WristCamera(self, cfg.camera)
+        self.truth = CellTruth(self)
+        self._apply_motors()
+        # let the gear settle on the tray
+        for _ in range(200):
+            p.stepSimulation(physicsClientId=cid)
+        self._time = 0.0
+
+    def _on_deactivate(self) -> None:
+        self._q_cmd, self._v_cmd = self._joint_state().position, np.zeros(7)
+        self._t_cmd = self._time
+
+    def _on_cleanup(self) -> None:
+        self._disconnect()
+
+    def _on_shutdown(self) -> None:
+        self._disconnect()
+
+    def _disconnect(self) -> None:
+        if self.cid >= 0:
+            try:
+                p.disconnect(physicsClientId=self.cid)
+            except p.error:
+                pass
+            self.cid = -1
+
+    # -- control cycle ---------------------------------------------------------------------
+    def _now(self) -> float:
+        return self._time
+
+    def _step(self) -> ReturnType:
+        dt = self.cfg.scene.physics.time_step
+        for _ in range(self._substeps):
+            self._apply_motors()
+            p.stepSimulation(physicsClientId=self.cid)
+            self._time += dt
+            self._update_grasp()
+        return ReturnType.OK
+
+    def _apply_motors(self) -> None:
+        cid, pc = self.cid, self.cfg.panda
+        t = self._time - self._t_cmd
+        q_ref = self._q_cmd + self._v_cmd * min(t, self.control_period)
+        q_ref = np.clip(q_ref, self.arm.limits.lower, self.arm.limits.upper)
+        p.setJointMotorControlArray(
+            self.robot, ARM_JOINTS, p.POSITION_CONTROL, targetPositions=q_ref.tolist(),
+            targetVelocities=self._v_cmd.tolist(), forces=self.arm.limits.effort.tolist(),
+            positionGains=[pc.position_gain] * 7, velocityGains=[pc.velocity_gain] * 7, physicsClientId=cid,
+        )
+        goal, speed, force, _ = self._finger_goal
+        # fingers move towards the goal at the commanded speed (rate-limited target)
+        step = speed / 2 * self.cfg.scene.physics.time_step
+        self._finger_pos += float(np.clip(goal - self._finger_pos, -step, step))
+        p.setJointMotorControlArray(self.robot, FINGER_JOINTS, p.POSITION_CONTROL,
+                                    targetPositions=[self._finger_pos] * 2, forces=[force] * 2,
+                                    positionGains=[0.2] * 2, physicsClientId=cid)
+
+    # -- grasp -----------------------------------------------------------------------------
+    def _fingers_touch_gear(self) -> bool:
+        g = self.cell.gear
+        return all(
+            len(p.getContactPoints(self.robot, g, linkIndexA=j, physicsClientId=self.cid)) > 0 for j in FINGER_JOINTS
+        )
+
+    def _update_grasp(self) -> None:
+        """Attach the gear once a grasp command's fingers have closed on it and stopped."""
+        if self._grasp_cid is not None or not self._finger_goal[3] or not self._fingers_touch_gear():
+            return
+        s = p.getJointStates(self.robot, FINGER_JOINTS, physicsClientId=self.cid)
+        if abs(s[0][1]) + abs(s[1][1]) < 5e-3:
+            self._attach()
+
+    def _hand_com_pose(self) -> NDArray[np.float64]:
+        ls = p.getLinkState(self.robot, HAND_LINK, computeForwardKinematics=True, physicsClientId=self.cid)
+        return pose_matrix(ls[0], ls[1])
+
+    def _attach(self) -> None:
+        X_WHc = self._hand_com_pose()
+        pos, quat = p.getBasePositionAndOrientation(self.cell.gear, physicsClientId=self.cid)
+        self._X_HcGc = np.linalg.inv(X_WHc) @ pose_matrix(pos, quat)
+        self._X_HG = np.linalg.inv(self.hand_pose()) @ self.truth.gear_pose()
+        self._grasp_cid = p.createConstraint(
+            self.cell.gear, -1, self.robot, HAND_LINK, p.JOINT_FIXED, (0, 0, 0),
+            parentFramePosition=(0, 0, 0), childFramePosition=self._X_HcGc[:3, 3].tolist(),
+            parentFrameOrientation=(0, 0, 0, 1), childFrameOrientation=_quat_from_matrix(self._X_HcGc[:3, :3]),
+            physicsClientId=self.cid,
+        )
+        p.changeConstraint(self._grasp_cid, maxForce=500, physicsClientId=self.cid)
+        st = p.getJointStates(self.robot, FINGER_JOINTS, physicsClientId=self.cid)
+        self._finger_pos = float(np.mean([st[0][0], st[1][0]]))
+        self._finger_goal = (self._finger_pos, 0.1, self._finger_goal[2], True)
+        # The constraint now carries the gear: finger contacts would only fight it inside the
+        # solver (noise in the wrist reading), so the fingers stop colliding with the gear.
+        for j in FINGER_JOINTS:
+            p.setCollisionFilterPair(self.robot, self.cell.gear, j, -1, 0, physicsClientId=self.cid)
+
+    def _set_grasp_frame(self, X_HcGc: NDArray[np.float64]) -> None:
+        assert self._grasp_cid is not None
+        p.changeConstraint(self._grasp_cid, jointChildPivot=X_HcGc[:3, 3].tolist(),
+                           jointChildFrameOrientation=_quat_from_matrix(X_HcGc[:3, :3]), maxForce=500,
+                           physicsClientId=self.cid)
+
+    def _release(self) -> None:
+        if self._grasp_cid is not None:
+            p.removeConstraint(self._grasp_cid, physicsClientId=self.cid)
+            self._grasp_cid = None
+            for j in FINGER_JOINTS:
+                p.setCollisionFilterPair(self.robot, self.cell.gear, j, -1, 1, physicsClientId=self.cid)
+
+    def grasp_pose(self) -> NDArray[np.float64] | None:
+        """X_HG of the held gear at the moment of the grasp (None when not holding)."""
+        return None if self._grasp_cid is None else self._X_HG.copy()
+
+    # -- sensing -------------------------------------------------------------------------
+    def _joint_state(self) -> JointState:
+        s = p.getJointStates(self.robot, ARM_JOINTS, physicsClientId=self.cid)
+        return JointState(np.array([x[0] for x in s]), np.array([x[1] for x in s]), self._time)
+
+    def hand_pose(self) -> NDArray[np.float64]:
+        ls = p.getLinkState(self.robot, HAND_LINK, computeForwardKinematics=True, physicsClientId=self.cid)
+        return pose_matrix(ls[4], ls[5])
+
+    def _wrench(self) -> Wrench:
+        react = p.getJointState(self.robot, HAND_LINK, physicsClientId=self.cid)[2]
+        # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);
+        # rotate it into world axes and flip it into "environment on the tool".
+        R = self.hand_pose()[:3, :3]
+        f = -(R @ np.array(react[:3]))
+        t = -(R @ np.array(react[3:]))
+        fault = self.faults.get("wrench")
+        if fault is not None:
+            f, t = fault(f, t, self._time)
+        return Wrench(force=f, torque=t, frame=WristFT.frame, stamp=self._time)
+
+    def render(self, X_WC: NDArray[np.float64], K: CameraIntrinsics,
+               segmentation: bool = False) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32] | None]:
+        """Render RGB, metric depth (0 = no return) and optionally the segmentation of bodies."""
+        R = X_WC[:3, :3]
+        eye = X_WC[:3, 3]
+        view = p.computeViewMatrix(eye.tolist(), (eye + R[:, 2]).tolist(), (-R[:, 1]).tolist())
+        proj = _projection(K)
+        look = self.cfg.scene.look
+        flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+        w, h, rgba, dbuf, seg = p.getCameraImage(
+            K.width, K.height, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+            lightDirection=list(look.light_direction), lightAmbientCoeff=look.ambient,
+            lightDiffuseCoeff=look.diffuse, lightSpecularCoeff=look.specular, flags=flags,
+            physicsClientId=self.cid,
+        )
+        rgb = np.asarray(rgba, np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+        d = np.asarray(dbuf, np.float32).reshape(h, w)
+        near, far = K.near, K.far
+        depth = (far * near / (far - (far - near) * d)).astype(np.float32)
+        depth[(d >= 1.0) | (depth >= far)] = 0.0
+        segm = np.asarray(seg, np.int32).reshape(h, w) if segmentation else None
+        return rgb, depth, segm
+
+
+def _projection(K: CameraIntrinsics) -> list[float]:
+    """OpenGL projection (column-major) from pinhole intrinsics (off-centre principal points allowed)."""
+    w, h, n, f = K.width, K.height, K.near, K.far
+    m = np.zeros((4, 4))
+    m[0, 0] = 2 * K.fx / w
+    m[1, 1] = 2 * K.fy / h
+    m[0, 2] = 1 - 2 * K.cx / w
+    m[1, 2] = 2 * K.cy / h - 1
+    m[2, 2] = -(f + n) / (f - n)
+    m[2, 3] = -2 * f * n / (f - n)
+    m[3, 2] = -1
+    return m.T.flatten().tolist()
+
+
+def _quat_from_matrix(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """Rotation matrix -> quaternion (x, y, z, w), pybullet's order."""
+    tr = np.trace(R)
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    return (x, y, z, w)
