@@ -1,0 +1,30 @@
+"""Blackboard key names shared by the behaviours, the runner and the tick log.
+
+One module of absolute key names (py_trees' ``/`` namespaces), so that a reader finds every
+piece of shared state by its name and a typo is an ``AttributeError`` at import rather than
+a key that is silently never read. Values are SI (m, s, rad) in the world frame ``W`` unless
+a docstring says otherwise. Behaviour authors add their keys here.
+"""
+
+from __future__ import annotations
+
+SIM_TIME = "/sim/time"
+"""float, s: the system clock at the current tick (written by the runner before each tick)."""
+
+SEED = "/run/seed"
+"""int: the run's random seed, for behaviours that draw random numbers (spiral start, noise)."""
+
+PLATFORM_POSITION = "/perception/platform_position"
+"""(3,) float array, m, frame W: centre of the detected target platform."""
+
+PEG_POSITION = "/perception/peg_position"
+"""(3,) float array, m, frame W: the peg's axis point at its top face, from the detection."""
+
+GEAR_IN_HAND = "/grasp/gear_in_hand"
+"""bool: the gripper holds the 20-tooth gear (set by Grasp, cleared on release)."""
+
+CONTACT_HEIGHT = "/approach/contact_height"
+"""float, m, frame W: hand height at which the approach felt contact (``f_z`` above threshold)."""
+
+ALIGN_PATH = "/align/path"
+"""(N, 2) float array, m, frame W: x, y set-points the alignment visited, for the travelling score."""

@@ -1,0 +1,276 @@
+"""Tick a task tree against a :class:`hw.interface.RobotSystem` in simulated (or robot) time.
+
+The loop: tick the tree once, then ``system.step()`` for as many control periods as one tick
+spans, until the root is SUCCESS or FAILURE or ``max_sim_time`` passes. Nothing depends on
+wall time (wall time is only measured and reported), so a run with a seeded backend repeats.
+
+Setup: every node's ``setup(**kwargs)`` receives ``system=<RobotSystem>``, ``clock=system.now``
+and whatever ``setup_kwargs`` the caller adds (``models=...``, ``config=...``). Before each
+tick the runner writes the clock to the blackboard key :data:`taskctl.keys.SIM_TIME`.
+
+Stopping: on Ctrl-C (``KeyboardInterrupt``), a :class:`~taskctl.errors.SafetyError` (from a
+leaf or the system), a set ``stop_event``, the time limit, or any other error, the tree is
+halted with ``root.stop(INVALID)`` (every running leaf's ``terminate`` stops its motion), the
+arm holds its measured position for ``settle_s`` of control periods, and the log is closed
+with its end line. Safety errors, stops and time-outs return FAILURE with a reason;
+``KeyboardInterrupt`` and other errors are raised again after the clean-up (the CLI turns
+them into exit 130 or one error line).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import py_trees
+from py_trees.common import Status
+
+from hw.interface import ReturnType, RobotSystem, State
+from taskctl import keys
+from taskctl.errors import ConfigError, HardwareError, LifecycleError, SafetyError
+from taskctl.tree import describe_tree
+from taskctl.treelog import StageRecord, TickLog, TreeObserver, unique_names
+
+Behaviour = py_trees.behaviour.Behaviour
+log = logging.getLogger(__name__)
+
+__all__ = ["RunResult", "StageRecord", "run_tree", "setup_tree", "stage_nodes"]
+
+
+class StopEvent(Protocol):
+    def is_set(self) -> bool: ...
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of one run.
+
+    ``status``: SUCCESS or FAILURE; ``reason``: empty on success, else what ended the run
+    (``"failure"``: the tree failed; ``"timeout"``: ``max_sim_time`` passed; ``"stopped"``;
+    ``"safety: <message>"``; ``"interrupted"``; ``"error: <message>"``). ``sim_time`` and
+    ``wall_time`` in s (sim time includes the settling after a halt); ``ticks``: tree ticks.
+    """
+
+    status: Status
+    reason: str
+    sim_time: float
+    wall_time: float
+    ticks: int
+    stages: list[StageRecord] = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        return self.status == Status.SUCCESS
+
+
+def stage_nodes(root: Behaviour) -> list[tuple[str, Behaviour]]:
+    """The stages of a tree, with their (sibling-unique) names.
+
+    The direct children of the top composite: the root if it is a composite, else the first
+    composite below a chain of decorators (``timeout`` around the whole task); a tree with
+    no composite is one stage, the root.
+    """
+    node = root
+    while isinstance(node, py_trees.decorators.Decorator):
+        node = node.decorated
+    if not isinstance(node, py_trees.composites.Composite) or not node.children:
+        return [(root.name, root)]
+    return list(zip(unique_names(node.children), node.children, strict=True))
+
+
+def setup_tree(root: Behaviour, system: RobotSystem, setup_kwargs: Mapping[str, Any] | None = None) -> None:
+    """Call ``setup(system=..., clock=system.now, **setup_kwargs)`` on every node, leaves first."""
+    kwargs: dict[str, Any] = {"system": system, "clock": system.now, **(setup_kwargs or {})}
+    for node in root.iterate():
+        node.setup(**kwargs)
+
+
+class _Stages:
+    """Accumulates per-stage RUNNING time and first/last times, tick by tick."""
+
+    def __init__(self, root: Behaviour) -> None:
+        self.nodes = stage_nodes(root)
+        self.status = {n: Status.INVALID for n, _ in self.nodes}  # last status other than INVALID
+        self.raw = {n: Status.INVALID for n, _ in self.nodes}  # status after the last tick
+        self.running = {n: 0.0 for n, _ in self.nodes}
+        self.start: dict[str, float | None] = {n: None for n, _ in self.nodes}
+        self.end: dict[str, float | None] = {n: None for n, _ in self.nodes}
+        self.t = 0.0  # time up to which RUNNING time is counted
+
+    def observe(self, t: float) -> None:
+        """Statuses right after the tick at ``t``."""
+        self.advance(t)
+        for name, node in self.nodes:
+            s = node.status
+            if s != Status.INVALID:
+                if self.start[name] is None:
+                    self.start[name] = t
+                if s != Status.RUNNING and self.raw[name] != s:
+                    self.end[name] = t
+                self.status[name] = s
+            self.raw[name] = s
+
+    def advance(self, t: float) -> None:
+        """Time ran on to ``t`` with the statuses of the last :meth:`observe`."""
+        for name, _ in self.nodes:
+            if self.raw[name] == Status.RUNNING:
+                self.running[name] += t - self.t
+        self.t = t
+
+    def halt(self, t: float) -> None:
+        """The tree was stopped at ``t``: running stages end here."""
+        for name, _ in self.nodes:
+            if self.raw[name] == Status.RUNNING:
+                self.end[name] = t
+                self.raw[name] = Status.INVALID
+
+    def records(self) -> list[StageRecord]:
+        return [StageRecord(name=n, status=self.status[n].value, sim_time_s=round(self.running[n], 9),
+                            start_s=self.start[n], end_s=self.end[n]) for n, _ in self.nodes]
+
+
+def _periods_per_tick(system: RobotSystem, rate_hz: float | None) -> int:
+    control_hz = 1.0 / system.control_period
+    if rate_hz is None:
+        return 1
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ConfigError(f"rate_hz must be a positive number, got {rate_hz!r}")
+    ratio = control_hz / rate_hz
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-6 * ratio:
+        raise ConfigError(
+            f"rate_hz {rate_hz:g} must divide the control rate {control_hz:g} Hz "
+            f"(control_period {system.control_period:g} s), e.g. {control_hz:g} or {control_hz / 2:g}"
+        )
+    return n
+
+
+def run_tree(
+    root: Behaviour,
+    system: RobotSystem,
+    *,
+    rate_hz: float | None = None,
+    max_sim_time: float = 60.0,
+    tick_log: TickLog | None = None,
+    display: Callable[[str], None] | None = None,
+    stop_event: StopEvent | None = None,
+    setup_kwargs: Mapping[str, Any] | None = None,
+    settle_s: float = 0.1,
+    header: Mapping[str, Any] | None = None,
+) -> RunResult:
+    """Set up and tick ``root`` against an ACTIVE ``system`` until it finishes; see the module doc.
+
+    ``rate_hz``: tree ticks per simulated second (default the control rate,
+    ``1/system.control_period``; must divide it). ``max_sim_time``: s of simulated time
+    before the run fails with reason ``"timeout"``. ``tick_log``: written and closed here.
+    ``display``: called with the tree text (statuses, feedback) whenever a status changes.
+    ``header``: extra fields for the log's start line.
+    """
+    if system.state is not State.ACTIVE:
+        raise LifecycleError(
+            f"run_tree needs an ACTIVE system, but it is {system.state.name}; call configure() and activate()"
+        )
+    if not (math.isfinite(max_sim_time) and max_sim_time > 0):
+        raise ConfigError(f"max_sim_time must be a positive number of seconds, got {max_sim_time!r}")
+    n_steps = _periods_per_tick(system, rate_hz)
+    wall0 = time.perf_counter()
+    t0 = system.now()
+    bb = py_trees.blackboard.Client(name="runner")
+    bb.register_key(key=keys.SIM_TIME, access=py_trees.common.Access.WRITE)
+    bb.set(keys.SIM_TIME, t0)
+
+    observer = TreeObserver(root)
+    stages = _Stages(root)
+    ticks = 0
+    status, reason = Status.FAILURE, ""
+    pending: BaseException | None = None
+
+    def now() -> float:
+        return system.now() - t0
+
+    def emit(t: float) -> None:
+        changed = observer.status_changes()
+        if tick_log is not None:
+            tick_log.blackboard(observer.blackboard_changes())
+            for path, node in changed:
+                tick_log.change(t=t, tick=ticks, path=path, node=node)
+        if display is not None and changed:
+            display(describe_tree(root))
+
+    try:
+        if tick_log is not None:
+            tick_log.start(root, t0=t0, control_period=system.control_period,
+                           periods_per_tick=n_steps, max_sim_time=max_sim_time, **(header or {}))
+        setup_tree(root, system, setup_kwargs)
+        while True:
+            if stop_event is not None and stop_event.is_set():
+                reason = "stopped"
+                break
+            t = now()
+            bb.set(keys.SIM_TIME, system.now())
+            ticks += 1
+            root.tick_once()
+            stages.observe(t)
+            emit(t)
+            if root.status in (Status.SUCCESS, Status.FAILURE):
+                status, reason = root.status, "" if root.status == Status.SUCCESS else "failure"
+                break
+            for _ in range(n_steps):
+                if system.step() is ReturnType.ERROR:
+                    raise HardwareError(f"{type(system).__name__}.step() returned ERROR")
+            stages.advance(now())
+            if now() >= max_sim_time - 1e-9:
+                reason = "timeout"
+                break
+    except SafetyError as exc:
+        reason = f"safety: {exc}"
+    except KeyboardInterrupt as exc:
+        reason, pending = "interrupted", exc
+    except Exception as exc:  # halt the robot, then let the caller see the error
+        reason, pending = f"error: {exc}", exc
+
+    try:
+        if status != Status.SUCCESS:
+            emit(now())  # what an interrupted tick changed, before the halt resets it
+            _halt(root, system, settle_s, stages, now())
+            emit(now())
+    finally:
+        result = RunResult(status=status, reason=reason, sim_time=round(now(), 9),
+                           wall_time=time.perf_counter() - wall0, ticks=ticks, stages=stages.records())
+        if tick_log is not None and not tick_log.closed:
+            tick_log.end(status=result.status, reason=result.reason, sim_time=result.sim_time,
+                         wall_time=result.wall_time, ticks=result.ticks, stages=result.stages)
+            tick_log.close()
+        bb.unregister(clear=False)
+    if pending is not None:
+        raise pending
+    return result
+
+
+def _halt(root: Behaviour, system: RobotSystem, settle_s: float, stages: _Stages, t: float) -> None:
+    """Stop the tree if any node still runs, hold the arm and let it come to rest.
+
+    A finished (FAILURE) tree keeps its statuses for the log; its leaves have already
+    terminated. Errors here are logged, not raised: the arm must be held regardless.
+    """
+    stages.advance(t)  # a step that raised still took its time
+    if any(n.status == Status.RUNNING for n in root.iterate()):
+        stages.observe(t)
+        stages.halt(t)
+        try:
+            root.stop(Status.INVALID)
+        except Exception as exc:  # a terminate() that fails must not keep the arm moving
+            log.error("halting the tree: %s: %s", type(exc).__name__, exc)
+    if system.state is not State.ACTIVE:
+        return
+    try:
+        system.arm.hold()
+        for _ in range(max(1, round(settle_s / system.control_period))):
+            system.arm.hold()
+            system.step()
+    except Exception as exc:
+        log.error("holding the arm after a halt: %s: %s", type(exc).__name__, exc)

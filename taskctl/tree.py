@@ -1,0 +1,537 @@
+"""Task files (YAML) into py_trees trees; text and Graphviz views of a tree.
+
+A task file has one key, ``tree:``, holding the root node. A node is one of::
+
+    sequence: Name            # composite: `sequence`, `selector` (alias `fallback`), `parallel`
+    memory: true              #   sequence/selector: resume the RUNNING child (default true)
+    children: [node, ...]     #   parallel: `policy: success_on_all|success_on_one`, `synchronise`
+
+    retry: {attempts: 3}      # decorator with its parameters (or nothing: `inverter: {}`)
+    child: node               #   exactly one child
+
+    Grasp: {force_n: 40}      # leaf from behaviors.registry with its parameters (SI after the
+                              #   `_mm`/`_deg`/`_ms` suffixes are converted); `- Succeed` alone
+                              #   is a leaf with default parameters
+    include: align.yaml       # the `tree:` of another file, relative to this one
+
+Any node may carry ``name:`` (default: the composite's value, the leaf's registry name, the
+decorator's class name). Decorators: ``timeout`` (``seconds``, SIMULATED time: :class:`SimTimeout`),
+``retry`` (``attempts``: total tries), ``repeat`` (``num_success``, -1 forever), ``oneshot``
+(``policy``), ``inverter``, ``success_is_failure``, ``failure_is_success``, ``failure_is_running``,
+``running_is_failure``, ``running_is_success``.
+
+Overrides (``--set NAME.key=value``) set a parameter on every node called ``NAME``.
+
+Every mistake is a :class:`TreeError` of one line: ``<file>: <path in the tree>: <what>; allowed: ...``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Literal
+
+import py_trees
+from py_trees.common import Status
+
+from behaviors.registry import REGISTRY, NoParams, load_all
+from taskctl import config, keys
+from taskctl.config import positive
+from taskctl.errors import ConfigError, TreeError
+
+Behaviour = py_trees.behaviour.Behaviour
+
+# -- simulated time ----------------------------------------------------------------------
+
+
+def setup_clock(kwargs: Mapping[str, Any]) -> Callable[[], float]:
+    """The simulated clock a node should read, chosen from its ``setup(**kwargs)``.
+
+    In order: ``clock=`` (a callable returning seconds), ``system=`` (its ``now``), else the
+    blackboard key :data:`taskctl.keys.SIM_TIME`, which the runner writes before every tick.
+    Never wall time: a tree must behave the same however fast the machine is.
+    """
+    clock = kwargs.get("clock")
+    if clock is not None:
+        if not callable(clock):
+            raise TreeError(f"setup(clock=...) must be a callable returning seconds, got {clock!r}")
+        return clock  # type: ignore[no-any-return]
+    system = kwargs.get("system")
+    if system is not None:
+        return system.now  # type: ignore[no-any-return]
+    return _blackboard_clock
+
+
+def _blackboard_clock() -> float:
+    try:
+        return float(py_trees.blackboard.Blackboard.get(keys.SIM_TIME))
+    except KeyError:
+        raise TreeError(
+            f"no simulated clock: pass clock= or system= to setup(), or set blackboard key {keys.SIM_TIME}"
+        ) from None
+
+
+class SimTimeout(py_trees.decorators.Decorator):
+    """:class:`py_trees.decorators.Timeout` on SIMULATED time.
+
+    py_trees' Timeout reads ``time.monotonic()``, so a 20 s limit would mean 20 wall seconds
+    of however many simulated ones the machine managed. This one reads the clock chosen by
+    :func:`setup_clock` (``clock=``/``system=`` in ``setup`` kwargs, else the blackboard). When
+    the child is still RUNNING ``duration`` seconds after this decorator was entered, the child
+    is stopped (``INVALID``: its ``terminate`` stops motion) and this returns FAILURE.
+    """
+
+    def __init__(self, name: str, child: Behaviour, duration: float) -> None:
+        super().__init__(name=name, child=child)
+        self.duration = duration
+        self.finish_time = 0.0
+        self._clock: Callable[[], float] = _blackboard_clock
+
+    def setup(self, **kwargs: Any) -> None:
+        self._clock = setup_clock(kwargs)
+
+    def initialise(self) -> None:
+        self.finish_time = self._clock() + self.duration
+        self.feedback_message = ""
+
+    def update(self) -> Status:
+        now = self._clock()
+        running = self.decorated.status == Status.RUNNING
+        # 1e-9 s slack: a clock that sums control periods in floats lands a hair short.
+        if running and now >= self.finish_time - 1e-9:
+            self.feedback_message = f"timed out after {self.duration:g} s"
+            self.decorated.stop(Status.INVALID)
+            return Status.FAILURE
+        if running:
+            self.feedback_message = f"{self.finish_time - now:.3f} s left"
+        else:
+            self.feedback_message = "child finished before the timeout"
+        return self.decorated.status
+
+
+# -- node types ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class SequenceParams:
+    memory: bool = True  # resume the RUNNING child instead of re-ticking earlier ones
+
+
+@dataclass(frozen=True, kw_only=True)
+class ParallelParams:
+    policy: Literal["success_on_all", "success_on_one"] = "success_on_all"
+    synchronise: bool | None = None  # success_on_all only: skip children that succeeded (default true)
+
+    def validate(self) -> None:
+        if self.policy == "success_on_one" and self.synchronise is not None:
+            raise ValueError("synchronise applies to policy success_on_all only; remove it")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TimeoutParams:
+    seconds: float = positive()  # s, simulated
+
+
+@dataclass(frozen=True, kw_only=True)
+class RetryParams:
+    attempts: int = positive()  # total tries: FAILURE only after the last one fails
+
+
+@dataclass(frozen=True, kw_only=True)
+class RepeatParams:
+    num_success: int  # successes before SUCCESS; -1 repeats forever
+
+    def validate(self) -> None:
+        if self.num_success != -1 and self.num_success < 1:
+            raise ValueError(f"num_success must be >= 1 or -1 (forever), got {self.num_success}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OneShotParams:
+    policy: Literal["on_successful_completion", "on_completion"] = "on_successful_completion"
+
+
+def _parallel(name: str, p: ParallelParams, children: list[Behaviour]) -> Behaviour:
+    policy: py_trees.common.ParallelPolicy.Base
+    if p.policy == "success_on_all":
+        policy = py_trees.common.ParallelPolicy.SuccessOnAll(
+            synchronise=True if p.synchronise is None else p.synchronise
+        )
+    else:
+        policy = py_trees.common.ParallelPolicy.SuccessOnOne()
+    return py_trees.composites.Parallel(name, policy=policy, children=children)
+
+
+@dataclass(frozen=True)
+class CompositeType:
+    params: type[Any]
+    make: Callable[[str, Any, list[Behaviour]], Behaviour]
+
+
+@dataclass(frozen=True)
+class DecoratorType:
+    params: type[Any]
+    default_name: str
+    make: Callable[[str, Any, Behaviour], Behaviour]
+
+
+def _plain(cls: type[py_trees.decorators.Decorator]) -> Callable[[str, Any, Behaviour], Behaviour]:
+    return lambda name, _p, child: cls(name=name, child=child)
+
+
+COMPOSITES: dict[str, CompositeType] = {
+    "sequence": CompositeType(
+        SequenceParams, lambda n, p, c: py_trees.composites.Sequence(n, memory=p.memory, children=c)
+    ),
+    "selector": CompositeType(
+        SequenceParams, lambda n, p, c: py_trees.composites.Selector(n, memory=p.memory, children=c)
+    ),
+    "parallel": CompositeType(ParallelParams, _parallel),
+}
+COMPOSITES["fallback"] = COMPOSITES["selector"]
+
+_D = py_trees.decorators
+DECORATORS: dict[str, DecoratorType] = {
+    "timeout": DecoratorType(TimeoutParams, "Timeout", lambda n, p, c: SimTimeout(n, c, p.seconds)),
+    "retry": DecoratorType(RetryParams, "Retry", lambda n, p, c: _D.Retry(n, c, num_failures=p.attempts)),
+    "repeat": DecoratorType(RepeatParams, "Repeat", lambda n, p, c: _D.Repeat(n, c, num_success=p.num_success)),
+    "oneshot": DecoratorType(
+        OneShotParams, "OneShot",
+        lambda n, p, c: _D.OneShot(n, c, policy=py_trees.common.OneShotPolicy[p.policy.upper()]),
+    ),
+    "inverter": DecoratorType(NoParams, "Inverter", _plain(_D.Inverter)),
+    "success_is_failure": DecoratorType(NoParams, "SuccessIsFailure", _plain(_D.SuccessIsFailure)),
+    "failure_is_success": DecoratorType(NoParams, "FailureIsSuccess", _plain(_D.FailureIsSuccess)),
+    "failure_is_running": DecoratorType(NoParams, "FailureIsRunning", _plain(_D.FailureIsRunning)),
+    "running_is_failure": DecoratorType(NoParams, "RunningIsFailure", _plain(_D.RunningIsFailure)),
+    "running_is_success": DecoratorType(NoParams, "RunningIsSuccess", _plain(_D.RunningIsSuccess)),
+}
+
+INCLUDE = "include"
+NODE_TYPES: tuple[str, ...] = (*COMPOSITES, *DECORATORS, INCLUDE)
+
+
+@dataclass(frozen=True)
+class NodeInfo:
+    """What the loader knows about a node it built (for logs, views and `taskctl tree`)."""
+
+    type: str  # the YAML type key: "sequence", "retry", "Grasp", ...
+    params: Any  # the built parameter dataclass (SI units)
+    source: str  # "<file>: <path in the tree>"
+
+
+def node_info(node: Behaviour) -> NodeInfo | None:
+    """The loader's record of ``node``, or None for a node built by hand."""
+    info = getattr(node, "_taskctl_info", None)
+    return info if isinstance(info, NodeInfo) else None
+
+
+def node_kind(node: Behaviour) -> str:
+    """``sequence``, ``selector``, ``parallel``, ``decorator`` or ``leaf`` (for views and logs)."""
+    if isinstance(node, py_trees.composites.Sequence):
+        return "sequence"
+    if isinstance(node, py_trees.composites.Selector):
+        return "selector"
+    if isinstance(node, py_trees.composites.Parallel):
+        return "parallel"
+    if isinstance(node, py_trees.decorators.Decorator):
+        return "decorator"
+    if isinstance(node, py_trees.composites.Composite):
+        return "composite"
+    return "leaf"
+
+
+# -- loading -------------------------------------------------------------------------------
+
+
+@dataclass
+class _Context:
+    overrides: dict[str, list[str]]  # node name -> ["key=value", ...]
+    used: set[str]
+    names: set[str]
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(msg.split("\n"))
+
+
+def _err(file: Path, where: str, msg: str) -> TreeError:
+    return TreeError(_one_line(f"{file}: {where}: {msg}"))
+
+
+def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
+    """Build the tree in task file ``path``; ``overrides`` are ``NAME.key=value`` strings."""
+    load_all()
+    ctx = _Context(overrides=_parse_overrides(overrides), used=set(), names=set())
+    root = _load_file(Path(path), ctx, stack=())
+    unused = [n for n in ctx.overrides if n not in ctx.used]
+    if unused:
+        item = ctx.overrides[unused[0]][0]
+        raise TreeError(
+            f"{path}: --set {unused[0]}.{item}: no node is named {unused[0]!r}; "
+            f"names: {', '.join(sorted(ctx.names))}"
+        )
+    return root
+
+
+def _parse_overrides(overrides: Sequence[str]) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for item in overrides:
+        parts, _value = config.parse_override(item)  # validates the key=value shape
+        if len(parts) < 2:
+            raise ConfigError(
+                f"--set {item!r}: a tree override is NODE_NAME.key=value, e.g. --set Grasp.force_n=30"
+            )
+        raw = item.partition("=")[2]
+        out.setdefault(parts[0], []).append(".".join(parts[1:]) + "=" + raw)
+    return out
+
+
+def _load_file(path: Path, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
+    try:
+        data = config.load_yaml(path)
+    except ConfigError as exc:
+        raise TreeError(_one_line(str(exc))) from None
+    if not isinstance(data, Mapping) or "tree" not in data:
+        raise TreeError(
+            f"{path}: a task file needs the key 'tree' holding the root node, "
+            "e.g. tree: {sequence: Name, children: [...]}"
+        )
+    extra = sorted(str(k) for k in data if k not in ("tree", "description"))
+    if extra:
+        raise TreeError(f"{path}: {extra[0]}: unknown key; allowed keys: description, tree")
+    return _build(data["tree"], path, "tree", ctx, (*stack, path.resolve()))
+
+
+def _build(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
+    if isinstance(node, str):
+        node = {node: None}
+    if not isinstance(node, Mapping) or not node:
+        raise _err(file, where, f"expected a node (a mapping such as {{Grasp: {{}}}}), got {node!r}")
+    kind_key = _type_key(node, file, where)
+    if kind_key == INCLUDE:
+        return _build_include(node, file, where, ctx, stack)
+    if kind_key in COMPOSITES:
+        return _build_composite(kind_key, node, file, where, ctx, stack)
+    if kind_key in DECORATORS:
+        return _build_decorator(kind_key, node, file, where, ctx, stack)
+    return _build_leaf(kind_key, node, file, where, ctx)
+
+
+def _type_key(node: Mapping[str, Any], file: Path, where: str) -> str:
+    found = [str(k) for k in node if str(k) in NODE_TYPES or str(k) in REGISTRY]
+    if len(found) > 1:
+        raise _err(file, where, f"one node has one type, found {found[0]!r} and {found[1]!r}; "
+                   "give each its own list item")
+    if found:
+        return found[0]
+    structural = {"name", "children", "child"} | {f.name for t in COMPOSITES.values() for f in fields(t.params)}
+    unknown = [str(k) for k in node if str(k) not in structural]
+    if not unknown:
+        raise _err(file, where, f"the node has no type key; allowed: {', '.join(NODE_TYPES)} "
+                   f"or a behaviour ({', '.join(sorted(REGISTRY))})")
+    key = unknown[0]
+    if key[:1].isupper():
+        raise _err(file, where, f"unknown behaviour {key!r}; allowed: {', '.join(sorted(REGISTRY))}")
+    raise _err(file, where, f"unknown node type {key!r}; allowed: {', '.join(NODE_TYPES)} "
+               f"or a behaviour ({', '.join(sorted(REGISTRY))})")
+
+
+def _check_keys(node: Mapping[str, Any], allowed: set[str], file: Path, where: str, what: str) -> None:
+    for k in node:
+        if str(k) not in allowed:
+            raise _err(file, f"{where}/{k}", f"unknown key for {what}; allowed keys: {', '.join(sorted(allowed))}")
+
+
+def _node_name(node: Mapping[str, Any], default: str, file: Path, where: str, ctx: _Context) -> str:
+    name = node.get("name", default)
+    if not isinstance(name, str) or not name.strip() or "/" in name or "\n" in name:
+        raise _err(file, f"{where}/name", f"a name is a non-empty one-line string without '/', got {name!r}")
+    ctx.names.add(name)
+    return name
+
+
+def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _Context) -> Any:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise _err(file, where, f"parameters must be a mapping such as {{key: value}}, got {raw!r}")
+    raw = dict(raw)
+    if name in ctx.overrides:
+        ctx.used.add(name)
+        try:
+            raw = config.apply_overrides(raw, ctx.overrides[name])
+        except ConfigError as exc:
+            raise _err(file, where, str(exc)) from None
+    try:
+        return config.build(cls, raw, source=f"{file}: {where}")
+    except ConfigError as exc:
+        raise TreeError(_one_line(str(exc))) from None
+
+
+def _tag(node: Behaviour, type_key: str, params: Any, file: Path, where: str) -> Behaviour:
+    node._taskctl_info = NodeInfo(type=type_key, params=params, source=f"{file}: {where}")  # type: ignore[attr-defined]
+    return node
+
+
+def _build_leaf(type_key: str, node: Mapping[str, Any], file: Path, where: str, ctx: _Context) -> Behaviour:
+    spec = REGISTRY[type_key]
+    here = f"{where}/{type_key}"
+    _check_keys(node, {type_key, "name"}, file, where, f"behaviour {type_key!r}")
+    name = _node_name(node, type_key, file, where, ctx)
+    params = _params(spec.params, node[type_key], name, file, here, ctx)
+    try:
+        leaf = spec.create(name, params)
+    except (ValueError, TypeError, ConfigError) as exc:  # a behaviour's own config check
+        raise _err(file, here, f"{type(exc).__name__}: {exc}") from None
+    return _tag(leaf, type_key, params, file, here)
+
+
+def _build_composite(type_key: str, node: Mapping[str, Any], file: Path, where: str,
+                     ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
+    ctype = COMPOSITES[type_key]
+    here = f"{where}/{type_key}"
+    param_keys = {f.name for f in fields(ctype.params)}
+    _check_keys(node, {type_key, "name", "children"} | param_keys, file, where, f"a {type_key}")
+    label = node[type_key]
+    if label is not None and not isinstance(label, str):
+        raise _err(file, here, f"the value of {type_key!r} is the node's name (a string), got {label!r}")
+    if label is not None and "name" in node:
+        raise _err(file, where, f"the name is given twice ({type_key}: {label!r} and name: {node['name']!r})")
+    name = _node_name({"name": label} if label is not None else node, type_key.capitalize(), file, where, ctx)
+    params = _params(ctype.params, {k: v for k, v in node.items() if k in param_keys}, name, file, where, ctx)
+    children = node.get("children")
+    if not isinstance(children, list) or not children:
+        raise _err(file, f"{where}/children", f"a {type_key} needs a non-empty list of children, got {children!r}")
+    built = [_build(c, file, f"{where}/children[{i}]", ctx, stack) for i, c in enumerate(children)]
+    return _tag(ctype.make(name, params, built), type_key, params, file, where)
+
+
+def _build_decorator(type_key: str, node: Mapping[str, Any], file: Path, where: str,
+                     ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
+    dtype = DECORATORS[type_key]
+    here = f"{where}/{type_key}"
+    _check_keys(node, {type_key, "name", "child"}, file, where, f"decorator {type_key!r}")
+    name = _node_name(node, dtype.default_name, file, where, ctx)
+    params = _params(dtype.params, node[type_key], name, file, here, ctx)
+    if "child" not in node or node["child"] is None:
+        raise _err(file, here, f"decorator {type_key!r} needs exactly one child: add `child:` with one node")
+    child = node["child"]
+    if isinstance(child, list):
+        raise _err(file, f"{here}/child", "a decorator wraps exactly one node, got a list; "
+                   "wrap several in a sequence")
+    built = _build(child, file, f"{here}/child", ctx, stack)
+    return _tag(dtype.make(name, params, built), type_key, params, file, where)
+
+
+def _build_include(node: Mapping[str, Any], file: Path, where: str, ctx: _Context,
+                   stack: tuple[Path, ...]) -> Behaviour:
+    _check_keys(node, {INCLUDE, "name"}, file, where, "an include")
+    rel = node[INCLUDE]
+    if not isinstance(rel, str) or not rel.strip():
+        raise _err(file, f"{where}/include", f"expected a file name relative to {file.name}, got {rel!r}")
+    target = file.parent / rel
+    if not target.is_file():
+        raise _err(file, f"{where}/include", f"include {rel!r} not found (looked for {target})")
+    if target.resolve() in stack:
+        chain = [p.name for p in stack[stack.index(target.resolve()):]] + [target.name]
+        raise _err(file, f"{where}/include", f"include cycle {' -> '.join(chain)}; remove one include")
+    root = _load_file(target, ctx, stack)
+    if "name" in node:
+        root.name = _node_name(node, root.name, file, where, ctx)
+        root.qualified_name = f"{type(root).__qualname__}/{root.name}"
+    return root
+
+
+# -- views ---------------------------------------------------------------------------------
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def describe_tree(root: Behaviour, *, show_status: bool = True, colour: bool = False) -> str:
+    """The tree as unicode art (py_trees' ``unicode_tree``), with statuses and feedback.
+
+    ``colour=False`` strips the terminal escape codes py_trees adds when stdout is a
+    terminal, so the text is the same in a log file, a test and a console.
+    """
+    text = py_trees.display.unicode_tree(root, show_status=show_status)
+    return text if colour else _ANSI.sub("", text)
+
+
+_DOT_STYLE: dict[str, tuple[str, str]] = {  # kind -> (shape, fill), as py_trees' dot_tree
+    "sequence": ("box", "orange"),
+    "selector": ("octagon", "cyan"),
+    "parallel": ("parallelogram", "gold"),
+    "composite": ("box", "orange"),
+    "decorator": ("ellipse", "ghostwhite"),
+    "leaf": ("ellipse", "gray"),
+}
+_STATUS_PEN = {Status.SUCCESS: "green4", Status.FAILURE: "red", Status.RUNNING: "blue", Status.INVALID: "black"}
+
+
+def _dot_str(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+def to_dot(root: Behaviour, *, show_status: bool = False, graph_name: str = "tree") -> str:
+    """The tree as Graphviz DOT text (render with ``dot -Tsvg``); no pydot needed."""
+    lines = [f"digraph {_dot_str(graph_name)} {{",
+             "  graph [fontname=\"helvetica\", rankdir=TB, ordering=out];",
+             "  node [fontname=\"helvetica\", style=filled, fontsize=11];"]
+    ids: dict[int, str] = {}
+
+    def visit(node: Behaviour) -> None:
+        nid = ids.setdefault(id(node), f"n{len(ids)}")
+        kind = node_kind(node)
+        shape, fill = _DOT_STYLE[kind]
+        info = node_info(node)
+        label = node.name
+        if kind == "leaf" and info is not None and info.type != node.name:
+            label += f"\n({info.type})"
+        if kind == "decorator" and info is not None:
+            args = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                             for k, v in config.to_dict(info.params).items())
+            label += f"\n{info.type}({args})"
+        attrs = [f"label={_dot_str(label)}", f"shape={shape}", f"fillcolor={fill}"]
+        if show_status:
+            attrs += [f"color={_STATUS_PEN[node.status]}", "penwidth=2",
+                      f"tooltip={_dot_str(node.status.value + (' -- ' + node.feedback_message if node.feedback_message else ''))}"]
+        lines.append(f"  {nid} [{', '.join(attrs)}];")
+        for child in node.children:
+            visit(child)
+            lines.append(f"  {nid} -> {ids[id(child)]};")
+
+    visit(root)
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = [
+    "COMPOSITES", "DECORATORS", "NODE_TYPES", "NodeInfo", "SimTimeout", "describe_tree",
+    "load_tree", "node_info", "node_kind", "setup_clock", "task_file", "to_dot",
+]
+
+
+def task_file(path: str | Path) -> Path:
+    """The task file behind ``path``: itself if it has ``tree:``, else its ``task:`` entry.
+
+    A run config names its task file with ``task: <file>`` relative to the config's folder.
+    """
+    p = Path(path)
+    try:
+        data = config.load_yaml(p)
+    except ConfigError as exc:
+        raise TreeError(_one_line(str(exc))) from None
+    if isinstance(data, Mapping) and "tree" in data:
+        return p
+    if isinstance(data, Mapping) and "task" in data:
+        task = data["task"]
+        if not isinstance(task, str) or not task.strip():
+            raise TreeError(f"{p}: task: expected a task file name relative to {p.name}, got {task!r}")
+        target = p.parent / task
+        if not target.is_file():
+            raise TreeError(f"{p}: task: {task!r} not found (looked for {target})")
+        return target
+    raise TreeError(f"{p}: expected a task file (key 'tree') or a run config (key 'task' naming one)")
