@@ -176,7 +176,8 @@ class CartesianLine:
 
     The path parameter s in [0, 1] follows a 1-DoF Ruckig profile whose limits come from
     the Cartesian limits. The joint path is solved at plan time at the control period
-    ``dt`` (IK warm-started from the previous sample, joint velocity ``J^+ xdot``) so
+    ``dt`` (IK warm-started from the previous sample advanced by its velocity, so one
+    iteration usually suffices; joint velocity ``J^+ xdot``, the minimum-norm solution) so
     :meth:`at` only interpolates (cubic Hermite). Cartesian limits do not bound joint
     velocity and acceleration, so the sampled path is checked against ``limits`` and the
     profile is slowed (uniformly, velocity / k, acceleration / k^2, jerk / k^3) until it fits.
@@ -303,7 +304,7 @@ class CartesianLine:
         q = np.empty((count + 1, len(q_start)))
         v = np.empty_like(q)
         X = np.eye(4)
-        q_prev = q_start
+        q_seed = q_start
         for k, t in enumerate(times):
             (s,), (sd,), _ = profile.at_time(float(t))
             if k == count:
@@ -311,15 +312,18 @@ class CartesianLine:
             else:
                 X[:3, 3] = p0 + s * dp
                 X[:3, :3] = R0 @ pin.exp3(s * w0)
-            res = kin.ik(X, q_prev, frame, tol_pos=CartesianLine.TOL_POS, tol_rot=CartesianLine.TOL_ROT)
+            res = kin.ik(X, q_seed, frame, tol_pos=CartesianLine.TOL_POS, tol_rot=CartesianLine.TOL_ROT,
+                         retry_wrist=False)
             if not res.success:
                 raise MotionError(
                     f"CartesianLine.plan: {target} is not reachable along the line: IK failed at "
                     f"{s * 100:.0f} % of the way (error {res.pos_error * 1000:.3f} mm, {res.rot_error:.2e} rad)"
                 )
-            q[k] = q_prev = res.q
+            q[k] = res.q
             J = kin.jacobian(res.q, frame, "world_aligned")
             v[k] = J.T @ np.linalg.solve(J @ J.T, sd * twist_dir)
+            if k < count:  # predict the next sample: IK then starts ~dt^2 away and needs 1 step
+                q_seed = res.q + v[k] * (times[k + 1] - t)
         v[0] = 0.0
         v[-1] = 0.0
         return times, q, v
@@ -341,6 +345,7 @@ class ServoTarget:
         _check_position("q0", q, limits)
         v, a = _vector("v0", v0, n), _vector("a0", a0, n)
         _check_bound("v0", v, limits.velocity, "rad/s")
+        _check_bound("a0", a, limits.acceleration, "rad/s^2")
         self.limits = limits
         self._otg = ruckig.Ruckig(n, dt)
         self._inp = _input(n, limits)

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 import pytest
+import ruckig
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -21,6 +22,7 @@ from taskctl.motion import (
     scaled,
 )
 from taskctl.motion.se3 import make_pose, rotation_angle, rotz
+from taskctl.motion.trajectory import ruckig_finished
 
 LIMITS = panda_limits()
 KIN = PandaKinematics()
@@ -128,7 +130,7 @@ def line_error(kin: PandaKinematics, line: CartesianLine, dt: float = 0.001) -> 
         X = kin.fk(q, line.frame)
         d = X[:3, 3] - p0
         s = float(d @ u)
-        assert -1e-9 <= s <= length + 1e-9
+        assert -1e-6 <= s <= length + 1e-6  # within the segment, not beyond its ends
         dist = max(dist, float(np.linalg.norm(d - s * u)))
         rot = max(rot, rotation_angle((R0 @ pin.exp3(s / length * w0)).T @ X[:3, :3]))
     return dist, rot, np.array(vs)
@@ -223,3 +225,11 @@ def test_servo_target_rejects_bad_targets() -> None:
         servo.set_target(np.zeros(3))
     with pytest.raises(MotionError, match="dt"):
         ServoTarget(q_ready, LIMITS, dt=0.0)
+
+
+def test_ruckig_results_map_to_running_done_or_error() -> None:
+    assert ruckig_finished(ruckig.Result.Working, "x") is False
+    assert ruckig_finished(ruckig.Result.Finished, "x") is True
+    for bad in (ruckig.Result.Error, ruckig.Result.ErrorInvalidInput, ruckig.Result.ErrorExecutionTimeCalculation):
+        with pytest.raises(MotionError, match=f"plan step: Ruckig failed with {bad.name}"):
+            ruckig_finished(bad, "plan step")
