@@ -6,7 +6,8 @@ wall time (wall time is only measured and reported), so a run with a seeded back
 
 Setup: every node's ``setup(**kwargs)`` receives ``system=<RobotSystem>``, ``clock=system.now``
 and whatever ``setup_kwargs`` the caller adds (``models=...``, ``config=...``). Before each
-tick the runner writes the clock to the blackboard key :data:`taskctl.keys.SIM_TIME`.
+tick the runner writes the clock to the blackboard key :data:`taskctl.keys.SIM_TIME` (and,
+once before setup, a given ``seed`` to :data:`taskctl.keys.SEED`).
 
 Stopping: on Ctrl-C (``KeyboardInterrupt``), a :class:`~taskctl.errors.SafetyError` (from a
 leaf or the system), a set ``stop_event``, the time limit, or any other error, the tree is
@@ -161,6 +162,7 @@ def run_tree(
     setup_kwargs: Mapping[str, Any] | None = None,
     settle_s: float = 0.1,
     header: Mapping[str, Any] | None = None,
+    seed: int | None = None,
 ) -> RunResult:
     """Set up and tick ``root`` against an ACTIVE ``system`` until it finishes; see the module doc.
 
@@ -168,7 +170,8 @@ def run_tree(
     ``1/system.control_period``; must divide it). ``max_sim_time``: s of simulated time
     before the run fails with reason ``"timeout"``. ``tick_log``: written and closed here.
     ``display``: called with the tree text (statuses, feedback) whenever a status changes.
-    ``header``: extra fields for the log's start line.
+    ``header``: extra fields for the log's start line. ``seed``: written to the blackboard
+    key :data:`taskctl.keys.SEED` before setup, for behaviours that draw random numbers.
     """
     if system.state is not State.ACTIVE:
         raise LifecycleError(
@@ -182,6 +185,9 @@ def run_tree(
     bb = py_trees.blackboard.Client(name="runner")
     bb.register_key(key=keys.SIM_TIME, access=py_trees.common.Access.WRITE)
     bb.set(keys.SIM_TIME, t0)
+    if seed is not None:
+        bb.register_key(key=keys.SEED, access=py_trees.common.Access.WRITE)
+        bb.set(keys.SEED, int(seed))
 
     observer = TreeObserver(root)
     stages = _Stages(root)

@@ -140,13 +140,34 @@ def blackboard_snapshot() -> dict[str, Any]:
 
 
 class TreeObserver:
-    """Notices which nodes changed status, and which blackboard keys changed value, between calls."""
+    """Notices which nodes changed status, and which blackboard keys changed value, between calls.
+
+    A large array (more than :data:`MAX_ARRAY_ELEMENTS`) that is still the same object as at
+    the previous call is not summarised again (an image on the blackboard would cost
+    milliseconds a tick): assign a new array rather than writing into the old one.
+    """
 
     def __init__(self, root: Behaviour) -> None:
         self.root = root
         self.nodes = node_paths(root)
         self._status: dict[str, Status] = {p: n.status for p, n in self.nodes}
-        self._blackboard = blackboard_snapshot()
+        self._large: dict[str, tuple[Any, Any]] = {}  # key -> (array object, its summary)
+        self._blackboard = self._snapshot()
+
+    def _snapshot(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        large: dict[str, tuple[Any, Any]] = {}
+        for k, v in sorted(py_trees.blackboard.Blackboard.storage.items()):
+            if k == keys.SIM_TIME:
+                continue
+            if isinstance(v, np.ndarray) and v.size > MAX_ARRAY_ELEMENTS:
+                prev = self._large.get(k)
+                large[k] = prev if prev is not None and prev[0] is v else (v, jsonable(v))
+                out[k] = large[k][1]
+            else:
+                out[k] = jsonable(v)
+        self._large = large
+        return out
 
     @property
     def blackboard(self) -> dict[str, Any]:
@@ -164,7 +185,7 @@ class TreeObserver:
 
     def blackboard_changes(self) -> dict[str, Any]:
         """Keys whose value changed since the previous call (a removed key maps to None)."""
-        now = blackboard_snapshot()
+        now = self._snapshot()
         changed = {k: v for k, v in now.items() if k not in self._blackboard or self._blackboard[k] != v}
         changed.update({k: None for k in self._blackboard if k not in now})
         self._blackboard = now

@@ -7,6 +7,7 @@ timeline (one row per node, a bar per status over simulated seconds) and the sta
 
 from __future__ import annotations
 
+import functools
 import html
 import json
 import math
@@ -59,16 +60,25 @@ class RunLog:
         return max((float(c["t"]) for c in self.changes), default=0.0)
 
     def history(self, path: str) -> list[dict[str, Any]]:
-        return [c for c in self.changes if c["path"] == path]
+        """The node's status-change lines, in order."""
+        return self._by_path.get(path, [])
+
+    @functools.cached_property
+    def _by_path(self) -> dict[str, list[dict[str, Any]]]:
+        out: dict[str, list[dict[str, Any]]] = {}
+        for c in self.changes:
+            out.setdefault(c["path"], []).append(c)
+        return out
 
     def final_status(self, path: str) -> str:
         """The node's outcome: its last status other than INVALID (a parent's reset to INVALID
         hides nothing), ``STOPPED`` if that was RUNNING (halted, or pre-empted by a timeout or
         a parent), ``NOT RUN`` if it never ran."""
-        ran = [str(c["status"]) for c in self.history(path) if c["status"] != "INVALID"]
+        hist = self.history(path)
+        ran = [str(c["status"]) for c in hist if c["status"] != "INVALID"]
         if not ran:
             return "NOT RUN"
-        return "STOPPED" if ran[-1] == "RUNNING" and self.history(path)[-1]["status"] == "INVALID" else ran[-1]
+        return "STOPPED" if ran[-1] == "RUNNING" and hist[-1]["status"] == "INVALID" else ran[-1]
 
 
 def _fail(path: Path, where: str, msg: str) -> DatasetError:
@@ -298,17 +308,21 @@ def render_html(log: RunLog) -> str:
 """
 
 
-def write_html(log: RunLog | str | Path, html_path: str | Path) -> Path:
-    """Render a tick log (parsed, or its path) to ``html_path``, atomically; returns the path."""
-    page = render_html(log if isinstance(log, RunLog) else load_log(log))
-    out = Path(html_path)
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temp file in the same folder and ``os.replace``."""
+    out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(page)
+            f.write(text)
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return out
+
+
+def write_html(log: RunLog | str | Path, html_path: str | Path) -> Path:
+    """Render a tick log (parsed, or its path) to ``html_path``, atomically; returns the path."""
+    return write_text_atomic(html_path, render_html(log if isinstance(log, RunLog) else load_log(log)))

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from taskctl.errors import ConfigError
     from taskctl.tree import describe_tree, load_tree, node_info, task_file, to_dot
     from taskctl.treelog import node_paths
+    from taskctl.view import write_text_atomic
 
     if args.behaviours:
         registry = load_all()
@@ -56,14 +55,7 @@ def run(args: argparse.Namespace) -> int:
         print("leaf parameters (SI units):")
         print("\n".join(rows))
     if args.dot is not None:
-        _write_text(args.dot, to_dot(root))
+        write_text_atomic(args.dot, to_dot(root))
         print(f"wrote {args.dot}")
     return 0
 
-
-def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(tmp, path)

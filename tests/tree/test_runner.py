@@ -354,3 +354,32 @@ def test_stage_table_text() -> None:
     assert lines[2].split() == ["Grasp", "SUCCESS", "2.100", "0.000", "2.100"]
     assert lines[4].split() == ["Rotate", "INVALID", "0.000", "-", "-"]
     assert lines[-1].split() == ["total", "12.350"]
+
+
+def test_seed_reaches_the_blackboard_before_setup(tmp_path: Path) -> None:
+    p = tmp_path / "t.yaml"
+    p.write_text(f"tree: {{CheckBlackboard: {{key: {keys.SEED}, expected: 5}}}}\n")
+    assert run_tree(load_tree(p), active_system(), seed=5).success
+    py_trees.blackboard.Blackboard.clear()
+    assert not run_tree(load_tree(p), active_system(), seed=6).success
+
+
+def test_observer_reports_changed_keys_and_reuses_large_array_summaries() -> None:
+    from taskctl.treelog import TreeObserver
+
+    writer = py_trees.blackboard.Client(name="w")
+    for key in (keys.CONTACT_HEIGHT, "/camera/depth"):
+        writer.register_key(key=key, access=py_trees.common.Access.WRITE)
+    observer = TreeObserver(py_trees.behaviours.Success("x"))
+    writer.set(keys.CONTACT_HEIGHT, np.float64(0.125))
+    depth = np.zeros((48, 64))
+    writer.set("/camera/depth", depth)
+    changes = observer.blackboard_changes()
+    assert changes[keys.CONTACT_HEIGHT] == 0.125 and changes["/camera/depth"]["shape"] == [48, 64]
+    assert observer.blackboard_changes() == {}
+    writer.set("/camera/depth", np.ones((48, 64)))  # a new array: noticed
+    assert observer.blackboard_changes()["/camera/depth"]["mean"] == 1.0
+    writer.set(keys.CONTACT_HEIGHT, 0.125)  # same value, new object: not a change
+    assert observer.blackboard_changes() == {}
+    writer.unset(keys.CONTACT_HEIGHT)
+    assert observer.blackboard_changes() == {keys.CONTACT_HEIGHT: None}
