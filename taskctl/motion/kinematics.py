@@ -149,6 +149,7 @@ class PandaKinematics:
         by +-pi (within its limits). A target yawed about 180 deg from the seed otherwise drives
         joint 7 into its limit and stalls; the retry's answer can be far from the seed, so
         servo loops that must stay close pass ``False``. ``iterations`` counts all attempts.
+        An attempt also ends after :attr:`STALL_ITERATIONS` iterations without a 1 % gain.
         """
         fid = self.frame_id(frame)
         X = np.asarray(X_WT, dtype=float)

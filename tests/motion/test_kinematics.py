@@ -74,6 +74,15 @@ def test_ik_from_ready_pose_on_gripper_down_targets() -> None:
     assert ok >= 58
 
 
+def test_wrist_retry_solves_targets_yawed_half_a_turn_from_the_seed() -> None:
+    q = np.array([0.193, -0.253, 0.138, -2.461, 0.354, 2.141, -2.286])  # yaw ~3.07 rad from Q_READY
+    X = KIN.fk(q)
+    assert not KIN.ik(X, np.array(Q_READY), retry_wrist=False).success  # joint 7 stalls at its limit
+    res = KIN.ik(X, np.array(Q_READY))
+    assert res.success and KIN.within_limits(res.q)
+    np.testing.assert_allclose(KIN.fk(res.q)[:3, 3], X[:3, 3], atol=1e-5)
+
+
 def test_ik_seeded_at_solution_converges_at_once() -> None:
     q = np.array(Q_READY)
     res = KIN.ik(KIN.fk(q), q)
