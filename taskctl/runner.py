@@ -195,8 +195,14 @@ def run_tree(
     status, reason = Status.FAILURE, ""
     pending: BaseException | None = None
 
-    def now() -> float:
-        return system.now() - t0
+    last = [0.0]
+
+    def now() -> float:  # s since the start; the last reading if the system can no longer tell
+        try:
+            last[0] = system.now() - t0
+        except LifecycleError:
+            pass
+        return last[0]
 
     def emit(t: float) -> None:
         changed = observer.status_changes()

@@ -383,3 +383,19 @@ def test_observer_reports_changed_keys_and_reuses_large_array_summaries() -> Non
     assert observer.blackboard_changes() == {}
     writer.unset(keys.CONTACT_HEIGHT)
     assert observer.blackboard_changes() == {keys.CONTACT_HEIGHT: None}
+
+
+def test_a_system_shut_down_mid_run_still_ends_cleanly(tmp_path: Path) -> None:
+    system = active_system(control_period=0.01)
+
+    class EStop(py_trees.behaviour.Behaviour):
+        def update(self) -> Status:
+            system.step()
+            system.shutdown()  # the cell powered down, then reports why
+            raise SafetyError("emergency stop pressed")
+
+    root = py_trees.composites.Sequence("Task", memory=True, children=[EStop("EStop")])
+    result = run_tree(root, system, tick_log=TickLog(tmp_path / "t.jsonl"))
+    assert result.status == F and result.reason == "safety: emergency stop pressed"
+    assert result.sim_time == pytest.approx(0.0)  # the last time the system could tell
+    assert read_jsonl(tmp_path / "t.jsonl")[-1]["reason"] == result.reason
