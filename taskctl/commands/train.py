@@ -1,0 +1,77 @@
+"""``taskctl train WHAT``: train a model (``ppo``, ``dqn``: offline alignment policies).
+
+Each trainer is one entry of :data:`TRAINERS`: a function ``(subparsers, name) -> None``
+that adds the ``taskctl train <name>`` parser and sets ``func``. Adding a trainer (e.g.
+``detector``) is one such function and one dict entry.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+
+def _add_rl_trainer(sub: Any, name: str) -> None:
+    """``taskctl train ppo|dqn``: offline grid training of an alignment policy."""
+    p = sub.add_parser(
+        name,
+        help=f"train the {name.upper()} alignment policy on the offline grid",
+        description=f"Train the {name.upper()} alignment policy offline on a recorded grid file "
+        "(the paper's pre-training), keep the best exact evaluation, export safetensors + manifest.",
+    )
+    p.add_argument("--config", type=Path, default=Path(f"configs/train/{name}.yaml"),
+                   help=f"training config YAML (default configs/train/{name}.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set ppo.learning_rate=1e-4 (repeatable)")
+    p.add_argument("--steps", type=int, default=None, help="total environment steps (overrides total_timesteps)")
+    p.add_argument("--out", type=Path, default=None, help="policy output directory (overrides out)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_rl, algo=name)
+
+
+def _run_rl(args: argparse.Namespace) -> int:
+    from taskctl import config as cfg
+    from taskctl.errors import ConfigError
+    from taskctl.learning.train import TrainConfig, train
+
+    overrides = list(args.overrides)
+    if args.steps is not None:
+        overrides.append(f"total_timesteps={int(args.steps)}")
+    if args.out is not None:
+        overrides.append(f"out={args.out}")
+    conf = cfg.load(TrainConfig, args.config, overrides)
+    if conf.algo != args.algo:
+        raise ConfigError(f"{args.config}: algo is {conf.algo!r} but the command is `taskctl train {args.algo}`; "
+                          f"use configs/train/{args.algo}.yaml or --set algo={args.algo}")
+    print(f"taskctl train {conf.algo}: grid {conf.grid}, up to {conf.total_timesteps} steps, seed {conf.seed}, out {conf.out}")
+    result = train(conf, progress=not args.no_progress, log=print)
+    m = result.best_metrics
+    ats = f"{m['ats']:.2f}" if m.get("ats") is not None else "-"
+    steps = f"{m['mean_steps']:.1f}" if m.get("mean_steps") is not None else "-"
+    print(
+        f"best @ {result.best_step} steps: SR {m['success_rate']:.3f} ({m['n_success']}/{m['n_starts']}), "
+        f"mean steps {steps}, ATS {ats}; {result.total_steps} steps in {result.wall_time_s:.1f} s "
+        f"({result.steps_per_s:.0f} steps/s training, {result.eval_time_s:.1f} s evaluating)"
+        f"{', stopped early' if result.stopped_early else ''}"
+    )
+    print(f"wrote {result.manifest} and {result.manifest.parent / 'policy.safetensors'}")
+    return 0
+
+
+#: Trainer name -> function adding its ``taskctl train <name>`` parser.
+TRAINERS: dict[str, Callable[[Any, str], None]] = {
+    "ppo": _add_rl_trainer,
+    "dqn": _add_rl_trainer,
+}
+
+
+def register(subparsers: Any) -> None:
+    """Add ``taskctl train`` with one sub-command per :data:`TRAINERS` entry."""
+    parser = subparsers.add_parser("train", help="train a model (" + ", ".join(TRAINERS) + ")",
+                                   description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = parser.add_subparsers(dest="trainer", metavar="WHAT", parser_class=type(parser))
+    sub.required = True
+    for name, add in TRAINERS.items():
+        add(sub, name)
