@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from taskctl.evaluation.metrics import Trial, ats, path_length, success_rate, time_stats, traveling_score
+from taskctl.evaluation.metrics import (
+    Trial,
+    ats,
+    path_length,
+    success_rate,
+    time_stats,
+    traveling_score,
+)
 
 
 def test_traveling_score() -> None:

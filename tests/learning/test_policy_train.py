@@ -81,6 +81,8 @@ def test_exported_policy_acts_as_the_sb3_model(trained: Any, small_grid: GridDat
         np.testing.assert_allclose(np.asarray(single, dtype=np.float64), np.asarray(sb3_single, dtype=np.float64), atol=1e-6)
         off = policy.predict(imgs[i])
         assert off.shape == (2,) and np.all(np.abs(off) <= 0.005 + 1e-12)
+    # The evaluator's SB3 adapter (used during training) commands the same offsets.
+    np.testing.assert_allclose(SB3Predictor(model).predict_batch(imgs), policy.predict_batch(imgs), rtol=0, atol=1e-8)
     # The exported weights are the best evaluation's: the evaluator agrees with the manifest.
     manifest = json.loads(result.manifest.read_text())
     assert evaluate_offline(policy, small_grid)["success_rate"] == manifest["metrics"]["success_rate"]
@@ -170,8 +172,7 @@ def test_sb3_predictor_and_cnn_size(small_grid: GridData) -> None:
     for size in (32, 64, 96):
         assert trunk(torch.zeros(2, 3, size, size)).shape == (2, 256)
     ext = AlignCNN(gym.spaces.Box(0, 255, (3, 64, 64), np.uint8))
-    assert ext.features_dim == 256
-    assert SB3Predictor  # imported name used by train()
+    assert ext.features_dim == 256 and ext.trunk.in_channels == 3
 
 
 # -- refusal of bad files ----------------------------------------------------------------
