@@ -28,3 +28,18 @@ CONTACT_HEIGHT = "/approach/contact_height"
 
 ALIGN_PATH = "/align/path"
 """(N, 2) float array, m, frame W: x, y set-points the alignment visited, for the travelling score."""
+
+TOOL_YAW = "/grasp/tool_yaw"
+"""float, rad: yaw of the tool about world z, kept from the grasp through the assembly."""
+
+ALIGN_TIME = "/align/time"
+"""float, s: simulated time the alignment took."""
+
+ALIGN_STEPS = "/align/steps"
+"""int: policy (or spiral) steps the alignment took."""
+
+GEAR_Z_BLOCK = "/lower/block_height"
+"""float, m, frame W: tool height at which the lowered gear stopped on the mounted gear's teeth."""
+
+MESHED = "/rotate/meshed"
+"""bool: the rotary search dropped the gear into mesh."""

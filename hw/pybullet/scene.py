@@ -244,7 +244,9 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
     p.changeDynamics(gear, -1, collisionMargin=margin, lateralFriction=parts.friction,
                      localInertiaDiagonal=_gear_inertia(h_spec, parts.gear_mass), physicsClientId=cid)
     for b in (peg, shoulder, m_shoulder, m_shaft, plate):
-        p.changeDynamics(b, -1, lateralFriction=parts.friction, physicsClientId=cid)
+        # a small margin on the cylinders too: the default rounds their edges by about a
+        # millimetre, which would act as a chamfer much larger than the 0.15 mm play
+        p.changeDynamics(b, -1, lateralFriction=parts.friction, collisionMargin=margin, physicsClientId=cid)
 
     # The held gear meshes when one of its gaps faces the mounted gear (direction yaw).
     mesh_phase = (yaw + h_spec.pitch_angle / 2) % h_spec.pitch_angle

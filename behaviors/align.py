@@ -1,0 +1,216 @@
+"""Stage 2: align the held gear's bore with the peg it can no longer see.
+
+The gear rests on the peg top under a light, force-regulated push. Each step the wrist
+image goes to the alignment method, whose x/y offset the servo executes; the gear drops
+when the bore comes over the peg, and the drop ends the behaviour.
+
+Methods:
+- ``ppo`` / ``dqn``: a policy trained on the offline grid (1 mm cells). When it stops
+  moving (its offset is under ``arrive_tol``, or it comes back to a point it visited) the
+  bore is within about a cell of the peg, finer than the grid can say; a small local spiral
+  of ``micro_pitch`` (below the 0.3 mm diametral play) then finds the hole, and the policy
+  resumes if that spiral ends without a drop.
+- ``spiral``: the paper's baseline, an Archimedean spiral about the contact point with a
+  pitch matched to the clearance, at constant speed.
+
+The gear "drops" when the measured tool height falls ``drop_depth`` below the contact
+height. When the bore catches the peg's edge (it sinks by ``sink_depth``, or the lateral
+force passes ``f_jam``) the search pauses and the tool yields to the lateral force for up to
+``comply_time``: the edge pushes the bore towards the peg's axis, so yielding centres it, as
+a laterally compliant arm would; if it does not drop, the search resumes where it paused.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from py_trees.common import Status
+
+from behaviors.base import RobotLeaf
+from behaviors.registry import register
+from taskctl import keys
+from taskctl.config import positive
+from taskctl.errors import MotionError
+from taskctl.learning.observation import preprocess
+from taskctl.learning.policy_io import AlignPolicy, load_policy
+from taskctl.learning.spiral import SpiralSearch
+from taskctl.models import resolve
+from taskctl.motion.servo import CartesianServo
+
+
+@dataclass(frozen=True, kw_only=True)
+class AlignParams:
+    method: Literal["ppo", "dqn", "spiral"] = "ppo"
+    policy: str | None = None  # policy folder; default models/policies/<method>
+    press_force: float = positive(3.0)  # N, the light downward push while aligning
+    f_max: float = positive(25.0)  # N, safety limit
+    drop_depth: float = positive(0.0012)  # m below the contact height: the gear is on the peg
+    sink_depth: float = positive(0.00004)  # m: the bore caught the peg's edge
+    f_jam: float = positive(4.0)  # N lateral: the bore caught the peg's edge
+    comply_gain: float = positive(2.5e-4)  # m/(N s), yielding to the lateral force
+    comply_time: float = positive(0.4)  # s of yielding before the search resumes
+    settle: float = 0.02  # s at rest before each image
+    max_steps: int = positive(60)  # policy steps before giving up
+    arrive_tol: float = positive(0.0006)  # m: a policy offset smaller than this = "here"
+    micro_radius: float = positive(0.0012)  # m, local spiral after the policy arrives
+    micro_pitch: float = positive(0.0002)  # m
+    micro_speed: float = positive(0.006)  # m/s
+    spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
+    spiral_radius: float = positive(0.018)  # m
+    spiral_speed: float = positive(0.012)  # m/s
+    max_offset: float = positive(0.006)  # m, clip on one policy step
+
+
+def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:
+    key = f"policy:{path}"
+    if key not in models:
+        models[key] = load_policy(resolve(path))
+    return models[key]
+
+
+@register("Align", params=AlignParams)
+class Align(RobotLeaf):
+    """Image -> policy (PPO, DQN) or spiral -> x/y offset with a light push, until the gear drops."""
+
+    def __init__(self, name: str, params: AlignParams) -> None:
+        super().__init__(name)
+        self.p = params
+        self.keys(read=(keys.CONTACT_HEIGHT,), write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS))
+        self.policy: AlignPolicy | None = None
+        self.servo: CartesianServo | None = None
+
+    def setup(self, **kwargs: Any) -> None:
+        super().setup(**kwargs)
+        if self.p.method != "spiral":
+            self.policy = load_align_policy(self.p.policy or f"models/policies/{self.p.method}", self.models)
+
+    def initialise(self) -> None:
+        self.servo = self.arm.servo()
+        self.servo.press(self.p.press_force)
+        self._z_contact = float(self.bb.get(keys.CONTACT_HEIGHT)) if self.bb.exists(keys.CONTACT_HEIGHT) \
+            else float(self.arm.tcp_pose()[2, 3])
+        self._t0 = self.now()
+        self._steps = 0
+        self._path: list[tuple[float, float]] = [(self.servo.x, self.servo.y)]
+        self._visited: list[tuple[float, float]] = []
+        self._comply_until: float | None = None
+        self._paused_at = 0.0
+        self._t_settled: float | None = None
+        if self.p.method == "spiral":
+            self._spiral = SpiralSearch(self.p.spiral_pitch, self.p.spiral_radius, self.p.spiral_speed,
+                                        centre=(self.servo.x, self.servo.y))
+            self._mode, self._t_mode = "spiral", self.now()
+        else:
+            self._mode, self._t_mode = "move", self.now()
+
+    def _record(self) -> None:
+        assert self.servo is not None
+        pt = (self.servo.x, self.servo.y)
+        if math.dist(pt, self._path[-1]) > 1e-5:
+            self._path.append(pt)
+
+    def _finish(self, status: Status, message: str) -> Status:
+        self._record()
+        self.bb.set(keys.ALIGN_PATH, np.asarray(self._path))
+        self.bb.set(keys.ALIGN_TIME, self.now() - self._t0)
+        self.bb.set(keys.ALIGN_STEPS, self._steps)
+        self.feedback_message = message
+        return status
+
+    def update(self) -> Status:
+        servo = self.servo
+        assert servo is not None
+        fz = self.fz()
+        if not math.isfinite(fz):
+            self.arm.hold()
+            return self._finish(Status.FAILURE, "the force sensor reads NaN; stopping")
+        if fz > self.p.f_max:
+            self.arm.hold()
+            return self._finish(Status.FAILURE, f"force {fz:.1f} N above the safety limit {self.p.f_max:.1f} N")
+        depth = self._z_contact - float(self.arm.tcp_pose()[2, 3])
+        if depth > self.p.drop_depth:
+            self.arm.hold()
+            return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self._steps} steps, "
+                                                f"{self.now() - self._t0:.2f} s")
+        w = self.sys.ft.read().force
+        f_lat = math.hypot(float(w[0]), float(w[1]))
+        now = self.now()
+        if self._comply_until is None and (depth > self.p.sink_depth or f_lat > self.p.f_jam):
+            self._comply_until, self._paused_at = now + self.p.comply_time, now
+            self._record()
+        if self._comply_until is not None:
+            if now < self._comply_until or depth > self.p.sink_depth:
+                servo.comply_xy(float(w[0]), float(w[1]), self.p.comply_gain)
+                self.feedback_message = f"caught on the peg's edge ({f_lat:.1f} N, {depth * 1e3:.2f} mm down): yielding"
+            else:  # resume the search; its clock skips the pause
+                self._t_mode += now - self._paused_at
+                self._comply_until = None
+        if self._comply_until is None:
+            result = self._plan_step()
+            if result is not None:
+                return result
+        try:
+            q, v = servo.update(fz)
+        except MotionError as exc:
+            self.arm.hold()
+            return self._finish(Status.FAILURE, str(exc))
+        self.arm.command(q, v)
+        return Status.RUNNING
+
+    def _plan_step(self) -> Status | None:
+        servo = self.servo
+        assert servo is not None
+        now = self.now()
+        if self._mode == "spiral":
+            s = (now - self._t_mode) * self._spiral.speed
+            if s >= self._spiral.total_length:
+                return self._finish(Status.FAILURE, "spiral search exhausted without a drop")
+            servo.move_xy(*self._spiral.offset_at_length(s))
+            if len(self._path) == 0 or math.dist(self._path[-1], (servo.x, servo.y)) > 2e-4:
+                self._record()
+            self._steps = int(s / 1e-3)
+            self.feedback_message = f"spiral, radius {math.dist(self._spiral.centre, (servo.x, servo.y)) * 1e3:.1f} mm"
+            return None
+        if self._mode == "micro":
+            s = (now - self._t_mode) * self._micro.speed
+            if s >= self._micro.total_length:
+                self._mode, self._t_settled = "move", None  # no drop: back to the policy
+                servo.move_xy(*self._micro.centre)
+                return None
+            servo.move_xy(*self._micro.offset_at_length(s))
+            self.feedback_message = f"local spiral around the policy's goal, {s * 1e3:.1f} mm travelled"
+            return None
+        # mode "move": wait for the move to finish and the arm to settle, then take a picture
+        if not servo.xy_settled:
+            self._t_settled = None
+            return None
+        if self._t_settled is None:
+            self._t_settled = now
+        if now - self._t_settled < self.p.settle:
+            return None
+        if self._steps >= self.p.max_steps:
+            return self._finish(Status.FAILURE, f"no drop after {self._steps} policy steps")
+        frame = self.sys.camera.capture()
+        if frame is None:
+            self.feedback_message = "the camera dropped a frame; retrying"
+            return None
+        assert self.policy is not None
+        obs = preprocess(frame.rgb, self.policy.obs_shape[:2])
+        dx, dy = (float(v) for v in np.clip(self.policy.predict(obs), -self.p.max_offset, self.p.max_offset))
+        self._steps += 1
+        here = (servo.x, servo.y)
+        revisit = any(math.dist(here, v) < 0.4e-3 for v in self._visited)
+        self._visited.append(here)
+        if math.hypot(dx, dy) < self.p.arrive_tol or revisit:
+            self._micro = SpiralSearch(self.p.micro_pitch, self.p.micro_radius, self.p.micro_speed, centre=here)
+            self._mode, self._t_mode = "micro", now
+            self._visited.clear()
+            self.feedback_message = f"step {self._steps}: policy arrived, local spiral"
+            return None
+        servo.offset_xy(dx, dy)
+        self._record()
+        self.feedback_message = f"step {self._steps}: offset ({dx * 1e3:+.1f}, {dy * 1e3:+.1f}) mm"
+        return None

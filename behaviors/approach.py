@@ -1,0 +1,76 @@
+"""Stage 1 -> 2: go above the peg estimate and descend until the vertical force passes f_z."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from py_trees.common import Status
+
+from behaviors.base import RobotLeaf
+from behaviors.registry import register
+from taskctl import keys
+from taskctl.config import positive
+from taskctl.motion.guarded import GuardedMove, MotionStatus, force_exceeds
+from taskctl.motion.robot import tool_down
+
+
+@dataclass(frozen=True, kw_only=True)
+class ApproachParams:
+    f_z: float = positive(4.0)  # N, contact threshold (the paper's f_z)
+    f_max: float = positive(25.0)  # N, safety limit: above it the approach fails
+    clearance: float = positive(0.010)  # m above the estimated peg top to start the descent
+    travel: float = positive(0.025)  # m of descent below the start before giving up (no contact)
+    speed: float = positive(0.008)  # m/s, descent speed (contact here is stiff: ~75 N/mm)
+
+
+@register("ApproachUntilForce", params=ApproachParams)
+class ApproachUntilForce(RobotLeaf):
+    """Move above the peg estimate and descend until f_z; fail on no contact or over f_max."""
+
+    def __init__(self, name: str, params: ApproachParams) -> None:
+        super().__init__(name)
+        self.p = params
+        self.keys(read=(keys.PEG_POSITION, keys.TOOL_YAW), write=(keys.CONTACT_HEIGHT,))
+        self._phase = ""
+        self._peak = 0.0
+
+    def initialise(self) -> None:
+        peg = np.asarray(self.bb.get(keys.PEG_POSITION), dtype=float)
+        self._yaw = float(self.bb.get(keys.TOOL_YAW)) if self.bb.exists(keys.TOOL_YAW) else 0.0
+        self._peg = peg
+        self._start = peg + (0.0, 0.0, self.p.clearance)
+        self._phase, self._peak = "above", 0.0
+        self.follow(self.arm.plan_joint(tool_down(self._start, self._yaw)))
+
+    def update(self) -> Status:
+        status = self.track()
+        fz = self.fz()
+        if not np.isfinite(fz):
+            self.feedback_message = "the force sensor reads NaN; stopping"
+            self.arm.hold()
+            return Status.FAILURE
+        self._peak = max(self._peak, fz)
+        if self._peak > self.p.f_max:
+            self.arm.hold()
+            self.feedback_message = f"force {self._peak:.1f} N above the safety limit {self.p.f_max:.1f} N"
+            return Status.FAILURE
+        if self._phase == "above":
+            if status is MotionStatus.DONE:
+                self.sys.ft.zero()  # the held gear's weight, at rest in free air
+                down = tool_down(self._start - (0.0, 0.0, self.p.travel), self._yaw)
+                self.follow(GuardedMove(self.arm.plan_line(down, speed=self.p.speed), force_exceeds(self.p.f_z),
+                                        self.arm.limits))
+                self._phase = "descend"
+            self.feedback_message = "moving above the peg estimate"
+            return Status.RUNNING
+        if status is MotionStatus.STOPPED:
+            z = float(self.arm.tcp_pose()[2, 3])
+            self.bb.set(keys.CONTACT_HEIGHT, z)
+            self.feedback_message = f"contact at z = {z * 1e3:.2f} mm, f_z = {fz:.1f} N"
+            return Status.SUCCESS
+        if status is MotionStatus.DONE:
+            self.feedback_message = f"no contact within {self.p.travel * 1e3:.0f} mm of descent"
+            return Status.FAILURE
+        self.feedback_message = f"descending, f_z = {fz:.2f} N"
+        return Status.RUNNING

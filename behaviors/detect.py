@@ -1,0 +1,78 @@
+"""Stage 1: find the target platform with the detector and depth; write the peg position."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from py_trees.common import Status
+
+from behaviors.base import RobotLeaf
+from behaviors.registry import register
+from taskctl import keys
+from taskctl.config import positive
+from taskctl.models import resolve
+from taskctl.perception.detector import Detector, YoloDetector
+from taskctl.perception.localize import LocalizationError, localize_platform, peg_from_platform
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectParams:
+    weights: str = "models/detector"  # detector folder (manifest.json + weights); models/ = shipped
+    min_confidence: float = positive(0.5)
+    peg_offset: tuple[float, float] = (-0.025, 0.0)  # m, peg axis from the platform centre, platform frame
+    platform_yaw: float = 0.0  # rad, the platform's nominal yaw (the detector gives a box, not a yaw)
+    peg_height: float = positive(0.016)  # m, peg top above the platform's top face
+    settle: float = 0.15  # s to hold still before the picture (motion blur, arm at rest)
+
+
+def load_detector(weights: str, models: dict[str, Any]) -> Detector:
+    key = f"detector:{weights}"
+    if key not in models:
+        models[key] = YoloDetector(resolve(weights))
+    return models[key]
+
+
+@register("Detect", params=DetectParams)
+class Detect(RobotLeaf):
+    """Detect the platform in the wrist RGB-D image and localise the peg in 3D."""
+
+    def __init__(self, name: str, params: DetectParams) -> None:
+        super().__init__(name)
+        self.p = params
+        self.keys(write=(keys.PEG_POSITION, keys.PLATFORM_POSITION))
+        self.detector: Detector | None = None
+        self._t = 0.0
+
+    def setup(self, **kwargs: Any) -> None:
+        super().setup(**kwargs)
+        self.detector = load_detector(self.p.weights, self.models)
+
+    def initialise(self) -> None:
+        self._t = self.now()
+
+    def update(self) -> Status:
+        self.arm.hold()
+        if self.now() - self._t < self.p.settle:
+            self.feedback_message = "settling before the picture"
+            return Status.RUNNING
+        frame = self.sys.camera.capture()
+        if frame is None:
+            self.feedback_message = "the camera dropped the frame"
+            return Status.FAILURE
+        assert self.detector is not None
+        X_WC = self.arm.hand_pose() @ self.sys.camera.X_HC  # extrinsics via kinematics
+        try:
+            det = self.detector.predict(frame.rgb)
+            est = localize_platform(det, frame, X_WC, self.p.min_confidence)
+        except LocalizationError as exc:
+            self.feedback_message = str(exc)
+            return Status.FAILURE
+        top = est.position_W.copy()
+        peg = peg_from_platform(top, self.p.platform_yaw, (*self.p.peg_offset, self.p.peg_height))
+        self.bb.set(keys.PLATFORM_POSITION, top)
+        self.bb.set(keys.PEG_POSITION, peg)
+        self.feedback_message = (f"platform at {np.round(top * 1e3, 1).tolist()} mm "
+                                 f"(confidence {est.confidence:.2f}); peg at {np.round(peg * 1e3, 1).tolist()} mm")
+        return Status.SUCCESS

@@ -1,0 +1,168 @@
+"""After the drop: lower the gear to h_t along the peg, then rotate it into mesh.
+
+Heights are measured down from the contact height of the approach (the peg top), so they
+do not depend on the perception's z estimate: ``h_t`` = how far below the peg top to lower
+the gear before rotating (the mounted gear's teeth start 4 mm below the peg top here).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from py_trees.common import Status
+
+from behaviors.base import RobotLeaf
+from behaviors.registry import register
+from taskctl import keys
+from taskctl.config import positive
+from taskctl.errors import MotionError
+from taskctl.motion.servo import CartesianServo
+
+
+class _ServoLeaf(RobotLeaf):
+    servo: CartesianServo | None = None
+
+    def _contact(self) -> float:
+        return float(self.bb.get(keys.CONTACT_HEIGHT)) if self.bb.exists(keys.CONTACT_HEIGHT) \
+            else float(self.arm.tcp_pose()[2, 3])
+
+    def _depth(self) -> float:
+        return self._z0 - float(self.arm.tcp_pose()[2, 3])
+
+    def _step(self, fz: float) -> Status | None:
+        assert self.servo is not None
+        try:
+            q, v = self.servo.update(fz)
+        except MotionError as exc:
+            self.arm.hold()
+            self.feedback_message = str(exc)
+            return Status.FAILURE
+        self.arm.command(q, v)
+        return None
+
+
+@dataclass(frozen=True, kw_only=True)
+class LowerParams:
+    h_t: float = positive(0.0036)  # m below the peg top (the contact height)
+    speed: float = positive(0.01)  # m/s
+    f_block: float = positive(4.0)  # N: stopped on the mounted gear's teeth before h_t (fine: rotate next)
+    f_max: float = positive(25.0)  # N
+    timeout: float = positive(3.0)  # s
+
+
+@register("LowerTo", params=LowerParams)
+class LowerTo(_ServoLeaf):
+    """z-only descent along the peg until the height threshold h_t (or the teeth stop it)."""
+
+    def __init__(self, name: str, params: LowerParams) -> None:
+        super().__init__(name)
+        self.p = params
+        self.keys(read=(keys.CONTACT_HEIGHT,), write=(keys.GEAR_Z_BLOCK,))
+
+    def initialise(self) -> None:
+        self._z0 = self._contact()
+        self._t = self.now()
+        self.servo = self.arm.servo()
+        self.servo.limits = dataclasses.replace(self.servo.limits, z_speed=self.p.speed)
+        self.servo.hold_height(self._z0 - self.p.h_t)
+
+    def update(self) -> Status:
+        fz = self.fz()
+        if not math.isfinite(fz) or fz > self.p.f_max:
+            self.arm.hold()
+            self.feedback_message = f"force {fz:.1f} N: unsafe or invalid; stopping"
+            return Status.FAILURE
+        depth = self._depth()
+        if fz > self.p.f_block or depth >= self.p.h_t - 2e-5:
+            self.arm.hold()
+            self.bb.set(keys.GEAR_Z_BLOCK, float(self.arm.tcp_pose()[2, 3]))
+            self.feedback_message = (f"at {depth * 1e3:.2f} mm below the peg top"
+                                     + (f", on the teeth ({fz:.1f} N)" if fz > self.p.f_block else ""))
+            return Status.SUCCESS
+        if self.now() - self._t > self.p.timeout:
+            self.feedback_message = f"stuck at {depth * 1e3:.2f} mm below the peg top"
+            return Status.FAILURE
+        self.feedback_message = f"lowering, {depth * 1e3:.2f} mm below the peg top"
+        return self._step(fz) or Status.RUNNING
+
+
+@dataclass(frozen=True, kw_only=True)
+class RotateParams:
+    press_force: float = positive(2.0)  # N, light downward push while turning
+    sweep: float = positive(math.radians(10.0))  # rad each way (a tooth pitch is 18 deg: +-half covers every phase)
+    yaw_speed: float = positive(0.25)  # rad/s
+    mesh_depth: float = positive(0.0025)  # m below the teeth's top: the gear went into mesh
+    sink_depth: float = positive(0.0002)  # m: the teeth started to enter: stop turning, yield, let it drop
+    comply_gain: float = positive(4.0)  # rad/(N m s), yielding to the torque of the teeth's flanks
+    drop_time: float = positive(0.5)  # s of yielding before the sweep resumes
+    f_max: float = positive(25.0)  # N
+
+
+@register("RotateToMesh", params=RotateParams)
+class RotateToMesh(_ServoLeaf):
+    """Turn about z with a light push, about half a tooth pitch each way, until the gear drops into mesh."""
+
+    def __init__(self, name: str, params: RotateParams) -> None:
+        super().__init__(name)
+        self.p = params
+        self.keys(read=(keys.CONTACT_HEIGHT,), write=(keys.MESHED, keys.GEAR_Z_BLOCK))
+
+    def initialise(self) -> None:
+        self.servo = self.arm.servo()
+        self.servo.limits = dataclasses.replace(self.servo.limits, yaw_speed=self.p.yaw_speed)
+        self.servo.press(self.p.press_force)
+        self._legs = [self.p.sweep, -self.p.sweep, 0.0]
+        self._phase, self._t_phase = "touch", self.now()
+        self._z0 = float(self.arm.tcp_pose()[2, 3])
+        self.bb.set(keys.MESHED, False)
+
+    def update(self) -> Status:
+        servo = self.servo
+        assert servo is not None
+        w = self.sys.ft.read()
+        fz = float(w.force[2])
+        if not math.isfinite(fz) or fz > self.p.f_max:
+            self.arm.hold()
+            self.feedback_message = f"force {fz:.1f} N: unsafe or invalid; stopping"
+            return Status.FAILURE
+        now = self.now()
+        if self._phase == "touch":  # press down until the gear rests on the teeth
+            if fz >= 0.7 * self.p.press_force:
+                self._z0 = float(self.arm.tcp_pose()[2, 3])
+                self.bb.set(keys.GEAR_Z_BLOCK, self._z0)
+                self._phase, self._t_phase = "turn", now
+                servo.turn_to(self._legs.pop(0))
+            elif self._depth() > self.p.mesh_depth:  # it went into mesh without turning
+                return self._meshed()
+            self.feedback_message = "pressing onto the mounted gear's teeth"
+            return self._step(fz) or Status.RUNNING
+        depth = self._depth()
+        if depth > self.p.mesh_depth:
+            return self._meshed()
+        if self._phase == "turn":
+            if depth > self.p.sink_depth:
+                self._phase, self._t_phase = "drop", now
+            elif servo.yaw_settled:
+                if not self._legs:
+                    self.arm.hold()
+                    self.feedback_message = "swept a tooth pitch without meshing"
+                    return Status.FAILURE
+                servo.turn_to(self._legs.pop(0))
+        if self._phase == "drop":
+            if now - self._t_phase > self.p.drop_time and depth <= self.p.sink_depth:
+                self._phase = "turn"
+                servo.turn_to(self._legs[0] if self._legs else 0.0)
+            else:
+                servo.comply_yaw(float(w.torque[2]), self.p.comply_gain)
+        self.feedback_message = f"{self._phase}: {math.degrees(servo.yaw):+.1f} deg, {depth * 1e3:.2f} mm down"
+        return self._step(fz) or Status.RUNNING
+
+    def _meshed(self) -> Status:
+        assert self.servo is not None
+        self.arm.hold()
+        self.bb.set(keys.MESHED, True)
+        self.feedback_message = (f"in mesh, {self._depth() * 1e3:.1f} mm below the teeth's top, "
+                                 f"turned {math.degrees(self.servo.yaw):+.1f} deg")
+        return Status.SUCCESS
