@@ -28,6 +28,7 @@ class GraspParams:
     lift_height: float = positive(0.06)  # m to lift the gear off the tray
     force: float = positive(20.0)  # N, finger force
     width: float = positive(0.022)  # m, expected finger width on the gear (its tip diameter)
+    pre_width: float = positive(0.035)  # m, open this far before descending (short close)
     width_tolerance: float = positive(0.003)  # m
     descend_speed: float = positive(0.1)  # m/s
 
@@ -58,7 +59,7 @@ class Grasp(RobotLeaf):
 
     def initialise(self) -> None:
         self.bb.set(keys.GEAR_IN_HAND, False)
-        self.sys.gripper.release()
+        self.sys.gripper.release(self.p.pre_width)
         self._goto("above")
 
     def update(self) -> Status:
@@ -70,7 +71,7 @@ class Grasp(RobotLeaf):
                     self.bb.set(keys.GEAR_IN_HAND, True)
                     self.bb.set(keys.TOOL_YAW, self.p.yaw)
                     return Status.SUCCESS
-                if self._phase == "above" and gripper.width() < gripper.max_width * 0.9:
+                if self._phase == "above" and gripper.width() < self.p.pre_width - 2e-3:
                     self.feedback_message = "waiting for the gripper to open"
                     return Status.RUNNING
                 self._goto("descend" if self._phase == "above" else "close")

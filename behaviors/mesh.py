@@ -94,6 +94,9 @@ class RotateParams:
     sweep: float = positive(math.radians(10.0))  # rad each way (a tooth pitch is 18 deg: +-half covers every phase)
     yaw_speed: float = positive(0.25)  # rad/s
     mesh_depth: float = positive(0.0025)  # m below the teeth's top: the gear went into mesh
+    seat_speed: float = positive(0.006)  # m/s, then down the rest of the face width onto the shoulder
+    seat_depth: float = positive(0.0095)  # m below the teeth's top: fully down (face width 10 mm)
+    seat_timeout: float = positive(2.0)  # s
     sink_depth: float = positive(0.0002)  # m: the teeth started to enter: stop turning, yield, let it drop
     comply_gain: float = positive(4.0)  # rad/(N m s), yielding to the torque of the teeth's flanks
     drop_time: float = positive(0.5)  # s of yielding before the sweep resumes
@@ -107,15 +110,23 @@ class RotateToMesh(_ServoLeaf):
     def __init__(self, name: str, params: RotateParams) -> None:
         super().__init__(name)
         self.p = params
-        self.keys(read=(keys.CONTACT_HEIGHT,), write=(keys.MESHED, keys.GEAR_Z_BLOCK))
+        self.keys(read=(keys.CONTACT_HEIGHT, keys.TOOL_YAW), write=(keys.MESHED, keys.GEAR_Z_BLOCK))
 
     def initialise(self) -> None:
         self.servo = self.arm.servo()
         self.servo.limits = dataclasses.replace(self.servo.limits, yaw_speed=self.p.yaw_speed)
         self.servo.press(self.p.press_force)
-        self._legs = [self.p.sweep, -self.p.sweep, 0.0]
+        # sweep first towards the nominal tool yaw: the fingers clear the mounted gear only
+        # within about 10 deg of it
+        R = self.arm.tcp_pose()[:3, :3]
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        nominal = float(self.bb.get(keys.TOOL_YAW)) if self.bb.exists(keys.TOOL_YAW) else yaw
+        off = (yaw - nominal + math.pi) % (2 * math.pi) - math.pi
+        first = -math.copysign(self.p.sweep, off) if abs(off) > 1e-3 else self.p.sweep
+        self._legs = [first, -first, 0.0]
         self._phase, self._t_phase = "touch", self.now()
         self._z0 = float(self.arm.tcp_pose()[2, 3])
+        self._loaded = 0
         self.bb.set(keys.MESHED, False)
 
     def update(self) -> Status:
@@ -135,12 +146,24 @@ class RotateToMesh(_ServoLeaf):
                 self._phase, self._t_phase = "turn", now
                 servo.turn_to(self._legs.pop(0))
             elif self._depth() > self.p.mesh_depth:  # it went into mesh without turning
-                return self._meshed()
+                self._z0 = float(self.arm.tcp_pose()[2, 3]) + self._depth()
+                self._phase, self._t_phase = "seat", now
             self.feedback_message = "pressing onto the mounted gear's teeth"
             return self._step(fz) or Status.RUNNING
         depth = self._depth()
+        if self._phase == "seat":
+            # landed on the shoulder: loaded for several cycles in a row (one spike is a flank rubbing)
+            self._loaded = self._loaded + 1 if fz >= 0.7 * self.p.press_force else 0
+            if self._loaded >= 5 or depth >= self.p.seat_depth or now - self._t_phase > self.p.seat_timeout:
+                return self._meshed()
+            servo.comply_yaw(float(w.torque[2]), self.p.comply_gain)  # let the flanks centre the teeth
+            self.feedback_message = f"in mesh, sliding down: {depth * 1e3:.1f} mm below the teeth's top"
+            return self._step(fz) or Status.RUNNING
         if depth > self.p.mesh_depth:
-            return self._meshed()
+            self._phase, self._t_phase = "seat", now
+            servo.turn_to(servo.yaw)
+            servo.limits = dataclasses.replace(servo.limits, z_speed=self.p.seat_speed)
+            return self._step(fz) or Status.RUNNING
         if self._phase == "turn":
             if depth > self.p.sink_depth:
                 self._phase, self._t_phase = "drop", now

@@ -55,7 +55,10 @@ class PartsConfig:
 class TrayConfig:
     position: tuple[float, float] = (0.40, -0.30)  # m, x/y of the gear's axis on the tray
     top_height: float = positive(0.06)  # m, tray top above the bench
-    gear_yaw: float = 0.0  # rad, the gear's known yaw on the tray
+    # rad, the gear's known yaw on the tray: 9 deg puts its teeth in phase with the mounted gear
+    # when grasped at tool yaw 0 on a platform at yaw 0 (the fingers clear the mounted gear only
+    # within about 9 deg of that yaw, so the rotary search should not have to turn far)
+    gear_yaw: float = 0.15707963267948966
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,7 +86,7 @@ class SceneConfig:
 
 
 def held_gear_spec(parts: PartsConfig) -> gears.GearSpec:
-    return gears.GearSpec(teeth=20, backlash=parts.backlash)
+    return gears.GearSpec(teeth=20, backlash=parts.backlash, hub_segments=16)
 
 
 def mounted_gear_spec(parts: PartsConfig) -> gears.GearSpec:
@@ -241,8 +244,10 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
         baseInertialFramePosition=(0, 0, h_spec.face_width / 2),
         physicsClientId=cid,
     )
+    # a gear at rest on the tray may sleep (no contact solving until something touches it)
     p.changeDynamics(gear, -1, collisionMargin=margin, lateralFriction=parts.friction,
-                     localInertiaDiagonal=_gear_inertia(h_spec, parts.gear_mass), physicsClientId=cid)
+                     localInertiaDiagonal=_gear_inertia(h_spec, parts.gear_mass),
+                     activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=cid)
     for b in (peg, shoulder, m_shoulder, m_shaft, plate):
         # a small margin on the cylinders too: the default rounds their edges by about a
         # millimetre, which would act as a chamfer much larger than the 0.15 mm play

@@ -107,7 +107,10 @@ class PandaArm(Arm):
         return self._sys._joint_state()
 
     def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType:
-        self._sys._q_cmd, self._sys._v_cmd = q.copy(), v.copy()
+        # extrapolating q + v t over the period must stay inside the limits too
+        dt = self._sys.control_period
+        v = np.clip(v, (self.limits.lower - q) / dt, (self.limits.upper - q) / dt)
+        self._sys._q_cmd, self._sys._v_cmd, self._sys._v_list = q.copy(), v.copy(), v.tolist()
         self._sys._t_cmd = self._sys._time
         return ReturnType.OK
 
@@ -282,6 +285,11 @@ class PybulletSystem(RobotSystem):
         p.enableJointForceTorqueSensor(self.robot, HAND_LINK, True, physicsClientId=cid)
         self.cell = build_cell(cid, cfg.scene)
         self._q_cmd, self._v_cmd, self._t_cmd = q0.copy(), np.zeros(7), 0.0
+        self._v_list = [0.0] * 7
+        self._effort = limits.effort.tolist()
+        self._kp = [cfg.panda.position_gain] * 7
+        self._kd = [cfg.panda.velocity_gain] * 7
+        self._finger_force = -1.0
         self._finger_goal: tuple[float, float, float, bool] = (0.04, 0.1, 60.0, False)
         self._finger_pos = 0.04
         self._grasp_cid: int | None = None
@@ -292,13 +300,14 @@ class PybulletSystem(RobotSystem):
         self.camera = WristCamera(self, cfg.camera)
         self.truth = CellTruth(self)
         self._apply_motors()
-        # let the gear settle on the tray
+        # let the gear settle on the tray, then let it sleep until the fingers touch it
         for _ in range(200):
             p.stepSimulation(physicsClientId=cid)
+        p.changeDynamics(self.cell.gear, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=cid)
         self._time = 0.0
 
     def _on_deactivate(self) -> None:
-        self._q_cmd, self._v_cmd = self._joint_state().position, np.zeros(7)
+        self._q_cmd, self._v_cmd, self._v_list = self._joint_state().position, np.zeros(7), [0.0] * 7
         self._t_cmd = self._time
 
     def _on_cleanup(self) -> None:
@@ -329,22 +338,23 @@ class PybulletSystem(RobotSystem):
         return ReturnType.OK
 
     def _apply_motors(self) -> None:
-        cid, pc = self.cid, self.cfg.panda
-        t = self._time - self._t_cmd
-        q_ref = self._q_cmd + self._v_cmd * min(t, self.control_period)
-        q_ref = np.clip(q_ref, self.arm.limits.lower, self.arm.limits.upper)
+        """Joint references for this physics step: the command extrapolated by its velocity."""
+        t = min(self._time - self._t_cmd, self.control_period)
+        q_ref = self._q_cmd + self._v_cmd * t  # within limits: Arm.command checked the target
         p.setJointMotorControlArray(
             self.robot, ARM_JOINTS, p.POSITION_CONTROL, targetPositions=q_ref.tolist(),
-            targetVelocities=self._v_cmd.tolist(), forces=self.arm.limits.effort.tolist(),
-            positionGains=[pc.position_gain] * 7, velocityGains=[pc.velocity_gain] * 7, physicsClientId=cid,
+            targetVelocities=self._v_list, forces=self._effort, positionGains=self._kp,
+            velocityGains=self._kd, physicsClientId=self.cid,
         )
         goal, speed, force, _ = self._finger_goal
-        # fingers move towards the goal at the commanded speed (rate-limited target)
-        step = speed / 2 * self.cfg.scene.physics.time_step
-        self._finger_pos += float(np.clip(goal - self._finger_pos, -step, step))
-        p.setJointMotorControlArray(self.robot, FINGER_JOINTS, p.POSITION_CONTROL,
-                                    targetPositions=[self._finger_pos] * 2, forces=[force] * 2,
-                                    positionGains=[0.2] * 2, physicsClientId=cid)
+        if self._finger_pos != goal or self._finger_force != force:
+            # the fingers move towards the goal at the commanded speed (a rate-limited target)
+            step = speed / 2 * self.cfg.scene.physics.time_step
+            self._finger_pos += float(np.clip(goal - self._finger_pos, -step, step))
+            self._finger_force = force
+            p.setJointMotorControlArray(self.robot, FINGER_JOINTS, p.POSITION_CONTROL,
+                                        targetPositions=[self._finger_pos] * 2, forces=[force] * 2,
+                                        positionGains=[0.2] * 2, physicsClientId=self.cid)
 
     # -- grasp -----------------------------------------------------------------------------
     def _fingers_touch_gear(self) -> bool:

@@ -1,0 +1,75 @@
+"""``taskctl bench insertion|motion``: the physics and motion contract of the cell."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("bench", help="benchmarks of the cell's physics and motion",
+                       description="Measure the physics (insertion, mesh) and motion (FK, IK, Ruckig, "
+                                   "real-time factor) contract of the simulated cell.")
+    bs = p.add_subparsers(dest="bench", metavar="WHICH", parser_class=type(p))
+    bs.required = True
+    ins = bs.add_parser("insertion", help="guarded descents at lateral offsets; mesh checks")
+    ins.add_argument("--json", type=Path, default=None, help="write the results here")
+    ins.add_argument("--seed", type=int, default=0, help="directions of the offsets")
+    ins.set_defaults(func=_insertion)
+    mo = bs.add_parser("motion", help="FK vs pybullet, IK, Ruckig timing, real-time factor")
+    mo.add_argument("--json", type=Path, default=None, help="write the results here")
+    mo.add_argument("--n", type=int, default=1000, help="random configurations / targets (default 1000)")
+    mo.add_argument("--seed", type=int, default=0)
+    mo.set_defaults(func=_motion)
+
+
+def _insertion(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from taskctl.evaluation.bench_insertion import bench_insertion
+    from taskctl.io import write_json
+
+    res = bench_insertion(seed=args.seed)
+    t = Table(title="guarded descent onto the peg (clearance 0.15 mm radial)")
+    for col in ("offset mm", "seated", "peak Fz N", "final height mm"):
+        t.add_column(col, justify="right")
+    for r in res["trials"]:
+        t.add_row(f"{r['offset_mm']:.2f}", "yes" if r["seated"] else "no", f"{r['peak_force_z_n']:.1f}",
+                  f"{r['final_height_mm']:+.3f}")
+    c = Console()
+    c.print(t)
+    m = res["mesh"]
+    c.print(f"mesh: in phase seated={m['in_phase_seated']}, half pitch blocked={m['half_pitch_blocked']}, "
+            f"rotary search meshed={m['rotary_search_meshed']} ({m['rotary_search_time_s']:.2f} s)")
+    if args.json:
+        write_json(args.json, res)
+    ok = all(r["seated"] == (r["offset_mm"] <= 0.1) for r in res["trials"] if r["offset_mm"] <= 0.1 or r["offset_mm"] >= 0.3)
+    ok = ok and m["in_phase_seated"] and m["half_pitch_blocked"] and m["rotary_search_meshed"]
+    return 0 if ok else 1
+
+
+def _motion(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from rich.console import Console
+
+    from taskctl.evaluation.bench_motion import bench_kinematics
+    from taskctl.evaluation.bench_realtime import bench_realtime
+    from taskctl.io import write_json
+
+    res: dict[str, Any] = dict(bench_kinematics(n=args.n, seed=args.seed))
+    rt = bench_realtime()
+    res["realtime_factor"] = rt["realtime_factor"]
+    res["realtime"] = rt
+    res["realtime_policy_camera"] = bench_realtime(width=160, height=120)
+    c = Console()
+    c.print(f"FK max error {res['fk_max_error_m']:.2e} m; IK success {res['ik_success_rate'] * 100:.1f} %, "
+            f"median {res['ik_median_ms']:.3f} ms, p99 {res['ik_p99_ms']:.3f} ms; Ruckig median "
+            f"{res['ruckig_median_ms']:.4f} ms")
+    c.print(f"real-time factor {rt['realtime_factor']:.2f} (camera {rt['camera']}); "
+            f"{res['realtime_policy_camera']['realtime_factor']:.2f} with the camera at 160x120")
+    if args.json:
+        write_json(args.json, res)
+    return 0
