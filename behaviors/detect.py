@@ -65,7 +65,8 @@ class Detect(RobotLeaf):
         X_WC = self.arm.hand_pose() @ self.sys.camera.X_HC  # extrinsics via kinematics
         try:
             det = self.detector.predict(frame.rgb)
-            est = localize_platform(det, frame, X_WC, self.p.min_confidence)
+            est = localize_platform(det, frame, X_WC, self.p.min_confidence,
+                                   pixel_center_offset=frame.intrinsics.pixel_offset)
         except LocalizationError as exc:
             self.feedback_message = str(exc)
             return Status.FAILURE

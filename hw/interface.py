@@ -96,6 +96,9 @@ class CameraIntrinsics:
     cy: float
     near: float = 0.05  # m, closest valid depth
     far: float = 2.0  # m, farthest valid depth
+    #: (du, dv) px: the image point a pixel's index sees, relative to OpenCV's convention
+    #: (pixel (i, r) sees (u, v) = (i, r)); pybullet's renderer sees (i, r + 1)
+    pixel_offset: tuple[float, float] = (0.0, 0.0)
 
     @property
     def K(self) -> NDArray[np.float64]:
@@ -104,7 +107,7 @@ class CameraIntrinsics:
     def scaled(self, width: int, height: int) -> CameraIntrinsics:
         sx, sy = width / self.width, height / self.height
         return CameraIntrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx,
-                                self.cy * sy, self.near, self.far)
+                                self.cy * sy, self.near, self.far, self.pixel_offset)
 
 
 @dataclass(frozen=True)

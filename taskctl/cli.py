@@ -19,6 +19,7 @@ from taskctl.errors import TaskCtlError
 #: The verb modules, in the order ``taskctl --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "taskctl.commands.bench",
+    "taskctl.commands.eval",
     "taskctl.commands.train",
     "taskctl.commands.tree",
     "taskctl.commands.view",

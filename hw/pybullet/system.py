@@ -162,7 +162,8 @@ class WristCamera(RGBDCamera):
         self.cfg = cfg
         s = cfg.width / 640.0
         self.intrinsics = CameraIntrinsics(cfg.width, cfg.height, cfg.fx * s, cfg.fy * cfg.height / 480.0,
-                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far)
+                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far,
+                                           pixel_offset=(0.0, 1.0))  # see notes/motion.md
         X = np.eye(4)
         X[:3, :3] = _rpy_matrix(cfg.mount_rpy)
         X[:3, 3] = cfg.mount_xyz
