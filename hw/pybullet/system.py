@@ -38,7 +38,7 @@ from hw.interface import (
     RobotSystem,
     Wrench,
 )
-from hw.pybullet.scene import Cell, SceneConfig, build_cell, held_gear_spec, pose_matrix
+from hw.pybullet.scene import Cell, LookConfig, SceneConfig, build_cell, held_gear_spec, pose_matrix
 from taskctl.config import nonnegative, positive
 from taskctl.errors import HardwareError
 
@@ -409,6 +409,27 @@ class PybulletSystem(RobotSystem):
             for j in FINGER_JOINTS:
                 p.setCollisionFilterPair(self.robot, self.cell.gear, j, -1, 1, physicsClientId=self.cid)
 
+    # -- simulation snapshots (evaluation: every trial starts from the same state) ---------------
+    _SNAPSHOT_FIELDS = ("_time", "_q_cmd", "_v_cmd", "_v_list", "_t_cmd", "_finger_goal", "_finger_pos",
+                        "_finger_force", "_grasp_cid", "_X_HcGc", "_X_HG")
+
+    def save_state(self) -> dict[str, Any]:
+        """Snapshot the physics and the backend's own state (same bodies and constraints assumed)."""
+        snap = {k: getattr(self, k, None) for k in self._SNAPSHOT_FIELDS}
+        snap = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in snap.items()}
+        snap["_bullet"] = p.saveState(physicsClientId=self.cid)
+        snap["_bias"] = self.ft.bias
+        return snap
+
+    def restore_state(self, snap: dict[str, Any]) -> None:
+        if (snap["_grasp_cid"] is None) != (self._grasp_cid is None):
+            raise HardwareError("restore_state: the grasp constraint differs from the snapshot's")
+        p.restoreState(snap["_bullet"], physicsClientId=self.cid)
+        for k in self._SNAPSHOT_FIELDS:
+            v = snap[k]
+            setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
+        self.ft._bias_f, self.ft._bias_t = (b.copy() for b in snap["_bias"])
+
     def grasp_pose(self) -> NDArray[np.float64] | None:
         """X_HG of the held gear at the moment of the grasp (None when not holding)."""
         return None if self._grasp_cid is None else self._X_HG.copy()
@@ -434,14 +455,19 @@ class PybulletSystem(RobotSystem):
             f, t = fault(f, t, self._time)
         return Wrench(force=f, torque=t, frame=WristFT.frame, stamp=self._time)
 
-    def render(self, X_WC: NDArray[np.float64], K: CameraIntrinsics,
-               segmentation: bool = False) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32] | None]:
-        """Render RGB, metric depth (0 = no return) and optionally the segmentation of bodies."""
+    def render(self, X_WC: NDArray[np.float64], K: CameraIntrinsics, segmentation: bool = False,
+               look: LookConfig | None = None,
+               ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32] | None]:
+        """Render RGB, metric depth (0 = no return) and optionally the segmentation of bodies.
+
+        ``look``: light for this image only (domain randomisation); default the scene's.
+        Only its light fields are read here: colours are set on the bodies.
+        """
         R = X_WC[:3, :3]
         eye = X_WC[:3, 3]
         view = p.computeViewMatrix(eye.tolist(), (eye + R[:, 2]).tolist(), (-R[:, 1]).tolist())
         proj = _projection(K)
-        look = self.cfg.scene.look
+        look = look or self.cfg.scene.look
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
         w, h, rgba, dbuf, seg = p.getCameraImage(
             K.width, K.height, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
