@@ -20,6 +20,7 @@ from taskctl.errors import TaskCtlError
 COMMAND_MODULES: tuple[str, ...] = (
     "taskctl.commands.bench",
     "taskctl.commands.eval",
+    "taskctl.commands.synth",
     "taskctl.commands.train",
     "taskctl.commands.tree",
     "taskctl.commands.view",
