@@ -14,7 +14,7 @@ from taskctl import keys
 from taskctl.config import positive
 from taskctl.models import resolve
 from taskctl.perception.detector import Detector, YoloDetector
-from taskctl.perception.localize import LocalizationError, localize_platform, peg_from_platform
+from taskctl.perception.localize import LocalizationError, localize_platform_top, peg_from_platform
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,8 +65,10 @@ class Detect(RobotLeaf):
         X_WC = self.arm.hand_pose() @ self.sys.camera.X_HC  # extrinsics via kinematics
         try:
             det = self.detector.predict(frame.rgb)
-            est = localize_platform(det, frame, X_WC, self.p.min_confidence,
-                                   pixel_center_offset=frame.intrinsics.pixel_offset)
+            # the top face's centre: its height from depth, its outline refined by depth
+            # (the mounted gear and the side faces would bias the box centre / depth)
+            est = localize_platform_top(det, frame, X_WC, self.p.min_confidence,
+                                        pixel_center_offset=frame.intrinsics.pixel_offset)
         except LocalizationError as exc:
             self.feedback_message = str(exc)
             return Status.FAILURE
