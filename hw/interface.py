@@ -128,11 +128,11 @@ def requires(*states: State) -> Callable[[F], F]:
             system = self if isinstance(self, RobotSystem) else self.system
             if system.state not in states:
                 allowed = " or ".join(s.name for s in states)
+                hint = {State.UNCONFIGURED: "call configure() first", State.INACTIVE: "call activate() first"}.get(
+                    system.state, "it was shut down; create a new system")
                 raise LifecycleError(
                     f"{type(self).__name__}.{fn.__name__}() needs state {allowed}, "
-                    f"but the system is {system.state.name}; call "
-                    + ("activate()" if State.ACTIVE in states else "configure()")
-                    + " first"
+                    f"but the system is {system.state.name}; {hint}"
                 )
             return fn(self, *args, **kwargs)
 

@@ -17,6 +17,10 @@ import numpy as np
 from hw.pybullet import gears
 
 
+#: The gear meshes depend on the geometry code as well as on the spec: key the cache on both.
+_GEARS_CODE = hashlib.sha1(Path(gears.__file__).read_bytes()).hexdigest()[:12]
+
+
 def cache_dir() -> Path:
     d = Path(os.environ.get("TASKCTL_ASSET_CACHE", Path(tempfile.gettempdir()) / "taskctl-assets"))
     d.mkdir(parents=True, exist_ok=True)
@@ -72,7 +76,7 @@ def solid_texture(rgb: tuple[int, int, int], noise: float, seed: int, size: int 
 
 
 def gear_obj(spec: gears.GearSpec) -> Path:
-    key = hashlib.sha1(repr(spec).encode()).hexdigest()[:12]
+    key = hashlib.sha1(f"{_GEARS_CODE}{spec!r}".encode()).hexdigest()[:12]
     path = cache_dir() / f"gear_{spec.teeth}_{key}.obj"
     if path.exists():
         return path
@@ -83,7 +87,7 @@ def gear_obj(spec: gears.GearSpec) -> Path:
 
 def gear_collision_obj(spec: gears.GearSpec, shrink: float) -> Path:
     """The gear's convex pieces (hub segments and teeth), shrunk by the collision margin."""
-    key = hashlib.sha1(f"{spec!r}{shrink:.9f}".encode()).hexdigest()[:12]
+    key = hashlib.sha1(f"{_GEARS_CODE}{spec!r}{shrink:.9f}".encode()).hexdigest()[:12]
     path = cache_dir() / f"gear_{spec.teeth}_{key}_collision.obj"
     if path.exists():
         return path

@@ -62,7 +62,7 @@ def _inv(alpha: float) -> float:
 
 def tooth_half_angle(spec: GearSpec, r: float) -> float:
     """Half the angular thickness of a tooth at radius ``r`` (rad), from the involute."""
-    s_p = math.pi * spec.module / 2 - spec.backlash / 2
+    s_p = math.pi * spec.module / 2 - spec.backlash
     psi_p = s_p / (2 * spec.pitch_radius)
     rr = max(r, spec.base_radius)
     alpha_r = math.acos(spec.base_radius / rr)
