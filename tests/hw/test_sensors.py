@@ -1,0 +1,146 @@
+"""The pybullet cell's wrist sensors against known geometry and masses.
+
+- camera: metric depth of the bench top (z = 0) seen straight down equals the camera's
+  height, from a chosen pose (``render``) and from the arm's own pose (``capture``);
+- F/T: grasping the 25 g gear adds its weight, -m g, to the raw world-z force; ``zero()``
+  removes it; a NaN reading never becomes the bias.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from behaviors.grasp import Grasp, GraspParams
+from hw.interface import ReturnType, RGBDFrame
+from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet.system import ARM_JOINTS
+from taskctl.motion.robot import RobotMotion, tool_down
+from taskctl.runner import run_tree
+
+G = 9.81
+#: An empty stretch of bench (no tray, platform or gear within the camera's view).
+EMPTY_XY = (0.30, 0.45)
+
+
+@pytest.fixture(scope="module")
+def system() -> Iterator[PybulletSystem]:
+    s = PybulletSystem(BackendConfig())
+    s.configure()
+    s.activate()
+    yield s
+    s.shutdown()
+
+
+@pytest.fixture(scope="module")
+def robot(system: PybulletSystem) -> RobotMotion:
+    return RobotMotion(system)
+
+
+def rest(system: PybulletSystem, seconds: float) -> None:
+    for _ in range(round(seconds / system.control_period)):
+        system.arm.hold()
+        system.step()
+
+
+def mean_raw_fz(system: PybulletSystem, seconds: float = 0.1) -> float:
+    """Raw world-z force (N) averaged over ``seconds`` of holding still."""
+    vals = []
+    for _ in range(round(seconds / system.control_period)):
+        system.arm.hold()
+        system.step()
+        vals.append(float(system.ft.read_raw().force[2]))
+    return float(np.mean(vals))
+
+
+def looking_down(position: tuple[float, float, float]) -> np.ndarray:
+    """X_WC of a camera at ``position`` with its optical axis (z) pointing straight down."""
+    X = np.eye(4)
+    X[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    X[:3, 3] = position
+    return X
+
+
+@pytest.mark.parametrize("height", [0.12, 0.25, 0.6])
+def test_rendered_depth_of_the_bench_is_the_camera_height(system: PybulletSystem, height: float) -> None:
+    K = system.camera.intrinsics
+    rgb, depth, seg = system.render(looking_down((*EMPTY_XY, height)), K, segmentation=True)
+    assert rgb.dtype == np.uint8 and rgb.shape == (K.height, K.width, 3)
+    assert depth.dtype == np.float32 and depth.shape == (K.height, K.width)
+    assert seg is not None and np.all(seg == system.cell.bench)  # only the bench in view
+    assert abs(float(depth[K.height // 2, K.width // 2]) - height) < 1e-3
+    # a plane square to the optical axis: depth (along the axis, not the ray) is the same everywhere
+    assert float(np.abs(depth - height).max()) < 1e-3
+
+
+def test_wrist_camera_depth_from_the_arm_pose(system: PybulletSystem, robot: RobotMotion) -> None:
+    X_HC = system.camera.X_HC
+    # put the hand so that the camera is 0.30 m above the empty bench, looking down
+    X_WC_goal = looking_down((*EMPTY_XY, 0.30))
+    X_WH = X_WC_goal @ np.linalg.inv(X_HC)
+    assert np.allclose(X_WH[:3, :3], tool_down((0, 0, 0), 0.0)[:3, :3])  # the mount has no tilt
+    q = robot.solve(X_WH, frame="panda_hand")
+    for j, qj in zip(ARM_JOINTS, q, strict=True):
+        p.resetJointState(system.robot, j, float(qj), physicsClientId=system.cid)
+    assert system.arm.command(q) is ReturnType.OK  # the motors hold the new pose
+    frame = system.camera.capture()
+    assert isinstance(frame, RGBDFrame) and frame.X_WC is not None
+    K = frame.intrinsics
+    assert frame.rgb.dtype == np.uint8 and frame.rgb.shape == (K.height, K.width, 3)
+    assert frame.depth.dtype == np.float32 and frame.depth.shape == (K.height, K.width)
+    assert frame.rgb.std() > 1.0  # a textured bench, not a blank image
+    # the backend's camera pose (pybullet FK) and the controller's (Pinocchio FK + mount) agree
+    X_WC = robot.hand_pose(q) @ X_HC
+    assert np.allclose(frame.X_WC[:3, 3], X_WC[:3, 3], atol=1e-3)
+    assert np.allclose(frame.X_WC[:3, :3], X_WC[:3, :3], atol=1e-3)
+    assert X_WC[2, 3] == pytest.approx(0.30, abs=1e-4)
+    centre = float(frame.depth[K.height // 2, K.width // 2])
+    assert abs(centre - X_WC[2, 3]) < 1e-3, f"depth {centre:.5f} m, camera {X_WC[2, 3]:.5f} m above the bench"
+    valid = frame.depth[frame.depth > 0]
+    assert valid.size == frame.depth.size and valid.min() >= K.near and valid.max() <= K.far
+
+
+@dataclass
+class GraspReading:
+    fz_before: float
+    fz_after: float
+    ok: bool
+
+
+@pytest.fixture(scope="module")
+def grasp(system: PybulletSystem, robot: RobotMotion) -> GraspReading:
+    before = mean_raw_fz(system)
+    res = run_tree(Grasp("Grasp", GraspParams()), system, max_sim_time=20, setup_kwargs={"robot": robot})
+    rest(system, 0.2)
+    return GraspReading(before, mean_raw_fz(system), res.success)
+
+
+def test_ft_reads_the_held_gears_weight(system: PybulletSystem, grasp: GraspReading) -> None:
+    assert grasp.ok and system.gripper.holding()  # type: ignore[attr-defined]
+    assert grasp.fz_before < -5.0  # the hand and fingers hang below the sensor
+    m = system.cfg.scene.parts.gear_mass
+    assert m == 0.025
+    assert grasp.fz_after - grasp.fz_before == pytest.approx(-m * G, abs=0.05)
+
+
+def test_zero_removes_the_weight_and_a_nan_is_never_the_bias(system: PybulletSystem, grasp: GraspReading) -> None:
+    ft = system.ft
+    ft.zero()
+    rest(system, 0.1)
+    assert np.abs(ft.read().force).max() < 0.05  # holding still: the bias-removed reading is ~0
+    bias_f, _ = ft.bias
+    assert bias_f[2] == pytest.approx(grasp.fz_after, abs=0.05)
+    system.faults["wrench"] = lambda f, t, _time: (np.full(3, np.nan), t)
+    try:
+        w = ft.zero()
+        assert np.all(np.isnan(w.force))
+        assert np.array_equal(ft.bias[0], bias_f)  # the old bias is kept
+        assert np.all(np.isnan(ft.read().force))  # and the fault is visible to the caller
+    finally:
+        del system.faults["wrench"]
+    rest(system, 0.05)
+    assert np.abs(ft.read().force).max() < 0.05

@@ -1,0 +1,159 @@
+"""A tiny real backend for the interface tests: one revolute joint, a gripper, an F/T sensor
+and a camera that returns a synthetic frame.
+
+It is a backend in its own right, with no lifecycle or argument checks of its own: every
+refusal the tests see comes from the base classes in :mod:`hw.interface`. It counts the
+calls that reach its hooks, so a test can show that a refused call never got there.
+
+- ``step()`` moves the joint towards its commanded target at most ``limits.velocity * dt``
+  per period (it integrates its commands) and the gripper towards its goal at its speed;
+- the F/T sensor reads a constant weight plus ``ft_offset`` (settable, NaN to fake a fault);
+- the camera renders a synthetic checkerboard, with a depth plane at ``depth`` metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hw.interface import (
+    Arm,
+    CameraIntrinsics,
+    ForceTorqueSensor,
+    Gripper,
+    JointLimits,
+    JointState,
+    ReturnType,
+    RGBDCamera,
+    RGBDFrame,
+    RobotSystem,
+    Wrench,
+)
+
+
+class OneJointArm(Arm):
+    joint_names = ("j0",)
+
+    def __init__(self, system: TinySystem) -> None:
+        super().__init__(system)
+        one = np.ones(1)
+        self.limits = JointLimits(lower=-one, upper=one, velocity=one, acceleration=10 * one,
+                                  jerk=100 * one, effort=5 * one)
+        self.q = np.zeros(1)
+        self.v = np.zeros(1)
+        self.target = np.zeros(1)
+        self.calls = 0  # _command calls that reached the backend
+
+    def _read(self) -> JointState:
+        return JointState(self.q.copy(), self.v.copy(), self.system.now())
+
+    def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType:
+        self.calls += 1
+        self.target = q.copy()
+        return ReturnType.OK
+
+    def advance(self, dt: float) -> None:
+        step = np.clip(self.target - self.q, -self.limits.velocity * dt, self.limits.velocity * dt)
+        self.q = self.q + step
+        self.v = step / dt
+
+
+class TinyGripper(Gripper):
+    max_width = 0.08
+
+    def __init__(self, system: TinySystem) -> None:
+        super().__init__(system)
+        self.w = 0.08
+        self.goal = 0.08
+        self.speed = 0.1
+        self.calls = 0
+
+    def _width(self) -> float:
+        return self.w
+
+    def _move(self, width: float, speed: float) -> ReturnType:
+        self.calls += 1
+        self.goal, self.speed = width, speed
+        return ReturnType.OK
+
+    def _grasp(self, width: float, force: float, speed: float) -> ReturnType:
+        return self._move(width, speed)
+
+    def _is_moving(self) -> bool:
+        return self.w != self.goal
+
+    def advance(self, dt: float) -> None:
+        self.w += float(np.clip(self.goal - self.w, -self.speed * dt, self.speed * dt))
+
+
+class TinyFT(ForceTorqueSensor):
+    frame = "hand_world_aligned"
+
+    def __init__(self, system: TinySystem) -> None:
+        super().__init__(system)
+        self.weight = np.array([0.0, 0.0, -2.0])  # N, the hand's weight
+        self.ft_offset = np.zeros(3)  # N, set NaN to fake a sensor fault
+        self.torque_offset = np.zeros(3)  # N m
+
+    def _read_raw(self) -> Wrench:
+        return Wrench(self.weight + self.ft_offset, np.array([0.01, 0.0, 0.0]) + self.torque_offset,
+                      self.frame, self.system.now())
+
+
+class SyntheticCamera(RGBDCamera):
+    intrinsics = CameraIntrinsics(width=16, height=12, fx=20.0, fy=20.0, cx=8.0, cy=6.0)
+
+    def __init__(self, system: TinySystem, depth: float = 0.4) -> None:
+        super().__init__(system)
+        X = np.eye(4)
+        X[:3, 3] = (0.05, 0.0, 0.03)
+        self.X_HC = X
+        self.depth = depth
+
+    def _capture(self) -> RGBDFrame | None:
+        K = self.intrinsics
+        r, c = np.mgrid[0 : K.height, 0 : K.width]
+        board = ((r // 4 + c // 4) % 2 * 200 + 30).astype(np.uint8)
+        rgb = np.repeat(board[:, :, None], 3, axis=2)
+        return RGBDFrame(rgb=rgb, depth=np.full((K.height, K.width), self.depth, np.float32), intrinsics=K,
+                         stamp=self.system.now())
+
+
+@dataclass
+class TinySystem(RobotSystem):
+    """One joint, simulated time; the lifecycle and argument checks are the base class's."""
+
+    control_period: float = 0.01
+    steps: int = field(default=0, init=False)
+    hooks: list[str] = field(default_factory=list, init=False)  # lifecycle hooks in call order
+
+    def _on_configure(self) -> None:
+        self.hooks.append("configure")
+        self.arm = OneJointArm(self)
+        self.gripper = TinyGripper(self)
+        self.ft = TinyFT(self)
+        self.camera = SyntheticCamera(self)
+
+    def _on_activate(self) -> None:
+        self.hooks.append("activate")
+
+    def _on_deactivate(self) -> None:
+        self.hooks.append("deactivate")
+        self.arm.target = self.arm.q.copy()  # type: ignore[attr-defined]
+
+    def _on_cleanup(self) -> None:
+        self.hooks.append("cleanup")
+
+    def _on_shutdown(self) -> None:
+        self.hooks.append("shutdown")
+
+    def _step(self) -> ReturnType:
+        self.steps += 1
+        self.arm.advance(self.control_period)  # type: ignore[attr-defined]
+        self.gripper.advance(self.control_period)  # type: ignore[attr-defined]
+        return ReturnType.OK
+
+    def _now(self) -> float:
+        return self.steps * self.control_period
