@@ -1,4 +1,4 @@
-"""``taskctl train WHAT``: train a model (``ppo``, ``dqn``: offline alignment policies).
+"""``taskctl train WHAT``: train a model (``ppo``, ``dqn``: offline alignment policies; ``detector``).
 
 Each trainer is one entry of :data:`TRAINERS`: a function ``(subparsers, name) -> None``
 that adds the ``taskctl train <name>`` parser and sets ``func``. Adding a trainer (e.g.
@@ -60,10 +60,48 @@ def _run_rl(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_detector_trainer(sub: Any, name: str) -> None:
+    """``taskctl train detector``: the platform detector on a ``taskctl synth`` dataset."""
+    p = sub.add_parser(
+        name,
+        help="train the platform detector on a synthetic dataset",
+        description="Train the platform detector (TinyYolo) on a `taskctl synth` dataset dir, report the "
+        "held-out (val split) metrics, write weights.safetensors + manifest.json.",
+    )
+    p.add_argument("--config", type=Path, default=Path("configs/train/detector.yaml"),
+                   help="training config YAML (default configs/train/detector.yaml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set epochs=1 --set dataset=data/synth (repeatable)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    def run(args: argparse.Namespace) -> int:
+        import sys
+
+        from taskctl.perception.train import load_config, train_detector
+
+        conf = load_config(args.config, args.overrides)
+        print(f"taskctl train detector: dataset {conf.dataset}, input {conf.input_size[0]}x{conf.input_size[1]}, "
+              f"{conf.epochs} epochs, seed {conf.seed}, out {conf.out}")
+        m = train_detector(conf, progress=not args.no_progress and sys.stderr.isatty())
+        c, s = m["center_error_px"], m["size_error_px"]
+        fp = m["false_positive_rate"]
+        fp_text = f"{fp:.3f} of {m['n_empty']} empty" if m["n_empty"] else "- (no empty images)"
+        print(f"held-out ({m['n_images']} images): detection rate {m['detection_rate']:.3f} "
+              f"({m['detected']}/{m['n_objects']} at IoU >= {m['iou_threshold']}), mean IoU {m['mean_iou']:.3f}, "
+              f"centre error px mean {c['mean']:.2f} / p95 {c['p95']:.2f} / max {c['max']:.2f}, "
+              f"size error px p95 {s['p95']:.2f}, false positives {fp_text}")
+        print(f"trained in {m['train_wall_time_s']:.1f} s (CPU {m['train_cpu_time_s']:.1f} s); "
+              f"wrote {Path(conf.out) / 'weights.safetensors'} and {Path(conf.out) / 'manifest.json'}")
+        return 0
+
+    p.set_defaults(func=run)
+
+
 #: Trainer name -> function adding its ``taskctl train <name>`` parser.
 TRAINERS: dict[str, Callable[[Any, str], None]] = {
     "ppo": _add_rl_trainer,
     "dqn": _add_rl_trainer,
+    "detector": _add_detector_trainer,
 }
 
 
