@@ -12,6 +12,7 @@ from typing import Any
 
 #: Evaluator modules, in the order ``taskctl eval --help`` lists them.
 EVALUATORS: tuple[str, ...] = (
+    "taskctl.evaluation.detector_eval",
 )
 
 
