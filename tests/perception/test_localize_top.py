@@ -70,6 +70,7 @@ def test_on_the_rendered_cell_the_top_face_beats_the_box_centre_recipe() -> None
             frame = system.camera.capture()
             assert frame is not None and frame.X_WC is not None
             _, _, seg = system.render(frame.X_WC, frame.intrinsics, segmentation=True)
+            assert seg is not None
             box = box_from_mask(np.isin(seg, system.cell.platform_bodies))
             assert box is not None
             det = Detection(box, 1.0)  # a perfect box: what remains is the estimator's error
