@@ -14,8 +14,8 @@ Methods:
   pitch matched to the clearance, at constant speed.
 
 The gear "drops" when the measured tool height falls ``drop_depth`` below the contact
-height. When the bore catches the peg's edge (it sinks by ``sink_depth``, or the lateral
-force passes ``f_jam``) the search pauses and the tool yields to the lateral force for up to
+height. When the bore catches the peg's edge (it sinks ``sink_depth`` below its resting
+height) the search pauses and the tool yields to the lateral force for up to
 ``comply_time``: the edge pushes the bore towards the peg's axis, so yielding centres it, as
 a laterally compliant arm would; if it does not drop, the search resumes where it paused.
 """
@@ -48,7 +48,9 @@ class AlignParams:
     press_force: float = positive(3.0)  # N, the light downward push while aligning
     f_max: float = positive(25.0)  # N, safety limit
     drop_depth: float = positive(0.0012)  # m below the contact height: the gear is on the peg
-    sink_depth: float = positive(0.00004)  # m: the bore caught the peg's edge
+    sink_depth: float = positive(0.00008)  # m below the resting height: the bore caught the peg's edge
+    rest_time: float = positive(0.06)  # s for the push to settle before the resting height is taken
+    f_deadband: float = positive(1.5)  # N of lateral force (friction) not yielded to
     f_jam: float = positive(4.0)  # N lateral: the bore caught the peg's edge
     comply_gain: float = positive(2.5e-4)  # m/(N s), yielding to the lateral force
     comply_time: float = positive(0.4)  # s of yielding before the search resumes
@@ -62,6 +64,7 @@ class AlignParams:
     spiral_radius: float = positive(0.018)  # m
     spiral_speed: float = positive(0.012)  # m/s
     max_offset: float = positive(0.006)  # m, clip on one policy step
+    verify_move: float = positive(0.0006)  # m: after a drop, sideways probes (both ways) the peg must stop
 
 
 def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:
@@ -97,6 +100,8 @@ class Align(RobotLeaf):
         self._path: list[tuple[float, float]] = [(self.servo.x, self.servo.y)]
         self._visited: list[tuple[float, float]] = []
         self._comply_until: float | None = None
+        self._z_base: float | None = None
+        self._verify: tuple[float, float] | None = None
         self._paused_at = 0.0
         self._t_settled: float | None = None
         if self.p.method == "spiral":
@@ -131,27 +136,61 @@ class Align(RobotLeaf):
             self.arm.hold()
             return self._finish(Status.FAILURE, f"force {fz:.1f} N above the safety limit {self.p.f_max:.1f} N")
         depth = self._z_contact - float(self.arm.tcp_pose()[2, 3])
-        if depth > self.p.drop_depth:
-            self.arm.hold()
-            return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self._steps} steps, "
-                                                f"{self.now() - self._t0:.2f} s")
         w = self.sys.ft.read().force
         f_lat = math.hypot(float(w[0]), float(w[1]))
         now = self.now()
-        if self._comply_until is None and (depth > self.p.sink_depth or f_lat > self.p.f_jam):
+        if self._verify is None and depth > self.p.drop_depth:
+            # It dropped: into the bore, or off the peg's edge? Probe sideways in four directions:
+            # the bore meets the peg within its 0.15 mm play each way; beside the peg one is free.
+            self._record()
+            self._verify = (servo.x, servo.y)
+            m = self.p.verify_move
+            self._probes = [(m, 0.0), (-m, 0.0), (0.0, m), (0.0, -m)]
+            servo.stop_xy()
+            servo.offset_xy(*self._probes[0])
+        if self._verify is not None:
+            u = np.asarray(self._probes[0]) / self.p.verify_move
+            if -(float(w[0]) * u[0] + float(w[1]) * u[1]) > self.p.f_jam:  # the peg resists the probe
+                self._probes.pop(0)
+                servo.stop_xy()
+                if not self._probes:
+                    self.arm.hold()
+                    return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self._steps} steps, "
+                                                        f"{now - self._t0:.2f} s")
+                servo.move_xy(self._verify[0] + self._probes[0][0], self._verify[1] + self._probes[0][1])
+            elif servo.xy_settled:
+                self.arm.hold()
+                return self._finish(Status.FAILURE, "the gear dropped, but not onto the peg (a sideways probe "
+                                                    "met nothing): it slid off the peg's edge")
+            return self._servo_step(fz)
+        z_now = float(self.arm.tcp_pose()[2, 3])
+        if self._z_base is None:  # the resting height, once the push has settled
+            if now - self._t0 >= self.p.rest_time:
+                self._z_base = z_now
+            return self._servo_step(fz)
+        sink = self._z_base - z_now
+        if self._comply_until is None and sink > self.p.sink_depth:
             self._comply_until, self._paused_at = now + self.p.comply_time, now
             self._record()
         if self._comply_until is not None:
-            if now < self._comply_until or depth > self.p.sink_depth:
-                servo.comply_xy(float(w[0]), float(w[1]), self.p.comply_gain)
+            if now < self._comply_until:
+                # yield to the part of the lateral force above friction's level (a deadband)
+                scale = max(0.0, f_lat - self.p.f_deadband) / f_lat if f_lat > 0 else 0.0
+                servo.comply_xy(float(w[0]) * scale, float(w[1]) * scale, self.p.comply_gain)
                 self.feedback_message = f"caught on the peg's edge ({f_lat:.1f} N, {depth * 1e3:.2f} mm down): yielding"
-            else:  # resume the search; its clock skips the pause
+            else:  # resume the search; its clock skips the pause; re-zero the resting height
                 self._t_mode += now - self._paused_at
                 self._comply_until = None
+                self._z_base = min(self._z_base, z_now)
         if self._comply_until is None:
             result = self._plan_step()
             if result is not None:
                 return result
+        return self._servo_step(fz)
+
+    def _servo_step(self, fz: float) -> Status:
+        servo = self.servo
+        assert servo is not None
         try:
             q, v = servo.update(fz)
         except MotionError as exc:

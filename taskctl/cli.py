@@ -20,6 +20,8 @@ from taskctl.errors import TaskCtlError
 COMMAND_MODULES: tuple[str, ...] = (
     "taskctl.commands.bench",
     "taskctl.commands.eval",
+    "taskctl.commands.run",
+    "taskctl.commands.sample",
     "taskctl.commands.synth",
     "taskctl.commands.train",
     "taskctl.commands.tree",

@@ -18,7 +18,7 @@ env:
   max_steps: 30
   beta: 10.0
   max_step_mm: 5.0
-  noise_std: 0.0
+  noise_std: 2.0               # pixel noise (0-255) against the live images
   jitter_px: 0
 dqn:
   buffer_size: 50000            # about 1.6 GB of RAM at 64 x 64 x 3

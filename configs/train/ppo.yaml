@@ -17,7 +17,7 @@ env:
   max_steps: 30
   beta: 10.0
   max_step_mm: 5.0              # PPO's [-1, 1] actions scaled to +-5 mm
-  noise_std: 0.0
+  noise_std: 2.0               # pixel noise (0-255) against the live images
   jitter_px: 0
 ppo:
   n_envs: 8

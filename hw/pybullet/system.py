@@ -214,6 +214,10 @@ class CellTruth:
         """Distance (m) between the gear's axis and the peg's axis."""
         return float(np.linalg.norm(self.gear_pose()[:2, 3] - self._sys.cell.peg_axis_xy))
 
+    def on_peg(self) -> bool:
+        """The bore is around the peg: within its play of the axis and below the peg's top."""
+        return self.lateral_error() < 0.35e-3 and self.gear_pose()[2, 3] < self._sys.cell.peg_top_z - 0.5e-3
+
     def seated(self) -> bool:
         """The gear's bore is over the peg and the gear is down on it (>= 2 mm below the peg top)."""
         X = self.gear_pose()

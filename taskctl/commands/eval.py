@@ -13,6 +13,7 @@ from typing import Any
 #: Evaluator modules, in the order ``taskctl eval --help`` lists them.
 EVALUATORS: tuple[str, ...] = (
     "taskctl.evaluation.detector_eval",
+    "taskctl.evaluation.align_eval",
 )
 
 

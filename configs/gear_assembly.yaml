@@ -1,0 +1,16 @@
+# One whole assembly with the shipped models: `taskctl run configs/gear_assembly.yaml`.
+task: tasks/gear_assembly.yaml
+seed: 0
+max_sim_time: 60.0             # s of simulated time
+motion:
+  speed_scale: 0.6             # of the Panda's published joint limits
+  tcp_offset_mm: 115.9         # flange to the held gear's bottom face
+backend:
+  type: pybullet
+  gui: false
+  control_period_ms: 4
+  scene:
+    platform:
+      centre_mm: [550, 100]
+      xy_range_mm: [40, 40]    # the platform's random placement on the bench (seeded)
+      yaw_range_deg: 0
