@@ -14,7 +14,8 @@ Methods:
   pitch matched to the clearance, at constant speed.
 
 The gear "drops" when the measured tool height falls ``drop_depth`` below the contact
-height. When the bore catches the peg's edge (it sinks ``sink_depth`` below its resting
+height; four sideways probes then check that the peg really is inside the bore (off the
+peg's edge one direction is free) and centre the bore between the contacts. When the bore catches the peg's edge (it sinks ``sink_depth`` below its resting
 height) the search pauses and the tool yields to the lateral force for up to
 ``comply_time``: the edge pushes the bore towards the peg's axis, so yielding centres it, as
 a laterally compliant arm would; if it does not drop, the search resumes where it paused.
@@ -81,7 +82,7 @@ class Align(RobotLeaf):
     def __init__(self, name: str, params: AlignParams) -> None:
         super().__init__(name)
         self.p = params
-        self.keys(read=(keys.CONTACT_HEIGHT,), write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS))
+        self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT), write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS))
         self.policy: AlignPolicy | None = None
         self.servo: CartesianServo | None = None
 
@@ -93,8 +94,8 @@ class Align(RobotLeaf):
     def initialise(self) -> None:
         self.servo = self.arm.servo()
         self.servo.press(self.p.press_force)
-        self._z_contact = float(self.bb.get(keys.CONTACT_HEIGHT)) if self.bb.exists(keys.CONTACT_HEIGHT) \
-            else float(self.arm.tcp_pose()[2, 3])
+        self._z_contact = next((float(self.bb.get(k)) for k in (keys.PEG_TOP_Z, keys.CONTACT_HEIGHT)
+                                if self.bb.exists(k)), float(self.arm.tcp_pose()[2, 3]))
         self._t0 = self.now()
         self._steps = 0
         self._path: list[tuple[float, float]] = [(self.servo.x, self.servo.y)]
@@ -102,6 +103,8 @@ class Align(RobotLeaf):
         self._comply_until: float | None = None
         self._z_base: float | None = None
         self._verify: tuple[float, float] | None = None
+        self._touched: list[tuple[float, float]] = []
+        self._centre: tuple[float, float] | None = None
         self._paused_at = 0.0
         self._t_settled: float | None = None
         if self.p.method == "spiral":
@@ -149,15 +152,24 @@ class Align(RobotLeaf):
             servo.stop_xy()
             servo.offset_xy(*self._probes[0])
         if self._verify is not None:
+            if self._centre is not None:  # probed: centre the bore on the peg, then done
+                if servo.xy_settled:
+                    self.arm.hold()
+                    return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self._steps} steps, "
+                                                        f"{now - self._t0:.2f} s (centred by probing)")
+                return self._servo_step(fz)
             u = np.asarray(self._probes[0]) / self.p.verify_move
             if -(float(w[0]) * u[0] + float(w[1]) * u[1]) > self.p.f_jam:  # the peg resists the probe
                 self._probes.pop(0)
+                self._touched.append((servo.x, servo.y))
                 servo.stop_xy()
                 if not self._probes:
-                    self.arm.hold()
-                    return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self._steps} steps, "
-                                                        f"{now - self._t0:.2f} s")
-                servo.move_xy(self._verify[0] + self._probes[0][0], self._verify[1] + self._probes[0][1])
+                    # the peg's axis lies midway between the opposite contacts
+                    t = self._touched
+                    self._centre = ((t[0][0] + t[1][0]) / 2, (t[2][1] + t[3][1]) / 2)
+                    servo.move_xy(*self._centre)
+                else:
+                    servo.move_xy(self._verify[0] + self._probes[0][0], self._verify[1] + self._probes[0][1])
             elif servo.xy_settled:
                 self.arm.hold()
                 return self._finish(Status.FAILURE, "the gear dropped, but not onto the peg (a sideways probe "

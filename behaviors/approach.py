@@ -19,9 +19,12 @@ from taskctl.motion.robot import tool_down
 class ApproachParams:
     f_z: float = positive(4.0)  # N, contact threshold (the paper's f_z)
     f_max: float = positive(25.0)  # N, safety limit: above it the approach fails
-    clearance: float = positive(0.010)  # m above the estimated peg top to start the descent
+    clearance: float = positive(0.010)  # m above the estimated peg top to move to first
+    slow_zone: float = positive(0.003)  # m above the estimate where the slow guarded descent starts
+    fast_speed: float = positive(0.05)  # m/s down to the slow zone
     travel: float = positive(0.025)  # m of descent below the start before giving up (no contact)
     speed: float = positive(0.008)  # m/s, descent speed (contact here is stiff: ~75 N/mm)
+    on_peg_depth: float = positive(0.0015)  # m: contact this far below the estimated peg top = the bore went over the peg
 
 
 @register("ApproachUntilForce", params=ApproachParams)
@@ -31,7 +34,7 @@ class ApproachUntilForce(RobotLeaf):
     def __init__(self, name: str, params: ApproachParams) -> None:
         super().__init__(name)
         self.p = params
-        self.keys(read=(keys.PEG_POSITION, keys.TOOL_YAW), write=(keys.CONTACT_HEIGHT,))
+        self.keys(read=(keys.PEG_POSITION, keys.TOOL_YAW), write=(keys.CONTACT_HEIGHT, keys.PEG_TOP_Z))
         self._phase = ""
         self._peak = 0.0
 
@@ -58,16 +61,34 @@ class ApproachUntilForce(RobotLeaf):
         if self._phase == "above":
             if status is MotionStatus.DONE:
                 self.sys.ft.zero()  # the held gear's weight, at rest in free air
-                down = tool_down(self._start - (0.0, 0.0, self.p.travel), self._yaw)
-                self.follow(GuardedMove(self.arm.plan_line(down, speed=self.p.speed), force_exceeds(self.p.f_z),
-                                        self.arm.limits))
-                self._phase = "descend"
+                zone = tool_down(self._peg + (0.0, 0.0, self.p.slow_zone), self._yaw)
+                self.follow(GuardedMove(self.arm.plan_line(zone, speed=self.p.fast_speed),
+                                        force_exceeds(self.p.f_z), self.arm.limits))
+                self._phase = "fast"
             self.feedback_message = "moving above the peg estimate"
             return Status.RUNNING
-        if status is MotionStatus.STOPPED:
-            z = float(self.arm.tcp_pose()[2, 3])
+        if self._phase == "fast" and status is MotionStatus.DONE:
+            down = tool_down(self._start - (0.0, 0.0, self.p.travel), self._yaw)
+            self.follow(GuardedMove(self.arm.plan_line(down, speed=self.p.speed), force_exceeds(self.p.f_z),
+                                    self.arm.limits))
+            self._phase = "descend"
+            return Status.RUNNING
+        z = float(self.arm.tcp_pose()[2, 3])
+        if status is not MotionStatus.STOPPED and z < self._peg[2] - 2 * self.p.on_peg_depth:
+            # no contact this far below the estimated top: the bore went straight over the peg
+            self.arm.hold()
             self.bb.set(keys.CONTACT_HEIGHT, z)
-            self.feedback_message = f"contact at z = {z * 1e3:.2f} mm, f_z = {fz:.1f} N"
+            self.bb.set(keys.PEG_TOP_Z, float(self._peg[2]))
+            self.feedback_message = (f"no contact {(self._peg[2] - z) * 1e3:.1f} mm below the estimated peg top: "
+                                     "the bore went straight over the peg")
+            return Status.SUCCESS
+        if status is MotionStatus.STOPPED:
+            self.bb.set(keys.CONTACT_HEIGHT, z)
+            on_peg = z < self._peg[2] - self.p.on_peg_depth
+            self.bb.set(keys.PEG_TOP_Z, float(self._peg[2]) if on_peg else z)
+            self.feedback_message = f"contact at z = {z * 1e3:.2f} mm, f_z = {fz:.1f} N" + (
+                f", {(self._peg[2] - z) * 1e3:.1f} mm below the peg top: the bore went straight over the peg"
+                if on_peg else "")
             return Status.SUCCESS
         if status is MotionStatus.DONE:
             self.feedback_message = f"no contact within {self.p.travel * 1e3:.0f} mm of descent"

@@ -25,8 +25,9 @@ class _ServoLeaf(RobotLeaf):
     servo: CartesianServo | None = None
 
     def _contact(self) -> float:
-        return float(self.bb.get(keys.CONTACT_HEIGHT)) if self.bb.exists(keys.CONTACT_HEIGHT) \
-            else float(self.arm.tcp_pose()[2, 3])
+        """The peg top's height (see keys.PEG_TOP_Z); the current height when nobody wrote it."""
+        return next((float(self.bb.get(k)) for k in (keys.PEG_TOP_Z, keys.CONTACT_HEIGHT) if self.bb.exists(k)),
+                    float(self.arm.tcp_pose()[2, 3]))
 
     def _depth(self) -> float:
         return self._z0 - float(self.arm.tcp_pose()[2, 3])
@@ -59,7 +60,7 @@ class LowerTo(_ServoLeaf):
     def __init__(self, name: str, params: LowerParams) -> None:
         super().__init__(name)
         self.p = params
-        self.keys(read=(keys.CONTACT_HEIGHT,), write=(keys.GEAR_Z_BLOCK,))
+        self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT), write=(keys.GEAR_Z_BLOCK,))
 
     def initialise(self) -> None:
         self._z0 = self._contact()
@@ -98,6 +99,7 @@ class RotateParams:
     seat_depth: float = positive(0.0095)  # m below the teeth's top: fully down (face width 10 mm)
     seat_timeout: float = positive(2.0)  # s
     sink_depth: float = positive(0.0002)  # m: the teeth started to enter: stop turning, yield, let it drop
+    teeth_depth: float = positive(0.004)  # m from the peg top down to the mounted gear's teeth
     comply_gain: float = positive(4.0)  # rad/(N m s), yielding to the torque of the teeth's flanks
     drop_time: float = positive(0.5)  # s of yielding before the sweep resumes
     f_max: float = positive(25.0)  # N
@@ -110,7 +112,7 @@ class RotateToMesh(_ServoLeaf):
     def __init__(self, name: str, params: RotateParams) -> None:
         super().__init__(name)
         self.p = params
-        self.keys(read=(keys.CONTACT_HEIGHT, keys.TOOL_YAW), write=(keys.MESHED, keys.GEAR_Z_BLOCK))
+        self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT, keys.TOOL_YAW), write=(keys.MESHED, keys.GEAR_Z_BLOCK))
 
     def initialise(self) -> None:
         self.servo = self.arm.servo()
@@ -125,7 +127,7 @@ class RotateToMesh(_ServoLeaf):
         first = -math.copysign(self.p.sweep, off) if abs(off) > 1e-3 else self.p.sweep
         self._legs = [first, -first, 0.0]
         self._phase, self._t_phase = "touch", self.now()
-        self._z0 = float(self.arm.tcp_pose()[2, 3])
+        self._z0 = self._contact() - self.p.teeth_depth  # the mounted gear's teeth top
         self._loaded = 0
         self.bb.set(keys.MESHED, False)
 
@@ -140,14 +142,12 @@ class RotateToMesh(_ServoLeaf):
             return Status.FAILURE
         now = self.now()
         if self._phase == "touch":  # press down until the gear rests on the teeth
-            if fz >= 0.7 * self.p.press_force:
-                self._z0 = float(self.arm.tcp_pose()[2, 3])
-                self.bb.set(keys.GEAR_Z_BLOCK, self._z0)
+            if self._depth() > self.p.mesh_depth:  # it went into mesh without turning
+                self._phase, self._t_phase = "seat", now
+            elif fz >= 0.7 * self.p.press_force:  # resting on the teeth
+                self.bb.set(keys.GEAR_Z_BLOCK, float(self.arm.tcp_pose()[2, 3]))
                 self._phase, self._t_phase = "turn", now
                 servo.turn_to(self._legs.pop(0))
-            elif self._depth() > self.p.mesh_depth:  # it went into mesh without turning
-                self._z0 = float(self.arm.tcp_pose()[2, 3]) + self._depth()
-                self._phase, self._t_phase = "seat", now
             self.feedback_message = "pressing onto the mounted gear's teeth"
             return self._step(fz) or Status.RUNNING
         depth = self._depth()

@@ -23,6 +23,10 @@ PEG_POSITION = "/perception/peg_position"
 GEAR_IN_HAND = "/grasp/gear_in_hand"
 """bool: the gripper holds the 20-tooth gear (set by Grasp, cleared on release)."""
 
+PEG_TOP_Z = "/approach/peg_top_z"
+"""float, m, frame W: the peg top's height for stage 2: the approach's contact height when the
+gear stopped on the peg top, else (it went straight over the peg) the detection's estimate."""
+
 CONTACT_HEIGHT = "/approach/contact_height"
 """float, m, frame W: hand height at which the approach felt contact (``f_z`` above threshold)."""
 
