@@ -103,6 +103,7 @@ class Align(RobotLeaf):
         self._comply_until: float | None = None
         self._z_base: float | None = None
         self._verify: tuple[float, float] | None = None
+        self._micro: SpiralSearch | None = None
         self._touched: list[tuple[float, float]] = []
         self._centre: tuple[float, float] | None = None
         self._paused_at = 0.0
@@ -226,6 +227,7 @@ class Align(RobotLeaf):
             self.feedback_message = f"spiral, radius {math.dist(self._spiral.centre, (servo.x, servo.y)) * 1e3:.1f} mm"
             return None
         if self._mode == "micro":
+            assert self._micro is not None
             s = (now - self._t_mode) * self._micro.speed
             if s >= self._micro.total_length:
                 self._mode, self._t_settled = "move", None  # no drop: back to the policy

@@ -23,6 +23,7 @@ from taskctl.motion.servo import CartesianServo
 
 class _ServoLeaf(RobotLeaf):
     servo: CartesianServo | None = None
+    _z0 = 0.0  # m, the height depths are measured down from
 
     def _contact(self) -> float:
         """The peg top's height (see keys.PEG_TOP_Z); the current height when nobody wrote it."""

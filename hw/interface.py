@@ -305,8 +305,11 @@ class GroundTruth(Protocol):
 
     def gear_pose(self) -> NDArray[np.float64]: ...  # 4x4 X_W(held gear)
     def peg_top(self) -> NDArray[np.float64]: ...  # (3,) peg axis point at its top face, world
+    def lateral_error(self) -> float: ...  # m, gear axis to peg axis
+    def on_peg(self) -> bool: ...  # the bore is around the peg
     def seated(self) -> bool: ...
     def meshed(self) -> bool: ...
+    def gear_yaw_error(self) -> float: ...  # rad from the nearest meshing phase
 
 
 @dataclass

@@ -13,6 +13,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from taskctl.errors import TaskCtlError
 
@@ -30,7 +31,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as argparse but shorter
+    def error(self, message: str) -> NoReturn:  # one line, exit 2, as argparse but shorter
         self.exit(2, f"taskctl: error: {message} (see taskctl --help)\n")
 
 

@@ -50,7 +50,8 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     if not isinstance(raw, dict):
         raise ConfigError(f"{p}: expected a mapping at the top level, got {type(raw).__name__}")
     run_keys = {f.name for f in dataclasses.fields(RunConfig)}
-    mine, tree_side = [], []
+    mine: list[str] = []
+    tree_side: list[str] = []
     for item in overrides:
         head = item.split("=", 1)[0].split(".", 1)[0].strip()
         base = next((head[: -len(s)] for s in config.UNIT_SUFFIXES if head.endswith(s)), head)

@@ -9,13 +9,13 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from hw.pybullet import gears
-
 
 #: The gear meshes depend on the geometry code as well as on the spec: key the cache on both.
 _GEARS_CODE = hashlib.sha1(Path(gears.__file__).read_bytes()).hexdigest()[:12]
@@ -27,7 +27,7 @@ def cache_dir() -> Path:
     return d
 
 
-def _atomic_write(path: Path, write: callable) -> None:  # type: ignore[valid-type]
+def _atomic_write(path: Path, write: Callable[[str], object]) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp{path.suffix}")
     write(str(tmp))
     os.replace(tmp, path)

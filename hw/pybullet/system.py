@@ -303,7 +303,8 @@ class PybulletSystem(RobotSystem):
         self.gripper = PandaGripper(self)
         self.ft = WristFT(self)
         self.camera = WristCamera(self, cfg.camera)
-        self.truth = CellTruth(self)
+        self.cell_truth = CellTruth(self)
+        self.truth = self.cell_truth
         self._apply_motors()
         # let the gear settle on the tray, then let it sleep until the fingers touch it
         for _ in range(200):
@@ -384,7 +385,7 @@ class PybulletSystem(RobotSystem):
         X_WHc = self._hand_com_pose()
         pos, quat = p.getBasePositionAndOrientation(self.cell.gear, physicsClientId=self.cid)
         self._X_HcGc = np.linalg.inv(X_WHc) @ pose_matrix(pos, quat)
-        self._X_HG = np.linalg.inv(self.hand_pose()) @ self.truth.gear_pose()
+        self._X_HG = np.linalg.inv(self.hand_pose()) @ self.cell_truth.gear_pose()
         self._grasp_cid = p.createConstraint(
             self.cell.gear, -1, self.robot, HAND_LINK, p.JOINT_FIXED, (0, 0, 0),
             parentFramePosition=(0, 0, 0), childFramePosition=self._X_HcGc[:3, 3].tolist(),

@@ -117,7 +117,7 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
     return {"method": method, "starts": len(trials),
             "success_rate": round(sum(t["success"] for t in trials) / max(len(trials), 1), 4),
             "time_s": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in stats.items()},
-            "ats": None if not good else round(float(ats(good)), 4), **(extra or {}), "trials": trials}
+            "ats": None if not good else round(float(ats(good) or 0.0), 4), **(extra or {}), "trials": trials}
 
 
 def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = None,

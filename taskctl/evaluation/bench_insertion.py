@@ -48,7 +48,7 @@ def _tool_yaw(robot: RobotMotion) -> float:
 
 def _guarded_descent(system: PybulletSystem, robot: RobotMotion, offset_xy: tuple[float, float],
                      yaw: float, f_z: float, travel: float = 0.02) -> dict[str, Any]:
-    peg = system.truth.peg_top()
+    peg = system.cell_truth.peg_top()
     bb = py_trees.blackboard.Blackboard
     bb.set(keys.PEG_POSITION, peg + (offset_xy[0], offset_xy[1], 0.0))
     bb.set(keys.TOOL_YAW, yaw)
@@ -57,10 +57,10 @@ def _guarded_descent(system: PybulletSystem, robot: RobotMotion, offset_xy: tupl
     root = py_trees.composites.Parallel("descent", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([approach]),
                                         children=[approach, peak])
     run_tree(root, system, max_sim_time=20, setup_kwargs={"robot": robot})
-    X = system.truth.gear_pose()
-    return {"seated": bool(system.truth.seated()), "peak_force_z_n": round(peak.peak, 3),
+    X = system.cell_truth.gear_pose()
+    return {"seated": bool(system.cell_truth.seated()), "peak_force_z_n": round(peak.peak, 3),
             "final_height_mm": round((X[2, 3] - peg[2]) * 1e3, 4),
-            "lateral_error_mm": round(system.truth.lateral_error() * 1e3, 4)}
+            "lateral_error_mm": round(system.cell_truth.lateral_error() * 1e3, 4)}
 
 
 def _lift(system: PybulletSystem, robot: RobotMotion, height: float = 0.03) -> None:
@@ -88,18 +88,18 @@ def bench_insertion(offsets_mm: tuple[float, ...] = OFFSETS_MM, seed: int = 0, f
             _lift(system, robot, 0.03 if trial["seated"] else 0.01)
         # Mesh checks at zero offset: yaw the tool so the teeth are in phase, then half a pitch out.
         pitch = system.gear_spec.pitch_angle
-        in_phase = _guarded_descent(system, robot, (0.0, 0.0), _tool_yaw(robot) - system.truth.gear_yaw_error(),
+        in_phase = _guarded_descent(system, robot, (0.0, 0.0), _tool_yaw(robot) - system.cell_truth.gear_yaw_error(),
                                     f_z, travel=0.03)
-        in_phase_seated = bool(system.truth.meshed())
+        in_phase_seated = bool(system.cell_truth.meshed())
         _lift(system, robot, 0.03)
         half = _guarded_descent(system, robot, (0.0, 0.0),
-                                _tool_yaw(robot) - system.truth.gear_yaw_error() + pitch / 2, f_z, travel=0.03)
+                                _tool_yaw(robot) - system.cell_truth.gear_yaw_error() + pitch / 2, f_z, travel=0.03)
         py_trees.blackboard.Blackboard.set(keys.TOOL_YAW, yaw0)  # the grasp's nominal yaw
-        half_blocked = bool(system.truth.seated() and not system.truth.meshed()
+        half_blocked = bool(system.cell_truth.seated() and not system.cell_truth.meshed()
                             and half["final_height_mm"] > -4.5)
         rotate = RotateToMesh("RotateToMesh", RotateParams())
         rot = run_tree(rotate, system, max_sim_time=10, setup_kwargs={"robot": robot})
-        rotary = bool(rot.success and system.truth.meshed())
+        rotary = bool(rot.success and system.cell_truth.meshed())
         return {
             "trials": trials,
             "mesh": {"in_phase_seated": in_phase_seated, "half_pitch_blocked": half_blocked,

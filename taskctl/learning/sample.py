@@ -138,7 +138,8 @@ def sample_grid(cfg: SampleConfig, seed: int, out: Path, progress: bool = True) 
             "calibration_error": config.to_dict(cfg.calibration), "hover_m": cfg.hover,
             "camera": {"width": system.camera.intrinsics.width, "height": system.camera.intrinsics.height},
         }
-        data = GridData(images=images, pitch=cfg.pitch, target_rc=tuple(cfg.target_rc), meta=meta)
+        data = GridData(images=images, pitch=cfg.pitch, target_rc=(int(cfg.target_rc[0]), int(cfg.target_rc[1])),
+                        meta=meta)
         save_grid(out, data)
         return data
     finally:
