@@ -239,7 +239,14 @@ def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
         if key in kwargs:
             raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")
         fld = fields[key]
-        kwargs[key] = _convert(hints[key], _scale(raw_value, factor), sub, fld.metadata.get("check"))
+        scaled_value = _scale(raw_value, factor)
+        try:
+            kwargs[key] = _convert(hints[key], scaled_value, sub, fld.metadata.get("check"))
+        except ConfigError as exc:
+            if factor == 1.0:
+                raise
+            # say the value as the user wrote it, in the unit of the key's suffix
+            raise ConfigError(str(exc).replace(f"got {scaled_value!r}", f"got {raw_value!r}")) from None
     missing = [
         n for n, f in fields.items()
         if n not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING

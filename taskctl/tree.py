@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
@@ -249,8 +249,9 @@ def node_kind(node: Behaviour) -> str:
 @dataclass
 class _Context:
     overrides: dict[str, list[str]]  # node name -> ["key=value", ...]
-    used: set[str]
+    used: set[tuple[str, str]]  # (node name, "key=value") applied to some node
     names: set[str]
+    keys: dict[str, set[str]] = field(default_factory=dict)  # node name -> its parameter names
 
 
 def _one_line(msg: str) -> str:
@@ -266,13 +267,15 @@ def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
     load_all()
     ctx = _Context(overrides=_parse_overrides(overrides), used=set(), names=set())
     root = _load_file(Path(path), ctx, stack=())
-    unused = [n for n in ctx.overrides if n not in ctx.used]
-    if unused:
-        item = ctx.overrides[unused[0]][0]
-        raise TreeError(
-            f"{path}: --set {unused[0]}.{item}: no node is named {unused[0]!r}; "
-            f"names: {', '.join(sorted(ctx.names))}"
-        )
+    for name, items in ctx.overrides.items():
+        for item in items:
+            if (name, item) in ctx.used:
+                continue
+            if name not in ctx.names:
+                raise TreeError(f"{path}: --set {name}.{item}: no node is named {name!r}; "
+                                f"names: {', '.join(sorted(ctx.names))}")
+            raise TreeError(f"{path}: --set {name}.{item}: no node named {name!r} has that parameter; "
+                            f"allowed: {', '.join(sorted(ctx.keys.get(name, set()))) or 'none'}")
     return root
 
 
@@ -360,9 +363,19 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
         raise _err(file, where, f"parameters must be a mapping such as {{key: value}}, got {raw!r}")
     raw = dict(raw)
     if name in ctx.overrides:
-        ctx.used.add(name)
+        # an override goes to the nodes of that name that have the parameter (a decorator
+        # and its leaf may share a name: `Align.method=...` is meant for the leaf)
+        fields_of = {f.name for f in fields(cls)}
+        ctx.keys.setdefault(name, set()).update(fields_of)
+        mine = []
+        for item in ctx.overrides[name]:
+            head = item.partition("=")[0].split(".")[0].strip()
+            base = next((head[: -len(sfx)] for sfx in config.UNIT_SUFFIXES if head.endswith(sfx)), head)
+            if head in fields_of or base in fields_of:
+                mine.append(item)
+                ctx.used.add((name, item))
         try:
-            raw = config.apply_overrides(raw, ctx.overrides[name])
+            raw = config.apply_overrides(raw, mine)
         except ConfigError as exc:
             raise _err(file, where, str(exc)) from None
     try:

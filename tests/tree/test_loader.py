@@ -244,7 +244,7 @@ def test_overrides_by_node_name(tmp_path: Path) -> None:
     assert root.memory is False
     msg = tree_error(p, ("Setle.seconds=1",))
     assert msg.startswith(f"{p}: --set Setle.seconds=1: no node is named 'Setle'; names: Retry, Root, Settle, Wait")
-    assert "secs: unknown key; allowed keys: seconds" in tree_error(p, ("Settle.secs=1",))
+    assert "no node named 'Settle' has that parameter; allowed: seconds" in tree_error(p, ("Settle.secs=1",))
     with pytest.raises(ConfigError, match="NODE_NAME.key=value"):
         load_tree(p, ["seconds=1"])
 
