@@ -21,6 +21,7 @@ from taskctl.errors import TaskCtlError
 COMMAND_MODULES: tuple[str, ...] = (
     "taskctl.commands.bench",
     "taskctl.commands.eval",
+    "taskctl.commands.finetune",
     "taskctl.commands.run",
     "taskctl.commands.sample",
     "taskctl.commands.synth",

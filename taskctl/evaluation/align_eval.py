@@ -34,15 +34,18 @@ GRID_X_MM = (-17.0, 17.0)
 GRID_Y_MM = (-15.0, 14.0)
 
 
+def draw_start(rng: np.random.Generator, reach_mm: float = 15.0) -> tuple[float, float]:
+    """One start offset (mm) uniform over the grid region, 0.5 to ``reach_mm`` from the axis."""
+    while True:
+        x, y = float(rng.uniform(*GRID_X_MM)), float(rng.uniform(*GRID_Y_MM))
+        if math.hypot(x, y) <= reach_mm and math.hypot(x, y) >= 0.5:
+            return x, y
+
+
 def draw_starts(n: int, seed: int, reach_mm: float = 15.0) -> np.ndarray:
     """``n`` start offsets (mm) uniform over the grid region, within ``reach_mm`` of the axis."""
     rng = np.random.default_rng(seed)
-    out: list[tuple[float, float]] = []
-    while len(out) < n:
-        x, y = rng.uniform(*GRID_X_MM), rng.uniform(*GRID_Y_MM)
-        if math.hypot(x, y) <= reach_mm and math.hypot(x, y) >= 0.5:
-            out.append((x, y))
-    return np.array(out)
+    return np.array([draw_start(rng, reach_mm) for _ in range(n)]).reshape(n, 2)
 
 
 class AlignTrials:
@@ -71,26 +74,41 @@ class AlignTrials:
     def close(self) -> None:
         self.system.shutdown()
 
-    def trial(self, start_mm: tuple[float, float]) -> dict[str, Any]:
-        from behaviors.align import Align, AlignParams
+    def approach(self, start_mm: tuple[float, float]) -> str | None:
+        """Restore the grasped state, put the gear over the TRUE peg + ``start_mm`` (mm) and
+        descend until the contact force (the real ``ApproachUntilForce``).
+
+        Returns None when in contact (the blackboard holds the contact keys), else why not.
+        """
         from behaviors.approach import ApproachParams, ApproachUntilForce
-        from taskctl.config import build
         from taskctl.runner import run_tree
-        from taskctl.tree import SimTimeout
 
         sys = self.system
         sys.restore_state(self.snapshot)  # type: ignore[attr-defined]
         truth = sys.truth
         assert truth is not None
-        peg = truth.peg_top()
         bb = py_trees.blackboard.Blackboard
-        bb.set(keys.PEG_POSITION, peg + (start_mm[0] * 1e-3, start_mm[1] * 1e-3, 0.0))
+        bb.set(keys.PEG_POSITION, truth.peg_top() + (start_mm[0] * 1e-3, start_mm[1] * 1e-3, 0.0))
         bb.set(keys.TOOL_YAW, 0.0)
         approach = ApproachUntilForce("ApproachUntilForce", ApproachParams())
         res = run_tree(approach, sys, max_sim_time=20, setup_kwargs={"robot": self.robot}, settle_s=0.0)
-        if not res.success:
+        return None if res.success else f"approach failed: {approach.feedback_message}"
+
+    def trial(self, start_mm: tuple[float, float]) -> dict[str, Any]:
+        from behaviors.align import Align, AlignParams
+        from taskctl.config import build
+        from taskctl.runner import run_tree
+        from taskctl.tree import SimTimeout
+
+        sys = self.system
+        failed = self.approach(start_mm)
+        if failed is not None:
             return {"start_mm": list(start_mm), "success": False, "time_s": BUDGET_S, "path_mm": [],
-                    "note": f"approach failed: {approach.feedback_message}"}
+                    "note": failed}
+        truth = sys.truth
+        assert truth is not None
+        peg = truth.peg_top()
+        bb = py_trees.blackboard.Blackboard
         params = build(AlignParams, {"method": self.method, "policy": self.policy, **self.align_overrides},
                        source="eval align")
         align = Align("Align", params)
