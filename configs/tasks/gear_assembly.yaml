@@ -1,32 +1,98 @@
 # The whole assembly, as the paper runs it: grasp from the tray, back to the viewing pose,
 # stage 1 (detect, approach until f_z) and stage 2 (align, lower to h_t, rotate to mesh).
 # Parameters are SI; `_mm` / `_deg` / `_ms` suffixes are converted on load.
+#
+# Recovery, where a person would recover (a fault-free run takes none of these branches):
+# - Grasp: a gear still in hand from a failed attempt goes back to the tray (PutBack), and
+#   a grasp whose finger check fails is tried again (the gripper opens, returns above the tray).
+# - Detect: another picture when the camera dropped the frame or the detection was weak.
+# - ApproachUntilForce: retract above the estimate and approach again (NaN or spiking force,
+#   no contact); then re-detect from the viewing pose and approach once more.
+# - Align: the policy first; when it fails, re-approach and fall back to the spiral search.
+# - Regrasp: when a later stage fails, the whole task once more (PutBack + a fresh grasp);
+#   when that fails too the run gives up and the runner holds the arm at rest.
 tree:
-  sequence: GearAssembly
-  children:
-    - timeout: {seconds: 8}
-      name: Grasp
-      child:
-        Grasp: {gear_mm: [400, -300, 60], yaw_deg: 0, force: 20}
-    - Return:
-        view_mm: [550, 100, 360]
-        xy_range_mm: [50, 50]       # the paper's "any position of the x/y plane": seeded per run
-    - retry: {attempts: 2}
-      name: Detect
-      child:
-        Detect: {peg_offset_mm: [-25, 0], peg_height_mm: 16, min_confidence: 0.5}
-    - timeout: {seconds: 8}
-      name: ApproachUntilForce
-      child:
-        ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
-    - timeout: {seconds: 50}        # the paper's budget for stage 2
-      name: Align
-      child:
-        Align: {method: ppo, press_force: 3.0}
-    - LowerTo: {h_t_mm: 3.6}
-    - timeout: {seconds: 8}
-      name: RotateToMesh
-      child:
-        RotateToMesh: {press_force: 2.0, sweep_deg: 10}
-    - Release: {}
-    - Retreat: {height_mm: 50}
+  retry: {attempts: 2}
+  name: Regrasp
+  child:
+    sequence: GearAssembly
+    children:
+      - timeout: {seconds: 20}
+        name: Grasp
+        child:
+          sequence: GraspStage
+          children:
+            - selector: PutBack
+              children:
+                - inverter: {}
+                  name: HandEmpty
+                  child:
+                    CheckBlackboard: {key: /grasp/gear_in_hand, expected: true}
+                - sequence: ReturnToTray
+                  children:
+                    - Retreat: {height_mm: 30}
+                      name: LiftOff
+                    - Return: {view_mm: [400, -300, 100]}
+                      name: AboveTray
+                    - Return: {view_mm: [400, -300, 60.5]}
+                      name: OnTray
+                    - Release: {}
+                      name: LetGo
+                    - Retreat: {height_mm: 40}
+                      name: Clear
+            - retry: {attempts: 2}
+              name: RetryGrasp
+              child:
+                Grasp: {gear_mm: [400, -300, 60], yaw_deg: 0, force: 20}
+      - Return:
+          view_mm: [550, 100, 360]
+          xy_range_mm: [50, 50]       # the paper's "any position of the x/y plane": seeded per run
+      - retry: {attempts: 3}
+        name: Detect
+        child:
+          Detect: {peg_offset_mm: [-25, 0], peg_height_mm: 16, min_confidence: 0.5}
+      - selector: ApproachUntilForce
+        children:
+          - retry: {attempts: 2}
+            name: RetryApproach
+            child:
+              timeout: {seconds: 8}
+              name: ApproachTimeout
+              child:
+                ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
+          - sequence: Redetect
+            children:
+              - Return: {view_mm: [550, 100, 360]}
+                name: ReturnToView
+              - retry: {attempts: 2}
+                name: DetectAgain
+                child:
+                  Detect: {peg_offset_mm: [-25, 0], peg_height_mm: 16, min_confidence: 0.5}
+              - timeout: {seconds: 8}
+                name: ApproachAgain
+                child:
+                  ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
+      - selector: Align
+        children:
+          - timeout: {seconds: 20}      # the paper's budget for stage 2 is 50 s in all
+            name: AlignPolicy
+            child:
+              Align: {method: ppo, press_force: 3.0}
+          - sequence: SpiralFallback
+            children:
+              - timeout: {seconds: 8}
+                name: Reapproach
+                child:
+                  ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
+              - timeout: {seconds: 30}
+                name: AlignSpiral
+                child:
+                  Align: {method: spiral, press_force: 3.0}
+                  name: SpiralSearch
+      - LowerTo: {h_t_mm: 3.6}
+      - timeout: {seconds: 8}
+        name: RotateToMesh
+        child:
+          RotateToMesh: {press_force: 2.0, sweep_deg: 10}
+      - Release: {}
+      - Retreat: {height_mm: 50}

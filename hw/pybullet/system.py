@@ -407,6 +407,17 @@ class PybulletSystem(RobotSystem):
                            jointChildFrameOrientation=_quat_from_matrix(X_HcGc[:3, :3]), maxForce=500,
                            physicsClientId=self.cid)
 
+    def shift_grasp(self, d_H: NDArray[np.float64]) -> None:
+        """Fault injection: move the held gear by ``d_H`` (m, hand frame) within the grasp (no-op when empty)."""
+        if self._grasp_cid is None:
+            return
+        R_HcH = self._hand_com_pose()[:3, :3].T @ self.hand_pose()[:3, :3]
+        self._X_HcGc = self._X_HcGc.copy()
+        self._X_HcGc[:3, 3] += R_HcH @ np.asarray(d_H, dtype=float)
+        self._X_HG = self._X_HG.copy()
+        self._X_HG[:3, 3] += np.asarray(d_H, dtype=float)
+        self._set_grasp_frame(self._X_HcGc)
+
     def _release(self) -> None:
         if self._grasp_cid is not None:
             p.removeConstraint(self._grasp_cid, physicsClientId=self.cid)

@@ -1,0 +1,369 @@
+"""Run-time faults, injected from a run config's ``faults:`` section (tests and benchmarks).
+
+Each fault models one thing that goes wrong in a real cell; the behaviour that meets it must
+turn it into FAILURE with a feedback message, and the task tree's recovery takes over:
+
+=================  ==========================================================  =============
+key                what it does                                                 met by
+=================  ==========================================================  =============
+``wrench``         NaN readings or a force spike (+z, N) for ``duration`` s     Approach, ...
+``camera_drop``    the next ``frames`` captures return no frame                 Detect
+``depth_holes``    ``fraction`` of the depth image zeroed in round holes        Detect
+``detection_bias`` the detected box shifted by ``shift_px`` (the first N)       Detect
+``calibration``    render with X_HC perturbed; the controller keeps the nominal Detect, Align
+``grasp``          the gear held off-centre (``offset``) / slipping (``slip``)   Align
+``platform``       the platform yawed / the peg moved from what Detect assumes  Approach, Align
+=================  ==========================================================  =============
+
+Timing: a fault with ``at: NODE`` starts its clock when a tree node of that name first runs
+and acts from ``delay`` s after that for ``duration`` s (simulated time). Nothing here costs
+anything when ``faults:`` is absent: :func:`install` wraps only the devices a fault needs.
+
+The wrappers sit on the device hooks every backend implements (``ft._read_raw``,
+``camera._capture``), so they work on any adapter; the grasp faults need a simulator that
+can move the held part (``shift_grasp``), the platform fault one whose scene takes
+``scene.platform.yaw`` / ``peg_offset`` (the pybullet backend).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import py_trees
+from numpy.typing import NDArray
+from py_trees.common import Status
+
+from hw.interface import RGBDFrame, RobotSystem, Wrench
+from taskctl.config import nonnegative, positive
+from taskctl.errors import ConfigError
+
+Behaviour = py_trees.behaviour.Behaviour
+
+
+@dataclass(frozen=True, kw_only=True)
+class WrenchFault:
+    mode: Literal["nan", "spike"] = "nan"
+    at: str = "ApproachUntilForce"  # node whose first RUNNING starts the clock
+    delay: float = nonnegative(0.2)  # s after that
+    duration: float = nonnegative(0.02)  # s the readings stay bad
+    spike: float = 28.0  # N added to force z (mode spike): above the leaves' f_max, below the safety limit
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraDropFault:
+    at: str = "Detect"
+    frames: int = positive(1)  # captures dropped from then on
+
+
+@dataclass(frozen=True, kw_only=True)
+class DepthHolesFault:
+    at: str = "Detect"
+    frames: int = positive(1)  # captures affected
+    fraction: float = positive(0.3)  # of the image, in round holes (no return: depth 0)
+    radius: float = positive(12.0)  # px, hole radius
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectionBiasFault:
+    shift_px: tuple[float, float] = (6.0, 0.0)  # px the box moves (x right, y down)
+    detections: int = nonnegative(0)  # biased detections; 0 = all of them
+
+
+@dataclass(frozen=True, kw_only=True)
+class CalibrationFault:
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, true mount minus the nominal one (C frame)
+    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, roll/pitch/yaw of the true mount (C frame)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspFault:
+    offset: tuple[float, float] = (0.0, 0.0)  # m, gear off the tool axis right after the grasp (hand x/y)
+    slip: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m the gear slips in the hand (hand frame)
+    slip_at: str = "ApproachUntilForce"
+    slip_delay: float = nonnegative(0.3)  # s
+    slip_duration: float = nonnegative(0.2)  # s over which it slips
+    attempts: int = positive(1)  # grasps that go wrong (a regrasp after that is clean)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlatformFault:
+    yaw_error: float = 0.0  # rad: the platform turned this far from the yaw Detect assumes
+    peg_offset_error: tuple[float, float] = (0.0, 0.0)  # m: the peg this far from where the task believes (P)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FaultsConfig:
+    """The ``faults:`` section of a run config; every fault is off unless given."""
+
+    seed: int = 0  # random draws of the faults (hole positions)
+    wrench: WrenchFault | None = None
+    camera_drop: CameraDropFault | None = None
+    depth_holes: DepthHolesFault | None = None
+    detection_bias: DetectionBiasFault | None = None
+    calibration: CalibrationFault | None = None
+    grasp: GraspFault | None = None
+    platform: PlatformFault | None = None
+
+    def active(self) -> list[str]:
+        return [f.name for f in dataclasses.fields(self) if f.name != "seed" and getattr(self, f.name) is not None]
+
+
+def apply_to_backend(cfg: FaultsConfig, settings: dict[str, Any], source: str) -> dict[str, Any]:
+    """The backend mapping with the platform fault applied to the physical scene."""
+    if cfg.platform is None:
+        return settings
+    scene = settings.setdefault("scene", {})
+    plat = scene.setdefault("platform", {}) if isinstance(scene, dict) else None
+    if not isinstance(plat, dict):
+        raise ConfigError(f"{source}: faults.platform needs backend.scene.platform to be a mapping")
+    yaw = float(plat.pop("yaw_deg", 0.0)) * np.pi / 180 if "yaw_deg" in plat else float(plat.pop("yaw", 0.0))
+    plat["yaw"] = yaw + cfg.platform.yaw_error
+    off = plat.pop("peg_offset_mm", None)
+    base = np.asarray(off, float) * 1e-3 if off is not None else np.asarray(plat.pop("peg_offset", (-0.025, 0.0)), float)
+    plat["peg_offset"] = (base + np.asarray(cfg.platform.peg_offset_error)).tolist()
+    return settings
+
+
+class _Trigger:
+    """The clock of one fault: starts when a node called ``at`` first runs."""
+
+    def __init__(self, root: Behaviour, at: str, delay: float, duration: float, source: str) -> None:
+        self.nodes = [n for n in root.iterate() if n.name == at]
+        if not self.nodes:
+            names = sorted({n.name for n in root.iterate()})
+            raise ConfigError(f"{source}: at: no tree node is named {at!r}; names: {', '.join(names)}")
+        self.delay, self.duration = delay, duration
+        self.t0: float | None = None
+
+    def update(self, now: float) -> None:
+        if self.t0 is None and any(n.status == Status.RUNNING for n in self.nodes):
+            self.t0 = now
+
+    @property
+    def fired(self) -> bool:
+        return self.t0 is not None
+
+    def active(self, now: float) -> bool:
+        if self.t0 is None:
+            return False
+        start = self.t0 + self.delay
+        return start - 1e-9 <= now <= start + self.duration + 1e-9
+
+    def fraction(self, now: float) -> float:
+        """How much of the fault's window has passed, 0..1 (0 before it starts)."""
+        if self.t0 is None:
+            return 0.0
+        if self.duration <= 0:
+            return 1.0 if now >= self.t0 + self.delay else 0.0
+        return float(np.clip((now - self.t0 - self.delay) / self.duration, 0.0, 1.0))
+
+
+class BiasedDetector:
+    """A detector whose boxes come out shifted by ``shift_px`` (the first ``count``, 0 = all)."""
+
+    def __init__(self, inner: Any, shift_px: tuple[float, float], count: int) -> None:
+        self.inner, self.shift, self.count, self.calls = inner, shift_px, count, 0
+
+    def predict(self, rgb: NDArray[np.uint8]) -> Any:
+        det = self.inner.predict(rgb)
+        if det is None or (self.count and self.calls >= self.count):
+            return det
+        self.calls += 1
+        dx, dy = self.shift
+        x0, y0, x1, y1 = det.box
+        return dataclasses.replace(det, box=(x0 + dx, y0 + dy, x1 + dx, y1 + dy))
+
+
+def _rpy(r: tuple[float, float, float]) -> NDArray[np.float64]:
+    cr, sr, cp, sp, cy, sy = np.cos(r[0]), np.sin(r[0]), np.cos(r[1]), np.sin(r[1]), np.cos(r[2]), np.sin(r[2])
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+@dataclass
+class FaultInjector:
+    """Installed faults of one run; :meth:`on_step` runs after every control period."""
+
+    cfg: FaultsConfig
+    system: RobotSystem
+    triggers: dict[str, _Trigger] = field(default_factory=dict)
+    events: list[str] = field(default_factory=list)  # what was injected, for the summary
+    _hooks: list[Callable[[float], None]] = field(default_factory=list)
+
+    def on_step(self) -> None:
+        now = self.system.now()
+        for t in self.triggers.values():
+            t.update(now)
+        for hook in self._hooks:
+            hook(now)
+
+
+def install(cfg: FaultsConfig, system: RobotSystem, root: Behaviour, models: dict[str, Any],
+            source: str = "faults") -> FaultInjector:
+    """Wrap the devices of an ACTIVE ``system`` (and preload biased models) for ``cfg``."""
+    inj = FaultInjector(cfg, system)
+    rng = np.random.default_rng([cfg.seed, 5])
+
+    def trig(name: str, at: str, delay: float, duration: float) -> _Trigger:
+        inj.triggers[name] = _Trigger(root, at, delay, duration, f"{source}: faults.{name}")
+        return inj.triggers[name]
+
+    if cfg.wrench is not None:
+        wf = cfg.wrench
+        tw = trig("wrench", wf.at, wf.delay, wf.duration)
+        raw = system.ft._read_raw
+
+        def read_raw() -> Wrench:
+            w = raw()
+            if not tw.active(system.now()):
+                return w
+            if wf.mode == "nan":
+                return Wrench(np.full(3, np.nan), np.full(3, np.nan), w.frame, w.stamp)
+            return Wrench(w.force + (0.0, 0.0, wf.spike), w.torque, w.frame, w.stamp)
+
+        system.ft._read_raw = read_raw  # type: ignore[method-assign]
+
+    cam = system.camera
+    capture = cam._capture
+    cam_faults = [k for k in ("camera_drop", "depth_holes", "calibration") if getattr(cfg, k) is not None]
+    if cam_faults:
+        td = trig("camera_drop", cfg.camera_drop.at, 0.0, 0.0) if cfg.camera_drop else None
+        th = trig("depth_holes", cfg.depth_holes.at, 0.0, 0.0) if cfg.depth_holes else None
+        X_err = None
+        if cfg.calibration is not None:
+            E = np.eye(4)
+            E[:3, :3] = _rpy(cfg.calibration.rotation)
+            E[:3, 3] = cfg.calibration.translation
+            X_err = E
+        counts = {"drop": 0, "holes": 0}
+
+        def faulty_capture() -> RGBDFrame | None:
+            if td is not None and cfg.camera_drop is not None and td.fired and counts["drop"] < cfg.camera_drop.frames:
+                counts["drop"] += 1
+                inj.events.append(f"camera frame dropped at {system.now():.3f} s")
+                return None
+            nominal = cam.X_HC
+            if X_err is not None:
+                cam.X_HC = nominal @ X_err  # the true mount; the controller reads the nominal one after
+            try:
+                frame = capture()
+            finally:
+                cam.X_HC = nominal
+            if frame is None:
+                return None
+            if X_err is not None:
+                frame = dataclasses.replace(frame, X_WC=None)  # a miscalibrated cell does not know the truth
+            dh = cfg.depth_holes
+            if th is not None and dh is not None and th.fired and counts["holes"] < dh.frames:
+                counts["holes"] += 1
+                frame = dataclasses.replace(frame, depth=_holes(frame.depth, dh.fraction, dh.radius, rng))
+                inj.events.append(f"depth holes ({dh.fraction:.0%}) at {system.now():.3f} s")
+            return frame
+
+        cam._capture = faulty_capture  # type: ignore[method-assign]
+
+    if cfg.detection_bias is not None:
+        from behaviors.detect import load_detector
+        from taskctl.tree import node_info
+
+        for node in root.iterate():
+            info = node_info(node)
+            if info is not None and info.type == "Detect":
+                inner = load_detector(info.params.weights, models)
+                if not isinstance(inner, BiasedDetector):
+                    models[f"detector:{info.params.weights}"] = BiasedDetector(
+                        inner, cfg.detection_bias.shift_px, cfg.detection_bias.detections)
+
+    if cfg.grasp is not None:
+        gf = cfg.grasp
+        shift = getattr(system, "shift_grasp", None)
+        holding = getattr(system, "grasp_pose", None)
+        if shift is None or holding is None:
+            raise ConfigError(f"{source}: faults.grasp: backend {type(system).__name__} cannot move the held part "
+                              "(it has no shift_grasp/grasp_pose); remove faults.grasp or use backend pybullet")
+        state = _GraspState()
+        ts = trig("grasp", gf.slip_at, gf.slip_delay, gf.slip_duration)
+
+        def grasp_hook(now: float) -> None:
+            held = holding() is not None
+            if held and not state.was_holding:  # a new grasp
+                state.grasps += 1
+                state.slipped = np.zeros(3)
+                ts.t0 = None
+                if state.grasps <= gf.attempts and any(gf.offset):
+                    shift(np.array([gf.offset[0], gf.offset[1], 0.0]))
+                    inj.events.append(f"grasp {state.grasps} off-centre by "
+                                      f"{np.round(np.asarray(gf.offset) * 1e3, 2).tolist()} mm")
+            state.was_holding = held
+            if held and state.grasps <= gf.attempts and any(gf.slip) and ts.fired:
+                target = np.asarray(gf.slip) * ts.fraction(now)
+                step = target - state.slipped
+                if np.any(np.abs(step) > 0):
+                    shift(step)
+                    if not np.any(state.slipped):
+                        inj.events.append(f"the gear slips {np.round(np.asarray(gf.slip) * 1e3, 2).tolist()} mm "
+                                          f"in the hand from {now:.3f} s")
+                    state.slipped = target
+
+        inj._hooks.append(grasp_hook)
+    return inj
+
+
+@dataclass
+class _GraspState:
+    grasps: int = 0
+    was_holding: bool = False
+    slipped: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+
+
+def _holes(depth: NDArray[np.float32], fraction: float, radius: float, rng: np.random.Generator) -> NDArray[np.float32]:
+    """``depth`` with round holes (0 = no return) covering about ``fraction`` of it."""
+    h, w = depth.shape
+    out = depth.copy()
+    n = max(1, int(round(fraction * h * w / (np.pi * radius**2))))
+    yy, xx = np.mgrid[0:h, 0:w]
+    for cx, cy in zip(rng.uniform(0, w, n), rng.uniform(0, h, n), strict=True):
+        out[(xx - cx) ** 2 + (yy - cy) ** 2 <= radius**2] = 0.0
+    return out
+
+
+def describe(cfg: FaultsConfig | None) -> str:
+    return ", ".join(cfg.active()) if cfg is not None and cfg.active() else "none"
+
+
+__all__ = ["BiasedDetector", "FaultInjector", "FaultsConfig", "apply_to_backend", "describe", "install"]
+
+
+class RecoveryCounter:
+    """Counts the recoveries a tree makes: a child of a Retry or a Selector that FAILED while
+    its parent went on (RUNNING or SUCCESS) -- a retry restart or a fallback to the next child.
+
+    Call :meth:`observe` after every tick (the run wraps it into ``system.step``).
+    """
+
+    def __init__(self, root: Behaviour) -> None:
+        self.watched: list[tuple[Behaviour, Behaviour]] = []
+        for node in root.iterate():
+            if isinstance(node, py_trees.decorators.Retry | py_trees.composites.Selector):
+                self.watched += [(node, c) for c in node.children]
+        self.last = {id(c): Status.INVALID for _, c in self.watched}
+        self.events: list[str] = []
+
+    @property
+    def count(self) -> int:
+        return len(self.events)
+
+    def observe(self) -> None:
+        for parent, child in self.watched:
+            s = child.status
+            if s == Status.FAILURE and self.last[id(child)] != Status.FAILURE and parent.status != Status.FAILURE:
+                why = next((n.feedback_message for n in child.iterate()
+                            if n.status == Status.FAILURE and not n.children and n.feedback_message), "")
+                kind = "retry" if isinstance(parent, py_trees.decorators.Retry) else "fallback"
+                self.events.append(f"{kind} {parent.name}: {child.name} failed" + (f" ({why})" if why else ""))
+            self.last[id(child)] = s
