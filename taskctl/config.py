@@ -142,6 +142,9 @@ def _convert(tp: Any, value: Any, where: str, check: str | None = None) -> Any:
         args = get_args(tp)
         if value is None and type(None) in args:
             return None
+        real = [a for a in args if a is not type(None)]
+        if len(real) == 1:  # Optional[X]: X's own message names the inner key that was wrong
+            return _convert(real[0], value, where, check)
         errors = []
         for a in args:
             if a is type(None):

@@ -362,8 +362,19 @@ class RecoveryCounter:
         for parent, child in self.watched:
             s = child.status
             if s == Status.FAILURE and self.last[id(child)] != Status.FAILURE and parent.status != Status.FAILURE:
-                why = next((n.feedback_message for n in child.iterate()
-                            if n.status == Status.FAILURE and not n.children and n.feedback_message), "")
+                why = _failure_message(child)
                 kind = "retry" if isinstance(parent, py_trees.decorators.Retry) else "fallback"
                 self.events.append(f"{kind} {parent.name}: {child.name} failed" + (f" ({why})" if why else ""))
             self.last[id(child)] = s
+
+
+def _failure_message(node: Behaviour) -> str:
+    """The deepest feedback message along the chain of FAILED nodes below ``node``."""
+    why = node.feedback_message if node.status == Status.FAILURE else ""
+    while node.children:
+        failed = [c for c in node.children if c.status == Status.FAILURE]
+        if not failed:
+            break
+        node = failed[-1]
+        why = node.feedback_message or why
+    return why
