@@ -7,6 +7,7 @@ import time
 from typing import Any
 
 import numpy as np
+import ruckig
 from numpy.typing import NDArray
 
 from taskctl.motion.kinematics import PandaKinematics
@@ -87,9 +88,19 @@ def bench_kinematics(n: int = 1000, seed: int = 0) -> dict[str, Any]:
         ik_iters.append(res.iterations)
         ok += res.success
 
-    plan_ms = []
+    # Ruckig's own computation (what a controller pays per replanning), and our whole plan():
+    # input checks plus the dense limit check of the sampled path.
+    calc_ms, plan_ms = [], []
     for _ in range(n):
         q0, q1 = rng.uniform(limits.lower, limits.upper, size=(2, kin.dof))
+        inp = ruckig.InputParameter(kin.dof)
+        inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
+        inp.max_velocity, inp.max_acceleration = limits.velocity.tolist(), limits.acceleration.tolist()
+        inp.max_jerk = limits.jerk.tolist()
+        otg, traj = ruckig.Ruckig(kin.dof), ruckig.Trajectory(kin.dof)
+        t0 = time.perf_counter()
+        otg.calculate(inp, traj)
+        calc_ms.append((time.perf_counter() - t0) * 1e3)
         t0 = time.perf_counter()
         JointTrajectory.plan(q0, q1, limits)
         plan_ms.append((time.perf_counter() - t0) * 1e3)
@@ -112,7 +123,8 @@ def bench_kinematics(n: int = 1000, seed: int = 0) -> dict[str, Any]:
         "ik_median_ms": float(np.median(ik_ms)),
         "ik_p99_ms": float(np.percentile(ik_ms, 99)),
         "ik_median_iterations": float(np.median(ik_iters)),
-        "ruckig_median_ms": float(np.median(plan_ms)),
+        "ruckig_median_ms": float(np.median(calc_ms)),
+        "joint_plan_median_ms": float(np.median(plan_ms)),
         "cartesian_line_20cm_ms": float(np.median(line_ms)),
         "cartesian_line_20cm_duration_s": line.duration,
         "cartesian_line_20cm_samples": len(line.times),

@@ -133,10 +133,19 @@ class JointTrajectory:
         except ruckig.RuckigError as exc:
             raise MotionError(f"JointTrajectory.plan: Ruckig rejected the input: {exc}") from exc
         ruckig_finished(result, "JointTrajectory.plan")
-        for j, ext in enumerate(traj.position_extrema):
-            if ext.min < limits.lower[j] - 1e-9 or ext.max > limits.upper[j] + 1e-9:
+        # Ruckig 0.19's position_extrema missed a braking overshoot (v0 towards a limit) in a
+        # property test, so the bounds come from the extrema AND a dense sampling of the path.
+        # (from rest the extrema were always right, so only a moving start pays for the sampling)
+        lo = np.array([e.min for e in traj.position_extrema])
+        hi = np.array([e.max for e in traj.position_extrema])
+        if np.any(v != 0.0) or np.any(a != 0.0):
+            ts = np.append(np.arange(0.0, traj.duration, 1e-3), traj.duration)
+            qs = np.array([traj.at_time(float(t))[0] for t in ts])
+            lo, hi = np.minimum(lo, qs.min(axis=0)), np.maximum(hi, qs.max(axis=0))
+        for j in range(n):
+            if lo[j] < limits.lower[j] - 1e-9 or hi[j] > limits.upper[j] + 1e-9:
                 raise MotionError(
-                    f"JointTrajectory.plan: joint {j} would reach [{ext.min:.4f}, {ext.max:.4f}] rad, "
+                    f"JointTrajectory.plan: joint {j} would reach [{lo[j]:.4f}, {hi[j]:.4f}] rad, "
                     f"outside its limits [{limits.lower[j]:.4f}, {limits.upper[j]:.4f}] "
                     "(braking from v0 overshoots); start slower or further from the limit"
                 )

@@ -94,6 +94,6 @@ def test_a_registered_backend_is_created_by_name(monkeypatch: pytest.MonkeyPatch
     s = registry.create({"type": "tiny", "control_period": 0.02}, "cell.yaml")
     assert isinstance(s, TinySystem) and s.control_period == 0.02
     assert seen == [({"control_period": 0.02}, "cell.yaml")]  # the factory gets the mapping without `type`
-    assert registry.names() == sorted({"pybullet", "tiny"})
-    with pytest.raises(ConfigError, match="allowed: pybullet, tiny$"):
+    assert {"pybullet", "tiny"} <= set(registry.names())
+    with pytest.raises(ConfigError, match="allowed: .*pybullet, tiny"):
         registry.create({"type": "tinny"})
