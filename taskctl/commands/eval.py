@@ -14,6 +14,7 @@ from typing import Any
 EVALUATORS: tuple[str, ...] = (
     "taskctl.evaluation.detector_eval",
     "taskctl.evaluation.align_eval",
+    "taskctl.evaluation.faults_eval",
     "taskctl.evaluation.paper",
 )
 
