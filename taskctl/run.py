@@ -161,8 +161,8 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
             "seed": cfg.seed,
             "sim_time_s": round(result.sim_time, 4),
             "wall_time_s": round(time.perf_counter() - wall0, 3),
-            "stages": [{"name": s.name, "status": s.status, "sim_time_s": round(s.sim_time_s, 4)}
-                       for s in result.stages],
+            "stages": [{"name": s.name, "status": s.status, "sim_time_s": round(s.sim_time_s, 4),
+                        "start_s": s.start_s, "end_s": s.end_s} for s in result.stages],
             "result": outcome,
             "recoveries": counter.count,
             "recovery_events": counter.events,
