@@ -625,7 +625,9 @@ def aggregate(args: PaperArgs, records: Mapping[tuple[str, str, str, int], dict[
         for name in ("assembly_s", "stage1_s", "stage2_s", "sim_time_s", "sim_wall_s"):
             vals = [r[name] for r in (good or pipe)]
             pipeline[name] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in time_stats(vals).items()}
-        stage_names = list(dict.fromkeys(n for r in pipe for n in r["stages"]))
+        order = ("Grasp", *STAGE1, *STAGE2, "Release", "Retreat")
+        stage_names = sorted(dict.fromkeys(n for r in pipe for n in r["stages"]),
+                             key=lambda n: (order.index(n) if n in order else len(order), n))
         pipeline["stages_mean_s"] = {n: round(float(np.mean([r["stages"].get(n, 0.0) for r in (good or pipe)])), 4)
                                      for n in stage_names}
         pipeline["over"] = "successful runs" if good else "all runs (none succeeded)"
