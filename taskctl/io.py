@@ -52,3 +52,14 @@ def _jsonable(x: Any) -> Any:
 def write_json(path: str | Path, data: Any) -> Path:
     """Pretty JSON (numpy values converted), written atomically."""
     return atomic_write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex sha256 of a file's bytes (model manifests record it)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

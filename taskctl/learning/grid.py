@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from taskctl.errors import DatasetError
+from taskctl.io import sha256_file
 
 #: Current version of the grid file format.
 GRID_FORMAT_VERSION = 1
@@ -223,13 +224,7 @@ def load_grid(path: str | Path) -> GridData:
 
 def file_sha256(path: str | Path) -> str:
     """Hex sha256 of a file's bytes (recorded in model manifests)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return sha256_file(path)
 
 
 def make_synthetic_grid(

@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from taskctl.errors import DatasetError
+from taskctl.io import atomic_write_bytes, atomic_write_text
 
 #: Written in ``dataset.json``; a reader refuses any other value.
 FORMAT = "taskctl-yolo/1"
@@ -41,24 +40,6 @@ INDEX_DIGITS = 6
 Box = tuple[float, float, float, float]
 
 _NAME = re.compile(rf"^\d{{{INDEX_DIGITS}}}$")
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same dir and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write a text file atomically (UTF-8)."""
-    _atomic_write_bytes(Path(path), text.encode("utf-8"))
 
 
 def box_from_mask(mask: NDArray[np.bool_]) -> Box | None:
@@ -173,8 +154,8 @@ def write_sample(
     ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     if not ok:
         raise DatasetError(f"{img_path}: PNG encoding failed")
-    _atomic_write_bytes(img_path, png.tobytes())
-    _atomic_write_bytes(lbl_path, "".join(line + "\n" for line in lines).encode("utf-8"))
+    atomic_write_bytes(img_path, png.tobytes())
+    atomic_write_bytes(lbl_path, "".join(line + "\n" for line in lines).encode("utf-8"))
     return img_path, lbl_path
 
 

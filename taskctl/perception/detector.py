@@ -204,14 +204,6 @@ def cxcywh_to_xyxy(b: NDArray[np.float64], w: float, h: float) -> NDArray[np.flo
     return out
 
 
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _fuse_bn(model: TinyYolo) -> nn.Module:
     """An inference copy of ``model`` with each BatchNorm folded into its conv."""
     layers: list[nn.Module] = []

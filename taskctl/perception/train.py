@@ -31,7 +31,8 @@ from tqdm import tqdm
 
 from taskctl import config
 from taskctl.errors import DatasetError
-from taskctl.perception.dataset import _atomic_write_bytes, atomic_write_text, load_dataset
+from taskctl.io import atomic_write_bytes, atomic_write_text
+from taskctl.perception.dataset import load_dataset
 from taskctl.perception.detector import (
     MANIFEST_FILE,
     MANIFEST_FORMAT,
@@ -354,7 +355,7 @@ def train_detector(cfg: DetectorTrainConfig, progress: bool = True) -> dict[str,
     out.mkdir(parents=True, exist_ok=True)
     # Weights first, then the manifest that vouches for them (by sha256): a crash between
     # the two leaves a mismatch that the loader reports, never a silent half-model.
-    _atomic_write_bytes(out / WEIGHTS_FILE, blob)
+    atomic_write_bytes(out / WEIGHTS_FILE, blob)
     atomic_write_text(out / MANIFEST_FILE, json.dumps(_finite(manifest), indent=2, sort_keys=True) + "\n")
     return metrics
 

@@ -14,6 +14,7 @@ import torch
 
 from taskctl import config
 from taskctl.errors import ModelError
+from taskctl.io import sha256_file
 from taskctl.perception.dataset import load_dataset
 from taskctl.perception.detector import (
     ArchSpec,
@@ -21,7 +22,6 @@ from taskctl.perception.detector import (
     Detector,
     TinyYolo,
     YoloDetector,
-    sha256_file,
 )
 from taskctl.perception.metrics import detection_summary
 from taskctl.perception.procedural import make_dataset
