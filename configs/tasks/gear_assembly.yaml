@@ -56,10 +56,18 @@ tree:
           - retry: {attempts: 2}
             name: RetryApproach
             child:
-              timeout: {seconds: 8}
-              name: ApproachTimeout
-              child:
-                ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
+              selector: ApproachOnce
+              children:
+                - timeout: {seconds: 8}
+                  name: ApproachTimeout
+                  child:
+                    ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
+                - sequence: Retract        # failed: straight up, let a transient pass, then retry
+                  children:
+                    - Retreat: {height_mm: 10}
+                      name: RetractUp
+                    - Wait: {seconds: 0.2}
+                    - Fail
           - sequence: Redetect
             children:
               - Return: {view_mm: [550, 100, 360]}
@@ -74,7 +82,7 @@ tree:
                   ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
       - selector: Align
         children:
-          - timeout: {seconds: 20}      # the paper's budget for stage 2 is 50 s in all
+          - timeout: {seconds: 8}       # the policy takes well under 1 s when it works
             name: AlignPolicy
             child:
               Align: {method: ppo, press_force: 3.0}
@@ -84,7 +92,7 @@ tree:
                 name: Reapproach
                 child:
                   ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
-              - timeout: {seconds: 30}
+              - timeout: {seconds: 20}
                 name: AlignSpiral
                 child:
                   Align: {method: spiral, press_force: 3.0}
