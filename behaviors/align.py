@@ -132,15 +132,16 @@ class Align(RobotLeaf):
     def update(self) -> Status:
         servo = self.servo
         assert servo is not None
-        fz = self.fz()
-        if not math.isfinite(fz):
+        w = self.sys.ft.read().force  # one reading and one FK per tick (this loop is hot)
+        fz = float(w[2])
+        if not np.all(np.isfinite(w)):
             self.arm.hold()
             return self._finish(Status.FAILURE, "the force sensor reads NaN; stopping")
         if fz > self.p.f_max:
             self.arm.hold()
             return self._finish(Status.FAILURE, f"force {fz:.1f} N above the safety limit {self.p.f_max:.1f} N")
-        depth = self._z_contact - float(self.arm.tcp_pose()[2, 3])
-        w = self.sys.ft.read().force
+        z_now = float(self.arm.tcp_pose()[2, 3])
+        depth = self._z_contact - z_now
         f_lat = math.hypot(float(w[0]), float(w[1]))
         now = self.now()
         if self._verify is None and depth > self.p.drop_depth:
@@ -176,7 +177,6 @@ class Align(RobotLeaf):
                 return self._finish(Status.FAILURE, "the gear dropped, but not onto the peg (a sideways probe "
                                                     "met nothing): it slid off the peg's edge")
             return self._servo_step(fz)
-        z_now = float(self.arm.tcp_pose()[2, 3])
         if self._z_base is None:  # the resting height, once the push has settled
             if now - self._t0 >= self.p.rest_time:
                 self._z_base = z_now
