@@ -274,11 +274,18 @@ def evaluate_sim(
 
     Returns a JSON-able dict: ``success_rate``, ``n_starts``, ``n_success``, ``mean_steps``
     and ``mean_sim_time_s`` over successes (None if none), ``outcomes`` (counts) and
-    ``trials`` (start, success, steps, sim time, outcome per start).
+    ``trials`` (start, success, steps, sim time, outcome per start). A start whose approach
+    fails (``reset`` raises MotionError) counts as a failed trial, outcome ``approach_failed``,
+    as in ``taskctl eval align``.
     """
     trials: list[dict[str, Any]] = []
     for s in starts_mm:
-        obs, info = env.reset(options={"start_mm": (float(s[0]), float(s[1]))})
+        try:
+            obs, info = env.reset(options={"start_mm": (float(s[0]), float(s[1]))})
+        except MotionError as exc:  # e.g. a force spike above the approach's limit: a failed trial
+            trials.append({"start_mm": [round(float(s[0]), 4), round(float(s[1]), 4)], "success": False,
+                           "steps": 0, "sim_time_s": None, "outcome": "approach_failed", "note": str(exc)})
+            continue
         done = False
         while not done:
             obs, _, term, trunc, info = env.step(act(obs))

@@ -88,7 +88,7 @@ def test_weights_round_trip_into_sb3() -> None:
     obs = grid.images.reshape(-1, 64, 64, 3)
     sb3, _ = model.predict(obs, deterministic=True)
     np.testing.assert_allclose(sb3, load_policy(PPO_DIR).actions_batch(obs), atol=1e-5)
-    assert float(model.policy.value_net.weight.abs().sum()) == 0.0  # the fresh value head starts at 0
+    assert float(model.policy.value_net.weight.detach().abs().sum()) == 0.0  # the fresh value head starts at 0
 
 
 def test_finetune_ppo_cli_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
