@@ -1,4 +1,4 @@
-# A 28 N spike (above the approach's f_max of 25 N, below the 30 N safety limit) for 12 ms: retract and retry.
+# A 26.5 N spike (above the approach's f_max of 25 N, below the 30 N safety limit) for 12 ms: retract and retry.
 base: ../gear_assembly.yaml
 faults:
-  wrench: {mode: spike, spike: 28.0, at: ApproachUntilForce, delay: 1.0, duration: 0.012}
+  wrench: {mode: spike, spike: 26.5, at: ApproachUntilForce, delay: 1.0, duration: 0.012}
