@@ -450,14 +450,16 @@ def pipeline_policy(args: PaperArgs) -> str:
 
 
 def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str, Any]]:
-    """Every run of the evaluation, the longest first (spiral trials mostly use the whole budget)."""
+    """Every run of the evaluation: the policies' trials, the pipeline runs among them, the spiral's last."""
     from taskctl.evaluation.align_eval import draw_starts
 
     starts = draw_starts(args.starts, args.seed)
     tasks: list[dict[str, Any]] = []
     perturbs = [("", args.starts)] + [(parse_perturbation(p).key, min(args.perturb_starts, args.starts))
                                       for p in args.perturb]
-    for method in sorted(available, key=lambda m: (m != "spiral", list(METHODS).index(m))):
+    # the policies first, the spiral (whose failures use the whole budget) last: an interrupted
+    # run keeps the cheap, informative rows, and a resume finishes the rest
+    for method in sorted(available, key=lambda m: (m == "spiral", list(METHODS).index(m))):
         for perturb, n in perturbs:
             for i in range(n):
                 tasks.append({"kind": "trial", "method": method, "perturb": perturb, "index": i,
@@ -493,8 +495,16 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
             unavailable[m] = str(why)
         else:
             available[m] = pid
+    # Methods whose weights are byte-identical to an earlier method's (e.g. a fine-tune that
+    # found nothing better than its parent) give identical trials: run them once, report both.
+    aliases: dict[str, str] = {}
+    for m in list(available):
+        twin = next((o for o in available if o != m and o not in aliases and available[o] == available[m]
+                     and available[m] != "" and list(available).index(o) < list(available).index(m)), None)
+        if twin is not None:
+            aliases[m] = twin
     done = open_log(log_path, args.header(), fresh)
-    tasks = build_tasks(args, available)
+    tasks = build_tasks(args, {m: pid for m, pid in available.items() if m not in aliases})
     wanted = {_record_key(t): t for t in tasks}
     records = {k: r for k, r in done.items() if k in wanted and r.get("policy_id") == wanted[k]["policy_id"]}
     todo = [t for t in tasks if _record_key(t) not in records]
@@ -518,8 +528,13 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
                 bar.set_postfix_str(f"{rec['method']}{'/' + rec['perturb'] if rec['perturb'] else ''} #{rec['index']}",
                                     refresh=False)
                 bar.update(1)
+    for alias, twin in aliases.items():
+        for rec in [r for r in records.values() if r.get("method") == twin]:
+            copy = {**rec, "method": alias, "same_weights_as": twin}
+            records[_record_key(copy)] = copy
     results = aggregate(args, records, available, unavailable)
-    results["complete"] = len(records) == len(tasks)
+    results["same_weights"] = aliases
+    results["complete"] = all(_record_key(t) in records for t in tasks)
     results["runs"] = {"done": len(records), "total": len(tasks), "this_call": len(todo),
                        "this_call_wall_s": round(time.perf_counter() - wall0, 1), "workers": workers,
                        "backend": backend}
