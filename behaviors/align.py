@@ -23,6 +23,7 @@ a laterally compliant arm would; if it does not drop, the search resumes where i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -66,6 +67,7 @@ class AlignParams:
     spiral_speed: float = positive(0.012)  # m/s
     max_offset: float = positive(0.006)  # m, clip on one policy step
     verify_move: float = positive(0.0006)  # m: after a drop, sideways probes (both ways) the peg must stop
+    verify_speed: float = positive(0.003)  # m/s: slow, the bore meets a stiff peg (~250 N/mm)
 
 
 def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:
@@ -152,6 +154,7 @@ class Align(RobotLeaf):
             m = self.p.verify_move
             self._probes = [(m, 0.0), (-m, 0.0), (0.0, m), (0.0, -m)]
             servo.stop_xy()
+            servo.limits = dataclasses.replace(servo.limits, lin_speed=self.p.verify_speed)
             servo.offset_xy(*self._probes[0])
         if self._verify is not None:
             if self._centre is not None:  # probed: centre the bore on the peg, then done
