@@ -53,7 +53,9 @@ def _guarded_descent(system: PybulletSystem, robot: RobotMotion, offset_xy: tupl
     bb.set(keys.PEG_POSITION, peg + (offset_xy[0], offset_xy[1], 0.0))
     bb.set(keys.TOOL_YAW, yaw)
     peak = _Peak(system)
-    approach = ApproachUntilForce("ApproachUntilForce", ApproachParams(f_z=f_z, f_max=1e3, travel=travel))
+    # on_peg_depth: let a seated bore slide on down to the teeth (the default stops 3 mm down)
+    approach = ApproachUntilForce("ApproachUntilForce", ApproachParams(f_z=f_z, f_max=1e3, travel=travel,
+                                                                       on_peg_depth=travel))
     root = py_trees.composites.Parallel("descent", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([approach]),
                                         children=[approach, peak])
     run_tree(root, system, max_sim_time=20, setup_kwargs={"robot": robot})
@@ -95,6 +97,8 @@ def bench_insertion(offsets_mm: tuple[float, ...] = OFFSETS_MM, seed: int = 0, f
         half = _guarded_descent(system, robot, (0.0, 0.0),
                                 _tool_yaw(robot) - system.cell_truth.gear_yaw_error() + pitch / 2, f_z, travel=0.03)
         py_trees.blackboard.Blackboard.set(keys.TOOL_YAW, yaw0)  # the grasp's nominal yaw
+        # the descent stopped on the teeth: the rotary search measures its depths from the peg top
+        py_trees.blackboard.Blackboard.set(keys.PEG_TOP_Z, float(system.cell_truth.peg_top()[2]))
         half_blocked = bool(system.cell_truth.seated() and not system.cell_truth.meshed()
                             and half["final_height_mm"] > -4.5)
         rotate = RotateToMesh("RotateToMesh", RotateParams())
