@@ -10,6 +10,7 @@ import pytest
 
 from taskctl import config
 from taskctl.cli import main
+from taskctl.learning.finetune import FinetuneConfig
 from taskctl.learning.sample import SampleConfig
 from taskctl.learning.train import TrainConfig
 from taskctl.perception.train import DetectorTrainConfig
@@ -29,10 +30,10 @@ def _kind(path: Path) -> str:
     data = config.load_yaml(path)
     if "tree" in data:
         return "task"
-    if "task" in data:
+    if "task" in data or "base" in data:
         return "run"
     if path.parent.name == "train":
-        return {"detector": "detector"}.get(path.stem, "rl" if path.stem in ("ppo", "dqn") else path.stem)
+        return {"detector": "detector", "finetune": "finetune"}.get(path.stem, "rl" if path.stem in ("ppo", "dqn") else path.stem)
     return path.stem
 
 
@@ -50,6 +51,9 @@ def test_every_config_loads(path: Path) -> None:
         config.load(DetectorTrainConfig, path)
     elif kind == "sample":
         config.load(SampleConfig, path)
+    elif kind == "finetune":
+        for algo in ("ppo", "dqn"):  # the command supplies algo
+            config.load(FinetuneConfig, path, [f"algo={algo}"])
     else:
         pytest.skip(f"{path.name}: loaded by its own command's tests")
 
