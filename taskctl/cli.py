@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "taskctl.commands.finetune",
     "taskctl.commands.run",
     "taskctl.commands.sample",
+    "taskctl.commands.import_policy",
     "taskctl.commands.synth",
     "taskctl.commands.train",
     "taskctl.commands.tree",

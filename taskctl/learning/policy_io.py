@@ -11,7 +11,8 @@ A policy directory holds two files, both written atomically:
   wall time).
 
 :func:`load_policy` rebuilds the network from the manifest, checks the sha256 and loads the
-tensors with safetensors: nothing is unpickled, and SB3 ``.zip`` files are refused.
+tensors with safetensors: nothing is unpickled, and SB3 ``.zip`` files are refused (an operator
+converts a trusted one once, explicitly: ``taskctl import-policy MODEL.zip --trust-pickle``).
 """
 
 from __future__ import annotations
@@ -333,3 +334,37 @@ def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
     if not (isinstance(obs_shape, list) and len(obs_shape) == 3 and obs_shape[2] == 3):
         raise ModelError(f"{mpath}: key 'obs_shape': expected [H, W, 3], got {obs_shape!r}")
     return AlignPolicy(net, manifest, seed=seed)
+
+
+def convert_sb3_zip(path: str | Path, out_dir: str | Path, *, allow_pickle: bool = False,
+                    max_step: float = DEFAULT_MAX_STEP) -> Path:
+    """Convert a stable-baselines3 ``.zip`` (PPO or DQN with this project's network) into a
+    safetensors policy folder; returns its manifest path.
+
+    An SB3 zip holds pickled objects, so loading one can run code. It is refused unless the
+    operator opts in (the ``allow_pickle`` argument) for a file they trust; the conversion is
+    the only place that ever unpickles, and everything loads as data afterwards.
+    """
+    p = Path(path)
+    if not allow_pickle:
+        raise ModelError(
+            f"{p}: refusing to load a stable-baselines3 .zip (it unpickles objects, which can run code); "
+            "if you trust the file, convert it once with --trust-pickle"
+        )
+    if p.suffix.lower() != ".zip" or not p.is_file():
+        raise ModelError(f"{p}: not a stable-baselines3 .zip file")
+    from stable_baselines3 import DQN, PPO
+
+    errors = []
+    for cls in (PPO, DQN):
+        try:
+            model = cls.load(str(p), device="cpu")
+            break
+        except Exception as exc:  # SB3 raises many kinds; report them together below
+            errors.append(f"{cls.__name__}: {exc.__class__.__name__}")
+    else:
+        raise ModelError(f"{p}: not a loadable PPO or DQN model ({'; '.join(errors)})")
+    try:
+        return export_policy(model, out_dir, max_step=max_step, train_info={"converted_from": str(p)})
+    except (KeyError, ValueError, RuntimeError) as exc:
+        raise ModelError(f"{p}: the model's network is not this project's AlignCNN policy ({exc})".replace("\n", " ")) from None
