@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from hw.interface import ReturnType, RobotSystem
 from taskctl.config import positive
 from taskctl.errors import HardwareError, MotionError
+from taskctl.motion import limits
 from taskctl.motion.kinematics import PandaKinematics
 from taskctl.motion.limits import scaled
 from taskctl.motion.se3 import rotx, rotz
@@ -27,7 +28,7 @@ from taskctl.motion.trajectory import CartesianLine, JointTrajectory
 Vec = NDArray[np.float64]
 TCP = "tcp"
 #: Ready pose, gripper down (rad); the IK posture.
-Q_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+Q_READY = np.array(limits.Q_READY)
 
 
 @dataclass(frozen=True, kw_only=True)
