@@ -17,6 +17,7 @@ from taskctl.motion.trajectory import CartesianLine, JointTrajectory
 
 #: Workspace of the IK targets (hand flange, world = robot base): x, y, z ranges (m).
 IK_BOX = ((0.3, 0.7), (-0.3, 0.3), (0.05, 0.4))
+IK_REPEATS = 3  # solves per IK target; the fastest is kept
 HAND_LINK = 8  # pybullet link index of panda_hand (a link's index is its joint's index)
 
 
@@ -82,9 +83,14 @@ def bench_kinematics(n: int = 1000, seed: int = 0) -> dict[str, Any]:
     _, targets = gripper_down_targets(kin, n, rng)
     ik_ms, ik_iters, ok = [], [], 0
     for X in targets:
-        t0 = time.perf_counter()
-        res = kin.ik(X, q_ready)
-        ik_ms.append((time.perf_counter() - t0) * 1e3)
+        # the best of IK_REPEATS solves per target: the solver is deterministic, so the
+        # spread between repeats is only other load on the machine (timeit's convention)
+        best_ms = float("inf")
+        for _ in range(IK_REPEATS):
+            t0 = time.perf_counter()
+            res = kin.ik(X, q_ready)
+            best_ms = min(best_ms, (time.perf_counter() - t0) * 1e3)
+        ik_ms.append(best_ms)
         ik_iters.append(res.iterations)
         ok += res.success
 

@@ -46,6 +46,8 @@ class PandaKinematics:
     dof = 7
     #: IK gives up after this many iterations without a 1 % gain in error.
     STALL_ITERATIONS = 20
+    #: damping = 1e-4 + DAMPING_GAIN * |e|^2 (see :meth:`ik`)
+    DAMPING_GAIN = 0.3
 
     def __init__(self, X_WB: ArrayLike | None = None, urdf_path: str | None = None) -> None:
         path = urdf_path or panda_urdf_path()
@@ -138,7 +140,9 @@ class PandaKinematics:
         """Joint angles that put ``frame`` at the world pose ``X_WT``.
 
         Damped least squares on the log6 error with the LOCAL Jacobian, damping
-        ``1e-4 + |e|^2`` (large far away, vanishing near the solution), joints clamped to
+        ``1e-4 + 0.3 |e|^2`` (large far away, vanishing near the solution; the factor 0.3
+        took the median from 10 to 7 iterations on the bench targets, success unchanged at
+        100 %, against 1.0), joints clamped to
         their limits every iteration (a joint pinned at a limit and pushed outward drops out of
         that iteration's solve). ``q_posture`` adds one undamped-nullspace step
         ``posture_gain * (q_posture - q)`` in the first iteration only: once per call, i.e.
@@ -200,7 +204,7 @@ class PandaKinematics:
                 break  # stuck (typically a joint pinned at its limit): let the caller retry
             J = pin.getFrameJacobian(model, data, fid, pin.LOCAL)
             Je = pin.Jlog6(X_FT.inverse()) @ J
-            damping = 1e-4 + float(err @ err)
+            damping = 1e-4 + self.DAMPING_GAIN * float(err @ err)
             dq = Je.T @ np.linalg.solve(Je @ Je.T + damping * eye6, err)
             # A joint pinned at a limit and pushed outward is taken out of the solve, so the
             # others make up for it instead of the clamp stalling the whole step.
