@@ -8,8 +8,9 @@ Methods:
 - ``ppo`` / ``dqn``: a policy trained on the offline grid (1 mm cells). When it stops
   moving (its offset is under ``arrive_tol``, or it comes back to a point it visited) the
   bore is within about a cell of the peg, finer than the grid can say; a small local spiral
-  of ``micro_pitch`` (below the 0.3 mm diametral play) then finds the hole, and the policy
-  resumes if that spiral ends without a drop.
+  of ``micro_pitch`` (below the 0.3 mm diametral play), centred where the policy stopped or
+  on the mean of the points it cycles over, then finds the hole; the policy resumes if that
+  spiral ends without a drop, and the next local spiral is larger.
 - ``spiral``: the paper's baseline, an Archimedean spiral about the contact point with a
   pitch matched to the clearance, at constant speed.
 
@@ -60,6 +61,8 @@ class AlignParams:
     max_steps: int = positive(60)  # policy steps before giving up
     arrive_tol: float = positive(0.0006)  # m: a policy offset smaller than this = "here"
     micro_radius: float = positive(0.0012)  # m, local spiral after the policy arrives
+    micro_growth: float = positive(1.5)  # each further local spiral's radius, times the last one's
+    micro_radius_max: float = positive(0.003)  # m
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -106,6 +109,7 @@ class Align(RobotLeaf):
         self._z_base: float | None = None
         self._verify: tuple[float, float] | None = None
         self._micro: SpiralSearch | None = None
+        self._micro_runs = 0
         self._touched: list[tuple[float, float]] = []
         self._centre: tuple[float, float] | None = None
         self._paused_at = 0.0
@@ -258,14 +262,23 @@ class Align(RobotLeaf):
         dx, dy = (float(v) for v in np.clip(self.policy.predict(obs), -self.p.max_offset, self.p.max_offset))
         self._steps += 1
         here = (servo.x, servo.y)
-        revisit = any(math.dist(here, v) < 0.4e-3 for v in self._visited)
-        self._visited.append(here)
-        if math.hypot(dx, dy) < self.p.arrive_tol or revisit:
-            self._micro = SpiralSearch(self.p.micro_pitch, self.p.micro_radius, self.p.micro_speed, centre=here)
+        first = next((i for i, v in enumerate(self._visited) if math.dist(here, v) < 0.4e-3), None)
+        if math.hypot(dx, dy) < self.p.arrive_tol or first is not None:
+            # Arrived, or came back to a point it visited: the policy cycles around a goal it
+            # cannot resolve on its 1 mm grid (A -> B -> A), so the goal lies within the cycle:
+            # the local spiral is centred on the cycle's mean. Each further local spiral (the
+            # last found nothing) grows by ``micro_growth``.
+            cycle = self._visited[first:] if first is not None else [here]
+            centre = (float(np.mean([c[0] for c in cycle])), float(np.mean([c[1] for c in cycle])))
+            radius = min(self.p.micro_radius * self.p.micro_growth ** self._micro_runs, self.p.micro_radius_max)
+            self._micro = SpiralSearch(self.p.micro_pitch, radius, self.p.micro_speed, centre=centre)
+            self._micro_runs += 1
             self._mode, self._t_mode = "micro", now
             self._visited.clear()
-            self.feedback_message = f"step {self._steps}: policy arrived, local spiral"
+            why = "arrived" if first is None else f"cycles over {len(cycle)} points"
+            self.feedback_message = f"step {self._steps}: policy {why}, local spiral of {radius * 1e3:.1f} mm"
             return None
+        self._visited.append(here)
         servo.offset_xy(dx, dy)
         self._record()
         self.feedback_message = f"step {self._steps}: offset ({dx * 1e3:+.1f}, {dy * 1e3:+.1f}) mm"

@@ -1,0 +1,63 @@
+"""Align's local search when a 1 mm-grid policy cannot resolve the goal, in the physics sim.
+
+A scripted policy stands in for the learned one so that the path is known: the tests
+exercise the behaviour's fallback, not the network (the shipped policies are evaluated by
+``taskctl eval align``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from taskctl.evaluation.align_eval import AlignTrials
+
+
+class ScriptedPolicy:
+    """Returns ``offsets`` (m) in turn, whatever the image."""
+
+    obs_shape = (64, 64, 3)
+
+    def __init__(self, offsets: list[tuple[float, float]]) -> None:
+        self.offsets, self.calls = offsets, 0
+
+    def predict(self, obs: np.ndarray) -> np.ndarray:
+        assert obs.shape == self.obs_shape and obs.dtype == np.uint8
+        out = self.offsets[self.calls % len(self.offsets)]
+        self.calls += 1
+        return np.asarray(out)
+
+
+@pytest.fixture(scope="module")
+def trials() -> Iterator[AlignTrials]:
+    t = AlignTrials("dqn", "scripted")
+    yield t
+    t.close()
+
+
+def run(trials: AlignTrials, policy: ScriptedPolicy, start_mm: tuple[float, float]) -> dict:
+    trials.models["policy:scripted"] = policy
+    return trials.trial(start_mm)
+
+
+def test_a_policy_cycling_around_the_goal_is_searched_about_the_cycle_centre(trials: AlignTrials) -> None:
+    # Up 1 mm, down 1 mm, ...: it cycles between (0.3, -1.2) and (0.3, -0.2) mm, neither
+    # within the 0.15 mm play. The peg is 1.24 mm from the point it comes back to (out of
+    # a 1.2 mm local spiral about that point) and 0.76 mm from the cycle's centre.
+    policy = ScriptedPolicy([(0.0, 0.001), (0.0, -0.001)])
+    res = run(trials, policy, (0.3, -1.2))
+    assert res["success"], res["note"]
+    assert "centred by probing" in res["note"]
+    assert policy.calls == 3  # up, down, then back at the first point: local spiral
+    assert res["time_s"] < 10.0
+
+
+def test_each_further_local_spiral_is_larger(trials: AlignTrials) -> None:
+    # The policy "arrives" 1.5 mm from the peg: the first local spiral (1.2 mm) misses,
+    # the policy is asked again and stays, and the second (1.8 mm) finds the hole.
+    policy = ScriptedPolicy([(0.0, 0.0)])
+    res = run(trials, policy, (1.5, 0.0))
+    assert res["success"], res["note"]
+    assert policy.calls == 2
