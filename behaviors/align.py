@@ -16,10 +16,12 @@ Methods:
 
 The gear "drops" when the measured tool height falls ``drop_depth`` below the contact
 height; four sideways probes then check that the peg really is inside the bore (off the
-peg's edge one direction is free) and centre the bore between the contacts. When the bore catches the peg's edge (it sinks ``sink_depth`` below its resting
-height) the search pauses and the tool yields to the lateral force for up to
-``comply_time``: the edge pushes the bore towards the peg's axis, so yielding centres it, as
-a laterally compliant arm would; if it does not drop, the search resumes where it paused.
+peg's edge one direction is free) and centre the bore between the contacts. When the bore
+catches the peg's edge (it sinks ``sink_depth`` below its resting height, or in the local
+spiral the lateral force passes ``f_catch``) the search pauses and the tool yields to the
+lateral force for up to ``comply_time``: the edge pushes the bore towards the peg's axis, so
+yielding centres it, as a laterally compliant arm would; if it does not drop, the search
+resumes where it paused.
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ class AlignParams:
     rest_time: float = positive(0.06)  # s for the push to settle before the resting height is taken
     f_deadband: float = positive(1.5)  # N of lateral force (friction) not yielded to
     f_jam: float = positive(4.0)  # N lateral: the bore caught the peg's edge
+    f_catch: float = positive(10.0)  # N lateral in the local spiral: caught on the peg's edge
     comply_gain: float = positive(2.5e-4)  # m/(N s), yielding to the lateral force
     comply_time: float = positive(0.4)  # s of yielding before the search resumes
     settle: float = 0.02  # s at rest before each image
@@ -189,7 +192,10 @@ class Align(RobotLeaf):
                 self._z_base = z_now
             return self._servo_step(fz)
         sink = self._z_base - z_now
-        if self._comply_until is None and sink > self.p.sink_depth:
+        # caught: the bore sank onto the peg's edge, or (in the slow local spiral, where sliding
+        # friction stays under about 6 N) the peg's edge pushes back sideways
+        caught = sink > self.p.sink_depth or (self._mode == "micro" and f_lat > self.p.f_catch)
+        if self._comply_until is None and caught:
             self._comply_until, self._paused_at = now + self.p.comply_time, now
             self._record()
         if self._comply_until is not None:
