@@ -534,8 +534,9 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
             records[_record_key(copy)] = copy
     results = aggregate(args, records, available, unavailable)
     results["same_weights"] = aliases
-    results["complete"] = all(_record_key(t) in records for t in tasks)
-    results["runs"] = {"done": len(records), "total": len(tasks), "this_call": len(todo),
+    n_done = sum(_record_key(t) in records for t in tasks)  # not the copies made for twins
+    results["complete"] = n_done == len(tasks)
+    results["runs"] = {"done": n_done, "total": len(tasks), "this_call": len(todo),
                        "this_call_wall_s": round(time.perf_counter() - wall0, 1), "workers": workers,
                        "backend": backend}
     results["command"] = args.command(out, workers, backend)
