@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -246,6 +247,9 @@ class PybulletSystem(RobotSystem):
         self.cfg = cfg
         self.cid = -1
         self._time = 0.0
+        #: wall seconds spent in pybullet's physics steps and renderer, and their counts:
+        #: where a run's wall time goes (``taskctl bench motion`` reports them)
+        self.wall = {"physics_s": 0.0, "steps": 0, "render_s": 0.0, "frames": 0}
         self.gear_spec = held_gear_spec(cfg.scene.parts)
         n = cfg.control_period / cfg.scene.physics.time_step
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
@@ -336,11 +340,14 @@ class PybulletSystem(RobotSystem):
 
     def _step(self) -> ReturnType:
         dt = self.cfg.scene.physics.time_step
+        t0 = time.perf_counter()
         for _ in range(self._substeps):
             self._apply_motors()
             p.stepSimulation(physicsClientId=self.cid)
             self._time += dt
             self._update_grasp()
+        self.wall["physics_s"] += time.perf_counter() - t0
+        self.wall["steps"] += self._substeps
         return ReturnType.OK
 
     def _apply_motors(self) -> None:
@@ -485,6 +492,7 @@ class PybulletSystem(RobotSystem):
         proj = _projection(K)
         look = look or self.cfg.scene.look
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+        t0 = time.perf_counter()
         w, h, rgba, dbuf, seg = p.getCameraImage(
             K.width, K.height, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
             lightDirection=list(look.light_direction), lightAmbientCoeff=look.ambient,
@@ -497,6 +505,8 @@ class PybulletSystem(RobotSystem):
         depth = (far * near / (far - (far - near) * d)).astype(np.float32)
         depth[(d >= 1.0) | (depth >= far)] = 0.0
         segm = np.asarray(seg, np.int32).reshape(h, w) if segmentation else None
+        self.wall["render_s"] += time.perf_counter() - t0
+        self.wall["frames"] += 1
         return rgb, depth, segm
 
 

@@ -68,8 +68,11 @@ def _motion(args: argparse.Namespace) -> int:
     c.print(f"FK max error {res['fk_max_error_m']:.2e} m; IK success {res['ik_success_rate'] * 100:.1f} %, "
             f"median {res['ik_median_ms']:.3f} ms, p99 {res['ik_p99_ms']:.3f} ms; Ruckig median "
             f"{res['ruckig_median_ms']:.4f} ms")
-    c.print(f"real-time factor {rt['realtime_factor']:.2f} (camera {rt['camera']}); "
-            f"{res['realtime_policy_camera']['realtime_factor']:.2f} with the camera at 160x120")
+    for r in (rt, res["realtime_policy_camera"]):
+        split = ", ".join(f"{k} {v:.3f}" for k, v in r["wall_s_per_sim_s"].items())
+        c.print(f"real-time factor {r['realtime_factor']:.2f} (camera {r['camera']}): wall s per simulated s: {split} "
+                f"({r['physics_ms_per_step']:.3f} ms per physics step, {r['render_ms_per_frame']:.1f} ms per frame, "
+                f"{r['controller_ms_per_tick']:.3f} ms per control tick)")
     if args.json:
         write_json(args.json, res)
     return 0

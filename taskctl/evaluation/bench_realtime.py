@@ -41,11 +41,22 @@ def bench_realtime(width: int = 320, height: int = 240, rate_hz: float = 10.0) -
             Grasp("Grasp", GraspParams()), Return("Return", ReturnParams())])
         cam = _Camera(system, rate_hz)
         root = py_trees.composites.Parallel("bench", policy=ParallelPolicy.SuccessOnSelected([work]), children=[work, cam])
+        w0 = dict(system.wall)
         t0 = time.perf_counter()
         res = run_tree(root, system, max_sim_time=30, setup_kwargs={"robot": robot}, settle_s=0.0)
         wall = time.perf_counter() - t0
-        return {"realtime_factor": round(res.sim_time / wall, 3), "sim_time_s": round(res.sim_time, 3),
+        w = {k: system.wall[k] - w0[k] for k in w0}
+        sim = res.sim_time
+        physics, render = w["physics_s"], w["render_s"]
+        ticks = max(1, round(sim / system.control_period))
+        # Where each simulated second goes (wall seconds): the real-time factor is 1 / their sum.
+        per_sim_s = {"physics": physics / sim, "camera": render / sim, "controller": (wall - physics - render) / sim}
+        return {"realtime_factor": round(sim / wall, 3), "sim_time_s": round(sim, 3),
                 "wall_time_s": round(wall, 3), "camera": f"{width}x{height} at {rate_hz:g} Hz", "frames": cam.frames,
-                "status": res.status.name}
+                "status": res.status.name,
+                "physics_ms_per_step": round(physics / max(1, w["steps"]) * 1e3, 4),
+                "render_ms_per_frame": round(render / max(1, w["frames"]) * 1e3, 3),
+                "controller_ms_per_tick": round((wall - physics - render) / ticks * 1e3, 4),
+                "wall_s_per_sim_s": {k: round(v, 4) for k, v in per_sim_s.items()}}
     finally:
         system.shutdown()

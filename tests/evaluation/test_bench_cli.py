@@ -1,0 +1,41 @@
+"""`taskctl bench insertion` and `taskctl bench motion` end to end through the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from taskctl.cli import main
+
+
+def test_bench_insertion_meets_the_physics_contract(tmp_path: Path) -> None:
+    out = tmp_path / "insertion.json"
+    assert main(["bench", "insertion", "--json", str(out)]) == 0  # exit 1 when the contract fails
+    res = json.loads(out.read_text())
+    seated = {t["offset_mm"]: t["seated"] for t in res["trials"]}
+    assert sorted(seated) == [0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 3.0]
+    assert all(seated[o] for o in (0.0, 0.05, 0.1)) and not any(seated[o] for o in (0.3, 0.5, 1.0, 3.0))
+    assert all(set(t) >= {"offset_mm", "seated", "peak_force_z_n", "final_height_mm"} for t in res["trials"])
+    assert res["mesh"]["in_phase_seated"] and res["mesh"]["half_pitch_blocked"]
+    assert res["mesh"]["rotary_search_meshed"]
+
+
+def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path: Path) -> None:
+    out = tmp_path / "motion.json"
+    assert main(["bench", "motion", "--n", "30", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["fk_max_error_m"] < 1e-6
+    assert res["ik_success_rate"] == 1.0
+    assert res["ik_median_ms"] > 0 and res["ruckig_median_ms"] > 0
+    for rt in (res["realtime"], res["realtime_policy_camera"]):
+        assert rt["status"] == "SUCCESS"
+        assert rt["frames"] == pytest.approx(rt["sim_time_s"] * 10, abs=1.5)  # 10 Hz
+        split = rt["wall_s_per_sim_s"]
+        assert all(v > 0 for v in split.values())
+        # the three parts account for the whole wall time: their sum is 1 / RTF
+        assert sum(split.values()) == pytest.approx(1 / rt["realtime_factor"], rel=0.02)
+    assert res["realtime_factor"] == res["realtime"]["realtime_factor"]
+    # a 320 x 240 frame has four times the pixels of a 160 x 120 one
+    assert res["realtime"]["render_ms_per_frame"] > 2 * res["realtime_policy_camera"]["render_ms_per_frame"]
