@@ -1,4 +1,10 @@
-"""Stage 1 -> 2: go above the peg estimate and descend until the vertical force passes f_z."""
+"""Stage 1 -> 2: go above the peg estimate and descend until the vertical force passes f_z.
+
+A retry starts where the last try left the gear: on the peg top, perhaps with the bore
+caught on the peg's edge. A joint move from there would drag the gear sideways across the
+peg (a stiff contact: tens of newtons within a millimetre), so when the tool starts below the
+clearance height near the peg it first lifts straight up to that height.
+"""
 
 from __future__ import annotations
 
@@ -25,6 +31,8 @@ class ApproachParams:
     travel: float = positive(0.025)  # m of descent below the start before giving up (no contact)
     speed: float = positive(0.008)  # m/s, descent speed (contact here is stiff: ~75 N/mm)
     on_peg_depth: float = positive(0.0015)  # m: contact this far below the estimated peg top = the bore went over the peg
+    lift_radius: float = positive(0.04)  # m: starting below the clearance height this close to the peg, lift first
+    lift_speed: float = positive(0.02)  # m/s
 
 
 @register("ApproachUntilForce", params=ApproachParams)
@@ -43,8 +51,17 @@ class ApproachUntilForce(RobotLeaf):
         self._yaw = float(self.bb.get(keys.TOOL_YAW)) if self.bb.exists(keys.TOOL_YAW) else 0.0
         self._peg = peg
         self._start = peg + (0.0, 0.0, self.p.clearance)
-        self._phase, self._peak = "above", 0.0
-        self.follow(self.arm.plan_joint(tool_down(self._start, self._yaw)))
+        self._peak = 0.0
+        X = self.arm.tcp_pose()
+        near = float(np.hypot(*(X[:2, 3] - peg[:2]))) < self.p.lift_radius
+        if near and X[2, 3] < self._start[2] - 1e-3:
+            up = X.copy()
+            up[2, 3] = self._start[2]
+            self._phase = "lift"
+            self.follow(self.arm.plan_line(up, speed=self.p.lift_speed))
+        else:
+            self._phase = "above"
+            self.follow(self.arm.plan_joint(tool_down(self._start, self._yaw)))
 
     def update(self) -> Status:
         status = self.track()
@@ -58,6 +75,12 @@ class ApproachUntilForce(RobotLeaf):
             self.arm.hold()
             self.feedback_message = f"force {self._peak:.1f} N above the safety limit {self.p.f_max:.1f} N"
             return Status.FAILURE
+        if self._phase == "lift":
+            if status is MotionStatus.DONE:
+                self._phase = "above"
+                self.follow(self.arm.plan_joint(tool_down(self._start, self._yaw)))
+            self.feedback_message = "lifting clear of the peg"
+            return Status.RUNNING
         if self._phase == "above":
             if status is MotionStatus.DONE:
                 self.sys.ft.zero()  # the held gear's weight, at rest in free air
