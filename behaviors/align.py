@@ -20,8 +20,8 @@ peg's edge one direction is free) and centre the bore between the contacts. When
 catches the peg's edge (it sinks ``sink_depth`` below its resting height, or in the local
 spiral the lateral force passes ``f_catch``) the search pauses and the tool yields to the
 lateral force for up to ``comply_time``: the edge pushes the bore towards the peg's axis, so
-yielding centres it, as a laterally compliant arm would; if it does not drop, the search
-resumes where it paused.
+yielding centres it, as a laterally compliant arm would; it yields on while the gear keeps
+sinking, and if it does not drop, the search resumes where it paused.
 """
 
 from __future__ import annotations
@@ -60,12 +60,17 @@ class AlignParams:
     f_catch: float = positive(10.0)  # N lateral in the local spiral: caught on the peg's edge
     comply_gain: float = positive(2.5e-4)  # m/(N s), yielding to the lateral force
     comply_time: float = positive(0.4)  # s of yielding before the search resumes
+    still_sinking: float = positive(0.0001)  # m deeper than when the yielding began: yield on
     settle: float = 0.02  # s at rest before each image
     max_steps: int = positive(60)  # policy steps before giving up
     arrive_tol: float = positive(0.0006)  # m: a policy offset smaller than this = "here"
     micro_radius: float = positive(0.0012)  # m, local spiral after the policy arrives
     micro_growth: float = positive(1.5)  # each further local spiral's radius, times the last one's
     micro_radius_max: float = positive(0.003)  # m
+    # the centre of each local spiral becomes the peg estimate's x/y (for a fallback's
+    # re-approach): seen from just above the peg, it suffers less from a camera calibration
+    # error than the detection from the viewing pose
+    refine_estimate: bool = True
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -90,7 +95,8 @@ class Align(RobotLeaf):
     def __init__(self, name: str, params: AlignParams) -> None:
         super().__init__(name)
         self.p = params
-        self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT), write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS))
+        self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT),
+                  write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS, keys.PEG_POSITION))
         self.policy: AlignPolicy | None = None
         self.servo: CartesianServo | None = None
 
@@ -109,6 +115,7 @@ class Align(RobotLeaf):
         self._path: list[tuple[float, float]] = [(self.servo.x, self.servo.y)]
         self._visited: list[tuple[float, float]] = []
         self._comply_until: float | None = None
+        self._comply_depth = 0.0
         self._z_base: float | None = None
         self._verify: tuple[float, float] | None = None
         self._micro: SpiralSearch | None = None
@@ -196,9 +203,13 @@ class Align(RobotLeaf):
         # friction stays under about 6 N) the peg's edge pushes back sideways
         caught = sink > self.p.sink_depth or (self._mode == "micro" and f_lat > self.p.f_catch)
         if self._comply_until is None and caught:
-            self._comply_until, self._paused_at = now + self.p.comply_time, now
+            self._comply_until, self._paused_at, self._comply_depth = now + self.p.comply_time, now, depth
             self._record()
         if self._comply_until is not None:
+            if now >= self._comply_until and depth - self._comply_depth > self.p.still_sinking:
+                # still going down: the bore is entering over the peg; moving on now would drag
+                # the half-engaged gear sideways across the peg
+                self._comply_until, self._comply_depth = now + self.p.comply_time, depth
             if now < self._comply_until:
                 # yield to the part of the lateral force above friction's level (a deadband)
                 scale = max(0.0, f_lat - self.p.f_deadband) / f_lat if f_lat > 0 else 0.0
@@ -278,6 +289,9 @@ class Align(RobotLeaf):
             centre = (float(np.mean([c[0] for c in cycle])), float(np.mean([c[1] for c in cycle])))
             radius = min(self.p.micro_radius * self.p.micro_growth ** self._micro_runs, self.p.micro_radius_max)
             self._micro = SpiralSearch(self.p.micro_pitch, radius, self.p.micro_speed, centre=centre)
+            if self.p.refine_estimate and self.bb.exists(keys.PEG_POSITION):
+                z = float(np.asarray(self.bb.get(keys.PEG_POSITION))[2])
+                self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
             self._micro_runs += 1
             self._mode, self._t_mode = "micro", now
             self._visited.clear()

@@ -18,7 +18,8 @@ PLATFORM_POSITION = "/perception/platform_position"
 """(3,) float array, m, frame W: centre of the detected target platform."""
 
 PEG_POSITION = "/perception/peg_position"
-"""(3,) float array, m, frame W: the peg's axis point at its top face, from the detection."""
+"""(3,) float array, m, frame W: the peg's axis point at its top face, from the detection; its
+x/y refined by Align where a policy stopped (see ``AlignParams.refine_estimate``)."""
 
 GEAR_IN_HAND = "/grasp/gear_in_hand"
 """bool: the gripper holds the 20-tooth gear (set by Grasp, cleared on release)."""

@@ -8,7 +8,8 @@
 # - Detect: another picture when the camera dropped the frame or the detection was weak.
 # - ApproachUntilForce: retract above the estimate and approach again (NaN or spiking force,
 #   no contact); then re-detect from the viewing pose and approach once more.
-# - Align: the policy first; when it fails, re-approach and fall back to the spiral search.
+# - Align: the policy first; when it fails, re-approach where the policy stopped and fall
+#   back to a slow spiral search about that point.
 # - Regrasp: when a later stage fails, the whole task once more (PutBack + a fresh grasp);
 #   when that fails too the run gives up and the runner holds the arm at rest.
 tree:
@@ -92,10 +93,13 @@ tree:
                 name: Reapproach
                 child:
                   ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
-              - timeout: {seconds: 20}
+              - timeout: {seconds: 30}   # at 6 mm/s the spiral reaches 3.8 mm in 30 s
                 name: AlignSpiral
                 child:
-                  Align: {method: spiral, press_force: 3.0}
+                  # half the baseline's speed: at 12 mm/s the bore crosses the hole (0.3 mm of
+                  # play) in 25 ms, often too short to drop; the re-approach goes to where the
+                  # policy stopped (Align's refine_estimate), usually within 2 mm of the peg
+                  Align: {method: spiral, press_force: 3.0, spiral_speed_mm: 6}
                   name: SpiralSearch
       - LowerTo: {h_t_mm: 3.6}
       - timeout: {seconds: 8}

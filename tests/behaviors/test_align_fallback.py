@@ -10,8 +10,10 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import numpy as np
+import py_trees
 import pytest
 
+from taskctl import keys
 from taskctl.evaluation.align_eval import AlignTrials
 
 
@@ -52,6 +54,10 @@ def test_a_policy_cycling_around_the_goal_is_searched_about_the_cycle_centre(tri
     assert "centred by probing" in res["note"]
     assert policy.calls == 3  # up, down, then back at the first point: local spiral
     assert res["time_s"] < 10.0
+    # the cycle's centre became the peg estimate (for a fallback's re-approach)
+    peg = trials.system.truth.peg_top()
+    estimate = np.asarray(py_trees.blackboard.Blackboard.get(keys.PEG_POSITION))
+    assert (estimate[:2] - peg[:2]) * 1e3 == pytest.approx([0.3, -0.7], abs=0.02)
 
 
 def test_each_further_local_spiral_is_larger(trials: AlignTrials) -> None:
