@@ -11,14 +11,13 @@ import functools
 import html
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from taskctl.errors import DatasetError
+from taskctl.io import atomic_write_text
 from taskctl.treelog import stage_table
 
 STATUSES = ("INVALID", "RUNNING", "SUCCESS", "FAILURE")
@@ -308,21 +307,6 @@ def render_html(log: RunLog) -> str:
 """
 
 
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temp file in the same folder and ``os.replace``."""
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
-
-
 def write_html(log: RunLog | str | Path, html_path: str | Path) -> Path:
     """Render a tick log (parsed, or its path) to ``html_path``, atomically; returns the path."""
-    return write_text_atomic(html_path, render_html(log if isinstance(log, RunLog) else load_log(log)))
+    return atomic_write_text(html_path, render_html(log if isinstance(log, RunLog) else load_log(log)))

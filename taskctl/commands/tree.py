@@ -27,9 +27,9 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from behaviors.registry import load_all
     from taskctl.errors import ConfigError
+    from taskctl.io import atomic_write_text
     from taskctl.tree import describe_tree, load_tree, node_info, task_file, to_dot
     from taskctl.treelog import node_paths
-    from taskctl.view import write_text_atomic
 
     if args.behaviours:
         registry = load_all()
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         print("leaf parameters (SI units):")
         print("\n".join(rows))
     if args.dot is not None:
-        write_text_atomic(args.dot, to_dot(root))
+        atomic_write_text(args.dot, to_dot(root))
         print(f"wrote {args.dot}")
     return 0
 

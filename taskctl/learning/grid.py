@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from taskctl.errors import DatasetError
-from taskctl.io import sha256_file
+from taskctl.io import atomic_open, sha256_file
 
 #: Current version of the grid file format.
 GRID_FORMAT_VERSION = 1
@@ -147,24 +145,15 @@ def save_grid(path: str | Path, data: GridData) -> Path:
         meta_json = json.dumps(data.meta, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise DatasetError(f"{p}: key 'meta': not JSON-serialisable ({exc})") from None
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(
-                fh,
-                version=np.int64(GRID_FORMAT_VERSION),
-                images=np.ascontiguousarray(data.images),
-                pitch=np.float64(data.pitch),
-                target_rc=np.asarray(data.target_rc, dtype=np.int64),
-                meta=np.array(meta_json),
-            )
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; data files are meant to be shared
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(p) as fh:
+        np.savez_compressed(
+            fh,
+            version=np.int64(GRID_FORMAT_VERSION),
+            images=np.ascontiguousarray(data.images),
+            pitch=np.float64(data.pitch),
+            target_rc=np.asarray(data.target_rc, dtype=np.int64),
+            meta=np.array(meta_json),
+        )
     return p
 
 

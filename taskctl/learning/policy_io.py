@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,6 +28,7 @@ import torch
 from torch import nn
 
 from taskctl.errors import ModelError
+from taskctl.io import atomic_write_bytes
 from taskctl.learning.networks import ARCHITECTURE, CnnTrunk, build_head
 from taskctl.learning.offline_env import DEFAULT_MAX_STEP, DISCRETE_OFFSETS
 
@@ -37,7 +36,6 @@ MANIFEST_NAME = "manifest.json"
 WEIGHTS_NAME = "policy.safetensors"
 MANIFEST_FORMAT = "taskctl-policy"
 MANIFEST_VERSION = 1
-_FILE_MODE = 0o644  # mkstemp creates 0600; model files are meant to be shared
 _REFUSED_SUFFIXES = (".zip", ".pt", ".pth", ".pkl", ".pickle", ".ckpt", ".bin")
 
 
@@ -60,20 +58,6 @@ class AlignNet(nn.Module):
 
 
 # -- export ------------------------------------------------------------------------------
-def _atomic_write(path: Path, payload: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _linear_widths(seq: nn.Sequential) -> list[int]:
     return [m.out_features for m in seq if isinstance(m, nn.Linear)]
 
@@ -152,7 +136,7 @@ def export_policy(
     payload = st_save(tensors, metadata={"format": MANIFEST_FORMAT, "algo": algo})
     out = Path(out_dir)
     weights = out / WEIGHTS_NAME
-    _atomic_write(weights, payload)
+    atomic_write_bytes(weights, payload)
     if algo == "dqn":
         action: dict[str, Any] = {"mode": "discrete", "offsets_m": [list(o) for o in DISCRETE_OFFSETS]}
     else:
@@ -184,7 +168,7 @@ def export_policy(
         "versions": {"taskctl": taskctl.__version__, "torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
     }
     path = out / MANIFEST_NAME
-    _atomic_write(path, (json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
+    atomic_write_bytes(path, (json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
     return path
 
 
