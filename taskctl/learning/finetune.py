@@ -148,22 +148,6 @@ class FinetuneResult:
 
 
 # -- the SB3 model from an exported policy -------------------------------------------------------
-def _policy_kwargs(arch: dict[str, Any], algo: str) -> dict[str, Any]:
-    """The policy kwargs :mod:`taskctl.learning.train` uses, for the parent's architecture."""
-    from torch import nn
-
-    from taskctl.learning.networks import AlignCNN
-
-    hidden = [int(v) for v in arch["net_arch"]]
-    kw: dict[str, Any] = {
-        "features_extractor_class": AlignCNN,
-        "features_extractor_kwargs": {"features_dim": int(arch["features_dim"])},
-        "activation_fn": nn.ReLU,
-    }
-    kw["net_arch"] = {"pi": hidden, "vf": hidden} if algo == "ppo" else hidden
-    return kw
-
-
 def load_inference_weights(model: Any, tensors: dict[str, Any], arch: dict[str, Any]) -> None:
     """Copy an export's tensors (``features.*``, ``head.*``, ``log_std``) into an SB3 PPO/DQN model.
 
@@ -208,28 +192,12 @@ def load_inference_weights(model: Any, tensors: dict[str, Any], arch: dict[str, 
 
 def build_model(config: FinetuneConfig, venv: Any, parent_manifest: dict[str, Any], tensors: dict[str, Any]) -> Any:
     """SB3 PPO/DQN on ``venv`` with the parent's architecture and weights (see the module doc)."""
-    from stable_baselines3 import DQN, PPO
+    from taskctl.learning.train import policy_kwargs, sb3_model
 
     arch = parent_manifest["architecture"]
-    kw = _policy_kwargs(arch, config.algo)
-    if config.algo == "ppo":
-        p = config.ppo
-        model: Any = PPO(
-            "CnnPolicy", venv, n_steps=p.n_steps, batch_size=p.batch_size, n_epochs=p.n_epochs,
-            learning_rate=p.learning_rate, ent_coef=p.ent_coef, gamma=p.gamma, gae_lambda=p.gae_lambda,
-            clip_range=p.clip_range, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm,
-            policy_kwargs=kw, seed=config.seed, device=config.device, verbose=0,
-        )
-    else:
-        d = config.dqn
-        model = DQN(
-            "CnnPolicy", venv, buffer_size=d.buffer_size, learning_starts=d.learning_starts,
-            exploration_fraction=d.exploration_fraction, exploration_initial_eps=d.exploration_initial_eps,
-            exploration_final_eps=d.exploration_final_eps, target_update_interval=d.target_update_interval,
-            learning_rate=d.learning_rate, batch_size=d.batch_size, train_freq=d.train_freq,
-            gradient_steps=d.gradient_steps, gamma=d.gamma, policy_kwargs=kw, seed=config.seed,
-            device=config.device, verbose=0,
-        )
+    kw = policy_kwargs(config.algo, arch["features_dim"], arch["net_arch"])
+    params = config.ppo if config.algo == "ppo" else config.dqn
+    model = sb3_model(config.algo, venv, params, kw, seed=config.seed, device=config.device)
     load_inference_weights(model, tensors, arch)
     return model
 

@@ -147,12 +147,43 @@ def make_env(grid: GridData, config: TrainConfig) -> OfflineGridEnv:
     )
 
 
-def _build_model(config: TrainConfig, grid: GridData) -> Any:
-    from stable_baselines3 import DQN, PPO
-    from stable_baselines3.common.env_util import make_vec_env
+#: Fields of the PPO/DQN settings that are not SB3 keyword arguments.
+_NOT_SB3 = ("n_envs", "log_std_init")
+
+
+def policy_kwargs(algo: str, features_dim: int, net_arch: list[int] | tuple[int, ...],
+                  log_std_init: float | None = None) -> dict[str, Any]:
+    """SB3 ``policy_kwargs``: the paper's CNN (:class:`AlignCNN`) and a ReLU MLP head of ``net_arch``."""
     from torch import nn
 
     from taskctl.learning.networks import AlignCNN
+
+    hidden = [int(v) for v in net_arch]
+    kw: dict[str, Any] = {
+        "features_extractor_class": AlignCNN,
+        "features_extractor_kwargs": {"features_dim": int(features_dim)},
+        "activation_fn": nn.ReLU,
+        "net_arch": {"pi": hidden, "vf": hidden} if algo == "ppo" else hidden,
+    }
+    if log_std_init is not None:
+        kw["log_std_init"] = log_std_init
+    return kw
+
+
+def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, seed: int, device: str,
+              tensorboard_log: str | None = None) -> Any:
+    """SB3 PPO or DQN (``CnnPolicy``) on ``venv``; ``params`` is a PPO/DQN settings dataclass,
+    whose field names are SB3's keyword arguments (less :data:`_NOT_SB3`)."""
+    from stable_baselines3 import DQN, PPO
+
+    kw = {k: v for k, v in to_dict(params).items() if k not in _NOT_SB3}
+    cls = PPO if algo == "ppo" else DQN
+    return cls("CnnPolicy", venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,
+               tensorboard_log=tensorboard_log, verbose=0)
+
+
+def _build_model(config: TrainConfig, grid: GridData) -> Any:
+    from stable_baselines3.common.env_util import make_vec_env
 
     tb = str(config.tensorboard) if config.tensorboard else None
     if tb is not None:
@@ -160,33 +191,11 @@ def _build_model(config: TrainConfig, grid: GridData) -> Any:
             import tensorboard  # noqa: F401
         except ImportError:
             raise ConfigError("tensorboard: the `tensorboard` package is not installed; pip install tensorboard or drop the key") from None
-    policy_kwargs: dict[str, Any] = {
-        "features_extractor_class": AlignCNN,
-        "features_extractor_kwargs": {"features_dim": config.features_dim},
-        "activation_fn": nn.ReLU,
-    }
-    if config.algo == "ppo":
-        p = config.ppo
-        venv = make_vec_env(lambda: make_env(grid, config), n_envs=p.n_envs, seed=config.seed)
-        policy_kwargs["net_arch"] = {"pi": list(config.net_arch), "vf": list(config.net_arch)}
-        policy_kwargs["log_std_init"] = p.log_std_init
-        return PPO(
-            "CnnPolicy", venv, n_steps=p.n_steps, batch_size=p.batch_size, n_epochs=p.n_epochs,
-            learning_rate=p.learning_rate, ent_coef=p.ent_coef, gamma=p.gamma, gae_lambda=p.gae_lambda,
-            clip_range=p.clip_range, vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm,
-            policy_kwargs=policy_kwargs, seed=config.seed, device=config.device, tensorboard_log=tb, verbose=0,
-        )
-    d = config.dqn
-    venv = make_vec_env(lambda: make_env(grid, config), n_envs=1, seed=config.seed)
-    policy_kwargs["net_arch"] = list(config.net_arch)
-    return DQN(
-        "CnnPolicy", venv, buffer_size=d.buffer_size, learning_starts=d.learning_starts,
-        exploration_fraction=d.exploration_fraction, exploration_initial_eps=d.exploration_initial_eps,
-        exploration_final_eps=d.exploration_final_eps, target_update_interval=d.target_update_interval,
-        learning_rate=d.learning_rate, batch_size=d.batch_size, train_freq=d.train_freq,
-        gradient_steps=d.gradient_steps, gamma=d.gamma, policy_kwargs=policy_kwargs, seed=config.seed,
-        device=config.device, tensorboard_log=tb, verbose=0,
-    )
+    ppo = config.algo == "ppo"
+    params = config.ppo if ppo else config.dqn
+    venv = make_vec_env(lambda: make_env(grid, config), n_envs=config.ppo.n_envs if ppo else 1, seed=config.seed)
+    kw = policy_kwargs(config.algo, config.features_dim, config.net_arch, config.ppo.log_std_init if ppo else None)
+    return sb3_model(config.algo, venv, params, kw, seed=config.seed, device=config.device, tensorboard_log=tb)
 
 
 def _better(a: dict[str, Any], b: dict[str, Any] | None) -> bool:
