@@ -73,6 +73,15 @@ def transition(
     return (nr, nc), distance_term(grid, nr, nc), False, False
 
 
+def action_to_offset(action: Any, action_mode: str, max_step: float) -> tuple[float, float]:
+    """(dx, dy) metres commanded by ``action``: a :data:`DISCRETE_OFFSETS` index, or a
+    continuous action clipped to [-1, 1] and scaled by ``max_step``."""
+    if action_mode == "discrete":
+        return DISCRETE_OFFSETS[int(np.asarray(action).item())]
+    a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
+    return float(a[0]) * max_step, float(a[1]) * max_step
+
+
 class OfflineGridEnv(gym.Env[np.ndarray, Any]):
     """Gymnasium environment replaying a :class:`GridData` recording (see module doc).
 
@@ -125,11 +134,7 @@ class OfflineGridEnv(gym.Env[np.ndarray, Any]):
 
     # -- helpers -----------------------------------------------------------------------
     def action_to_offset(self, action: Any) -> tuple[float, float]:
-        """(dx, dy) metres commanded by ``action`` (continuous actions are clipped to [-1, 1])."""
-        if self.action_mode == "discrete":
-            return DISCRETE_OFFSETS[int(np.asarray(action).item())]
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
-        return float(a[0]) * self.max_step, float(a[1]) * self.max_step
+        return action_to_offset(action, self.action_mode, self.max_step)
 
     def _obs(self) -> np.ndarray:
         img = self.grid.images[self._cell]

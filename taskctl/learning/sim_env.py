@@ -42,7 +42,12 @@ from py_trees.common import Status
 from hw.interface import ReturnType
 from taskctl.errors import HardwareError, MotionError
 from taskctl.learning.observation import preprocess
-from taskctl.learning.offline_env import DEFAULT_MAX_STEP, DEFAULT_MAX_STEPS, DISCRETE_OFFSETS
+from taskctl.learning.offline_env import (
+    DEFAULT_MAX_STEP,
+    DEFAULT_MAX_STEPS,
+    DISCRETE_OFFSETS,
+    action_to_offset,
+)
 
 if TYPE_CHECKING:
     from taskctl.evaluation.align_eval import AlignTrials
@@ -144,11 +149,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
 
     # -- helpers -----------------------------------------------------------------------
     def action_to_offset(self, action: Any) -> tuple[float, float]:
-        """(dx, dy) metres commanded by ``action`` (continuous actions are clipped to [-1, 1])."""
-        if self.action_mode == "discrete":
-            return DISCRETE_OFFSETS[int(np.asarray(action).item())]
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
-        return float(a[0]) * self.max_step, float(a[1]) * self.max_step
+        return action_to_offset(action, self.action_mode, self.max_step)
 
     def _capture(self) -> np.ndarray:
         frame = self.system.camera.capture()
