@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from hw.interface import JointLimits, Wrench
 from taskctl.errors import MotionError
 from taskctl.motion.se3 import rotz
-from taskctl.motion.trajectory import JointReference, ruckig_finished
+from taskctl.motion.trajectory import JointReference, ruckig_trajectory
 
 Vec = NDArray[np.float64]
 StopCondition = Callable[[Wrench], bool]
@@ -109,12 +109,7 @@ class GuardedMove:
         inp.max_velocity = self.limits.velocity.tolist()
         inp.max_acceleration = self.limits.acceleration.tolist()
         inp.max_jerk = self.limits.jerk.tolist()
-        traj = ruckig.Trajectory(n)
-        try:
-            result = ruckig.Ruckig(n).calculate(inp, traj)
-        except ruckig.RuckigError as exc:
-            raise MotionError(f"GuardedMove: Ruckig rejected the stop: {exc}") from exc
-        ruckig_finished(result, "GuardedMove stop")
+        traj = ruckig_trajectory(inp, "GuardedMove stop")
         self._stop, self.t_stop, self.status = traj, float(t), MotionStatus.STOPPED
 
 

@@ -44,6 +44,17 @@ def ruckig_finished(result: ruckig.Result, what: str) -> bool:
     raise MotionError(f"{what}: Ruckig failed with {result.name}; check the limits and the start/target state")
 
 
+def ruckig_trajectory(inp: ruckig.InputParameter, what: str) -> ruckig.Trajectory:
+    """Ruckig's offline trajectory for ``inp``; a rejected input or a failed result is a MotionError."""
+    traj = ruckig.Trajectory(inp.degrees_of_freedom)
+    try:
+        result = ruckig.Ruckig(inp.degrees_of_freedom).calculate(inp, traj)
+    except ruckig.RuckigError as exc:
+        raise MotionError(f"{what}: Ruckig rejected the input: {exc}") from exc
+    ruckig_finished(result, what)
+    return traj
+
+
 def _vector(name: str, value: ArrayLike | None, n: int, default: float = 0.0) -> Vec:
     if value is None:
         return np.full(n, default)
@@ -127,12 +138,7 @@ class JointTrajectory:
         inp.target_position = q_goal.tolist()
         inp.target_velocity = [0.0] * n
         inp.target_acceleration = [0.0] * n
-        traj = ruckig.Trajectory(n)
-        try:
-            result = ruckig.Ruckig(n).calculate(inp, traj)
-        except ruckig.RuckigError as exc:
-            raise MotionError(f"JointTrajectory.plan: Ruckig rejected the input: {exc}") from exc
-        ruckig_finished(result, "JointTrajectory.plan")
+        traj = ruckig_trajectory(inp, "JointTrajectory.plan")
         # Ruckig 0.19's position_extrema missed a braking overshoot (v0 towards a limit) in a
         # property test, so the bounds come from the extrema AND a dense sampling of the path.
         # (from rest the extrema were always right, so only a moving start pays for the sampling)
@@ -305,8 +311,7 @@ class CartesianLine:
         inp = ruckig.InputParameter(1)
         inp.current_position, inp.target_position = [0.0], [1.0]
         inp.max_velocity, inp.max_acceleration, inp.max_jerk = [s_lim[0]], [s_lim[1]], [s_lim[2]]
-        profile = ruckig.Trajectory(1)
-        ruckig_finished(ruckig.Ruckig(1).calculate(inp, profile), "CartesianLine path profile")
+        profile = ruckig_trajectory(inp, "CartesianLine path profile")
         duration = float(profile.duration)
         count = int(math.ceil(duration / dt - 1e-9))
         times = np.minimum(np.arange(count + 1) * dt, duration)
