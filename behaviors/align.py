@@ -39,11 +39,11 @@ from behaviors.registry import register
 from taskctl import keys
 from taskctl.config import positive
 from taskctl.errors import MotionError
-from taskctl.learning.observation import preprocess
-from taskctl.learning.policy_io import AlignPolicy, load_policy
-from taskctl.learning.spiral import SpiralSearch
 from taskctl.models import resolve
 from taskctl.motion.servo import CartesianServo
+from taskctl.policy.observation import preprocess
+from taskctl.policy.spiral import SpiralSearch
+from taskctl.policy.weights import AlignPolicy, load_policy
 
 
 @dataclass(frozen=True, kw_only=True)

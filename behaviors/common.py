@@ -15,8 +15,8 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviors.registry import NoParams, register
+from taskctl.clock import setup_clock
 from taskctl.config import nonnegative
-from taskctl.tree import setup_clock
 
 
 @dataclass(frozen=True, kw_only=True)

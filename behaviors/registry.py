@@ -28,6 +28,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 import py_trees
@@ -90,9 +91,7 @@ def register(name: str, *, params: type[Any] = NoParams, doc: str | None = None)
 
 def load_all() -> dict[str, LeafSpec]:
     """Import every module of the ``behaviors`` package (running their ``@register``s)."""
-    import behaviors
-
-    for info in sorted(pkgutil.iter_modules(behaviors.__path__), key=lambda m: m.name):
+    for info in sorted(pkgutil.iter_modules([str(Path(__file__).parent)]), key=lambda m: m.name):
         if not info.name.startswith("_"):
             importlib.import_module(f"behaviors.{info.name}")
     return REGISTRY

@@ -37,9 +37,11 @@ import py_trees
 from numpy.typing import NDArray
 from py_trees.common import Status
 
+from behaviors.detect import load_detector
 from hw.interface import RGBDFrame, RobotSystem, Wrench
 from taskctl.config import nonnegative, positive
 from taskctl.errors import ConfigError
+from taskctl.tree import node_info
 
 Behaviour = py_trees.behaviour.Behaviour
 
@@ -268,8 +270,6 @@ def install(cfg: FaultsConfig, system: RobotSystem, root: Behaviour, models: dic
         cam._capture = faulty_capture  # type: ignore[method-assign]
 
     if cfg.detection_bias is not None:
-        from behaviors.detect import load_detector
-        from taskctl.tree import node_info
 
         for node in root.iterate():
             info = node_info(node)

@@ -32,8 +32,8 @@ from py_trees.common import Status
 
 from hw.interface import ReturnType, RobotSystem, State
 from taskctl import keys
+from taskctl.display import describe_tree
 from taskctl.errors import ConfigError, HardwareError, LifecycleError, SafetyError
-from taskctl.tree import describe_tree
 from taskctl.treelog import StageRecord, TickLog, TreeObserver, unique_names
 
 Behaviour = py_trees.behaviour.Behaviour

@@ -1,4 +1,4 @@
-"""Task files (YAML) into py_trees trees; text and Graphviz views of a tree.
+"""Task files (YAML) into py_trees trees (the views are in :mod:`taskctl.display`).
 
 A task file has one key, ``tree:``, holding the root node. A node is one of::
 
@@ -27,89 +27,20 @@ Every mistake is a :class:`TreeError` of one line: ``<file>: <path in the tree>:
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
 import py_trees
-from py_trees.common import Status
 
 from behaviors.registry import REGISTRY, NoParams, load_all
-from taskctl import config, keys
+from taskctl import config
+from taskctl.clock import SimTimeout
 from taskctl.config import positive
 from taskctl.errors import ConfigError, TreeError
 
 Behaviour = py_trees.behaviour.Behaviour
-
-# -- simulated time ----------------------------------------------------------------------
-
-
-def setup_clock(kwargs: Mapping[str, Any]) -> Callable[[], float]:
-    """The simulated clock a node should read, chosen from its ``setup(**kwargs)``.
-
-    In order: ``clock=`` (a callable returning seconds), ``system=`` (its ``now``), else the
-    blackboard key :data:`taskctl.keys.SIM_TIME`, which the runner writes before every tick.
-    Never wall time: a tree must behave the same however fast the machine is.
-    """
-    clock = kwargs.get("clock")
-    if clock is not None:
-        if not callable(clock):
-            raise TreeError(f"setup(clock=...) must be a callable returning seconds, got {clock!r}")
-        return clock  # type: ignore[no-any-return]
-    system = kwargs.get("system")
-    if system is not None:
-        return system.now  # type: ignore[no-any-return]
-    return _blackboard_clock
-
-
-def _blackboard_clock() -> float:
-    try:
-        return float(py_trees.blackboard.Blackboard.get(keys.SIM_TIME))
-    except KeyError:
-        raise TreeError(
-            f"no simulated clock: pass clock= or system= to setup(), or set blackboard key {keys.SIM_TIME}"
-        ) from None
-
-
-class SimTimeout(py_trees.decorators.Decorator):
-    """:class:`py_trees.decorators.Timeout` on SIMULATED time.
-
-    py_trees' Timeout reads ``time.monotonic()``, so a 20 s limit would mean 20 wall seconds
-    of however many simulated ones the machine managed. This one reads the clock chosen by
-    :func:`setup_clock` (``clock=``/``system=`` in ``setup`` kwargs, else the blackboard). When
-    the child is still RUNNING ``duration`` seconds after this decorator was entered, the child
-    is stopped (``INVALID``: its ``terminate`` stops motion) and this returns FAILURE.
-    """
-
-    def __init__(self, name: str, child: Behaviour, duration: float) -> None:
-        super().__init__(name=name, child=child)
-        self.duration = duration
-        self.finish_time = 0.0
-        self._clock: Callable[[], float] = _blackboard_clock
-
-    def setup(self, **kwargs: Any) -> None:
-        self._clock = setup_clock(kwargs)
-
-    def initialise(self) -> None:
-        self.finish_time = self._clock() + self.duration
-        self.feedback_message = ""
-
-    def update(self) -> Status:
-        now = self._clock()
-        running = self.decorated.status == Status.RUNNING
-        # 1e-9 s slack: a clock that sums control periods in floats lands a hair short.
-        if running and now >= self.finish_time - 1e-9:
-            self.feedback_message = f"timed out after {self.duration:g} s"
-            self.decorated.stop(Status.INVALID)
-            return Status.FAILURE
-        if running:
-            self.feedback_message = f"{self.finish_time - now:.3f} s left"
-        else:
-            self.feedback_message = "child finished before the timeout"
-        return self.decorated.status
-
 
 # -- node types ----------------------------------------------------------------------------
 
@@ -458,72 +389,9 @@ def _build_include(node: Mapping[str, Any], file: Path, where: str, ctx: _Contex
     return root
 
 
-# -- views ---------------------------------------------------------------------------------
-
-_ANSI = re.compile(r"\x1b\[[0-9;]*m")
-
-
-def describe_tree(root: Behaviour, *, show_status: bool = True, colour: bool = False) -> str:
-    """The tree as unicode art (py_trees' ``unicode_tree``), with statuses and feedback.
-
-    ``colour=False`` strips the terminal escape codes py_trees adds when stdout is a
-    terminal, so the text is the same in a log file, a test and a console.
-    """
-    text = py_trees.display.unicode_tree(root, show_status=show_status)
-    return text if colour else _ANSI.sub("", text)
-
-
-_DOT_STYLE: dict[str, tuple[str, str]] = {  # kind -> (shape, fill), as py_trees' dot_tree
-    "sequence": ("box", "orange"),
-    "selector": ("octagon", "cyan"),
-    "parallel": ("parallelogram", "gold"),
-    "composite": ("box", "orange"),
-    "decorator": ("ellipse", "ghostwhite"),
-    "leaf": ("ellipse", "gray"),
-}
-_STATUS_PEN = {Status.SUCCESS: "green4", Status.FAILURE: "red", Status.RUNNING: "blue", Status.INVALID: "black"}
-
-
-def _dot_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
-
-
-def to_dot(root: Behaviour, *, show_status: bool = False, graph_name: str = "tree") -> str:
-    """The tree as Graphviz DOT text (render with ``dot -Tsvg``); no pydot needed."""
-    lines = [f"digraph {_dot_str(graph_name)} {{",
-             "  graph [fontname=\"helvetica\", rankdir=TB, ordering=out];",
-             "  node [fontname=\"helvetica\", style=filled, fontsize=11];"]
-    ids: dict[int, str] = {}
-
-    def visit(node: Behaviour) -> None:
-        nid = ids.setdefault(id(node), f"n{len(ids)}")
-        kind = node_kind(node)
-        shape, fill = _DOT_STYLE[kind]
-        info = node_info(node)
-        label = node.name
-        if kind == "leaf" and info is not None and info.type != node.name:
-            label += f"\n({info.type})"
-        if kind == "decorator" and info is not None:
-            args = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                             for k, v in config.to_dict(info.params).items())
-            label += f"\n{info.type}({args})"
-        attrs = [f"label={_dot_str(label)}", f"shape={shape}", f"fillcolor={fill}"]
-        if show_status:
-            attrs += [f"color={_STATUS_PEN[node.status]}", "penwidth=2",
-                      f"tooltip={_dot_str(node.status.value + (' -- ' + node.feedback_message if node.feedback_message else ''))}"]
-        lines.append(f"  {nid} [{', '.join(attrs)}];")
-        for child in node.children:
-            visit(child)
-            lines.append(f"  {nid} -> {ids[id(child)]};")
-
-    visit(root)
-    lines.append("}")
-    return "\n".join(lines) + "\n"
-
-
 __all__ = [
-    "COMPOSITES", "DECORATORS", "NODE_TYPES", "NodeInfo", "SimTimeout", "describe_tree",
-    "load_tree", "node_info", "node_kind", "setup_clock", "task_file", "to_dot",
+    "COMPOSITES", "DECORATORS", "NODE_TYPES", "NodeInfo", "load_tree", "node_info", "node_kind",
+    "task_file",
 ]
 
 

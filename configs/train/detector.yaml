@@ -1,6 +1,6 @@
 # Platform detector training (taskctl train detector). Schema:
-# taskctl.perception.train.DetectorTrainConfig. Paths are relative to the repository root.
-dataset: data/synth            # written by `taskctl synth` (taskctl.perception.dataset format)
+# taskctl.training.detector.DetectorTrainConfig. Paths are relative to the repository root.
+dataset: data/synth            # written by `taskctl synth` (taskctl.training.dataset format)
 out: taskctl/models/detector   # weights.safetensors + manifest.json
 input_size: [160, 128]         # network input (width, height), px; plain resize
 widths: [8, 16, 32, 64]        # channels of the stride-2 stages (stride 16)

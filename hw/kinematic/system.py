@@ -27,8 +27,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
+from hw import panda
 from hw.interface import (
     Arm,
     CameraIntrinsics,
@@ -44,8 +46,6 @@ from hw.interface import (
 )
 from taskctl.config import nonnegative, positive
 from taskctl.errors import HardwareError
-
-Q_READY = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,7 +81,7 @@ class KinematicCameraConfig:
 @dataclass(frozen=True, kw_only=True)
 class KinematicConfig:
     control_period: float = positive(0.004)  # s
-    q_start: tuple[float, ...] = Q_READY  # rad
+    q_start: tuple[float, ...] = panda.Q_READY  # rad
     tool_offset: float = positive(0.1159)  # m, flange to the tool's contact face along hand z
     tool_radius: float = positive(0.011)  # m, outer radius of the contact face (the gear's tip)
     bore_radius: float = nonnegative(0.005)  # m, inner radius (the gear's bore)
@@ -167,6 +167,25 @@ class PlanarCamera(RGBDCamera):
         return RGBDFrame(rgb=rgb, depth=depth, intrinsics=self.intrinsics, stamp=self._sys._time, X_WC=X_WC)
 
 
+class _HandFK:
+    """The hand's pose in W (base at the origin) from the 7 arm angles, with Pinocchio.
+
+    The backend's own forward model of its robot (as a simulator has one); the controller's
+    kinematics live above the adapter, in :mod:`taskctl.motion`.
+    """
+
+    def __init__(self) -> None:
+        full = pin.buildModelFromUrdf(panda.urdf_path())
+        locked = [full.getJointId(name) for name in panda.FINGER_JOINTS]
+        self._model = pin.buildReducedModel(full, locked, pin.neutral(full))
+        self._data = self._model.createData()
+        self._frame = self._model.getFrameId(panda.HAND_LINK)
+
+    def __call__(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        pin.framesForwardKinematics(self._model, self._data, np.asarray(q, dtype=float))
+        return np.asarray(self._data.oMf[self._frame].homogeneous, dtype=np.float64)
+
+
 class KinematicSystem(RobotSystem):
     """The kinematic cell; build with :func:`hw.registry.create` (``type: kinematic``) or directly."""
 
@@ -178,14 +197,11 @@ class KinematicSystem(RobotSystem):
 
     # -- lifecycle hooks ----------------------------------------------------------------
     def _on_configure(self) -> None:
-        from taskctl.motion.kinematics import PandaKinematics
-        from taskctl.motion.limits import panda_limits
-
         q0 = np.asarray(self.cfg.q_start, dtype=float)
         if q0.shape != (7,):
             raise HardwareError(f"backend.q_start: expected 7 joint angles, got {q0.size}")
-        self.kin = PandaKinematics()
-        limits = panda_limits()
+        self._fk = _HandFK()
+        limits = panda.limits()
         if np.any(q0 < limits.lower) or np.any(q0 > limits.upper):
             raise HardwareError(f"backend.q_start {q0.round(3).tolist()} is outside the joint limits")
         self._q, self._v = q0.copy(), np.zeros(7)
@@ -219,7 +235,7 @@ class KinematicSystem(RobotSystem):
 
     # -- the analytic cell -----------------------------------------------------------------
     def hand_pose(self) -> NDArray[np.float64]:
-        return self.kin.fk(self._q, "panda_hand")
+        return self._fk(self._q)
 
     def tool_point(self) -> NDArray[np.float64]:
         """The centre of the tool's contact face (W, m)."""

@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 import pybullet as p
-import pybullet_data
 from numpy.typing import NDArray
 
+from hw import panda
 from hw.interface import (
     Arm,
     CameraIntrinsics,
@@ -42,18 +42,6 @@ from hw.interface import (
 from hw.pybullet.scene import Cell, LookConfig, SceneConfig, build_cell, held_gear_spec, pose_matrix
 from taskctl.config import nonnegative, positive
 from taskctl.errors import HardwareError
-
-PANDA_URDF = "franka_panda/panda.urdf"
-ARM_JOINTS = tuple(range(7))
-FINGER_JOINTS = (9, 10)
-HAND_LINK = 8
-#: Joint-space ready pose, gripper pointing down.
-Q_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
-
-# Franka's published limits (rad/s, rad/s^2, rad/s^3).
-VEL_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
-ACC_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
-JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,7 +64,7 @@ class CameraConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class PandaConfig:
-    q_start: tuple[float, ...] = tuple(float(v) for v in Q_READY)  # rad
+    q_start: tuple[float, ...] = panda.Q_READY  # rad
     position_gain: float = positive(1.0)  # pybullet motor gain (see notes/motion.md)
     velocity_gain: float = positive(1.0)
     finger_force: float = positive(20.0)  # N per finger
@@ -124,7 +112,7 @@ class PandaGripper(Gripper):
         self._sys = system
 
     def _width(self) -> float:
-        s = p.getJointStates(self._sys.robot, FINGER_JOINTS, physicsClientId=self._sys.cid)
+        s = p.getJointStates(self._sys.robot, self._sys.finger_joints, physicsClientId=self._sys.cid)
         return float(s[0][0] + s[1][0])
 
     def _move(self, width: float, speed: float) -> ReturnType:
@@ -137,7 +125,7 @@ class PandaGripper(Gripper):
         return ReturnType.OK
 
     def _is_moving(self) -> bool:
-        s = p.getJointStates(self._sys.robot, FINGER_JOINTS, physicsClientId=self._sys.cid)
+        s = p.getJointStates(self._sys.robot, self._sys.finger_joints, physicsClientId=self._sys.cid)
         return abs(s[0][1]) + abs(s[1][1]) > 1e-3
 
     def holding(self) -> bool:
@@ -275,23 +263,23 @@ class PybulletSystem(RobotSystem):
         flags = p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
         if not (cfg.panda.render_robot or cfg.gui):
             flags |= p.URDF_IGNORE_VISUAL_SHAPES
-        self.robot = p.loadURDF(f"{pybullet_data.getDataPath()}/{PANDA_URDF}", (0, 0, 0), useFixedBase=True,
-                                flags=flags, physicsClientId=cid)
-        info = [p.getJointInfo(self.robot, j, physicsClientId=cid) for j in ARM_JOINTS]
-        limits = JointLimits(
-            lower=np.array([i[8] for i in info]), upper=np.array([i[9] for i in info]),
-            velocity=VEL_LIMITS.copy(), acceleration=ACC_LIMITS.copy(), jerk=JERK_LIMITS.copy(),
-            effort=np.array([i[10] for i in info]),
-        )
+        self.robot = p.loadURDF(panda.urdf_path(), (0, 0, 0), useFixedBase=True, flags=flags, physicsClientId=cid)
+        index = {p.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode(): j
+                 for j in range(p.getNumJoints(self.robot, physicsClientId=cid))}
+        #: pybullet joint indices (a link's index is its joint's): the arm, the fingers, the hand
+        self.arm_joints = tuple(index[n] for n in panda.ARM_JOINTS)
+        self.finger_joints = tuple(index[n] for n in panda.FINGER_JOINTS)
+        self.hand_link = index[panda.HAND_JOINT]
+        limits = panda.limits()
         q0 = np.array(cfg.panda.q_start, dtype=float)
         if q0.shape != (7,):
             raise HardwareError(f"panda.q_start: expected 7 joint angles, got {len(q0)}")
-        for j, q in zip(ARM_JOINTS, q0, strict=True):
+        for j, q in zip(self.arm_joints, q0, strict=True):
             p.resetJointState(self.robot, j, q, physicsClientId=cid)
-        for j in FINGER_JOINTS:
+        for j in self.finger_joints:
             p.resetJointState(self.robot, j, 0.04, physicsClientId=cid)
             p.changeDynamics(self.robot, j, lateralFriction=1.0, physicsClientId=cid)
-        p.enableJointForceTorqueSensor(self.robot, HAND_LINK, True, physicsClientId=cid)
+        p.enableJointForceTorqueSensor(self.robot, self.hand_link, True, physicsClientId=cid)
         self.cell = build_cell(cid, cfg.scene)
         self._q_cmd, self._v_cmd, self._t_cmd = q0.copy(), np.zeros(7), 0.0
         self._v_list = [0.0] * 7
@@ -355,7 +343,7 @@ class PybulletSystem(RobotSystem):
         t = min(self._time - self._t_cmd, self.control_period)
         q_ref = self._q_cmd + self._v_cmd * t  # within limits: Arm.command checked the target
         p.setJointMotorControlArray(
-            self.robot, ARM_JOINTS, p.POSITION_CONTROL, targetPositions=q_ref.tolist(),
+            self.robot, self.arm_joints, p.POSITION_CONTROL, targetPositions=q_ref.tolist(),
             targetVelocities=self._v_list, forces=self._effort, positionGains=self._kp,
             velocityGains=self._kd, physicsClientId=self.cid,
         )
@@ -365,7 +353,7 @@ class PybulletSystem(RobotSystem):
             step = speed / 2 * self.cfg.scene.physics.time_step
             self._finger_pos += float(np.clip(goal - self._finger_pos, -step, step))
             self._finger_force = force
-            p.setJointMotorControlArray(self.robot, FINGER_JOINTS, p.POSITION_CONTROL,
+            p.setJointMotorControlArray(self.robot, self.finger_joints, p.POSITION_CONTROL,
                                         targetPositions=[self._finger_pos] * 2, forces=[force] * 2,
                                         positionGains=[0.2] * 2, physicsClientId=self.cid)
 
@@ -373,19 +361,19 @@ class PybulletSystem(RobotSystem):
     def _fingers_touch_gear(self) -> bool:
         g = self.cell.gear
         return all(
-            len(p.getContactPoints(self.robot, g, linkIndexA=j, physicsClientId=self.cid)) > 0 for j in FINGER_JOINTS
+            len(p.getContactPoints(self.robot, g, linkIndexA=j, physicsClientId=self.cid)) > 0 for j in self.finger_joints
         )
 
     def _update_grasp(self) -> None:
         """Attach the gear once a grasp command's fingers have closed on it and stopped."""
         if self._grasp_cid is not None or not self._finger_goal[3] or not self._fingers_touch_gear():
             return
-        s = p.getJointStates(self.robot, FINGER_JOINTS, physicsClientId=self.cid)
+        s = p.getJointStates(self.robot, self.finger_joints, physicsClientId=self.cid)
         if abs(s[0][1]) + abs(s[1][1]) < 5e-3:
             self._attach()
 
     def _hand_com_pose(self) -> NDArray[np.float64]:
-        ls = p.getLinkState(self.robot, HAND_LINK, computeForwardKinematics=True, physicsClientId=self.cid)
+        ls = p.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True, physicsClientId=self.cid)
         return pose_matrix(ls[0], ls[1])
 
     def _attach(self) -> None:
@@ -394,18 +382,18 @@ class PybulletSystem(RobotSystem):
         self._X_HcGc = np.linalg.inv(X_WHc) @ pose_matrix(pos, quat)
         self._X_HG = np.linalg.inv(self.hand_pose()) @ self.cell_truth.gear_pose()
         self._grasp_cid = p.createConstraint(
-            self.cell.gear, -1, self.robot, HAND_LINK, p.JOINT_FIXED, (0, 0, 0),
+            self.cell.gear, -1, self.robot, self.hand_link, p.JOINT_FIXED, (0, 0, 0),
             parentFramePosition=(0, 0, 0), childFramePosition=self._X_HcGc[:3, 3].tolist(),
             parentFrameOrientation=(0, 0, 0, 1), childFrameOrientation=_quat_from_matrix(self._X_HcGc[:3, :3]),
             physicsClientId=self.cid,
         )
         p.changeConstraint(self._grasp_cid, maxForce=500, physicsClientId=self.cid)
-        st = p.getJointStates(self.robot, FINGER_JOINTS, physicsClientId=self.cid)
+        st = p.getJointStates(self.robot, self.finger_joints, physicsClientId=self.cid)
         self._finger_pos = float(np.mean([st[0][0], st[1][0]]))
         self._finger_goal = (self._finger_pos, 0.1, self._finger_goal[2], True)
         # The constraint now carries the gear: finger contacts would only fight it inside the
         # solver (noise in the wrist reading), so the fingers stop colliding with the gear.
-        for j in FINGER_JOINTS:
+        for j in self.finger_joints:
             p.setCollisionFilterPair(self.robot, self.cell.gear, j, -1, 0, physicsClientId=self.cid)
 
     def _set_grasp_frame(self, X_HcGc: NDArray[np.float64]) -> None:
@@ -429,7 +417,7 @@ class PybulletSystem(RobotSystem):
         if self._grasp_cid is not None:
             p.removeConstraint(self._grasp_cid, physicsClientId=self.cid)
             self._grasp_cid = None
-            for j in FINGER_JOINTS:
+            for j in self.finger_joints:
                 p.setCollisionFilterPair(self.robot, self.cell.gear, j, -1, 1, physicsClientId=self.cid)
 
     # -- simulation snapshots (evaluation: every trial starts from the same state) ---------------
@@ -459,15 +447,15 @@ class PybulletSystem(RobotSystem):
 
     # -- sensing -------------------------------------------------------------------------
     def _joint_state(self) -> JointState:
-        s = p.getJointStates(self.robot, ARM_JOINTS, physicsClientId=self.cid)
+        s = p.getJointStates(self.robot, self.arm_joints, physicsClientId=self.cid)
         return JointState(np.array([x[0] for x in s]), np.array([x[1] for x in s]), self._time)
 
     def hand_pose(self) -> NDArray[np.float64]:
-        ls = p.getLinkState(self.robot, HAND_LINK, computeForwardKinematics=True, physicsClientId=self.cid)
+        ls = p.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True, physicsClientId=self.cid)
         return pose_matrix(ls[4], ls[5])
 
     def _wrench(self) -> Wrench:
-        react = p.getJointState(self.robot, HAND_LINK, physicsClientId=self.cid)[2]
+        react = p.getJointState(self.robot, self.hand_link, physicsClientId=self.cid)[2]
         # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);
         # rotate it into world axes and flip it into "environment on the tool".
         R = self.hand_pose()[:3, :3]

@@ -12,9 +12,9 @@ from typing import Any
 
 #: Evaluator modules, in the order ``taskctl eval --help`` lists them.
 EVALUATORS: tuple[str, ...] = (
-    "taskctl.evaluation.detector_eval",
-    "taskctl.evaluation.align_eval",
-    "taskctl.evaluation.faults_eval",
+    "taskctl.evaluation.detector",
+    "taskctl.evaluation.align",
+    "taskctl.evaluation.faults",
     "taskctl.evaluation.paper",
 )
 

@@ -40,7 +40,7 @@ def _add_rl_finetuner(sub: Any, name: str) -> None:
 def _run(args: argparse.Namespace) -> int:
     from taskctl import config as cfg
     from taskctl.errors import ConfigError
-    from taskctl.learning.finetune import FinetuneConfig, finetune
+    from taskctl.training.finetune import FinetuneConfig, finetune
 
     overrides = list(args.overrides)
     for flag, key in ((args.steps, "total_timesteps"), (args.seed, "seed"), (args.max_wall_s, "max_wall_s"),

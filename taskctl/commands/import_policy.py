@@ -23,7 +23,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from taskctl.learning.policy_io import convert_sb3_zip
+    from taskctl.policy.weights import convert_sb3_zip
 
     manifest = convert_sb3_zip(args.model, args.out, allow_pickle=args.trust_pickle)
     print(f"wrote {manifest} (loads as data from now on)")

@@ -29,8 +29,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from taskctl.assembly import load_run_config, run_assembly
     from taskctl.io import write_json
-    from taskctl.run import load_run_config, run_assembly
     from taskctl.treelog import stage_table
 
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)

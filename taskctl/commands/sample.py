@@ -22,7 +22,7 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from taskctl import config
-    from taskctl.learning.sample import SampleConfig, sample_grid
+    from taskctl.training.sample import SampleConfig, sample_grid
 
     cfg = config.load(SampleConfig, args.config, args.overrides)
     data = sample_grid(cfg, args.seed, args.out, progress=not args.no_progress)

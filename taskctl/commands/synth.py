@@ -30,7 +30,7 @@ def register(sub: Any) -> None:
 def _run(args: argparse.Namespace) -> int:
     from taskctl import config
     from taskctl.errors import ConfigError
-    from taskctl.perception.synth import SynthConfig, synthesize
+    from taskctl.training.synth import SynthConfig, synthesize
 
     if args.count < 1:
         raise ConfigError(f"--count {args.count}: must be >= 1")

@@ -34,7 +34,7 @@ def _add_rl_trainer(sub: Any, name: str) -> None:
 def _run_rl(args: argparse.Namespace) -> int:
     from taskctl import config as cfg
     from taskctl.errors import ConfigError
-    from taskctl.learning.train import TrainConfig, train
+    from taskctl.training.rl import TrainConfig, train
 
     overrides = list(args.overrides)
     if args.steps is not None:
@@ -77,7 +77,7 @@ def _add_detector_trainer(sub: Any, name: str) -> None:
     def run(args: argparse.Namespace) -> int:
         import sys
 
-        from taskctl.perception.train import load_config, train_detector
+        from taskctl.training.detector import load_config, train_detector
 
         conf = load_config(args.config, args.overrides)
         print(f"taskctl train detector: dataset {conf.dataset}, input {conf.input_size[0]}x{conf.input_size[1]}, "

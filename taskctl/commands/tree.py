@@ -26,9 +26,10 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from behaviors.registry import load_all
+    from taskctl.display import describe_tree, to_dot
     from taskctl.errors import ConfigError
     from taskctl.io import atomic_write_text
-    from taskctl.tree import describe_tree, load_tree, node_info, task_file, to_dot
+    from taskctl.tree import load_tree, node_info, task_file
     from taskctl.treelog import node_paths
 
     if args.behaviours:

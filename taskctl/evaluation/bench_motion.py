@@ -10,9 +10,9 @@ import numpy as np
 import ruckig
 from numpy.typing import NDArray
 
+from hw import panda
 from taskctl.motion.kinematics import PandaKinematics
-from taskctl.motion.limits import Q_READY, panda_limits, panda_urdf_path
-from taskctl.motion.se3 import rotation_angle
+from taskctl.motion.se3 import make_pose, rotation_angle
 from taskctl.motion.trajectory import CartesianLine, JointTrajectory
 
 #: Workspace of the IK targets (hand flange, world = robot base): x, y, z ranges (m).
@@ -25,11 +25,10 @@ def pybullet_hand_poses(qs: NDArray[np.float64]) -> NDArray[np.float64]:
     """X_WH of ``panda_hand`` from pybullet (DIRECT, own client) for each row of qs, shape (n, 4, 4)."""
     import pybullet as p
 
-    from taskctl.motion.se3 import make_pose
 
     cid = p.connect(p.DIRECT)
     try:
-        body = p.loadURDF(panda_urdf_path(), useFixedBase=True, physicsClientId=cid)
+        body = p.loadURDF(panda.urdf_path(), useFixedBase=True, physicsClientId=cid)
         out = np.empty((len(qs), 4, 4))
         for i, q in enumerate(qs):
             for j, angle in enumerate(q):
@@ -69,8 +68,8 @@ def bench_kinematics(n: int = 1000, seed: int = 0) -> dict[str, Any]:
     """FK error vs pybullet, IK success / median / p99, Ruckig and CartesianLine plan times."""
     rng = np.random.default_rng(seed)
     kin = PandaKinematics()
-    limits = panda_limits()
-    q_ready = np.array(Q_READY)
+    limits = panda.limits()
+    q_ready = np.array(panda.Q_READY)
 
     qs = rng.uniform(kin.lower, kin.upper, size=(n, kin.dof))
     ref = pybullet_hand_poses(qs)

@@ -2,7 +2,7 @@
 
 What runs (all in the pybullet cell, the paper's "real world"):
 
-- Stage 2 from the SAME ``--starts`` random start offsets (:func:`align_eval.draw_starts`)
+- Stage 2 from the SAME ``--starts`` random start offsets (:func:`taskctl.training.trials.draw_starts`)
   for each method: spiral search, offline DQN / PPO (``models/policies/dqn|ppo``) and the
   policies fine-tuned in the sim (``models/policies/dqn_finetuned|ppo_finetuned``). Each
   trial is :meth:`AlignTrials.trial`: the grasped cell's snapshot restored, ApproachUntilForce
@@ -38,14 +38,22 @@ import os
 import shlex
 import time
 import zlib
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from taskctl import keys
+from taskctl.assembly import load_run_config, run_assembly
 from taskctl.errors import ConfigError
+from taskctl.evaluation.align import summarise
+from taskctl.evaluation.perturbations import PERTURBATIONS, Perturbation, parse_perturbation
+from taskctl.io import atomic_write_bytes, atomic_write_text, write_json
+from taskctl.metrics import ats, time_stats
+from taskctl.models import resolve
+from taskctl.training.trials import GRID_X_MM, GRID_Y_MM, AlignTrials, draw_starts
 
 #: Method name -> (Align method, policy folder or None).
 METHODS: dict[str, tuple[str, str | None]] = {
@@ -78,126 +86,6 @@ TRAJ_STARTS = 12
 #: Blackboard keys a trial reads or writes: cleared before each trial so none leaks from the last.
 _TRIAL_KEYS = ("ALIGN_PATH", "ALIGN_TIME", "ALIGN_STEPS", "CONTACT_HEIGHT", "PEG_TOP_Z")
 
-# -- perturbations ------------------------------------------------------------------------------
-
-#: Light presets for ``light=NAME`` (LookConfig light fields); the nominal is ambient 0.6 / diffuse 0.4.
-LIGHTS: dict[str, dict[str, Any]] = {
-    "dim": {"ambient": 0.3, "diffuse": 0.2, "specular": 0.02},
-    "bright": {"ambient": 0.85, "diffuse": 0.6, "specular": 0.1},
-    "side": {"light_direction": (1.0, 0.2, 0.25), "ambient": 0.45, "diffuse": 0.55},
-}
-
-#: Name -> what it changes (the value's unit is in the name).
-PERTURBATIONS: dict[str, str] = {
-    "camera_rot_deg": "camera mount rotated by this angle about a random axis (per trial) for rendering; "
-                      "the controller keeps the nominal mount (an extrinsic calibration error)",
-    "camera_trans_mm": "camera mount shifted by this distance in a random direction (per trial) for rendering",
-    "platform_yaw_deg": "the platform (peg, pattern, mounted gear) turned by this yaw in the scene",
-    "light": f"lighting preset of the scene: {', '.join(LIGHTS)}",
-    "ft_noise_n": "Gaussian noise of this std (N) on each force axis (torque: std x 0.05 m), seeded per trial",
-    "ft_bias_n": "a force offset of this size (N, random direction per trial) that appears right after the "
-                 "sensor is tared (drift between the tare in free air and the contact)",
-}
-
-
-@dataclass(frozen=True)
-class Perturbation:
-    """One change to the simulated cell for the trials: ``name=value`` (see :data:`PERTURBATIONS`)."""
-
-    name: str
-    value: float | str
-
-    @property
-    def key(self) -> str:
-        v = self.value
-        return f"{self.name}={v:g}" if isinstance(v, float) else f"{self.name}={v}"
-
-    def backend(self) -> dict[str, Any]:
-        """Backend settings for the cell (scene changes); ``{}`` for per-trial hooks."""
-        if self.name == "platform_yaw_deg":
-            assert isinstance(self.value, float)
-            return {"scene": {"platform": {"yaw": math.radians(self.value)}}}
-        if self.name == "light":
-            return {"scene": {"look": dict(LIGHTS[str(self.value)])}}
-        return {}
-
-    def install(self, system: Any, rng: np.random.Generator) -> Callable[[], None]:
-        """Apply the per-trial part to a built pybullet system; return the undo."""
-        if self.name in ("camera_rot_deg", "camera_trans_mm"):
-            assert isinstance(self.value, float)
-            cam = system.camera
-            delta = np.eye(4)
-            axis = rng.normal(size=3)
-            axis /= np.linalg.norm(axis)
-            if self.name == "camera_rot_deg":
-                delta[:3, :3] = _axis_angle(axis, math.radians(self.value))
-            else:
-                delta[:3, 3] = axis * self.value * 1e-3
-            X_HC_true = cam.X_HC @ delta  # the mount the images are rendered from
-
-            def true_pose() -> np.ndarray:
-                return np.asarray(system.hand_pose() @ X_HC_true)
-
-            cam.pose = true_pose  # rendering reads cam.pose(); Detect/Align keep cam.X_HC (nominal)
-
-            def undo_cam() -> None:
-                del cam.pose
-
-            return undo_cam
-        if self.name in ("ft_noise_n", "ft_bias_n"):
-            assert isinstance(self.value, float)
-            size = self.value
-            if self.name == "ft_noise_n":
-                def noisy(f: np.ndarray, t: np.ndarray, now: float) -> tuple[np.ndarray, np.ndarray]:
-                    return f + rng.normal(0.0, size, 3), t + rng.normal(0.0, size * 0.05, 3)
-                hook = noisy
-            else:
-                u = rng.normal(size=3)
-                offset = u / np.linalg.norm(u) * size
-                ft = system.ft
-                tared0 = ft.bias[0]
-                armed = [False]
-
-                def drift(f: np.ndarray, t: np.ndarray, now: float) -> tuple[np.ndarray, np.ndarray]:
-                    # armed from the first reading after a tare (the tare itself reads unbiased)
-                    if not armed[0] and not np.array_equal(ft.bias[0], tared0):
-                        armed[0] = True
-                    return (f + offset if armed[0] else f), t
-                hook = drift
-            system.faults["wrench"] = hook
-
-            def undo_ft() -> None:
-                system.faults.pop("wrench", None)
-
-            return undo_ft
-        return lambda: None
-
-
-def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues' rotation matrix for a unit ``axis`` and ``angle`` (rad)."""
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.asarray(np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K)
-
-
-def parse_perturbation(text: str) -> Perturbation:
-    """``NAME=VALUE`` -> :class:`Perturbation`; a clear ConfigError naming the allowed ones otherwise."""
-    name, sep, raw = text.partition("=")
-    name, raw = name.strip(), raw.strip()
-    if not sep or name not in PERTURBATIONS:
-        raise ConfigError(f"--perturb {text!r}: expected NAME=VALUE with NAME one of {', '.join(PERTURBATIONS)}")
-    if name == "light":
-        if raw not in LIGHTS:
-            raise ConfigError(f"--perturb {text!r}: light must be one of {', '.join(LIGHTS)}")
-        return Perturbation(name, raw)
-    try:
-        value = float(raw)
-    except ValueError:
-        raise ConfigError(f"--perturb {text!r}: {name} needs a number, got {raw!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise ConfigError(f"--perturb {text!r}: {name} must be a finite number >= 0")
-    return Perturbation(name, value)
-
-
 # -- tasks and the worker side -------------------------------------------------------------------
 
 
@@ -209,7 +97,6 @@ def trial_seed(seed: int, index: int, perturb: str = "") -> int:
 
 def policy_id(method: str) -> tuple[str | None, str | None]:
     """(sha256 prefix of the method's weights or "" for spiral, None) or (None, why it is unavailable)."""
-    from taskctl.models import resolve
 
     folder = METHODS[method][1]
     if folder is None:
@@ -232,7 +119,6 @@ _MAX_CELLS = 6
 
 def _cell(method: str, pert: Perturbation | None) -> Any:
     """This process's AlignTrials for the method (and scene perturbation), built once and kept."""
-    from taskctl.evaluation.align_eval import AlignTrials
 
     backend = pert.backend() if pert is not None else {}
     key = (method, json.dumps(backend, sort_keys=True))
@@ -270,8 +156,6 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
     import py_trees
 
-    from taskctl import keys
-    from taskctl.evaluation import align_eval
 
     pert = parse_perturbation(task["perturb"]) if task["perturb"] else None
     cell = _cell(task["method"], pert)
@@ -285,19 +169,15 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
     if hasattr(cam, "_rng"):  # image noise (when configured) from the trial's seed, not the trial order
         cam._rng = np.random.default_rng([seed, 17])
     undo = pert.install(cell.system, np.random.default_rng([seed, 23])) if pert is not None else (lambda: None)
-    budget0 = align_eval.BUDGET_S
-    align_eval.BUDGET_S = float(task["budget_s"])  # AlignTrials.trial reads the module's budget
     try:
-        res = cell.trial(tuple(task["start_mm"]))
+        res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]))
     finally:
-        align_eval.BUDGET_S = budget0
         undo()
     res.pop("start_mm", None)
     return dict(res)
 
 
 def _pipeline_run(task: Mapping[str, Any]) -> dict[str, Any]:
-    from taskctl.run import load_run_config, run_assembly
 
     overrides = [f"Align.policy={task['policy']}"] if task.get("policy") else []
     summary = run_assembly(load_run_config(task["config"], overrides, seed=int(task["seed"])))
@@ -372,7 +252,6 @@ def open_log(path: Path, header: dict[str, Any], fresh: bool) -> dict[tuple[str,
 
     A torn last line (a run killed while writing) is dropped from the file.
     """
-    from taskctl.io import atomic_write_text
 
     line0 = json.dumps({"header": header}, sort_keys=True) + "\n"
     if fresh or not path.exists():
@@ -451,7 +330,6 @@ def pipeline_policy(args: PaperArgs) -> str:
 
 def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str, Any]]:
     """Every run of the evaluation: the policies' trials, the pipeline runs among them, the spiral's last."""
-    from taskctl.evaluation.align_eval import draw_starts
 
     starts = draw_starts(args.starts, args.seed)
     tasks: list[dict[str, Any]] = []
@@ -481,7 +359,6 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
     """Run (or resume) the evaluation into ``out``; write results.json, report.md and the figures."""
     from tqdm import tqdm
 
-    from taskctl.io import write_json
 
     _check(args, workers, backend)
     outdir = Path(out)
@@ -544,7 +421,6 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
     if figures:
         results["figures"] = write_figures(results, records, outdir)
         write_json(outdir / "results.json", results)
-    from taskctl.io import atomic_write_text
 
     atomic_write_text(outdir / "report.md", report_markdown(results))
     return results
@@ -576,8 +452,6 @@ def _check(args: PaperArgs, workers: int, backend: str) -> None:
 
 
 def _method_summary(method: str, recs: list[dict[str, Any]], budget_s: float) -> dict[str, Any]:
-    from taskctl.evaluation.align_eval import summarise
-    from taskctl.evaluation.metrics import ats
 
     trials = [{"start_mm": r["start_mm"], **r["result"]} for r in sorted(recs, key=lambda r: r["index"])]
     s = summarise(method, trials)
@@ -601,7 +475,6 @@ def _method_summary(method: str, recs: list[dict[str, Any]], budget_s: float) ->
 def aggregate(args: PaperArgs, records: Mapping[tuple[str, str, str, int], dict[str, Any]],
               available: Mapping[str, str], unavailable: Mapping[str, str]) -> dict[str, Any]:
     """results.json's content from the finished records."""
-    from taskctl.evaluation.metrics import time_stats
 
     by: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for (kind, method, perturb, _), rec in records.items():
@@ -657,7 +530,6 @@ def aggregate(args: PaperArgs, records: Mapping[tuple[str, str, str, int], dict[
 
 
 def _save(fig: Any, path: Path) -> str:
-    from taskctl.io import atomic_write_bytes
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
@@ -668,7 +540,6 @@ def _save(fig: Any, path: Path) -> str:
 def _peg(ax: Any, grid: bool = True) -> None:
     from matplotlib.patches import Circle, Rectangle
 
-    from taskctl.evaluation.align_eval import GRID_X_MM, GRID_Y_MM
 
     ax.add_patch(Circle((0, 0), PEG_RADIUS_MM, fill=False, color="tab:green", lw=2, label="peg (r 4.85 mm)"))
     if grid:

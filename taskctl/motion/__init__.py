@@ -1,4 +1,4 @@
-"""Motion for the Franka Panda: limits, Pinocchio kinematics, Ruckig trajectories, guarded moves."""
+"""Motion for the Franka Panda (described in :mod:`hw.panda`): speed scaling, Pinocchio kinematics, Ruckig trajectories, guarded moves."""
 
 from __future__ import annotations
 
@@ -10,11 +10,10 @@ from taskctl.motion.guarded import (
     force_exceeds,
 )
 from taskctl.motion.kinematics import IKResult, PandaKinematics
-from taskctl.motion.limits import Q_READY, panda_limits, panda_urdf_path, scaled
+from taskctl.motion.limits import scaled
 from taskctl.motion.trajectory import CartesianLine, JointReference, JointTrajectory, ServoTarget
 
 __all__ = [
-    "Q_READY",
     "CartesianLine",
     "GuardedMove",
     "IKResult",
@@ -26,7 +25,5 @@ __all__ = [
     "ServoTarget",
     "cartesian_offset",
     "force_exceeds",
-    "panda_limits",
-    "panda_urdf_path",
     "scaled",
 ]

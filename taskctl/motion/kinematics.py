@@ -2,7 +2,7 @@
 
 The Pinocchio model is built once from the URDF and reduced to the 7 arm joints (the
 fingers are locked at zero); it holds the Panda's published joint limits
-(:func:`taskctl.motion.limits.panda_limits`). Every pose in and out is in the world frame W:
+(:func:`hw.panda.limits`). Every pose in and out is in the world frame W:
 ``X_WF = X_WB @ X_BF`` with ``X_WB`` the robot base (``panda_link0``) in the world. ``q`` is
 the 7-vector of arm joint angles (rad).
 """
@@ -17,8 +17,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from hw import panda
 from taskctl.errors import MotionError
-from taskctl.motion.limits import ARM_JOINTS, FINGER_JOINTS, panda_limits, panda_urdf_path
 from taskctl.motion.se3 import inverse
 
 Reference = Literal["world_aligned", "local"]
@@ -50,14 +50,14 @@ class PandaKinematics:
     DAMPING_GAIN = 0.3
 
     def __init__(self, X_WB: ArrayLike | None = None, urdf_path: str | None = None) -> None:
-        path = urdf_path or panda_urdf_path()
+        path = urdf_path or panda.urdf_path()
         full = pin.buildModelFromUrdf(path)
-        locked = [full.getJointId(name) for name in FINGER_JOINTS]
+        locked = [full.getJointId(name) for name in panda.FINGER_JOINTS]
         self.model: pin.Model = pin.buildReducedModel(full, locked, pin.neutral(full))
         names = tuple(self.model.names[1:])
-        if names != ARM_JOINTS:
-            raise MotionError(f"{path}: expected arm joints {ARM_JOINTS}, the reduced model has {names}")
-        limits = panda_limits(path)
+        if names != panda.ARM_JOINTS:
+            raise MotionError(f"{path}: expected arm joints {panda.ARM_JOINTS}, the reduced model has {names}")
+        limits = panda.limits(path)
         self.model.lowerPositionLimit = limits.lower.copy()
         self.model.upperPositionLimit = limits.upper.copy()
         self.lower: NDArray[np.float64] = limits.lower.copy()

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from hw import panda
 from hw.interface import ReturnType, RobotSystem
 from taskctl.config import positive
 from taskctl.errors import HardwareError, MotionError
-from taskctl.motion import limits
 from taskctl.motion.kinematics import PandaKinematics
 from taskctl.motion.limits import scaled
 from taskctl.motion.se3 import rotx, rotz
@@ -28,7 +28,7 @@ from taskctl.motion.trajectory import CartesianLine, JointTrajectory
 Vec = NDArray[np.float64]
 TCP = "tcp"
 #: Ready pose, gripper down (rad); the IK posture.
-Q_READY = np.array(limits.Q_READY)
+Q_READY = np.array(panda.Q_READY)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -14,7 +14,7 @@ import py_trees
 import pytest
 
 from taskctl import keys
-from taskctl.evaluation.align_eval import AlignTrials
+from taskctl.training.trials import AlignTrials
 
 
 class ScriptedPolicy:

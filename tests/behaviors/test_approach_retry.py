@@ -11,8 +11,8 @@ from py_trees.common import ParallelPolicy, Status
 
 from behaviors.approach import ApproachParams, ApproachUntilForce
 from taskctl import keys
-from taskctl.evaluation.align_eval import AlignTrials
 from taskctl.runner import run_tree
+from taskctl.training.trials import AlignTrials
 
 
 class _Recorder(py_trees.behaviour.Behaviour):

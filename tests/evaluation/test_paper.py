@@ -17,7 +17,8 @@ import pytest
 
 from taskctl.errors import ConfigError
 from taskctl.evaluation import paper
-from taskctl.evaluation.paper import PaperArgs, parse_perturbation, run_paper, trial_seed
+from taskctl.evaluation.paper import PaperArgs, run_paper, trial_seed
+from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
 
 SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0)
 
@@ -70,7 +71,7 @@ def test_aggregate_hand_made() -> None:
 
 def test_perturbation_parsing_and_seeds() -> None:
     assert parse_perturbation("camera_rot_deg=1").key == "camera_rot_deg=1"
-    assert parse_perturbation("light=dim").backend() == {"scene": {"look": paper.LIGHTS["dim"]}}
+    assert parse_perturbation("light=dim").backend() == {"scene": {"look": LIGHTS["dim"]}}
     yaw = parse_perturbation("platform_yaw_deg=3").backend()["scene"]["platform"]["yaw"]
     assert yaw == pytest.approx(np.radians(3))
     for bad in ("camera_rot=1", "light=purple", "ft_noise_n=abc", "ft_bias_n=-1", "nothing"):

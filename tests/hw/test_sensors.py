@@ -18,7 +18,6 @@ import pytest
 from behaviors.grasp import Grasp, GraspParams
 from hw.interface import ReturnType, RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
-from hw.pybullet.system import ARM_JOINTS
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.runner import run_tree
 
@@ -84,7 +83,7 @@ def test_wrist_camera_depth_from_the_arm_pose(system: PybulletSystem, robot: Rob
     X_WH = X_WC_goal @ np.linalg.inv(X_HC)
     assert np.allclose(X_WH[:3, :3], tool_down((0, 0, 0), 0.0)[:3, :3])  # the mount has no tilt
     q = robot.solve(X_WH, frame="panda_hand")
-    for j, qj in zip(ARM_JOINTS, q, strict=True):
+    for j, qj in zip(system.arm_joints, q, strict=True):
         p.resetJointState(system.robot, j, float(qj), physicsClientId=system.cid)
     assert system.arm.command(q) is ReturnType.OK  # the motors hold the new pose
     frame = system.camera.capture()

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from hw.interface import Wrench
+from hw.panda import Q_READY
+from hw.panda import limits as panda_limits
 from taskctl.errors import MotionError
 from taskctl.motion import (
-    Q_READY,
     CartesianLine,
     GuardedMove,
     JointTrajectory,
@@ -16,7 +17,6 @@ from taskctl.motion import (
     PandaKinematics,
     cartesian_offset,
     force_exceeds,
-    panda_limits,
 )
 from taskctl.motion.se3 import make_pose, rotz
 

@@ -11,14 +11,14 @@ import ruckig
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hw.panda import Q_READY
+from hw.panda import limits as panda_limits
 from taskctl.errors import MotionError
 from taskctl.motion import (
-    Q_READY,
     CartesianLine,
     JointTrajectory,
     PandaKinematics,
     ServoTarget,
-    panda_limits,
     scaled,
 )
 from taskctl.motion.se3 import make_pose, rotation_angle, rotz

@@ -15,7 +15,6 @@ import torch
 from taskctl import config
 from taskctl.errors import ModelError
 from taskctl.io import sha256_file
-from taskctl.perception.dataset import load_dataset
 from taskctl.perception.detector import (
     ArchSpec,
     Detection,
@@ -24,8 +23,9 @@ from taskctl.perception.detector import (
     YoloDetector,
 )
 from taskctl.perception.metrics import detection_summary
-from taskctl.perception.procedural import make_dataset
-from taskctl.perception.train import AugmentConfig, DetectorTrainConfig, augment, train_detector
+from taskctl.training.dataset import load_dataset
+from taskctl.training.detector import AugmentConfig, DetectorTrainConfig, augment, train_detector
+from taskctl.training.procedural import make_dataset
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -11,7 +11,6 @@ from hw.interface import CameraIntrinsics, RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.scene import SceneConfig
 from taskctl.motion.robot import RobotMotion, tool_down
-from taskctl.perception.dataset import box_from_mask
 from taskctl.perception.detector import Detection
 from taskctl.perception.localize import (
     LocalizationError,
@@ -19,6 +18,7 @@ from taskctl.perception.localize import (
     localize_platform_top,
     top_height,
 )
+from taskctl.training.dataset import box_from_mask
 
 K = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0).scaled(320, 240)
 

@@ -1,0 +1,175 @@
+"""One whole assembly: a run config -> backend + task tree -> the tick loop -> a summary.
+
+A run config (``configs/gear_assembly.yaml``) names its task tree file, the backend and its
+settings, the motion limits, the seed and the time budget. ``--set key=value`` overrides a
+run-config key (``seed=3``, ``backend.scene.platform.yaw_range_deg=3``) or, when the first
+part names a node of the tree, a parameter of that node (``Align.method=spiral``).
+
+``base: FILE`` (relative to the config) starts from another run config and overlays this
+file's keys on it, mapping by mapping (``configs/faults/*.yaml`` are the base run plus a
+``faults:`` section). ``faults:`` injects run-time faults (:mod:`taskctl.faults`);
+``safety:`` sets the limits enforced below the behaviours every control cycle
+(:mod:`taskctl.safety`, on by default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hw import registry
+from hw.interface import State
+from taskctl import config, faults
+from taskctl.config import positive
+from taskctl.errors import ConfigError
+from taskctl.faults import FaultsConfig
+from taskctl.motion.robot import MotionConfig, RobotMotion
+from taskctl.runner import run_tree
+from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
+from taskctl.tree import load_tree
+from taskctl.treelog import TickLog
+
+log = logging.getLogger("taskctl.assembly")
+
+#: rad/s: every joint slower than this when the run ends = the robot is at rest.
+AT_REST_SPEED = 0.02
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    task: str  # task tree file, relative to the run config
+    seed: int = 0  # drives the scene (platform pose) and the behaviours' random draws
+    max_sim_time: float = positive(60.0)  # s of simulated time before the run fails
+    rate_hz: float | None = None  # tree ticks per simulated second (default: the control rate)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    backend: dict[str, Any] = field(default_factory=lambda: {"type": "pybullet"})
+    faults: FaultsConfig | None = None  # run-time fault injection (tests, `taskctl eval faults`)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+
+@dataclass(frozen=True)
+class Loaded:
+    cfg: RunConfig
+    path: Path
+    task_path: Path
+    tree_overrides: tuple[str, ...]
+    raw: dict[str, Any]
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _load_raw(p: Path, stack: tuple[Path, ...] = ()) -> tuple[dict[str, Any], Path]:
+    """The run config at ``p`` with its ``base:`` chain merged; the folder its ``task`` is relative to."""
+    raw = config.load_yaml(p)
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(raw).__name__}")
+    if "base" not in raw:
+        return raw, p.parent
+    base = raw.pop("base")
+    if not isinstance(base, str) or not base.strip():
+        raise ConfigError(f"{p}: base: expected a run config file name relative to {p.name}, got {base!r}")
+    bp = p.parent / base
+    if not bp.is_file():
+        raise ConfigError(f"{p}: base: {base!r} not found (looked for {bp})")
+    if bp.resolve() in (*stack, p.resolve()):
+        raise ConfigError(f"{p}: base: {base!r} includes itself; remove the cycle")
+    braw, task_dir = _load_raw(bp, (*stack, p.resolve()))
+    return _merge(braw, raw), p.parent if "task" in raw else task_dir
+
+
+def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int | None = None) -> Loaded:
+    p = Path(path)
+    raw, task_dir = _load_raw(p)
+    run_keys = {f.name for f in dataclasses.fields(RunConfig)}
+    mine: list[str] = []
+    tree_side: list[str] = []
+    for item in overrides:
+        head = item.split("=", 1)[0].split(".", 1)[0].strip()
+        base = next((head[: -len(s)] for s in config.UNIT_SUFFIXES if head.endswith(s)), head)
+        (mine if head in run_keys or base in run_keys else tree_side).append(item)
+    if seed is not None:
+        mine.append(f"seed={seed}")
+    data = config.apply_overrides(raw, mine)
+    cfg = config.build(RunConfig, data, source=p)
+    task = task_dir / cfg.task
+    if not task.is_file():
+        raise ConfigError(f"{p}: task: {cfg.task!r} not found (looked for {task})")
+    return Loaded(cfg, p, task, tuple(tree_side), data)
+
+
+def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
+    """The backend mapping with the run's seed as the scene seed (unless the config set one)."""
+    settings = config.apply_overrides(dict(loaded.cfg.backend), [])
+    scene = settings.setdefault("scene", {})
+    if not isinstance(scene, dict):
+        raise ConfigError(f"{loaded.path}: backend.scene: expected a mapping")
+    scene.setdefault("seed", loaded.cfg.seed)
+    if gui:
+        settings["gui"] = True
+    return settings
+
+
+def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = None,
+                 display: Callable[[str], None] | None = None, models: dict[str, Any] | None = None,
+                 system_hook: Callable[[Any], None] | None = None) -> dict[str, Any]:
+    """Run the task once; return the summary (see ``taskctl run --help``)."""
+
+    cfg = loaded.cfg
+    root = load_tree(loaded.task_path, loaded.tree_overrides)
+    settings = backend_settings(loaded, gui)
+    if cfg.faults is not None:
+        settings = faults.apply_to_backend(cfg.faults, settings, str(loaded.path))
+    system = registry.create(settings, str(loaded.path))
+    wall0 = time.perf_counter()
+    try:
+        system.configure()
+        system.activate()
+        if system_hook is not None:
+            system_hook(system)
+        robot = RobotMotion(system, cfg.motion)
+        models = models if models is not None else {}
+        injector = faults.install(cfg.faults, system, root, models, str(loaded.path)) if cfg.faults else None
+        counter = faults.RecoveryCounter(root)
+        monitor = SafetyMonitor(cfg.safety, system, robot.tcp_pose) if cfg.safety.enabled else None
+        wrap_step(system, [h for h in (injector and injector.on_step, counter.observe, monitor and monitor.check) if h])
+        tick_log = TickLog(log_path, seed=cfg.seed, config=config.to_dict(cfg)) if log_path else None
+        result = run_tree(root, system, rate_hz=cfg.rate_hz, max_sim_time=cfg.max_sim_time, tick_log=tick_log,
+                          display=display, setup_kwargs={"robot": robot, "models": models},
+                          seed=cfg.seed, header={"run_config": str(loaded.path), "task": str(loaded.task_path)})
+        truth = system.truth
+        outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
+        if truth is not None:
+            outcome = {"lateral_error_mm": round(truth.lateral_error() * 1e3, 4), "seated": bool(truth.seated()),
+                       "meshed": bool(truth.meshed())}
+        speed = float(np.max(np.abs(system.arm.read().velocity))) if system.state is State.ACTIVE else 0.0
+        return {
+            "status": result.status.name,
+            "reason": result.reason,
+            "seed": cfg.seed,
+            "sim_time_s": round(result.sim_time, 4),
+            "wall_time_s": round(time.perf_counter() - wall0, 3),
+            "stages": [{"name": s.name, "status": s.status, "sim_time_s": round(s.sim_time_s, 4),
+                        "start_s": s.start_s, "end_s": s.end_s} for s in result.stages],
+            "result": outcome,
+            "recoveries": counter.count,
+            "recovery_events": counter.events,
+            "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
+            "faults": cfg.faults.active() if cfg.faults is not None else [],
+            "fault_events": injector.events if injector is not None else [],
+            "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended
+            "at_rest": speed < AT_REST_SPEED,
+        }
+    finally:
+        system.shutdown()

@@ -1,0 +1,109 @@
+"""``taskctl eval align``: stage 2 from many starts, in the physics sim or the offline grid.
+
+Physics sim (the paper's "real world"): the gear is grasped once and the simulation state
+saved; each trial restores it, puts the gear over a start point (offset from the TRUE peg
+axis, drawn uniformly over the grid region), descends until the contact force (the real
+``ApproachUntilForce``) and runs the real ``Align`` behaviour within the paper's 50 s
+budget. Success: the behaviour reports the drop and the simulator agrees the bore is on the
+peg (its bore within the play of the axis, below the peg's top). Time: simulated seconds of the alignment. Path: the x/y set-points it visited, for the
+traveling score T = L_traj / |P_target - P_start|.
+
+Starts are drawn over the grid's x/y extent, but only where the gear can rest on the peg's
+top (within ``reach`` of its axis): farther out the 20-tooth gear misses the peg entirely
+and there is no stage 2 to evaluate (the corners of a 30 x 35 mm grid are up to 23 mm out).
+
+Offline (``--offline``): the trained policy in the offline grid env from the same number
+of uniformly drawn start cells (the paper's offline numbers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taskctl.errors import ConfigError
+from taskctl.io import write_json
+from taskctl.metrics import Trial, ats, time_stats
+from taskctl.models import resolve
+from taskctl.policy.weights import load_policy
+from taskctl.training.evaluate import evaluate_offline
+from taskctl.training.grid import load_grid
+from taskctl.training.trials import AlignTrials, draw_starts
+
+
+def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] | None = None) -> dict[str, Any]:
+
+    ts = [Trial(success=t["success"], path_xy=np.asarray(t["path_mm"]) if t["path_mm"] else np.zeros((0, 2)),
+                time=t["time_s"]) for t in trials]
+    good = [t for t in ts if t.success and len(t.path_xy) >= 2 and np.linalg.norm(t.path_xy[0]) > 1e-6]
+    stats = time_stats([t["time_s"] for t in trials])
+    return {"method": method, "starts": len(trials),
+            "success_rate": round(sum(t["success"] for t in trials) / max(len(trials), 1), 4),
+            "time_s": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in stats.items()},
+            "ats": None if not good else round(float(ats(good) or 0.0), 4), **(extra or {}), "trials": trials}
+
+
+def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = None,
+                   progress: bool = True) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    runner = AlignTrials(method, policy)
+    try:
+        wall0 = time.perf_counter()
+        trials = [runner.trial(tuple(s)) for s in tqdm(draw_starts(starts, seed), desc=f"align {method}",
+                                                       unit="trial", disable=not progress)]
+        return summarise(method, trials, {"mode": "sim", "seed": seed, "wall_time_s": round(time.perf_counter() - wall0, 2)})
+    finally:
+        runner.close()
+
+
+def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, grid: str) -> dict[str, Any]:
+
+    if method == "spiral":
+
+        raise ConfigError("eval align --offline: the offline grid env evaluates policies (ppo, dqn), not spiral")
+    g = load_grid(grid)
+    pol = load_policy(resolve(policy or f"models/policies/{method}"))
+    rng = np.random.default_rng(seed)
+    cells = g.start_cells()
+    pick = [cells[i] for i in rng.choice(len(cells), size=min(starts, len(cells)), replace=False)]
+    res = evaluate_offline(pol, g, starts=pick)
+    return {"method": method, "mode": "offline", "starts": len(pick), "seed": seed,
+            "success_rate": res["success_rate"], "mean_steps": res["mean_steps"], "ats": res["ats"],
+            "offline": {k: v for k, v in res.items() if k != "failed_starts"}}
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("align", help="stage 2 from many starts: success rate, time, traveling score",
+                       description="Evaluate an alignment method (ppo, dqn, spiral) from random starts over the "
+                                   "grid region, in the physics sim (default) or the offline grid env.")
+    p.add_argument("--method", choices=("ppo", "dqn", "spiral"), required=True)
+    p.add_argument("--policy", default=None, help="policy folder (default: the shipped one for the method)")
+    p.add_argument("--starts", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--offline", action="store_true", help="evaluate in the offline grid env instead")
+    p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+
+    if args.starts < 1:
+        raise ConfigError(f"--starts must be >= 1, got {args.starts}")
+    if args.offline:
+        res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid)
+    else:
+        res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress)
+    t = res.get("time_s", {})
+    print(f"{res['method']} ({res['mode']}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
+          + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")
+          + f"ATS {res['ats'] if res['ats'] is None else round(res['ats'], 3)}")
+    if args.json:
+        write_json(args.json, res)
+    return 0

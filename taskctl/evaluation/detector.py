@@ -1,0 +1,212 @@
+"""``taskctl eval detector``: stage 1 (detector + depth -> peg) on fresh simulated scenes.
+
+Each scene is a new pybullet cell whose seed (``10**6 + 10**4 * seed + i``) no training
+render uses (``taskctl synth`` renders one cell and draws per-sample poses from
+``[seed, index]``), with the scene's own platform randomisation (``PlatformConfig``
+defaults: +-40 mm, yaw +-``yaw_range``). The arm is put at a viewing pose as the Return
+behaviour gives it (``ReturnParams.view`` +- ``xy_range``, tool yaw 0) by inverse
+kinematics (``RobotMotion.solve``, then the joints are set), the held gear at its in-hand
+pose, and the wrist camera captures a frame. The camera pose comes from kinematics as in
+the Detect behaviour; the detector and :func:`localize_platform_top` then give the
+platform and :func:`peg_from_platform` (``DetectParams`` defaults) the peg, compared with
+the simulator's peg axis.
+
+Latency: ``detector_ms`` is ``Detector.predict`` alone; ``localize_ms`` is predict +
+localisation + peg (the whole Detect computation), both with the capture excluded.
+Also reported, on the same detections: the box IoU against the platform's segmentation
+mask, the peg error of the paper's recipe (:func:`localize_platform`: box centre at the
+median depth around it) and of the detected box's centre on the top-face plane without
+the depth-refined outline (``refine=False``: the detector's own accuracy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from behaviors.detect import DetectParams
+from behaviors.move import ReturnParams
+from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet.scene import PlatformConfig, SceneConfig
+from taskctl.errors import ConfigError
+from taskctl.io import write_json
+from taskctl.models import resolve
+from taskctl.motion.robot import RobotMotion, tool_down
+from taskctl.perception.detector import YoloDetector
+from taskctl.perception.localize import (
+    LocalizationError,
+    localize_platform,
+    localize_platform_top,
+    peg_from_platform,
+)
+from taskctl.perception.metrics import error_stats, iou
+from taskctl.training.dataset import box_from_mask
+from taskctl.training.synth import place_held_gear
+
+if TYPE_CHECKING:  # torch and pybullet load only when the evaluation runs, not for `taskctl --help`
+    from behaviors.detect import DetectParams
+    from taskctl.perception.detector import Detector
+
+#: Scene seeds start here (training renders use one cell and per-sample draws).
+SCENE_SEED_BASE = 10**6
+#: The shipped detector (``DetectParams.weights``).
+DEFAULT_WEIGHTS = "models/detector"
+
+
+def scene_seed(seed: int, i: int) -> int:
+    return SCENE_SEED_BASE + 10**4 * seed + i
+
+
+def _view_pose(rng: np.random.Generator, xy_range: tuple[float, float]) -> np.ndarray:
+
+    r = ReturnParams()
+    off = rng.uniform(-1, 1, 2) * np.asarray(xy_range)
+    return tool_down(np.asarray(r.view) + (off[0], off[1], 0.0), 0.0 if r.yaw is None else r.yaw)
+
+
+def evaluate_scene(detector: Detector, seed: int, xy_range: tuple[float, float], yaw_range: float,
+                   params: DetectParams) -> dict[str, Any]:
+    """One fresh scene: detection, peg error (m), latencies (s), box IoU with the mask."""
+    import pybullet as p
+
+
+    scene = SceneConfig(seed=seed, platform=PlatformConfig(yaw_range=yaw_range))
+    system = PybulletSystem(BackendConfig(scene=scene))
+    system.configure()
+    system.activate()
+    try:
+        robot = RobotMotion(system)
+        X_WT = _view_pose(np.random.default_rng([seed, 11]), xy_range)
+        q = robot.solve(X_WT)
+        for j, v in enumerate(q):
+            p.resetJointState(system.robot, j, float(v), physicsClientId=system.cid)
+        system.arm.hold()
+        place_held_gear(system, robot.tcp_pose())
+        frame = system.camera.capture()
+        if frame is None:
+            raise LocalizationError("the camera dropped the frame")
+        X_WC = robot.hand_pose() @ system.camera.X_HC  # extrinsics via kinematics, as Detect
+        off = frame.intrinsics.pixel_offset
+        peg_P = (*params.peg_offset, params.peg_height)
+        assert system.truth is not None  # the pybullet backend always has ground truth
+        truth = system.truth.peg_top()
+        t0 = time.perf_counter()
+        det = detector.predict(frame.rgb)
+        t1 = time.perf_counter()
+        row: dict[str, Any] = {"seed": seed, "view": X_WT[:3, 3].tolist(), "detected": False,
+                               "detector_s": t1 - t0, "peg_true": truth.tolist()}
+        try:
+            est = localize_platform_top(det, frame, X_WC, params.min_confidence, pixel_center_offset=off)
+            peg = peg_from_platform(est.position_W, params.platform_yaw, peg_P)
+            t2 = time.perf_counter()
+        except LocalizationError as exc:
+            row["reason"] = str(exc)
+            return row
+        row.update(detected=True, localize_s=t2 - t0, peg=peg.tolist(),
+                   peg_error=float(np.linalg.norm(peg[:2] - truth[:2])), confidence=est.confidence)
+        try:
+            base = localize_platform(det, frame, X_WC, params.min_confidence, pixel_center_offset=off)
+            base_peg = peg_from_platform(base.position_W, params.platform_yaw, peg_P)
+            row["paper_recipe_peg_error"] = float(np.linalg.norm(base_peg[:2] - truth[:2]))
+            raw = localize_platform_top(det, frame, X_WC, params.min_confidence, pixel_center_offset=off,
+                                        refine=False)
+            raw_peg = peg_from_platform(raw.position_W, params.platform_yaw, peg_P)
+            row["box_centre_peg_error"] = float(np.linalg.norm(raw_peg[:2] - truth[:2]))
+        except LocalizationError:
+            pass
+        _, _, seg = system.render(X_WC, frame.intrinsics, segmentation=True)
+        assert seg is not None and det is not None
+        mask_box = box_from_mask(np.isin(seg, system.cell.platform_bodies))
+        row["box_iou"] = iou(det.box, mask_box) if mask_box is not None else 0.0
+        return row
+    finally:
+        system.shutdown()
+
+
+def evaluate_detector(weights: str | Path = DEFAULT_WEIGHTS, scenes: int = 100, seed: int = 1,
+                      yaw_range: float = 0.0, xy_range: tuple[float, float] = (0.05, 0.05),
+                      progress: bool = True) -> dict[str, Any]:
+    """Stage 1 on ``scenes`` fresh scenes; the summary dict written by ``taskctl eval detector``."""
+    from tqdm import tqdm
+
+
+    params = DetectParams()
+    detector = YoloDetector(resolve(weights))
+    detector.predict(np.zeros((240, 320, 3), np.uint8))  # first call pays one-off set-up
+    rows = []
+    for i in tqdm(range(scenes), desc="eval detector", unit="scene", disable=not progress, leave=False):
+        rows.append(evaluate_scene(detector, scene_seed(seed, i), xy_range, yaw_range, params))
+    ok = [r for r in rows if r["detected"]]
+
+    def mm(key: str) -> dict[str, float]:
+        return {k: v * 1e3 for k, v in error_stats([r[key] for r in ok if key in r]).items()}
+
+    def median_ms(key: str) -> float:
+        vals = [r[key] for r in rows if key in r]
+        return float(np.median(vals) * 1e3) if vals else float("nan")
+
+    ious = [r["box_iou"] for r in ok if "box_iou" in r]
+    return {
+        "scenes": scenes,
+        "detection_rate": len(ok) / scenes if scenes else float("nan"),
+        "peg_error_mm": mm("peg_error"),
+        "detector_ms_median": median_ms("detector_s"),
+        "localize_ms_median": median_ms("localize_s"),
+        "latency": "capture excluded; localize = predict + localize_platform_top + peg_from_platform",
+        "seed": seed,
+        "scene_seeds": [scene_seed(seed, 0), scene_seed(seed, scenes - 1)] if scenes else [],
+        "yaw_range_deg": math.degrees(yaw_range),
+        "view_xy_range_mm": [v * 1e3 for v in xy_range],
+        "weights": str(resolve(weights)),
+        "box_iou": {"mean": float(np.mean(ious)) if ious else float("nan"),
+                    "min": float(np.min(ious)) if ious else float("nan")},
+        "paper_recipe_peg_error_mm": mm("paper_recipe_peg_error"),
+        "box_centre_peg_error_mm": mm("box_centre_peg_error"),
+        "failures": [{"seed": r["seed"], "reason": r.get("reason", "")} for r in rows if not r["detected"]],
+        "per_scene": [{k: (v * 1e3 if k.endswith(("_error", "_s")) else v) for k, v in r.items()
+                       if k not in ("peg_true", "view", "peg")} for r in rows],
+    }
+
+
+def add_parser(subparsers: Any) -> None:
+    """``taskctl eval detector --scenes N --seed S --json FILE [--weights DIR] [--yaw-range-deg D]``."""
+    ep = subparsers.add_parser(
+        "detector", help="stage 1 on fresh scenes: detection rate, peg x/y error, latency",
+        description=__doc__.splitlines()[0] if __doc__ else None)
+    ep.add_argument("--scenes", type=int, default=100, help="fresh random scenes (default 100)")
+    ep.add_argument("--seed", type=int, default=1, help="scene seeds 10**6 + 10**4 * SEED + i (default 1)")
+    ep.add_argument("--json", type=Path, required=True, help="write the results here (atomically)")
+    ep.add_argument("--weights", default=DEFAULT_WEIGHTS,
+                    help=f"detector folder (default {DEFAULT_WEIGHTS}, the shipped model)")
+    ep.add_argument("--yaw-range-deg", type=float, default=0.0,
+                    help="platform yaw randomisation +- deg (default 0, the scene's default)")
+    ep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ep.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+
+    if args.scenes < 1:
+        raise ConfigError(f"--scenes {args.scenes}: must be >= 1")
+    if not (math.isfinite(args.yaw_range_deg) and args.yaw_range_deg >= 0):
+        raise ConfigError(f"--yaw-range-deg {args.yaw_range_deg}: must be a finite angle >= 0")
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    res = evaluate_detector(args.weights, args.scenes, args.seed, math.radians(args.yaw_range_deg),
+                            progress=not args.no_progress and sys.stderr.isatty())
+    write_json(args.json, res)
+    e = res["peg_error_mm"]
+    b, c = res["paper_recipe_peg_error_mm"], res["box_centre_peg_error_mm"]
+    print(f"taskctl eval detector: {res['scenes']} scenes (seed {args.seed}, yaw +-{args.yaw_range_deg:g} deg): "
+          f"detection rate {res['detection_rate']:.3f}; peg x/y error mm mean {e['mean']:.2f} / p95 {e['p95']:.2f} / "
+          f"max {e['max']:.2f} (paper recipe: p95 {b['p95']:.2f}, max {b['max']:.2f}; box centre on the plane: "
+          f"p95 {c['p95']:.2f}, max {c['max']:.2f}); box IoU mean "
+          f"{res['box_iou']['mean']:.3f}; median ms: detector {res['detector_ms_median']:.2f}, "
+          f"localise {res['localize_ms_median']:.2f} (capture excluded); wrote {args.json}")
+    return 0

@@ -1,0 +1,143 @@
+"""``taskctl eval faults``: the whole assembly under each injected fault, and once without.
+
+For every fault config (``configs/faults/*.yaml``: the base run config plus a ``faults:``
+section) and every seed, one whole assembly runs with the default task tree and its
+recovery branches. Per fault the report gives the success rate (SUCCESS and the gear in
+mesh), the recoveries the tree made (retry restarts and fallbacks, see
+:class:`taskctl.faults.RecoveryCounter`), the peak contact force the safety monitor saw,
+whether every run ended with the robot at rest, and any crash (an exception out of the
+run: there should be none).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import py_trees
+
+from taskctl.assembly import load_run_config, run_assembly
+from taskctl.errors import ConfigError
+from taskctl.io import write_json
+
+DEFAULT_BASE = Path("configs/gear_assembly.yaml")
+DEFAULT_DIR = Path("configs/faults")
+
+
+def fault_configs(directory: Path, only: list[str] | None = None) -> list[Path]:
+    """The fault configs in ``directory`` (sorted), optionally only those named in ``only``."""
+    if not directory.is_dir():
+        raise ConfigError(f"--faults {directory}: not a directory of fault configs")
+    paths = sorted(directory.glob("*.yaml"))
+    if only:
+        known = {p.stem: p for p in paths}
+        missing = [n for n in only if n not in known]
+        if missing:
+            raise ConfigError(f"--only {missing[0]!r}: no {missing[0]}.yaml in {directory}; "
+                              f"allowed: {', '.join(sorted(known))}")
+        paths = [known[n] for n in only]
+    if not paths:
+        raise ConfigError(f"--faults {directory}: no *.yaml fault configs found")
+    return paths
+
+
+def run_one(path: Path, seed: int) -> dict[str, Any]:
+    """One whole assembly of run config ``path`` at ``seed``; a crash is recorded, not raised."""
+
+    py_trees.blackboard.Blackboard.clear()
+    loaded = load_run_config(path, seed=seed)
+    t0 = time.perf_counter()
+    try:
+        s = run_assembly(loaded)
+    except Exception as exc:  # the benchmark's job is to find these
+        return {"seed": seed, "success": False, "crashed": True, "error": f"{type(exc).__name__}: {exc}",
+                "wall_time_s": round(time.perf_counter() - t0, 2)}
+    return {
+        "seed": seed, "success": s["status"] == "SUCCESS" and bool(s["result"]["meshed"]), "crashed": False,
+        "status": s["status"], "reason": s["reason"], "sim_time_s": s["sim_time_s"],
+        "wall_time_s": s["wall_time_s"], "recoveries": s["recoveries"], "recovery_events": s["recovery_events"],
+        "peak_force_n": s["peak_force_n"], "at_rest": s["at_rest"], "fault_events": s["fault_events"],
+        "lateral_error_mm": s["result"]["lateral_error_mm"], "meshed": s["result"]["meshed"],
+        "stages": {st["name"]: st["status"] for st in s["stages"]},
+    }
+
+
+def summarise(name: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(runs)
+    ok = [r for r in runs if not r["crashed"]]
+    return {
+        "fault": name, "runs": n,
+        "success_rate": round(sum(r["success"] for r in runs) / n, 4),
+        "crashes": n - len(ok),
+        "all_at_rest": all(r["at_rest"] for r in ok) and len(ok) == n,
+        "recoveries_mean": round(sum(r["recoveries"] for r in ok) / len(ok), 3) if ok else None,
+        "peak_force_n": max((r["peak_force_n"] or 0.0 for r in ok), default=None),
+        "sim_time_s_mean": round(sum(r["sim_time_s"] for r in ok) / len(ok), 3) if ok else None,
+        "reasons": sorted({r["reason"] for r in ok if r["reason"]}),
+        "details": runs,
+    }
+
+
+def evaluate_faults(base: Path, directory: Path, seeds: int, only: list[str] | None = None,
+                    log: Any = None) -> dict[str, Any]:
+    """Run ``base`` (no fault) and every fault config for seeds ``0 .. seeds-1``."""
+    if seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {seeds}")
+    configs = [("none", base)] + [(p.stem, p) for p in fault_configs(directory, only)]
+    results = []
+    for name, path in configs:
+        runs = []
+        for seed in range(seeds):
+            r = run_one(path, seed)
+            runs.append(r)
+            if log is not None:
+                log(f"{name:22s} seed {seed}: " + ("CRASH " + r["error"] if r["crashed"] else
+                    f"{r['status']:7s} meshed={r['meshed']} recoveries={r['recoveries']} "
+                    f"peak {r['peak_force_n']:.1f} N, {r['sim_time_s']:.1f} s sim"
+                    + (f" ({r['reason']})" if r["reason"] else "")))
+        results.append(summarise(name, runs))
+    return {"base": str(base), "seeds": seeds, "faults": results}
+
+
+def table(res: dict[str, Any]) -> str:
+    rows = [("fault", "success", "recoveries", "peak N", "at rest", "crashes")]
+    for f in res["faults"]:
+        rows.append((f["fault"], f"{f['success_rate'] * 100:.0f} %", f"{f['recoveries_mean']}",
+                     f"{f['peak_force_n']:.1f}" if f["peak_force_n"] is not None else "-",
+                     "yes" if f["all_at_rest"] else "NO", str(f["crashes"])))
+    w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows)
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("faults", help="the whole assembly under each injected fault: success, recoveries, peak force",
+                       description="Run the whole assembly once without faults and under each fault config "
+                                   "(configs/faults/*.yaml) for several seeds; report success, recovery count, "
+                                   "peak force and whether the robot ended at rest.")
+    p.add_argument("--json", type=Path, required=True, help="write the results here (atomically)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 per fault (default 3)")
+    p.add_argument("--base", type=Path, default=DEFAULT_BASE, help="the fault-free run config")
+    p.add_argument("--faults", type=Path, default=DEFAULT_DIR, help="folder of fault configs")
+    p.add_argument("--only", action="append", default=None, metavar="NAME", help="only this fault (repeatable)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import logging
+
+
+    logging.disable(logging.WARNING)  # one line per run below, not the runner's chatter
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    if not args.base.is_file():
+        raise ConfigError(f"--base {args.base}: file not found")
+    fault_configs(args.faults, args.only)  # fail fast, before the first run
+    res = evaluate_faults(args.base, args.faults, args.seeds, args.only,
+                          log=lambda s: print(s, file=sys.stderr, flush=True))
+    write_json(args.json, res)
+    print(table(res))
+    print(f"wrote {args.json}")
+    return 0

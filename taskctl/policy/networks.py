@@ -1,0 +1,82 @@
+"""The alignment CNN (the paper's network figure): three conv layers and a linear layer.
+
+Input: an RGB image as float in [0, 1], channels first (N, 3, H, W) -- SB3 transposes and
+scales uint8 HWC observations this way, and :mod:`taskctl.policy.weights` repeats it.
+Convolutions of stride 4, 2, 2 take 64 x 64 to 4 x 4; an adaptive average pool to 4 x 4
+makes any input size work; a linear layer maps the 1024 values to ``features_dim``. About
+0.34 M parameters with ``features_dim=256``. A first layer of stride 2 with more layers was
+measured 8x slower per PPO update on 2 CPU cores for no need: 1-pixel shifts still change
+the stride-4 responses.
+
+:class:`CnnTrunk` is plain torch (used for inference without SB3); :class:`AlignCNN` wraps
+it as an SB3 ``BaseFeaturesExtractor`` for training.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+#: Name recorded in manifests; bump when the layer layout changes.
+ARCHITECTURE = "align_cnn_v1"
+DEFAULT_FEATURES_DIM = 256
+
+
+class CnnTrunk(nn.Module):
+    """conv 8x8/4 (32) -> conv 4x4/2 (64) -> conv 3x3/2 (64) -> pool 4x4 -> linear -> ReLU."""
+
+    def __init__(self, in_channels: int = 3, features_dim: int = DEFAULT_FEATURES_DIM) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(in_channels, 32, kernel_size=8, stride=4, padding=2),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, kernel_size=4, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(64, 64, kernel_size=3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.AdaptiveAvgPool2d((4, 4)),
+            nn.Flatten(),
+        )
+        self.linear = nn.Sequential(nn.Linear(64 * 4 * 4, features_dim), nn.ReLU())
+        self.in_channels = in_channels
+        self.features_dim = features_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.linear(self.conv(x))
+
+
+class AlignCNN(BaseFeaturesExtractor):
+    """SB3 features extractor around :class:`CnnTrunk` (channels-first image spaces)."""
+
+    def __init__(self, observation_space: gym.spaces.Box, features_dim: int = DEFAULT_FEATURES_DIM) -> None:
+        super().__init__(observation_space, features_dim)
+        shape = observation_space.shape
+        assert shape is not None and len(shape) == 3, "AlignCNN needs an image observation space"
+        self.trunk = CnnTrunk(int(shape[0]), features_dim)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.trunk(observations)
+
+
+def build_head(in_dim: int, hidden: tuple[int, ...] | list[int], out_dim: int) -> nn.Sequential:
+    """MLP head as SB3's ``create_mlp`` builds it: (Linear, ReLU)* then Linear."""
+    layers: list[nn.Module] = []
+    last = in_dim
+    for width in hidden:
+        layers += [nn.Linear(last, width), nn.ReLU()]
+        last = width
+    layers.append(nn.Linear(last, out_dim))
+    return nn.Sequential(*layers)
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of distinct parameters (shared tensors counted once)."""
+    seen: set[int] = set()
+    total = 0
+    for p in module.parameters():
+        if id(p) not in seen:
+            seen.add(id(p))
+            total += p.numel()
+    return total

@@ -1,0 +1,351 @@
+"""Policy files: export a trained SB3 policy as safetensors + manifest, load it in plain torch.
+
+A policy directory holds two files, both written atomically:
+
+- ``policy.safetensors``: the inference tensors only, under canonical names
+  (``features.*`` = the CNN trunk, ``head.*`` = the MLP head, ``log_std`` for PPO). PPO's
+  aliased copies of the shared extractor (``pi_features_extractor``,
+  ``vf_features_extractor``), its value branch and DQN's target network are dropped.
+- ``manifest.json``: algo, architecture, observation shape, action spec, the weights'
+  sha256, and provenance (config, seed, grid file sha256 and meta, offline metrics, train
+  wall time).
+
+:func:`load_policy` rebuilds the network from the manifest, checks the sha256 and loads the
+tensors with safetensors: nothing is unpickled, and SB3 ``.zip`` files are refused (an operator
+converts a trusted one once, explicitly: ``taskctl import-policy MODEL.zip --trust-pickle``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+import taskctl
+from taskctl.errors import ModelError
+from taskctl.io import atomic_write_bytes, sha256_file
+from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS
+from taskctl.policy.networks import ARCHITECTURE, AlignCNN, CnnTrunk, build_head
+
+MANIFEST_NAME = "manifest.json"
+WEIGHTS_NAME = "policy.safetensors"
+MANIFEST_FORMAT = "taskctl-policy"
+MANIFEST_VERSION = 1
+_REFUSED_SUFFIXES = (".zip", ".pt", ".pth", ".pkl", ".pickle", ".ckpt", ".bin")
+
+
+class AlignNet(nn.Module):
+    """Plain-torch inference network: CNN trunk + MLP head (+ PPO's ``log_std``)."""
+
+    def __init__(
+        self, *, in_channels: int, features_dim: int, net_arch: list[int], n_outputs: int, with_log_std: bool
+    ) -> None:
+        super().__init__()
+        self.features = CnnTrunk(in_channels, features_dim)
+        self.head = build_head(features_dim, net_arch, n_outputs)
+        self.log_std: nn.Parameter | None = (
+            nn.Parameter(torch.zeros(n_outputs)) if with_log_std else None
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: float (N, C, H, W) in [0, 1] -> head output (PPO mean action or DQN Q values)."""
+        return self.head(self.features(x))
+
+
+# -- export ------------------------------------------------------------------------------
+def _linear_widths(seq: nn.Sequential) -> list[int]:
+    return [m.out_features for m in seq if isinstance(m, nn.Linear)]
+
+
+def _prefixed(prefix: str, module: nn.Module) -> dict[str, torch.Tensor]:
+    out: dict[str, torch.Tensor] = {}
+    for key, t in module.state_dict().items():
+        out[f"{prefix}{key}"] = t.detach().to("cpu").clone().contiguous()
+    return out
+
+
+def inference_state(model: Any) -> tuple[str, dict[str, torch.Tensor], dict[str, Any]]:
+    """(algo, canonical tensors, architecture) of an SB3 PPO or DQN model with :class:`AlignCNN`."""
+    from stable_baselines3 import DQN, PPO
+
+
+    policy = model.policy
+    fe: Any
+    if isinstance(model, PPO):
+        algo = "ppo"
+        fe = policy.features_extractor
+        if not getattr(policy, "share_features_extractor", False) or policy.pi_features_extractor is not fe:
+            raise ModelError("export: PPO policy must share its features extractor (share_features_extractor=True)")
+        hidden = _linear_widths(policy.mlp_extractor.policy_net)
+        tensors = _prefixed("features.", fe.trunk)
+        tensors.update(_prefixed("head.", policy.mlp_extractor.policy_net))
+        for key, t in policy.action_net.state_dict().items():
+            tensors[f"head.{2 * len(hidden)}.{key}"] = t.detach().cpu().clone().contiguous()
+        tensors["log_std"] = policy.log_std.detach().cpu().clone().contiguous()
+        n_out = int(policy.action_net.out_features)
+    elif isinstance(model, DQN):
+        algo = "dqn"
+        fe = policy.q_net.features_extractor
+        hidden = _linear_widths(policy.q_net.q_net)[:-1]
+        tensors = _prefixed("features.", fe.trunk)
+        tensors.update(_prefixed("head.", policy.q_net.q_net))
+        n_out = int(policy.q_net.action_space.n)
+    else:
+        raise ModelError(f"export: unsupported model type {type(model).__name__}; expected SB3 PPO or DQN")
+    if not isinstance(fe, AlignCNN):
+        raise ModelError(f"export: features extractor is {type(fe).__name__}; only AlignCNN policies can be exported")
+    arch = {
+        "name": ARCHITECTURE,
+        "in_channels": int(fe.trunk.in_channels),
+        "features_dim": int(fe.features_dim),
+        "net_arch": hidden,
+        "n_outputs": n_out,
+    }
+    return algo, tensors, arch
+
+
+def export_policy(
+    model: Any,
+    out_dir: str | Path,
+    *,
+    max_step: float = DEFAULT_MAX_STEP,
+    config: Mapping[str, Any] | None = None,
+    seed: int | None = None,
+    grid_path: str | Path | None = None,
+    grid_meta: Mapping[str, Any] | None = None,
+    metrics: Mapping[str, Any] | None = None,
+    train_info: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``policy.safetensors`` and ``manifest.json`` for an SB3 model; returns the manifest path.
+
+    ``max_step`` (metres) scales PPO's [-1, 1] actions; DQN uses :data:`DISCRETE_OFFSETS`.
+    """
+    from safetensors.torch import save as st_save
+
+    algo, tensors, arch = inference_state(model)
+    space = model.observation_space
+    c, h, w = (int(v) for v in space.shape)  # SB3 holds the channels-first (transposed) space
+    if c != 3:
+        h, w, c = (int(v) for v in space.shape)
+    payload = st_save(tensors, metadata={"format": MANIFEST_FORMAT, "algo": algo})
+    out = Path(out_dir)
+    weights = out / WEIGHTS_NAME
+    atomic_write_bytes(weights, payload)
+    if algo == "dqn":
+        action: dict[str, Any] = {"mode": "discrete", "offsets_m": [list(o) for o in DISCRETE_OFFSETS]}
+    else:
+        action = {"mode": "continuous", "max_step_m": float(max_step), "low": -1.0, "high": 1.0}
+    grid_info: dict[str, Any] | None = None
+    if grid_path is not None:
+        grid_info = {"path": str(grid_path), "sha256": sha256_file(grid_path), "meta": dict(grid_meta or {})}
+    import stable_baselines3
+
+
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "format_version": MANIFEST_VERSION,
+        "algo": algo,
+        "architecture": arch,
+        "obs_shape": [h, w, 3],
+        "obs_dtype": "uint8",
+        "obs_layout": "HWC RGB, scaled to [0, 1] and transposed to CHW inside the network",
+        "action": action,
+        "weights": {"file": WEIGHTS_NAME, "sha256": hashlib.sha256(payload).hexdigest(), "bytes": len(payload)},
+        "seed": seed,
+        "config": dict(config or {}),
+        "grid": grid_info,
+        "metrics": dict(metrics or {}),
+        "train": dict(train_info or {}),
+        "versions": {"taskctl": taskctl.__version__, "torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
+    }
+    path = out / MANIFEST_NAME
+    atomic_write_bytes(path, (json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
+    return path
+
+
+# -- load --------------------------------------------------------------------------------
+class AlignPolicy:
+    """A loaded alignment policy: image in, (dx, dy) gear offset in metres out.
+
+    ``predict(obs)`` takes one uint8 (H, W, 3) RGB image of ``obs_shape``. DQN returns the
+    step of its argmax action (always greedy); PPO its mean action clipped to [-1, 1] times
+    ``max_step`` (or, with ``deterministic=False``, a seeded sample of its Gaussian).
+    """
+
+    def __init__(self, net: AlignNet, manifest: Mapping[str, Any], *, seed: int = 0) -> None:
+        self.net = net.eval()
+        self.manifest = dict(manifest)
+        self.algo: str = str(manifest["algo"])
+        self.obs_shape: tuple[int, int, int] = tuple(int(v) for v in manifest["obs_shape"])  # type: ignore[assignment]
+        action = manifest["action"]
+        self.max_step = float(action.get("max_step_m", DEFAULT_MAX_STEP))
+        self.offsets = np.asarray(action.get("offsets_m", DISCRETE_OFFSETS), dtype=np.float64)
+        self._rng = np.random.default_rng(seed)
+
+    def _tensor(self, obs: np.ndarray, batched: bool) -> torch.Tensor:
+        a = np.asarray(obs)
+        expect = self.obs_shape if not batched else (a.shape[0], *self.obs_shape)
+        if a.dtype != np.uint8 or a.shape != expect:
+            raise ModelError(
+                f"policy input must be uint8 {'(N, ' if batched else '('}{', '.join(map(str, self.obs_shape))}) "
+                f"RGB, got {a.dtype} {a.shape}; resize the camera image to the policy's obs_shape"
+            )
+        x = torch.as_tensor(a if batched else a[None])
+        return x.permute(0, 3, 1, 2).float() / 255.0
+
+    @torch.inference_mode()
+    def actions_batch(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Raw actions for a batch (N, H, W, 3): DQN int indices (N,), PPO float32 (N, 2) in [-1, 1]."""
+        out = self.net(self._tensor(obs, batched=True))
+        if self.algo == "dqn":
+            return out.argmax(dim=1).numpy()
+        mean = out.numpy().astype(np.float32)
+        if not deterministic:
+            assert self.net.log_std is not None
+            std = np.exp(self.net.log_std.numpy()).astype(np.float32)
+            mean = mean + std * self._rng.standard_normal(mean.shape).astype(np.float32)
+        return np.clip(mean, -1.0, 1.0)
+
+    def predict_action(self, obs: np.ndarray, deterministic: bool = True) -> int | np.ndarray:
+        """Raw action for one image: DQN index, PPO (2,) float32 in [-1, 1]."""
+        a = self.actions_batch(np.asarray(obs)[None], deterministic)[0]
+        return int(a) if self.algo == "dqn" else a
+
+    def offsets_of(self, actions: np.ndarray) -> np.ndarray:
+        """(N, 2) metres commanded by raw ``actions``."""
+        if self.algo == "dqn":
+            return np.asarray(self.offsets[np.asarray(actions, dtype=np.int64)], dtype=np.float64)
+        return np.asarray(actions, dtype=np.float64).reshape(-1, 2) * self.max_step
+
+    def predict_batch(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """(N, 2) offsets in metres for a batch of uint8 (N, H, W, 3) images."""
+        return self.offsets_of(self.actions_batch(obs, deterministic))
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """(dx, dy) metres for one uint8 (H, W, 3) image."""
+        return self.predict_batch(np.asarray(obs)[None], deterministic)[0]
+
+
+def _manifest_path(path: Path) -> Path:
+    if path.suffix.lower() in _REFUSED_SUFFIXES:
+        raise ModelError(
+            f"{path}: refusing to load a {path.suffix} file (pickle-based formats can run code); "
+            f"load a policy directory with {MANIFEST_NAME} and {WEIGHTS_NAME}"
+        )
+    if path.is_dir():
+        return path / MANIFEST_NAME
+    if path.suffix == ".safetensors":
+        return path.with_name(MANIFEST_NAME)
+    return path
+
+
+def read_manifest(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """(manifest path, manifest) for a policy dir, manifest file or weights file."""
+    mpath = _manifest_path(Path(path))
+    if not mpath.is_file():
+        raise ModelError(f"{mpath}: policy manifest not found; train one with `taskctl train ppo|dqn`")
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{mpath}: unreadable manifest ({exc.__class__.__name__}: {exc})".replace("\n", " ")) from None
+    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+        raise ModelError(f"{mpath}: not a taskctl policy manifest (expected format {MANIFEST_FORMAT!r})")
+    if manifest.get("format_version") != MANIFEST_VERSION:
+        raise ModelError(f"{mpath}: manifest format_version {manifest.get('format_version')!r} is not supported (expected {MANIFEST_VERSION})")
+    for key in ("algo", "architecture", "obs_shape", "action", "weights"):
+        if key not in manifest:
+            raise ModelError(f"{mpath}: manifest lacks key {key!r}")
+    if manifest["algo"] not in ("ppo", "dqn"):
+        raise ModelError(f"{mpath}: key 'algo': {manifest['algo']!r} is not one of 'ppo', 'dqn'")
+    return mpath, manifest
+
+
+def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
+    """Load a policy from its directory (or its manifest / weights file); never unpickles.
+
+    Raises :class:`ModelError` (one line) when a file is missing, the weights' sha256 does
+    not match the manifest, the tensors are corrupt, or they do not fit the architecture.
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load as st_load
+
+    mpath, manifest = read_manifest(path)
+    wspec = manifest["weights"]
+    wfile = mpath.parent / str(wspec.get("file", WEIGHTS_NAME))
+    if wfile.suffix != ".safetensors":
+        raise ModelError(f"{mpath}: weights file {wfile.name!r} is not a .safetensors file; refusing to load it")
+    if not wfile.is_file():
+        raise ModelError(f"{wfile}: weights file not found (listed in {mpath.name})")
+    payload = wfile.read_bytes()
+    digest = hashlib.sha256(payload).hexdigest()
+    if digest != wspec.get("sha256"):
+        raise ModelError(
+            f"{wfile}: sha256 {digest[:12]}... does not match the manifest's {str(wspec.get('sha256'))[:12]}...; "
+            "the file is corrupt or belongs to another policy -- re-export it"
+        )
+    try:
+        tensors = st_load(payload)
+    except (SafetensorError, ValueError, RuntimeError) as exc:
+        raise ModelError(f"{wfile}: corrupt safetensors file ({exc})".replace("\n", " ")) from None
+    arch = manifest["architecture"]
+    if arch.get("name") != ARCHITECTURE:
+        raise ModelError(f"{mpath}: architecture {arch.get('name')!r} is not supported (expected {ARCHITECTURE!r})")
+    algo = manifest["algo"]
+    try:
+        net = AlignNet(
+            in_channels=int(arch["in_channels"]),
+            features_dim=int(arch["features_dim"]),
+            net_arch=[int(v) for v in arch["net_arch"]],
+            n_outputs=int(arch["n_outputs"]),
+            with_log_std=algo == "ppo",
+        )
+        net.load_state_dict(tensors, strict=True)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"{mpath}: bad architecture entry ({exc})") from None
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()
+        raise ModelError(f"{wfile}: tensors do not fit the manifest's architecture ({' '.join(first)[:300]})") from None
+    obs_shape = manifest["obs_shape"]
+    if not (isinstance(obs_shape, list) and len(obs_shape) == 3 and obs_shape[2] == 3):
+        raise ModelError(f"{mpath}: key 'obs_shape': expected [H, W, 3], got {obs_shape!r}")
+    return AlignPolicy(net, manifest, seed=seed)
+
+
+def convert_sb3_zip(path: str | Path, out_dir: str | Path, *, allow_pickle: bool = False,
+                    max_step: float = DEFAULT_MAX_STEP) -> Path:
+    """Convert a stable-baselines3 ``.zip`` (PPO or DQN with this project's network) into a
+    safetensors policy folder; returns its manifest path.
+
+    An SB3 zip holds pickled objects, so loading one can run code. It is refused unless the
+    operator opts in (the ``allow_pickle`` argument) for a file they trust; the conversion is
+    the only place that ever unpickles, and everything loads as data afterwards.
+    """
+    p = Path(path)
+    if not allow_pickle:
+        raise ModelError(
+            f"{p}: refusing to load a stable-baselines3 .zip (it unpickles objects, which can run code); "
+            "if you trust the file, convert it once with --trust-pickle"
+        )
+    if p.suffix.lower() != ".zip" or not p.is_file():
+        raise ModelError(f"{p}: not a stable-baselines3 .zip file")
+    from stable_baselines3 import DQN, PPO
+
+    errors = []
+    for cls in (PPO, DQN):
+        try:
+            model = cls.load(str(p), device="cpu")
+            break
+        except Exception as exc:  # SB3 raises many kinds; report them together below
+            errors.append(f"{cls.__name__}: {exc.__class__.__name__}")
+    else:
+        raise ModelError(f"{p}: not a loadable PPO or DQN model ({'; '.join(errors)})")
+    try:
+        return export_policy(model, out_dir, max_step=max_step, train_info={"converted_from": str(p)})
+    except (KeyError, ValueError, RuntimeError) as exc:
+        raise ModelError(f"{p}: the model's network is not this project's AlignCNN policy ({exc})".replace("\n", " ")) from None

@@ -1,0 +1,261 @@
+"""The grid dataset: wrist images recorded on a regular x/y grid about the peg axis.
+
+The paper discretises the plane around the peg into a 30 x 35 grid with a 1 mm pitch and
+records one wrist-camera image per grid point; the offline training environment replays
+those images. Cell ``(r, c)`` is the held gear displaced from the peg axis by
+
+    x = (c - target_c) * pitch,   y = (r - target_r) * pitch        (world x/y, metres)
+
+so the cell ``target_rc`` is the aligned pose (gear axis on the peg axis).
+
+File format (``.npz``, written by :func:`save_grid`, read by :func:`load_grid`; no pickled
+objects anywhere, it loads with ``allow_pickle=False``):
+
+============  ==========================  ==============================================
+key           dtype / shape               meaning
+============  ==========================  ==============================================
+``version``   int64, ()                   format version, currently 1
+``images``    uint8, (R, C, H, W, 3)      RGB image recorded at cell (r, c)
+``pitch``     float64, ()                 grid pitch in metres (> 0)
+``target_rc`` int64, (2,)                 (row, col) of the cell on the peg axis
+``meta``      str (unicode), ()           JSON object: config, seed, calibration error,
+                                          camera, wall time, ... (free-form, JSON-able)
+============  ==========================  ==============================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taskctl.errors import DatasetError
+from taskctl.io import atomic_open
+
+#: Current version of the grid file format.
+GRID_FORMAT_VERSION = 1
+#: The paper's grid: 30 rows (y) by 35 columns (x), 1 mm pitch.
+DEFAULT_ROWS, DEFAULT_COLS = 30, 35
+DEFAULT_PITCH = 0.001
+DEFAULT_TARGET_RC = (15, 17)
+
+_REQUIRED_KEYS = ("version", "images", "pitch", "target_rc", "meta")
+
+
+@dataclass
+class GridData:
+    """Images recorded on the grid plus the geometry needed to interpret them.
+
+    ``images`` is uint8 ``(n_rows, n_cols, H, W, 3)``; ``pitch`` in metres; ``target_rc``
+    the (row, col) of the cell whose centre is the peg axis; ``meta`` JSON-able metadata.
+    Construction validates everything and raises :class:`DatasetError`.
+    """
+
+    images: np.ndarray
+    pitch: float = DEFAULT_PITCH
+    target_rc: tuple[int, int] = DEFAULT_TARGET_RC
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.target_rc = (int(self.target_rc[0]), int(self.target_rc[1]))
+        self.pitch = float(self.pitch)
+        _validate(self, "GridData")
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows (the y direction)."""
+        return int(self.images.shape[0])
+
+    @property
+    def n_cols(self) -> int:
+        """Number of columns (the x direction)."""
+        return int(self.images.shape[1])
+
+    @property
+    def image_shape(self) -> tuple[int, int, int]:
+        """(H, W, 3) of one observation."""
+        h, w, ch = self.images.shape[2:]
+        return int(h), int(w), int(ch)
+
+    def contains(self, r: int, c: int) -> bool:
+        """Whether (r, c) is a cell of the grid."""
+        return 0 <= r < self.n_rows and 0 <= c < self.n_cols
+
+    def offset_of(self, r: int, c: int) -> tuple[float, float]:
+        """Gear offset (x, y) from the peg axis in metres at cell (r, c)."""
+        tr, tc = self.target_rc
+        return (c - tc) * self.pitch, (r - tr) * self.pitch
+
+    def lattice_of(self, x: float, y: float) -> tuple[int, int]:
+        """(row, col) of the lattice point nearest to offset (x, y) m, possibly off the grid."""
+        tr, tc = self.target_rc
+        # A tiny bias keeps exact half-way points deterministic across platforms.
+        return int(math.floor(y / self.pitch + 0.5)) + tr, int(math.floor(x / self.pitch + 0.5)) + tc
+
+    def nearest_cell(self, x: float, y: float) -> tuple[int, int] | None:
+        """The grid cell nearest to offset (x, y) m, or None if that point is off the grid."""
+        r, c = self.lattice_of(x, y)
+        return (r, c) if self.contains(r, c) else None
+
+    def start_cells(self) -> list[tuple[int, int]]:
+        """Every cell except the target, row-major: the exact evaluation's start set."""
+        return [
+            (r, c)
+            for r in range(self.n_rows)
+            for c in range(self.n_cols)
+            if (r, c) != self.target_rc
+        ]
+
+
+def _validate(data: GridData, source: str) -> None:
+    img = data.images
+    if not isinstance(img, np.ndarray):
+        raise DatasetError(f"{source}: key 'images': expected a numpy array, got {type(img).__name__}")
+    if img.dtype != np.uint8:
+        raise DatasetError(f"{source}: key 'images': expected dtype uint8, got {img.dtype}")
+    if img.ndim != 5 or img.shape[-1] != 3:
+        raise DatasetError(
+            f"{source}: key 'images': expected shape (rows, cols, H, W, 3), got {tuple(img.shape)}"
+        )
+    if min(img.shape[:4]) < 1 or img.shape[0] * img.shape[1] < 2:
+        raise DatasetError(
+            f"{source}: key 'images': expected at least 2 cells and non-empty images, got {tuple(img.shape)}"
+        )
+    if not (math.isfinite(data.pitch) and data.pitch > 0):
+        raise DatasetError(f"{source}: key 'pitch': expected a finite pitch > 0 m, got {data.pitch!r}")
+    r, c = data.target_rc
+    if not (0 <= r < img.shape[0] and 0 <= c < img.shape[1]):
+        raise DatasetError(
+            f"{source}: key 'target_rc': ({r}, {c}) is outside the {img.shape[0]} x {img.shape[1]} grid"
+        )
+    if not isinstance(data.meta, dict):
+        raise DatasetError(f"{source}: key 'meta': expected a JSON object, got {type(data.meta).__name__}")
+
+
+def save_grid(path: str | Path, data: GridData) -> Path:
+    """Write ``data`` to ``path`` (.npz, compressed) atomically; returns the path."""
+    p = Path(path)
+    _validate(data, str(p))
+    try:
+        meta_json = json.dumps(data.meta, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{p}: key 'meta': not JSON-serialisable ({exc})") from None
+    with atomic_open(p) as fh:
+        np.savez_compressed(
+            fh,
+            version=np.int64(GRID_FORMAT_VERSION),
+            images=np.ascontiguousarray(data.images),
+            pitch=np.float64(data.pitch),
+            target_rc=np.asarray(data.target_rc, dtype=np.int64),
+            meta=np.array(meta_json),
+        )
+    return p
+
+
+def load_grid(path: str | Path) -> GridData:
+    """Load and validate a grid file; any problem is a one-line :class:`DatasetError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise DatasetError(f"{p}: grid file not found; record one with `taskctl sample` or fix the path")
+    try:
+        npz = np.load(p, allow_pickle=False)
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise DatasetError(f"{p}: not a readable .npz grid file ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(npz, np.lib.npyio.NpzFile):
+        raise DatasetError(f"{p}: expected an .npz archive with keys {', '.join(_REQUIRED_KEYS)}, got a single array")
+    with npz:
+        missing = [k for k in _REQUIRED_KEYS if k not in npz.files]
+        if missing:
+            raise DatasetError(
+                f"{p}: missing key(s) {', '.join(missing)}; a grid file holds {', '.join(_REQUIRED_KEYS)}"
+            )
+        arrays: dict[str, np.ndarray] = {}
+        for key in _REQUIRED_KEYS:
+            try:
+                arrays[key] = npz[key]
+            except ValueError as exc:  # object arrays refuse to load without pickle
+                raise DatasetError(f"{p}: key {key!r}: cannot load without unpickling ({exc})") from None
+            except (zipfile.BadZipFile, OSError, EOFError, KeyError) as exc:
+                raise DatasetError(f"{p}: key {key!r}: corrupt data ({exc.__class__.__name__}: {exc})") from None
+    version = arrays["version"]
+    if version.shape != () or not np.issubdtype(version.dtype, np.integer):
+        raise DatasetError(f"{p}: key 'version': expected an integer scalar, got {version.dtype} {version.shape}")
+    if int(version) != GRID_FORMAT_VERSION:
+        raise DatasetError(f"{p}: key 'version': format {int(version)} is not supported (expected {GRID_FORMAT_VERSION})")
+    pitch = arrays["pitch"]
+    if pitch.shape != () or not np.issubdtype(pitch.dtype, np.floating):
+        raise DatasetError(f"{p}: key 'pitch': expected a float scalar in metres, got {pitch.dtype} {pitch.shape}")
+    target = arrays["target_rc"]
+    if target.shape != (2,) or not np.issubdtype(target.dtype, np.integer):
+        raise DatasetError(f"{p}: key 'target_rc': expected 2 integers (row, col), got {target.dtype} {target.shape}")
+    meta_arr = arrays["meta"]
+    if meta_arr.shape != () or meta_arr.dtype.kind != "U":
+        raise DatasetError(f"{p}: key 'meta': expected a JSON string, got {meta_arr.dtype} {meta_arr.shape}")
+    try:
+        meta = json.loads(str(meta_arr))
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{p}: key 'meta': malformed JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{p}: key 'meta': expected a JSON object, got {type(meta).__name__}")
+    data = GridData.__new__(GridData)
+    data.images = arrays["images"]
+    data.pitch = float(pitch)
+    data.target_rc = (int(target[0]), int(target[1]))
+    data.meta = meta
+    _validate(data, str(p))
+    return data
+
+
+def make_synthetic_grid(
+    *,
+    n_rows: int = DEFAULT_ROWS,
+    n_cols: int = DEFAULT_COLS,
+    image_size: int = 64,
+    px_per_cell: int = 1,
+    target_rc: tuple[int, int] | None = None,
+    pitch: float = DEFAULT_PITCH,
+    seed: int = 0,
+) -> GridData:
+    """A procedural stand-in grid for tests and benchmarks (not a recording).
+
+    Each image is a window of one seeded canvas (smooth random colour texture plus a few
+    dark discs, like a textured platform with a peg) shifted by ``px_per_cell`` pixels per
+    cell, so neighbouring cells differ and the image encodes the offset. The camera moves
+    with the gear: a gear offset of +x shifts the scene by -x in the image.
+    """
+    import cv2
+
+    if image_size < 8 or px_per_cell < 1:
+        raise ValueError("image_size must be >= 8 and px_per_cell >= 1")
+    rng = np.random.default_rng(seed)
+    ch = image_size + (n_rows - 1) * px_per_cell
+    cw = image_size + (n_cols - 1) * px_per_cell
+    coarse = rng.uniform(0, 255, size=(max(ch // 6, 2), max(cw // 6, 2), 3)).astype(np.float32)
+    canvas: np.ndarray = cv2.resize(coarse, (cw, ch), interpolation=cv2.INTER_CUBIC)
+    canvas = canvas + rng.normal(0.0, 12.0, size=canvas.shape).astype(np.float32)
+    for _ in range(4):
+        centre = (int(rng.integers(0, cw)), int(rng.integers(0, ch)))
+        radius = int(rng.integers(max(image_size // 10, 2), max(image_size // 5, 3)))
+        colour = tuple(float(v) for v in rng.uniform(0, 60, size=3))
+        cv2.circle(canvas, centre, radius, colour, thickness=-1)
+    canvas_u8 = np.asarray(np.clip(canvas, 0, 255), dtype=np.uint8)
+    images = np.empty((n_rows, n_cols, image_size, image_size, 3), dtype=np.uint8)
+    for r in range(n_rows):
+        for c in range(n_cols):
+            y0, x0 = r * px_per_cell, c * px_per_cell
+            images[r, c] = canvas_u8[y0 : y0 + image_size, x0 : x0 + image_size]
+    if target_rc is None:
+        target_rc = (n_rows // 2, n_cols // 2)
+    meta = {
+        "source": "synthetic",
+        "generator": "taskctl.training.grid.make_synthetic_grid",
+        "seed": seed,
+        "image_size": image_size,
+        "px_per_cell": px_per_cell,
+    }
+    return GridData(images=images, pitch=pitch, target_rc=target_rc, meta=meta)

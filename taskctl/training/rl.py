@@ -1,0 +1,320 @@
+"""Offline training of the alignment policies (PPO, DQN) with stable-baselines3.
+
+Hyperparameter defaults are the settings measured to work on this grid task
+(``shared/notes/rl.md``): PPO with 8 envs, n_steps 128, batch 128, 10 epochs, lr 3e-4,
+ent_coef 0, log_std_init -1; DQN with a 50k buffer, learning_starts 1000, exploration
+fraction 0.3, target update 1000, lr 1e-4.
+
+Every ``eval_every`` environment steps (and at the end) the deterministic policy is
+evaluated EXACTLY from every non-target start cell; the best evaluation is kept (greedy
+DQN swings between evaluations) and exported to ``out``; training stops early once the
+success rate has been >= ``target_success`` for ``stop_after`` evaluations in a row.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from taskctl.config import nonnegative, positive, to_dict
+from taskctl.errors import ConfigError
+from taskctl.policy.networks import AlignCNN
+from taskctl.policy.weights import export_policy
+from taskctl.training.evaluate import SB3Predictor, evaluate_offline
+from taskctl.training.grid import GridData, load_grid
+from taskctl.training.offline_env import OfflineGridEnv
+
+__all__ = [
+    "DQNParams",
+    "EnvParams",
+    "PPOParams",
+    "TrainConfig",
+    "TrainResult",
+    "evaluate_offline",
+    "make_env",
+    "train",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PPOParams:
+    """SB3 PPO hyperparameters."""
+
+    n_envs: int = positive(8)
+    n_steps: int = positive(128)  # per env per rollout
+    batch_size: int = positive(128)
+    n_epochs: int = positive(10)
+    learning_rate: float = positive(3e-4)
+    ent_coef: float = nonnegative(0.0)
+    log_std_init: float = -1.0  # log of the initial action std (actions in [-1, 1])
+    gamma: float = positive(0.99)
+    gae_lambda: float = positive(0.95)
+    clip_range: float = positive(0.2)
+    vf_coef: float = nonnegative(0.5)
+    max_grad_norm: float = positive(0.5)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DQNParams:
+    """SB3 DQN hyperparameters."""
+
+    buffer_size: int = positive(50_000)  # 50k 64x64x3 transitions take about 1.6 GB RAM
+    learning_starts: int = nonnegative(1000)
+    exploration_fraction: float = positive(0.3)
+    exploration_initial_eps: float = nonnegative(1.0)
+    exploration_final_eps: float = nonnegative(0.05)
+    target_update_interval: int = positive(1000)
+    learning_rate: float = positive(1e-4)
+    batch_size: int = positive(32)
+    train_freq: int = positive(4)
+    gradient_steps: int = positive(1)
+    gamma: float = positive(0.99)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EnvParams:
+    """Offline grid environment settings (the paper's values by default)."""
+
+    max_steps: int = positive(30)  # episode length limit
+    beta: float = nonnegative(10.0)  # out-of-grid penalty
+    max_step: float = positive(0.005)  # m (YAML max_step_mm), PPO's action scale
+    noise_std: float = nonnegative(0.0)  # grey levels of Gaussian observation noise (0 = off)
+    jitter_px: int = nonnegative(0)  # random image shift in pixels (0 = off)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """One offline training run (``configs/train/ppo.yaml``, ``configs/train/dqn.yaml``)."""
+
+    algo: Literal["ppo", "dqn"]
+    grid: Path = Path("data/grid.npz")  # grid file recorded by `taskctl sample`
+    out: Path  # policy directory (manifest.json + policy.safetensors)
+    total_timesteps: int = positive(200_000)  # environment steps (upper bound)
+    seed: int = 0
+    eval_every: int = positive(10_000)  # environment steps between exact evaluations
+    target_success: float = positive(0.99)  # success rate that counts as solved
+    stop_after: int = nonnegative(3)  # stop once solved this many evals in a row (0 = never)
+    tensorboard: Path | None = None  # SB3 tensorboard log dir (needs `tensorboard`)
+    features_dim: int = positive(256)  # CNN output width
+    net_arch: tuple[int, ...] = ()  # hidden widths of the MLP head after the CNN
+    device: str = "cpu"  # torch device for SB3 ("cpu", "cuda", "auto")
+    torch_threads: int = nonnegative(0)  # torch intra-op threads (0 = torch default)
+    env: EnvParams = field(default_factory=EnvParams)
+    ppo: PPOParams = field(default_factory=PPOParams)
+    dqn: DQNParams = field(default_factory=DQNParams)
+
+    def validate(self) -> None:
+        if self.target_success > 1.0:
+            raise ValueError(f"target_success must be <= 1, got {self.target_success}")
+        if any(w <= 0 for w in self.net_arch):
+            raise ValueError(f"net_arch widths must be > 0, got {list(self.net_arch)}")
+        if self.dqn.exploration_fraction > 1.0:
+            raise ValueError("dqn.exploration_fraction must be <= 1")
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced (best = the best exact evaluation)."""
+
+    algo: str
+    out_dir: Path
+    manifest: Path
+    best_metrics: dict[str, Any]
+    best_step: int
+    total_steps: int
+    wall_time_s: float  # including evaluations
+    eval_time_s: float
+    steps_per_s: float  # environment steps per second of training (evaluations excluded)
+    stopped_early: bool
+    history: list[dict[str, Any]]
+    model: Any = field(default=None, repr=False)  # the SB3 model, best weights restored
+
+
+def make_env(grid: GridData, config: TrainConfig) -> OfflineGridEnv:
+    """The training environment for ``config`` (discrete for DQN, continuous for PPO)."""
+    e = config.env
+    return OfflineGridEnv(
+        grid,
+        action_mode="discrete" if config.algo == "dqn" else "continuous",
+        max_steps=e.max_steps,
+        beta=e.beta,
+        max_step=e.max_step,
+        noise_std=e.noise_std,
+        jitter_px=e.jitter_px,
+    )
+
+
+#: Fields of the PPO/DQN settings that are not SB3 keyword arguments.
+_NOT_SB3 = ("n_envs", "log_std_init")
+
+
+def policy_kwargs(algo: str, features_dim: int, net_arch: list[int] | tuple[int, ...],
+                  log_std_init: float | None = None) -> dict[str, Any]:
+    """SB3 ``policy_kwargs``: the paper's CNN (:class:`AlignCNN`) and a ReLU MLP head of ``net_arch``."""
+    from torch import nn
+
+
+    hidden = [int(v) for v in net_arch]
+    kw: dict[str, Any] = {
+        "features_extractor_class": AlignCNN,
+        "features_extractor_kwargs": {"features_dim": int(features_dim)},
+        "activation_fn": nn.ReLU,
+        "net_arch": {"pi": hidden, "vf": hidden} if algo == "ppo" else hidden,
+    }
+    if log_std_init is not None:
+        kw["log_std_init"] = log_std_init
+    return kw
+
+
+def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, seed: int, device: str,
+              tensorboard_log: str | None = None) -> Any:
+    """SB3 PPO or DQN (``CnnPolicy``) on ``venv``; ``params`` is a PPO/DQN settings dataclass,
+    whose field names are SB3's keyword arguments (less :data:`_NOT_SB3`)."""
+    from stable_baselines3 import DQN, PPO
+
+    kw = {k: v for k, v in to_dict(params).items() if k not in _NOT_SB3}
+    cls = PPO if algo == "ppo" else DQN
+    return cls("CnnPolicy", venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,
+               tensorboard_log=tensorboard_log, verbose=0)
+
+
+def _build_model(config: TrainConfig, grid: GridData) -> Any:
+    from stable_baselines3.common.env_util import make_vec_env
+
+    tb = str(config.tensorboard) if config.tensorboard else None
+    if tb is not None:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise ConfigError("tensorboard: the `tensorboard` package is not installed; pip install tensorboard or drop the key") from None
+    ppo = config.algo == "ppo"
+    params = config.ppo if ppo else config.dqn
+    venv = make_vec_env(lambda: make_env(grid, config), n_envs=config.ppo.n_envs if ppo else 1, seed=config.seed)
+    kw = policy_kwargs(config.algo, config.features_dim, config.net_arch, config.ppo.log_std_init if ppo else None)
+    return sb3_model(config.algo, venv, params, kw, seed=config.seed, device=config.device, tensorboard_log=tb)
+
+
+def _better(a: dict[str, Any], b: dict[str, Any] | None) -> bool:
+    """Is evaluation ``a`` better than ``b``: higher SR, then fewer mean steps."""
+    if b is None:
+        return True
+    if a["success_rate"] != b["success_rate"]:
+        return bool(a["success_rate"] > b["success_rate"])
+    inf = float("inf")
+    return bool((a["mean_steps"] or inf) < (b["mean_steps"] or inf))
+
+
+def train(
+    config: TrainConfig, progress: bool = True, log: Callable[[str], None] | None = None
+) -> TrainResult:
+    """Train ``config.algo`` on the grid file, keep the best exact evaluation, export it.
+
+    ``progress`` shows SB3's tqdm/rich progress bar; ``log`` receives one line per
+    evaluation. Raises DatasetError for a bad grid file, ConfigError for bad settings.
+    """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+
+    if config.torch_threads:
+        torch.set_num_threads(config.torch_threads)
+    grid = load_grid(config.grid)
+    if config.algo == "ppo" and config.ppo.batch_size > config.ppo.n_envs * config.ppo.n_steps:
+        raise ConfigError(
+            f"ppo.batch_size {config.ppo.batch_size} exceeds n_envs * n_steps = {config.ppo.n_envs * config.ppo.n_steps}"
+        )
+    model = _build_model(config, grid)
+    say = log or (lambda _msg: None)
+    cfg_dict = to_dict(config)
+    state: dict[str, Any] = {
+        "best": None, "best_step": 0, "best_weights": None, "solved_in_row": 0, "eval_time": 0.0,
+    }
+    history: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+
+    def evaluate(step: int) -> bool:
+        """Exact evaluation at ``step``; returns True when training should stop."""
+        te = time.perf_counter()
+        metrics = evaluate_offline(
+            SB3Predictor(model, config.env.max_step), grid,
+            max_steps=config.env.max_steps, beta=config.env.beta,
+        )
+        row = {
+            "step": step,
+            "wall_s": round(time.perf_counter() - t0, 3),
+            "eval_s": round(time.perf_counter() - te, 3),
+            "success_rate": metrics["success_rate"],
+            "mean_steps": metrics["mean_steps"],
+            "ats": metrics["ats"],
+        }
+        history.append(row)
+        state["eval_time"] += row["eval_s"]
+        improved = _better(metrics, state["best"])
+        if improved:
+            state.update(best=metrics, best_step=step, best_weights=copy.deepcopy(model.policy.state_dict()))
+            _export(metrics, step, time.perf_counter() - t0, step)
+        ats_txt = f"{metrics['ats']:.2f}" if metrics["ats"] is not None else "-"
+        steps_txt = f"{metrics['mean_steps']:.1f}" if metrics["mean_steps"] is not None else "-"
+        say(
+            f"eval @ {step} steps: SR {metrics['success_rate']:.3f} ({metrics['n_success']}/{metrics['n_starts']}), "
+            f"mean steps {steps_txt}, ATS {ats_txt}{'  [best]' if improved else ''}"
+        )
+        state["solved_in_row"] = state["solved_in_row"] + 1 if metrics["success_rate"] >= config.target_success else 0
+        return bool(config.stop_after and state["solved_in_row"] >= config.stop_after)
+
+    def _export(metrics: dict[str, Any], best_step: int, wall: float, steps: int) -> Path:
+        return export_policy(
+            model, config.out, max_step=config.env.max_step, config=cfg_dict, seed=config.seed,
+            grid_path=config.grid, grid_meta=grid.meta,
+            metrics={k: v for k, v in metrics.items() if k != "failed_starts"},
+            train_info={
+                "best_step": best_step, "steps": steps, "wall_time_s": round(wall, 3),
+                "eval_time_s": round(state["eval_time"], 3),
+                "train_steps_per_s": round(steps / (wall - state["eval_time"]), 2) if wall > state["eval_time"] else None,
+                "history": list(history),
+            },
+        )
+
+    class _Eval(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.last_eval = 0
+            self.stopped = False
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps - self.last_eval >= config.eval_every:
+                self.last_eval = self.num_timesteps
+                if evaluate(self.num_timesteps):
+                    self.stopped = True
+                    return False
+            return True
+
+    cb = _Eval()
+    model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
+    steps = int(model.num_timesteps)
+    if cb.last_eval != steps and not cb.stopped:
+        evaluate(steps)
+    wall = time.perf_counter() - t0
+    # Restore the best weights and export them with the run's final provenance.
+    model.policy.load_state_dict(state["best_weights"])
+    manifest = _export(state["best"], state["best_step"], wall, steps)
+    return TrainResult(
+        algo=config.algo,
+        out_dir=Path(config.out),
+        manifest=manifest,
+        best_metrics=state["best"],
+        best_step=state["best_step"],
+        total_steps=steps,
+        wall_time_s=wall,
+        eval_time_s=state["eval_time"],
+        steps_per_s=steps / (wall - state["eval_time"]) if wall > state["eval_time"] else 0.0,
+        stopped_early=cb.stopped,
+        history=history,
+        model=model,
+    )

@@ -1,0 +1,45 @@
+"""Shared fixtures: a clean blackboard for every test; a small procedural grid (6 x 7 cells,
+32 x 32 images) for the policy and training tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import py_trees
+import pytest
+
+from taskctl.training.grid import GridData, make_synthetic_grid, save_grid
+
+
+@pytest.fixture(autouse=True)
+def clean_blackboard() -> None:
+    py_trees.blackboard.Blackboard.clear()
+
+
+@pytest.fixture(scope="session")
+def small_grid() -> GridData:
+    """6 rows x 7 cols, target (3, 3); each image a window of one seeded texture."""
+    return make_synthetic_grid(n_rows=6, n_cols=7, image_size=32, seed=3)
+
+
+@pytest.fixture(scope="session")
+def small_grid_file(small_grid: GridData, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return save_grid(tmp_path_factory.mktemp("grid") / "grid.npz", small_grid)
+
+
+@pytest.fixture(scope="session")
+def cell_of_image(small_grid: GridData) -> dict[bytes, tuple[int, int]]:
+    """Image bytes -> cell (the synthetic images are all distinct)."""
+    table = {
+        small_grid.images[r, c].tobytes(): (r, c)
+        for r in range(small_grid.n_rows)
+        for c in range(small_grid.n_cols)
+    }
+    assert len(table) == small_grid.n_rows * small_grid.n_cols
+    return table
+
+
+def all_images(grid: GridData) -> np.ndarray:
+    """(R*C, H, W, 3) images in row-major cell order."""
+    return grid.images.reshape(-1, *grid.image_shape)

@@ -1,0 +1,62 @@
+"""`taskctl sample` and `taskctl eval align` (physics sim and --offline) end to end through the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taskctl.cli import main
+from taskctl.training.grid import load_grid
+
+
+@pytest.fixture(scope="module")
+def small_grid(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 4 x 5 grid of real wrist images at the policies' 64 x 64, sampled in the sim."""
+    out = tmp_path_factory.mktemp("grid") / "grid.npz"
+    code = main(["sample", "--out", str(out), "--seed", "0", "--no-progress",
+                 "--set", "rows=4", "--set", "cols=5", "--set", "target_rc=[2, 2]"])
+    assert code == 0
+    return out
+
+
+def test_sample_records_an_image_at_every_grid_point(small_grid: Path) -> None:
+    g = load_grid(small_grid)
+    assert (g.n_rows, g.n_cols) == (4, 5) and g.target_rc == (2, 2)
+    assert g.images.shape == (4, 5, 64, 64, 3) and g.images.dtype == np.uint8
+    assert g.pitch == pytest.approx(0.001)
+    # the camera moves 1 mm between points: neighbouring images differ, and none is blank
+    assert all(g.images[r, c].std() > 1.0 for r in range(4) for c in range(5))
+    assert not np.array_equal(g.images[2, 2], g.images[2, 3])
+    assert g.meta["wall_time_s"] > 0
+
+
+def test_eval_align_offline_on_a_sampled_grid(small_grid: Path, tmp_path: Path) -> None:
+    out = tmp_path / "offline.json"
+    code = main(["eval", "align", "--method", "ppo", "--offline", "--grid", str(small_grid), "--starts", "5",
+                 "--seed", "1", "--json", str(out)])
+    assert code == 0
+    res = json.loads(out.read_text())
+    assert res["method"] == "ppo" and res["mode"] == "offline" and res["starts"] == 5
+    assert 0.0 <= res["success_rate"] <= 1.0
+
+
+def test_eval_align_in_the_sim_writes_the_issue_schema(tmp_path: Path) -> None:
+    out = tmp_path / "sim.json"
+    code = main(["eval", "align", "--method", "ppo", "--starts", "2", "--seed", "0", "--json", str(out),
+                 "--no-progress"])
+    assert code == 0
+    res = json.loads(out.read_text())
+    assert {"method", "starts", "success_rate", "time_s", "ats", "trials"} <= set(res)
+    assert set(res["time_s"]) >= {"mean", "median", "p95"}
+    assert res["method"] == "ppo" and res["starts"] == 2 and len(res["trials"]) == 2
+    assert res["success_rate"] == 1.0  # the shipped PPO from two random starts
+    for t in res["trials"]:
+        assert set(t) >= {"start_mm", "success", "time_s", "path_mm"}
+        assert t["success"] and 0 < t["time_s"] < 50
+        # the path starts at the start offset and ends within the play of the peg axis
+        assert t["path_mm"][0] == pytest.approx(t["start_mm"], abs=0.05)
+        assert np.hypot(*t["path_mm"][-1]) < 0.3
+    assert 1.0 <= res["ats"] < 2.0

@@ -1,0 +1,282 @@
+"""DQN/PPO wiring (64 training steps), safe export/load, exact offline evaluation."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+from taskctl import config as cfg
+from taskctl.errors import ModelError
+from taskctl.policy.networks import AlignCNN, CnnTrunk, count_parameters
+from taskctl.policy.weights import export_policy, load_policy
+from taskctl.training.evaluate import SB3Predictor, evaluate_offline
+from taskctl.training.grid import GridData
+from taskctl.training.offline_env import OfflineGridEnv
+from taskctl.training.rl import TrainConfig, train
+from tests.conftest import all_images
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = ["ppo.n_envs=2", "ppo.n_steps=32", "ppo.batch_size=32", "ppo.n_epochs=2",
+        "dqn.learning_starts=16", "dqn.buffer_size=500", "dqn.target_update_interval=20"]
+
+
+def _tiny_config(algo: str, grid_file: Path, out: Path) -> TrainConfig:
+    return cfg.load(TrainConfig, REPO / "configs" / "train" / f"{algo}.yaml",
+                    [f"grid={grid_file}", f"out={out}", "total_timesteps=64", "eval_every=32", *TINY])
+
+
+@pytest.fixture(scope="module", params=["ppo", "dqn"])
+def trained(request: pytest.FixtureRequest, small_grid_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """(algo, TrainResult); ``result.model`` holds the exported (best) weights."""
+    import torch
+
+    torch.set_num_threads(1)
+    algo = request.param
+    out = tmp_path_factory.mktemp(algo) / "policy"
+    result = train(_tiny_config(algo, small_grid_file, out), progress=False)
+    return algo, result
+
+
+def test_training_runs_and_exports(trained: Any, small_grid: GridData) -> None:
+    algo, result = trained
+    assert result.total_steps == 64 and len(result.history) == 2  # evals at 32 and 64 steps
+    assert result.manifest.is_file() and (result.out_dir / "policy.safetensors").is_file()
+    manifest = json.loads(result.manifest.read_text())
+    assert manifest["algo"] == algo and manifest["obs_shape"] == [32, 32, 3]
+    assert manifest["grid"]["sha256"] and manifest["grid"]["meta"]["source"] == "synthetic"
+    assert manifest["metrics"]["n_starts"] == 41 and manifest["train"]["steps"] == 64
+    assert manifest["config"]["algo"] == algo and manifest["seed"] == 0
+    weights = (result.out_dir / "policy.safetensors").read_bytes()
+    assert manifest["weights"]["sha256"] == hashlib.sha256(weights).hexdigest()
+    keys = set(load_file(str(result.out_dir / "policy.safetensors")))
+    assert not any(("pi_features" in k) or ("vf_features" in k) or ("target" in k) or ("value" in k) for k in keys)
+    assert ("log_std" in keys) == (algo == "ppo")
+    assert result.best_metrics["success_rate"] == max(h["success_rate"] for h in result.history)
+
+
+def test_exported_policy_acts_as_the_sb3_model(trained: Any, small_grid: GridData) -> None:
+    """Export/load gives the trained SB3 model's deterministic action on every cell."""
+    algo, result = trained
+    model = result.model
+    policy = load_policy(result.out_dir)
+    assert policy.algo == algo and policy.obs_shape == (32, 32, 3)
+    imgs = all_images(small_grid)
+    sb3_actions, _ = model.predict(imgs, deterministic=True)
+    ours = policy.actions_batch(imgs)
+    if algo == "dqn":
+        assert np.array_equal(ours, sb3_actions)
+    else:
+        np.testing.assert_allclose(ours, sb3_actions, rtol=0, atol=1e-6)
+    for i in (0, 7, 20, 41):  # one image at a time
+        single = policy.predict_action(imgs[i])
+        sb3_single, _ = model.predict(imgs[i], deterministic=True)
+        np.testing.assert_allclose(np.asarray(single, dtype=np.float64), np.asarray(sb3_single, dtype=np.float64), atol=1e-6)
+        off = policy.predict(imgs[i])
+        assert off.shape == (2,) and np.all(np.abs(off) <= 0.005 + 1e-12)
+    # The evaluator's SB3 adapter (used during training) commands the same offsets.
+    np.testing.assert_allclose(SB3Predictor(model).predict_batch(imgs), policy.predict_batch(imgs), rtol=0, atol=1e-8)
+    # The exported weights are the best evaluation's: the evaluator agrees with the manifest.
+    manifest = json.loads(result.manifest.read_text())
+    assert evaluate_offline(policy, small_grid)["success_rate"] == manifest["metrics"]["success_rate"]
+
+
+def test_export_matches_live_sb3_model(small_grid: GridData, tmp_path: Path) -> None:
+    """Export a live SB3 model with a hidden head layer and compare on every cell."""
+    import torch
+
+    from taskctl.training.rl import _build_model
+
+    torch.set_num_threads(1)
+    imgs = all_images(small_grid)
+    for algo in ("ppo", "dqn"):
+        config = cfg.build(TrainConfig, {"algo": algo, "out": str(tmp_path / algo), "net_arch": [16],
+                                         "features_dim": 32, "ppo": {"n_envs": 1, "n_steps": 16, "batch_size": 16},
+                                         "dqn": {"buffer_size": 100}})
+        model = _build_model(config, small_grid)
+        export_policy(model, tmp_path / algo)
+        policy = load_policy(tmp_path / algo / "manifest.json")
+        sb3_actions, _ = model.predict(imgs, deterministic=True)
+        if algo == "dqn":
+            assert np.array_equal(policy.actions_batch(imgs), sb3_actions)
+        else:
+            np.testing.assert_allclose(policy.actions_batch(imgs), sb3_actions, atol=1e-6)
+            np.testing.assert_allclose(policy.predict_batch(imgs), np.clip(sb3_actions, -1, 1) * 0.005, atol=1e-8)
+
+
+def test_exact_evaluation_matches_stepping_the_env(trained: Any, small_grid: GridData) -> None:
+    algo, result = trained
+    policy = load_policy(result.out_dir / "policy.safetensors")
+    metrics = evaluate_offline(policy, small_grid)
+    env = OfflineGridEnv(small_grid, action_mode="discrete" if algo == "dqn" else "continuous")
+    succ, steps, failed = 0, [], []
+    for start in small_grid.start_cells():
+        obs, _ = env.reset(options={"start": start})
+        term = trunc = False
+        while not (term or trunc):
+            obs, _, term, trunc, info = env.step(policy.predict_action(obs))
+        if info["is_success"]:
+            succ += 1
+            steps.append(len(info["path"]) - 1)
+        else:
+            failed.append(list(start))
+    assert metrics["n_success"] == succ and metrics["failed_starts"] == failed
+    assert metrics["success_rate"] == pytest.approx(succ / 41)
+    assert metrics["mean_steps"] == (pytest.approx(np.mean(steps)) if steps else None)
+
+
+def test_evaluation_of_an_oracle(small_grid: GridData, cell_of_image: dict[bytes, tuple[int, int]]) -> None:
+    """A policy that knows the cell: continuous moves straight (ATS 1), axis moves Manhattan."""
+
+    def straight(obs: np.ndarray) -> np.ndarray:
+        xy = np.array([small_grid.offset_of(*cell_of_image[o.tobytes()]) for o in obs])
+        return np.clip(-xy, -0.005, 0.005)
+
+    m = evaluate_offline(straight, small_grid)
+    assert m["success_rate"] == 1.0 and m["n_out_of_bounds"] == 0 and m["mean_steps"] == 1.0
+    assert m["ats"] == pytest.approx(1.0)
+
+    def manhattan(obs: np.ndarray) -> np.ndarray:
+        out = []
+        for o in obs:
+            x, y = small_grid.offset_of(*cell_of_image[o.tobytes()])
+            out.append((-np.sign(x) * 0.001, 0.0) if abs(x) > 1e-9 else (0.0, -np.sign(y) * 0.001))
+        return np.array(out)
+
+    m = evaluate_offline(manhattan, small_grid)
+    dists = [(abs(c - 3), abs(r - 3)) for r, c in small_grid.start_cells()]
+    assert m["success_rate"] == 1.0
+    assert m["mean_steps"] == pytest.approx(np.mean([dx + dy for dx, dy in dists]))
+    assert m["ats"] == pytest.approx(np.mean([(dx + dy) / np.hypot(dx, dy) for dx, dy in dists]))
+
+    def away(obs: np.ndarray) -> np.ndarray:
+        return np.tile([0.005, 0.0], (len(obs), 1))
+
+    m = evaluate_offline(away, small_grid)
+    assert m["success_rate"] == 0.0 and m["n_out_of_bounds"] == 41 and m["ats"] is None
+
+
+def test_sb3_predictor_and_cnn_size(small_grid: GridData) -> None:
+    import gymnasium as gym
+    import torch
+
+    trunk = CnnTrunk(3, 256)
+    assert 200_000 < count_parameters(trunk) < 600_000
+    for size in (32, 64, 96):
+        assert trunk(torch.zeros(2, 3, size, size)).shape == (2, 256)
+    ext = AlignCNN(gym.spaces.Box(0, 255, (3, 64, 64), np.uint8))
+    assert ext.features_dim == 256 and ext.trunk.in_channels == 3
+
+
+# -- refusal of bad files ----------------------------------------------------------------
+@pytest.fixture()
+def policy_dir(trained: Any, tmp_path: Path) -> Path:
+    _, result = trained
+    dst = tmp_path / "copy"
+    dst.mkdir()
+    for f in result.out_dir.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+def _one_line(exc: pytest.ExceptionInfo[ModelError]) -> str:
+    msg = str(exc.value)
+    assert "\n" not in msg
+    return msg
+
+
+def test_missing_and_corrupt_weights(policy_dir: Path) -> None:
+    load_policy(policy_dir)  # the copy is fine
+    weights = policy_dir / "policy.safetensors"
+    raw = bytearray(weights.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    weights.write_bytes(bytes(raw))
+    with pytest.raises(ModelError) as err:
+        load_policy(policy_dir)
+    assert "sha256" in _one_line(err)
+    # Garbage whose sha256 is recorded: the safetensors parser refuses it.
+    weights.write_bytes(b"\x00" * 64)
+    _set_sha(policy_dir, b"\x00" * 64)
+    with pytest.raises(ModelError) as err:
+        load_policy(policy_dir)
+    assert "corrupt safetensors" in _one_line(err)
+    weights.unlink()
+    with pytest.raises(ModelError) as err:
+        load_policy(policy_dir)
+    assert "weights file not found" in _one_line(err)
+    (policy_dir / "manifest.json").write_text("{ not json")
+    with pytest.raises(ModelError) as err:
+        load_policy(policy_dir)
+    assert "unreadable manifest" in _one_line(err)
+    (policy_dir / "manifest.json").unlink()
+    with pytest.raises(ModelError) as err:
+        load_policy(policy_dir)
+    assert "manifest not found" in _one_line(err)
+
+
+def test_mismatched_architecture(policy_dir: Path) -> None:
+    manifest = json.loads((policy_dir / "manifest.json").read_text())
+    manifest["architecture"]["features_dim"] = 128
+    (policy_dir / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ModelError) as err:
+        load_policy(policy_dir)
+    assert "do not fit" in _one_line(err)
+
+
+def _set_sha(policy_dir: Path, payload: bytes) -> None:
+    manifest = json.loads((policy_dir / "manifest.json").read_text())
+    manifest["weights"]["sha256"] = hashlib.sha256(payload).hexdigest()
+    (policy_dir / "manifest.json").write_text(json.dumps(manifest))
+
+
+class _Evil:
+    """Unpickling this creates the file named by ``path``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Path.touch, (self.path,))
+
+
+def test_crafted_pickle_is_refused(policy_dir: Path, tmp_path: Path) -> None:
+    sentinel = tmp_path / "pwned"
+    payload = pickle.dumps({"weights": _Evil(sentinel)})
+    pickle.loads(payload)  # the payload really is live ...
+    assert sentinel.exists()
+    sentinel.unlink()
+    # ... as a weights file whose sha256 the manifest records,
+    (policy_dir / "policy.safetensors").write_bytes(payload)
+    _set_sha(policy_dir, payload)
+    with pytest.raises(ModelError):
+        load_policy(policy_dir)
+    # ... as an SB3-style .zip / .pt / .pkl handed to the loader directly,
+    for name in ("policy.zip", "policy.pt", "policy.pkl"):
+        (tmp_path / name).write_bytes(payload)
+        with pytest.raises(ModelError) as err:
+            load_policy(tmp_path / name)
+        assert "refusing" in _one_line(err)
+    # ... and as a weights file the manifest names with another suffix.
+    (policy_dir / "weights.pt").write_bytes(payload)
+    manifest = json.loads((policy_dir / "manifest.json").read_text())
+    manifest["weights"]["file"] = "weights.pt"
+    (policy_dir / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ModelError) as err:
+        load_policy(policy_dir)
+    assert "refusing" in _one_line(err)
+    assert not sentinel.exists()
+
+
+def test_bad_observation_is_a_model_error(trained: Any) -> None:
+    _, result = trained
+    policy = load_policy(result.out_dir)
+    with pytest.raises(ModelError, match="obs_shape"):
+        policy.predict(np.zeros((64, 64, 3), dtype=np.uint8))
+    with pytest.raises(ModelError, match="uint8"):
+        policy.predict(np.zeros((32, 32, 3), dtype=np.float32))

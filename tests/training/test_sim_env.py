@@ -1,0 +1,125 @@
+"""The physics-sim alignment env (the real Align behaviour, sparse reward) and `taskctl finetune`."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from taskctl import cli
+from taskctl.policy.actions import DISCRETE_OFFSETS
+from taskctl.training.sim_env import SimAlignEnv
+
+REPO = Path(__file__).resolve().parents[2]
+PPO_DIR = REPO / "taskctl/models/policies/ppo"
+
+
+@pytest.fixture(scope="module")
+def env() -> Iterator[SimAlignEnv]:
+    e = SimAlignEnv(action_mode="discrete")
+    yield e
+    e.close()
+
+
+def test_check_env(env: SimAlignEnv) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the checker's warnings (similar but unequal data) fail too
+        check_env(env, skip_render_check=True)
+
+
+def test_reset_and_step_shapes_continuous(env: SimAlignEnv) -> None:
+    cont = SimAlignEnv(action_mode="continuous", max_steps=2, trials=env.trials)  # shares the grasped cell
+    obs, info = cont.reset(seed=7)
+    assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8 and cont.observation_space.contains(obs)
+    assert info["steps"] == 0 and info["outcome"] == "running" and not info["is_success"]
+    x, y = info["start_mm"]
+    assert 0.5 <= np.hypot(x, y) <= 15.0
+    # the approach put the gear over the TRUE peg + start: the true lateral error is the start's
+    assert info["lateral_error_mm"] == pytest.approx(np.hypot(x, y), abs=0.2)
+    assert cont.action_space.shape == (2,)
+    obs2, reward, term, trunc, info2 = cont.step(np.array([0.2, -0.2], dtype=np.float32))
+    assert obs2.shape == (64, 64, 3) and obs2.dtype == np.uint8 and isinstance(reward, float)
+    assert info2["steps"] == 1 and info2["sim_time_s"] > info["sim_time_s"]
+    if not (term or trunc):
+        _, _, term, trunc, info3 = cont.step(np.array([0.2, -0.2], dtype=np.float32))
+        assert term or (trunc and info3["outcome"] == "max_steps")  # max_steps = 2
+
+
+def test_the_drop_onto_the_peg_is_rewarded(env: SimAlignEnv) -> None:
+    truth = env.system.truth
+    assert truth is not None
+    left = DISCRETE_OFFSETS.index((-0.001, 0.0))
+    away = DISCRETE_OFFSETS.index((0.0, +0.005))
+    # 1 mm beside the peg along +x the gear rests on the peg top; 5 mm further along y it does not drop
+    env.reset(options={"start_mm": (1.0, 0.0)})
+    _, reward, term, _, info = env.step(away)
+    assert reward == 0.0 and not term and info["outcome"] == "running" and not truth.on_peg()
+    # -1 mm along x puts the bore over the peg: it drops, the probes verify it, reward 1
+    obs, info = env.reset(options={"start_mm": (1.0, 0.0)})
+    assert info["lateral_error_mm"] > 0.5 and not truth.on_peg()
+    obs, reward, term, trunc, info = env.step(left)
+    assert reward == 1.0 and term and not trunc
+    assert info["outcome"] == "on_peg" and info["is_success"] and truth.on_peg()
+    assert obs.shape == (64, 64, 3)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(left)
+
+
+def test_weights_round_trip_into_sb3() -> None:
+    """The shipped policy's tensors load into an SB3 model that acts as the exported policy does."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from taskctl.policy.weights import load_policy
+    from taskctl.training.finetune import FinetuneConfig, _read_parent, build_model
+    from taskctl.training.grid import make_synthetic_grid
+    from taskctl.training.offline_env import OfflineGridEnv
+
+    grid = make_synthetic_grid(n_rows=3, n_cols=4, image_size=64, seed=1)
+    manifest, tensors, sha = _read_parent(PPO_DIR, "ppo")
+    assert sha == hashlib.sha256((PPO_DIR / "policy.safetensors").read_bytes()).hexdigest()
+    venv = make_vec_env(lambda: OfflineGridEnv(grid, action_mode="continuous"), n_envs=1, seed=0)
+    model = build_model(FinetuneConfig(algo="ppo"), venv, manifest, tensors)
+    obs = grid.images.reshape(-1, 64, 64, 3)
+    sb3, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(sb3, load_policy(PPO_DIR).actions_batch(obs), atol=1e-5)
+    assert float(model.policy.value_net.weight.detach().abs().sum()) == 0.0  # the fresh value head starts at 0
+
+
+def test_finetune_ppo_cli_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setattr(cli, "COMMAND_MODULES", ("taskctl.commands.finetune",))
+    out = tmp_path / "ppo_ft"
+    rc = cli.main(["finetune", "ppo", "--policy", str(PPO_DIR), "--steps", "64", "--out", str(out), "--seed", "3",
+                   "--config", str(REPO / "configs/train/finetune.yaml"), "--no-progress", "--max-wall-s", "300",
+                   "--set", "ppo.n_steps=64", "--set", "eval_starts=1", "--set", "eval_every=1000",
+                   "--set", "final_eval_starts=1"])
+    assert rc == 0
+    m = json.loads((out / "manifest.json").read_text())
+    parent = m["train"]["parent"]
+    assert m["algo"] == "ppo" and m["train"]["kind"] == "finetune" and m["seed"] == 3
+    assert parent["path"] == str(PPO_DIR)
+    assert parent["sha256"] == hashlib.sha256((PPO_DIR / "policy.safetensors").read_bytes()).hexdigest()
+    assert m["train"]["steps"] == 64 and m["config"]["ppo"]["learning_rate"] == pytest.approx(1e-5)
+    assert [h["step"] for h in m["train"]["history"]] == [0, 64]
+    assert set(m["train"]["comparison"]) >= {"parent", "finetuned", "starts_mm"}
+    assert 0.0 <= m["metrics"]["sim"]["success_rate"] <= 1.0
+    from taskctl.policy.weights import load_policy
+
+    assert load_policy(out).algo == "ppo"
+    text = capsys.readouterr().out
+    assert "fine-tuned" in text and str(out / "manifest.json") in text
+
+
+def test_finetune_refuses_a_parent_of_the_other_algo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setattr(cli, "COMMAND_MODULES", ("taskctl.commands.finetune",))
+    rc = cli.main(["finetune", "dqn", "--policy", str(PPO_DIR), "--steps", "8", "--out", str(tmp_path / "x"),
+                   "--config", str(REPO / "configs/train/finetune.yaml"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "parent policy is 'ppo'" in err and "\n" not in err
