@@ -179,88 +179,107 @@ def run_tree(
         )
     if not (math.isfinite(max_sim_time) and max_sim_time > 0):
         raise ConfigError(f"max_sim_time must be a positive number of seconds, got {max_sim_time!r}")
-    n_steps = _periods_per_tick(system, rate_hz)
-    wall0 = time.perf_counter()
-    t0 = system.now()
-    bb = py_trees.blackboard.Client(name="runner")
-    bb.register_key(key=keys.SIM_TIME, access=py_trees.common.Access.WRITE)
-    bb.set(keys.SIM_TIME, t0)
-    if seed is not None:
-        bb.register_key(key=keys.SEED, access=py_trees.common.Access.WRITE)
-        bb.set(keys.SEED, int(seed))
-
-    observer = TreeObserver(root)
-    stages = _Stages(root)
-    ticks = 0
-    status, reason = Status.FAILURE, ""
+    run = _TreeRun(root, system, _periods_per_tick(system, rate_hz), tick_log, display, seed)
     pending: BaseException | None = None
-
-    last = [0.0]
-
-    def now() -> float:  # s since the start; the last reading if the system can no longer tell
-        try:
-            last[0] = system.now() - t0
-        except LifecycleError:
-            pass
-        return last[0]
-
-    def emit(t: float) -> None:
-        changed = observer.status_changes()
-        if tick_log is not None:
-            tick_log.blackboard(observer.blackboard_changes())
-            for path, node in changed:
-                tick_log.change(t=t, tick=ticks, path=path, node=node)
-        if display is not None and changed:
-            display(describe_tree(root))
-
     try:
         if tick_log is not None:
-            tick_log.start(root, t0=t0, control_period=system.control_period,
-                           periods_per_tick=n_steps, max_sim_time=max_sim_time, **(header or {}))
+            tick_log.start(root, t0=run.t0, control_period=system.control_period,
+                           periods_per_tick=run.n_steps, max_sim_time=max_sim_time, **(header or {}))
         setup_tree(root, system, setup_kwargs)
-        while True:
-            if stop_event is not None and stop_event.is_set():
-                reason = "stopped"
-                break
-            t = now()
-            bb.set(keys.SIM_TIME, system.now())
-            ticks += 1
-            root.tick_once()
-            stages.observe(t)
-            emit(t)
-            if root.status in (Status.SUCCESS, Status.FAILURE):
-                status, reason = root.status, "" if root.status == Status.SUCCESS else "failure"
-                break
-            for _ in range(n_steps):
-                if system.step() is ReturnType.ERROR:
-                    raise HardwareError(f"{type(system).__name__}.step() returned ERROR")
-            stages.advance(now())
-            if now() >= max_sim_time - 1e-9:
-                reason = "timeout"
-                break
+        run.loop(max_sim_time, stop_event)
     except SafetyError as exc:
-        reason = f"safety: {exc}"
+        run.reason = f"safety: {exc}"
     except KeyboardInterrupt as exc:
-        reason, pending = "interrupted", exc
+        run.reason, pending = "interrupted", exc
     except Exception as exc:  # halt the robot, then let the caller see the error
-        reason, pending = f"error: {exc}", exc
-
-    try:
-        if status != Status.SUCCESS:
-            emit(now())  # what an interrupted tick changed, before the halt resets it
-            _halt(root, system, settle_s, stages, now())
-            emit(now())
-    finally:
-        result = RunResult(status=status, reason=reason, sim_time=round(now(), 9),
-                           wall_time=time.perf_counter() - wall0, ticks=ticks, stages=stages.records())
-        if tick_log is not None and not tick_log.closed:
-            tick_log.end(status=result.status, reason=result.reason, sim_time=result.sim_time,
-                         wall_time=result.wall_time, ticks=result.ticks, stages=result.stages)
-            tick_log.close()
-        bb.unregister(clear=False)
+        run.reason, pending = f"error: {exc}", exc
+    result = run.finish(settle_s)
     if pending is not None:
         raise pending
     return result
+
+
+class _TreeRun:
+    """The state of one :func:`run_tree`: the clock, the observers and the outcome so far."""
+
+    def __init__(self, root: Behaviour, system: RobotSystem, n_steps: int, tick_log: TickLog | None,
+                 display: Callable[[str], None] | None, seed: int | None) -> None:
+        self.root, self.system, self.n_steps = root, system, n_steps
+        self.tick_log, self.display = tick_log, display
+        self.wall0 = time.perf_counter()
+        self.t0 = system.now()
+        self.bb = py_trees.blackboard.Client(name="runner")
+        self.bb.register_key(key=keys.SIM_TIME, access=py_trees.common.Access.WRITE)
+        self.bb.set(keys.SIM_TIME, self.t0)
+        if seed is not None:
+            self.bb.register_key(key=keys.SEED, access=py_trees.common.Access.WRITE)
+            self.bb.set(keys.SEED, int(seed))
+        self.observer = TreeObserver(root)
+        self.stages = _Stages(root)
+        self.ticks = 0
+        self.status, self.reason = Status.FAILURE, ""
+        self._last = 0.0
+
+    def now(self) -> float:
+        """s since the start; the last reading if the system can no longer tell."""
+        try:
+            self._last = self.system.now() - self.t0
+        except LifecycleError:
+            pass
+        return self._last
+
+    def emit(self, t: float) -> None:
+        changed = self.observer.status_changes()
+        if self.tick_log is not None:
+            self.tick_log.blackboard(self.observer.blackboard_changes())
+            for path, node in changed:
+                self.tick_log.change(t=t, tick=self.ticks, path=path, node=node)
+        if self.display is not None and changed:
+            self.display(describe_tree(self.root))
+
+    def loop(self, max_sim_time: float, stop_event: StopEvent | None) -> None:
+        """Tick, then step the system ``n_steps`` control periods, until the tree ends."""
+        root, system = self.root, self.system
+        while True:
+            if stop_event is not None and stop_event.is_set():
+                self.reason = "stopped"
+                return
+            t = self.now()
+            self.bb.set(keys.SIM_TIME, system.now())
+            self.ticks += 1
+            root.tick_once()
+            self.stages.observe(t)
+            self.emit(t)
+            if root.status in (Status.SUCCESS, Status.FAILURE):
+                self.status = root.status
+                self.reason = "" if root.status == Status.SUCCESS else "failure"
+                return
+            for _ in range(self.n_steps):
+                if system.step() is ReturnType.ERROR:
+                    raise HardwareError(f"{type(system).__name__}.step() returned ERROR")
+            self.stages.advance(self.now())
+            if self.now() >= max_sim_time - 1e-9:
+                self.reason = "timeout"
+                return
+
+    def finish(self, settle_s: float) -> RunResult:
+        """Halt the robot unless the tree succeeded; close the log; the result."""
+        try:
+            if self.status != Status.SUCCESS:
+                self.emit(self.now())  # what an interrupted tick changed, before the halt resets it
+                _halt(self.root, self.system, settle_s, self.stages, self.now())
+                self.emit(self.now())
+        finally:
+            result = RunResult(status=self.status, reason=self.reason, sim_time=round(self.now(), 9),
+                               wall_time=time.perf_counter() - self.wall0, ticks=self.ticks,
+                               stages=self.stages.records())
+            log = self.tick_log
+            if log is not None and not log.closed:
+                log.end(status=result.status, reason=result.reason, sim_time=result.sim_time,
+                        wall_time=result.wall_time, ticks=result.ticks, stages=result.stages)
+                log.close()
+            self.bb.unregister(clear=False)
+        return result
 
 
 def _halt(root: Behaviour, system: RobotSystem, settle_s: float, stages: _Stages, t: float) -> None:

@@ -235,8 +235,9 @@ def _better(a: dict[str, Any], b: dict[str, Any] | None) -> bool:
     return ka < kb
 
 
-def _summary(m: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in m.items() if k != "trials"}
+def _summary(m: dict[str, Any] | None) -> dict[str, Any]:
+    """Metrics without the per-trial records (nothing before the first evaluation)."""
+    return {k: v for k, v in (m or {}).items() if k != "trials"}
 
 
 def finetune(
@@ -245,9 +246,7 @@ def finetune(
     """Fine-tune the parent policy in the sim (see the module doc); export the best to ``out``."""
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import torch
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-
 
     say = log or (lambda _msg: None)
     if config.torch_threads:
@@ -276,101 +275,134 @@ def finetune(
     try:
         venv = make_vec_env(lambda: train_env, n_envs=1, seed=config.seed)
         model = build_model(config, venv, manifest, tensors)
-        starts = draw_starts(config.eval_starts, config.eval_seed, e.reach * 1e3)
-        cfg_dict = to_dict(config)
-        cfg_dict.update(policy=str(parent), out=str(out))
-        parent_info = {
-            "path": str(parent), "sha256": parent_sha, "algo": manifest["algo"],
-            "offline_metrics": manifest.get("metrics", {}), "grid": manifest.get("grid"),
-            "seed": manifest.get("seed"),
-        }
-        state: dict[str, Any] = {"best": None, "best_step": 0, "best_weights": None, "eval_time": 0.0, "parent": None}
-        history: list[dict[str, Any]] = []
-        value_note = ("PPO value head not in the parent export: initialised fresh with its output layer zeroed"
-                      if config.algo == "ppo" else "DQN q_net_target copied from q_net")
-        say(f"fine-tune {config.algo}: parent {parent} (sha256 {parent_sha[:12]}...), {value_note}")
-
-        def export(metrics: dict[str, Any], steps: int, comparison: dict[str, Any] | None = None) -> Path:
-            wall = time.perf_counter() - t0
-            return export_policy(
-                model, out, max_step=max_step, config=cfg_dict, seed=config.seed,
-                metrics={"sim": _summary(metrics)},
-                train_info={
-                    "kind": "finetune", "env": "SimAlignEnv (pybullet, real Align behaviour, sparse reward)",
-                    "parent": parent_info, "note": value_note, "best_step": state["best_step"], "steps": steps,
-                    "wall_time_s": round(wall, 3), "eval_time_s": round(state["eval_time"], 3),
-                    "eval_starts_mm": starts.round(4).tolist(), "parent_sim_metrics": _summary(state["parent"]),
-                    "history": list(history), "comparison": comparison,
-                },
-            )
-
-        def shared_eval(act: Callable[[Any], Any], where: Any) -> dict[str, Any]:
-            snap = train_env.system.save_state()  # type: ignore[attr-defined]
-            try:
-                return evaluate_sim(eval_env, act, where)
-            finally:
-                train_env.system.restore_state(snap)  # type: ignore[attr-defined]
-
-        def evaluate(step: int) -> None:
-            te = time.perf_counter()
-            m = shared_eval(policy_actor(model), starts)
-            dt = time.perf_counter() - te
-            state["eval_time"] += dt
-            row = {"step": step, "wall_s": round(time.perf_counter() - t0, 2), "eval_s": round(dt, 2),
-                   **{k: m[k] for k in ("success_rate", "n_success", "mean_steps", "mean_sim_time_s", "outcomes")}}
-            history.append(row)
-            if state["parent"] is None:
-                state["parent"] = m
-            improved = _better(m, state["best"])
-            if improved:
-                state.update(best=m, best_step=step, best_weights=copy.deepcopy(model.policy.state_dict()))
-                export(m, step)
-            steps_txt = f"{m['mean_steps']:.2f}" if m["mean_steps"] is not None else "-"
-            say(f"eval @ {step} steps ({row['wall_s']:.0f} s): SR {m['success_rate']:.3f} "
-                f"({m['n_success']}/{m['n_starts']}), mean steps {steps_txt}, "
-                f"outcomes {m['outcomes']}{'  [best]' if improved else ''}")
-
-        class _Cb(BaseCallback):
-            def __init__(self) -> None:
-                super().__init__()
-                self.last_eval = 0
-                self.by_wall = False
-
-            def _on_step(self) -> bool:
-                if self.num_timesteps - self.last_eval >= config.eval_every:
-                    self.last_eval = self.num_timesteps
-                    evaluate(self.num_timesteps)
-                if time.perf_counter() - t0 >= config.max_wall_s:
-                    self.by_wall = True
-                    return False
-                return True
-
-        evaluate(0)  # the parent, through the SB3 model that now holds its weights
-        cb = _Cb()
+        run = _FinetuneRun(config, model, train_env, eval_env, manifest, parent_sha, max_step, t0, say)
+        run.evaluate(0)  # the parent, through the SB3 model that now holds its weights
+        cb = _finetune_callback(run)
         model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
         steps = int(model.num_timesteps)
         if cb.last_eval != steps:
-            evaluate(steps)
-        model.policy.load_state_dict(state["best_weights"])
-        manifest_path = export(state["best"], steps)
+            run.evaluate(steps)
+        model.policy.load_state_dict(run.best_weights)
+        manifest_path = run.export(run.best, steps)
         comparison: dict[str, Any] | None = None
         if config.final_eval_starts:
-            final = draw_starts(config.final_eval_starts, config.final_eval_seed, e.reach * 1e3)
-            comparison = {"starts_mm": final.round(4).tolist(), "seed": config.final_eval_seed}
-            for name, path in (("parent", parent), ("finetuned", out)):
-                m = shared_eval(policy_actor(load_policy(path)), final)
-                comparison[name] = m
-                steps_txt = f"{m['mean_steps']:.2f}" if m["mean_steps"] is not None else "-"
-                say(f"final {name} on {len(final)} starts: SR {m['success_rate']:.3f}, mean steps {steps_txt}, "
-                    f"mean sim time {m['mean_sim_time_s']} s, outcomes {m['outcomes']}")
-            manifest_path = export(state["best"], steps, comparison)
+            comparison = run.compare(parent, out)
+            manifest_path = run.export(run.best, steps, comparison)
         wall = time.perf_counter() - t0
         return FinetuneResult(
-            algo=config.algo, out_dir=out, manifest=manifest_path, parent_metrics=_summary(state["parent"]),
-            best_metrics=_summary(state["best"]), best_step=state["best_step"], total_steps=steps,
-            wall_time_s=wall, eval_time_s=state["eval_time"], stopped_by_wall=cb.by_wall, history=history,
+            algo=config.algo, out_dir=out, manifest=manifest_path, parent_metrics=_summary(run.parent),
+            best_metrics=_summary(run.best), best_step=run.best_step, total_steps=steps,
+            wall_time_s=wall, eval_time_s=run.eval_time, stopped_by_wall=cb.by_wall, history=run.history,
             comparison=comparison, model=model,
         )
     finally:
         eval_env.close()
         train_env.close()
+
+
+class _FinetuneRun:
+    """The evaluations of one fine-tune on fixed starts; keeps (and exports) the best weights."""
+
+    def __init__(self, config: FinetuneConfig, model: Any, train_env: SimAlignEnv, eval_env: SimAlignEnv,
+                 manifest: dict[str, Any], parent_sha: str, max_step: float, t0: float,
+                 say: Callable[[str], None]) -> None:
+        self.config, self.model, self.say, self.t0 = config, model, say, t0
+        self.train_env, self.eval_env, self.max_step = train_env, eval_env, max_step
+        parent, out = config.parent_dir(), config.out_dir()
+        self.starts = draw_starts(config.eval_starts, config.eval_seed, config.env.reach * 1e3)
+        self.cfg_dict = to_dict(config)
+        self.cfg_dict.update(policy=str(parent), out=str(out))
+        self.parent_info = {
+            "path": str(parent), "sha256": parent_sha, "algo": manifest["algo"],
+            "offline_metrics": manifest.get("metrics", {}), "grid": manifest.get("grid"),
+            "seed": manifest.get("seed"),
+        }
+        self.best: dict[str, Any] | None = None
+        self.best_step = 0
+        self.best_weights: Any = None
+        self.eval_time = 0.0
+        self.parent: dict[str, Any] | None = None
+        self.history: list[dict[str, Any]] = []
+        self.value_note = ("PPO value head not in the parent export: initialised fresh with its output layer zeroed"
+                           if config.algo == "ppo" else "DQN q_net_target copied from q_net")
+        say(f"fine-tune {config.algo}: parent {parent} (sha256 {parent_sha[:12]}...), {self.value_note}")
+
+    def export(self, metrics: dict[str, Any] | None, steps: int, comparison: dict[str, Any] | None = None) -> Path:
+        wall = time.perf_counter() - self.t0
+        config = self.config
+        return export_policy(
+            self.model, config.out_dir(), max_step=self.max_step, config=self.cfg_dict, seed=config.seed,
+            metrics={"sim": _summary(metrics)},
+            train_info={
+                "kind": "finetune", "env": "SimAlignEnv (pybullet, real Align behaviour, sparse reward)",
+                "parent": self.parent_info, "note": self.value_note, "best_step": self.best_step, "steps": steps,
+                "wall_time_s": round(wall, 3), "eval_time_s": round(self.eval_time, 3),
+                "eval_starts_mm": self.starts.round(4).tolist(), "parent_sim_metrics": _summary(self.parent),
+                "history": list(self.history), "comparison": comparison,
+            },
+        )
+
+    def shared_eval(self, act: Callable[[Any], Any], where: Any) -> dict[str, Any]:
+        """Evaluate in the eval env; the training episode's state is saved and restored around it."""
+        snap = self.train_env.system.save_state()  # type: ignore[attr-defined]
+        try:
+            return evaluate_sim(self.eval_env, act, where)
+        finally:
+            self.train_env.system.restore_state(snap)  # type: ignore[attr-defined]
+
+    def evaluate(self, step: int) -> None:
+        te = time.perf_counter()
+        m = self.shared_eval(policy_actor(self.model), self.starts)
+        dt = time.perf_counter() - te
+        self.eval_time += dt
+        row = {"step": step, "wall_s": round(time.perf_counter() - self.t0, 2), "eval_s": round(dt, 2),
+               **{k: m[k] for k in ("success_rate", "n_success", "mean_steps", "mean_sim_time_s", "outcomes")}}
+        self.history.append(row)
+        if self.parent is None:
+            self.parent = m
+        improved = _better(m, self.best)
+        if improved:
+            self.best, self.best_step = m, step
+            self.best_weights = copy.deepcopy(self.model.policy.state_dict())
+            self.export(m, step)
+        steps_txt = f"{m['mean_steps']:.2f}" if m["mean_steps"] is not None else "-"
+        self.say(f"eval @ {step} steps ({row['wall_s']:.0f} s): SR {m['success_rate']:.3f} "
+                 f"({m['n_success']}/{m['n_starts']}), mean steps {steps_txt}, "
+                 f"outcomes {m['outcomes']}{'  [best]' if improved else ''}")
+
+    def compare(self, parent: Path, out: Path) -> dict[str, Any]:
+        """The parent and the exported fine-tune on the final starts (the same for both)."""
+        config = self.config
+        final = draw_starts(config.final_eval_starts, config.final_eval_seed, config.env.reach * 1e3)
+        comparison: dict[str, Any] = {"starts_mm": final.round(4).tolist(), "seed": config.final_eval_seed}
+        for name, path in (("parent", parent), ("finetuned", out)):
+            m = self.shared_eval(policy_actor(load_policy(path)), final)
+            comparison[name] = m
+            steps_txt = f"{m['mean_steps']:.2f}" if m["mean_steps"] is not None else "-"
+            self.say(f"final {name} on {len(final)} starts: SR {m['success_rate']:.3f}, mean steps {steps_txt}, "
+                     f"mean sim time {m['mean_sim_time_s']} s, outcomes {m['outcomes']}")
+        return comparison
+
+
+def _finetune_callback(run: _FinetuneRun) -> Any:
+    """An SB3 callback: evaluate every ``eval_every`` steps, stop at the wall budget."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    config = run.config
+
+    class _Cb(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.last_eval = 0
+            self.by_wall = False
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps - self.last_eval >= config.eval_every:
+                self.last_eval = self.num_timesteps
+                run.evaluate(self.num_timesteps)
+            if time.perf_counter() - run.t0 >= config.max_wall_s:
+                self.by_wall = True
+                return False
+            return True
+
+    return _Cb()

@@ -219,8 +219,6 @@ def train(
     """
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import torch
-    from stable_baselines3.common.callbacks import BaseCallback
-
 
     if config.torch_threads:
         torch.set_num_threads(config.torch_threads)
@@ -230,19 +228,52 @@ def train(
             f"ppo.batch_size {config.ppo.batch_size} exceeds n_envs * n_steps = {config.ppo.n_envs * config.ppo.n_steps}"
         )
     model = _build_model(config, grid)
-    say = log or (lambda _msg: None)
-    cfg_dict = to_dict(config)
-    state: dict[str, Any] = {
-        "best": None, "best_step": 0, "best_weights": None, "solved_in_row": 0, "eval_time": 0.0,
-    }
-    history: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
+    keeper = _BestKeeper(config, grid, model, log or (lambda _msg: None))
+    cb = _eval_callback(keeper, config.eval_every)
+    model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
+    steps = int(model.num_timesteps)
+    if cb.last_eval != steps and not cb.stopped:
+        keeper.evaluate(steps)
+    wall = time.perf_counter() - keeper.t0
+    # Restore the best weights and export them with the run's final provenance.
+    model.policy.load_state_dict(keeper.best_weights)
+    manifest = keeper.export(keeper.best, keeper.best_step, wall, steps)
+    return TrainResult(
+        algo=config.algo,
+        out_dir=Path(config.out),
+        manifest=manifest,
+        best_metrics=keeper.best or {},
+        best_step=keeper.best_step,
+        total_steps=steps,
+        wall_time_s=wall,
+        eval_time_s=keeper.eval_time,
+        steps_per_s=steps / (wall - keeper.eval_time) if wall > keeper.eval_time else 0.0,
+        stopped_early=cb.stopped,
+        history=keeper.history,
+        model=model,
+    )
 
-    def evaluate(step: int) -> bool:
+
+class _BestKeeper:
+    """Exact offline evaluations during training; keeps (and exports) the best weights."""
+
+    def __init__(self, config: TrainConfig, grid: GridData, model: Any, say: Callable[[str], None]) -> None:
+        self.config, self.grid, self.model, self.say = config, grid, model, say
+        self.cfg_dict = to_dict(config)
+        self.best: dict[str, Any] | None = None
+        self.best_step = 0
+        self.best_weights: Any = None
+        self.solved_in_row = 0
+        self.eval_time = 0.0
+        self.history: list[dict[str, Any]] = []
+        self.t0 = time.perf_counter()
+
+    def evaluate(self, step: int) -> bool:
         """Exact evaluation at ``step``; returns True when training should stop."""
+        config, t0 = self.config, self.t0
         te = time.perf_counter()
         metrics = evaluate_offline(
-            SB3Predictor(model, config.env.max_step), grid,
+            SB3Predictor(self.model, config.env.max_step), self.grid,
             max_steps=config.env.max_steps, beta=config.env.beta,
         )
         row = {
@@ -253,33 +284,40 @@ def train(
             "mean_steps": metrics["mean_steps"],
             "ats": metrics["ats"],
         }
-        history.append(row)
-        state["eval_time"] += row["eval_s"]
-        improved = _better(metrics, state["best"])
+        self.history.append(row)
+        self.eval_time += row["eval_s"]
+        improved = _better(metrics, self.best)
         if improved:
-            state.update(best=metrics, best_step=step, best_weights=copy.deepcopy(model.policy.state_dict()))
-            _export(metrics, step, time.perf_counter() - t0, step)
+            self.best, self.best_step = metrics, step
+            self.best_weights = copy.deepcopy(self.model.policy.state_dict())
+            self.export(metrics, step, time.perf_counter() - t0, step)
         ats_txt = f"{metrics['ats']:.2f}" if metrics["ats"] is not None else "-"
         steps_txt = f"{metrics['mean_steps']:.1f}" if metrics["mean_steps"] is not None else "-"
-        say(
+        self.say(
             f"eval @ {step} steps: SR {metrics['success_rate']:.3f} ({metrics['n_success']}/{metrics['n_starts']}), "
             f"mean steps {steps_txt}, ATS {ats_txt}{'  [best]' if improved else ''}"
         )
-        state["solved_in_row"] = state["solved_in_row"] + 1 if metrics["success_rate"] >= config.target_success else 0
-        return bool(config.stop_after and state["solved_in_row"] >= config.stop_after)
+        self.solved_in_row = self.solved_in_row + 1 if metrics["success_rate"] >= config.target_success else 0
+        return bool(config.stop_after and self.solved_in_row >= config.stop_after)
 
-    def _export(metrics: dict[str, Any], best_step: int, wall: float, steps: int) -> Path:
+    def export(self, metrics: dict[str, Any] | None, best_step: int, wall: float, steps: int) -> Path:
+        config = self.config
         return export_policy(
-            model, config.out, max_step=config.env.max_step, config=cfg_dict, seed=config.seed,
-            grid_path=config.grid, grid_meta=grid.meta,
-            metrics={k: v for k, v in metrics.items() if k != "failed_starts"},
+            self.model, config.out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
+            grid_path=config.grid, grid_meta=self.grid.meta,
+            metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
             train_info={
                 "best_step": best_step, "steps": steps, "wall_time_s": round(wall, 3),
-                "eval_time_s": round(state["eval_time"], 3),
-                "train_steps_per_s": round(steps / (wall - state["eval_time"]), 2) if wall > state["eval_time"] else None,
-                "history": list(history),
+                "eval_time_s": round(self.eval_time, 3),
+                "train_steps_per_s": round(steps / (wall - self.eval_time), 2) if wall > self.eval_time else None,
+                "history": list(self.history),
             },
         )
+
+
+def _eval_callback(keeper: _BestKeeper, every: int) -> Any:
+    """An SB3 callback that runs ``keeper.evaluate`` every ``every`` steps and stops on its word."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
     class _Eval(BaseCallback):
         def __init__(self) -> None:
@@ -288,33 +326,11 @@ def train(
             self.stopped = False
 
         def _on_step(self) -> bool:
-            if self.num_timesteps - self.last_eval >= config.eval_every:
+            if self.num_timesteps - self.last_eval >= every:
                 self.last_eval = self.num_timesteps
-                if evaluate(self.num_timesteps):
+                if keeper.evaluate(self.num_timesteps):
                     self.stopped = True
                     return False
             return True
 
-    cb = _Eval()
-    model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
-    steps = int(model.num_timesteps)
-    if cb.last_eval != steps and not cb.stopped:
-        evaluate(steps)
-    wall = time.perf_counter() - t0
-    # Restore the best weights and export them with the run's final provenance.
-    model.policy.load_state_dict(state["best_weights"])
-    manifest = _export(state["best"], state["best_step"], wall, steps)
-    return TrainResult(
-        algo=config.algo,
-        out_dir=Path(config.out),
-        manifest=manifest,
-        best_metrics=state["best"],
-        best_step=state["best_step"],
-        total_steps=steps,
-        wall_time_s=wall,
-        eval_time_s=state["eval_time"],
-        steps_per_s=steps / (wall - state["eval_time"]) if wall > state["eval_time"] else 0.0,
-        stopped_early=cb.stopped,
-        history=history,
-        model=model,
-    )
+    return _Eval()
