@@ -259,8 +259,6 @@ def train_detector(cfg: DetectorTrainConfig, progress: bool = True) -> dict[str,
     Returns the held-out metrics (see :func:`detection_summary`) plus ``train_wall_time_s``
     and the final losses. The model goes to ``cfg.out``/{weights.safetensors, manifest.json}.
     """
-    from safetensors.torch import save as st_save
-
     t_start, cpu_start = time.perf_counter(), time.process_time()
     spec = cfg.arch()
     images, boxes = load_dataset(cfg.dataset, "train")
@@ -282,37 +280,7 @@ def train_detector(cfg: DetectorTrainConfig, progress: bool = True) -> dict[str,
         model = TinyYolo(spec).to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # ~25 % faster on CPU
         w_in, h_in = spec.input_size
         noise_bank = torch.randn((64, 3, h_in, w_in), generator=gen)
-        decay = [p for n, p in model.named_parameters() if p.ndim > 1]
-        no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
-        opt = torch.optim.AdamW(
-            [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
-            lr=cfg.lr,
-        )
-        n = len(x_train)
-        steps_per_epoch = max(1, n // cfg.batch_size) if n >= cfg.batch_size else 1
-        total = steps_per_epoch * cfg.epochs
-        warmup = max(1, int(cfg.warmup_frac * total))
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, total, warmup))
-        bar = tqdm(total=total, desc="train detector", unit="step", disable=not progress, leave=False)
-        losses: dict[str, float] = {}
-        ema: float | None = None
-        model.train()
-        for _epoch in range(cfg.epochs):
-            perm = torch.randperm(n, generator=gen)
-            for k in range(steps_per_epoch):
-                sel = perm[k * cfg.batch_size:(k + 1) * cfg.batch_size]
-                xb, bb = augment(x_train[sel].float().div_(255.0), b_train[sel], cfg.augment, gen, noise_bank)
-                xb = xb.contiguous(memory_format=torch.channels_last)
-                loss, losses = yolo_loss(model, model(xb), bb, cfg.box_l1_weight)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-                opt.step()
-                sched.step()
-                ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
-                bar.update(1)
-                bar.set_postfix(loss=f"{ema:.3f}", epoch=_epoch + 1)
-        bar.close()
+        losses = _fit(model, x_train, b_train, cfg, gen, noise_bank, progress)
         model.eval()
         pred, _conf = predict_batch(model, x_val, cfg.threshold, (img_w, img_h))
     finally:
@@ -323,6 +291,53 @@ def train_detector(cfg: DetectorTrainConfig, progress: bool = True) -> dict[str,
     metrics["train_wall_time_s"] = wall
     metrics["train_cpu_time_s"] = time.process_time() - cpu_start
     metrics["final_loss"] = {k: float(v) for k, v in losses.items()}
+
+    _write_model(cfg, spec, model, metrics, wall, x_train, b_train, x_val, (img_w, img_h))
+    return metrics
+
+
+def _fit(model: TinyYolo, x_train: torch.Tensor, b_train: torch.Tensor, cfg: DetectorTrainConfig,
+         gen: torch.Generator, noise_bank: torch.Tensor, progress: bool) -> dict[str, float]:
+    """AdamW with warm-up and cosine decay over ``cfg.epochs``; the last batch's losses."""
+    decay = [p for n, p in model.named_parameters() if p.ndim > 1]
+    no_decay = [p for n, p in model.named_parameters() if p.ndim <= 1]
+    opt = torch.optim.AdamW(
+        [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+        lr=cfg.lr,
+    )
+    n = len(x_train)
+    steps_per_epoch = max(1, n // cfg.batch_size) if n >= cfg.batch_size else 1
+    total = steps_per_epoch * cfg.epochs
+    warmup = max(1, int(cfg.warmup_frac * total))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, total, warmup))
+    bar = tqdm(total=total, desc="train detector", unit="step", disable=not progress, leave=False)
+    losses: dict[str, float] = {}
+    ema: float | None = None
+    model.train()
+    for _epoch in range(cfg.epochs):
+        perm = torch.randperm(n, generator=gen)
+        for k in range(steps_per_epoch):
+            sel = perm[k * cfg.batch_size:(k + 1) * cfg.batch_size]
+            xb, bb = augment(x_train[sel].float().div_(255.0), b_train[sel], cfg.augment, gen, noise_bank)
+            xb = xb.contiguous(memory_format=torch.channels_last)
+            loss, losses = yolo_loss(model, model(xb), bb, cfg.box_l1_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            sched.step()
+            ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+            bar.update(1)
+            bar.set_postfix(loss=f"{ema:.3f}", epoch=_epoch + 1)
+    bar.close()
+    return losses
+
+
+def _write_model(cfg: DetectorTrainConfig, spec: Any, model: TinyYolo, metrics: dict[str, Any], wall: float,
+                 x_train: torch.Tensor, b_train: torch.Tensor, x_val: torch.Tensor,
+                 image_size: tuple[int, int]) -> None:
+    """Write the weights and the manifest (config, seed, data, metrics, sha256) to ``cfg.out``."""
+    from safetensors.torch import save as st_save
 
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     blob = st_save(state)
@@ -343,7 +358,7 @@ def train_detector(cfg: DetectorTrainConfig, progress: bool = True) -> dict[str,
             "train_images": int(len(x_train)),
             "train_objects": int(torch.isfinite(b_train).all(1).sum()),
             "val_images": int(len(x_val)),
-            "image_size": [int(img_w), int(img_h)],
+            "image_size": [int(image_size[0]), int(image_size[1])],
         },
         "metrics": metrics,
         "train_wall_time_s": wall,
@@ -357,7 +372,6 @@ def train_detector(cfg: DetectorTrainConfig, progress: bool = True) -> dict[str,
     # the two leaves a mismatch that the loader reports, never a silent half-model.
     atomic_write_bytes(out / WEIGHTS_FILE, blob)
     atomic_write_text(out / MANIFEST_FILE, json.dumps(_finite(manifest), indent=2, sort_keys=True) + "\n")
-    return metrics
 
 
 def _finite(x: Any) -> Any:
