@@ -43,6 +43,13 @@ class SafetyError(HardwareError):
     """A safety limit (force, workspace, joint) was violated; motion has been stopped."""
 
 
+class RunError(TaskCtlError):
+    """A run, trial or data pipeline could not reach the state it needs (a failed grasp before
+    the trials, a scene with no usable view); the inputs were valid."""
+
+    exit_code = 1
+
+
 class MotionError(TaskCtlError):
     """A motion could not be planned (unreachable pose, IK failure, invalid trajectory input)."""
 

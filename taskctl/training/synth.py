@@ -44,7 +44,7 @@ from hw.pybullet.scene import LookConfig, PlatformConfig, SceneConfig, pose_matr
 from hw.pybullet.system import BackendConfig, CameraConfig, PybulletSystem
 from taskctl import config
 from taskctl.config import nonnegative, positive
-from taskctl.errors import ConfigError
+from taskctl.errors import ConfigError, RunError
 from taskctl.io import atomic_write_bytes
 from taskctl.motion.robot import MotionConfig, tool_down
 from taskctl.motion.se3 import matrix_to_quat, rotz
@@ -316,7 +316,7 @@ class CellRenderer:
             s = self._draw(index, attempt)
             if s is not None:
                 return s
-        raise RuntimeError(f"synth: sample {index}: no unambiguous draw in 50 attempts; widen the view ranges")
+        raise RunError(f"synth: sample {index}: no unambiguous draw in 50 attempts; widen the view ranges")
 
     def _draw(self, index: int, attempt: int) -> Sample | None:
         c = self.cfg

@@ -21,6 +21,7 @@ from hw import registry
 from taskctl import keys
 from taskctl.clock import SimTimeout
 from taskctl.config import build
+from taskctl.errors import RunError
 from taskctl.motion.robot import RobotMotion
 from taskctl.runner import run_tree
 
@@ -59,7 +60,7 @@ class AlignTrials:
         res = run_tree(Grasp("Grasp", GraspParams()), self.system, max_sim_time=20,
                        setup_kwargs={"robot": self.robot})
         if not res.success:
-            raise RuntimeError(f"eval align: the gear could not be grasped ({res.reason})")
+            raise RunError(f"eval align: the gear could not be grasped ({res.reason})")
         self.snapshot = self.system.save_state()  # type: ignore[attr-defined]
 
     def close(self) -> None:
