@@ -76,6 +76,23 @@ def ats(trials: Iterable[Trial | Mapping[str, Any]]) -> float | None:
     return float(np.mean(scores)) if scores else None
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a success rate (95 % for the default ``z``).
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 % or 100 %:
+    20/20 gives (0.839, 1.0), the honest statement that 20 trials cannot show more than ~84 %.
+    """
+    if n <= 0:
+        raise ValueError("wilson_interval: no trials")
+    if not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval: {successes} successes out of {n}")
+    phat = successes / n
+    denom = 1.0 + z * z / n
+    centre = (phat + z * z / (2 * n)) / denom
+    half = z * math.sqrt(phat * (1 - phat) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def time_stats(
     times: Iterable[float], *, confidence: float = 0.95, n_boot: int = 10_000, seed: int = 0
 ) -> dict[str, float]:

@@ -27,7 +27,7 @@ import numpy as np
 
 from taskctl.errors import ConfigError
 from taskctl.io import write_json
-from taskctl.metrics import Trial, ats, time_stats
+from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
 from taskctl.training.evaluate import evaluate_offline
@@ -41,8 +41,13 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
                 time=t["time_s"]) for t in trials]
     good = [t for t in ts if t.success and len(t.path_xy) >= 2 and np.linalg.norm(t.path_xy[0]) > 1e-6]
     stats = time_stats([t["time_s"] for t in trials])
+    n_ok = sum(bool(t["success"]) for t in trials)
+    measured = [t["measured_ats"] for t in trials if t["success"] and t.get("measured_ats") is not None]
+    ci = wilson_interval(n_ok, len(trials)) if trials else (0.0, 1.0)
     return {"method": method, "starts": len(trials),
-            "success_rate": round(sum(t["success"] for t in trials) / max(len(trials), 1), 4),
+            "success_rate": round(n_ok / max(len(trials), 1), 4),
+            "success_ci95": [round(ci[0], 4), round(ci[1], 4)],
+            "ats_measured": round(float(np.mean(measured)), 4) if measured else None,
             "time_s": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in stats.items()},
             "ats": None if not good else round(float(ats(good) or 0.0), 4), **(extra or {}), "trials": trials}
 

@@ -44,6 +44,53 @@ def draw_starts(n: int, seed: int, reach_mm: float = 15.0) -> np.ndarray:
     return np.array([draw_start(rng, reach_mm) for _ in range(n)]).reshape(n, 2)
 
 
+class ToolPath(py_trees.behaviour.Behaviour):
+    """Records the tool's MEASURED x/y (FK of the joint state) every tick; never finishes.
+
+    Run beside Align in a parallel, it gives the path the robot actually travelled at the
+    control rate: the policy's moves, every local search, the probing, all of it. The
+    traveling score on it is the honest one (set-points leave out what the servo did).
+    """
+
+    def __init__(self, name: str = "ToolPath") -> None:
+        super().__init__(name)
+        self.points: list[tuple[float, float]] = []
+        self._robot: RobotMotion | None = None
+
+    def setup(self, **kwargs: Any) -> None:
+        self._robot = kwargs["robot"]
+
+    def initialise(self) -> None:
+        self.points = []
+
+    def update(self) -> py_trees.common.Status:
+        assert self._robot is not None
+        X = self._robot.tcp_pose()
+        self.points.append((float(X[0, 3]), float(X[1, 3])))
+        return py_trees.common.Status.RUNNING
+
+
+def measured_path_summary(points: list[tuple[float, float]], target_xy: np.ndarray,
+                          spacing_m: float = 1e-4) -> dict[str, Any]:
+    """Length, straight distance and traveling score of a measured path (mm), and the path
+    itself in mm relative to ``target_xy``, thinned to points ``spacing_m`` apart (the length
+    is of the full path)."""
+    if len(points) < 2:
+        return {"measured_path_mm": [], "measured_length_mm": 0.0, "measured_ats": None}
+    rel = np.asarray(points) - np.asarray(target_xy, dtype=float)[:2]
+    length = float(np.linalg.norm(np.diff(rel, axis=0), axis=1).sum())
+    straight = float(np.linalg.norm(rel[0]))
+    kept = [rel[0]]
+    for q in rel[1:]:
+        if np.linalg.norm(q - kept[-1]) >= spacing_m:
+            kept.append(q)
+    if not np.array_equal(kept[-1], rel[-1]):
+        kept.append(rel[-1])
+    return {"measured_path_mm": (np.asarray(kept) * 1e3).round(4).tolist(),
+            "measured_length_mm": round(length * 1e3, 4),
+            "measured_ats": round(length / straight, 4) if straight > 1e-9 else None}
+
+
 class AlignTrials:
     """One simulated cell, grasped once; :meth:`trial` runs one start from the saved state."""
 
@@ -99,7 +146,11 @@ class AlignTrials:
         params = build(AlignParams, {"method": self.method, "policy": self.policy, **self.align_overrides},
                        source="eval align")
         align = Align("Align", params)
-        root = SimTimeout("budget", align, duration=budget_s)
+        recorder = ToolPath()
+        both = py_trees.composites.Parallel(
+            "Align+ToolPath", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([align]),
+            children=[align, recorder])
+        root = SimTimeout("budget", both, duration=budget_s)
         t0 = sys.now()
         res = run_tree(root, sys, max_sim_time=budget_s + 1.0,
                        setup_kwargs={"robot": self.robot, "models": self.models}, settle_s=0.0)
@@ -109,4 +160,4 @@ class AlignTrials:
         ok = bool(res.success and truth.on_peg())  # type: ignore[attr-defined]
         return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok,
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
-                "note": align.feedback_message}
+                "note": align.feedback_message, **measured_path_summary(recorder.points, peg)}

@@ -60,3 +60,15 @@ def test_time_stats() -> None:
         time_stats([])
     with pytest.raises(ValueError):
         time_stats([1.0, float("nan")])
+
+
+def test_wilson_interval_matches_the_textbook_values() -> None:
+    from taskctl.metrics import wilson_interval
+
+    lo, hi = wilson_interval(10, 25)
+    assert abs(lo - 0.2340) < 1e-3 and abs(hi - 0.5926) < 1e-3
+    lo, hi = wilson_interval(20, 20)
+    assert abs(lo - 0.8389) < 1e-3 and hi == 1.0  # 20/20 cannot show more than ~84 %
+    assert wilson_interval(0, 10)[0] == 0.0
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)

@@ -60,3 +60,6 @@ def test_eval_align_in_the_sim_writes_the_issue_schema(tmp_path: Path) -> None:
         assert t["path_mm"][0] == pytest.approx(t["start_mm"], abs=0.05)
         assert np.hypot(*t["path_mm"][-1]) < 0.3
     assert 1.0 <= res["ats"] < 2.0
+    # the measured tool path includes everything the servo did: never shorter than the set-points'
+    assert res["ats_measured"] is not None and res["ats_measured"] >= res["ats"] - 1e-6
+    assert 0.0 <= res["success_ci95"][0] <= res["success_rate"] <= res["success_ci95"][1] <= 1.0
