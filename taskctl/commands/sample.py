@@ -9,8 +9,9 @@ from typing import Any
 
 def register(sub: Any) -> None:
     p = sub.add_parser("sample", help="record the 30 x 35 grid of wrist images for offline RL",
-                       description="Drive the held gear over the grid about the taught peg position and "
-                                   "record a wrist image at every point (the paper's offline data).")
+                       description="Teach the peg in with the cell's own means (detect, approach, search until "
+                                   "the bore drops), then drive the held gear over the grid about the taught "
+                                   "position and record a wrist image at every point (the paper's offline data).")
     p.add_argument("--config", type=Path, default=Path("configs/sample.yaml"), help="sampling config")
     p.add_argument("--out", type=Path, required=True, help="grid file to write (.npz)")
     p.add_argument("--seed", type=int, default=0, help="scene seed")
@@ -25,7 +26,8 @@ def run(args: argparse.Namespace) -> int:
     from taskctl.training.sample import SampleConfig, sample_grid
 
     cfg = config.load(SampleConfig, args.config, args.overrides)
-    data = sample_grid(cfg, args.seed, args.out, progress=not args.no_progress)
+    data = sample_grid(cfg, args.seed, args.out, progress=not args.no_progress,
+                       teach_task=args.config.parent / cfg.teach_task)
     m = data.meta
     print(f"wrote {args.out}: {data.n_rows} x {data.n_cols} images of {data.image_shape[1]}x{data.image_shape[0]}, "
           f"{m['sim_time_s']:.1f} s simulated, {m['wall_time_s']:.1f} s wall (the paper: about 30 min on the robot)")

@@ -1,13 +1,18 @@
 """Record the offline grid in the simulated cell, as the paper records it on the robot.
 
-The robot, holding the gear, drives over a 30-row x 35-column grid at 1 mm pitch about the
-taught peg position at the alignment height and records the wrist image at every point. It
-drives by the grid alone: the grid is laid out about the taught position, and the peg's
-true centre is never used to drive. The taught position is the simulator's peg axis plus an
-optional calibration error (a translation and a rotation of the grid's axes about the
-taught centre), because the paper traces DQN's failures to exactly that mismatch.
+First the teach-in (``configs/tasks/teach_peg.yaml``): the cell finds the peg with its own
+means, as an operator teaching a real cell would: grasp, detect from the viewing pose,
+approach until the contact force, search until the bore drops over the peg (Align's probes
+centre it). The tool's measured x/y there is the taught peg position, the contact height
+the taught peg top. The simulator's truth is never read: the grid carries whatever error
+the cell's calibration, detection and search leave, the mismatch the paper blames for
+DQN's failures.
 
-The gear hovers ``hover`` above the peg top, so nothing touches while the grid is recorded.
+Then the robot, holding the gear, drives over a 30-row x 35-column grid at 1 mm pitch about
+the taught position and records the wrist image at every point. An optional deliberate
+offset (``calibration``: a translation and a rotation of the grid's axes about the taught
+centre) is added on top. The gear hovers ``hover`` above the taught peg top, so nothing
+touches while the grid is recorded.
 """
 
 from __future__ import annotations
@@ -21,22 +26,26 @@ from typing import Any
 
 import numpy as np
 import py_trees
+from tqdm import tqdm
 
-from behaviors.grasp import Grasp, GraspParams
 from hw import registry
 from hw.interface import RobotSystem
-from taskctl import config
+from taskctl import config, keys
 from taskctl.config import nonnegative, positive
-from taskctl.errors import ConfigError, HardwareError
+from taskctl.errors import ConfigError, HardwareError, RunError
 from taskctl.motion.robot import MotionConfig, RobotMotion, tool_down
 from taskctl.policy.observation import preprocess
 from taskctl.runner import run_tree
 from taskctl.training.grid import GridData, save_grid
+from taskctl.tree import load_tree
+
+#: The repository's configs/ folder (the teach-in tree's default home).
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 @dataclass(frozen=True, kw_only=True)
 class CalibrationError:
-    translation: tuple[float, float] = (0.0, 0.0)  # m, taught centre minus true peg axis
+    translation: tuple[float, float] = (0.0, 0.0)  # m, added to the taught centre
     rotation: float = 0.0  # rad, grid axes turned about z
 
 
@@ -52,6 +61,7 @@ class SampleConfig:
     speed: float = positive(0.02)  # m/s between grid points
     yaw: float = 0.0  # rad, tool yaw (the assembly's)
     calibration: CalibrationError = field(default_factory=CalibrationError)
+    teach_task: str = "tasks/teach_peg.yaml"  # the teach-in tree, relative to the sampling config
     motion: MotionConfig = field(default_factory=MotionConfig)
     backend: dict[str, Any] = field(default_factory=lambda: {"type": "pybullet"})
 
@@ -80,30 +90,44 @@ def _run_until_done(system: RobotSystem, robot: RobotMotion, ref: Any) -> None:
             return
 
 
-def sample_grid(cfg: SampleConfig, seed: int, out: Path, progress: bool = True) -> GridData:
-    from tqdm import tqdm
+def teach_peg(system: RobotSystem, robot: RobotMotion, task: Path, yaw: float) -> tuple[np.ndarray, float]:
+    """Run the teach-in tree; the taught peg axis x/y (the tool's measured position once the
+    bore dropped over the peg, m, W) and the taught peg-top height (m, W)."""
+    root = load_tree(task, [f"Grasp.yaw_deg={math.degrees(yaw)!r}"])
+    res = run_tree(root, system, max_sim_time=120, setup_kwargs={"robot": robot, "models": {}})
+    if not res.success:
+        raise RunError(f"sampling: the teach-in ({task}) failed: {res.reason}; the peg was not found")
+    bb = py_trees.blackboard.Blackboard
+    taught = robot.tcp_pose()[:2, 3].copy()
+    top = float(bb.get(keys.PEG_TOP_Z)) if bb.exists(keys.PEG_TOP_Z) else float(bb.get(keys.CONTACT_HEIGHT))
+    return taught, top
 
+
+def sample_grid(cfg: SampleConfig, seed: int, out: Path, progress: bool = True,
+                teach_task: Path | None = None) -> GridData:
+    """Teach the peg in, then record the grid about it (see the module doc); ``teach_task``
+    defaults to ``configs/`` + ``cfg.teach_task``."""
     settings = dict(cfg.backend)
     settings.setdefault("scene", {})
     if isinstance(settings["scene"], dict):
         settings["scene"] = {**settings["scene"], "seed": settings["scene"].get("seed", seed)}
+    task = teach_task or CONFIGS / cfg.teach_task
+    if not task.is_file():
+        raise ConfigError(f"sample config: teach_task: {task} not found")
     system = registry.create(settings, "sample config")
     wall0 = time.perf_counter()
     system.configure()
     system.activate()
     try:
-        truth = system.truth
-        if truth is None:
-            raise ConfigError("taskctl sample needs a simulated backend (ground truth of the taught peg position)")
         robot = RobotMotion(system, cfg.motion)
-        res = run_tree(Grasp("Grasp", GraspParams(yaw=cfg.yaw)), system, max_sim_time=20,
-                       setup_kwargs={"robot": robot})
-        if not res.success:
-            raise HardwareError(f"sampling: the gear could not be grasped ({res.reason})")
-        peg = truth.peg_top()
-        taught = peg[:2] + np.asarray(cfg.calibration.translation)
+        centre, peg_top = teach_peg(system, robot, task, cfg.yaw)
+        taught = centre + np.asarray(cfg.calibration.translation)
+        # lift the bore straight off the peg before anything moves sideways
+        x, y, z_now = robot.tcp_pose()[:3, 3]
+        _run_until_done(system, robot, robot.plan_line(tool_down((x, y, max(z_now, peg_top) + 0.01), cfg.yaw),
+                                                       speed=0.01))
         pts, order = grid_points(cfg, taught)
-        z = peg[2] + cfg.hover
+        z = peg_top + cfg.hover
         r0, c0 = order[0]
         ref = robot.plan_joint(tool_down((pts[r0, c0, 0], pts[r0, c0, 1], z + 0.01), cfg.yaw))
         _run_until_done(system, robot, ref)
@@ -134,7 +158,7 @@ def sample_grid(cfg: SampleConfig, seed: int, out: Path, progress: bool = True) 
         wall = time.perf_counter() - wall0
         meta = {
             "config": config.to_dict(cfg), "seed": seed, "sim_time_s": round(system.now(), 3),
-            "wall_time_s": round(wall, 2), "taught_centre_m": taught.tolist(), "true_peg_m": peg[:2].tolist(),
+            "wall_time_s": round(wall, 2), "taught_centre_m": taught.tolist(), "taught_peg_top_m": peg_top,
             "calibration_error": config.to_dict(cfg.calibration), "hover_m": cfg.hover,
             "camera": {"width": system.camera.intrinsics.width, "height": system.camera.intrinsics.height},
         }

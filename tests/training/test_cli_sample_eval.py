@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hw import registry
 from taskctl.cli import main
 from taskctl.training.grid import load_grid
 
@@ -31,6 +32,18 @@ def test_sample_records_an_image_at_every_grid_point(small_grid: Path) -> None:
     assert all(g.images[r, c].std() > 1.0 for r in range(4) for c in range(5))
     assert not np.array_equal(g.images[2, 2], g.images[2, 3])
     assert g.meta["wall_time_s"] > 0
+    # the teach-in found the peg by itself (detect, approach, search): within the 0.15 mm play
+    # plus the probes' resolution of the true axis (truth read here for scoring only)
+    system = registry.create({"type": "pybullet", "scene": {"seed": 0}}, "test")
+    system.configure()
+    try:
+        assert system.truth is not None
+        true_xy = system.truth.peg_top()[:2]
+    finally:
+        system.shutdown()
+    err = float(np.linalg.norm(np.asarray(g.meta["taught_centre_m"]) - true_xy))
+    assert err < 0.25e-3, f"taught centre {err * 1e3:.3f} mm from the peg axis"
+    assert "true_peg_m" not in g.meta
 
 
 def test_eval_align_offline_on_a_sampled_grid(small_grid: Path, tmp_path: Path) -> None:
