@@ -1,4 +1,4 @@
-"""SimTimeout, Retry and the generic leaves, ticked against scripted children and a clock backend."""
+"""SimTimeout, Retry and the generic leaves, ticked against scripted children and the one-joint test backend."""
 
 from __future__ import annotations
 
@@ -24,8 +24,7 @@ from taskctl import keys
 from taskctl.clock import SimTimeout
 from taskctl.errors import TreeError
 from taskctl.tree import DECORATORS, RetryParams, TimeoutParams
-
-from .clock_system import active_system
+from tests.backend import active_system
 
 R, S, F = Status.RUNNING, Status.SUCCESS, Status.FAILURE
 

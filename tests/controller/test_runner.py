@@ -1,4 +1,4 @@
-"""The tick loop against a clock-and-point-arm backend: outcomes, halts, stages and the tick log."""
+"""The tick loop against the one-joint test backend: outcomes, halts, stages and the tick log."""
 
 from __future__ import annotations
 
@@ -21,8 +21,7 @@ from taskctl.errors import ConfigError, LifecycleError, MotionError, SafetyError
 from taskctl.runner import run_tree, stage_nodes
 from taskctl.tree import load_tree
 from taskctl.treelog import TickLog, jsonable, stage_table
-
-from .clock_system import ClockSystem, PointArm, active_system
+from tests.backend import OneJointArm, TinySystem, active_system
 
 R, S, F = Status.RUNNING, Status.SUCCESS, Status.FAILURE
 
@@ -33,7 +32,7 @@ def clean_blackboard() -> None:
 
 
 class Mover(py_trees.behaviour.Behaviour):
-    """Drives the point arm at ``velocity`` every tick; SUCCESS after ``finish_after`` ticks."""
+    """Drives the joint at ``velocity`` every tick; SUCCESS after ``finish_after`` ticks."""
 
     def __init__(self, name: str, velocity: float = 0.5, finish_after: int | None = None) -> None:
         super().__init__(name)
@@ -45,7 +44,7 @@ class Mover(py_trees.behaviour.Behaviour):
 
     def setup(self, **kwargs: Any) -> None:
         self.setup_kwargs = kwargs
-        self.system: ClockSystem = kwargs["system"]
+        self.system: TinySystem = kwargs["system"]
 
     def update(self) -> Status:
         self.ticks += 1
@@ -86,8 +85,8 @@ class Localise(py_trees.behaviour.Behaviour):
         return S
 
 
-class FencedSystem(ClockSystem):
-    """The clock backend with a workspace limit: |q| > 0.032 rad is a safety violation."""
+class FencedSystem(TinySystem):
+    """The test backend with a workspace limit: |q| > 0.032 rad is a safety violation."""
 
     def _step(self) -> ReturnType:
         result = super()._step()
@@ -100,7 +99,7 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()]
 
 
-def assert_at_rest(arm: PointArm) -> None:
+def assert_at_rest(arm: OneJointArm) -> None:
     q_target, v = arm.commands[-1]
     assert v == 0.0 and arm.v[0] == 0.0, "the runner must leave the arm holding"
     assert q_target == pytest.approx(arm.q[0]), "held at the measured position"
@@ -323,7 +322,7 @@ def test_stage_nodes_look_through_decorators(tmp_path: Path) -> None:
 
 
 def test_needs_an_active_system() -> None:
-    system = ClockSystem()
+    system = TinySystem()
     system.configure()
     with pytest.raises(LifecycleError, match="ACTIVE"):
         run_tree(py_trees.behaviours.Success("x"), system)

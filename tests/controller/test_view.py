@@ -18,8 +18,7 @@ from taskctl.runner import run_tree
 from taskctl.tree import load_tree
 from taskctl.treelog import TickLog
 from taskctl.view import load_log, render_html
-
-from .clock_system import active_system
+from tests.backend import active_system
 
 CHROMIUM = Path("/usr/bin/chromium")
 

@@ -11,8 +11,7 @@ from hw.check import AdapterCheckError, check_adapter
 from hw.interface import JointState, ReturnType, RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
 from taskctl.errors import HardwareError
-
-from .tiny_system import OneJointArm, SyntheticCamera, TinySystem
+from tests.backend import OneJointArm, SyntheticCamera, TinySystem
 
 #: Every check a conforming adapter passes (check_adapter's names, in its order).
 ALL_CHECKS = [

@@ -17,8 +17,7 @@ import pytest
 from hw.interface import ReturnType, RobotSystem, State
 from hw.pybullet import PybulletSystem
 from taskctl.errors import LifecycleError
-
-from .tiny_system import TinySystem
+from tests.backend import TinySystem
 
 BACKENDS: dict[str, Callable[[], RobotSystem]] = {"pybullet": PybulletSystem, "tiny": TinySystem}
 

@@ -12,8 +12,7 @@ from hw import registry
 from hw.interface import RobotSystem, State
 from hw.pybullet import PybulletSystem
 from taskctl.errors import ConfigError, TaskCtlError
-
-from .tiny_system import TinySystem
+from tests.backend import TinySystem
 
 
 def test_create_pybullet_from_a_mapping_with_unit_suffixes() -> None:

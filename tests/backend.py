@@ -1,14 +1,20 @@
-"""A tiny real backend for the interface tests: one revolute joint, a gripper, an F/T sensor
-and a camera that returns a synthetic frame.
+"""The one test backend: a real, tiny :class:`~hw.interface.RobotSystem` with one revolute
+joint, a gripper, an F/T sensor and a camera that returns a synthetic frame.
 
-It is a backend in its own right, with no lifecycle or argument checks of its own: every
-refusal the tests see comes from the base classes in :mod:`hw.interface`. It counts the
-calls that reach its hooks, so a test can show that a refused call never got there.
+The interface tests (``tests/hw``) and the tree and runner tests (``tests/controller``)
+share it. It has no lifecycle or argument checks of its own: every refusal a test sees
+comes from the base classes in :mod:`hw.interface`. It records what reaches its hooks, so a
+test can show that a refused call never got there and what the runner last commanded.
 
-- ``step()`` moves the joint towards its commanded target at most ``limits.velocity * dt``
-  per period (it integrates its commands) and the gripper towards its goal at its speed;
+- ``step()`` advances the clock by one control period (counted, not summed) and moves the
+  joint towards its commanded target by at most ``limits.velocity * dt`` (position
+  following: a target one period ahead moves it at the commanded velocity, a hold stops it
+  exactly, so "the arm is at rest" is observable); the gripper moves towards its goal at
+  its speed;
 - the F/T sensor reads a constant weight plus ``ft_offset`` (settable, NaN to fake a fault);
 - the camera renders a synthetic checkerboard, with a depth plane at ``depth`` metres.
+
+It is a backend in its own right, not a stand-in for a named part.
 """
 
 from __future__ import annotations
@@ -44,14 +50,19 @@ class OneJointArm(Arm):
         self.q = np.zeros(1)
         self.v = np.zeros(1)
         self.target = np.zeros(1)
-        self.calls = 0  # _command calls that reached the backend
+        self.commands: list[tuple[float, float]] = []  # (target, velocity) of each command that reached the backend
+
+    @property
+    def calls(self) -> int:
+        """_command calls that reached the backend."""
+        return len(self.commands)
 
     def _read(self) -> JointState:
         return JointState(self.q.copy(), self.v.copy(), self.system.now())
 
     def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType:
-        self.calls += 1
         self.target = q.copy()
+        self.commands.append((float(q[0]), float(v[0])))
         return ReturnType.OK
 
     def advance(self, dt: float) -> None:
@@ -157,3 +168,11 @@ class TinySystem(RobotSystem):
 
     def _now(self) -> float:
         return self.steps * self.control_period
+
+
+def active_system(control_period: float = 0.01) -> TinySystem:
+    """A configured, ACTIVE tiny system."""
+    system = TinySystem(control_period=control_period)
+    system.configure()
+    system.activate()
+    return system
