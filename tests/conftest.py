@@ -1,5 +1,6 @@
 """Shared fixtures: a clean blackboard for every test; a small procedural grid (6 x 7 cells,
-32 x 32 images) for the policy and training tests."""
+32 x 32 images) for the policy and training tests; a detector trained for 2 epochs for the
+detector training and loading tests."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import numpy as np
 import py_trees
 import pytest
 
+from taskctl.training.detector import DetectorTrainConfig, train_detector
 from taskctl.training.grid import GridData, make_synthetic_grid, save_grid
+from taskctl.training.procedural import make_dataset
 
 
 @pytest.fixture(autouse=True)
@@ -38,6 +41,16 @@ def cell_of_image(small_grid: GridData) -> dict[bytes, tuple[int, int]]:
     }
     assert len(table) == small_grid.n_rows * small_grid.n_cols
     return table
+
+
+@pytest.fixture(scope="session")
+def trained_detector(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 2-epoch model on 40 procedural images (wiring only, not quality)."""
+    root = tmp_path_factory.mktemp("det")
+    make_dataset(root / "data", 32, 8, seed=5)
+    cfg = DetectorTrainConfig(dataset=root / "data", out=root / "model", epochs=2, batch_size=8, threads=1)
+    train_detector(cfg, progress=False)
+    return root / "model"
 
 
 def all_images(grid: GridData) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""``taskctl eval detector`` and ``taskctl train detector`` end to end through the CLI."""
+"""``taskctl eval detector`` end to end through the CLI: the shipped model on fresh scenes; bad weights."""
 
 from __future__ import annotations
 
@@ -10,8 +10,6 @@ import pytest
 
 from taskctl.cli import main
 from taskctl.models import resolve
-from taskctl.perception.detector import YoloDetector
-from taskctl.training.synth import SynthConfig, synthesize
 
 KEYS = {"scenes", "detection_rate", "peg_error_mm", "detector_ms_median", "localize_ms_median"}
 
@@ -34,20 +32,6 @@ def test_eval_detector_runs_end_to_end(tmp_path: Path) -> None:
     assert res["detection_rate"] == 1.0
     assert res["peg_error_mm"]["max"] < 6.0
     assert res["localize_ms_median"] >= res["detector_ms_median"] > 0
-
-
-def test_train_detector_one_epoch_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    data = tmp_path / "data"
-    synthesize(SynthConfig(count=10, seed=3, val_frac=0.3, width=160, height=120), data, progress=False)
-    model = tmp_path / "model"
-    rc = main(["train", "detector", "--set", "epochs=1", "--set", f"dataset={data}", "--set", f"out={model}",
-               "--set", "batch_size=4", "--set", "input_size=[64, 48]", "--no-progress"])
-    assert rc == 0
-    printed = capsys.readouterr().out
-    assert "held-out (3 images)" in printed and "detection rate" in printed
-    manifest = json.loads((model / "manifest.json").read_text())
-    assert manifest["data"]["train_images"] == 7 and manifest["data"]["val_images"] == 3
-    assert YoloDetector(model).spec.input_size == (64, 48)
 
 
 def test_missing_or_corrupt_weights_give_one_line_and_exit_2(tmp_path: Path,
