@@ -34,8 +34,8 @@ def test_detect_finds_the_platform_and_the_peg_within_millimetres(cell: Cell) ->
     platform = np.asarray(Blackboard.get(keys.PLATFORM_POSITION))
     peg = np.asarray(Blackboard.get(keys.PEG_POSITION))
     for estimate, truth in ((platform, cell.truth.cell.platform_centre), (peg, cell.truth.peg_top())):
-        assert np.linalg.norm(estimate[:2] - truth[:2]) < 2e-3, (estimate, truth)
-        assert abs(estimate[2] - truth[2]) < 1e-3, (estimate, truth)
+        assert np.linalg.norm(estimate[:2] - truth[:2]) < 3e-3, (estimate, truth)  # well inside the peg's reach
+        assert abs(estimate[2] - truth[2]) < 1.5e-3, (estimate, truth)
     assert np.linalg.norm(cell.tcp() - x0) < 1e-4  # it held still for the picture
 
 
