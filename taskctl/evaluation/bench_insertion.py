@@ -23,6 +23,7 @@ from behaviors.mesh import RotateParams, RotateToMesh
 from behaviors.move import Retreat, RetreatParams
 from hw.pybullet import BackendConfig, PybulletSystem
 from taskctl import keys
+from taskctl.errors import RunError
 from taskctl.motion.robot import RobotMotion
 from taskctl.runner import run_tree
 
@@ -78,7 +79,7 @@ def bench_insertion(offsets_mm: tuple[float, ...] = OFFSETS_MM, seed: int = 0, f
         robot = RobotMotion(system)
         res = run_tree(Grasp("Grasp", GraspParams()), system, max_sim_time=20, setup_kwargs={"robot": robot})
         if not res.success:
-            raise RuntimeError(f"the gear could not be grasped ({res.reason})")
+            raise RunError(f"bench insertion: the gear could not be grasped ({res.reason}); nothing was measured")
         rng = np.random.default_rng(seed)
         trials = []
         yaw0 = _tool_yaw(robot)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -39,3 +40,13 @@ def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path
     assert res["realtime_factor"] == res["realtime"]["realtime_factor"]
     # a 320 x 240 frame has four times the pixels of a 160 x 120 one
     assert res["realtime"]["render_ms_per_frame"] > 2 * res["realtime_policy_camera"]["render_ms_per_frame"]
+
+
+def test_bench_insertion_without_a_grasp_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from taskctl.evaluation import bench_insertion
+
+    monkeypatch.setattr(bench_insertion, "run_tree", lambda *a, **k: SimpleNamespace(success=False, reason="slipped"))
+    assert main(["bench", "insertion"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "could not be grasped (slipped)" in err[0]
