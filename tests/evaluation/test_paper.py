@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 from taskctl.errors import ConfigError
-from taskctl.evaluation import paper
 from taskctl.evaluation.paper import PaperArgs, run_paper, trial_seed
+from taskctl.evaluation.paper.aggregate import aggregate
+from taskctl.evaluation.paper.log import open_log, record_key
+from taskctl.evaluation.paper.report import discussion, report_markdown
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
 
 SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0)
@@ -50,9 +52,9 @@ def test_aggregate_hand_made() -> None:
     recs.append(_rec("ppo", 12, True, [[1.0, 0.0], [9.0, 0.0], [0.0, 0.0]], 4.0))  # T = 17: not among the 12
     recs.append(_rec("ppo", 13, False, [], 50.0))
     recs.append(_rec("ppo", 0, False, [], 50.0, perturb="light=dim"))
-    records = {paper._record_key(r): r for r in recs}
+    records = {record_key(r): r for r in recs}
     args = PaperArgs(starts=14, methods=("spiral", "ppo", "dqn_finetuned"), pipeline_seeds=0, perturb=("light=dim",))
-    res = paper.aggregate(args, records, {"spiral": "", "ppo": "x"}, {"dqn_finetuned": "policy folder missing"})
+    res = aggregate(args, records, {"spiral": "", "ppo": "x"}, {"dqn_finetuned": "policy folder missing"})
     s = res["methods"]["ppo"]
     assert s["n"] == 14 and s["successes"] == 13 and s["success_rate"] == pytest.approx(13 / 14, abs=1e-4)
     assert s["ats_12"] == pytest.approx(1.2) and s["ats_12_n"] == 12
@@ -64,9 +66,9 @@ def test_aggregate_hand_made() -> None:
     assert "not available" in res["methods"]["dqn_finetuned"]["reason"]
     assert res["methods"]["spiral"]["n"] == 0
     assert res["perturbations"]["light=dim"]["ppo"]["success_rate"] == 0.0
-    md = paper.report_markdown(res)
+    md = report_markdown(res)
     assert "| Offline PPO | 100 % | **93 %** (13/14)" in md and "not available" in md
-    assert any("Offline PPO: success 93 % vs the paper's 100 % (behind it" in d for d in paper.discussion(res))
+    assert any("Offline PPO: success 93 % vs the paper's 100 % (behind it" in d for d in discussion(res))
 
 
 def test_perturbation_parsing_and_seeds() -> None:
@@ -83,17 +85,17 @@ def test_perturbation_parsing_and_seeds() -> None:
 
 def test_log_header_and_torn_line(tmp_path: Path) -> None:
     log = tmp_path / "trials.jsonl"
-    assert paper.open_log(log, SMALL.header(), fresh=False) == {}
+    assert open_log(log, SMALL.header(), fresh=False) == {}
     rec = _rec("ppo", 0, True, [[1.0, 0.0], [0.0, 0.0]], 1.0)
     with open(log, "a") as fh:
         fh.write(json.dumps(rec) + "\n" + '{"kind": "trial", "meth')  # killed mid-write
-    done = paper.open_log(log, SMALL.header(), fresh=False)
+    done = open_log(log, SMALL.header(), fresh=False)
     assert list(done) == [("trial", "ppo", "", 0)]
     assert log.read_text().endswith("}\n") and len(log.read_text().splitlines()) == 2
     other = PaperArgs(starts=3, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0).header()
     with pytest.raises(ConfigError, match="starts: 2 now 3"):
-        paper.open_log(log, other, fresh=False)
-    assert paper.open_log(log, other, fresh=True) == {}
+        open_log(log, other, fresh=False)
+    assert open_log(log, other, fresh=True) == {}
 
 
 def test_cli_rejects_bad_arguments(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

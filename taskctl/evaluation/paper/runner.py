@@ -1,0 +1,126 @@
+"""One evaluation, start to finish: check, resume the log, run what is missing, aggregate, write."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from taskctl.errors import ConfigError
+from taskctl.evaluation.paper.aggregate import aggregate
+from taskctl.evaluation.paper.executors import execute
+from taskctl.evaluation.paper.figures import write_figures
+from taskctl.evaluation.paper.log import RecordKey, append_record, open_log, record_key
+from taskctl.evaluation.paper.report import report_markdown
+from taskctl.evaluation.paper.tasks import METHODS, PaperArgs, build_tasks, policy_id
+from taskctl.evaluation.perturbations import parse_perturbation
+from taskctl.io import atomic_write_text, write_json
+
+
+def check(args: PaperArgs, workers: int, backend: str) -> None:
+    """Reject arguments that cannot run, before anything is written."""
+    if args.starts < 1:
+        raise ConfigError(f"--starts must be >= 1, got {args.starts}")
+    if args.pipeline_seeds < 0:
+        raise ConfigError(f"--pipeline-seeds must be >= 0, got {args.pipeline_seeds}")
+    if not (math.isfinite(args.budget_s) and args.budget_s > 0):
+        raise ConfigError(f"--budget-s must be a positive number of seconds, got {args.budget_s}")
+    if args.perturb_starts < 1:
+        raise ConfigError(f"--perturb-starts must be >= 1, got {args.perturb_starts}")
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if backend not in ("local", "ray"):
+        raise ConfigError(f"--backend must be local or ray, got {backend!r}")
+    bad = [m for m in args.methods if m not in METHODS]
+    if bad:
+        raise ConfigError(f"--methods: unknown {', '.join(bad)}; allowed: {', '.join(METHODS)}")
+    for p in args.perturb:
+        parse_perturbation(p)
+    if args.pipeline_seeds and not Path(args.pipeline_config).is_file():
+        raise ConfigError(f"--pipeline-config {args.pipeline_config}: no such file")
+
+
+def _availability(methods: tuple[str, ...]) -> tuple[dict[str, str], dict[str, str]]:
+    """(method -> policy id, for those whose weights exist; method -> why not, for the others)."""
+    available: dict[str, str] = {}
+    unavailable: dict[str, str] = {}
+    for m in methods:
+        pid, why = policy_id(m)
+        if pid is None:
+            unavailable[m] = str(why)
+        else:
+            available[m] = pid
+    return available, unavailable
+
+
+def _twins(available: Mapping[str, str]) -> dict[str, str]:
+    """Method -> an earlier method with byte-identical weights.
+
+    Such twins (e.g. a fine-tune that found nothing better than its parent) give identical
+    trials: they run once and are reported under both names.
+    """
+    aliases: dict[str, str] = {}
+    for m in list(available):
+        twin = next((o for o in available if o != m and o not in aliases and available[o] == available[m]
+                     and available[m] != "" and list(available).index(o) < list(available).index(m)), None)
+        if twin is not None:
+            aliases[m] = twin
+    return aliases
+
+
+def _run_missing(todo: list[dict[str, Any]], records: dict[RecordKey, dict[str, Any]], log_path: Path, total: int,
+                 workers: int, backend: str, ray_address: str | None, progress: bool) -> None:
+    """Run ``todo``, appending each record to the log and to ``records`` as it finishes."""
+    from tqdm import tqdm
+
+    with open(log_path, "a", encoding="utf-8") as log, tqdm(
+            total=total, initial=len(records), desc="eval paper", unit="run", disable=not progress,
+            dynamic_ncols=True) as bar:
+        for rec in execute(todo, workers, backend, ray_address):
+            append_record(log, rec)
+            records[record_key(rec)] = rec
+            bar.set_postfix_str(f"{rec['method']}{'/' + rec['perturb'] if rec['perturb'] else ''} #{rec['index']}",
+                                refresh=False)
+            bar.update(1)
+
+
+def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: str = "local",
+              ray_address: str | None = None, fresh: bool = False, max_trials: int | None = None,
+              progress: bool = True, figures: bool = True) -> dict[str, Any]:
+    """Run (or resume) the evaluation into ``out``; write results.json, report.md and the figures."""
+    check(args, workers, backend)
+    outdir = Path(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    log_path = outdir / "trials.jsonl"
+    available, unavailable = _availability(args.methods)
+    aliases = _twins(available)
+    done = open_log(log_path, args.header(), fresh)
+    tasks = build_tasks(args, {m: pid for m, pid in available.items() if m not in aliases})
+    wanted = {record_key(t): t for t in tasks}
+    records = {k: r for k, r in done.items() if k in wanted and r.get("policy_id") == wanted[k]["policy_id"]}
+    todo = [t for t in tasks if record_key(t) not in records]
+    if max_trials is not None:
+        todo = todo[:max_trials]
+    wall0 = time.perf_counter()
+    if todo:
+        _run_missing(todo, records, log_path, len(tasks), workers, backend, ray_address, progress)
+    for alias, twin in aliases.items():
+        for rec in [r for r in records.values() if r.get("method") == twin]:
+            copy = {**rec, "method": alias, "same_weights_as": twin}
+            records[record_key(copy)] = copy
+    results = aggregate(args, records, available, unavailable)
+    results["same_weights"] = aliases
+    n_done = sum(record_key(t) in records for t in tasks)  # not the copies made for twins
+    results["complete"] = n_done == len(tasks)
+    results["runs"] = {"done": n_done, "total": len(tasks), "this_call": len(todo),
+                       "this_call_wall_s": round(time.perf_counter() - wall0, 1), "workers": workers,
+                       "backend": backend}
+    results["command"] = args.command(out, workers, backend)
+    write_json(outdir / "results.json", results)
+    if figures:
+        results["figures"] = write_figures(results, records, outdir)
+        write_json(outdir / "results.json", results)
+    atomic_write_text(outdir / "report.md", report_markdown(results))
+    return results
