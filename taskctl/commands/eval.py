@@ -1,22 +1,17 @@
-"""``taskctl eval WHAT``: the evaluations (detector, align, ...).
+"""``taskctl eval detector|align|faults|paper``: the evaluations of the product's parts and of the whole.
 
-Each evaluator lives in its own module under ``taskctl/evaluation/`` with
-``add_parser(subparsers)``, which adds ``taskctl eval <what>`` and sets ``func``; this
-module only lists them.
+Each ``_<what>`` handler turns the parsed flags into the typed arguments of a plain function
+in ``taskctl/evaluation/``, runs it, writes the JSON and prints the summary line(s).
 """
 
 from __future__ import annotations
 
-import importlib
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
 from typing import Any
-
-#: Evaluator modules, in the order ``taskctl eval --help`` lists them.
-EVALUATORS: tuple[str, ...] = (
-    "taskctl.evaluation.detector",
-    "taskctl.evaluation.align",
-    "taskctl.evaluation.faults",
-    "taskctl.evaluation.paper",
-)
 
 
 def register(sub: Any) -> None:
@@ -24,5 +19,192 @@ def register(sub: Any) -> None:
                        description="Evaluations of the product's parts and of the whole assembly.")
     es = p.add_subparsers(dest="evaluation", metavar="WHAT", parser_class=type(p))
     es.required = True
-    for name in EVALUATORS:
-        importlib.import_module(name).add_parser(es)
+    _add_detector(es)
+    _add_align(es)
+    _add_faults(es)
+    _add_paper(es)
+
+
+# -- taskctl eval detector --------------------------------------------------------------------------
+
+
+def _add_detector(sub: Any) -> None:
+    """``taskctl eval detector --scenes N --seed S --json FILE [--weights DIR] [--yaw-range-deg D]``."""
+    from taskctl.evaluation.detector import DEFAULT_WEIGHTS
+
+    ep = sub.add_parser(
+        "detector", help="stage 1 on fresh scenes: detection rate, peg x/y error, latency",
+        description="``taskctl eval detector``: stage 1 (detector + depth -> peg) on fresh simulated scenes.")
+    ep.add_argument("--scenes", type=int, default=100, help="fresh random scenes (default 100)")
+    ep.add_argument("--seed", type=int, default=1, help="scene seeds 10**6 + 10**4 * SEED + i (default 1)")
+    ep.add_argument("--json", type=Path, required=True, help="write the results here (atomically)")
+    ep.add_argument("--weights", default=DEFAULT_WEIGHTS,
+                    help=f"detector folder (default {DEFAULT_WEIGHTS}, the shipped model)")
+    ep.add_argument("--yaw-range-deg", type=float, default=0.0,
+                    help="platform yaw randomisation +- deg (default 0, the scene's default)")
+    ep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ep.set_defaults(func=_detector)
+
+
+def _detector(args: argparse.Namespace) -> int:
+    from taskctl.errors import ConfigError
+    from taskctl.evaluation.detector import evaluate_detector
+    from taskctl.io import write_json
+
+    if args.scenes < 1:
+        raise ConfigError(f"--scenes {args.scenes}: must be >= 1")
+    if not (math.isfinite(args.yaw_range_deg) and args.yaw_range_deg >= 0):
+        raise ConfigError(f"--yaw-range-deg {args.yaw_range_deg}: must be a finite angle >= 0")
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    res = evaluate_detector(args.weights, args.scenes, args.seed, math.radians(args.yaw_range_deg),
+                            progress=not args.no_progress and sys.stderr.isatty())
+    write_json(args.json, res)
+    e = res["peg_error_mm"]
+    b, c = res["paper_recipe_peg_error_mm"], res["box_centre_peg_error_mm"]
+    print(f"taskctl eval detector: {res['scenes']} scenes (seed {args.seed}, yaw +-{args.yaw_range_deg:g} deg): "
+          f"detection rate {res['detection_rate']:.3f}; peg x/y error mm mean {e['mean']:.2f} / p95 {e['p95']:.2f} / "
+          f"max {e['max']:.2f} (paper recipe: p95 {b['p95']:.2f}, max {b['max']:.2f}; box centre on the plane: "
+          f"p95 {c['p95']:.2f}, max {c['max']:.2f}); box IoU mean "
+          f"{res['box_iou']['mean']:.3f}; median ms: detector {res['detector_ms_median']:.2f}, "
+          f"localise {res['localize_ms_median']:.2f} (capture excluded); wrote {args.json}")
+    return 0
+
+
+# -- taskctl eval align -----------------------------------------------------------------------------
+
+
+def _add_align(sub: Any) -> None:
+    p = sub.add_parser("align", help="stage 2 from many starts: success rate, time, traveling score",
+                       description="Evaluate an alignment method (ppo, dqn, spiral) from random starts over the "
+                                   "grid region, in the physics sim (default) or the offline grid env.")
+    p.add_argument("--method", choices=("ppo", "dqn", "spiral"), required=True)
+    p.add_argument("--policy", default=None, help="policy folder (default: the shipped one for the method)")
+    p.add_argument("--starts", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--offline", action="store_true", help="evaluate in the offline grid env instead")
+    p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_align)
+
+
+def _align(args: argparse.Namespace) -> int:
+    from taskctl.errors import ConfigError
+    from taskctl.evaluation.align import eval_align_offline, eval_align_sim
+    from taskctl.io import write_json
+
+    if args.starts < 1:
+        raise ConfigError(f"--starts must be >= 1, got {args.starts}")
+    if args.offline:
+        res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid)
+    else:
+        res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress)
+    t = res.get("time_s", {})
+    print(f"{res['method']} ({res['mode']}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
+          + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")
+          + f"ATS {res['ats'] if res['ats'] is None else round(res['ats'], 3)}")
+    if args.json:
+        write_json(args.json, res)
+    return 0
+
+
+# -- taskctl eval faults ----------------------------------------------------------------------------
+
+
+def _add_faults(sub: Any) -> None:
+    from taskctl.evaluation.faults import DEFAULT_BASE, DEFAULT_DIR
+
+    p = sub.add_parser("faults", help="the whole assembly under each injected fault: success, recoveries, peak force",
+                       description="Run the whole assembly once without faults and under each fault config "
+                                   "(configs/faults/*.yaml) for several seeds; report success, recovery count, "
+                                   "peak force and whether the robot ended at rest.")
+    p.add_argument("--json", type=Path, required=True, help="write the results here (atomically)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 per fault (default 3)")
+    p.add_argument("--base", type=Path, default=DEFAULT_BASE, help="the fault-free run config")
+    p.add_argument("--faults", type=Path, default=DEFAULT_DIR, help="folder of fault configs")
+    p.add_argument("--only", action="append", default=None, metavar="NAME", help="only this fault (repeatable)")
+    p.set_defaults(func=_faults)
+
+
+def _faults(args: argparse.Namespace) -> int:
+    import logging
+
+    from taskctl.errors import ConfigError
+    from taskctl.evaluation.faults import evaluate_faults, fault_configs, table
+    from taskctl.io import write_json
+
+    logging.disable(logging.WARNING)  # one line per run below, not the runner's chatter
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    if not args.base.is_file():
+        raise ConfigError(f"--base {args.base}: file not found")
+    fault_configs(args.faults, args.only)  # fail fast, before the first run
+    res = evaluate_faults(args.base, args.faults, args.seeds, args.only,
+                          log=lambda s: print(s, file=sys.stderr, flush=True))
+    write_json(args.json, res)
+    print(table(res))
+    print(f"wrote {args.json}")
+    return 0
+
+
+# -- taskctl eval paper -----------------------------------------------------------------------------
+
+
+def _add_paper(sub: Any) -> None:
+    from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
+    from taskctl.evaluation.perturbations import PERTURBATIONS
+
+    p = sub.add_parser("paper", help="the paper's experiments: all methods from the same starts, the whole pipeline",
+                       description="Rerun the paper's experiments in the physics sim: success rate, run time (95 % "
+                                   "intervals), traveling score for spiral search and the offline and fine-tuned "
+                                   "DQN/PPO from the same random starts, the whole pipeline's time by stage, and "
+                                   "optionally the same under perturbations. Resumable (DIR/trials.jsonl); writes "
+                                   "DIR/results.json, DIR/report.md and PNG figures.")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--starts", type=int, default=100, help="random starts per method (default 100, the paper's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the starts, the trial seeds and the pipeline seeds")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (local) or CPUs of a local Ray instance")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: multiprocessing (spawn); ray: a Ray cluster (--ray-address) or a local instance")
+    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local instance)")
+    p.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(METHODS))
+    p.add_argument("--pipeline-seeds", type=int, default=20, help="whole-pipeline runs (0: none)")
+    p.add_argument("--pipeline-config", default=PaperArgs.pipeline_config)
+    p.add_argument("--pipeline-policy", default=None,
+                   help="Align policy for the pipeline (default: models/policies/ppo_finetuned if present, else ppo)")
+    p.add_argument("--budget-s", type=float, default=50.0, help="stage-2 time budget per trial (s, default 50)")
+    p.add_argument("--perturb", action="append", default=[], metavar="NAME=VALUE",
+                   help="repeatable; one of: " + "; ".join(f"{k}: {v}" for k, v in PERTURBATIONS.items()))
+    p.add_argument("--perturb-starts", type=int, default=30, help="starts per method under each perturbation")
+    p.add_argument("--max-trials", type=int, default=None, help="stop after this many new runs (resume later)")
+    p.add_argument("--fresh", action="store_true", help="discard DIR/trials.jsonl and start over")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_paper)
+
+
+def _paper(args: argparse.Namespace) -> int:
+    from taskctl.evaluation.paper.report import number
+    from taskctl.evaluation.paper.runner import run_paper
+    from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
+    from taskctl.evaluation.perturbations import parse_perturbation
+
+    pa = PaperArgs(starts=args.starts, seed=args.seed, methods=tuple(m for m in METHODS if m in args.methods),
+                   pipeline_seeds=args.pipeline_seeds, pipeline_config=args.pipeline_config,
+                   pipeline_policy=args.pipeline_policy, budget_s=args.budget_s,
+                   perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts)
+    res = run_paper(pa, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
+                    fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)
+    for s in res["methods"].values():
+        if s.get("n"):
+            print(f"{s['label']:>15}: SR {s['success_rate'] * 100:5.1f} % of {s['n']}, time mean "
+                  f"{s['time_s']['mean']:.2f} s, ATS12 {number(s['ats_12'])}, ATS {number(s['ats'])}")
+        else:
+            print(f"{s['label']:>15}: {s.get('reason', 'not run')}")
+    pipe = res["pipeline"]
+    if pipe.get("n"):
+        print(f"{'pipeline':>15}: SR {pipe['success_rate'] * 100:.0f} % of {pipe['n']}, stages 1+2 "
+              f"{pipe['assembly_s']['mean']:.2f} s, stage 1 {pipe['stage1_s']['mean']:.2f} s")
+    r = res["runs"]
+    print(f"{r['done']}/{r['total']} runs done ({r['this_call']} this call, {r['this_call_wall_s']:.0f} s); "
+          f"report: {Path(args.out) / 'report.md'}")
+    return 0

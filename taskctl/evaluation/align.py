@@ -18,15 +18,12 @@ of uniformly drawn start cells (the paper's offline numbers).
 
 from __future__ import annotations
 
-import argparse
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from taskctl.errors import ConfigError
-from taskctl.io import write_json
 from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
@@ -80,35 +77,3 @@ def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, 
     return {"method": method, "mode": "offline", "starts": len(pick), "seed": seed,
             "success_rate": res["success_rate"], "mean_steps": res["mean_steps"], "ats": res["ats"],
             "offline": {k: v for k, v in res.items() if k != "failed_starts"}}
-
-
-def add_parser(sub: Any) -> None:
-    p = sub.add_parser("align", help="stage 2 from many starts: success rate, time, traveling score",
-                       description="Evaluate an alignment method (ppo, dqn, spiral) from random starts over the "
-                                   "grid region, in the physics sim (default) or the offline grid env.")
-    p.add_argument("--method", choices=("ppo", "dqn", "spiral"), required=True)
-    p.add_argument("--policy", default=None, help="policy folder (default: the shipped one for the method)")
-    p.add_argument("--starts", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", type=Path, default=None)
-    p.add_argument("--offline", action="store_true", help="evaluate in the offline grid env instead")
-    p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
-    p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-
-    if args.starts < 1:
-        raise ConfigError(f"--starts must be >= 1, got {args.starts}")
-    if args.offline:
-        res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid)
-    else:
-        res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress)
-    t = res.get("time_s", {})
-    print(f"{res['method']} ({res['mode']}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
-          + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")
-          + f"ATS {res['ats'] if res['ats'] is None else round(res['ats'], 3)}")
-    if args.json:
-        write_json(args.json, res)
-    return 0

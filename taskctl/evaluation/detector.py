@@ -21,10 +21,7 @@ the depth-refined outline (``refine=False``: the detector's own accuracy).
 
 from __future__ import annotations
 
-import argparse
 import math
-import os
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,8 +32,6 @@ from behaviors.detect import DetectParams
 from behaviors.move import ReturnParams
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.scene import PlatformConfig, SceneConfig
-from taskctl.errors import ConfigError
-from taskctl.io import write_json
 from taskctl.models import resolve
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.perception.detector import YoloDetector
@@ -173,40 +168,3 @@ def evaluate_detector(weights: str | Path = DEFAULT_WEIGHTS, scenes: int = 100, 
         "per_scene": [{k: (v * 1e3 if k.endswith(("_error", "_s")) else v) for k, v in r.items()
                        if k not in ("peg_true", "view", "peg")} for r in rows],
     }
-
-
-def add_parser(subparsers: Any) -> None:
-    """``taskctl eval detector --scenes N --seed S --json FILE [--weights DIR] [--yaw-range-deg D]``."""
-    ep = subparsers.add_parser(
-        "detector", help="stage 1 on fresh scenes: detection rate, peg x/y error, latency",
-        description=__doc__.splitlines()[0] if __doc__ else None)
-    ep.add_argument("--scenes", type=int, default=100, help="fresh random scenes (default 100)")
-    ep.add_argument("--seed", type=int, default=1, help="scene seeds 10**6 + 10**4 * SEED + i (default 1)")
-    ep.add_argument("--json", type=Path, required=True, help="write the results here (atomically)")
-    ep.add_argument("--weights", default=DEFAULT_WEIGHTS,
-                    help=f"detector folder (default {DEFAULT_WEIGHTS}, the shipped model)")
-    ep.add_argument("--yaw-range-deg", type=float, default=0.0,
-                    help="platform yaw randomisation +- deg (default 0, the scene's default)")
-    ep.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ep.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-
-    if args.scenes < 1:
-        raise ConfigError(f"--scenes {args.scenes}: must be >= 1")
-    if not (math.isfinite(args.yaw_range_deg) and args.yaw_range_deg >= 0):
-        raise ConfigError(f"--yaw-range-deg {args.yaw_range_deg}: must be a finite angle >= 0")
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    res = evaluate_detector(args.weights, args.scenes, args.seed, math.radians(args.yaw_range_deg),
-                            progress=not args.no_progress and sys.stderr.isatty())
-    write_json(args.json, res)
-    e = res["peg_error_mm"]
-    b, c = res["paper_recipe_peg_error_mm"], res["box_centre_peg_error_mm"]
-    print(f"taskctl eval detector: {res['scenes']} scenes (seed {args.seed}, yaw +-{args.yaw_range_deg:g} deg): "
-          f"detection rate {res['detection_rate']:.3f}; peg x/y error mm mean {e['mean']:.2f} / p95 {e['p95']:.2f} / "
-          f"max {e['max']:.2f} (paper recipe: p95 {b['p95']:.2f}, max {b['max']:.2f}; box centre on the plane: "
-          f"p95 {c['p95']:.2f}, max {c['max']:.2f}); box IoU mean "
-          f"{res['box_iou']['mean']:.3f}; median ms: detector {res['detector_ms_median']:.2f}, "
-          f"localise {res['localize_ms_median']:.2f} (capture excluded); wrote {args.json}")
-    return 0

@@ -11,8 +11,6 @@ run: there should be none).
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -21,7 +19,6 @@ import py_trees
 
 from taskctl.assembly import load_run_config, run_assembly
 from taskctl.errors import ConfigError
-from taskctl.io import write_json
 
 DEFAULT_BASE = Path("configs/gear_assembly.yaml")
 DEFAULT_DIR = Path("configs/faults")
@@ -110,34 +107,3 @@ def table(res: dict[str, Any]) -> str:
                      "yes" if f["all_at_rest"] else "NO", str(f["crashes"])))
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows)
-
-
-def add_parser(sub: Any) -> None:
-    p = sub.add_parser("faults", help="the whole assembly under each injected fault: success, recoveries, peak force",
-                       description="Run the whole assembly once without faults and under each fault config "
-                                   "(configs/faults/*.yaml) for several seeds; report success, recovery count, "
-                                   "peak force and whether the robot ended at rest.")
-    p.add_argument("--json", type=Path, required=True, help="write the results here (atomically)")
-    p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 per fault (default 3)")
-    p.add_argument("--base", type=Path, default=DEFAULT_BASE, help="the fault-free run config")
-    p.add_argument("--faults", type=Path, default=DEFAULT_DIR, help="folder of fault configs")
-    p.add_argument("--only", action="append", default=None, metavar="NAME", help="only this fault (repeatable)")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-    import logging
-
-
-    logging.disable(logging.WARNING)  # one line per run below, not the runner's chatter
-    if args.seeds < 1:
-        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
-    if not args.base.is_file():
-        raise ConfigError(f"--base {args.base}: file not found")
-    fault_configs(args.faults, args.only)  # fail fast, before the first run
-    res = evaluate_faults(args.base, args.faults, args.seeds, args.only,
-                          log=lambda s: print(s, file=sys.stderr, flush=True))
-    write_json(args.json, res)
-    print(table(res))
-    print(f"wrote {args.json}")
-    return 0
