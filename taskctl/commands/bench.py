@@ -1,9 +1,12 @@
-"""``taskctl bench insertion|motion``: the physics and motion contract of the cell."""
+"""``taskctl bench insertion|motion|detector``: the physics and motion contract of the cell, and the
+detector's training and latency on procedural images."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +14,8 @@ from typing import Any
 def register(sub: Any) -> None:
     p = sub.add_parser("bench", help="benchmarks of the cell's physics and motion",
                        description="Measure the physics (insertion, mesh) and motion (FK, IK, Ruckig, "
-                                   "real-time factor) contract of the simulated cell.")
+                                   "real-time factor) contract of the simulated cell; train and time the detector on "
+                                   "procedural images.")
     bs = p.add_subparsers(dest="bench", metavar="WHICH", parser_class=type(p))
     bs.required = True
     ins = bs.add_parser("insertion", help="guarded descents at lateral offsets; mesh checks")
@@ -23,6 +27,21 @@ def register(sub: Any) -> None:
     mo.add_argument("--n", type=int, default=1000, help="random configurations / targets (default 1000)")
     mo.add_argument("--seed", type=int, default=0)
     mo.set_defaults(func=_motion)
+    _add_detector(bs)
+
+
+def _add_detector(bs: Any) -> None:
+    from taskctl.evaluation import detector_bench
+
+    de = bs.add_parser("detector", help="train the detector on procedural images: time, accuracy, latency",
+                       description=detector_bench.__doc__)
+    de.add_argument("--work", type=Path, required=True, help="folder for the dataset and the model")
+    de.add_argument("--train", type=int, default=2000)
+    de.add_argument("--val", type=int, default=300)
+    de.add_argument("--seed", type=int, default=1)
+    de.add_argument("--config", type=Path, default=detector_bench.DEFAULT_CONFIG)
+    de.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    de.set_defaults(func=_detector)
 
 
 def _insertion(args: argparse.Namespace) -> int:
@@ -75,4 +94,14 @@ def _motion(args: argparse.Namespace) -> int:
                 f"{r['controller_ms_per_tick']:.3f} ms per control tick)")
     if args.json:
         write_json(args.json, res)
+    return 0
+
+
+def _detector(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from taskctl.evaluation.detector_bench import bench_detector
+
+    out = bench_detector(args.work, args.train, args.val, args.seed, args.config, args.set,
+                         progress=sys.stderr.isatty())
+    print(json.dumps(out, indent=2))
     return 0

@@ -1,4 +1,4 @@
-"""`taskctl bench insertion` and `taskctl bench motion` end to end through the CLI."""
+"""`taskctl bench insertion`, `taskctl bench motion` and `taskctl bench detector` end to end through the CLI."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import pytest
 
 from taskctl.cli import main
+from tests.paths import CONFIGS
 
 
 def test_bench_insertion_meets_the_physics_contract(tmp_path: Path) -> None:
@@ -50,3 +51,16 @@ def test_bench_insertion_without_a_grasp_is_one_line_and_exit_1(monkeypatch: pyt
     assert main(["bench", "insertion"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "could not be grasped (slipped)" in err[0]
+
+
+def test_bench_detector_trains_and_times_a_small_detector(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["bench", "detector", "--work", str(tmp_path), "--train", "8", "--val", "4",
+            "--config", str(CONFIGS / "train" / "detector.yaml"), "--set", "epochs=1", "--set", "batch_size=4",
+            "--set", "input_size=[64, 48]"]
+    assert main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["image_size"] == [320, 240] and res["generate_s"] > 0
+    assert 0 < res["latency_ms"]["median"] <= res["latency_ms"]["p95"] <= res["latency_ms"]["max"]
+    assert (tmp_path / "model" / "manifest.json").is_file()
+    assert main(argv) == 0  # the dataset is there now: not generated again
+    assert "generate_s" not in json.loads(capsys.readouterr().out)
