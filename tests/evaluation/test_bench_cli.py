@@ -1,13 +1,15 @@
-"""`taskctl bench insertion` and `taskctl bench motion` end to end through the CLI."""
+"""`taskctl bench insertion`, `taskctl bench motion` and `taskctl bench detector` end to end through the CLI."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from taskctl.cli import main
+from tests.paths import CONFIGS
 
 
 def test_bench_insertion_meets_the_physics_contract(tmp_path: Path) -> None:
@@ -39,3 +41,26 @@ def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path
     assert res["realtime_factor"] == res["realtime"]["realtime_factor"]
     # a 320 x 240 frame has four times the pixels of a 160 x 120 one
     assert res["realtime"]["render_ms_per_frame"] > 2 * res["realtime_policy_camera"]["render_ms_per_frame"]
+
+
+def test_bench_insertion_without_a_grasp_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from taskctl.evaluation import bench_insertion
+
+    monkeypatch.setattr(bench_insertion, "run_tree", lambda *a, **k: SimpleNamespace(success=False, reason="slipped"))
+    assert main(["bench", "insertion"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "could not be grasped (slipped)" in err[0]
+
+
+def test_bench_detector_trains_and_times_a_small_detector(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["bench", "detector", "--work", str(tmp_path), "--train", "8", "--val", "4",
+            "--config", str(CONFIGS / "train" / "detector.yaml"), "--set", "epochs=1", "--set", "batch_size=4",
+            "--set", "input_size=[64, 48]"]
+    assert main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["image_size"] == [320, 240] and res["generate_s"] > 0
+    assert 0 < res["latency_ms"]["median"] <= res["latency_ms"]["p95"] <= res["latency_ms"]["max"]
+    assert (tmp_path / "model" / "manifest.json").is_file()
+    assert main(argv) == 0  # the dataset is there now: not generated again
+    assert "generate_s" not in json.loads(capsys.readouterr().out)
