@@ -22,18 +22,41 @@ spiral the lateral force passes ``f_catch``) the search pauses and the tool yiel
 lateral force for up to ``comply_time``: the edge pushes the bore towards the peg's axis, so
 yielding centres it, as a laterally compliant arm would; it yields on while the gear keeps
 sinking, and if it does not drop, the search resumes where it paused.
+
+The run is a state machine over :class:`~behaviors._align_phases.Phase` (REST, then SPIRAL
+or POLICY / LOCAL_SPIRAL, YIELD pausing either, PROBE and CENTRE after the drop); each
+phase keeps its state in a small object of :mod:`behaviors._align_phases`.
+
+Decisions from outside: built with ``agent_obs_shape``, Align loads no policy; when a policy
+step is due it takes the picture and waits: :attr:`Align.awaiting` holds the image, that
+tick commands nothing (the caller holds the world still), and :meth:`Align.act` answers.
+The next tick repeats the waiting one on fresh readings and a fresh picture and executes
+the answer. The fine-tuning env (:mod:`taskctl.training.sim_env`) drives Align this way.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 from py_trees.common import Status
 
+from behaviors._align_phases import (
+    SEARCH_PHASES,
+    Phase,
+    Point,
+    PolicyWalk,
+    Probing,
+    Reading,
+    Run,
+    SpiralRun,
+    Yielding,
+    edge_force,
+)
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
@@ -88,218 +111,306 @@ def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:
     return models[key]
 
 
+Handler = Callable[[Reading], Status | None]
+
+
 @register("Align", params=AlignParams)
 class Align(RobotLeaf):
-    """Image -> policy (PPO, DQN) or spiral -> x/y offset with a light push, until the gear drops."""
+    """Image -> policy (PPO, DQN) or spiral -> x/y offset with a light push, until the gear drops.
 
-    def __init__(self, name: str, params: AlignParams) -> None:
+    ``agent_obs_shape`` (H, W, 3): the policy is outside (see the module doc: :attr:`awaiting`,
+    :meth:`act`); no policy is loaded and ``params.policy`` is not used.
+    """
+
+    def __init__(self, name: str, params: AlignParams, *,
+                 agent_obs_shape: tuple[int, int, int] | None = None) -> None:
         super().__init__(name)
         self.p = params
         self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT),
                   write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS, keys.PEG_POSITION))
+        self.agent_obs_shape = agent_obs_shape
         self.policy: AlignPolicy | None = None
         self.servo: CartesianServo | None = None
+        self.phase = Phase.REST
+        self._run: Run | None = None
+        self._search: SpiralRun | PolicyWalk | None = None  # the method's search, for the whole run
+        self._yield: Yielding | None = None  # in Phase.YIELD
+        self._probe: Probing | None = None  # in Phase.PROBE and Phase.CENTRE
+        self._awaiting: np.ndarray | None = None
+        self._answer: Point | None = None
+        self._handlers: dict[Phase, Handler] = {
+            Phase.REST: self._rest, Phase.SPIRAL: self._search_tick, Phase.POLICY: self._search_tick,
+            Phase.LOCAL_SPIRAL: self._search_tick, Phase.YIELD: self._yield_tick,
+            Phase.PROBE: self._probe_tick, Phase.CENTRE: self._centre_tick}
+        self._plans: dict[Phase, Handler] = {
+            Phase.SPIRAL: self._spiral_plan, Phase.POLICY: self._policy_plan, Phase.LOCAL_SPIRAL: self._local_plan}
 
     def setup(self, **kwargs: Any) -> None:
         super().setup(**kwargs)
-        if self.p.method != "spiral":
+        if self.p.method != "spiral" and self.agent_obs_shape is None:
             self.policy = load_align_policy(self.p.policy or f"models/policies/{self.p.method}", self.models)
 
+    # -- decisions from outside ------------------------------------------------------------
+    @property
+    def awaiting(self) -> np.ndarray | None:
+        """The image (the policy's input, uint8) a policy step waits on; None when not waiting."""
+        return self._awaiting
+
+    def act(self, offset: Point) -> None:
+        """Answer the waiting policy step with ``offset`` (m, x/y; clipped to ``max_offset``):
+        the next tick executes it."""
+        self._answer = (float(offset[0]), float(offset[1]))
+        self._awaiting = None
+
+    # -- lifecycle -----------------------------------------------------------------------------
     def initialise(self) -> None:
-        self.servo = self.arm.servo()
-        self.servo.press(self.p.press_force)
-        self._z_contact = next((float(self.bb.get(k)) for k in (keys.PEG_TOP_Z, keys.CONTACT_HEIGHT)
-                                if self.bb.exists(k)), float(self.arm.tcp_pose()[2, 3]))
-        self._t0 = self.now()
-        self._steps = 0
-        self._path: list[tuple[float, float]] = [(self.servo.x, self.servo.y)]
-        self._visited: list[tuple[float, float]] = []
-        self._comply_until: float | None = None
-        self._comply_depth = 0.0
-        self._z_base: float | None = None
-        self._verify: tuple[float, float] | None = None
-        self._micro: SpiralSearch | None = None
-        self._micro_runs = 0
-        self._touched: list[tuple[float, float]] = []
-        self._centre: tuple[float, float] | None = None
-        self._paused_at = 0.0
-        self._t_settled: float | None = None
+        servo = self.servo = self.arm.servo()
+        servo.press(self.p.press_force)
+        z_contact = next((float(self.bb.get(k)) for k in (keys.PEG_TOP_Z, keys.CONTACT_HEIGHT)
+                          if self.bb.exists(k)), float(self.arm.tcp_pose()[2, 3]))
+        now = self.now()
+        self._run = Run(t0=now, z_contact=z_contact, path=[(servo.x, servo.y)])
         if self.p.method == "spiral":
-            self._spiral = SpiralSearch(self.p.spiral_pitch, self.p.spiral_radius, self.p.spiral_speed,
-                                        centre=(self.servo.x, self.servo.y))
-            self._mode, self._t_mode = "spiral", self.now()
+            self._search = SpiralRun(SpiralSearch(self.p.spiral_pitch, self.p.spiral_radius, self.p.spiral_speed,
+                                                  centre=(servo.x, servo.y)), now)
         else:
-            self._mode, self._t_mode = "move", self.now()
+            self._search = PolicyWalk()
+        self.phase, self._yield, self._probe = Phase.REST, None, None
+        self._awaiting = self._answer = None
 
-    def _record(self) -> None:
-        assert self.servo is not None
-        pt = (self.servo.x, self.servo.y)
-        if math.dist(pt, self._path[-1]) > 1e-5:
-            self._path.append(pt)
-
-    def _finish(self, status: Status, message: str) -> Status:
-        self._record()
-        self.bb.set(keys.ALIGN_PATH, np.asarray(self._path))
-        self.bb.set(keys.ALIGN_TIME, self.now() - self._t0)
-        self.bb.set(keys.ALIGN_STEPS, self._steps)
-        self.feedback_message = message
-        return status
+    def terminate(self, new_status: Status) -> None:
+        super().terminate(new_status)
+        self._awaiting = self._answer = None
 
     def update(self) -> Status:
-        servo = self.servo
-        assert servo is not None
-        w = self.sys.ft.read().force  # one reading and one FK per tick (this loop is hot)
-        fz = float(w[2])
-        if not np.all(np.isfinite(w)):
+        force = self.sys.ft.read().force  # one reading and one FK per tick (this loop is hot)
+        fz = float(force[2])
+        if not np.all(np.isfinite(force)):
             self.arm.hold()
             return self._finish(Status.FAILURE, "the force sensor reads NaN; stopping")
         if fz > self.p.f_max:
             self.arm.hold()
             return self._finish(Status.FAILURE, f"force {fz:.1f} N above the safety limit {self.p.f_max:.1f} N")
-        z_now = float(self.arm.tcp_pose()[2, 3])
-        depth = self._z_contact - z_now
-        f_lat = math.hypot(float(w[0]), float(w[1]))
-        now = self.now()
-        if self._verify is None and depth > self.p.drop_depth:
-            # It dropped: into the bore, or off the peg's edge? Probe sideways in four directions:
-            # the bore meets the peg within its 0.15 mm play each way; beside the peg one is free.
-            self._record()
-            self._verify = (servo.x, servo.y)
-            m = self.p.verify_move
-            self._probes = [(m, 0.0), (-m, 0.0), (0.0, m), (0.0, -m)]
-            servo.stop_xy()
-            servo.limits = dataclasses.replace(servo.limits, lin_speed=self.p.verify_speed)
-            servo.offset_xy(*self._probes[0])
-        if self._verify is not None:
-            if self._centre is not None:  # probed: centre the bore on the peg, then done
-                if servo.xy_settled:
-                    self.arm.hold()
-                    return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self._steps} steps, "
-                                                        f"{now - self._t0:.2f} s (centred by probing)")
-                return self._servo_step(fz)
-            u = np.asarray(self._probes[0]) / self.p.verify_move
-            if -(float(w[0]) * u[0] + float(w[1]) * u[1]) > self.p.f_jam:  # the peg resists the probe
-                self._probes.pop(0)
-                self._touched.append((servo.x, servo.y))
-                servo.stop_xy()
-                if not self._probes:
-                    # the peg's axis lies midway between the opposite contacts
-                    t = self._touched
-                    self._centre = ((t[0][0] + t[1][0]) / 2, (t[2][1] + t[3][1]) / 2)
-                    servo.move_xy(*self._centre)
-                else:
-                    servo.move_xy(self._verify[0] + self._probes[0][0], self._verify[1] + self._probes[0][1])
-            elif servo.xy_settled:
-                self.arm.hold()
-                return self._finish(Status.FAILURE, "the gear dropped, but not onto the peg (a sideways probe "
-                                                    "met nothing): it slid off the peg's edge")
-            return self._servo_step(fz)
-        if self._z_base is None:  # the resting height, once the push has settled
-            if now - self._t0 >= self.p.rest_time:
-                self._z_base = z_now
-            return self._servo_step(fz)
-        sink = self._z_base - z_now
-        # caught: the bore sank onto the peg's edge, or (in the slow local spiral, where sliding
-        # friction stays under about 6 N) the peg's edge pushes back sideways
-        caught = sink > self.p.sink_depth or (self._mode == "micro" and f_lat > self.p.f_catch)
-        if self._comply_until is None and caught:
-            self._comply_until, self._paused_at, self._comply_depth = now + self.p.comply_time, now, depth
-            self._record()
-        if self._comply_until is not None:
-            if now >= self._comply_until and depth - self._comply_depth > self.p.still_sinking:
-                # still going down: the bore is entering over the peg; moving on now would drag
-                # the half-engaged gear sideways across the peg
-                self._comply_until, self._comply_depth = now + self.p.comply_time, depth
-            if now < self._comply_until:
-                # yield to the part of the lateral force above friction's level (a deadband)
-                scale = max(0.0, f_lat - self.p.f_deadband) / f_lat if f_lat > 0 else 0.0
-                servo.comply_xy(float(w[0]) * scale, float(w[1]) * scale, self.p.comply_gain)
-                self.feedback_message = f"caught on the peg's edge ({f_lat:.1f} N, {depth * 1e3:.2f} mm down): yielding"
-            else:  # resume the search; its clock skips the pause; re-zero the resting height
-                self._t_mode += now - self._paused_at
-                self._comply_until = None
-                self._z_base = min(self._z_base, z_now)
-        if self._comply_until is None:
-            result = self._plan_step()
-            if result is not None:
-                return result
-        return self._servo_step(fz)
+        z = float(self.arm.tcp_pose()[2, 3])
+        r = Reading(force, z, self.run.z_contact - z, math.hypot(float(force[0]), float(force[1])), self.now())
+        if self.phase not in (Phase.PROBE, Phase.CENTRE) and r.depth > self.p.drop_depth:
+            self._begin_probing()
+        # a handler returns None to command the servo this tick, else the tick's status
+        status = self._handlers[self.phase](r)
+        return self._servo_step(fz) if status is None else status
+
+    # -- typed access to the run's state -----------------------------------------------------
+    @property
+    def _servo(self) -> CartesianServo:
+        assert self.servo is not None, "Align: initialise() was not called"
+        return self.servo
+
+    @property
+    def run(self) -> Run:
+        """This run's path, step count and reference heights (from ``initialise``)."""
+        assert self._run is not None, "Align: initialise() was not called"
+        return self._run
+
+    @property
+    def _walk(self) -> PolicyWalk:
+        assert isinstance(self._search, PolicyWalk)
+        return self._search
+
+    def _clock(self) -> SpiralRun | None:
+        """The spiral whose clock runs in this search phase (none in policy steps)."""
+        if self.phase is Phase.SPIRAL:
+            assert isinstance(self._search, SpiralRun)
+            return self._search
+        return self._walk.local if self.phase is Phase.LOCAL_SPIRAL else None
+
+    def _here(self) -> Point:
+        return self._servo.x, self._servo.y
+
+    def _finish(self, status: Status, message: str) -> Status:
+        run = self.run
+        run.record(self._here())
+        self.bb.set(keys.ALIGN_PATH, np.asarray(run.path))
+        self.bb.set(keys.ALIGN_TIME, self.now() - run.t0)
+        self.bb.set(keys.ALIGN_STEPS, run.steps)
+        self.feedback_message = message
+        return status
 
     def _servo_step(self, fz: float) -> Status:
-        servo = self.servo
-        assert servo is not None
         try:
-            q, v = servo.update(fz)
+            q, v = self._servo.update(fz)
         except MotionError as exc:
             self.arm.hold()
             return self._finish(Status.FAILURE, str(exc))
         self.arm.command(q, v)
         return Status.RUNNING
 
-    def _plan_step(self) -> Status | None:
-        servo = self.servo
-        assert servo is not None
-        now = self.now()
-        if self._mode == "spiral":
-            s = (now - self._t_mode) * self._spiral.speed
-            if s >= self._spiral.total_length:
-                return self._finish(Status.FAILURE, "spiral search exhausted without a drop")
-            servo.move_xy(*self._spiral.offset_at_length(s))
-            if len(self._path) == 0 or math.dist(self._path[-1], (servo.x, servo.y)) > 2e-4:
-                self._record()
-            self._steps = int(s / 1e-3)
-            self.feedback_message = f"spiral, radius {math.dist(self._spiral.centre, (servo.x, servo.y)) * 1e3:.1f} mm"
+    # -- REST ------------------------------------------------------------------------------------
+    def _rest(self, r: Reading) -> Status | None:
+        """The push settles; then the resting height is taken and the search begins."""
+        if r.now - self.run.t0 >= self.p.rest_time:
+            self.run.z_rest = r.z
+            self.phase = Phase.SPIRAL if self.p.method == "spiral" else Phase.POLICY
+        return None
+
+    # -- the search phases and YIELD --------------------------------------------------------
+    def _search_tick(self, r: Reading) -> Status | None:
+        """Pause the search when the peg's edge catches the bore, else plan its next move.
+
+        Caught: the bore sank onto the peg's edge, or (in the slow local spiral, where
+        sliding friction stays under about 6 N) the peg's edge pushes back sideways.
+        """
+        z_rest = self.run.z_rest
+        assert z_rest is not None
+        local = self.phase is Phase.LOCAL_SPIRAL
+        if z_rest - r.z > self.p.sink_depth or (local and r.f_lat > self.p.f_catch):
+            self._yield = Yielding(r.now + self.p.comply_time, r.now, r.depth, self.phase, self._clock())
+            self.phase = Phase.YIELD
+            self.run.record(self._here())
+            return self._yield_tick(r)
+        return self._plans[self.phase](r)
+
+    def _yield_tick(self, r: Reading) -> Status | None:
+        """Yield to the lateral force above friction's; at the window's end resume the search
+        (its clock skips the pause) on a re-zeroed resting height."""
+        y = self._yield
+        assert y is not None and y.resume in SEARCH_PHASES
+        y.extend_if_sinking(r.now, r.depth, self.p.still_sinking, self.p.comply_time)
+        if r.now < y.until:
+            fx, fy = edge_force(r.force, r.f_lat, self.p.f_deadband)
+            self._servo.comply_xy(fx, fy, self.p.comply_gain)
+            self.feedback_message = f"caught on the peg's edge ({r.f_lat:.1f} N, {r.depth * 1e3:.2f} mm down): yielding"
             return None
-        if self._mode == "micro":
-            assert self._micro is not None
-            s = (now - self._t_mode) * self._micro.speed
-            if s >= self._micro.total_length:
-                self._mode, self._t_settled = "move", None  # no drop: back to the policy
-                servo.move_xy(*self._micro.centre)
-                return None
-            servo.move_xy(*self._micro.offset_at_length(s))
-            self.feedback_message = f"local spiral around the policy's goal, {s * 1e3:.1f} mm travelled"
+        if y.clock is not None:
+            y.clock.pause(r.now - y.paused_at)
+        z_rest = self.run.z_rest
+        assert z_rest is not None
+        self.run.z_rest = min(z_rest, r.z)
+        self.phase, self._yield = y.resume, None
+        return self._plans[self.phase](r)
+
+    def _spiral_plan(self, r: Reading) -> Status | None:
+        """The baseline: follow the spiral at constant speed; exhausted without a drop = failure."""
+        spiral = self._search
+        assert isinstance(spiral, SpiralRun)
+        s = spiral.length(r.now)
+        if s >= spiral.search.total_length:
+            return self._finish(Status.FAILURE, "spiral search exhausted without a drop")
+        self._servo.move_xy(*spiral.search.offset_at_length(s))
+        here = self._here()
+        if math.dist(self.run.path[-1], here) > 2e-4:
+            self.run.record(here)
+        self.run.steps = int(s / 1e-3)
+        self.feedback_message = f"spiral, radius {math.dist(spiral.search.centre, here) * 1e3:.1f} mm"
+        return None
+
+    def _local_plan(self, r: Reading) -> Status | None:
+        """Follow the local spiral; when it ends without a drop, back to its centre and the policy."""
+        walk = self._walk
+        local = walk.local
+        assert local is not None
+        s = local.length(r.now)
+        if s >= local.search.total_length:
+            self.phase, walk.t_settled, walk.local = Phase.POLICY, None, None
+            self._servo.move_xy(*local.search.centre)
             return None
-        # mode "move": wait for the move to finish and the arm to settle, then take a picture
-        if not servo.xy_settled:
-            self._t_settled = None
+        self._servo.move_xy(*local.search.offset_at_length(s))
+        self.feedback_message = f"local spiral around the policy's goal, {s * 1e3:.1f} mm travelled"
+        return None
+
+    def _policy_plan(self, r: Reading) -> Status | None:
+        """Once the arm has rested ``settle`` s: a picture, the policy's offset, the move."""
+        walk, servo = self._walk, self._servo
+        if not walk.at_rest(servo.xy_settled, r.now, self.p.settle):
             return None
-        if self._t_settled is None:
-            self._t_settled = now
-        if now - self._t_settled < self.p.settle:
-            return None
-        if self._steps >= self.p.max_steps:
-            return self._finish(Status.FAILURE, f"no drop after {self._steps} policy steps")
+        if self.run.steps >= self.p.max_steps:
+            return self._finish(Status.FAILURE, f"no drop after {self.run.steps} policy steps")
         frame = self.sys.camera.capture()
         if frame is None:
             self.feedback_message = "the camera dropped a frame; retrying"
             return None
-        assert self.policy is not None
-        obs = preprocess(frame.rgb, self.policy.obs_shape[:2])
-        dx, dy = (float(v) for v in np.clip(self.policy.predict(obs), -self.p.max_offset, self.p.max_offset))
-        self._steps += 1
-        here = (servo.x, servo.y)
-        first = next((i for i, v in enumerate(self._visited) if math.dist(here, v) < 0.4e-3), None)
+        offset = self._decide(frame.rgb)
+        if offset is None:  # waiting for an outside answer: this tick commands nothing
+            return Status.RUNNING
+        dx, dy = offset
+        self.run.steps += 1
+        here = self._here()
+        first = walk.returned_to(here)
         if math.hypot(dx, dy) < self.p.arrive_tol or first is not None:
-            # Arrived, or came back to a point it visited: the policy cycles around a goal it
-            # cannot resolve on its 1 mm grid (A -> B -> A), so the goal lies within the cycle:
-            # the local spiral is centred on the cycle's mean. Each further local spiral (the
-            # last found nothing) grows by ``micro_growth``.
-            cycle = self._visited[first:] if first is not None else [here]
-            centre = (float(np.mean([c[0] for c in cycle])), float(np.mean([c[1] for c in cycle])))
-            radius = min(self.p.micro_radius * self.p.micro_growth ** self._micro_runs, self.p.micro_radius_max)
-            self._micro = SpiralSearch(self.p.micro_pitch, radius, self.p.micro_speed, centre=centre)
-            if self.p.refine_estimate and self.bb.exists(keys.PEG_POSITION):
-                z = float(np.asarray(self.bb.get(keys.PEG_POSITION))[2])
-                self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
-            self._micro_runs += 1
-            self._mode, self._t_mode = "micro", now
-            self._visited.clear()
-            why = "arrived" if first is None else f"cycles over {len(cycle)} points"
-            self.feedback_message = f"step {self._steps}: policy {why}, local spiral of {radius * 1e3:.1f} mm"
+            self._begin_local_spiral(here, first, r.now)
             return None
-        self._visited.append(here)
+        walk.visited.append(here)
         servo.offset_xy(dx, dy)
-        self._record()
-        self.feedback_message = f"step {self._steps}: offset ({dx * 1e3:+.1f}, {dy * 1e3:+.1f}) mm"
+        self.run.record(self._here())
+        self.feedback_message = f"step {self.run.steps}: offset ({dx * 1e3:+.1f}, {dy * 1e3:+.1f}) mm"
+        return None
+
+    def _decide(self, rgb: np.ndarray) -> Point | None:
+        """The policy's offset (m, clipped) for this picture; None while an outside answer is due."""
+        shape = self.policy.obs_shape if self.policy is not None else self.agent_obs_shape
+        assert shape is not None
+        obs = preprocess(rgb, (shape[0], shape[1]))
+        if self.policy is not None:
+            raw = self.policy.predict(obs)
+        elif self._answer is not None:
+            raw, self._answer = np.array(self._answer, dtype=np.float64), None
+        else:
+            self._awaiting = obs
+            return None
+        dx, dy = (float(v) for v in np.clip(raw, -self.p.max_offset, self.p.max_offset))
+        return dx, dy
+
+    def _begin_local_spiral(self, here: Point, first: int | None, now: float) -> None:
+        """The policy arrived, or came back to a point it visited: it cycles around a goal it
+        cannot resolve on its 1 mm grid (A -> B -> A), so the goal lies within the cycle and
+        the local spiral is centred on the cycle's mean. Each further local spiral (the last
+        found nothing) grows by ``micro_growth``."""
+        walk = self._walk
+        centre, n = walk.cycle_centre(here, first)
+        radius = min(self.p.micro_radius * self.p.micro_growth ** walk.local_runs, self.p.micro_radius_max)
+        walk.local = SpiralRun(SpiralSearch(self.p.micro_pitch, radius, self.p.micro_speed, centre=centre), now)
+        if self.p.refine_estimate and self.bb.exists(keys.PEG_POSITION):
+            z = float(np.asarray(self.bb.get(keys.PEG_POSITION))[2])
+            self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
+        walk.local_runs += 1
+        walk.visited.clear()
+        self.phase = Phase.LOCAL_SPIRAL
+        why = "arrived" if first is None else f"cycles over {n} points"
+        self.feedback_message = f"step {self.run.steps}: policy {why}, local spiral of {radius * 1e3:.1f} mm"
+
+    # -- PROBE and CENTRE -----------------------------------------------------------------------
+    def _begin_probing(self) -> None:
+        """It dropped: into the bore, or off the peg's edge? Probe sideways, slowly."""
+        servo, here = self._servo, self._here()
+        self.run.record(here)
+        self._probe = Probing(here, self.p.verify_move)
+        self._yield = None
+        self.phase = Phase.PROBE
+        servo.stop_xy()
+        servo.limits = dataclasses.replace(servo.limits, lin_speed=self.p.verify_speed)
+        servo.offset_xy(*self._probe.probes[0])
+
+    def _probe_tick(self, r: Reading) -> Status | None:
+        """The peg resists the probe: on to the next (after the last: centre). Free: slid off."""
+        probe, servo = self._probe, self._servo
+        assert probe is not None
+        if probe.resisted(r.force, self.p.f_jam):
+            centre = probe.touch(self._here())
+            servo.stop_xy()
+            if centre is None:
+                servo.move_xy(*probe.target())
+            else:
+                servo.move_xy(*centre)
+                self.phase = Phase.CENTRE
+        elif servo.xy_settled:
+            self.arm.hold()
+            return self._finish(Status.FAILURE, "the gear dropped, but not onto the peg (a sideways probe "
+                                                "met nothing): it slid off the peg's edge")
+        return None
+
+    def _centre_tick(self, r: Reading) -> Status | None:
+        """Centring the bore on the peg; done once the move has settled."""
+        if self._servo.xy_settled:
+            self.arm.hold()
+            return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self.run.steps} steps, "
+                                                f"{r.now - self.run.t0:.2f} s (centred by probing)")
         return None

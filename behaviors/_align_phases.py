@@ -1,0 +1,169 @@
+"""Align's phases and the small state objects each phase keeps (see :mod:`behaviors.align`).
+
+Pure bookkeeping, no I/O: the behaviour reads the sensors once per tick, hands the reading
+to the phase in force, and commands the servo with what the phase decided. Positions are
+x/y in metres (world frame), forces in newtons, times in simulated seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from taskctl.policy.spiral import SpiralSearch
+
+Point = tuple[float, float]
+
+
+class Phase(Enum):
+    """Where an Align run stands; each tick runs the handler of the phase in force."""
+
+    REST = "rest"  # the push settles; at the end the resting height is taken
+    SPIRAL = "spiral"  # the baseline: an Archimedean spiral about the contact point
+    POLICY = "policy"  # policy steps: move, settle, take a picture, ask for the next offset
+    LOCAL_SPIRAL = "local spiral"  # the policy stopped moving: a small spiral where it stopped
+    YIELD = "yield"  # caught on the peg's edge: the search pauses, the tool yields sideways
+    PROBE = "probe"  # dropped: four sideways probes check that the peg is inside the bore
+    CENTRE = "centre"  # probed: the bore moves to midway between the contacts
+
+
+#: The phases in which the search runs (and the peg's edge can catch the bore).
+SEARCH_PHASES = (Phase.SPIRAL, Phase.POLICY, Phase.LOCAL_SPIRAL)
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One tick's sensing: the wrench's force (N), the tool height (m) and derived values."""
+
+    force: NDArray[np.float64]  # (3,) bias-removed, + z = pushed up
+    z: float  # tool height (m)
+    depth: float  # m below the contact height
+    f_lat: float  # N, lateral force magnitude
+    now: float  # s
+
+
+@dataclass
+class Run:
+    """What an Align run reports at its end: the x/y path, the step count, its start time."""
+
+    t0: float
+    z_contact: float  # m: the height at which the gear first rested on the peg
+    path: list[Point]
+    steps: int = 0
+    z_rest: float | None = None  # m: the resting height under the push (taken at the end of REST)
+
+    def record(self, pt: Point) -> None:
+        """Append ``pt`` to the path unless it is within 10 um of the last point."""
+        if math.dist(pt, self.path[-1]) > 1e-5:
+            self.path.append(pt)
+
+
+@dataclass
+class SpiralRun:
+    """A spiral travelled at constant speed from ``t_start``; a pause shifts its clock."""
+
+    search: SpiralSearch
+    t_start: float
+
+    def length(self, now: float) -> float:
+        """Arc length (m) travelled at ``now``."""
+        return (now - self.t_start) * self.search.speed
+
+    def pause(self, duration: float) -> None:
+        """The search stood still for ``duration`` s: resume where it paused."""
+        self.t_start += duration
+
+
+@dataclass
+class PolicyWalk:
+    """The policy's steps: the points it moved from (since the last local spiral), the time
+    the arm came to rest, and how many local spirals have run."""
+
+    visited: list[Point] = field(default_factory=list)
+    t_settled: float | None = None
+    local_runs: int = 0
+    local: SpiralRun | None = None  # the local spiral, while one runs (Phase.LOCAL_SPIRAL)
+
+    def at_rest(self, settled: bool, now: float, settle: float) -> bool:
+        """Whether the arm has been settled for ``settle`` s (a moving arm restarts the wait)."""
+        if not settled:
+            self.t_settled = None
+            return False
+        if self.t_settled is None:
+            self.t_settled = now
+        return now - self.t_settled >= settle
+
+    def returned_to(self, here: Point, within: float = 0.4e-3) -> int | None:
+        """Index of the first visited point within ``within`` m of ``here``, if any."""
+        return next((i for i, v in enumerate(self.visited) if math.dist(here, v) < within), None)
+
+    def cycle_centre(self, here: Point, first: int | None) -> tuple[Point, int]:
+        """Centre of the cycle from ``visited[first]`` on (just ``here`` without a cycle), its length."""
+        cycle = self.visited[first:] if first is not None else [here]
+        return (float(np.mean([c[0] for c in cycle])), float(np.mean([c[1] for c in cycle]))), len(cycle)
+
+
+@dataclass
+class Yielding:
+    """Caught on the peg's edge: yield to the lateral force until ``until``, then resume
+    ``resume`` (the paused search phase) and shift ``clock`` (its spiral, if any) by the
+    pause; ``depth0`` is the depth when the window began."""
+
+    until: float
+    paused_at: float
+    depth0: float
+    resume: Phase
+    clock: SpiralRun | None
+
+    def extend_if_sinking(self, now: float, depth: float, still_sinking: float, window: float) -> None:
+        """At the window's end, while the gear still sinks, open another window: the bore is
+        entering over the peg, and moving on now would drag the half-engaged gear sideways."""
+        if now >= self.until and depth - self.depth0 > still_sinking:
+            self.until, self.depth0 = now + window, depth
+
+
+def edge_force(force: NDArray[np.float64], f_lat: float, deadband: float) -> Point:
+    """The part of the lateral force above friction's level (``deadband`` N), to yield to."""
+    scale = max(0.0, f_lat - deadband) / f_lat if f_lat > 0 else 0.0
+    return float(force[0]) * scale, float(force[1]) * scale
+
+
+@dataclass
+class Probing:
+    """After the drop: sideways probes of ``move`` m from ``origin``, +x, -x, +y, -y.
+
+    In the bore the peg stops each probe within the 0.15 mm radial play; beside the peg
+    (the gear slid off its edge) one direction is free. The contacts give the peg's axis.
+    """
+
+    origin: Point
+    move: float
+    probes: list[Point] = field(default_factory=list)
+    touched: list[Point] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        m = self.move
+        self.probes = [(m, 0.0), (-m, 0.0), (0.0, m), (0.0, -m)]
+
+    def target(self) -> Point:
+        """Where the current probe moves the bore to."""
+        return self.origin[0] + self.probes[0][0], self.origin[1] + self.probes[0][1]
+
+    def resisted(self, force: NDArray[np.float64], f_jam: float) -> bool:
+        """Whether the peg pushes back against the current probe by more than ``f_jam`` N."""
+        u = np.asarray(self.probes[0]) / self.move
+        return bool(-(float(force[0]) * u[0] + float(force[1]) * u[1]) > f_jam)
+
+    def touch(self, here: Point) -> Point | None:
+        """The current probe met the peg at ``here``: on to the next; after the last, the
+        peg's axis (midway between the opposite contacts), else None."""
+        self.probes.pop(0)
+        self.touched.append(here)
+        if self.probes:
+            return None
+        t = self.touched
+        return (t[0][0] + t[1][0]) / 2, (t[2][1] + t[3][1]) / 2

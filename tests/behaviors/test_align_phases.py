@@ -1,0 +1,75 @@
+"""Align's phase state objects on their own: probing, yielding, the policy walk, spiral clocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from behaviors._align_phases import Phase, PolicyWalk, Probing, Run, SpiralRun, Yielding, edge_force
+from taskctl.policy.spiral import SpiralSearch
+
+
+def test_probing_goes_round_four_directions_and_centres_between_the_contacts() -> None:
+    probe = Probing((0.010, 0.020), 0.0006)
+    targets = []
+    contacts = [(0.0101, 0.0200), (0.0097, 0.0200), (0.0100, 0.0202), (0.0100, 0.0196)]
+    for i, here in enumerate(contacts):
+        targets.append(probe.target())
+        centre = probe.touch(here)
+        assert (centre is None) == (i < 3)
+    assert targets == [pytest.approx(t) for t in ((0.0106, 0.02), (0.0094, 0.02), (0.01, 0.0206), (0.01, 0.0194))]
+    assert centre == pytest.approx((0.0099, 0.0199))
+
+
+def test_probing_feels_only_a_push_against_the_probe() -> None:
+    probe = Probing((0.0, 0.0), 0.0006)  # first probe: +x
+    assert probe.resisted(np.array([-5.0, 0.0, 3.0]), f_jam=4.0)
+    assert not probe.resisted(np.array([-3.0, 0.0, 3.0]), f_jam=4.0)
+    assert not probe.resisted(np.array([5.0, 0.0, 3.0]), f_jam=4.0)  # pushed along the probe
+    assert not probe.resisted(np.array([0.0, -9.0, 3.0]), f_jam=4.0)  # sideways to it
+    probe.touch((0.0001, 0.0))  # second probe: -x
+    assert probe.resisted(np.array([5.0, 0.0, 3.0]), f_jam=4.0)
+
+
+def test_edge_force_yields_only_above_the_deadband() -> None:
+    assert edge_force(np.array([3.0, 4.0, 1.0]), 5.0, 1.5) == pytest.approx((2.1, 2.8))
+    assert edge_force(np.array([0.6, 0.8, 1.0]), 1.0, 1.5) == (0.0, 0.0)
+    assert edge_force(np.array([0.0, 0.0, 1.0]), 0.0, 1.5) == (0.0, 0.0)
+
+
+def test_yielding_extends_while_the_gear_sinks() -> None:
+    y = Yielding(until=1.4, paused_at=1.0, depth0=0.0003, resume=Phase.POLICY, clock=None)
+    y.extend_if_sinking(1.2, 0.0009, still_sinking=0.0001, window=0.4)  # window still open
+    assert y.until == 1.4
+    y.extend_if_sinking(1.4, 0.00035, still_sinking=0.0001, window=0.4)  # barely deeper: ends
+    assert y.until == 1.4
+    y.extend_if_sinking(1.4, 0.0005, still_sinking=0.0001, window=0.4)  # sank 0.2 mm: yield on
+    assert (y.until, y.depth0) == (pytest.approx(1.8), 0.0005)
+
+
+def test_a_paused_spiral_resumes_where_it_stopped() -> None:
+    run = SpiralRun(SpiralSearch(0.0002, 0.0012, 0.006), t_start=2.0)
+    assert run.length(2.5) == pytest.approx(0.003)
+    run.pause(0.4)
+    assert run.length(2.9) == pytest.approx(0.003)
+
+
+def test_policy_walk_waits_at_rest_and_finds_its_cycles() -> None:
+    walk = PolicyWalk()
+    assert not walk.at_rest(True, 1.00, settle=0.02)
+    assert not walk.at_rest(True, 1.01, settle=0.02)
+    assert not walk.at_rest(False, 1.02, settle=0.02)  # moved again: the wait restarts
+    assert not walk.at_rest(True, 1.03, settle=0.02)
+    assert walk.at_rest(True, 1.05, settle=0.02)
+    walk.visited += [(0.0, 0.0), (0.001, 0.0), (0.001, 0.001)]
+    assert walk.returned_to((0.0011, 0.0003)) == 1
+    assert walk.returned_to((0.0005, 0.0005)) is None
+    assert walk.cycle_centre((0.001, 0.0), 1) == ((0.001, 0.0005), 2)
+    assert walk.cycle_centre((0.002, 0.0), None) == ((0.002, 0.0), 1)
+
+
+def test_run_records_only_moves_over_10_um() -> None:
+    run = Run(t0=0.0, z_contact=0.1, path=[(0.0, 0.0)])
+    run.record((5e-6, 0.0))
+    run.record((2e-5, 0.0))
+    assert run.path == [(0.0, 0.0), (2e-5, 0.0)]
