@@ -10,12 +10,11 @@ contact and returns the wrist image, preprocessed to the policy's input size
 ``step(action)`` executes the action with the REAL :class:`behaviors.align.Align` behaviour,
 so the servo, the light downward push, the edge compliance, the local spiral once the
 policy stops moving, the drop detection and the sideways-probe verification are exactly the
-deployed ones. Align asks its policy for an offset whenever it has settled and taken a
-picture; here its policy is an :class:`ActionPort`: it answers with the agent's pending
-action, and with none pending it raises :class:`ObservationReady` carrying the image. Align
-captures the image and calls its policy before it changes any state of that tick (and the
-tick's command and physics step are skipped), so the next ``step`` re-enters the same tick
-exactly; the cost is one extra render per step.
+deployed ones. Align is built with ``agent_obs_shape``: whenever it has settled and taken a
+picture it waits (:attr:`~behaviors.align.Align.awaiting` holds the image, which the env
+returns as the observation, and that tick commands nothing, so the env steps no physics);
+``step`` answers with :meth:`~behaviors.align.Align.act` and ticks on. The answering tick
+repeats the waiting one on fresh readings and a fresh picture (one extra render per step).
 
 Actions are the offline env's (:mod:`taskctl.training.offline_env`): discrete 8 for DQN
 (:data:`DISCRETE_OFFSETS`, +-1/+-5 mm on x or y), or ``Box([-1, 1]^2)`` scaled to
@@ -53,33 +52,8 @@ if TYPE_CHECKING:
     from taskctl.training.trials import AlignTrials
 
 ActionMode = Literal["discrete", "continuous"]
-#: Policy path under which the env's :class:`ActionPort` is handed to Align (never a file).
-PORT_PATH = "<sim_env action port>"
 DEFAULT_REACH_MM = 15.0
 DEFAULT_STEP_TIME_LIMIT = 10.0  # s of simulated time for one action (a local spiral takes ~4 s)
-
-
-class ObservationReady(Exception):  # noqa: N818 -- a control-flow signal, not an error
-    """Raised by :class:`ActionPort` when Align wants an offset and no action is pending."""
-
-    def __init__(self, obs: np.ndarray) -> None:
-        super().__init__("Align asked for an offset")
-        self.obs = obs
-
-
-class ActionPort:
-    """Align's policy inside the env: returns the agent's pending offset (m), or hands the image out."""
-
-    def __init__(self, obs_shape: tuple[int, int, int]) -> None:
-        self.obs_shape = obs_shape
-        self.pending: tuple[float, float] | None = None
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        if self.pending is None:
-            raise ObservationReady(np.array(obs, dtype=np.uint8, copy=True))
-        dx, dy = self.pending
-        self.pending = None
-        return np.array([dx, dy], dtype=np.float64)
 
 
 class SimAlignEnv(gym.Env[np.ndarray, Any]):
@@ -132,11 +106,10 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         self._owns_trials = trials is None
         self.trials = trials if trials is not None else AlignTrials(algo, None, backend)
         self.system = self.trials.system
-        self.port = ActionPort((h, w, 3))
-        params = build(AlignParams, {"method": algo, "max_steps": self.max_steps + 1, **(align_overrides or {}),
-                                     "policy": PORT_PATH}, source="SimAlignEnv align_overrides")
-        self.align = Align("Align", params)
-        setup_tree(self.align, self.system, {"robot": self.trials.robot, "models": {f"policy:{PORT_PATH}": self.port}})
+        params = build(AlignParams, {"method": algo, "max_steps": self.max_steps + 1, **(align_overrides or {})},
+                       source="SimAlignEnv align_overrides")
+        self.align = Align("Align", params, agent_obs_shape=(h, w, 3))  # the agent decides, through step()
+        setup_tree(self.align, self.system, {"robot": self.trials.robot})
         self._start_mm = (0.0, 0.0)
         self._steps = 0
         self._t_contact = 0.0
@@ -154,16 +127,13 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         return preprocess(frame.rgb, self.obs_size)
 
     def _advance(self) -> tuple[str, np.ndarray | None]:
-        """Tick Align until it asks for an offset ("obs", image), ends ("done") or overruns ("stuck")."""
+        """Tick Align until it waits for an offset ("obs", image), ends ("done") or overruns ("stuck")."""
         sys, align = self.system, self.align
         t_end = sys.now() + self.step_time_limit
         while True:
-            try:
-                align.tick_once()
-            except ObservationReady as ready:
-                if align.status != Status.RUNNING:  # only re-entrant within a running Align
-                    raise HardwareError("SimAlignEnv: Align asked for an offset on its first tick") from None
-                return "obs", ready.obs
+            align.tick_once()
+            if align.awaiting is not None:  # that tick commanded nothing: no physics step
+                return "obs", align.awaiting
             if align.status != Status.RUNNING:
                 return "done", None
             if sys.now() >= t_end - 1e-9:
@@ -173,8 +143,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
 
     def _stop_align(self) -> None:
         if self.align.status == Status.RUNNING:
-            self.align.stop(Status.INVALID)  # terminate(): hold the arm
-        self.port.pending = None
+            self.align.stop(Status.INVALID)  # terminate(): hold the arm, drop a pending answer
 
     def _info(self) -> dict[str, Any]:
         truth = self.system.truth
@@ -221,7 +190,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._done:
             raise RuntimeError("SimAlignEnv.step() after the episode ended: call reset()")
-        self.port.pending = self.action_to_offset(action)
+        self.align.act(self.action_to_offset(action))
         kind, obs = self._advance()
         self._steps += 1
         reward, terminated, truncated = 0.0, False, False
@@ -242,8 +211,6 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         if obs is None:
             obs = self._capture()
         self._done = terminated or truncated
-        if self._done:
-            self.port.pending = None
         return obs, reward, terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
@@ -316,4 +283,4 @@ def policy_actor(policy: Any) -> Callable[[np.ndarray], Any]:
     return act
 
 
-__all__ = ["ActionPort", "ObservationReady", "SimAlignEnv", "evaluate_sim", "policy_actor"]
+__all__ = ["SimAlignEnv", "evaluate_sim", "policy_actor"]

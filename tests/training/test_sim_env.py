@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from behaviors._align_phases import Phase
 from taskctl import cli
 from taskctl.policy.actions import DISCRETE_OFFSETS
 from taskctl.training.sim_env import SimAlignEnv
@@ -69,6 +70,23 @@ def test_the_drop_onto_the_peg_is_rewarded(env: SimAlignEnv) -> None:
     assert obs.shape == (64, 64, 3)
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(left)
+
+
+def test_align_waits_for_the_agent_and_commands_nothing_meanwhile(env: SimAlignEnv,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    align = env.align
+    obs, _ = env.reset(options={"start_mm": (1.0, 0.0)})
+    assert align.phase is Phase.POLICY and align.awaiting is not None
+    np.testing.assert_array_equal(obs, align.awaiting)
+    commands: list[object] = []
+    monkeypatch.setattr(align.arm, "command", lambda q, v: commands.append(q))
+    t = env.system.now()
+    align.tick_once()  # unanswered: it takes a fresh picture and waits again
+    assert align.awaiting is not None and align.run.steps == 0 and commands == [] and env.system.now() == t
+    monkeypatch.undo()
+    _, reward, term, _, _ = env.step(DISCRETE_OFFSETS.index((-0.001, 0.0)))  # answered through act()
+    assert reward == 1.0 and term and align.phase is Phase.CENTRE and align.awaiting is None
+    assert align.run.steps == 1
 
 
 def test_weights_round_trip_into_sb3() -> None:
