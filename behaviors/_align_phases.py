@@ -55,6 +55,15 @@ class Run:
     path: list[Point]
     steps: int = 0
     z_rest: float | None = None  # m: the resting height under the push (taken at the end of REST)
+    local_searches: int = 0  # local spirals begun (the policy stopped moving)
+    yields: int = 0  # times the bore caught the peg's edge and the tool yielded
+    found_by: str | None = None  # the search phase in force at the drop (see Align.attribution)
+    found_while_yielding: bool = False  # the drop came while yielding to the peg's edge
+
+    def attribution(self) -> dict[str, object]:
+        """Who found the hole, and what it took (for the evaluations' per-trial records)."""
+        return {"found_by": self.found_by, "found_while_yielding": self.found_while_yielding,
+                "policy_steps": self.steps, "local_searches": self.local_searches, "yields": self.yields}
 
     def record(self, pt: Point) -> None:
         """Append ``pt`` to the path unless it is within 10 um of the last point."""

@@ -94,6 +94,10 @@ class AlignParams:
     # re-approach): seen from just above the peg, it suffers less from a camera calibration
     # error than the detection from the viewing pose
     refine_estimate: bool = True
+    # False = policy-only, the paper's system: every policy offset is executed until a drop or
+    # max_steps; no local spiral when the policy stops or cycles (the compliance to the peg's
+    # edge and the probes after a drop stay: they are the arm's and the check's, not a search)
+    local_search: bool = True
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -127,7 +131,8 @@ class Align(RobotLeaf):
         super().__init__(name)
         self.p = params
         self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT),
-                  write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS, keys.PEG_POSITION))
+                  write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS, keys.ALIGN_ATTRIBUTION,
+                         keys.PEG_POSITION))
         self.agent_obs_shape = agent_obs_shape
         self.policy: AlignPolicy | None = None
         self.servo: CartesianServo | None = None
@@ -194,6 +199,7 @@ class Align(RobotLeaf):
         z = float(self.arm.tcp_pose()[2, 3])
         r = Reading(force, z, self.run.z_contact - z, math.hypot(float(force[0]), float(force[1])), self.now())
         if self.phase not in (Phase.PROBE, Phase.CENTRE) and r.depth > self.p.drop_depth:
+            self._credit()
             self._begin_probing()
         # a handler returns None to command the servo this tick, else the tick's status
         status = self._handlers[self.phase](r)
@@ -232,6 +238,7 @@ class Align(RobotLeaf):
         self.bb.set(keys.ALIGN_PATH, np.asarray(run.path))
         self.bb.set(keys.ALIGN_TIME, self.now() - run.t0)
         self.bb.set(keys.ALIGN_STEPS, run.steps)
+        self.bb.set(keys.ALIGN_ATTRIBUTION, run.attribution())
         self.feedback_message = message
         return status
 
@@ -265,6 +272,7 @@ class Align(RobotLeaf):
         if z_rest - r.z > self.p.sink_depth or (local and r.f_lat > self.p.f_catch):
             self._yield = Yielding(r.now + self.p.comply_time, r.now, r.depth, self.phase, self._clock())
             self.phase = Phase.YIELD
+            self.run.yields += 1
             self.run.record(self._here())
             return self._yield_tick(r)
         return self._plans[self.phase](r)
@@ -335,7 +343,7 @@ class Align(RobotLeaf):
         self.run.steps += 1
         here = self._here()
         first = walk.returned_to(here)
-        if math.hypot(dx, dy) < self.p.arrive_tol or first is not None:
+        if self.p.local_search and (math.hypot(dx, dy) < self.p.arrive_tol or first is not None):
             self._begin_local_spiral(here, first, r.now)
             return None
         walk.visited.append(here)
@@ -372,12 +380,23 @@ class Align(RobotLeaf):
             z = float(np.asarray(self.bb.get(keys.PEG_POSITION))[2])
             self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
         walk.local_runs += 1
+        self.run.local_searches += 1
         walk.visited.clear()
         self.phase = Phase.LOCAL_SPIRAL
         why = "arrived" if first is None else f"cycles over {n} points"
         self.feedback_message = f"step {self.run.steps}: policy {why}, local spiral of {radius * 1e3:.1f} mm"
 
     # -- PROBE and CENTRE -----------------------------------------------------------------------
+    def _credit(self) -> None:
+        """Record which search found the hole: the phase in force at the drop (while yielding
+        to the peg's edge, the search that was paused)."""
+        run = self.run
+        phase = self.phase
+        if phase is Phase.YIELD and self._yield is not None:
+            run.found_while_yielding, phase = True, self._yield.resume
+        run.found_by = {Phase.POLICY: "policy", Phase.LOCAL_SPIRAL: "local_search",
+                        Phase.SPIRAL: "spiral"}.get(phase, phase.value)
+
     def _begin_probing(self) -> None:
         """It dropped: into the bore, or off the peg's edge? Probe sideways, slowly."""
         servo, here = self._servo, self._here()

@@ -84,13 +84,17 @@ def _add_align(sub: Any) -> None:
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--offline", action="store_true", help="evaluate in the offline grid env instead")
     p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
+    p.add_argument("--policy-only", action="store_true",
+                   help="the policy's offsets alone (the paper's system): no local search when it stops")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="Align.KEY=VALUE",
+                   help="an Align parameter, as in a task file, e.g. --set Align.micro_radius_mm=2")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_align)
 
 
 def _align(args: argparse.Namespace) -> int:
     from taskctl.errors import ConfigError
-    from taskctl.evaluation.align import eval_align_offline, eval_align_sim
+    from taskctl.evaluation.align import eval_align_offline, eval_align_sim, node_overrides
     from taskctl.io import write_json
 
     if args.starts < 1:
@@ -98,11 +102,16 @@ def _align(args: argparse.Namespace) -> int:
     if args.offline:
         res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid)
     else:
-        res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress)
+        overrides = node_overrides(args.overrides)
+        if args.policy_only:
+            overrides["local_search"] = False
+        res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress,
+                             align_overrides=overrides)
     t = res.get("time_s", {})
     print(f"{res['method']} ({res['mode']}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
           + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")
-          + f"ATS {res['ats'] if res['ats'] is None else round(res['ats'], 3)}")
+          + f"ATS {res['ats'] if res['ats'] is None else round(res['ats'], 3)}"
+          + (f", measured ATS {res['ats_measured']}, found by {res['found_by']}" if "found_by" in res else ""))
     if args.json:
         write_json(args.json, res)
     return 0

@@ -19,10 +19,12 @@ of uniformly drawn start cells (the paper's offline numbers).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from taskctl import config
 from taskctl.errors import ConfigError
 from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
@@ -41,7 +43,12 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
     n_ok = sum(bool(t["success"]) for t in trials)
     measured = [t["measured_ats"] for t in trials if t["success"] and t.get("measured_ats") is not None]
     ci = wilson_interval(n_ok, len(trials)) if trials else (0.0, 1.0)
-    return {"method": method, "starts": len(trials),
+    found: dict[str, int] = {}
+    for t in trials:
+        if t["success"]:
+            key = str(t.get("found_by"))
+            found[key] = found.get(key, 0) + 1
+    return {"method": method, "starts": len(trials), "found_by": found,
             "success_rate": round(n_ok / max(len(trials), 1), 4),
             "success_ci95": [round(ci[0], 4), round(ci[1], 4)],
             "ats_measured": round(float(np.mean(measured)), 4) if measured else None,
@@ -50,17 +57,40 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
 
 
 def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = None,
-                   progress: bool = True) -> dict[str, Any]:
+                   progress: bool = True, *, align_overrides: dict[str, Any] | None = None,
+                   backend: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``starts`` trials of ``method`` in the physics sim from seeded starts.
+
+    ``align_overrides``: AlignParams keys (``{"local_search": False}`` is policy-only);
+    ``backend``: the cell's backend settings (default the pybullet cell).
+    """
     from tqdm import tqdm
 
-    runner = AlignTrials(method, policy)
+    overrides = dict(align_overrides or {})
+    runner = AlignTrials(method, policy, backend=backend, align_overrides=overrides)
     try:
         wall0 = time.perf_counter()
         trials = [runner.trial(tuple(s)) for s in tqdm(draw_starts(starts, seed), desc=f"align {method}",
                                                        unit="trial", disable=not progress)]
-        return summarise(method, trials, {"mode": "sim", "seed": seed, "wall_time_s": round(time.perf_counter() - wall0, 2)})
+        extra = {"mode": "sim", "seed": seed, "wall_time_s": round(time.perf_counter() - wall0, 2),
+                 "policy_only": method != "spiral" and overrides.get("local_search", True) is False,
+                 "world": runner.world, "align_overrides": overrides}
+        return summarise(method, trials, extra)
     finally:
         runner.close()
+
+
+def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
+    """``--set NODE.key=value`` items into a parameter mapping for ``node`` (YAML values,
+    ``_mm``/``_deg`` suffixes as in task files); any other node is a ConfigError."""
+    out: dict[str, Any] = {}
+    for item in items:
+        parts, value = config.parse_override(item)
+        if len(parts) != 2 or parts[0] != node:
+            raise ConfigError(f"--set {item!r}: eval align takes {node}.KEY=VALUE (a parameter of the "
+                              f"{node} behaviour, e.g. --set {node}.micro_radius_mm=2)")
+        out[parts[1]] = value
+    return out
 
 
 def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, grid: str) -> dict[str, Any]:

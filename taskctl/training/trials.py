@@ -9,6 +9,7 @@ and there is no stage 2 to evaluate (the corners of a 30 x 35 mm grid are up to 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -52,22 +53,44 @@ class ToolPath(py_trees.behaviour.Behaviour):
     traveling score on it is the honest one (set-points leave out what the servo did).
     """
 
-    def __init__(self, name: str = "ToolPath") -> None:
+    def __init__(self, name: str = "ToolPath", phase: Callable[[], str] | None = None) -> None:
         super().__init__(name)
         self.points: list[tuple[float, float]] = []
+        self.phases: list[str] = []  # what ``phase`` said at each point (empty without one)
+        self._phase = phase
         self._robot: RobotMotion | None = None
 
     def setup(self, **kwargs: Any) -> None:
         self._robot = kwargs["robot"]
 
     def initialise(self) -> None:
-        self.points = []
+        self.points, self.phases = [], []
 
     def update(self) -> py_trees.common.Status:
         assert self._robot is not None
         X = self._robot.tcp_pose()
         self.points.append((float(X[0, 3]), float(X[1, 3])))
+        if self._phase is not None:
+            self.phases.append(self._phase())
         return py_trees.common.Status.RUNNING
+
+    def until_drop(self) -> list[tuple[float, float]]:
+        """The points from the start to the drop (the first point tagged ``probe``: the drop is
+        detected, and probing begins, in the tick that point was taken); all without phases."""
+        if "probe" in self.phases:
+            return self.points[: self.phases.index("probe") + 1]
+        return self.points
+
+    def travel_by_phase(self) -> dict[str, float]:
+        """Measured travel (mm) per phase: each segment is credited to the phase at its end."""
+        out: dict[str, float] = {}
+        pts = np.asarray(self.points)
+        if len(pts) < 2 or not self.phases:
+            return out
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        for name, d in zip(self.phases[1:], seg, strict=True):
+            out[name] = out.get(name, 0.0) + float(d)
+        return {k: round(v * 1e3, 4) for k, v in out.items()}
 
 
 def measured_path_summary(points: list[tuple[float, float]], target_xy: np.ndarray,
@@ -99,6 +122,8 @@ class AlignTrials:
 
         self.method, self.policy = method, policy
         self.align_overrides = dict(align_overrides or {})
+        #: the cell's world (see hw.pybullet.world): how imperfect the simulated cell is
+        self.world = str((backend or {}).get("world", "ideal"))
         self.system = registry.create(backend or {"type": "pybullet"}, "eval align")
         self.system.configure()
         self.system.activate()
@@ -138,7 +163,7 @@ class AlignTrials:
         failed = self.approach(start_mm)
         if failed is not None:
             return {"start_mm": list(start_mm), "success": False, "time_s": budget_s, "path_mm": [],
-                    "note": failed}
+                    "note": failed, "found_by": None, "policy_steps": 0, "local_searches": 0}
         truth = sys.truth
         assert truth is not None
         peg = truth.peg_top()
@@ -146,7 +171,7 @@ class AlignTrials:
         params = build(AlignParams, {"method": self.method, "policy": self.policy, **self.align_overrides},
                        source="eval align")
         align = Align("Align", params)
-        recorder = ToolPath()
+        recorder = ToolPath(phase=lambda: align.phase.value)
         both = py_trees.composites.Parallel(
             "Align+ToolPath", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([align]),
             children=[align, recorder])
@@ -160,4 +185,5 @@ class AlignTrials:
         ok = bool(res.success and truth.on_peg())  # type: ignore[attr-defined]
         return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok,
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
-                "note": align.feedback_message, **measured_path_summary(recorder.points, peg)}
+                "note": align.feedback_message, **measured_path_summary(recorder.until_drop(), peg),
+                "travel_mm_by_phase": recorder.travel_by_phase(), **align.run.attribution()}
