@@ -19,6 +19,17 @@ Kinematics and trajectories live above the adapter (``taskctl.motion``), shared 
 backend: an adapter takes joint position targets and returns joint state, wrench and images.
 Frames: ``W`` world (the bench), ``H`` the hand flange (``panda_hand``), ``C`` the camera
 optical frame (z forward, x right, y down). Units: SI (m, s, N, N m, rad).
+
+Fault hooks (every backend has them, the base classes apply them): ``ft.faults`` holds
+:class:`WrenchFault` s (noise, bias, a spike, NaN) that every raw reading passes through;
+``camera.faults`` holds :class:`FrameFault` s (a dropped frame, depth holes). Installing one
+needs a configured system (INACTIVE or ACTIVE); removing one works in any state.
+
+Optional capabilities (mostly a simulator's: snapshots, moving the held part, rendering,
+posing the scene, a calibration error) are typed interfaces in :mod:`hw.capabilities`.
+
+``system.truth`` (:class:`GroundTruth`) is the simulator's ground truth, ``None`` on real
+hardware.
 """
 
 from __future__ import annotations
@@ -26,9 +37,9 @@ from __future__ import annotations
 import enum
 import functools
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TypeVar, runtime_checkable
+from typing import Any, Generic, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +47,7 @@ from numpy.typing import NDArray
 from taskctl.errors import LifecycleError
 
 F = TypeVar("F", bound=Callable[..., Any])
+Mat = NDArray[np.float64]
 
 
 class State(enum.Enum):
@@ -145,6 +157,55 @@ READ = (State.INACTIVE, State.ACTIVE)
 COMMAND = (State.ACTIVE,)
 
 
+# -- fault hooks ---------------------------------------------------------------------------------
+
+
+class WrenchFault(ABC):
+    """A corruption of the raw wrench (noise, a bias, a spike, NaN); see :class:`ForceTorqueSensor`."""
+
+    @abstractmethod
+    def corrupt(self, w: Wrench) -> Wrench:
+        """The reading the sensor reports instead of ``w`` (called once per raw reading)."""
+
+
+class FrameFault(ABC):
+    """A corruption of the camera's frames; see :class:`RGBDCamera`. Both hooks default to none."""
+
+    def drops(self) -> bool:
+        """Whether this capture returns no frame (asked before the capture, in install order)."""
+        return False
+
+    def corrupt(self, frame: RGBDFrame) -> RGBDFrame:
+        """The frame the camera returns instead of ``frame`` (depth holes, a forgotten pose)."""
+        return frame
+
+
+FaultT = TypeVar("FaultT", WrenchFault, FrameFault)
+
+
+class FaultHooks(Generic[FaultT]):
+    """The faults installed on one device, applied in install order by its public reads."""
+
+    def __init__(self, system: RobotSystem) -> None:
+        self.system = system
+        self._installed: list[FaultT] = []
+
+    @requires(*READ)
+    def install(self, fault: FaultT) -> None:
+        self._installed.append(fault)
+
+    def remove(self, fault: FaultT) -> None:
+        """Take ``fault`` out again (any state; nothing happens when it is not installed)."""
+        if fault in self._installed:
+            self._installed.remove(fault)
+
+    def __iter__(self) -> Iterator[FaultT]:
+        return iter(tuple(self._installed))
+
+    def __len__(self) -> int:
+        return len(self._installed)
+
+
 class Device(ABC):
     """A device bound to a system; its public methods check the system's state."""
 
@@ -243,7 +304,8 @@ class ForceTorqueSensor(Device):
     """A wrist force/torque sensor with bias removal.
 
     ``read()`` returns the bias-removed wrench. ``zero()`` stores the current raw reading
-    as the bias (e.g. to remove the held gear's weight before an approach).
+    as the bias (e.g. to remove the held gear's weight before an approach). Every raw
+    reading (``read``, ``read_raw``, ``zero``) passes through the installed ``faults``.
     """
 
     frame: str
@@ -252,19 +314,20 @@ class ForceTorqueSensor(Device):
         super().__init__(system)
         self._bias_f = np.zeros(3)
         self._bias_t = np.zeros(3)
+        self.faults: FaultHooks[WrenchFault] = FaultHooks(system)
 
     @requires(*READ)
     def read(self) -> Wrench:
-        w = self._read_raw()
+        w = self._faulty_raw()
         return Wrench(w.force - self._bias_f, w.torque - self._bias_t, w.frame, w.stamp)
 
     @requires(*READ)
     def read_raw(self) -> Wrench:
-        return self._read_raw()
+        return self._faulty_raw()
 
     @requires(*READ)
     def zero(self) -> Wrench:
-        w = self._read_raw()
+        w = self._faulty_raw()
         if not (np.all(np.isfinite(w.force)) and np.all(np.isfinite(w.torque))):
             return w  # never store a NaN bias
         self._bias_f, self._bias_t = w.force.copy(), w.torque.copy()
@@ -274,20 +337,41 @@ class ForceTorqueSensor(Device):
     def bias(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return self._bias_f.copy(), self._bias_t.copy()
 
+    def _faulty_raw(self) -> Wrench:
+        w = self._read_raw()
+        for fault in self.faults:
+            w = fault.corrupt(w)
+        return w
+
     @abstractmethod
     def _read_raw(self) -> Wrench: ...
 
 
 class RGBDCamera(Device):
-    """A wrist RGB-D camera. Its pose comes from kinematics: ``X_WC = X_WH @ X_HC``."""
+    """A wrist RGB-D camera. Its pose comes from kinematics: ``X_WC = X_WH @ X_HC``.
+
+    Every capture passes through the installed ``faults``: any of them may drop it (asked
+    before the backend captures), then each may change the frame.
+    """
 
     intrinsics: CameraIntrinsics
     X_HC: NDArray[np.float64]  # 4x4 mount: camera optical frame in the hand frame
 
+    def __init__(self, system: RobotSystem) -> None:
+        super().__init__(system)
+        self.faults: FaultHooks[FrameFault] = FaultHooks(system)
+
     @requires(*READ)
     def capture(self) -> RGBDFrame | None:
         """One frame, or ``None`` when the camera dropped it (a real camera can)."""
-        return self._capture()
+        if any(fault.drops() for fault in self.faults):
+            return None
+        frame = self._capture()
+        if frame is None:
+            return None
+        for fault in self.faults:
+            frame = fault.corrupt(frame)
+        return frame
 
     @abstractmethod
     def _capture(self) -> RGBDFrame | None: ...
@@ -310,6 +394,7 @@ class GroundTruth(Protocol):
     def seated(self) -> bool: ...
     def meshed(self) -> bool: ...
     def gear_yaw_error(self) -> float: ...  # rad from the nearest meshing phase
+    def mesh_pitch(self) -> float: ...  # rad between two meshing phases (one tooth pitch of the held gear)
 
 
 @dataclass

@@ -16,7 +16,10 @@ costs one forward-kinematics call):
   gear's tooth top disc. ``fz = stiffness x penetration``; frame ``hand_world_aligned``
   (the force the environment applies to the tool, world axes), as the pybullet backend.
 - **Camera**: a renderer-free frame: a flat two-tone image (bench, platform) and the depth
-  of the planes the rays meet (the bench, the platform top), at D415-like intrinsics.
+  of the planes the rays meet (the bench, the platform top), at D415-like intrinsics, from
+  the camera's true mount (:class:`~hw.capabilities.TrueMount`: a calibration error).
+- **Snapshots** (:class:`~hw.capabilities.Snapshots`): the joint, gripper and clock state and
+  the F/T bias, saved and restored.
 
 No ground truth of the assembly (``truth is None``): the gear is not simulated.
 Frames: W on the bench top (z up), H the ``panda_hand`` flange, C the optical frame.
@@ -31,6 +34,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from hw import panda
+from hw.capabilities import Snapshots, TrueMount
 from hw.interface import (
     Arm,
     CameraIntrinsics,
@@ -146,7 +150,7 @@ class ContactFT(ForceTorqueSensor):
                       self._sys._time)
 
 
-class PlanarCamera(RGBDCamera):
+class PlanarCamera(RGBDCamera, TrueMount):
     """Renderer-free frames: each pixel's ray meets the bench plane or the platform top."""
 
     def __init__(self, system: KinematicSystem, cfg: KinematicCameraConfig) -> None:
@@ -162,7 +166,7 @@ class PlanarCamera(RGBDCamera):
                                np.ones_like(u)], axis=-1)  # (H, W, 3), z = 1: depth = ray parameter
 
     def _capture(self) -> RGBDFrame | None:
-        X_WC = self._sys.hand_pose() @ self.X_HC
+        X_WC = self._sys.hand_pose() @ self.render_mount()
         rgb, depth = self._sys.render(X_WC, self._rays, self.intrinsics)
         return RGBDFrame(rgb=rgb, depth=depth, intrinsics=self.intrinsics, stamp=self._sys._time, X_WC=X_WC)
 
@@ -186,7 +190,20 @@ class _HandFK:
         return np.asarray(self._data.oMf[self._frame].homogeneous, dtype=np.float64)
 
 
-class KinematicSystem(RobotSystem):
+@dataclass(frozen=True)
+class _Snapshot:
+    """The whole state of a kinematic cell (arrays copied)."""
+
+    q: NDArray[np.float64]
+    v: NDArray[np.float64]
+    q_cmd: NDArray[np.float64]
+    v_cmd: NDArray[np.float64]
+    gripper: tuple[float, float, float]  # m, m, m/s: width, goal, speed
+    time: float
+    bias: tuple[NDArray[np.float64], NDArray[np.float64]]
+
+
+class KinematicSystem(RobotSystem, Snapshots):
     """The kinematic cell; build with :func:`hw.registry.create` (``type: kinematic``) or directly."""
 
     def __init__(self, cfg: KinematicConfig | None = None) -> None:
@@ -217,6 +234,19 @@ class KinematicSystem(RobotSystem):
 
     def _on_deactivate(self) -> None:
         self._q_cmd, self._v_cmd, self._v = self._q.copy(), np.zeros(7), np.zeros(7)
+
+    def _save_state(self) -> _Snapshot:
+        return _Snapshot(self._q.copy(), self._v.copy(), self._q_cmd.copy(), self._v_cmd.copy(),
+                         (self._width, self._grip_goal, self._grip_speed), self._time, self.ft.bias)
+
+    def _restore_state(self, snapshot: object) -> None:
+        if not isinstance(snapshot, _Snapshot):
+            raise HardwareError(f"restore_state: {type(snapshot).__name__} is not a snapshot of a KinematicSystem")
+        s = snapshot
+        self._q, self._v, self._q_cmd, self._v_cmd = s.q.copy(), s.v.copy(), s.q_cmd.copy(), s.v_cmd.copy()
+        self._width, self._grip_goal, self._grip_speed = s.gripper
+        self._time = s.time
+        self.ft._bias_f, self.ft._bias_t = (b.copy() for b in s.bias)
 
     # -- control cycle ---------------------------------------------------------------------
     def _now(self) -> float:

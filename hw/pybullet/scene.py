@@ -16,6 +16,7 @@ import numpy as np
 import pybullet as p
 from numpy.typing import NDArray
 
+from hw.capabilities import Light
 from hw.pybullet import assets, gears
 from taskctl import config
 from taskctl.config import nonnegative, positive
@@ -74,6 +75,11 @@ class LookConfig:
     diffuse: float = 0.4
     specular: float = 0.05
 
+    def light(self) -> Light:
+        """The light fields, as the renderer takes them."""
+        return Light(direction=self.light_direction, ambient=self.ambient, diffuse=self.diffuse,
+                     specular=self.specular)
+
 
 @dataclass(frozen=True, kw_only=True)
 class SceneConfig:
@@ -98,6 +104,24 @@ def pose_matrix(pos: Any, quat: Any) -> NDArray[np.float64]:
     X[:3, :3] = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
     X[:3, 3] = pos
     return X
+
+
+def quat_from_matrix(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """Rotation matrix -> quaternion (x, y, z, w), pybullet's order (not normalised)."""
+    tr = np.trace(R)
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    return (x, y, z, w)
 
 
 @dataclass
@@ -138,12 +162,40 @@ def _texture(cid: int, path: Any) -> int:
 
 
 def build_cell(cid: int, cfg: SceneConfig) -> Cell:
-    """Create every body of the cell in pybullet client ``cid``; the platform pose is drawn from ``cfg.seed``."""
-    rng = np.random.default_rng(cfg.seed)
-    look, parts, plat, tray = cfg.look, cfg.parts, cfg.platform, cfg.tray
-    margin = cfg.physics.collision_margin
+    """Create every body of the cell in pybullet client ``cid``; the platform pose is drawn from ``cfg.seed``.
 
-    # Workbench: its top face is z = 0.
+    The builders run in a fixed order: pybullet numbers bodies and textures as they are made.
+    """
+    rng = np.random.default_rng(cfg.seed)
+    bench = _build_bench(cid, cfg)
+    tray = _build_tray(cid, cfg.tray, cfg.look)
+    plate = _build_platform(cid, cfg, rng)
+    peg, shoulder, m_shoulder, m_shaft = _build_shafts(cid, cfg.parts, cfg.look, plate)
+    mounted = _build_mounted_gear(cid, cfg, plate)
+    gear, gear_start = _build_held_gear(cid, cfg)
+    for b in (peg, shoulder, m_shoulder, m_shaft, plate.body):
+        # a small margin on the cylinders too: the default rounds their edges by about a
+        # millimetre, which would act as a chamfer much larger than the 0.15 mm play
+        p.changeDynamics(b, -1, lateralFriction=cfg.parts.friction, collisionMargin=cfg.physics.collision_margin,
+                         physicsClientId=cid)
+
+    # The held gear meshes when one of its gaps faces the mounted gear (direction yaw).
+    h_spec, m_spec, parts = held_gear_spec(cfg.parts), mounted_gear_spec(cfg.parts), cfg.parts
+    mesh_phase = (plate.yaw + h_spec.pitch_angle / 2) % h_spec.pitch_angle
+    peg_w = plate.in_w(plate.peg_xy, 0.0)
+    mounted_w = plate.in_w(plate.mounted_xy, 0.0)
+    sz = cfg.platform.size[2]
+    return Cell(
+        cfg=cfg, bench=bench, tray=tray, platform=plate.body, gear=gear, X_WP=plate.X_WP,
+        peg_axis_xy=np.array(peg_w[:2]), peg_top_z=sz + parts.peg_height, shoulder_top_z=sz + parts.shoulder_height,
+        mounted_axis_xy=np.array(mounted_w[:2]), mounted_top_z=sz + parts.shoulder_height + m_spec.face_width,
+        mesh_phase=mesh_phase, gear_start=gear_start,
+        platform_bodies=[plate.body, peg, shoulder, m_shoulder, m_shaft, mounted],
+    )
+
+
+def _build_bench(cid: int, cfg: SceneConfig) -> int:
+    """The workbench: its top face is z = 0."""
     bench_half = (0.6, 0.7, 0.02)
     bench = p.createMultiBody(
         0,
@@ -153,17 +205,20 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
         physicsClientId=cid,
     )
     p.changeVisualShape(bench, -1, rgbaColor=(1, 1, 1, 1),
-                        textureUniqueId=_texture(cid, assets.solid_texture(look.bench_rgb, 6.0, cfg.seed)),
+                        textureUniqueId=_texture(cid, assets.solid_texture(cfg.look.bench_rgb, 6.0, cfg.seed)),
                         physicsClientId=cid)
+    return bench
 
-    # C-shaped placement tray: base foot, upright, top plate (blue), open towards +x.
+
+def _build_tray(cid: int, tray: TrayConfig, look: LookConfig) -> int:
+    """The C-shaped placement tray: base foot, upright, top plate (blue), open towards +x."""
     th = tray.top_height
     tx, ty = tray.position
     t_half = 0.035
     boxes = [((t_half, t_half, 0.004), (0.0, 0.0, 0.004)),  # foot
              ((0.006, t_half, th / 2), (-t_half + 0.006, 0.0, th / 2)),  # upright
              ((t_half, t_half, 0.004), (0.0, 0.0, th - 0.004))]  # top plate
-    tray_body = p.createMultiBody(
+    return int(p.createMultiBody(
         0,
         p.createCollisionShapeArray([p.GEOM_BOX] * 3, halfExtents=[b[0] for b in boxes],
                                     collisionFramePositions=[b[1] for b in boxes], physicsClientId=cid),
@@ -174,9 +229,31 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
                                  physicsClientId=cid),
         basePosition=(tx, ty, 0.0),
         physicsClientId=cid,
-    )
+    ))
 
-    # Target platform at a seeded random pose on the bench.
+
+@dataclass(frozen=True)
+class _Plate:
+    """The target platform as built: its body, frame P and where the shafts stand in P."""
+
+    body: int
+    X_WP: NDArray[np.float64]
+    yaw: float  # rad, of P in W
+    quat: tuple[float, float, float, float]  # P's orientation, pybullet order
+    peg_xy: NDArray[np.float64]  # m, peg axis in P
+    mounted_xy: NDArray[np.float64]  # m, mounted gear axis in P
+
+    top: float  # m, height of the platform top above the bench
+
+    def in_w(self, xy: tuple[float, float] | NDArray[np.float64], z: float) -> list[float]:
+        """A point at ``xy`` in P, ``z`` above the platform top, in W."""
+        v = self.X_WP @ np.array([xy[0], xy[1], z, 1.0])
+        return [float(v[0]), float(v[1]), float(z + self.top)]
+
+
+def _build_platform(cid: int, cfg: SceneConfig, rng: np.random.Generator) -> _Plate:
+    """The target platform at a seeded random pose on the bench."""
+    plat = cfg.platform
     cx = plat.centre[0] + rng.uniform(-plat.xy_range[0], plat.xy_range[0])
     cy = plat.centre[1] + rng.uniform(-plat.xy_range[1], plat.xy_range[1])
     yaw = plat.yaw + rng.uniform(-plat.yaw_range, plat.yaw_range)
@@ -189,52 +266,60 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
         p.createVisualShape(p.GEOM_BOX, halfExtents=(sx / 2, sy / 2, sz / 2), physicsClientId=cid),
         basePosition=(cx, cy, sz / 2), baseOrientation=q_wp, physicsClientId=cid,
     )
-    tint = tuple(float(t) for t in look.platform_tint) + (1.0,)
+    tint = tuple(float(t) for t in cfg.look.platform_tint) + (1.0,)
     p.changeVisualShape(plate, -1, rgbaColor=tint,
                         textureUniqueId=_texture(cid, assets.pattern_texture(plat.pattern_seed)),
                         physicsClientId=cid)
-
-    def in_w(xy: tuple[float, float] | NDArray[np.float64], z: float) -> list[float]:
-        v = X_WP @ np.array([xy[0], xy[1], z, 1.0])
-        return [float(v[0]), float(v[1]), float(z + sz)]
-
-    metal = tuple(c / 255 for c in look.metal_rgb) + (1.0,)
     peg_xy = np.array(plat.peg_offset)
-    mounted_xy = peg_xy + np.array([0.030, 0.0])
-    sh_h, peg_h = parts.shoulder_height, parts.peg_height
+    return _Plate(plate, X_WP, yaw, q_wp, peg_xy, peg_xy + np.array([0.030, 0.0]), sz)
 
-    # Peg with its shoulder, and the mounted gear's shaft and shoulder: primitives keep their size.
-    def cylinder(radius: float, height: float, xy: Any, z0: float, rgba: Any) -> int:
-        pos = in_w(xy, z0 + height / 2)
-        return p.createMultiBody(
+
+def _build_shafts(cid: int, parts: PartsConfig, look: LookConfig, plate: _Plate) -> tuple[int, int, int, int]:
+    """The peg with its shoulder, and the mounted gear's shoulder and shaft: primitives keep their size."""
+    metal = tuple(c / 255 for c in look.metal_rgb) + (1.0,)
+    sh_h = parts.shoulder_height
+
+    def cylinder(radius: float, height: float, xy: NDArray[np.float64]) -> int:
+        pos = plate.in_w(xy, height / 2)
+        return int(p.createMultiBody(
             0,
             p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=cid),
-            p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=rgba, physicsClientId=cid),
-            basePosition=pos, baseOrientation=q_wp, physicsClientId=cid,
-        )
+            p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=metal, physicsClientId=cid),
+            basePosition=pos, baseOrientation=plate.quat, physicsClientId=cid,
+        ))
 
-    peg = cylinder(parts.peg_radius, peg_h, peg_xy, 0.0, metal)
-    shoulder = cylinder(parts.shoulder_radius, sh_h, peg_xy, 0.0, metal)
+    peg = cylinder(parts.peg_radius, parts.peg_height, plate.peg_xy)
+    shoulder = cylinder(parts.shoulder_radius, sh_h, plate.peg_xy)
+    m_shoulder = cylinder(parts.shoulder_radius, sh_h, plate.mounted_xy)
+    m_shaft = cylinder(mounted_gear_spec(parts).bore_radius, sh_h + mounted_gear_spec(parts).face_width + 0.002,
+                       plate.mounted_xy)
+    return peg, shoulder, m_shoulder, m_shaft
+
+
+def _build_mounted_gear(cid: int, cfg: SceneConfig, plate: _Plate) -> int:
+    """The mounted 40-tooth gear: a tooth points at the peg (so the held gear meshes when a
+    gap of its own faces the mounted gear)."""
+    parts, margin = cfg.parts, cfg.physics.collision_margin
     m_spec = mounted_gear_spec(parts)
-    m_shoulder = cylinder(parts.shoulder_radius, sh_h, mounted_xy, 0.0, metal)
-    m_shaft = cylinder(m_spec.bore_radius, sh_h + m_spec.face_width + 0.002, mounted_xy, 0.0, metal)
-
-    # The mounted 40-tooth gear: a tooth points at the peg (so the held gear meshes when a
-    # gap of its own faces the mounted gear).
-    m_yaw = yaw + math.pi
     mounted = p.createMultiBody(
         0,
         _gear_shape(cid, m_spec, margin),
         p.createVisualShape(p.GEOM_MESH, fileName=str(assets.gear_obj(m_spec)), rgbaColor=(0.78, 0.62, 0.25, 1),
                             physicsClientId=cid),
-        basePosition=in_w(mounted_xy, sh_h), baseOrientation=p.getQuaternionFromEuler((0, 0, m_yaw)),
+        basePosition=plate.in_w(plate.mounted_xy, parts.shoulder_height),
+        baseOrientation=p.getQuaternionFromEuler((0, 0, plate.yaw + math.pi)),
         physicsClientId=cid,
     )
     p.changeDynamics(mounted, -1, collisionMargin=margin, lateralFriction=parts.friction, physicsClientId=cid)
+    return int(mounted)
 
-    # The held 20-tooth gear, free on the tray at its known pose.
+
+def _build_held_gear(cid: int, cfg: SceneConfig) -> tuple[int, NDArray[np.float64]]:
+    """The held 20-tooth gear, free on the tray at its known pose; returns it and that pose."""
+    parts, tray, margin = cfg.parts, cfg.tray, cfg.physics.collision_margin
     h_spec = held_gear_spec(parts)
-    g_pos = (tx, ty, th)
+    metal = tuple(c / 255 for c in cfg.look.metal_rgb) + (1.0,)
+    g_pos = (tray.position[0], tray.position[1], tray.top_height)
     g_quat = p.getQuaternionFromEuler((0, 0, tray.gear_yaw))
     gear = p.createMultiBody(
         parts.gear_mass,
@@ -248,22 +333,7 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
     p.changeDynamics(gear, -1, collisionMargin=margin, lateralFriction=parts.friction,
                      localInertiaDiagonal=_gear_inertia(h_spec, parts.gear_mass),
                      activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=cid)
-    for b in (peg, shoulder, m_shoulder, m_shaft, plate):
-        # a small margin on the cylinders too: the default rounds their edges by about a
-        # millimetre, which would act as a chamfer much larger than the 0.15 mm play
-        p.changeDynamics(b, -1, lateralFriction=parts.friction, collisionMargin=margin, physicsClientId=cid)
-
-    # The held gear meshes when one of its gaps faces the mounted gear (direction yaw).
-    mesh_phase = (yaw + h_spec.pitch_angle / 2) % h_spec.pitch_angle
-    peg_w = in_w(peg_xy, 0.0)
-    mounted_w = in_w(mounted_xy, 0.0)
-    return Cell(
-        cfg=cfg, bench=bench, tray=tray_body, platform=plate, gear=gear, X_WP=X_WP,
-        peg_axis_xy=np.array(peg_w[:2]), peg_top_z=sz + peg_h, shoulder_top_z=sz + sh_h,
-        mounted_axis_xy=np.array(mounted_w[:2]), mounted_top_z=sz + sh_h + m_spec.face_width,
-        mesh_phase=mesh_phase, gear_start=pose_matrix(g_pos, g_quat),
-        platform_bodies=[plate, peg, shoulder, m_shoulder, m_shaft, mounted],
-    )
+    return int(gear), pose_matrix(g_pos, g_quat)
 
 
 def _gear_inertia(spec: gears.GearSpec, mass: float) -> tuple[float, float, float]:

@@ -8,15 +8,14 @@
   and the fingers stop colliding with it (their contacts would only fight the constraint
   inside the solver). Contact stiffness gives proportional forces: about 75 N per mm of
   over-travel on a steel stop (measured), so force-guarded moves must be slow near contact.
-- The wrist force/torque sensor is pybullet's joint reaction at ``panda_hand_joint``
-  (everything below the flange: hand, fingers, held gear), re-expressed as the wrench the
-  environment applies to the tool, with world-aligned axes (``frame = "hand_world_aligned"``).
-- The wrist RGB-D camera renders with TinyRenderer (headless) at RealSense D415 intrinsics.
+- The wrist force/torque sensor and RGB-D camera: :mod:`hw.pybullet.sensors`.
+- Simulator capabilities (:mod:`hw.capabilities`): snapshots, moving the held gear, rendering
+  from any pose, posing and randomising the scene (:mod:`hw.pybullet.staging`), wall-time
+  counters; the ground truth is :class:`hw.pybullet.truth.CellTruth`.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,40 +25,31 @@ import pybullet as p
 from numpy.typing import NDArray
 
 from hw import panda
+from hw.capabilities import (
+    DomainRandomisation,
+    HeldPart,
+    Light,
+    PlatformGeometry,
+    SceneRender,
+    SceneStaging,
+    SimTiming,
+    Snapshots,
+)
 from hw.interface import (
     Arm,
     CameraIntrinsics,
-    ForceTorqueSensor,
     Gripper,
     JointLimits,
     JointState,
     ReturnType,
-    RGBDCamera,
-    RGBDFrame,
     RobotSystem,
-    Wrench,
 )
-from hw.pybullet.scene import Cell, LookConfig, SceneConfig, build_cell, held_gear_spec, pose_matrix
-from taskctl.config import nonnegative, positive
+from hw.pybullet.scene import SceneConfig, build_cell, held_gear_spec, pose_matrix, quat_from_matrix
+from hw.pybullet.sensors import CameraConfig, WristCamera, WristFT, render_image
+from hw.pybullet.staging import Stage
+from hw.pybullet.truth import CellTruth
+from taskctl.config import positive
 from taskctl.errors import HardwareError
-
-
-@dataclass(frozen=True, kw_only=True)
-class CameraConfig:
-    """RealSense D415 colour intrinsics at 640 x 480 (fx = fy = 615), scaled to ``width`` x ``height``."""
-
-    width: int = positive(320)
-    height: int = positive(240)
-    fx: float = positive(615.0)  # px at 640 x 480
-    fy: float = positive(615.0)
-    cx: float = positive(320.0)
-    cy: float = positive(240.0)
-    near: float = positive(0.05)  # m
-    far: float = positive(2.0)  # m
-    mount_xyz: tuple[float, float, float] = (0.065, 0.0, 0.03)  # m, optical centre in the hand frame
-    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, optical frame w.r.t. the hand
-    depth_noise: float = nonnegative(0.0)  # m, std of Gaussian depth noise
-    rgb_noise: float = nonnegative(0.0)  # std of Gaussian pixel noise (0-255)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -78,10 +68,6 @@ class BackendConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     panda: PandaConfig = field(default_factory=PandaConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
-
-
-def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
-    return np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rpy))).reshape(3, 3)
 
 
 class PandaArm(Arm):
@@ -133,100 +119,7 @@ class PandaGripper(Gripper):
         return self._sys._grasp_cid is not None
 
 
-class WristFT(ForceTorqueSensor):
-    frame = "hand_world_aligned"
-
-    def __init__(self, system: PybulletSystem) -> None:
-        super().__init__(system)
-        self._sys = system
-
-    def _read_raw(self) -> Wrench:
-        return self._sys._wrench()
-
-
-class WristCamera(RGBDCamera):
-    def __init__(self, system: PybulletSystem, cfg: CameraConfig) -> None:
-        super().__init__(system)
-        self._sys = system
-        self.cfg = cfg
-        s = cfg.width / 640.0
-        self.intrinsics = CameraIntrinsics(cfg.width, cfg.height, cfg.fx * s, cfg.fy * cfg.height / 480.0,
-                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far,
-                                           pixel_offset=(0.0, 1.0))  # see notes/motion.md
-        X = np.eye(4)
-        X[:3, :3] = _rpy_matrix(cfg.mount_rpy)
-        X[:3, 3] = cfg.mount_xyz
-        self.X_HC = X
-        self._rng = np.random.default_rng(system.cfg.scene.seed + 17)
-        self.drop_next = 0  # frames to drop (fault injection)
-
-    def pose(self) -> NDArray[np.float64]:
-        """X_WC from the simulator's hand pose (the backend's own forward kinematics)."""
-        return self._sys.hand_pose() @ self.X_HC
-
-    def _capture(self) -> RGBDFrame | None:
-        if self.drop_next > 0:
-            self.drop_next -= 1
-            return None
-        X_WC = self.pose()
-        rgb, depth, _ = self._sys.render(X_WC, self.intrinsics)
-        if self.cfg.rgb_noise > 0:
-            rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
-        if self.cfg.depth_noise > 0:
-            valid = depth > 0
-            depth = np.where(valid, depth + self._rng.normal(0, self.cfg.depth_noise, depth.shape), 0).astype(np.float32)
-        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=self.intrinsics, stamp=self._sys._time, X_WC=X_WC)
-
-
-class CellTruth:
-    """Ground truth of the simulated cell (evaluation, sampling, tests)."""
-
-    def __init__(self, system: PybulletSystem) -> None:
-        self._sys = system
-
-    @property
-    def cell(self) -> Cell:
-        return self._sys.cell
-
-    def gear_pose(self) -> NDArray[np.float64]:
-        pos, quat = p.getBasePositionAndOrientation(self._sys.cell.gear, physicsClientId=self._sys.cid)
-        # base position is the centre of mass: shift back to the bottom-face frame
-        X = pose_matrix(pos, quat)
-        X[:3, 3] -= X[:3, :3] @ np.array([0, 0, self._sys.gear_spec.face_width / 2])
-        return X
-
-    def peg_top(self) -> NDArray[np.float64]:
-        c = self._sys.cell
-        return np.array([c.peg_axis_xy[0], c.peg_axis_xy[1], c.peg_top_z])
-
-    def lateral_error(self) -> float:
-        """Distance (m) between the gear's axis and the peg's axis."""
-        return float(np.linalg.norm(self.gear_pose()[:2, 3] - self._sys.cell.peg_axis_xy))
-
-    def on_peg(self) -> bool:
-        """The bore is around the peg: within its play of the axis and below the peg's top."""
-        return self.lateral_error() < 0.35e-3 and self.gear_pose()[2, 3] < self._sys.cell.peg_top_z - 0.5e-3
-
-    def seated(self) -> bool:
-        """The gear's bore is over the peg and the gear is down on it (>= 2 mm below the peg top)."""
-        X = self.gear_pose()
-        c = self._sys.cell
-        return self.lateral_error() < 0.5e-3 and X[2, 3] < c.peg_top_z - 2e-3
-
-    def meshed(self) -> bool:
-        """Seated and down within 1 mm of the shoulder: only possible with the teeth in mesh."""
-        X = self.gear_pose()
-        return self.seated() and X[2, 3] < self._sys.cell.shoulder_top_z + 1e-3 and abs(X[2, 2]) > 0.999
-
-    def gear_yaw_error(self) -> float:
-        """Signed yaw (rad) of the held gear from the nearest meshing phase."""
-        X = self.gear_pose()
-        yaw = math.atan2(X[1, 0], X[0, 0])
-        pitch = self._sys.gear_spec.pitch_angle
-        return float((yaw - self._sys.cell.mesh_phase + pitch / 2) % pitch - pitch / 2)
-
-
-class PybulletSystem(RobotSystem):
+class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, DomainRandomisation, SimTiming):
     """The simulated cell. Build with :func:`hw.registry.create` or directly from a BackendConfig."""
 
     def __init__(self, cfg: BackendConfig | None = None) -> None:
@@ -237,7 +130,7 @@ class PybulletSystem(RobotSystem):
         self._time = 0.0
         #: wall seconds spent in pybullet's physics steps and renderer, and their counts:
         #: where a run's wall time goes (``taskctl bench motion`` reports them)
-        self.wall = {"physics_s": 0.0, "steps": 0, "render_s": 0.0, "frames": 0}
+        self.wall: dict[str, float] = {"physics_s": 0.0, "steps": 0, "render_s": 0.0, "frames": 0}
         self.gear_spec = held_gear_spec(cfg.scene.parts)
         n = cfg.control_period / cfg.scene.physics.time_step
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
@@ -246,7 +139,6 @@ class PybulletSystem(RobotSystem):
                 f"({cfg.scene.physics.time_step} s); choose a multiple"
             )
         self._substeps = int(round(n))
-        self.faults: dict[str, Any] = {}
 
     # -- lifecycle hooks ----------------------------------------------------------------
     def _on_configure(self) -> None:
@@ -303,6 +195,7 @@ class PybulletSystem(RobotSystem):
             p.stepSimulation(physicsClientId=cid)
         p.changeDynamics(self.cell.gear, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=cid)
         self._time = 0.0
+        self._stage = Stage(cid, self.cell, cfg.scene, self.gear_spec)
 
     def _on_deactivate(self) -> None:
         self._q_cmd, self._v_cmd, self._v_list = self._joint_state().position, np.zeros(7), [0.0] * 7
@@ -384,7 +277,7 @@ class PybulletSystem(RobotSystem):
         self._grasp_cid = p.createConstraint(
             self.cell.gear, -1, self.robot, self.hand_link, p.JOINT_FIXED, (0, 0, 0),
             parentFramePosition=(0, 0, 0), childFramePosition=self._X_HcGc[:3, 3].tolist(),
-            parentFrameOrientation=(0, 0, 0, 1), childFrameOrientation=_quat_from_matrix(self._X_HcGc[:3, :3]),
+            parentFrameOrientation=(0, 0, 0, 1), childFrameOrientation=quat_from_matrix(self._X_HcGc[:3, :3]),
             physicsClientId=self.cid,
         )
         p.changeConstraint(self._grasp_cid, maxForce=500, physicsClientId=self.cid)
@@ -399,19 +292,21 @@ class PybulletSystem(RobotSystem):
     def _set_grasp_frame(self, X_HcGc: NDArray[np.float64]) -> None:
         assert self._grasp_cid is not None
         p.changeConstraint(self._grasp_cid, jointChildPivot=X_HcGc[:3, 3].tolist(),
-                           jointChildFrameOrientation=_quat_from_matrix(X_HcGc[:3, :3]), maxForce=500,
+                           jointChildFrameOrientation=quat_from_matrix(X_HcGc[:3, :3]), maxForce=500,
                            physicsClientId=self.cid)
 
-    def shift_grasp(self, d_H: NDArray[np.float64]) -> None:
-        """Fault injection: move the held gear by ``d_H`` (m, hand frame) within the grasp (no-op when empty)."""
+    def _shift_grasp(self, d_H: NDArray[np.float64]) -> None:
         if self._grasp_cid is None:
             return
         R_HcH = self._hand_com_pose()[:3, :3].T @ self.hand_pose()[:3, :3]
         self._X_HcGc = self._X_HcGc.copy()
-        self._X_HcGc[:3, 3] += R_HcH @ np.asarray(d_H, dtype=float)
+        self._X_HcGc[:3, 3] += R_HcH @ d_H
         self._X_HG = self._X_HG.copy()
-        self._X_HG[:3, 3] += np.asarray(d_H, dtype=float)
+        self._X_HG[:3, 3] += d_H
         self._set_grasp_frame(self._X_HcGc)
+
+    def _grasp_pose(self) -> NDArray[np.float64] | None:
+        return None if self._grasp_cid is None else self._X_HG.copy()
 
     def _release(self) -> None:
         if self._grasp_cid is not None:
@@ -424,15 +319,17 @@ class PybulletSystem(RobotSystem):
     _SNAPSHOT_FIELDS = ("_time", "_q_cmd", "_v_cmd", "_v_list", "_t_cmd", "_finger_goal", "_finger_pos",
                         "_finger_force", "_grasp_cid", "_X_HcGc", "_X_HG")
 
-    def save_state(self) -> dict[str, Any]:
-        """Snapshot the physics and the backend's own state (same bodies and constraints assumed)."""
+    def _save_state(self) -> dict[str, Any]:
+        """The physics and the backend's own state (same bodies and constraints assumed)."""
         snap = {k: getattr(self, k, None) for k in self._SNAPSHOT_FIELDS}
         snap = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in snap.items()}
         snap["_bullet"] = p.saveState(physicsClientId=self.cid)
         snap["_bias"] = self.ft.bias
         return snap
 
-    def restore_state(self, snap: dict[str, Any]) -> None:
+    def _restore_state(self, snap: object) -> None:
+        if not isinstance(snap, dict) or "_bullet" not in snap:
+            raise HardwareError(f"restore_state: {type(snap).__name__} is not a snapshot of a PybulletSystem")
         if (snap["_grasp_cid"] is None) != (self._grasp_cid is None):
             raise HardwareError("restore_state: the grasp constraint differs from the snapshot's")
         p.restoreState(snap["_bullet"], physicsClientId=self.cid)
@@ -440,10 +337,6 @@ class PybulletSystem(RobotSystem):
             v = snap[k]
             setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
         self.ft._bias_f, self.ft._bias_t = (b.copy() for b in snap["_bias"])
-
-    def grasp_pose(self) -> NDArray[np.float64] | None:
-        """X_HG of the held gear at the moment of the grasp (None when not holding)."""
-        return None if self._grasp_cid is None else self._X_HG.copy()
 
     # -- sensing -------------------------------------------------------------------------
     def _joint_state(self) -> JointState:
@@ -454,77 +347,39 @@ class PybulletSystem(RobotSystem):
         ls = p.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True, physicsClientId=self.cid)
         return pose_matrix(ls[4], ls[5])
 
-    def _wrench(self) -> Wrench:
-        react = p.getJointState(self.robot, self.hand_link, physicsClientId=self.cid)[2]
-        # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);
-        # rotate it into world axes and flip it into "environment on the tool".
-        R = self.hand_pose()[:3, :3]
-        f = -(R @ np.array(react[:3]))
-        t = -(R @ np.array(react[3:]))
-        fault = self.faults.get("wrench")
-        if fault is not None:
-            f, t = fault(f, t, self._time)
-        return Wrench(force=f, torque=t, frame=WristFT.frame, stamp=self._time)
+    # -- capabilities: rendering, staging, randomisation, timing ------------------------------
+    def _render(self, X_WC: NDArray[np.float64], K: CameraIntrinsics, segmentation: bool, light: Light | None,
+                ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32] | None]:
+        return render_image(self.cid, X_WC, K, light or self.cfg.scene.look.light(), segmentation, self.wall)
 
-    def render(self, X_WC: NDArray[np.float64], K: CameraIntrinsics, segmentation: bool = False,
-               look: LookConfig | None = None,
-               ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32] | None]:
-        """Render RGB, metric depth (0 = no return) and optionally the segmentation of bodies.
+    def _platform_mask(self, segmentation: NDArray[np.int32]) -> NDArray[np.bool_]:
+        return np.isin(segmentation, self.cell.platform_bodies)
 
-        ``look``: light for this image only (domain randomisation); default the scene's.
-        Only its light fields are read here: colours are set on the bodies.
-        """
-        R = X_WC[:3, :3]
-        eye = X_WC[:3, 3]
-        view = p.computeViewMatrix(eye.tolist(), (eye + R[:, 2]).tolist(), (-R[:, 1]).tolist())
-        proj = _projection(K)
-        look = look or self.cfg.scene.look
-        flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
-        t0 = time.perf_counter()
-        w, h, rgba, dbuf, seg = p.getCameraImage(
-            K.width, K.height, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
-            lightDirection=list(look.light_direction), lightAmbientCoeff=look.ambient,
-            lightDiffuseCoeff=look.diffuse, lightSpecularCoeff=look.specular, flags=flags,
-            physicsClientId=self.cid,
-        )
-        rgb = np.asarray(rgba, np.uint8).reshape(h, w, 4)[:, :, :3].copy()
-        d = np.asarray(dbuf, np.float32).reshape(h, w)
-        near, far = K.near, K.far
-        depth = (far * near / (far - (far - near) * d)).astype(np.float32)
-        depth[(d >= 1.0) | (depth >= far)] = 0.0
-        segm = np.asarray(seg, np.int32).reshape(h, w) if segmentation else None
-        self.wall["render_s"] += time.perf_counter() - t0
-        self.wall["frames"] += 1
-        return rgb, depth, segm
+    def _set_arm(self, q: NDArray[np.float64]) -> None:
+        if q.shape != (len(self.arm_joints),):
+            raise HardwareError(f"set_arm: expected {len(self.arm_joints)} joint angles, got shape {q.shape}")
+        for j, v in zip(self.arm_joints, q, strict=True):
+            p.resetJointState(self.robot, j, float(v), physicsClientId=self.cid)
 
+    def _place_held_part(self, X_WT: NDArray[np.float64]) -> None:
+        self._stage.place_held_part(X_WT)
 
-def _projection(K: CameraIntrinsics) -> list[float]:
-    """OpenGL projection (column-major) from pinhole intrinsics (off-centre principal points allowed)."""
-    w, h, n, f = K.width, K.height, K.near, K.far
-    m = np.zeros((4, 4))
-    m[0, 0] = 2 * K.fx / w
-    m[1, 1] = 2 * K.fy / h
-    m[0, 2] = 1 - 2 * K.cx / w
-    m[1, 2] = 2 * K.cy / h - 1
-    m[2, 2] = -(f + n) / (f - n)
-    m[2, 3] = -2 * f * n / (f - n)
-    m[3, 2] = -1
-    return m.T.flatten().tolist()
+    def _platform_geometry(self) -> PlatformGeometry:
+        plat = self.cfg.scene.platform
+        return PlatformGeometry(size=plat.size, centre=plat.centre, yaw=plat.yaw)
 
+    def _place_platform(self, X_WP: NDArray[np.float64] | None) -> None:
+        self._stage.place_platform(X_WP)
 
-def _quat_from_matrix(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
-    """Rotation matrix -> quaternion (x, y, z, w), pybullet's order."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
-    return (x, y, z, w)
+    def _prepare_randomisation(self, rng: np.random.Generator, textures: int) -> None:
+        self._stage.prepare(rng, textures)
+
+    def _scatter_distractors(self, rng: np.random.Generator, X_WC: NDArray[np.float64], K: CameraIntrinsics,
+                             X_WP: NDArray[np.float64] | None, max_count: int) -> None:
+        self._stage.scatter_distractors(rng, X_WC, K, X_WP, max_count)
+
+    def _randomise_look(self, rng: np.random.Generator, nominal: bool) -> Light:
+        return self._stage.randomise_look(rng, nominal)
+
+    def _wall_times(self) -> dict[str, float]:
+        return self.wall

@@ -21,7 +21,9 @@ from behaviors.approach import ApproachParams, ApproachUntilForce
 from behaviors.grasp import Grasp, GraspParams
 from behaviors.mesh import RotateParams, RotateToMesh
 from behaviors.move import Retreat, RetreatParams
-from hw.pybullet import BackendConfig, PybulletSystem
+from hw import registry
+from hw.capabilities import CapabilityError
+from hw.interface import GroundTruth, RobotSystem
 from taskctl import keys
 from taskctl.motion.robot import RobotMotion
 from taskctl.runner import run_tree
@@ -32,7 +34,7 @@ OFFSETS_MM = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 3.0)
 class _Peak(py_trees.behaviour.Behaviour):
     """Records the peak vertical force while its sibling runs (never finishes by itself)."""
 
-    def __init__(self, system: PybulletSystem) -> None:
+    def __init__(self, system: RobotSystem) -> None:
         super().__init__("peak")
         self.system, self.peak = system, 0.0
 
@@ -46,9 +48,10 @@ def _tool_yaw(robot: RobotMotion) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
-def _guarded_descent(system: PybulletSystem, robot: RobotMotion, offset_xy: tuple[float, float],
+def _guarded_descent(system: RobotSystem, robot: RobotMotion, offset_xy: tuple[float, float],
                      yaw: float, f_z: float, travel: float = 0.02) -> dict[str, Any]:
-    peg = system.cell_truth.peg_top()
+    truth = _truth(system)
+    peg = truth.peg_top()
     bb = py_trees.blackboard.Blackboard
     bb.set(keys.PEG_POSITION, peg + (offset_xy[0], offset_xy[1], 0.0))
     bb.set(keys.TOOL_YAW, yaw)
@@ -59,19 +62,25 @@ def _guarded_descent(system: PybulletSystem, robot: RobotMotion, offset_xy: tupl
     root = py_trees.composites.Parallel("descent", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([approach]),
                                         children=[approach, peak])
     run_tree(root, system, max_sim_time=20, setup_kwargs={"robot": robot})
-    X = system.cell_truth.gear_pose()
-    return {"seated": bool(system.cell_truth.seated()), "peak_force_z_n": round(peak.peak, 3),
+    X = truth.gear_pose()
+    return {"seated": bool(truth.seated()), "peak_force_z_n": round(peak.peak, 3),
             "final_height_mm": round((X[2, 3] - peg[2]) * 1e3, 4),
-            "lateral_error_mm": round(system.cell_truth.lateral_error() * 1e3, 4)}
+            "lateral_error_mm": round(truth.lateral_error() * 1e3, 4)}
 
 
-def _lift(system: PybulletSystem, robot: RobotMotion, height: float = 0.03) -> None:
+def _truth(system: RobotSystem) -> GroundTruth:
+    if system.truth is None:
+        raise CapabilityError(f"bench insertion needs a simulator's ground truth; {type(system).__name__} has none")
+    return system.truth
+
+
+def _lift(system: RobotSystem, robot: RobotMotion, height: float = 0.03) -> None:
     run_tree(Retreat("Retreat", RetreatParams(height=height, speed=0.1, settle=0.0)), system, max_sim_time=10,
              setup_kwargs={"robot": robot})
 
 
 def bench_insertion(offsets_mm: tuple[float, ...] = OFFSETS_MM, seed: int = 0, f_z: float = 5.0) -> dict[str, Any]:
-    system = PybulletSystem(BackendConfig())
+    system = registry.create({"type": "pybullet"}, "bench insertion")
     system.configure()
     system.activate()
     try:
@@ -89,21 +98,22 @@ def bench_insertion(offsets_mm: tuple[float, ...] = OFFSETS_MM, seed: int = 0, f
             trials.append({"offset_mm": off, **trial})
             _lift(system, robot, 0.03 if trial["seated"] else 0.01)
         # Mesh checks at zero offset: yaw the tool so the teeth are in phase, then half a pitch out.
-        pitch = system.gear_spec.pitch_angle
-        in_phase = _guarded_descent(system, robot, (0.0, 0.0), _tool_yaw(robot) - system.cell_truth.gear_yaw_error(),
+        truth = _truth(system)
+        pitch = truth.mesh_pitch()
+        in_phase = _guarded_descent(system, robot, (0.0, 0.0), _tool_yaw(robot) - truth.gear_yaw_error(),
                                     f_z, travel=0.03)
-        in_phase_seated = bool(system.cell_truth.meshed())
+        in_phase_seated = bool(truth.meshed())
         _lift(system, robot, 0.03)
         half = _guarded_descent(system, robot, (0.0, 0.0),
-                                _tool_yaw(robot) - system.cell_truth.gear_yaw_error() + pitch / 2, f_z, travel=0.03)
+                                _tool_yaw(robot) - truth.gear_yaw_error() + pitch / 2, f_z, travel=0.03)
         py_trees.blackboard.Blackboard.set(keys.TOOL_YAW, yaw0)  # the grasp's nominal yaw
         # the descent stopped on the teeth: the rotary search measures its depths from the peg top
-        py_trees.blackboard.Blackboard.set(keys.PEG_TOP_Z, float(system.cell_truth.peg_top()[2]))
-        half_blocked = bool(system.cell_truth.seated() and not system.cell_truth.meshed()
+        py_trees.blackboard.Blackboard.set(keys.PEG_TOP_Z, float(truth.peg_top()[2]))
+        half_blocked = bool(truth.seated() and not truth.meshed()
                             and half["final_height_mm"] > -4.5)
         rotate = RotateToMesh("RotateToMesh", RotateParams())
         rot = run_tree(rotate, system, max_sim_time=10, setup_kwargs={"robot": robot})
-        rotary = bool(rot.success and system.cell_truth.meshed())
+        rotary = bool(rot.success and truth.meshed())
         return {
             "trials": trials,
             "mesh": {"in_phase_seated": in_phase_seated, "half_pitch_blocked": half_blocked,

@@ -12,14 +12,15 @@ from py_trees.common import ParallelPolicy, Status
 
 from behaviors.grasp import Grasp, GraspParams
 from behaviors.move import Return, ReturnParams
-from hw.pybullet import BackendConfig, PybulletSystem
-from hw.pybullet.system import CameraConfig
+from hw import registry
+from hw.capabilities import SimTiming, missing_capability
+from hw.interface import RobotSystem
 from taskctl.motion.robot import RobotMotion
 from taskctl.runner import run_tree
 
 
 class _Camera(py_trees.behaviour.Behaviour):
-    def __init__(self, system: PybulletSystem, rate_hz: float) -> None:
+    def __init__(self, system: RobotSystem, rate_hz: float) -> None:
         super().__init__("camera")
         self.system, self.period, self.next, self.frames = system, 1.0 / rate_hz, 0.0, 0
 
@@ -32,7 +33,9 @@ class _Camera(py_trees.behaviour.Behaviour):
 
 
 def bench_realtime(width: int = 320, height: int = 240, rate_hz: float = 10.0) -> dict[str, Any]:
-    system = PybulletSystem(BackendConfig(camera=CameraConfig(width=width, height=height)))
+    system = registry.create({"type": "pybullet", "camera": {"width": width, "height": height}}, "bench realtime")
+    if not isinstance(system, SimTiming):
+        raise missing_capability(system, SimTiming, "bench realtime")
     system.configure()
     system.activate()
     try:
@@ -41,11 +44,12 @@ def bench_realtime(width: int = 320, height: int = 240, rate_hz: float = 10.0) -
             Grasp("Grasp", GraspParams()), Return("Return", ReturnParams())])
         cam = _Camera(system, rate_hz)
         root = py_trees.composites.Parallel("bench", policy=ParallelPolicy.SuccessOnSelected([work]), children=[work, cam])
-        w0 = dict(system.wall)
+        w0 = system.wall_times()
         t0 = time.perf_counter()
         res = run_tree(root, system, max_sim_time=30, setup_kwargs={"robot": robot}, settle_s=0.0)
         wall = time.perf_counter() - t0
-        w = {k: system.wall[k] - w0[k] for k in w0}
+        w1 = system.wall_times()
+        w = {k: w1[k] - w0[k] for k in w0}
         sim = res.sim_time
         physics, render = w["physics_s"], w["render_s"]
         ticks = max(1, round(sim / system.control_period))

@@ -6,7 +6,7 @@ render uses (``taskctl synth`` renders one cell and draws per-sample poses from
 defaults: +-40 mm, yaw +-``yaw_range``). The arm is put at a viewing pose as the Return
 behaviour gives it (``ReturnParams.view`` +- ``xy_range``, tool yaw 0) by inverse
 kinematics (``RobotMotion.solve``, then the joints are set), the held gear at its in-hand
-pose, and the wrist camera captures a frame. The camera pose comes from kinematics as in
+pose (the simulator's :class:`~hw.capabilities.SceneStaging`), and the wrist camera captures a frame. The camera pose comes from kinematics as in
 the Detect behaviour; the detector and :func:`localize_platform_top` then give the
 platform and :func:`peg_from_platform` (``DetectParams`` defaults) the peg, compared with
 the simulator's peg axis.
@@ -33,8 +33,8 @@ import numpy as np
 
 from behaviors.detect import DetectParams
 from behaviors.move import ReturnParams
-from hw.pybullet import BackendConfig, PybulletSystem
-from hw.pybullet.scene import PlatformConfig, SceneConfig
+from hw import registry
+from hw.capabilities import SceneRender, SceneStaging, missing_capability
 from taskctl.errors import ConfigError
 from taskctl.io import write_json
 from taskctl.models import resolve
@@ -48,7 +48,6 @@ from taskctl.perception.localize import (
 )
 from taskctl.perception.metrics import error_stats, iou
 from taskctl.training.dataset import box_from_mask
-from taskctl.training.synth import place_held_gear
 
 if TYPE_CHECKING:  # torch and pybullet load only when the evaluation runs, not for `taskctl --help`
     from behaviors.detect import DetectParams
@@ -74,21 +73,20 @@ def _view_pose(rng: np.random.Generator, xy_range: tuple[float, float]) -> np.nd
 def evaluate_scene(detector: Detector, seed: int, xy_range: tuple[float, float], yaw_range: float,
                    params: DetectParams) -> dict[str, Any]:
     """One fresh scene: detection, peg error (m), latencies (s), box IoU with the mask."""
-    import pybullet as p
-
-
-    scene = SceneConfig(seed=seed, platform=PlatformConfig(yaw_range=yaw_range))
-    system = PybulletSystem(BackendConfig(scene=scene))
+    system = registry.create({"type": "pybullet", "scene": {"seed": seed, "platform": {"yaw_range": yaw_range}}},
+                             "eval detector")
+    if not isinstance(system, SceneStaging):
+        raise missing_capability(system, SceneStaging, "eval detector")
+    if not isinstance(system, SceneRender):
+        raise missing_capability(system, SceneRender, "eval detector")
     system.configure()
     system.activate()
     try:
         robot = RobotMotion(system)
         X_WT = _view_pose(np.random.default_rng([seed, 11]), xy_range)
-        q = robot.solve(X_WT)
-        for j, v in enumerate(q):
-            p.resetJointState(system.robot, j, float(v), physicsClientId=system.cid)
+        system.set_arm(robot.solve(X_WT))
         system.arm.hold()
-        place_held_gear(system, robot.tcp_pose())
+        system.place_held_part(robot.tcp_pose())
         frame = system.camera.capture()
         if frame is None:
             raise LocalizationError("the camera dropped the frame")
@@ -123,7 +121,7 @@ def evaluate_scene(detector: Detector, seed: int, xy_range: tuple[float, float],
             pass
         _, _, seg = system.render(X_WC, frame.intrinsics, segmentation=True)
         assert seg is not None and det is not None
-        mask_box = box_from_mask(np.isin(seg, system.cell.platform_bodies))
+        mask_box = box_from_mask(system.platform_mask(seg))
         row["box_iou"] = iou(det.box, mask_box) if mask_box is not None else 0.0
         return row
     finally:

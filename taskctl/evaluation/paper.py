@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from hw.capabilities import SeededNoise
 from taskctl import keys
 from taskctl.assembly import load_run_config, run_assembly
 from taskctl.errors import ConfigError
@@ -166,8 +167,8 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
             bb.unset(k)
     seed = int(task["seed"])
     cam = cell.system.camera
-    if hasattr(cam, "_rng"):  # image noise (when configured) from the trial's seed, not the trial order
-        cam._rng = np.random.default_rng([seed, 17])
+    if isinstance(cam, SeededNoise):  # image noise (when configured) from the trial's seed, not the trial order
+        cam.seed_noise([seed, 17])
     undo = pert.install(cell.system, np.random.default_rng([seed, 23])) if pert is not None else (lambda: None)
     try:
         res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]))

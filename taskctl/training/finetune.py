@@ -305,11 +305,11 @@ def finetune(
             )
 
         def shared_eval(act: Callable[[Any], Any], where: Any) -> dict[str, Any]:
-            snap = train_env.system.save_state()  # type: ignore[attr-defined]
+            snap = train_env.trials.snapshots.save_state()
             try:
                 return evaluate_sim(eval_env, act, where)
             finally:
-                train_env.system.restore_state(snap)  # type: ignore[attr-defined]
+                train_env.trials.snapshots.restore_state(snap)
 
         def evaluate(step: int) -> None:
             te = time.perf_counter()

@@ -1,8 +1,9 @@
 """Synthetic detector data: renders of the real pybullet cell, domain-randomised.
 
-One :class:`~hw.pybullet.PybulletSystem` is built (configured, never stepped); every
-sample then moves its bodies and renders from the wrist camera at a randomised viewing
-pose (the paper renders its scanned platform in Blender; here the simulated cell is the
+One pybullet cell is built through :mod:`hw.registry` (configured, never stepped); every
+sample then restages it through the simulator's capabilities (:class:`~hw.capabilities.SceneStaging`,
+:class:`~hw.capabilities.DomainRandomisation`, :class:`~hw.capabilities.SceneRender`) and
+renders from the wrist camera's intrinsics at a randomised viewing pose (the paper renders its scanned platform in Blender; here the simulated cell is the
 platform). Per sample, from its own seed ``[seed, index, attempt]``:
 
 - camera: the viewing pose (tool ``tcp`` at ``view``, pointing down, yaw 0) offset by
@@ -34,26 +35,27 @@ from typing import Any
 
 import cv2
 import numpy as np
-import pybullet as p
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from hw import registry
+from hw.capabilities import (
+    DomainRandomisation,
+    Light,
+    SceneRender,
+    SceneStaging,
+    missing_capability,
+)
 from hw.interface import CameraIntrinsics
-from hw.pybullet import assets
-from hw.pybullet.scene import LookConfig, PlatformConfig, SceneConfig, pose_matrix
-from hw.pybullet.system import BackendConfig, CameraConfig, PybulletSystem
 from taskctl import config
 from taskctl.config import nonnegative, positive
 from taskctl.errors import ConfigError
 from taskctl.io import atomic_write_bytes
 from taskctl.motion.robot import MotionConfig, tool_down
-from taskctl.motion.se3 import matrix_to_quat, rotz
+from taskctl.motion.se3 import rotz
 from taskctl.training.dataset import Box, box_from_mask, write_dataset_info, write_sample
 
 Mat = NDArray[np.float64]
-
-#: Where unused distractors and the platform of an empty image are put (out of every view).
-_PARKED = (3.0, 3.0, -2.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,12 +112,8 @@ class Sample:
     X_WC: Mat  # camera pose
     X_WT: Mat  # tool pose the camera pose came from
     X_WP: Mat  # platform frame (origin: top-face centre)
-    look: LookConfig
+    light: Light  # the light it was rendered with
     attempts: int
-
-
-def _rgb(v: NDArray[np.int64]) -> tuple[int, int, int]:
-    return (int(v[0]), int(v[1]), int(v[2]))
 
 
 def _validate(cfg: SynthConfig) -> None:
@@ -132,19 +130,6 @@ def tilt(axis_angle: float, tilt_angle: float) -> Mat:
     return np.eye(3) + math.sin(tilt_angle) * K + (1 - math.cos(tilt_angle)) * (K @ K)
 
 
-def place_held_gear(system: PybulletSystem, X_WT: Mat) -> None:
-    """Put the 20-tooth gear at its in-hand pose for ``X_WT`` (no physics step).
-
-    As grasped from the tray at tool yaw 0: its bottom-face centre on the tcp, its z axis
-    along the flipped tool z (up), turned by the tray yaw. pybullet's base is the centre of
-    mass, half a face width above the bottom face (see ``CellTruth.gear_pose``).
-    """
-    R = X_WT[:3, :3] @ np.diag([1.0, -1.0, -1.0]) @ rotz(system.cfg.scene.tray.gear_yaw)
-    com = X_WT[:3, 3] + R @ np.array([0.0, 0.0, system.gear_spec.face_width / 2])
-    p.resetBasePositionAndOrientation(system.cell.gear, com.tolist(), matrix_to_quat(R).tolist(),
-                                      physicsClientId=system.cid)
-
-
 def camera_pose(X_WT: Mat, X_HT: Mat, X_HC: Mat) -> Mat:
     """X_WC from the tool pose: ``X_WT inv(X_HT) X_HC`` (H the hand, T the tool ``tcp``)."""
     return X_WT @ np.linalg.inv(X_HT) @ X_HC
@@ -156,32 +141,23 @@ class CellRenderer:
     def __init__(self, cfg: SynthConfig) -> None:
         _validate(cfg)
         self.cfg = cfg
-        scene = SceneConfig(seed=cfg.seed, platform=PlatformConfig(xy_range=(0.0, 0.0), yaw_range=0.0))
-        self.system = PybulletSystem(BackendConfig(camera=CameraConfig(width=cfg.width, height=cfg.height),
-                                                   scene=scene))
+        system = registry.create({"type": "pybullet", "camera": {"width": cfg.width, "height": cfg.height},
+                                  "scene": {"seed": cfg.seed, "platform": {"xy_range": [0.0, 0.0], "yaw_range": 0.0}}},
+                                 "synth")
+        if not isinstance(system, SceneRender):
+            raise missing_capability(system, SceneRender, "synth")
+        if not isinstance(system, SceneStaging):
+            raise missing_capability(system, SceneStaging, "synth")
+        if not isinstance(system, DomainRandomisation):
+            raise missing_capability(system, DomainRandomisation, "synth")
+        self.system = system  # a RobotSystem with the three capabilities (the type checker knows)
         self.system.configure()
-        sys_, cid = self.system, self.system.cid
-        self.cid = cid
-        self.cell = sys_.cell
-        self.K: CameraIntrinsics = sys_.camera.intrinsics
-        self.X_HC = sys_.camera.X_HC.copy()
+        self.K: CameraIntrinsics = self.system.camera.intrinsics
+        self.X_HC = self.system.camera.X_HC.copy()
         self.X_HT = np.eye(4)
         self.X_HT[2, 3] = MotionConfig().tcp_offset
-        self.nominal = scene.look
-        self.plat = scene.platform
-        self.X_WP0 = self.cell.X_WP.copy()
-        self._body_pose0 = {b: pose_matrix(*p.getBasePositionAndOrientation(b, physicsClientId=cid))
-                            for b in self.cell.platform_bodies}
-        self.platform_ids = np.array(sorted(self.cell.platform_bodies), dtype=np.int32)
-        rng = np.random.default_rng([cfg.seed, 990])
-        self._nominal_bench_tex = p.loadTexture(
-            str(assets.solid_texture(self.nominal.bench_rgb, 6.0, cfg.seed)), physicsClientId=cid)
-        self._bench_tex = [self._nominal_bench_tex] + [
-            p.loadTexture(str(assets.solid_texture(
-                _rgb(rng.integers(40, 230, 3)), float(rng.uniform(2, 28)), int(rng.integers(1 << 30)),
-                size=int(rng.choice([16, 64, 256])))), physicsClientId=cid)
-            for _ in range(cfg.bench_textures - 1)]
-        self._distractors = self._make_distractors(rng)
+        self.plat = self.system.platform_geometry()
+        self.system.prepare_randomisation(np.random.default_rng([cfg.seed, 990]), cfg.bench_textures)
 
     def close(self) -> None:
         self.system.shutdown()
@@ -191,95 +167,6 @@ class CellRenderer:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
-
-    # -- scene edits --------------------------------------------------------------------
-    def _make_distractors(self, rng: np.random.Generator) -> list[tuple[int, float, float]]:
-        """A pool of boxes and cylinders (body, footprint radius m, half height m), parked."""
-        cid, out = self.cid, []
-        for k in range(8):
-            if k < 4:
-                half = (float(rng.uniform(0.008, 0.04)), float(rng.uniform(0.008, 0.04)), float(rng.uniform(0.002, 0.02)))
-                if k == 3:  # a plain plate about the platform's size: a hard negative
-                    half = (float(rng.uniform(0.04, 0.06)), float(rng.uniform(0.03, 0.045)), 0.008)
-                vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
-                radius, hz = math.hypot(half[0], half[1]), half[2]
-            else:
-                r, h = float(rng.uniform(0.006, 0.03)), float(rng.uniform(0.005, 0.05))
-                vis = p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=h, physicsClientId=cid)
-                radius, hz = r, h / 2
-            body = p.createMultiBody(0, -1, vis, basePosition=_PARKED, physicsClientId=cid)
-            out.append((body, radius, hz))
-        return out
-
-    def _place_platform(self, X_WP: Mat) -> None:
-        """Move every platform body rigidly so that the platform frame is at ``X_WP``."""
-        T = X_WP @ np.linalg.inv(self.X_WP0)
-        for b, X0 in self._body_pose0.items():
-            X = T @ X0
-            p.resetBasePositionAndOrientation(b, X[:3, 3].tolist(), matrix_to_quat(X[:3, :3]).tolist(),
-                                              physicsClientId=self.cid)
-
-
-    def _place_distractors(self, rng: np.random.Generator, X_WC: Mat, X_WP: Mat | None) -> None:
-        cid = self.cid
-        n = int(rng.integers(0, self.cfg.max_distractors + 1))
-        chosen = set(rng.choice(len(self._distractors), size=n, replace=False).tolist()) if n else set()
-        sx, sy, _ = self.plat.size
-        # the camera's footprint on the bench: where the optical axis meets z = 0, +- the half view
-        c, axis = X_WC[:3, 3], X_WC[:3, 2]
-        t = -c[2] / axis[2] if axis[2] < -1e-3 else c[2]
-        ground = c + t * axis
-        half = (c[2] * self.K.width / 2 / self.K.fx, c[2] * self.K.height / 2 / self.K.fy)
-        for k, (body, radius, hz) in enumerate(self._distractors):
-            pos: tuple[float, float, float] = _PARKED
-            if k in chosen:
-                for _ in range(20):
-                    xy = ground[:2] + rng.uniform(-1, 1, 2) * half
-                    if X_WP is not None:
-                        q = np.linalg.inv(X_WP) @ np.array([xy[0], xy[1], X_WP[2, 3], 1.0])
-                        if abs(q[0]) < sx / 2 + radius + 0.01 and abs(q[1]) < sy / 2 + radius + 0.01:
-                            continue
-                    pos = (float(xy[0]), float(xy[1]), hz)
-                    break
-            quat = p.getQuaternionFromEuler((0, 0, float(rng.uniform(-math.pi, math.pi))))
-            p.resetBasePositionAndOrientation(body, pos, quat, physicsClientId=cid)
-            if pos != _PARKED:
-                rgba = (*(float(v) for v in rng.uniform(0.05, 1.0, 3)), 1.0)
-                p.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=cid)
-
-    def _set_look(self, rng: np.random.Generator, nominal: bool) -> LookConfig:
-        """Colours on the bodies; returns the light for the render."""
-        cid, cell, look = self.cid, self.cell, self.nominal
-        if nominal:
-            bench_tex = self._nominal_bench_tex
-            bench_tint: tuple[float, ...] = (1.0, 1.0, 1.0)
-            tray: tuple[float, ...] = tuple(c / 255 for c in look.tray_rgb)
-            plate_tint: tuple[float, ...] = look.platform_tint
-            metal: tuple[float, ...] = tuple(c / 255 for c in look.metal_rgb)
-            brass: tuple[float, ...] = (0.78, 0.62, 0.25)
-        else:
-            bench_tex = self._bench_tex[int(rng.integers(len(self._bench_tex)))]
-            bench_tint = tuple(float(v) for v in rng.uniform(0.75, 1.0, 3))
-            tray = tuple(float(v) for v in rng.uniform(0.05, 1.0, 3))
-            plate_tint = tuple(float(v) for v in rng.uniform(0.8, 1.0, 3))
-            metal = tuple(float(v) for v in np.clip(rng.uniform(0.55, 0.85) + rng.uniform(-0.05, 0.05, 3), 0, 1))
-            brass = tuple(float(v) for v in np.clip(np.array([0.78, 0.62, 0.25]) * rng.uniform(0.8, 1.15)
-                                                   + rng.uniform(-0.05, 0.05, 3), 0, 1))
-        p.changeVisualShape(cell.bench, -1, rgbaColor=(*bench_tint, 1.0), textureUniqueId=bench_tex,
-                            physicsClientId=cid)
-        p.changeVisualShape(cell.tray, -1, shapeIndex=2, rgbaColor=(*tray, 1.0), physicsClientId=cid)
-        p.changeVisualShape(cell.platform, -1, rgbaColor=(*plate_tint, 1.0), physicsClientId=cid)
-        mounted = cell.platform_bodies[-1]
-        for b in cell.platform_bodies[1:-1]:
-            p.changeVisualShape(b, -1, rgbaColor=(*metal, 1.0), physicsClientId=cid)
-        p.changeVisualShape(cell.gear, -1, rgbaColor=(*metal, 1.0), physicsClientId=cid)
-        p.changeVisualShape(mounted, -1, rgbaColor=(*brass, 1.0), physicsClientId=cid)
-        if nominal:
-            return look
-        d = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.4, 1.5)])
-        return LookConfig(light_direction=(float(d[0]), float(d[1]), float(d[2])),
-                          ambient=float(rng.uniform(0.35, 0.8)), diffuse=float(rng.uniform(0.15, 0.6)),
-                          specular=float(rng.uniform(0.0, 0.15)))
 
     # -- poses ----------------------------------------------------------------------------
     def draw_tool_pose(self, rng: np.random.Generator) -> Mat:
@@ -325,19 +212,14 @@ class CellRenderer:
         X_WC = camera_pose(X_WT, self.X_HT, self.X_HC)
         empty = bool(rng.uniform() < c.empty_frac)
         X_WP = self.draw_platform_pose(rng)
-        if empty:
-            X_park = np.eye(4)
-            X_park[:3, 3] = _PARKED
-            self._place_platform(X_park)
-        else:
-            self._place_platform(X_WP)
+        self.system.place_platform(None if empty else X_WP)
         if c.held_gear:
-            place_held_gear(self.system, X_WT)
-        self._place_distractors(rng, X_WC, None if empty else X_WP)
-        look = self._set_look(rng, nominal=bool(rng.uniform() < c.nominal_frac))
-        rgb, depth, seg = self.system.render(X_WC, self.K, segmentation=True, look=look)
+            self.system.place_held_part(X_WT)
+        self.system.scatter_distractors(rng, X_WC, self.K, None if empty else X_WP, c.max_distractors)
+        light = self.system.randomise_look(rng, nominal=bool(rng.uniform() < c.nominal_frac))
+        rgb, depth, seg = self.system.render(X_WC, self.K, segmentation=True, light=light)
         assert seg is not None
-        mask = np.isin(seg, self.platform_ids)
+        mask = self.system.platform_mask(seg)
         img = rgb.astype(np.float32)
         if rng.uniform() < c.occlusion_prob:
             occ, colour = self._occluder(rng)
@@ -352,7 +234,7 @@ class CellRenderer:
         else:
             box = box_from_mask(mask)
         out = self._camera_effects(img, rng)
-        return Sample(index, out, box, mask, depth, X_WC, X_WT, X_WP, look, attempt + 1)
+        return Sample(index, out, box, mask, depth, X_WC, X_WT, X_WP, light, attempt + 1)
 
     def _occluder(self, rng: np.random.Generator) -> tuple[NDArray[np.bool_], NDArray[np.float32]]:
         """A rectangle from one image border (a cable, a finger, a neighbour's part)."""
@@ -463,4 +345,4 @@ def synthesize(cfg: SynthConfig, out: str | Path, progress: bool = True) -> Synt
 
 
 __all__ = ["CellRenderer", "Sample", "SynthConfig", "SynthResult", "camera_pose", "contact_sheet",
-           "place_held_gear", "split_indices", "synthesize"]
+           "split_indices", "synthesize"]

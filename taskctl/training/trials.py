@@ -18,6 +18,8 @@ from behaviors.align import Align, AlignParams
 from behaviors.approach import ApproachParams, ApproachUntilForce
 from behaviors.grasp import Grasp, GraspParams
 from hw import registry
+from hw.capabilities import Snapshots, missing_capability
+from hw.interface import RobotSystem
 from taskctl import keys
 from taskctl.clock import SimTimeout
 from taskctl.config import build
@@ -51,7 +53,11 @@ class AlignTrials:
 
         self.method, self.policy = method, policy
         self.align_overrides = dict(align_overrides or {})
-        self.system = registry.create(backend or {"type": "pybullet"}, "eval align")
+        system = registry.create(backend or {"type": "pybullet"}, "eval align")
+        if not isinstance(system, Snapshots):
+            raise missing_capability(system, Snapshots, "eval align (every trial starts from the grasped state)")
+        self.system: RobotSystem = system
+        self.snapshots: Snapshots = system  # the same system: its state saved after the grasp
         self.system.configure()
         self.system.activate()
         self.robot = RobotMotion(self.system)
@@ -60,7 +66,7 @@ class AlignTrials:
                        setup_kwargs={"robot": self.robot})
         if not res.success:
             raise RuntimeError(f"eval align: the gear could not be grasped ({res.reason})")
-        self.snapshot = self.system.save_state()  # type: ignore[attr-defined]
+        self.snapshot = self.snapshots.save_state()
 
     def close(self) -> None:
         self.system.shutdown()
@@ -73,7 +79,7 @@ class AlignTrials:
         """
 
         sys = self.system
-        sys.restore_state(self.snapshot)  # type: ignore[attr-defined]
+        self.snapshots.restore_state(self.snapshot)
         truth = sys.truth
         assert truth is not None
         bb = py_trees.blackboard.Blackboard
@@ -105,7 +111,7 @@ class AlignTrials:
         elapsed = sys.now() - t0
         path = bb.get(keys.ALIGN_PATH) if bb.exists(keys.ALIGN_PATH) else np.zeros((0, 2))
         path_mm = ((np.asarray(path) - peg[:2]) * 1e3).round(4).tolist() if len(path) else []
-        ok = bool(res.success and truth.on_peg())  # type: ignore[attr-defined]
+        ok = bool(res.success and truth.on_peg())
         return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok,
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
                 "note": align.feedback_message}

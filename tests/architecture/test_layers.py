@@ -30,10 +30,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("commands", ("taskctl.commands", "taskctl.cli")),
 )
 #: Only these may import a backend package (``hw.pybullet``, ``hw.kinematic``) by name.
-BACKEND_IMPORTERS = ("hw.registry",
-                     # to move behind the typed simulator capabilities of hw.interface:
-                     "taskctl.evaluation.bench_insertion", "taskctl.evaluation.bench_realtime",
-                     "taskctl.evaluation.detector", "taskctl.training.synth")
+BACKEND_IMPORTERS = ("hw.registry",)
 BACKENDS = ("hw.pybullet", "hw.kinematic")
 LAZY_OK = ("taskctl.commands", "taskctl.cli")
 

@@ -18,7 +18,7 @@ from behaviors.grasp import Grasp, GraspParams, Release, ReleaseParams
 from behaviors.mesh import LowerParams, LowerTo, RotateParams, RotateToMesh
 from behaviors.move import Retreat, RetreatParams, Return, ReturnParams
 from hw.pybullet import BackendConfig, PybulletSystem
-from hw.pybullet.system import CellTruth
+from hw.pybullet.truth import CellTruth
 from taskctl import keys
 from taskctl.motion.robot import RobotMotion
 from taskctl.runner import run_tree

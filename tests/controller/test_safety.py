@@ -15,6 +15,7 @@ from taskctl.cli import main
 from taskctl.errors import SafetyError
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.safety import SafetyConfig, SafetyMonitor
+from tests.hw.tiny_system import MapWrench
 from tests.paths import CONFIGS
 
 
@@ -59,7 +60,7 @@ def test_workspace_and_velocity_limits() -> None:
 def test_nan_sensor_for_too_long_halts() -> None:
     s, robot = _active()
     mon = SafetyMonitor(SafetyConfig(max_invalid=3), s, robot.tcp_pose)
-    s.ft._read_raw = lambda: Wrench(np.full(3, np.nan), np.zeros(3), "x", 0.0)  # type: ignore[method-assign]
+    s.ft.faults.install(MapWrench(lambda w: Wrench(np.full(3, np.nan), np.zeros(3), "x", 0.0)))
     mon.check()
     mon.check()
     with pytest.raises(SafetyError, match="NaN for 3 control cycles"):

@@ -110,7 +110,7 @@ def test_cli_rejects_bad_arguments(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_perturbations_change_the_cell() -> None:
     from hw import registry
 
-    sys: Any = registry.create({"type": "pybullet"}, "test")  # the pybullet system (faults, camera.pose)
+    sys: Any = registry.create({"type": "pybullet"}, "test")  # the pybullet system (camera.pose)
     sys.configure()
     sys.activate()
     try:
@@ -136,7 +136,7 @@ def test_perturbations_change_the_cell() -> None:
         noise = np.array([sys.ft.read_raw().force - f0 for _ in range(400)])
         assert noise.std() == pytest.approx(0.2, rel=0.15)
         undo()
-        assert "wrench" not in sys.faults
+        assert len(sys.ft.faults) == 0
     finally:
         sys.shutdown()
 

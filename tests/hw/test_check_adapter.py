@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from hw.capabilities import Snapshots
 from hw.check import AdapterCheckError, check_adapter
 from hw.interface import JointState, ReturnType, RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
@@ -27,6 +28,23 @@ ALL_CHECKS = [
     "hold() returns OK", "zero() removes the bias", "gripper move in range -> OK", "gripper move out of range -> ERROR",
     "deactivate() -> INACTIVE, commands refused", "shutdown() is idempotent -> FINALIZED", "reads refused after shutdown",
 ]
+#: The fault hooks every backend's base classes apply (checked on a second system).
+FAULT_CHECKS = [
+    "fault hooks: read_raw() and zero() see an installed WrenchFault, not a removed one",
+    "fault hooks: capture() drops and changes frames as installed FrameFaults say, then is clean",
+]
+#: The capabilities the pybullet backend advertises, and its ground truth.
+PYBULLET_CHECKS = [
+    "Snapshots: restore_state() returns the clock and the joints to the snapshot",
+    "HeldPart: grasp_pose() is None with nothing held, and shift_grasp() leaves it so",
+    "SceneRender: render() gives uint8 RGB, float32 depth and an int32 segmentation at K's size",
+    "SceneStaging: set_arm() puts the joints at q, at rest; the platform has a size",
+    "DomainRandomisation: randomise_look() gives a light with finite coefficients",
+    "SimTiming: wall_times() has its keys and counts the steps",
+    "TrueMount: frames follow the true mount while X_HC stays nominal",
+    "SeededNoise: the same seed gives the same frame",
+    "GroundTruth: gear_pose() rigid, peg_top() a point, mesh_pitch() > 0",
+]
 
 
 def test_pybullet_backend_passes_every_check() -> None:
@@ -36,12 +54,31 @@ def test_pybullet_backend_passes_every_check() -> None:
         made.append(PybulletSystem(BackendConfig()))
         return made[-1]
 
-    assert check_adapter(make) == ALL_CHECKS
-    assert made[0].cid == -1  # the check shut it down and disconnected
+    assert check_adapter(make) == ALL_CHECKS + FAULT_CHECKS + PYBULLET_CHECKS
+    assert made[0].cid == -1 and made[1].cid == -1  # the check shut both down and disconnected
 
 
 def test_tiny_backend_passes_every_check() -> None:
-    assert check_adapter(TinySystem) == ALL_CHECKS
+    assert check_adapter(TinySystem) == ALL_CHECKS + FAULT_CHECKS
+
+
+# -- a backend that advertises a capability it does not keep -------------------------------------
+
+
+@dataclass
+class LeakySnapshots(TinySystem, Snapshots):
+    """Advertises Snapshots but restores nothing."""
+
+    def _save_state(self) -> object:
+        return None
+
+    def _restore_state(self, snapshot: object) -> None:
+        pass
+
+
+def test_an_advertised_capability_is_checked() -> None:
+    with pytest.raises(AdapterCheckError, match="Snapshots: restore_state"):
+        check_adapter(LeakySnapshots)
 
 
 # -- broken adapters: each breaks one rule -----------------------------------------------------

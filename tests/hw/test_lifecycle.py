@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hw.interface import ReturnType, RobotSystem, State
+from hw.interface import ReturnType, RobotSystem, State, Wrench
 from hw.pybullet import PybulletSystem
 from taskctl.errors import LifecycleError
 
-from .tiny_system import TinySystem
+from .tiny_system import MapWrench, TinySystem
 
 BACKENDS: dict[str, Callable[[], RobotSystem]] = {"pybullet": PybulletSystem, "tiny": TinySystem}
 
@@ -213,11 +213,11 @@ def test_ft_zero_never_stores_a_nan_bias(make: Callable[[], RobotSystem]) -> Non
     assert np.allclose(ft.read().force, 0.0, atol=1e-6)
 
     def set_fault(force_nan: bool, torque_nan: bool) -> None:
-        if isinstance(s, PybulletSystem):
-            s.faults["wrench"] = lambda f, t, _time: (f * np.nan if force_nan else f, t * np.nan if torque_nan else t)
-        else:
-            s.ft.ft_offset = np.full(3, np.nan) if force_nan else np.zeros(3)  # type: ignore[attr-defined]
-            s.ft.torque_offset = np.array([0.0, np.inf, 0.0]) if torque_nan else np.zeros(3)  # type: ignore[attr-defined]
+        for old in list(s.ft.faults):
+            s.ft.faults.remove(old)
+        s.ft.faults.install(MapWrench(lambda w: Wrench(w.force * np.nan if force_nan else w.force,
+                                                       w.torque * np.nan if torque_nan else w.torque,
+                                                       w.frame, w.stamp)))
 
     for force_nan, torque_nan in ((True, False), (False, True), (True, True)):
         set_fault(force_nan, torque_nan)

@@ -16,10 +16,12 @@ import pybullet as p
 import pytest
 
 from behaviors.grasp import Grasp, GraspParams
-from hw.interface import ReturnType, RGBDFrame
+from hw.interface import ReturnType, RGBDFrame, Wrench
 from hw.pybullet import BackendConfig, PybulletSystem
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.runner import run_tree
+
+from .tiny_system import MapWrench
 
 G = 9.81
 #: An empty stretch of bench (no tray, platform or gear within the camera's view).
@@ -133,13 +135,14 @@ def test_zero_removes_the_weight_and_a_nan_is_never_the_bias(system: PybulletSys
     assert np.abs(ft.read().force).max() < 0.05  # holding still: the bias-removed reading is ~0
     bias_f, _ = ft.bias
     assert bias_f[2] == pytest.approx(grasp.fz_after, abs=0.05)
-    system.faults["wrench"] = lambda f, t, _time: (np.full(3, np.nan), t)
+    nan = MapWrench(lambda w: Wrench(np.full(3, np.nan), w.torque, w.frame, w.stamp))
+    ft.faults.install(nan)
     try:
         w = ft.zero()
         assert np.all(np.isnan(w.force))
         assert np.array_equal(ft.bias[0], bias_f)  # the old bias is kept
         assert np.all(np.isnan(ft.read().force))  # and the fault is visible to the caller
     finally:
-        del system.faults["wrench"]
+        ft.faults.remove(nan)
     rest(system, 0.05)
     assert np.abs(ft.read().force).max() < 0.05

@@ -7,12 +7,13 @@ calls that reach its hooks, so a test can show that a refused call never got the
 
 - ``step()`` moves the joint towards its commanded target at most ``limits.velocity * dt``
   per period (it integrates its commands) and the gripper towards its goal at its speed;
-- the F/T sensor reads a constant weight plus ``ft_offset`` (settable, NaN to fake a fault);
+- the F/T sensor reads a constant weight (faults go in through ``ft.faults``, e.g. :class:`MapWrench`);
 - the camera renders a synthetic checkerboard, with a depth plane at ``depth`` metres.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,18 @@ from hw.interface import (
     RGBDFrame,
     RobotSystem,
     Wrench,
+    WrenchFault,
 )
+
+
+class MapWrench(WrenchFault):
+    """A wrench fault for tests: every raw reading becomes ``fn(reading)``."""
+
+    def __init__(self, fn: Callable[[Wrench], Wrench]) -> None:
+        self.fn = fn
+
+    def corrupt(self, w: Wrench) -> Wrench:
+        return self.fn(w)
 
 
 class OneJointArm(Arm):
@@ -94,12 +106,9 @@ class TinyFT(ForceTorqueSensor):
     def __init__(self, system: TinySystem) -> None:
         super().__init__(system)
         self.weight = np.array([0.0, 0.0, -2.0])  # N, the hand's weight
-        self.ft_offset = np.zeros(3)  # N, set NaN to fake a sensor fault
-        self.torque_offset = np.zeros(3)  # N m
 
     def _read_raw(self) -> Wrench:
-        return Wrench(self.weight + self.ft_offset, np.array([0.01, 0.0, 0.0]) + self.torque_offset,
-                      self.frame, self.system.now())
+        return Wrench(self.weight.copy(), np.array([0.01, 0.0, 0.0]), self.frame, self.system.now())
 
 
 class SyntheticCamera(RGBDCamera):

@@ -1,0 +1,141 @@
+"""The wrist sensors of the pybullet cell and its renderer.
+
+- The force/torque sensor is pybullet's joint reaction at ``panda_hand_joint`` (everything
+  below the flange: hand, fingers, held gear), re-expressed as the wrench the environment
+  applies to the tool, with world-aligned axes (``frame = "hand_world_aligned"``).
+- The RGB-D camera renders with TinyRenderer (headless) at RealSense D415 intrinsics, from
+  its mount (:class:`~hw.capabilities.TrueMount`: a calibration error renders from another
+  one), with optional Gaussian image noise from a re-seedable generator.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pybullet as p
+from numpy.typing import NDArray
+
+from hw.capabilities import Light, SeededNoise, TrueMount
+from hw.interface import CameraIntrinsics, ForceTorqueSensor, RGBDCamera, RGBDFrame, Wrench
+from taskctl.config import nonnegative, positive
+
+if TYPE_CHECKING:  # the system owns its sensors; only the type is needed here
+    from hw.pybullet.system import PybulletSystem
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraConfig:
+    """RealSense D415 colour intrinsics at 640 x 480 (fx = fy = 615), scaled to ``width`` x ``height``."""
+
+    width: int = positive(320)
+    height: int = positive(240)
+    fx: float = positive(615.0)  # px at 640 x 480
+    fy: float = positive(615.0)
+    cx: float = positive(320.0)
+    cy: float = positive(240.0)
+    near: float = positive(0.05)  # m
+    far: float = positive(2.0)  # m
+    mount_xyz: tuple[float, float, float] = (0.065, 0.0, 0.03)  # m, optical centre in the hand frame
+    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, optical frame w.r.t. the hand
+    depth_noise: float = nonnegative(0.0)  # m, std of Gaussian depth noise
+    rgb_noise: float = nonnegative(0.0)  # std of Gaussian pixel noise (0-255)
+
+
+def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
+    return np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rpy))).reshape(3, 3)
+
+
+class WristFT(ForceTorqueSensor):
+    frame = "hand_world_aligned"
+
+    def __init__(self, system: PybulletSystem) -> None:
+        super().__init__(system)
+        self._sys = system
+
+    def _read_raw(self) -> Wrench:
+        s = self._sys
+        react = p.getJointState(s.robot, s.hand_link, physicsClientId=s.cid)[2]
+        # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);
+        # rotate it into world axes and flip it into "environment on the tool".
+        R = s.hand_pose()[:3, :3]
+        f = -(R @ np.array(react[:3]))
+        t = -(R @ np.array(react[3:]))
+        return Wrench(force=f, torque=t, frame=self.frame, stamp=s._time)
+
+
+class WristCamera(RGBDCamera, TrueMount, SeededNoise):
+    def __init__(self, system: PybulletSystem, cfg: CameraConfig) -> None:
+        super().__init__(system)
+        self._sys = system
+        self.cfg = cfg
+        s = cfg.width / 640.0
+        self.intrinsics = CameraIntrinsics(cfg.width, cfg.height, cfg.fx * s, cfg.fy * cfg.height / 480.0,
+                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far,
+                                           pixel_offset=(0.0, 1.0))  # see notes/motion.md
+        X = np.eye(4)
+        X[:3, :3] = _rpy_matrix(cfg.mount_rpy)
+        X[:3, 3] = cfg.mount_xyz
+        self.X_HC = X
+        self._rng = np.random.default_rng(system.cfg.scene.seed + 17)
+
+    def pose(self) -> NDArray[np.float64]:
+        """X_WC the images come from: the simulator's hand pose and the (true) mount."""
+        return self._sys.hand_pose() @ self.render_mount()
+
+    def _seed_noise(self, seed: int | Sequence[int]) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def _capture(self) -> RGBDFrame | None:
+        X_WC = self.pose()
+        rgb, depth, _ = self._sys._render(X_WC, self.intrinsics, False, None)
+        if self.cfg.rgb_noise > 0:
+            rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
+        if self.cfg.depth_noise > 0:
+            valid = depth > 0
+            depth = np.where(valid, depth + self._rng.normal(0, self.cfg.depth_noise, depth.shape), 0).astype(np.float32)
+        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=self.intrinsics, stamp=self._sys._time, X_WC=X_WC)
+
+
+def render_image(cid: int, X_WC: NDArray[np.float64], K: CameraIntrinsics, light: Light, segmentation: bool,
+                 wall: dict[str, float],
+                 ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.int32] | None]:
+    """RGB, metric depth (0 = no return) and optionally the body segmentation; counts into ``wall``."""
+    R = X_WC[:3, :3]
+    eye = X_WC[:3, 3]
+    view = p.computeViewMatrix(eye.tolist(), (eye + R[:, 2]).tolist(), (-R[:, 1]).tolist())
+    proj = _projection(K)
+    flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+    t0 = time.perf_counter()
+    w, h, rgba, dbuf, seg = p.getCameraImage(
+        K.width, K.height, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+        lightDirection=list(light.direction), lightAmbientCoeff=light.ambient,
+        lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular, flags=flags,
+        physicsClientId=cid,
+    )
+    rgb = np.asarray(rgba, np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+    d = np.asarray(dbuf, np.float32).reshape(h, w)
+    near, far = K.near, K.far
+    depth = (far * near / (far - (far - near) * d)).astype(np.float32)
+    depth[(d >= 1.0) | (depth >= far)] = 0.0
+    segm = np.asarray(seg, np.int32).reshape(h, w) if segmentation else None
+    wall["render_s"] += time.perf_counter() - t0
+    wall["frames"] += 1
+    return rgb, depth, segm
+
+
+def _projection(K: CameraIntrinsics) -> list[float]:
+    """OpenGL projection (column-major) from pinhole intrinsics (off-centre principal points allowed)."""
+    w, h, n, f = K.width, K.height, K.near, K.far
+    m = np.zeros((4, 4))
+    m[0, 0] = 2 * K.fx / w
+    m[1, 1] = 2 * K.fy / h
+    m[0, 2] = 1 - 2 * K.cx / w
+    m[1, 2] = 2 * K.cy / h - 1
+    m[2, 2] = -(f + n) / (f - n)
+    m[2, 3] = -2 * f * n / (f - n)
+    m[3, 2] = -1
+    return m.T.flatten().tolist()
