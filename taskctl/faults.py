@@ -17,12 +17,15 @@ key                what it does                                                 
 
 Timing: a fault with ``at: NODE`` starts its clock when a tree node of that name first runs
 and acts from ``delay`` s after that for ``duration`` s (simulated time). Nothing here costs
-anything when ``faults:`` is absent: :func:`install` wraps only the devices a fault needs.
+anything when ``faults:`` is absent: :func:`install` installs only what a fault needs.
 
-The wrappers sit on the device hooks every backend implements (``ft._read_raw``,
-``camera._capture``), so they work on any adapter; the grasp faults need a simulator that
-can move the held part (``shift_grasp``), the platform fault one whose scene takes
-``scene.platform.yaw`` / ``peg_offset`` (the pybullet backend).
+Every fault goes in through the hardware contract's one mechanism: the wrench and frame
+faults are :class:`hw.interface.WrenchFault` / :class:`hw.interface.FrameFault` s installed in
+``ft.faults`` / ``camera.faults`` (every backend has them); the calibration error needs a
+camera that advertises :class:`hw.capabilities.TrueMount`, the grasp faults a simulator that
+advertises :class:`hw.capabilities.HeldPart`, the platform fault one whose scene takes
+``scene.platform.yaw`` / ``peg_offset`` (the pybullet backend). One small class per fault;
+:data:`INSTALLERS` maps a ``faults:`` key to the function that installs it.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ from numpy.typing import NDArray
 from py_trees.common import Status
 
 from behaviors.detect import load_detector
+from hw import interface
+from hw.capabilities import HeldPart, TrueMount
 from hw.interface import RGBDFrame, RobotSystem, Wrench
 from taskctl.config import nonnegative, positive
 from taskctl.errors import ConfigError
@@ -195,122 +200,180 @@ class FaultInjector:
     system: RobotSystem
     triggers: dict[str, _Trigger] = field(default_factory=dict)
     events: list[str] = field(default_factory=list)  # what was injected, for the summary
-    _hooks: list[Callable[[float], None]] = field(default_factory=list)
+    hooks: list[Callable[[float], None]] = field(default_factory=list)  # per period, after the triggers
 
     def on_step(self) -> None:
         now = self.system.now()
         for t in self.triggers.values():
             t.update(now)
-        for hook in self._hooks:
+        for hook in self.hooks:
             hook(now)
+
+
+@dataclass
+class _Context:
+    """What an installer needs: the run's system, tree and models, and the faults' generator."""
+
+    inj: FaultInjector
+    root: Behaviour
+    models: dict[str, Any]
+    source: str
+    rng: np.random.Generator
+
+    @property
+    def system(self) -> RobotSystem:
+        return self.inj.system
+
+    def trigger(self, name: str, at: str, delay: float, duration: float) -> _Trigger:
+        self.inj.triggers[name] = _Trigger(self.root, at, delay, duration, f"{self.source}: faults.{name}")
+        return self.inj.triggers[name]
+
+
+class _BadWrench(interface.WrenchFault):
+    """NaN readings, or a force spike along +z, while the trigger's window is open."""
+
+    def __init__(self, cfg: WrenchFault, trigger: _Trigger, system: RobotSystem) -> None:
+        self.cfg, self.trigger, self.system = cfg, trigger, system
+
+    def corrupt(self, w: Wrench) -> Wrench:
+        if not self.trigger.active(self.system.now()):
+            return w
+        if self.cfg.mode == "nan":
+            return Wrench(np.full(3, np.nan), np.full(3, np.nan), w.frame, w.stamp)
+        return Wrench(w.force + (0.0, 0.0, self.cfg.spike), w.torque, w.frame, w.stamp)
+
+
+class _DroppedFrames(interface.FrameFault):
+    """The first ``frames`` captures after the trigger fired return no frame."""
+
+    def __init__(self, frames: int, trigger: _Trigger, inj: FaultInjector) -> None:
+        self.frames, self.trigger, self.inj, self.dropped = frames, trigger, inj, 0
+
+    def drops(self) -> bool:
+        if not self.trigger.fired or self.dropped >= self.frames:
+            return False
+        self.dropped += 1
+        self.inj.events.append(f"camera frame dropped at {self.inj.system.now():.3f} s")
+        return True
+
+
+class _DepthHoles(interface.FrameFault):
+    """Round holes (no return) in the depth of the first ``frames`` captures after the trigger fired."""
+
+    def __init__(self, cfg: DepthHolesFault, trigger: _Trigger, ctx: _Context) -> None:
+        self.cfg, self.trigger, self.inj, self.rng, self.holed = cfg, trigger, ctx.inj, ctx.rng, 0
+
+    def corrupt(self, frame: RGBDFrame) -> RGBDFrame:
+        if not self.trigger.fired or self.holed >= self.cfg.frames:
+            return frame
+        self.holed += 1
+        frame = dataclasses.replace(frame, depth=_holes(frame.depth, self.cfg.fraction, self.cfg.radius, self.rng))
+        self.inj.events.append(f"depth holes ({self.cfg.fraction:.0%}) at {self.inj.system.now():.3f} s")
+        return frame
+
+
+class _UnknownPose(interface.FrameFault):
+    """A miscalibrated cell does not know where its camera truly was: frames carry no ``X_WC``."""
+
+    def corrupt(self, frame: RGBDFrame) -> RGBDFrame:
+        return dataclasses.replace(frame, X_WC=None)
+
+
+class _GraspFaults:
+    """Per control period: shift the gear of a new grasp off-centre, then let it slip."""
+
+    def __init__(self, cfg: GraspFault, hand: HeldPart, trigger: _Trigger, inj: FaultInjector) -> None:
+        self.cfg, self.hand, self.trigger, self.inj = cfg, hand, trigger, inj
+        self.state = _GraspState()
+
+    def __call__(self, now: float) -> None:
+        gf, state, events = self.cfg, self.state, self.inj.events
+        held = self.hand.grasp_pose() is not None
+        if held and not state.was_holding:  # a new grasp
+            state.grasps += 1
+            state.slipped = np.zeros(3)
+            self.trigger.t0 = None
+            if state.grasps <= gf.attempts and any(gf.offset):
+                self.hand.shift_grasp(np.array([gf.offset[0], gf.offset[1], 0.0]))
+                events.append(f"grasp {state.grasps} off-centre by {np.round(np.asarray(gf.offset) * 1e3, 2).tolist()} mm")
+        state.was_holding = held
+        if held and state.grasps <= gf.attempts and any(gf.slip) and self.trigger.fired:
+            target = np.asarray(gf.slip) * self.trigger.fraction(now)
+            step = target - state.slipped
+            if np.any(np.abs(step) > 0):
+                self.hand.shift_grasp(step)
+                if not np.any(state.slipped):
+                    events.append(f"the gear slips {np.round(np.asarray(gf.slip) * 1e3, 2).tolist()} mm "
+                                  f"in the hand from {now:.3f} s")
+                state.slipped = target
+
+
+def _install_wrench(ctx: _Context, wf: WrenchFault) -> None:
+    trigger = ctx.trigger("wrench", wf.at, wf.delay, wf.duration)
+    ctx.system.ft.faults.install(_BadWrench(wf, trigger, ctx.system))
+
+
+def _install_camera_drop(ctx: _Context, cf: CameraDropFault) -> None:
+    trigger = ctx.trigger("camera_drop", cf.at, 0.0, 0.0)
+    ctx.system.camera.faults.install(_DroppedFrames(cf.frames, trigger, ctx.inj))
+
+
+def _install_depth_holes(ctx: _Context, dh: DepthHolesFault) -> None:
+    trigger = ctx.trigger("depth_holes", dh.at, 0.0, 0.0)
+    ctx.system.camera.faults.install(_DepthHoles(dh, trigger, ctx))
+
+
+def _install_detection_bias(ctx: _Context, db: DetectionBiasFault) -> None:
+    for node in ctx.root.iterate():
+        info = node_info(node)
+        if info is not None and info.type == "Detect":
+            inner = load_detector(info.params.weights, ctx.models)
+            if not isinstance(inner, BiasedDetector):
+                ctx.models[f"detector:{info.params.weights}"] = BiasedDetector(inner, db.shift_px, db.detections)
+
+
+def _install_calibration(ctx: _Context, cf: CalibrationFault) -> None:
+    cam = ctx.system.camera
+    if not isinstance(cam, TrueMount):
+        raise ConfigError(f"{ctx.source}: faults.calibration: the camera {type(cam).__name__} cannot render from "
+                          "another mount (it does not advertise hw.capabilities.TrueMount); remove "
+                          "faults.calibration or use backend pybullet")
+    E = np.eye(4)
+    E[:3, :3] = _rpy(cf.rotation)
+    E[:3, 3] = cf.translation
+    cam.set_true_mount(cam.X_HC @ E)  # the true mount; the controller keeps reading the nominal X_HC
+    cam.faults.install(_UnknownPose())
+
+
+def _install_grasp(ctx: _Context, gf: GraspFault) -> None:
+    system = ctx.system
+    if not isinstance(system, HeldPart):
+        raise ConfigError(f"{ctx.source}: faults.grasp: backend {type(system).__name__} cannot move the held part "
+                          "(it does not advertise hw.capabilities.HeldPart); remove faults.grasp or use "
+                          "backend pybullet")
+    trigger = ctx.trigger("grasp", gf.slip_at, gf.slip_delay, gf.slip_duration)
+    ctx.inj.hooks.append(_GraspFaults(gf, system, trigger, ctx.inj))
+
+
+def _applied_to_backend(ctx: _Context, pf: PlatformFault) -> None:
+    """The platform fault changes the scene before the system is built (:func:`apply_to_backend`)."""
+
+
+#: ``faults:`` key -> its installer (run in the config's field order).
+INSTALLERS: dict[str, Callable[[_Context, Any], None]] = {
+    "wrench": _install_wrench, "camera_drop": _install_camera_drop, "depth_holes": _install_depth_holes,
+    "detection_bias": _install_detection_bias, "calibration": _install_calibration, "grasp": _install_grasp,
+    "platform": _applied_to_backend,
+}
 
 
 def install(cfg: FaultsConfig, system: RobotSystem, root: Behaviour, models: dict[str, Any],
             source: str = "faults") -> FaultInjector:
-    """Wrap the devices of an ACTIVE ``system`` (and preload biased models) for ``cfg``."""
+    """Install ``cfg``'s faults on an ACTIVE ``system`` (and preload biased models)."""
     inj = FaultInjector(cfg, system)
-    rng = np.random.default_rng([cfg.seed, 5])
-
-    def trig(name: str, at: str, delay: float, duration: float) -> _Trigger:
-        inj.triggers[name] = _Trigger(root, at, delay, duration, f"{source}: faults.{name}")
-        return inj.triggers[name]
-
-    if cfg.wrench is not None:
-        wf = cfg.wrench
-        tw = trig("wrench", wf.at, wf.delay, wf.duration)
-        raw = system.ft._read_raw
-
-        def read_raw() -> Wrench:
-            w = raw()
-            if not tw.active(system.now()):
-                return w
-            if wf.mode == "nan":
-                return Wrench(np.full(3, np.nan), np.full(3, np.nan), w.frame, w.stamp)
-            return Wrench(w.force + (0.0, 0.0, wf.spike), w.torque, w.frame, w.stamp)
-
-        system.ft._read_raw = read_raw  # type: ignore[method-assign]
-
-    cam = system.camera
-    capture = cam._capture
-    cam_faults = [k for k in ("camera_drop", "depth_holes", "calibration") if getattr(cfg, k) is not None]
-    if cam_faults:
-        td = trig("camera_drop", cfg.camera_drop.at, 0.0, 0.0) if cfg.camera_drop else None
-        th = trig("depth_holes", cfg.depth_holes.at, 0.0, 0.0) if cfg.depth_holes else None
-        X_err = None
-        if cfg.calibration is not None:
-            E = np.eye(4)
-            E[:3, :3] = _rpy(cfg.calibration.rotation)
-            E[:3, 3] = cfg.calibration.translation
-            X_err = E
-        counts = {"drop": 0, "holes": 0}
-
-        def faulty_capture() -> RGBDFrame | None:
-            if td is not None and cfg.camera_drop is not None and td.fired and counts["drop"] < cfg.camera_drop.frames:
-                counts["drop"] += 1
-                inj.events.append(f"camera frame dropped at {system.now():.3f} s")
-                return None
-            nominal = cam.X_HC
-            if X_err is not None:
-                cam.X_HC = nominal @ X_err  # the true mount; the controller reads the nominal one after
-            try:
-                frame = capture()
-            finally:
-                cam.X_HC = nominal
-            if frame is None:
-                return None
-            if X_err is not None:
-                frame = dataclasses.replace(frame, X_WC=None)  # a miscalibrated cell does not know the truth
-            dh = cfg.depth_holes
-            if th is not None and dh is not None and th.fired and counts["holes"] < dh.frames:
-                counts["holes"] += 1
-                frame = dataclasses.replace(frame, depth=_holes(frame.depth, dh.fraction, dh.radius, rng))
-                inj.events.append(f"depth holes ({dh.fraction:.0%}) at {system.now():.3f} s")
-            return frame
-
-        cam._capture = faulty_capture  # type: ignore[method-assign]
-
-    if cfg.detection_bias is not None:
-
-        for node in root.iterate():
-            info = node_info(node)
-            if info is not None and info.type == "Detect":
-                inner = load_detector(info.params.weights, models)
-                if not isinstance(inner, BiasedDetector):
-                    models[f"detector:{info.params.weights}"] = BiasedDetector(
-                        inner, cfg.detection_bias.shift_px, cfg.detection_bias.detections)
-
-    if cfg.grasp is not None:
-        gf = cfg.grasp
-        shift = getattr(system, "shift_grasp", None)
-        holding = getattr(system, "grasp_pose", None)
-        if shift is None or holding is None:
-            raise ConfigError(f"{source}: faults.grasp: backend {type(system).__name__} cannot move the held part "
-                              "(it has no shift_grasp/grasp_pose); remove faults.grasp or use backend pybullet")
-        state = _GraspState()
-        ts = trig("grasp", gf.slip_at, gf.slip_delay, gf.slip_duration)
-
-        def grasp_hook(now: float) -> None:
-            held = holding() is not None
-            if held and not state.was_holding:  # a new grasp
-                state.grasps += 1
-                state.slipped = np.zeros(3)
-                ts.t0 = None
-                if state.grasps <= gf.attempts and any(gf.offset):
-                    shift(np.array([gf.offset[0], gf.offset[1], 0.0]))
-                    inj.events.append(f"grasp {state.grasps} off-centre by "
-                                      f"{np.round(np.asarray(gf.offset) * 1e3, 2).tolist()} mm")
-            state.was_holding = held
-            if held and state.grasps <= gf.attempts and any(gf.slip) and ts.fired:
-                target = np.asarray(gf.slip) * ts.fraction(now)
-                step = target - state.slipped
-                if np.any(np.abs(step) > 0):
-                    shift(step)
-                    if not np.any(state.slipped):
-                        inj.events.append(f"the gear slips {np.round(np.asarray(gf.slip) * 1e3, 2).tolist()} mm "
-                                          f"in the hand from {now:.3f} s")
-                    state.slipped = target
-
-        inj._hooks.append(grasp_hook)
+    ctx = _Context(inj, root, models, source, np.random.default_rng([cfg.seed, 5]))
+    for name in cfg.active():
+        INSTALLERS[name](ctx, getattr(cfg, name))
     return inj
 
 
