@@ -26,6 +26,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -243,9 +244,33 @@ class SeededNoise(Capability):
     def _seed_noise(self, seed: int | Sequence[int]) -> None: ...
 
 
+class CellImperfections(Capability):
+    """A simulated cell that has a real cell's residual errors and sensor noise (its world).
+
+    ``world`` is ``"realistic"`` (hand-eye calibration residual, fixture error, sensor noise,
+    drawn from the scene seed) or ``"ideal"`` (none). The controller never reads the draws;
+    they are for the evaluations' records.
+    """
+
+    world: str
+
+    @requires(*READ)
+    def redraw(self, seed: int | Sequence[int]) -> None:
+        """A re-calibrated cell: draw the hand-eye residual and the sensors' noise streams anew
+        from ``seed`` (the fixture stays as built). Nothing changes in the ideal world."""
+        self._redraw(seed)
+
+    @abstractmethod
+    def _redraw(self, seed: int | Sequence[int]) -> None: ...
+
+    @abstractmethod
+    def imperfections(self) -> dict[str, Any]:
+        """The drawn errors in force (SI; for records and reports, never for the controller)."""
+
+
 #: Every capability :func:`hw.check.check_adapter` knows, in the order it checks them.
 CAPABILITIES: tuple[type[Capability], ...] = (Snapshots, HeldPart, SceneRender, SceneStaging, DomainRandomisation,
-                                              SimTiming, TrueMount, SeededNoise)
+                                              SimTiming, TrueMount, SeededNoise, CellImperfections)
 
 
 def capabilities(obj: object) -> list[type[Capability]]:

@@ -43,6 +43,10 @@ from hw.interface import (
 from taskctl.errors import HardwareError, LifecycleError
 
 
+#: N: after zero(), the mean of 10 readings at rest per axis (a sensor's noise and drift allowed)
+ZERO_TOL = 0.25
+
+
 class AdapterCheckError(HardwareError):
     """The adapter broke the hardware contract; the message lists each failed check."""
 
@@ -162,8 +166,15 @@ def _control_cycle(r: _Report, system: RobotSystem, steps: int) -> None:
             f"moved {q1[-1] - q0[-1]:+.4f} of {target[-1] - q0[-1]:+.4f} rad")
     r.check("hold() returns OK", arm.hold() is ReturnType.OK)
     ft.zero()
+    # a real sensor is noisy: the mean of 10 readings at rest, not one, must be near zero
+    forces = []
+    for _ in range(10):
+        system.step()
+        forces.append(ft.read().force)
     w = ft.read()
-    r.check("zero() removes the bias", bool(np.all(np.abs(w.force) < 1e-6)), f"{w.force}")
+    mean = np.mean(forces, axis=0)
+    r.check("zero() removes the bias", bool(np.all(np.abs(mean) < ZERO_TOL)),
+            f"mean of 10 readings after zero() {mean.round(4)} N (within {ZERO_TOL} N expected)")
     r.check("gripper move in range -> OK", gripper.move(gripper.max_width / 2) is ReturnType.OK)
     r.check("gripper move out of range -> ERROR", gripper.move(gripper.max_width * 2) is ReturnType.ERROR)
 
@@ -207,8 +218,9 @@ def _fault_hooks(r: _Report, system: RobotSystem) -> None:
     ft.faults.remove(push)
     w2 = ft.read_raw()
     r.check("fault hooks: read_raw() and zero() see an installed WrenchFault, not a removed one",
-            bool(np.allclose(w1.force - w0.force, (1.0, 0.0, 0.0)) and np.allclose(z.force, w1.force)
-                 and np.allclose(w2.force, w0.force)), f"{w0.force} -> {w1.force} -> {w2.force}")
+            bool(np.allclose(w1.force - w0.force, (1.0, 0.0, 0.0), atol=ZERO_TOL)
+                 and np.allclose(z.force, w1.force, atol=ZERO_TOL) and np.allclose(w2.force, w0.force, atol=ZERO_TOL)),
+            f"{w0.force} -> {w1.force} -> {w2.force}")
     drop, blind = _Drop(), _Blind()
     camera.faults.install(drop)
     dropped = camera.capture()
@@ -321,7 +333,13 @@ def _true_mount(r: _Report, system: RobotSystem) -> None:
     after = camera.capture()
     r.check("TrueMount: frames follow the true mount while X_HC stays nominal",
             before is not None and off is not None and after is not None and np.array_equal(camera.X_HC, nominal)
-            and not np.array_equal(off.depth, before.depth) and np.array_equal(after.depth, before.depth))
+            and _depth_change(off, before) > 0.005 and _depth_change(after, before) < 0.001)
+
+
+def _depth_change(a: RGBDFrame, b: RGBDFrame) -> float:
+    """Median |depth difference| (m) where both frames see something (a sensor's noise allowed)."""
+    valid = (a.depth > 0) & (b.depth > 0)
+    return float(np.median(np.abs(a.depth[valid] - b.depth[valid]))) if valid.any() else 0.0
 
 
 def _seeded_noise(r: _Report, system: RobotSystem) -> None:

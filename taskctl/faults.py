@@ -341,7 +341,7 @@ def _install_calibration(ctx: _Context, cf: CalibrationFault) -> None:
     E = np.eye(4)
     E[:3, :3] = _rpy(cf.rotation)
     E[:3, 3] = cf.translation
-    cam.set_true_mount(cam.X_HC @ E)  # the true mount; the controller keeps reading the nominal X_HC
+    cam.set_true_mount(cam.render_mount() @ E)  # on top of the cell's own mount; the controller keeps the nominal X_HC
     cam.faults.install(_UnknownPose())
 
 

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from hw.capabilities import Light, SeededNoise, TrueMount
 from hw.interface import CameraIntrinsics, ForceTorqueSensor, RGBDCamera, RGBDFrame, Wrench
+from hw.pybullet.world import FtNoise, noisy_depth, noisy_rgb
 from taskctl.config import nonnegative, positive
 
 if TYPE_CHECKING:  # the system owns its sensors; only the type is needed here
@@ -49,12 +50,18 @@ def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
     return np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rpy))).reshape(3, 3)
 
 
-class WristFT(ForceTorqueSensor):
+class WristFT(ForceTorqueSensor, SeededNoise):
     frame = "hand_world_aligned"
 
     def __init__(self, system: PybulletSystem) -> None:
         super().__init__(system)
         self._sys = system
+        self._noise = FtNoise(system.cfg.realism, np.random.default_rng([system.cfg.scene.seed, 29])) \
+            if system.world == "realistic" else None
+
+    def _seed_noise(self, seed: int | Sequence[int]) -> None:
+        if self._noise is not None:
+            self._noise = FtNoise(self._noise.cfg, np.random.default_rng(seed))
 
     def _read_raw(self) -> Wrench:
         s = self._sys
@@ -64,6 +71,8 @@ class WristFT(ForceTorqueSensor):
         R = s.hand_pose()[:3, :3]
         f = -(R @ np.array(react[:3]))
         t = -(R @ np.array(react[3:]))
+        if self._noise is not None:
+            f, t = self._noise(f, t, s._time)
         return Wrench(force=f, torque=t, frame=self.frame, stamp=s._time)
 
 
@@ -81,6 +90,20 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
         X[:3, 3] = cfg.mount_xyz
         self.X_HC = X
         self._rng = np.random.default_rng(system.cfg.scene.seed + 17)
+        self._realism = system.cfg.realism if system.world == "realistic" else None
+        #: the cell's hand-eye residual: the images come from X_HC @ this unless a fault or a
+        #: perturbation sets another true mount (identity in the ideal world)
+        self._X_cell = system.draw.X_mount.copy()
+
+    def set_cell_mount(self, X_err: NDArray[np.float64]) -> None:
+        """The cell's hand-eye residual (true mount = X_HC @ X_err); see CellImperfections.redraw."""
+        self._X_cell = np.array(X_err, dtype=float)
+
+    def cell_mount_error(self) -> NDArray[np.float64]:
+        return self._X_cell.copy()
+
+    def render_mount(self) -> NDArray[np.float64]:
+        return self.X_HC @ self._X_cell if self._X_HC_true is None else self._X_HC_true
 
     def pose(self) -> NDArray[np.float64]:
         """X_WC the images come from: the simulator's hand pose and the (true) mount."""
@@ -92,6 +115,8 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
     def _capture(self) -> RGBDFrame | None:
         X_WC = self.pose()
         rgb, depth, _ = self._sys._render(X_WC, self.intrinsics, False, None)
+        if self._realism is not None:
+            rgb, depth = noisy_rgb(rgb, self._realism, self._rng), noisy_depth(depth, self._realism, self._rng)
         if self.cfg.rgb_noise > 0:
             rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
         if self.cfg.depth_noise > 0:

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,6 +27,7 @@ from numpy.typing import NDArray
 
 from hw import panda
 from hw.capabilities import (
+    CellImperfections,
     DomainRandomisation,
     HeldPart,
     Light,
@@ -48,6 +50,7 @@ from hw.pybullet.scene import SceneConfig, build_cell, held_gear_spec, pose_matr
 from hw.pybullet.sensors import CameraConfig, WristCamera, WristFT, render_image
 from hw.pybullet.staging import Stage
 from hw.pybullet.truth import CellTruth
+from hw.pybullet.world import IDEAL_DRAW, RealismConfig, World, built_scene, draw_cell, draw_mount
 from taskctl.config import positive
 from taskctl.errors import HardwareError
 
@@ -68,6 +71,10 @@ class BackendConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     panda: PandaConfig = field(default_factory=PandaConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
+    # "realistic": a real cell's residual errors and sensor noise, drawn from the scene seed
+    # (hw/pybullet/world.py); "ideal": exact calibration, noiseless sensors
+    world: World = "realistic"
+    realism: RealismConfig = field(default_factory=RealismConfig)
 
 
 class PandaArm(Arm):
@@ -119,7 +126,8 @@ class PandaGripper(Gripper):
         return self._sys._grasp_cid is not None
 
 
-class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, DomainRandomisation, SimTiming):
+class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, DomainRandomisation, SimTiming,
+                     CellImperfections):
     """The simulated cell. Build with :func:`hw.registry.create` or directly from a BackendConfig."""
 
     def __init__(self, cfg: BackendConfig | None = None) -> None:
@@ -132,6 +140,11 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         #: where a run's wall time goes (``taskctl bench motion`` reports them)
         self.wall: dict[str, float] = {"physics_s": 0.0, "steps": 0, "render_s": 0.0, "frames": 0}
         self.gear_spec = held_gear_spec(cfg.scene.parts)
+        self.world = cfg.world
+        #: this cell's drawn errors (simulator-side; the controller never reads them)
+        self.draw = draw_cell(cfg.realism, cfg.scene.seed) if cfg.world == "realistic" else IDEAL_DRAW
+        #: the scene as built: the nominal one moved by the fixture's drawn error
+        self.scene = built_scene(cfg.scene, self.draw)
         n = cfg.control_period / cfg.scene.physics.time_step
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
             raise HardwareError(
@@ -172,7 +185,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             p.resetJointState(self.robot, j, 0.04, physicsClientId=cid)
             p.changeDynamics(self.robot, j, lateralFriction=1.0, physicsClientId=cid)
         p.enableJointForceTorqueSensor(self.robot, self.hand_link, True, physicsClientId=cid)
-        self.cell = build_cell(cid, cfg.scene)
+        self.cell = build_cell(cid, self.scene)
         self._q_cmd, self._v_cmd, self._t_cmd = q0.copy(), np.zeros(7), 0.0
         self._v_list = [0.0] * 7
         self._effort = limits.effort.tolist()
@@ -185,8 +198,8 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         self._X_HG = np.eye(4)  # gear in hand at grasp
         self.arm = PandaArm(self, limits)
         self.gripper = PandaGripper(self)
-        self.ft = WristFT(self)
-        self.camera = WristCamera(self, cfg.camera)
+        self.ft = self._wrist_ft = WristFT(self)
+        self.camera = self._wrist_camera = WristCamera(self, cfg.camera)
         self.cell_truth = CellTruth(self)
         self.truth = self.cell_truth
         self._apply_motors()
@@ -195,7 +208,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             p.stepSimulation(physicsClientId=cid)
         p.changeDynamics(self.cell.gear, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=cid)
         self._time = 0.0
-        self._stage = Stage(cid, self.cell, cfg.scene, self.gear_spec)
+        self._stage = Stage(cid, self.cell, self.scene, self.gear_spec)
 
     def _on_deactivate(self) -> None:
         self._q_cmd, self._v_cmd, self._v_list = self._joint_state().position, np.zeros(7), [0.0] * 7
@@ -383,3 +396,18 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
 
     def _wall_times(self) -> dict[str, float]:
         return self.wall
+
+    def _redraw(self, seed: int | Sequence[int]) -> None:
+        if self.world != "realistic":
+            return
+        rng = np.random.default_rng(seed)
+        self._wrist_camera.set_cell_mount(draw_mount(self.cfg.realism, rng))
+        self._wrist_camera.seed_noise(int(rng.integers(2**63)))
+        self._wrist_ft.seed_noise(int(rng.integers(2**63)))
+
+    def imperfections(self) -> dict[str, Any]:
+        X = self._wrist_camera.cell_mount_error()
+        angle = float(np.arccos(np.clip((np.trace(X[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        return {"world": self.world, "camera_mount_translation_m": X[:3, 3].round(7).tolist(),
+                "camera_mount_rotation_rad": round(angle, 7), "platform_yaw_error_rad": round(self.draw.platform_yaw, 7),
+                "peg_offset_error_m": self.draw.peg_offset.round(7).tolist()}

@@ -29,6 +29,7 @@ Machined edges (the chamfer on the peg) are a scene option; see ``PartsConfig``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -36,6 +37,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from hw.pybullet.scene import SceneConfig
 from taskctl.config import nonnegative, positive
 
 World = Literal["realistic", "ideal"]
@@ -80,14 +82,29 @@ def _rotation(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K)
 
 
-def draw_cell(cfg: RealismConfig, seed: int) -> CellDraw:
-    """The errors of the cell built from scene seed ``seed`` (the same seed, the same cell)."""
-    rng = np.random.default_rng([seed, 0x5EA1])
+def draw_mount(cfg: RealismConfig, rng: np.random.Generator) -> NDArray[np.float64]:
+    """A hand-eye calibration residual: true mount = nominal X_HC @ this (4x4)."""
     X = np.eye(4)
     X[:3, :3] = _rotation(rng.normal(0.0, cfg.camera_rotation, 3))
     X[:3, 3] = rng.normal(0.0, cfg.camera_translation, 3)
+    return X
+
+
+def draw_cell(cfg: RealismConfig, seed: int) -> CellDraw:
+    """The errors of the cell built from scene seed ``seed`` (the same seed, the same cell)."""
+    rng = np.random.default_rng([seed, 0x5EA1])
+    X = draw_mount(cfg, rng)
     return CellDraw(X_mount=X, platform_yaw=float(rng.normal(0.0, cfg.platform_yaw)),
                     peg_offset=rng.normal(0.0, cfg.peg_position, 2))
+
+
+def built_scene(scene: SceneConfig, draw: CellDraw) -> SceneConfig:
+    """The scene as the cell is really built: the fixture's yaw and the peg's position off
+    their nominal values by the draw (the controller keeps the nominal ones)."""
+    plat = scene.platform
+    peg = (plat.peg_offset[0] + float(draw.peg_offset[0]), plat.peg_offset[1] + float(draw.peg_offset[1]))
+    return dataclasses.replace(scene, platform=dataclasses.replace(plat, yaw=plat.yaw + draw.platform_yaw,
+                                                                    peg_offset=peg))
 
 
 def noisy_rgb(rgb: NDArray[np.uint8], cfg: RealismConfig, rng: np.random.Generator) -> NDArray[np.uint8]:

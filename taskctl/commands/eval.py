@@ -84,6 +84,8 @@ def _add_align(sub: Any) -> None:
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--offline", action="store_true", help="evaluate in the offline grid env instead")
     p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
+    p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
+                   help="the cell: a real cell's residual errors and sensor noise (default), or none")
     p.add_argument("--policy-only", action="store_true",
                    help="the policy's offsets alone (the paper's system): no local search when it stops")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="Align.KEY=VALUE",
@@ -106,7 +108,7 @@ def _align(args: argparse.Namespace) -> int:
         if args.policy_only:
             overrides["local_search"] = False
         res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress,
-                             align_overrides=overrides)
+                             align_overrides=overrides, backend={"type": "pybullet", "world": args.world})
     t = res.get("time_s", {})
     print(f"{res['method']} ({res['mode']}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
           + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")
@@ -182,6 +184,8 @@ def _add_paper(sub: Any) -> None:
     p.add_argument("--pipeline-policy", default=None,
                    help="Align policy for the pipeline (default: models/policies/ppo_finetuned if present, else ppo)")
     p.add_argument("--budget-s", type=float, default=50.0, help="stage-2 time budget per trial (s, default 50)")
+    p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
+                   help="the cell: a real cell's residual errors and sensor noise (default), or none")
     p.add_argument("--perturb", action="append", default=[], metavar="NAME=VALUE",
                    help="repeatable; one of: " + "; ".join(f"{k}: {v}" for k, v in PERTURBATIONS.items()))
     p.add_argument("--perturb-starts", type=int, default=30, help="starts per method under each perturbation")
@@ -200,7 +204,7 @@ def _paper(args: argparse.Namespace) -> int:
     pa = PaperArgs(starts=args.starts, seed=args.seed, methods=tuple(m for m in METHODS if m in args.methods),
                    pipeline_seeds=args.pipeline_seeds, pipeline_config=args.pipeline_config,
                    pipeline_policy=args.pipeline_policy, budget_s=args.budget_s,
-                   perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts)
+                   perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts, world=args.world)
     res = run_paper(pa, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                     fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)
     for s in res["methods"].values():

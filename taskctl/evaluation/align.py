@@ -70,14 +70,20 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
     runner = AlignTrials(method, policy, backend=backend, align_overrides=overrides)
     try:
         wall0 = time.perf_counter()
-        trials = [runner.trial(tuple(s)) for s in tqdm(draw_starts(starts, seed), desc=f"align {method}",
-                                                       unit="trial", disable=not progress)]
+        trials = [runner.trial(tuple(s), cell_seed=cell_seed(seed, i))
+                  for i, s in enumerate(tqdm(draw_starts(starts, seed), desc=f"align {method}", unit="trial",
+                                             disable=not progress))]
         extra = {"mode": "sim", "seed": seed, "wall_time_s": round(time.perf_counter() - wall0, 2),
                  "policy_only": method != "spiral" and overrides.get("local_search", True) is False,
                  "world": runner.world, "align_overrides": overrides}
         return summarise(method, trials, extra)
     finally:
         runner.close()
+
+
+def cell_seed(seed: int, index: int) -> int:
+    """The seed of trial ``index``'s re-calibrated cell (the same for every method)."""
+    return int(np.random.SeedSequence([seed, index, 0xCE11]).generate_state(1, dtype=np.uint32)[0])
 
 
 def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:

@@ -81,7 +81,7 @@ class _CameraMount(Perturbation, ABC):
             raise missing_capability(cam, TrueMount, f"--perturb {self.key}")
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
-        cam.set_true_mount(cam.X_HC @ self.offset(axis))  # Detect/Align keep cam.X_HC (nominal)
+        cam.set_true_mount(cam.render_mount() @ self.offset(axis))  # on top of the cell's; Detect/Align keep X_HC
         return lambda: cam.set_true_mount(None)
 
 

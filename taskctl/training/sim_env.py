@@ -169,6 +169,8 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         """
 
         super().reset(seed=seed)
+        if self.trials.imperfect is not None:  # each episode a re-calibrated cell (realistic world)
+            self.trials.imperfect.redraw(int(self.np_random.integers(2**31)))
         self._stop_align()
         given = (options or {}).get("start_mm")
         why = ""

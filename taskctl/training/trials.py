@@ -19,7 +19,7 @@ from behaviors.align import Align, AlignParams
 from behaviors.approach import ApproachParams, ApproachUntilForce
 from behaviors.grasp import Grasp, GraspParams
 from hw import registry
-from hw.capabilities import Snapshots, missing_capability
+from hw.capabilities import CellImperfections, Snapshots, missing_capability
 from hw.interface import RobotSystem
 from taskctl import keys
 from taskctl.clock import SimTimeout
@@ -124,13 +124,14 @@ class AlignTrials:
 
         self.method, self.policy = method, policy
         self.align_overrides = dict(align_overrides or {})
-        #: the cell's world (see hw.pybullet.world): how imperfect the simulated cell is
-        self.world = str((backend or {}).get("world", "ideal"))
         system = registry.create(backend or {"type": "pybullet"}, "eval align")
         if not isinstance(system, Snapshots):
             raise missing_capability(system, Snapshots, "eval align (every trial starts from the grasped state)")
         self.system: RobotSystem = system
         self.snapshots: Snapshots = system  # the same system: its state saved after the grasp
+        #: the cell's world (hw.capabilities.CellImperfections): how imperfect the simulated cell is
+        self.imperfect: CellImperfections | None = system if isinstance(system, CellImperfections) else None
+        self.world = self.imperfect.world if self.imperfect is not None else "ideal"
         self.system.configure()
         self.system.activate()
         self.robot = RobotMotion(self.system)
@@ -162,8 +163,17 @@ class AlignTrials:
         res = run_tree(approach, sys, max_sim_time=20, setup_kwargs={"robot": self.robot}, settle_s=0.0)
         return None if res.success else f"approach failed: {approach.feedback_message}"
 
-    def trial(self, start_mm: tuple[float, float], budget_s: float = BUDGET_S) -> dict[str, Any]:
-        """Approach from ``start_mm`` and align within ``budget_s`` simulated seconds."""
+    def trial(self, start_mm: tuple[float, float], budget_s: float = BUDGET_S,
+              cell_seed: int | None = None) -> dict[str, Any]:
+        """Approach from ``start_mm`` and align within ``budget_s`` simulated seconds.
+
+        ``cell_seed``: in a realistic cell, a re-calibrated cell for this trial (its own
+        hand-eye residual and sensor-noise streams, drawn from the seed); the record says which.
+        """
+        cell: dict[str, Any] = {}
+        if self.imperfect is not None and cell_seed is not None:
+            self.imperfect.redraw(cell_seed)
+            cell = self.imperfect.imperfections()
 
         sys = self.system
         failed = self.approach(start_mm)
@@ -192,4 +202,5 @@ class AlignTrials:
         return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok,
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
                 "note": align.feedback_message, **measured_path_summary(recorder.until_drop(), peg),
-                "travel_mm_by_phase": recorder.travel_by_phase(), **align.run.attribution()}
+                "travel_mm_by_phase": recorder.travel_by_phase(), **align.run.attribution(),
+                **({"cell": cell} if cell else {})}

@@ -22,7 +22,7 @@ from taskctl.evaluation.paper.log import open_log, record_key
 from taskctl.evaluation.paper.report import discussion, report_markdown
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
 
-SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0)
+SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0, world="ideal")
 
 
 def _results(out: Path) -> dict[tuple[str, str, str, int], dict[str, Any]]:
@@ -112,7 +112,8 @@ def test_cli_rejects_bad_arguments(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_perturbations_change_the_cell() -> None:
     from hw import registry
 
-    sys: Any = registry.create({"type": "pybullet"}, "test")  # the pybullet system (camera.pose)
+    # the pybullet system (camera.pose), ideal: the perturbation's own effect, without sensor noise
+    sys: Any = registry.create({"type": "pybullet", "world": "ideal"}, "test")
     sys.configure()
     sys.activate()
     try:

@@ -15,11 +15,14 @@ import numpy as np
 import pytest
 
 from hw.interface import ReturnType, RobotSystem, State, Wrench
-from hw.pybullet import PybulletSystem
+from hw.pybullet import BackendConfig, PybulletSystem
 from taskctl.errors import LifecycleError
 from tests.backend import MapWrench, TinySystem
 
-BACKENDS: dict[str, Callable[[], RobotSystem]] = {"pybullet": PybulletSystem, "tiny": TinySystem}
+BACKENDS: dict[str, Callable[[], RobotSystem]] = {
+    "pybullet": lambda: PybulletSystem(BackendConfig(world="ideal")),  # exact readings: the lifecycle alone
+    "tiny": TinySystem,
+}
 
 
 @pytest.fixture(params=sorted(BACKENDS))

@@ -18,6 +18,7 @@ import pytest
 from behaviors.grasp import Grasp, GraspParams
 from hw.interface import ReturnType, RGBDFrame, Wrench
 from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet.scene import SceneConfig
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.runner import run_tree
 from tests.backend import MapWrench
@@ -29,7 +30,7 @@ EMPTY_XY = (0.30, 0.45)
 
 @pytest.fixture(scope="module")
 def system() -> Iterator[PybulletSystem]:
-    s = PybulletSystem(BackendConfig())
+    s = PybulletSystem(BackendConfig(world="ideal"))  # the sensors' physics, without their noise
     s.configure()
     s.activate()
     yield s
@@ -145,3 +146,31 @@ def test_zero_removes_the_weight_and_a_nan_is_never_the_bias(system: PybulletSys
         ft.faults.remove(nan)
     rest(system, 0.05)
     assert np.abs(ft.read().force).max() < 0.05
+
+
+def test_the_realistic_world_has_real_sensors_and_a_calibration_residual() -> None:
+    """The default world: F/T noise at the stated level, a hand-eye residual the controller's
+    nominal mount does not know, a re-calibration that draws another, determinism by seed."""
+    s = PybulletSystem(BackendConfig(scene=SceneConfig(seed=4)))
+    s.configure()
+    s.activate()
+    try:
+        assert s.world == "realistic"
+        forces = []
+        for _ in range(200):
+            s.arm.hold()
+            s.step()
+            forces.append(s.ft.read().force)
+        f = np.asarray(forces)
+        assert 0.03 < float(np.diff(f[:, 0]).std()) / np.sqrt(2) < 0.08  # 0.05 N white noise
+        X_err = np.linalg.inv(s.camera.X_HC) @ s.camera.render_mount()
+        assert 1e-5 < float(np.linalg.norm(X_err[:3, 3])) < 0.005  # the images come from another mount
+        before = s.imperfections()
+        s.redraw(11)
+        after = s.imperfections()
+        assert after["camera_mount_translation_m"] != before["camera_mount_translation_m"]
+        assert after["platform_yaw_error_rad"] == before["platform_yaw_error_rad"]  # the fixture stays
+        s.redraw(11)
+        assert s.imperfections() == after
+    finally:
+        s.shutdown()

@@ -31,10 +31,10 @@ _CELLS: dict[tuple[str, str], Any] = {}  # per worker process: (method, backend 
 _MAX_CELLS = 6
 
 
-def _cell(method: str, pert: Perturbation | None) -> Any:
+def _cell(method: str, pert: Perturbation | None, world: str = "realistic") -> Any:
     """This process's AlignTrials for the method (and scene perturbation), built once and kept."""
 
-    backend = pert.backend() if pert is not None else {}
+    backend = {**(pert.backend() if pert is not None else {}), "world": world}
     key = (method, json.dumps(backend, sort_keys=True))
     if key in _CELLS:
         _CELLS[key] = _CELLS.pop(key)  # most recently used last
@@ -71,7 +71,7 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
     import py_trees
 
     pert = parse_perturbation(task["perturb"]) if task["perturb"] else None
-    cell = _cell(task["method"], pert)
+    cell = _cell(task["method"], pert, str(task.get("world", "realistic")))
     bb = py_trees.blackboard.Blackboard
     for name in _TRIAL_KEYS:
         k = getattr(keys, name)
@@ -83,7 +83,7 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
         cam.seed_noise([seed, 17])
     undo = pert.install(cell.system, np.random.default_rng([seed, 23])) if pert is not None else (lambda: None)
     try:
-        res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]))
+        res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]), cell_seed=seed)
     finally:
         undo()
     res.pop("start_mm", None)
@@ -92,6 +92,7 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
 
 def _pipeline_run(task: Mapping[str, Any]) -> dict[str, Any]:
     overrides = [f"Align.policy={task['policy']}"] if task.get("policy") else []
+    overrides.append(f"backend.world={task.get('world', 'realistic')}")
     summary = run_assembly(load_run_config(task["config"], overrides, seed=int(task["seed"])))
     stages = {s["name"]: s["sim_time_s"] for s in summary["stages"]}
     s1 = sum(stages.get(n, 0.0) for n in STAGE1)

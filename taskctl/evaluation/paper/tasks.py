@@ -70,12 +70,13 @@ class PaperArgs:
     budget_s: float = 50.0
     perturb: tuple[str, ...] = ()
     perturb_starts: int = 30
+    world: str = "realistic"  # the cell's world (hw.pybullet.world): "realistic" or "ideal"
 
     def header(self) -> dict[str, Any]:
         return {"starts": self.starts, "seed": self.seed, "methods": list(self.methods),
                 "pipeline_seeds": self.pipeline_seeds, "pipeline_config": self.pipeline_config,
                 "pipeline_policy": self.pipeline_policy, "budget_s": self.budget_s,
-                "perturb": list(self.perturb), "perturb_starts": self.perturb_starts}
+                "perturb": list(self.perturb), "perturb_starts": self.perturb_starts, "world": self.world}
 
     def command(self, out: str | Path, workers: int, backend: str) -> str:
         """The ``taskctl eval paper`` command line that reproduces (or resumes) this evaluation."""
@@ -92,6 +93,8 @@ class PaperArgs:
             parts += ["--perturb", p]
         if self.perturb:
             parts += ["--perturb-starts", str(self.perturb_starts)]
+        if self.world != PaperArgs.world:
+            parts += ["--world", self.world]
         return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -117,11 +120,12 @@ def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str,
                 tasks.append({"kind": "trial", "method": method, "perturb": perturb, "index": i,
                               "start_mm": [round(float(v), 6) for v in starts[i]],
                               "seed": trial_seed(args.seed, i, perturb), "budget_s": args.budget_s,
-                              "policy_id": available[method]})
+                              "policy_id": available[method], "world": args.world})
     if args.pipeline_seeds:
         pol = pipeline_policy(args)
         for i in range(args.pipeline_seeds):
             tasks.insert(min(len(tasks), i * 4), {  # spread among the long trials
                 "kind": "pipeline", "method": "pipeline", "perturb": "", "index": i, "start_mm": None,
-                "seed": args.seed + i, "config": args.pipeline_config, "policy": pol, "policy_id": pol})
+                "seed": args.seed + i, "config": args.pipeline_config, "policy": pol, "policy_id": pol,
+                "world": args.world})
     return tasks
