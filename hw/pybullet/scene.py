@@ -25,7 +25,13 @@ from taskctl.config import nonnegative, positive
 class PhysicsConfig:
     time_step: float = positive(0.001)  # s; 1 kHz (see notes/physics.md)
     solver_iterations: int = positive(50)
-    collision_margin: float = positive(2e-5)  # m, on the gears' convex pieces
+    # m, on the cell's bodies (gear pieces shrunk by it): a margin rounds every edge by its
+    # size, so 2e-5 let a 0.19 mm offset slide on; 1e-6 blocks within 3 um of the geometry
+    collision_margin: float = positive(1e-6)
+    # m, contact points farther than this are dropped (pybullet default 0.02: stale points
+    # caught the bore's rim); also pads every bounding box, so smaller is cheaper
+    contact_breaking_threshold: float = positive(5e-4)
+    contact_slop: float = nonnegative(1e-5)  # m, penetration left uncorrected (resting contacts sink this); pybullet's default
     gravity: float = positive(9.81)  # m/s^2
 
 

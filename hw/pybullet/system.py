@@ -259,7 +259,8 @@ class PybulletSystem(RobotSystem):
         p.setTimeStep(ph.time_step, physicsClientId=cid)
         p.setGravity(0, 0, -ph.gravity, physicsClientId=cid)
         p.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations, deterministicOverlappingPairs=1,
-                                    physicsClientId=cid)
+                                    contactBreakingThreshold=ph.contact_breaking_threshold,
+                                    contactSlop=ph.contact_slop, physicsClientId=cid)
         flags = p.URDF_ENABLE_CACHED_GRAPHICS_SHAPES
         if not (cfg.panda.render_robot or cfg.gui):
             flags |= p.URDF_IGNORE_VISUAL_SHAPES
