@@ -34,11 +34,11 @@ def _insertion(args: argparse.Namespace) -> int:
 
     res = bench_insertion(seed=args.seed)
     t = Table(title="guarded descent onto the peg (clearance 0.15 mm radial)")
-    for col in ("offset mm", "seated", "peak Fz N", "final height mm"):
+    for col in ("offset mm", "direction deg", "outcome", "peak Fz N", "final height mm", "penetration mm"):
         t.add_column(col, justify="right")
     for r in res["trials"]:
-        t.add_row(f"{r['offset_mm']:.2f}", "yes" if r["seated"] else "no", f"{r['peak_force_z_n']:.1f}",
-                  f"{r['final_height_mm']:+.3f}")
+        t.add_row(f"{r['offset_mm']:.2f}", f"{r['direction_deg']:g}", r["outcome"], f"{r['peak_force_z_n']:.1f}",
+                  f"{r['final_height_mm']:+.3f}", f"{r['peak_penetration_mm']:.4f}")
     c = Console()
     c.print(t)
     m = res["mesh"]
@@ -46,9 +46,11 @@ def _insertion(args: argparse.Namespace) -> int:
             f"rotary search meshed={m['rotary_search_meshed']} ({m['rotary_search_time_s']:.2f} s)")
     if args.json:
         write_json(args.json, res)
-    ok = all(r["seated"] == (r["offset_mm"] <= 0.1) for r in res["trials"] if r["offset_mm"] <= 0.1 or r["offset_mm"] >= 0.3)
-    ok = ok and m["in_phase_seated"] and m["half_pitch_blocked"] and m["rotary_search_meshed"]
-    return 0 if ok else 1
+    k = res["contract"]
+    c.print("effective / geometric radial clearance (mm) by direction: " + ", ".join(
+        f"{e['direction_deg']:g} deg {e['effective_mm']:.4f} / {e['geometric_mm']:.4f}" for e in res["clearance"])
+        + f"; peak penetration {k['peak_penetration_mm']:.4f} mm")
+    return 0 if k["ok"] else 1
 
 
 def _motion(args: argparse.Namespace) -> int:

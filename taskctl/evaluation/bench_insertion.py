@@ -1,9 +1,16 @@
 """The physics contract of the cell: does the bore seat on the peg when (and only when) it
 should, and do the teeth block or mesh as real teeth do?
 
-With the gear held in the gripper (grasped by the real ``Grasp`` behaviour), each trial puts
-the gear's axis at a known lateral offset from the peg's axis (simulator ground truth: this
-checks physics, not perception) and runs the real ``ApproachUntilForce`` guarded descent.
+With the gear held in the gripper (grasped by the real ``Grasp`` behaviour), each trial
+starts from the same snapshot, puts the gear's axis at a known lateral offset from the
+peg's axis (simulator ground truth, the grasp offset included: this checks physics, not
+perception) with its teeth in phase with the mounted gear, and runs the real
+``ApproachUntilForce`` guarded descent. A trial *seats* when the gear ends on the peg's
+shoulder at the geometric seat height, is *blocked* when it ends on the peg's top face,
+and *stopped* anywhere else (a jam, or the teeth). The radial clearance is 0.15 mm on the
+bore's flats (0.152 mm in the directions swept), so every offset up to 0.14 mm must seat
+and every offset from 0.16 mm must be blocked, with the contacts sinking at most 0.03 mm.
+
 Then the mesh checks: teeth in phase (the gear should slide down into mesh untouched), half
 a tooth pitch out (blocked on the mounted gear's teeth) and, from there, the bounded rotary
 search of ``RotateToMesh``.
@@ -11,11 +18,14 @@ search of ``RotateToMesh``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 import py_trees
+import pybullet as p
+from numpy.typing import NDArray
 
 from behaviors.approach import ApproachParams, ApproachUntilForce
 from behaviors.grasp import Grasp, GraspParams
@@ -23,21 +33,45 @@ from behaviors.mesh import RotateParams, RotateToMesh
 from behaviors.move import Retreat, RetreatParams
 from hw.pybullet import BackendConfig, PybulletSystem
 from taskctl import keys
-from taskctl.motion.robot import RobotMotion
+from taskctl.errors import RunError
+from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.runner import run_tree
 
-OFFSETS_MM = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 3.0)
+OFFSETS_MM = (0.0, 0.05, 0.1, 0.12, 0.14, 0.15, 0.16, 0.18, 0.2, 0.25, 0.3, 0.5, 1.0, 3.0)
+#: directions of the offsets in the platform frame P: +x (towards the mounted gear), +y, -x, -y
+DIRECTIONS_DEG = (0.0, 90.0, 180.0, 270.0)
+SEATS_UP_TO_MM = 0.14  # every offset up to this seats
+BLOCKED_FROM_MM = 0.16  # every offset from this is blocked
+PENETRATION_MAX_MM = 0.03  # deepest contact allowed during a trial
+CLEARANCE_TOLERANCE_MM = 0.01  # the onset of blocking is the geometric play within this
+CLEARANCE_RESOLUTION_MM = 0.001  # the bisection of the onset stops at this bracket
+#: m: a resting gear is at its seat (or on the peg top) within this. Resting contacts sink by
+#: the contact slop (10 um) and the contract allows 30 um of penetration; the next place the
+#: gear can stop, a jam in the bore or the mounted gear's teeth, is 0.1 mm to 10 mm away.
+HEIGHT_TOLERANCE = 0.05e-3
+ENTRY_HEIGHT = 0.2e-3  # m above the peg top: the gear's offset is read last at this height
 
 
-class _Peak(py_trees.behaviour.Behaviour):
-    """Records the peak vertical force while its sibling runs (never finishes by itself)."""
+class _Monitor(py_trees.behaviour.Behaviour):
+    """Records, at every control tick while its sibling runs, the peak vertical force, the
+    deepest contact between the held gear and the platform's bodies (pybullet's
+    ``contactDistance``, negative when penetrating) and the gear's lateral offset from the
+    peg's axis on its way down to the peg top. Never finishes by itself."""
 
     def __init__(self, system: PybulletSystem) -> None:
-        super().__init__("peak")
-        self.system, self.peak = system, 0.0
+        super().__init__("monitor")
+        self.system, self.peak, self.penetration = system, 0.0, 0.0
+        self.entry = np.full(2, np.nan)
 
     def update(self) -> py_trees.common.Status:
-        self.peak = max(self.peak, float(self.system.ft.read().force[2]))
+        sys, cell = self.system, self.system.cell
+        self.peak = max(self.peak, float(sys.ft.read().force[2]))
+        for body in cell.platform_bodies:
+            for c in p.getContactPoints(cell.gear, body, physicsClientId=sys.cid):
+                self.penetration = max(self.penetration, -float(c[8]))
+        X = sys.cell_truth.gear_pose()
+        if X[2, 3] > cell.peg_top_z + ENTRY_HEIGHT:
+            self.entry = X[:2, 3] - cell.peg_axis_xy
         return py_trees.common.Status.RUNNING
 
 
@@ -46,23 +80,51 @@ def _tool_yaw(robot: RobotMotion) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
+def _in_phase_yaw(system: PybulletSystem, robot: RobotMotion) -> float:
+    """The tool yaw at which the held gear's teeth are in phase with the mounted gear's."""
+    return _tool_yaw(robot) - system.cell_truth.gear_yaw_error()
+
+
+def _grasp_shift(system: PybulletSystem, robot: RobotMotion, yaw: float) -> NDArray[np.float64]:
+    """World x/y (m) from the tool centre point to the held gear's axis once the tool is at ``yaw``."""
+    X_TG = np.linalg.inv(robot.tcp_pose()) @ system.cell_truth.gear_pose()
+    return (tool_down((0.0, 0.0, 0.0), yaw)[:3, :3] @ X_TG[:3, 3])[:2]
+
+
 def _guarded_descent(system: PybulletSystem, robot: RobotMotion, offset_xy: tuple[float, float],
                      yaw: float, f_z: float, travel: float = 0.02) -> dict[str, Any]:
+    """ApproachUntilForce with the gear's axis ``offset_xy`` (m, world) from the peg's axis."""
     peg = system.cell_truth.peg_top()
+    shift = _grasp_shift(system, robot, yaw)
     bb = py_trees.blackboard.Blackboard
-    bb.set(keys.PEG_POSITION, peg + (offset_xy[0], offset_xy[1], 0.0))
+    bb.set(keys.PEG_POSITION, peg + (offset_xy[0] - shift[0], offset_xy[1] - shift[1], 0.0))
     bb.set(keys.TOOL_YAW, yaw)
-    peak = _Peak(system)
+    monitor = _Monitor(system)
     # on_peg_depth: let a seated bore slide on down to the teeth (the default stops 3 mm down)
     approach = ApproachUntilForce("ApproachUntilForce", ApproachParams(f_z=f_z, f_max=1e3, travel=travel,
                                                                        on_peg_depth=travel))
     root = py_trees.composites.Parallel("descent", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([approach]),
-                                        children=[approach, peak])
+                                        children=[approach, monitor])
     run_tree(root, system, max_sim_time=20, setup_kwargs={"robot": robot})
-    X = system.cell_truth.gear_pose()
-    return {"seated": bool(system.cell_truth.seated()), "peak_force_z_n": round(peak.peak, 3),
+    truth, cell = system.cell_truth, system.cell
+    X = truth.gear_pose()
+    outcome = _outcome(system)
+    return {"seated": outcome == "seated", "outcome": outcome,
+            "peak_force_z_n": round(monitor.peak, 3),
+            "peak_penetration_mm": round(monitor.penetration * 1e3, 4),
             "final_height_mm": round((X[2, 3] - peg[2]) * 1e3, 4),
-            "lateral_error_mm": round(system.cell_truth.lateral_error() * 1e3, 4)}
+            "seat_height_error_mm": round((X[2, 3] - cell.shoulder_top_z) * 1e3, 4),
+            "entry_offset_mm": round(float(np.hypot(*monitor.entry)) * 1e3, 4),
+            "lateral_error_mm": round(truth.lateral_error() * 1e3, 4)}
+
+
+def _outcome(system: PybulletSystem) -> str:
+    """``seated`` (on the shoulder at the geometric seat height), ``blocked`` (on the peg's
+    top face) or ``stopped`` (anywhere else) for the gear's pose now."""
+    z, cell = system.cell_truth.gear_pose()[2, 3], system.cell
+    if abs(z - cell.shoulder_top_z) <= HEIGHT_TOLERANCE and system.cell_truth.lateral_error() < 0.5e-3:
+        return "seated"
+    return "blocked" if abs(z - cell.peg_top_z) <= HEIGHT_TOLERANCE else "stopped"
 
 
 def _lift(system: PybulletSystem, robot: RobotMotion, height: float = 0.03) -> None:
@@ -70,48 +132,136 @@ def _lift(system: PybulletSystem, robot: RobotMotion, height: float = 0.03) -> N
              setup_kwargs={"robot": robot})
 
 
-def bench_insertion(offsets_mm: tuple[float, ...] = OFFSETS_MM, seed: int = 0, f_z: float = 5.0) -> dict[str, Any]:
-    system = PybulletSystem(BackendConfig())
+def grasped(backend: BackendConfig | None = None) -> tuple[PybulletSystem, RobotMotion]:
+    """An active cell whose gear the real Grasp behaviour holds; shut the system down after use."""
+    system = PybulletSystem(backend or BackendConfig())
     system.configure()
     system.activate()
+    robot = RobotMotion(system)
+    res = run_tree(Grasp("Grasp", GraspParams()), system, max_sim_time=20, setup_kwargs={"robot": robot})
+    if not res.success:
+        system.shutdown()
+        raise RunError(f"bench insertion: the gear could not be grasped ({res.reason})")
+    return system, robot
+
+
+def offset_trial(system: PybulletSystem, robot: RobotMotion, snapshot: dict[str, Any], offset_mm: float,
+                 direction_deg: float, f_z: float = 5.0) -> dict[str, Any]:
+    """One descent from ``snapshot`` with the gear ``offset_mm`` off the peg's axis, in the
+    direction ``direction_deg`` of the platform frame, teeth in phase, down to the shoulder."""
+    system.restore_state(snapshot)
+    a = math.radians(direction_deg)
+    d = system.cell.X_WP[:2, :2] @ np.array([math.cos(a), math.sin(a)]) * offset_mm * 1e-3
+    trial = _guarded_descent(system, robot, (float(d[0]), float(d[1])), _in_phase_yaw(system, robot), f_z,
+                             travel=0.03)
+    return {"offset_mm": offset_mm, "direction_deg": direction_deg, **trial}
+
+
+def _mesh_checks(system: PybulletSystem, robot: RobotMotion, snapshot: dict[str, Any], f_z: float) -> dict[str, Any]:
+    """Teeth in phase, half a pitch out, and the rotary search from there (zero lateral offset)."""
+    system.restore_state(snapshot)
+    yaw0 = _tool_yaw(robot)
+    in_phase = _guarded_descent(system, robot, (0.0, 0.0), _in_phase_yaw(system, robot), f_z, travel=0.03)
+    in_phase_seated = bool(system.cell_truth.meshed())
+    system.restore_state(snapshot)
+    half = _guarded_descent(system, robot, (0.0, 0.0), _in_phase_yaw(system, robot) + system.gear_spec.pitch_angle / 2,
+                            f_z, travel=0.03)
+    py_trees.blackboard.Blackboard.set(keys.TOOL_YAW, yaw0)  # the grasp's nominal yaw
+    # the descent stopped on the teeth: the rotary search measures its depths from the peg top
+    py_trees.blackboard.Blackboard.set(keys.PEG_TOP_Z, float(system.cell_truth.peg_top()[2]))
+    half_blocked = bool(system.cell_truth.seated() and not system.cell_truth.meshed()
+                        and half["final_height_mm"] > -4.5)
+    rotate = RotateToMesh("RotateToMesh", RotateParams())
+    rot = run_tree(rotate, system, max_sim_time=10, setup_kwargs={"robot": robot})
+    return {"in_phase_seated": in_phase_seated, "half_pitch_blocked": half_blocked,
+            "rotary_search_meshed": bool(rot.success and system.cell_truth.meshed()),
+            "in_phase_final_height_mm": in_phase["final_height_mm"],
+            "half_pitch_final_height_mm": half["final_height_mm"],
+            "in_phase_peak_penetration_mm": in_phase["peak_penetration_mm"],
+            "rotary_search_time_s": round(rot.sim_time, 3),
+            "rotary_search_message": rotate.feedback_message}
+
+
+def directions(seed: int) -> tuple[float, ...]:
+    """Seed 0: +x, +y, -x, -y of the platform frame; otherwise four evenly spaced from a seeded angle."""
+    if seed == 0:
+        return DIRECTIONS_DEG
+    start = float(np.random.default_rng(seed).uniform(0.0, 90.0))
+    return tuple(round(start + k * 90.0, 3) for k in range(4))
+
+
+def geometric_clearance(system: PybulletSystem, direction_deg: float) -> float:
+    """Radial play (m) of the held gear's polygonal bore on the peg in the platform-frame
+    direction ``direction_deg``, with the teeth in phase (the trials' yaw): the flats give
+    bore - peg radius, the corners up to 1/cos(pi/n) of that."""
+    spec, X = system.gear_spec, system.cell_truth.gear_pose()
+    gear_yaw = math.atan2(X[1, 0], X[0, 0]) - system.cell_truth.gear_yaw_error()
+    a = math.radians(direction_deg) + system.cell.platform_yaw - gear_yaw
+    seg = 2 * math.pi / spec.hub_segments
+    off_flat = (a + seg / 2) % seg - seg / 2  # from the nearest flat's normal
+    return (spec.bore_radius - system.cfg.scene.parts.peg_radius) / math.cos(off_flat)
+
+
+def clearance_onset(system: PybulletSystem, robot: RobotMotion, snapshot: dict[str, Any], direction_deg: float,
+                    lo_mm: float, hi_mm: float, resolution_mm: float, f_z: float = 5.0) -> dict[str, Any]:
+    """Bisect the offset at which the gear stops seating (``lo_mm`` seats, ``hi_mm`` is blocked)."""
+    trials = 0
+    stopped: list[float] = []
+    while hi_mm - lo_mm > resolution_mm:
+        mid = round((lo_mm + hi_mm) / 2, 6)
+        outcome = offset_trial(system, robot, snapshot, mid, direction_deg, f_z)["outcome"]
+        trials += 1
+        if outcome == "seated":
+            lo_mm = mid
+        else:
+            hi_mm = mid
+            if outcome != "blocked":
+                stopped.append(mid)
+    return {"direction_deg": direction_deg, "effective_mm": round((lo_mm + hi_mm) / 2, 5),
+            "geometric_mm": round(geometric_clearance(system, direction_deg) * 1e3, 5),
+            "seats_at_mm": lo_mm, "blocked_at_mm": hi_mm, "trials": trials, "stopped_at_mm": stopped}
+
+
+def _bracket(trials: list[dict[str, Any]], direction_deg: float) -> tuple[float, float]:
+    """The smallest blocked offset (mm) in a direction and the largest seated one below it."""
+    mine = [t for t in trials if t["direction_deg"] == direction_deg or t["offset_mm"] == 0]
+    hi = min((t["offset_mm"] for t in mine if t["outcome"] == "blocked"), default=max(OFFSETS_MM))
+    lo = max((t["offset_mm"] for t in mine if t["outcome"] == "seated" and t["offset_mm"] < hi), default=0.0)
+    return lo, hi
+
+
+def contract(trials: list[dict[str, Any]], mesh: dict[str, Any], clearance: list[dict[str, Any]]) -> dict[str, Any]:
+    """The clearance contract on sharp edges: the trials seat up to 0.14 mm and are blocked
+    from 0.16 mm, no contact sinks more than 0.03 mm, the bisected onset of blocking is the
+    geometric play within 0.01 mm in every direction, and the mesh checks pass."""
+    seats = all(t["outcome"] == "seated" for t in trials if t["offset_mm"] <= SEATS_UP_TO_MM)
+    blocked = all(t["outcome"] == "blocked" for t in trials if t["offset_mm"] >= BLOCKED_FROM_MM)
+    deepest = max((t["peak_penetration_mm"] for t in trials), default=0.0)
+    worst = max((abs(c["effective_mm"] - c["geometric_mm"]) for c in clearance), default=0.0)
+    clearance_ok = worst <= CLEARANCE_TOLERANCE_MM and not any(c["stopped_at_mm"] for c in clearance)
+    mesh_ok = bool(mesh["in_phase_seated"] and mesh["half_pitch_blocked"] and mesh["rotary_search_meshed"])
+    return {"seats_up_to_mm": SEATS_UP_TO_MM, "blocked_from_mm": BLOCKED_FROM_MM,
+            "penetration_max_mm": PENETRATION_MAX_MM, "clearance_tolerance_mm": CLEARANCE_TOLERANCE_MM,
+            "peak_penetration_mm": deepest, "worst_clearance_error_mm": round(worst, 5),
+            "seats": seats, "blocked": blocked, "penetration_ok": deepest <= PENETRATION_MAX_MM,
+            "clearance_ok": clearance_ok, "mesh_ok": mesh_ok,
+            "ok": bool(seats and blocked and deepest <= PENETRATION_MAX_MM and clearance_ok and mesh_ok)}
+
+
+def bench_insertion(offsets_mm: tuple[float, ...] | None = None, seed: int = 0, f_z: float = 5.0,
+                    backend: BackendConfig | None = None) -> dict[str, Any]:
+    """Every offset (default :data:`OFFSETS_MM`) in four directions (offset 0 once), the
+    bisected onset of blocking in each, the mesh checks, and the contract."""
+    dirs = directions(seed)
+    system, robot = grasped(backend)
     try:
-        robot = RobotMotion(system)
-        res = run_tree(Grasp("Grasp", GraspParams()), system, max_sim_time=20, setup_kwargs={"robot": robot})
-        if not res.success:
-            raise RuntimeError(f"the gear could not be grasped ({res.reason})")
-        rng = np.random.default_rng(seed)
-        trials = []
-        yaw0 = _tool_yaw(robot)
-        for off in offsets_mm:
-            ang = rng.uniform(0, 2 * math.pi)  # direction of the offset, seeded
-            d = off * 1e-3
-            trial = _guarded_descent(system, robot, (d * math.cos(ang), d * math.sin(ang)), yaw0, f_z)
-            trials.append({"offset_mm": off, **trial})
-            _lift(system, robot, 0.03 if trial["seated"] else 0.01)
-        # Mesh checks at zero offset: yaw the tool so the teeth are in phase, then half a pitch out.
-        pitch = system.gear_spec.pitch_angle
-        in_phase = _guarded_descent(system, robot, (0.0, 0.0), _tool_yaw(robot) - system.cell_truth.gear_yaw_error(),
-                                    f_z, travel=0.03)
-        in_phase_seated = bool(system.cell_truth.meshed())
-        _lift(system, robot, 0.03)
-        half = _guarded_descent(system, robot, (0.0, 0.0),
-                                _tool_yaw(robot) - system.cell_truth.gear_yaw_error() + pitch / 2, f_z, travel=0.03)
-        py_trees.blackboard.Blackboard.set(keys.TOOL_YAW, yaw0)  # the grasp's nominal yaw
-        # the descent stopped on the teeth: the rotary search measures its depths from the peg top
-        py_trees.blackboard.Blackboard.set(keys.PEG_TOP_Z, float(system.cell_truth.peg_top()[2]))
-        half_blocked = bool(system.cell_truth.seated() and not system.cell_truth.meshed()
-                            and half["final_height_mm"] > -4.5)
-        rotate = RotateToMesh("RotateToMesh", RotateParams())
-        rot = run_tree(rotate, system, max_sim_time=10, setup_kwargs={"robot": robot})
-        rotary = bool(rot.success and system.cell_truth.meshed())
-        return {
-            "trials": trials,
-            "mesh": {"in_phase_seated": in_phase_seated, "half_pitch_blocked": half_blocked,
-                     "rotary_search_meshed": rotary,
-                     "in_phase_final_height_mm": in_phase["final_height_mm"],
-                     "half_pitch_final_height_mm": half["final_height_mm"],
-                     "rotary_search_time_s": round(rot.sim_time, 3),
-                     "rotary_search_message": rotate.feedback_message},
-        }
+        snapshot = system.save_state()
+        trials = [offset_trial(system, robot, snapshot, off, d, f_z)
+                  for off in (OFFSETS_MM if offsets_mm is None else offsets_mm) for d in (dirs if off > 0 else dirs[:1])]
+        clearance = [clearance_onset(system, robot, snapshot, d, *_bracket(trials, d), CLEARANCE_RESOLUTION_MM, f_z)
+                     for d in dirs]
+        mesh = _mesh_checks(system, robot, snapshot, f_z)
+        return {"physics": dataclasses.asdict(system.cfg.scene.physics), "trials": trials, "clearance": clearance,
+                "mesh": mesh, "contract": contract(trials, mesh, clearance)}
     finally:
         system.shutdown()

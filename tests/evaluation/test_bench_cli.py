@@ -8,16 +8,30 @@ from pathlib import Path
 import pytest
 
 from taskctl.cli import main
+from taskctl.evaluation import bench_insertion
 
 
-def test_bench_insertion_meets_the_physics_contract(tmp_path: Path) -> None:
+def test_bench_insertion_meets_the_clearance_contract(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # a short sweep (the full one is docs/results/bench_insertion.json): one offset each side of
+    # the 0.15 mm play and one far off, in four directions, the onset bisected to 5 um
+    monkeypatch.setattr(bench_insertion, "OFFSETS_MM", (0.0, 0.14, 0.16, 1.0))
+    monkeypatch.setattr(bench_insertion, "CLEARANCE_RESOLUTION_MM", 0.005)
     out = tmp_path / "insertion.json"
     assert main(["bench", "insertion", "--json", str(out)]) == 0  # exit 1 when the contract fails
     res = json.loads(out.read_text())
-    seated = {t["offset_mm"]: t["seated"] for t in res["trials"]}
-    assert sorted(seated) == [0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 3.0]
-    assert all(seated[o] for o in (0.0, 0.05, 0.1)) and not any(seated[o] for o in (0.3, 0.5, 1.0, 3.0))
-    assert all(set(t) >= {"offset_mm", "seated", "peak_force_z_n", "final_height_mm"} for t in res["trials"])
+    trials = res["trials"]
+    assert sorted({(t["offset_mm"], t["direction_deg"]) for t in trials}) == [(0.0, 0.0)] + [
+        (o, d) for o in (0.14, 0.16, 1.0) for d in (0.0, 90.0, 180.0, 270.0)]
+    assert all(t["outcome"] == ("seated" if t["offset_mm"] <= 0.14 else "blocked") for t in trials)
+    assert all(t["seated"] == (t["outcome"] == "seated") for t in trials)
+    assert max(t["peak_penetration_mm"] for t in trials) <= 0.03
+    assert all(set(t) >= {"offset_mm", "direction_deg", "outcome", "peak_force_z_n", "final_height_mm",
+                          "peak_penetration_mm", "entry_offset_mm"} for t in trials)
+    assert [c["direction_deg"] for c in res["clearance"]] == [0.0, 90.0, 180.0, 270.0]
+    for c in res["clearance"]:  # the effective play is the geometric one (0.150-0.153 mm by direction)
+        assert c["seats_at_mm"] < c["blocked_at_mm"] <= c["seats_at_mm"] + 0.005
+        assert abs(c["effective_mm"] - c["geometric_mm"]) <= 0.01 and 0.15 <= c["geometric_mm"] <= 0.153
+    assert res["contract"]["ok"] and res["physics"]["collision_margin"] > 0
     assert res["mesh"]["in_phase_seated"] and res["mesh"]["half_pitch_blocked"]
     assert res["mesh"]["rotary_search_meshed"]
 

@@ -1,63 +1,92 @@
-"""The contact physics of the insertion: with the gear held by the real Grasp behaviour, the
-real guarded descent (ApproachUntilForce, via bench_insertion's helper) seats the bore on the
-peg at 0 mm lateral offset and stops on the peg top at 1 mm (0.15 mm radial clearance)."""
+"""The contact physics of the insertion, on sharp edges: with the gear held by the real Grasp
+behaviour, the real guarded descent (ApproachUntilForce, via bench_insertion's trial) seats
+the bore on the peg's shoulder at 0 and 0.14 mm lateral offset, is blocked on the peg's top
+at 0.16 mm (0.15 mm radial clearance on the bore's flats), and no contact sinks more than
+0.03 mm. Every trial starts from the same snapshot, just after the grasp."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from typing import Any
 
 import py_trees
 import pytest
 
-from behaviors.grasp import Grasp, GraspParams
-from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet import PybulletSystem
 from taskctl import keys
-from taskctl.evaluation.bench_insertion import _guarded_descent, _lift, _tool_yaw
+from taskctl.evaluation.bench_insertion import (
+    HEIGHT_TOLERANCE,
+    PENETRATION_MAX_MM,
+    _guarded_descent,
+    _tool_yaw,
+    geometric_clearance,
+    grasped,
+    offset_trial,
+)
 from taskctl.motion.robot import RobotMotion
-from taskctl.runner import run_tree
 
 F_Z = 5.0  # N, contact threshold of the descent
+Held = tuple[PybulletSystem, RobotMotion, dict[str, Any]]
+DIRECTIONS = pytest.mark.parametrize("direction", [0.0, 90.0, 180.0, 270.0])
 
 
 @pytest.fixture(scope="module")
-def held() -> Iterator[tuple[PybulletSystem, RobotMotion]]:
-    system = PybulletSystem(BackendConfig())
-    system.configure()
-    system.activate()
+def held() -> Iterator[Held]:
+    system, robot = grasped()
     try:
-        robot = RobotMotion(system)
-        res = run_tree(Grasp("Grasp", GraspParams()), system, max_sim_time=20, setup_kwargs={"robot": robot})
-        assert res.success, res.reason
-        yield system, robot
+        yield system, robot, system.save_state()
     finally:
         system.shutdown()
 
 
-def descend(system: PybulletSystem, robot: RobotMotion, offset: float, direction: float) -> dict[str, float | bool]:
-    d = (offset * math.cos(direction), offset * math.sin(direction))
-    try:
-        return _guarded_descent(system, robot, d, _tool_yaw(robot), F_Z)
-    finally:
-        _lift(system, robot, 0.03)  # clear of the peg for the next descent
-        assert system.gripper.holding()  # type: ignore[attr-defined]
-
-
-def test_aligned_gear_seats_on_the_peg(held: tuple[PybulletSystem, RobotMotion]) -> None:
-    system, robot = held
-    r = descend(system, robot, 0.0, 0.0)
-    assert r["seated"], r
+def test_aligned_gear_slides_down_onto_the_shoulder(held: Held) -> None:
+    system, robot, snap = held
+    r = offset_trial(system, robot, snap, 0.0, 0.0, F_Z)
+    assert r["outcome"] == "seated" and r["seated"], r
+    assert abs(r["seat_height_error_mm"]) <= HEIGHT_TOLERANCE * 1e3  # at the geometric seat height
+    assert r["final_height_mm"] < -13.9  # the whole way down the peg (16 mm tall, 2 mm shoulder)
     assert r["lateral_error_mm"] < 0.15  # within the radial clearance
-    assert r["final_height_mm"] < -2.0  # down the peg, not on its top
-    assert r["peak_force_z_n"] < F_Z  # it slid on without a stop
+    assert 0 < r["peak_penetration_mm"] <= PENETRATION_MAX_MM  # resting on the shoulder, barely sunk in
+    assert system.cell_truth.meshed()
 
 
-def test_gear_one_mm_off_stops_on_the_peg_top(held: tuple[PybulletSystem, RobotMotion]) -> None:
-    system, robot = held
-    r = descend(system, robot, 1e-3, math.radians(-30))
-    assert not r["seated"], r
+@DIRECTIONS
+def test_offset_of_0_14_mm_seats(held: Held, direction: float) -> None:
+    system, robot, snap = held
+    r = offset_trial(system, robot, snap, 0.14, direction, F_Z)
+    assert r["entry_offset_mm"] == pytest.approx(0.14, abs=2e-3)  # the gear's axis, grasp offset included
+    assert r["outcome"] == "seated", r
+    assert r["peak_penetration_mm"] <= PENETRATION_MAX_MM
+
+
+@DIRECTIONS
+def test_offset_of_0_16_mm_is_blocked_on_the_peg_top(held: Held, direction: float) -> None:
+    system, robot, snap = held
+    r = offset_trial(system, robot, snap, 0.16, direction, F_Z)
+    assert r["entry_offset_mm"] == pytest.approx(0.16, abs=2e-3)
+    assert r["outcome"] == "blocked" and not r["seated"], r
+    assert abs(r["final_height_mm"]) <= HEIGHT_TOLERANCE * 1e3  # resting on the peg's top face
+    assert F_Z <= r["peak_force_z_n"] < 25.0  # the guard fired, gently
+    assert r["peak_penetration_mm"] <= PENETRATION_MAX_MM
+
+
+def test_geometric_clearance_is_the_bores_flats_and_corners(held: Held) -> None:
+    system, _, _ = held
+    values = [geometric_clearance(system, d / 10) for d in range(3600)]  # every 0.1 deg
+    assert min(values) == pytest.approx(0.15e-3, abs=1e-8)  # on a flat: bore 5.0 - peg 4.85 mm
+    assert max(values) == pytest.approx(0.15e-3 / math.cos(math.pi / 16), abs=1e-7)  # at a corner of the 16-gon
+
+
+def test_gear_one_mm_off_stops_on_the_peg_top(held: Held) -> None:
+    system, robot, snap = held
+    system.restore_state(snap)
+    a = math.radians(-30)
+    r = _guarded_descent(system, robot, (1e-3 * math.cos(a), 1e-3 * math.sin(a)), _tool_yaw(robot), F_Z)
+    assert not r["seated"] and r["outcome"] == "blocked", r
     assert abs(r["final_height_mm"]) < 0.1, r  # resting on the peg top face
     assert r["lateral_error_mm"] == pytest.approx(1.0, abs=0.1)
     assert F_Z <= r["peak_force_z_n"] < 25.0  # the guard fired, gently
     contact = float(py_trees.blackboard.Blackboard.get(keys.CONTACT_HEIGHT))
     assert contact == pytest.approx(system.cell.peg_top_z, abs=0.5e-3)  # the tcp felt the peg top
+    assert system.gripper.holding()  # type: ignore[attr-defined]
