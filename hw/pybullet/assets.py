@@ -94,3 +94,12 @@ def gear_collision_obj(spec: gears.GearSpec, shrink: float) -> Path:
     pieces = gears.collision_pieces(spec, shrink=shrink)
     _atomic_write(path, lambda f: gears.write_convex_pieces_obj(f, pieces))
     return path
+
+
+def mesh_obj(name: str, verts: np.ndarray, faces: np.ndarray) -> Path:
+    """A triangle mesh as an OBJ file in the cache, keyed on ``name`` and its content."""
+    key = hashlib.sha1(verts.tobytes() + faces.tobytes()).hexdigest()[:12]
+    path = cache_dir() / f"{name}_{key}.obj"
+    if not path.exists():
+        _atomic_write(path, lambda f: gears.write_obj(f, verts, faces))
+    return path

@@ -17,6 +17,7 @@ import pybullet as p
 from numpy.typing import NDArray
 
 from hw.pybullet import assets, gears
+from hw.pybullet import peg as peg_shape
 from taskctl import config
 from taskctl.config import nonnegative, positive
 
@@ -55,6 +56,7 @@ class PartsConfig:
     gear_mass: float = positive(0.025)  # kg, the held 20-tooth gear
     backlash: float = nonnegative(0.15e-3)  # m per gear, taken off the tooth thickness
     friction: float = positive(0.3)
+    peg_chamfer: float = nonnegative(0.0)  # m, 45 deg chamfer on the peg's top edge (one convex hull); 0 = sharp
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -219,7 +221,8 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
             basePosition=pos, baseOrientation=q_wp, physicsClientId=cid,
         )
 
-    peg = cylinder(parts.peg_radius, peg_h, peg_xy, 0.0, metal)
+    peg = (peg_shape.chamfered_peg(cid, parts.peg_radius, peg_h, parts.peg_chamfer, margin, in_w(peg_xy, 0.0), q_wp,
+                                   metal) if parts.peg_chamfer > 0 else cylinder(parts.peg_radius, peg_h, peg_xy, 0.0, metal))
     shoulder = cylinder(parts.shoulder_radius, sh_h, peg_xy, 0.0, metal)
     m_spec = mounted_gear_spec(parts)
     m_shoulder = cylinder(parts.shoulder_radius, sh_h, mounted_xy, 0.0, metal)
