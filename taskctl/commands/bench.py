@@ -50,6 +50,9 @@ def _insertion(args: argparse.Namespace) -> int:
     c.print("effective / geometric radial clearance (mm) by direction: " + ", ".join(
         f"{e['direction_deg']:g} deg {e['effective_mm']:.4f} / {e['geometric_mm']:.4f}" for e in res["clearance"])
         + f"; peak penetration {k['peak_penetration_mm']:.4f} mm")
+    cap = res["capture"]
+    c.print(f"capture, C{cap['peg_chamfer_mm']:g} peg chamfer ({'shipped' if cap['shipped'] else 'candidate'}): "
+            + ", ".join(f"{n} {v}" for n, v in cap["outcomes"].items()))
     return 0 if k["ok"] else 1
 
 

@@ -13,7 +13,7 @@ and every offset from 0.16 mm must be blocked, with the contacts sinking at most
 
 Then the mesh checks: teeth in phase (the gear should slide down into mesh untouched), half
 a tooth pitch out (blocked on the mounted gear's teeth) and, from there, the bounded rotary
-search of ``RotateToMesh``.
+search of ``RotateToMesh``; and the capture sweep of a chamfered peg (``bench_capture``).
 """
 
 from __future__ import annotations
@@ -22,149 +22,39 @@ import dataclasses
 import math
 from typing import Any
 
-import numpy as np
 import py_trees
-import pybullet as p
-from numpy.typing import NDArray
 
-from behaviors.approach import ApproachParams, ApproachUntilForce
-from behaviors.grasp import Grasp, GraspParams
 from behaviors.mesh import RotateParams, RotateToMesh
-from behaviors.move import Retreat, RetreatParams
 from hw.pybullet import BackendConfig, PybulletSystem
 from taskctl import keys
-from taskctl.errors import RunError
-from taskctl.motion.robot import RobotMotion, tool_down
+from taskctl.evaluation.bench_capture import bench_capture
+from taskctl.evaluation.insertion_trials import (
+    directions,
+    grasped,
+    guarded_descent,
+    in_phase_yaw,
+    offset_trial,
+    tool_yaw,
+)
+from taskctl.motion.robot import RobotMotion
 from taskctl.runner import run_tree
 
 OFFSETS_MM = (0.0, 0.05, 0.1, 0.12, 0.14, 0.15, 0.16, 0.18, 0.2, 0.25, 0.3, 0.5, 1.0, 3.0)
-#: directions of the offsets in the platform frame P: +x (towards the mounted gear), +y, -x, -y
-DIRECTIONS_DEG = (0.0, 90.0, 180.0, 270.0)
 SEATS_UP_TO_MM = 0.14  # every offset up to this seats
 BLOCKED_FROM_MM = 0.16  # every offset from this is blocked
 PENETRATION_MAX_MM = 0.03  # deepest contact allowed during a trial
 CLEARANCE_TOLERANCE_MM = 0.01  # the onset of blocking is the geometric play within this
 CLEARANCE_RESOLUTION_MM = 0.001  # the bisection of the onset stops at this bracket
-#: m: a resting gear is at its seat (or on the peg top) within this. Resting contacts sink by
-#: the contact slop (10 um) and the contract allows 30 um of penetration; the next place the
-#: gear can stop, a jam in the bore or the mounted gear's teeth, is 0.1 mm to 10 mm away.
-HEIGHT_TOLERANCE = 0.05e-3
-ENTRY_HEIGHT = 0.2e-3  # m above the peg top: the gear's offset is read last at this height
-
-
-class _Monitor(py_trees.behaviour.Behaviour):
-    """Records, at every control tick while its sibling runs, the peak vertical force, the
-    deepest contact between the held gear and the platform's bodies (pybullet's
-    ``contactDistance``, negative when penetrating) and the gear's lateral offset from the
-    peg's axis on its way down to the peg top. Never finishes by itself."""
-
-    def __init__(self, system: PybulletSystem) -> None:
-        super().__init__("monitor")
-        self.system, self.peak, self.penetration = system, 0.0, 0.0
-        self.entry = np.full(2, np.nan)
-
-    def update(self) -> py_trees.common.Status:
-        sys, cell = self.system, self.system.cell
-        self.peak = max(self.peak, float(sys.ft.read().force[2]))
-        for body in cell.platform_bodies:
-            for c in p.getContactPoints(cell.gear, body, physicsClientId=sys.cid):
-                self.penetration = max(self.penetration, -float(c[8]))
-        X = sys.cell_truth.gear_pose()
-        if X[2, 3] > cell.peg_top_z + ENTRY_HEIGHT:
-            self.entry = X[:2, 3] - cell.peg_axis_xy
-        return py_trees.common.Status.RUNNING
-
-
-def _tool_yaw(robot: RobotMotion) -> float:
-    R = robot.tcp_pose()[:3, :3]
-    return math.atan2(R[1, 0], R[0, 0])
-
-
-def _in_phase_yaw(system: PybulletSystem, robot: RobotMotion) -> float:
-    """The tool yaw at which the held gear's teeth are in phase with the mounted gear's."""
-    return _tool_yaw(robot) - system.cell_truth.gear_yaw_error()
-
-
-def _grasp_shift(system: PybulletSystem, robot: RobotMotion, yaw: float) -> NDArray[np.float64]:
-    """World x/y (m) from the tool centre point to the held gear's axis once the tool is at ``yaw``."""
-    X_TG = np.linalg.inv(robot.tcp_pose()) @ system.cell_truth.gear_pose()
-    return (tool_down((0.0, 0.0, 0.0), yaw)[:3, :3] @ X_TG[:3, 3])[:2]
-
-
-def _guarded_descent(system: PybulletSystem, robot: RobotMotion, offset_xy: tuple[float, float],
-                     yaw: float, f_z: float, travel: float = 0.02) -> dict[str, Any]:
-    """ApproachUntilForce with the gear's axis ``offset_xy`` (m, world) from the peg's axis."""
-    peg = system.cell_truth.peg_top()
-    shift = _grasp_shift(system, robot, yaw)
-    bb = py_trees.blackboard.Blackboard
-    bb.set(keys.PEG_POSITION, peg + (offset_xy[0] - shift[0], offset_xy[1] - shift[1], 0.0))
-    bb.set(keys.TOOL_YAW, yaw)
-    monitor = _Monitor(system)
-    # on_peg_depth: let a seated bore slide on down to the teeth (the default stops 3 mm down)
-    approach = ApproachUntilForce("ApproachUntilForce", ApproachParams(f_z=f_z, f_max=1e3, travel=travel,
-                                                                       on_peg_depth=travel))
-    root = py_trees.composites.Parallel("descent", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([approach]),
-                                        children=[approach, monitor])
-    run_tree(root, system, max_sim_time=20, setup_kwargs={"robot": robot})
-    truth, cell = system.cell_truth, system.cell
-    X = truth.gear_pose()
-    outcome = _outcome(system)
-    return {"seated": outcome == "seated", "outcome": outcome,
-            "peak_force_z_n": round(monitor.peak, 3),
-            "peak_penetration_mm": round(monitor.penetration * 1e3, 4),
-            "final_height_mm": round((X[2, 3] - peg[2]) * 1e3, 4),
-            "seat_height_error_mm": round((X[2, 3] - cell.shoulder_top_z) * 1e3, 4),
-            "entry_offset_mm": round(float(np.hypot(*monitor.entry)) * 1e3, 4),
-            "lateral_error_mm": round(truth.lateral_error() * 1e3, 4)}
-
-
-def _outcome(system: PybulletSystem) -> str:
-    """``seated`` (on the shoulder at the geometric seat height), ``blocked`` (on the peg's
-    top face) or ``stopped`` (anywhere else) for the gear's pose now."""
-    z, cell = system.cell_truth.gear_pose()[2, 3], system.cell
-    if abs(z - cell.shoulder_top_z) <= HEIGHT_TOLERANCE and system.cell_truth.lateral_error() < 0.5e-3:
-        return "seated"
-    return "blocked" if abs(z - cell.peg_top_z) <= HEIGHT_TOLERANCE else "stopped"
-
-
-def _lift(system: PybulletSystem, robot: RobotMotion, height: float = 0.03) -> None:
-    run_tree(Retreat("Retreat", RetreatParams(height=height, speed=0.1, settle=0.0)), system, max_sim_time=10,
-             setup_kwargs={"robot": robot})
-
-
-def grasped(backend: BackendConfig | None = None) -> tuple[PybulletSystem, RobotMotion]:
-    """An active cell whose gear the real Grasp behaviour holds; shut the system down after use."""
-    system = PybulletSystem(backend or BackendConfig())
-    system.configure()
-    system.activate()
-    robot = RobotMotion(system)
-    res = run_tree(Grasp("Grasp", GraspParams()), system, max_sim_time=20, setup_kwargs={"robot": robot})
-    if not res.success:
-        system.shutdown()
-        raise RunError(f"bench insertion: the gear could not be grasped ({res.reason})")
-    return system, robot
-
-
-def offset_trial(system: PybulletSystem, robot: RobotMotion, snapshot: dict[str, Any], offset_mm: float,
-                 direction_deg: float, f_z: float = 5.0) -> dict[str, Any]:
-    """One descent from ``snapshot`` with the gear ``offset_mm`` off the peg's axis, in the
-    direction ``direction_deg`` of the platform frame, teeth in phase, down to the shoulder."""
-    system.restore_state(snapshot)
-    a = math.radians(direction_deg)
-    d = system.cell.X_WP[:2, :2] @ np.array([math.cos(a), math.sin(a)]) * offset_mm * 1e-3
-    trial = _guarded_descent(system, robot, (float(d[0]), float(d[1])), _in_phase_yaw(system, robot), f_z,
-                             travel=0.03)
-    return {"offset_mm": offset_mm, "direction_deg": direction_deg, **trial}
 
 
 def _mesh_checks(system: PybulletSystem, robot: RobotMotion, snapshot: dict[str, Any], f_z: float) -> dict[str, Any]:
     """Teeth in phase, half a pitch out, and the rotary search from there (zero lateral offset)."""
     system.restore_state(snapshot)
-    yaw0 = _tool_yaw(robot)
-    in_phase = _guarded_descent(system, robot, (0.0, 0.0), _in_phase_yaw(system, robot), f_z, travel=0.03)
+    yaw0 = tool_yaw(robot)
+    in_phase = guarded_descent(system, robot, (0.0, 0.0), in_phase_yaw(system, robot), f_z, travel=0.03)
     in_phase_seated = bool(system.cell_truth.meshed())
     system.restore_state(snapshot)
-    half = _guarded_descent(system, robot, (0.0, 0.0), _in_phase_yaw(system, robot) + system.gear_spec.pitch_angle / 2,
+    half = guarded_descent(system, robot, (0.0, 0.0), in_phase_yaw(system, robot) + system.gear_spec.pitch_angle / 2,
                             f_z, travel=0.03)
     py_trees.blackboard.Blackboard.set(keys.TOOL_YAW, yaw0)  # the grasp's nominal yaw
     # the descent stopped on the teeth: the rotary search measures its depths from the peg top
@@ -180,14 +70,6 @@ def _mesh_checks(system: PybulletSystem, robot: RobotMotion, snapshot: dict[str,
             "in_phase_peak_penetration_mm": in_phase["peak_penetration_mm"],
             "rotary_search_time_s": round(rot.sim_time, 3),
             "rotary_search_message": rotate.feedback_message}
-
-
-def directions(seed: int) -> tuple[float, ...]:
-    """Seed 0: +x, +y, -x, -y of the platform frame; otherwise four evenly spaced from a seeded angle."""
-    if seed == 0:
-        return DIRECTIONS_DEG
-    start = float(np.random.default_rng(seed).uniform(0.0, 90.0))
-    return tuple(round(start + k * 90.0, 3) for k in range(4))
 
 
 def geometric_clearance(system: PybulletSystem, direction_deg: float) -> float:
@@ -230,28 +112,33 @@ def _bracket(trials: list[dict[str, Any]], direction_deg: float) -> tuple[float,
     return lo, hi
 
 
-def contract(trials: list[dict[str, Any]], mesh: dict[str, Any], clearance: list[dict[str, Any]]) -> dict[str, Any]:
-    """The clearance contract on sharp edges: the trials seat up to 0.14 mm and are blocked
-    from 0.16 mm, no contact sinks more than 0.03 mm, the bisected onset of blocking is the
-    geometric play within 0.01 mm in every direction, and the mesh checks pass."""
+def contract(trials: list[dict[str, Any]], mesh: dict[str, Any], clearance: list[dict[str, Any]],
+             capture: dict[str, Any]) -> dict[str, Any]:
+    """The clearance contract (on the cell's edges; sharp by default): the trials seat up to
+    0.14 mm and are blocked from 0.16 mm, no contact sinks more than 0.03 mm, the bisected
+    onset of blocking is the geometric play within 0.01 mm in every direction, the mesh
+    checks pass, and no capture trial on the shipped edges jams (a chamfer swept only as a
+    candidate reports its jams without failing the contract)."""
     seats = all(t["outcome"] == "seated" for t in trials if t["offset_mm"] <= SEATS_UP_TO_MM)
     blocked = all(t["outcome"] == "blocked" for t in trials if t["offset_mm"] >= BLOCKED_FROM_MM)
     deepest = max((t["peak_penetration_mm"] for t in trials), default=0.0)
     worst = max((abs(c["effective_mm"] - c["geometric_mm"]) for c in clearance), default=0.0)
     clearance_ok = worst <= CLEARANCE_TOLERANCE_MM and not any(c["stopped_at_mm"] for c in clearance)
     mesh_ok = bool(mesh["in_phase_seated"] and mesh["half_pitch_blocked"] and mesh["rotary_search_meshed"])
+    capture_ok = bool(capture["ok"] or not capture["shipped"])
     return {"seats_up_to_mm": SEATS_UP_TO_MM, "blocked_from_mm": BLOCKED_FROM_MM,
             "penetration_max_mm": PENETRATION_MAX_MM, "clearance_tolerance_mm": CLEARANCE_TOLERANCE_MM,
             "peak_penetration_mm": deepest, "worst_clearance_error_mm": round(worst, 5),
             "seats": seats, "blocked": blocked, "penetration_ok": deepest <= PENETRATION_MAX_MM,
-            "clearance_ok": clearance_ok, "mesh_ok": mesh_ok,
-            "ok": bool(seats and blocked and deepest <= PENETRATION_MAX_MM and clearance_ok and mesh_ok)}
+            "clearance_ok": clearance_ok, "mesh_ok": mesh_ok, "capture_ok": capture_ok,
+            "ok": bool(seats and blocked and deepest <= PENETRATION_MAX_MM and clearance_ok and mesh_ok and capture_ok)}
 
 
 def bench_insertion(offsets_mm: tuple[float, ...] | None = None, seed: int = 0, f_z: float = 5.0,
                     backend: BackendConfig | None = None) -> dict[str, Any]:
     """Every offset (default :data:`OFFSETS_MM`) in four directions (offset 0 once), the
-    bisected onset of blocking in each, the mesh checks, and the contract."""
+    bisected onset of blocking in each, the mesh checks, the capture sweep (see
+    :mod:`taskctl.evaluation.bench_capture`) and the contract."""
     dirs = directions(seed)
     system, robot = grasped(backend)
     try:
@@ -261,7 +148,9 @@ def bench_insertion(offsets_mm: tuple[float, ...] | None = None, seed: int = 0, 
         clearance = [clearance_onset(system, robot, snapshot, d, *_bracket(trials, d), CLEARANCE_RESOLUTION_MM, f_z)
                      for d in dirs]
         mesh = _mesh_checks(system, robot, snapshot, f_z)
-        return {"physics": dataclasses.asdict(system.cfg.scene.physics), "trials": trials, "clearance": clearance,
-                "mesh": mesh, "contract": contract(trials, mesh, clearance)}
+        physics = dataclasses.asdict(system.cfg.scene.physics)
     finally:
         system.shutdown()
+    capture = bench_capture(seed=seed, f_z=f_z, backend=backend)
+    return {"physics": physics, "trials": trials, "clearance": clearance, "mesh": mesh, "capture": capture,
+            "contract": contract(trials, mesh, clearance, capture)}

@@ -33,6 +33,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
 BACKEND_IMPORTERS = ("hw.registry",
                      # to move behind the typed simulator capabilities of hw.interface:
                      "taskctl.evaluation.bench_insertion", "taskctl.evaluation.bench_realtime",
+                     "taskctl.evaluation.insertion_trials", "taskctl.evaluation.bench_capture",
                      "taskctl.evaluation.detector", "taskctl.training.synth")
 BACKENDS = ("hw.pybullet", "hw.kinematic")
 LAZY_OK = ("taskctl.commands", "taskctl.cli")

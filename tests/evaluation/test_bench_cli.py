@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from taskctl.cli import main
-from taskctl.evaluation import bench_insertion
+from taskctl.evaluation import bench_capture, bench_insertion
 
 
 def test_bench_insertion_meets_the_clearance_contract(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -16,6 +16,7 @@ def test_bench_insertion_meets_the_clearance_contract(tmp_path: Path, monkeypatc
     # the 0.15 mm play and one far off, in four directions, the onset bisected to 5 um
     monkeypatch.setattr(bench_insertion, "OFFSETS_MM", (0.0, 0.14, 0.16, 1.0))
     monkeypatch.setattr(bench_insertion, "CLEARANCE_RESOLUTION_MM", 0.005)
+    monkeypatch.setattr(bench_capture, "CAPTURE_OFFSETS_MM", ())  # its trials: tests/hw/test_insertion_physics.py
     out = tmp_path / "insertion.json"
     assert main(["bench", "insertion", "--json", str(out)]) == 0  # exit 1 when the contract fails
     res = json.loads(out.read_text())
@@ -32,6 +33,9 @@ def test_bench_insertion_meets_the_clearance_contract(tmp_path: Path, monkeypatc
         assert c["seats_at_mm"] < c["blocked_at_mm"] <= c["seats_at_mm"] + 0.005
         assert abs(c["effective_mm"] - c["geometric_mm"]) <= 0.01 and 0.15 <= c["geometric_mm"] <= 0.153
     assert res["contract"]["ok"] and res["physics"]["collision_margin"] > 0
+    cap = res["capture"]  # the sharp cell's peg: a C0.5 chamfer swept as a candidate
+    assert not cap["shipped"] and cap["peg_chamfer_mm"] == 0.5
+    assert cap["trials"] == [] and set(cap["outcomes"]) == {"seated", "blocked", "jammed", "moving"}
     assert res["mesh"]["in_phase_seated"] and res["mesh"]["half_pitch_blocked"]
     assert res["mesh"]["rotary_search_meshed"]
 

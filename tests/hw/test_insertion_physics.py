@@ -1,5 +1,5 @@
 """The contact physics of the insertion, on sharp edges: with the gear held by the real Grasp
-behaviour, the real guarded descent (ApproachUntilForce, via bench_insertion's trial) seats
+behaviour, the real guarded descent (ApproachUntilForce, via the insertion benches' trial) seats
 the bore on the peg's shoulder at 0 and 0.14 mm lateral offset, is blocked on the peg's top
 at 0.16 mm (0.15 mm radial clearance on the bore's flats), and no contact sinks more than
 0.03 mm. Every trial starts from the same snapshot, just after the grasp."""
@@ -13,16 +13,17 @@ from typing import Any
 import py_trees
 import pytest
 
-from hw.pybullet import PybulletSystem
+from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet.scene import PartsConfig, SceneConfig
 from taskctl import keys
-from taskctl.evaluation.bench_insertion import (
+from taskctl.evaluation.bench_capture import capture_trial
+from taskctl.evaluation.bench_insertion import PENETRATION_MAX_MM, geometric_clearance
+from taskctl.evaluation.insertion_trials import (
     HEIGHT_TOLERANCE,
-    PENETRATION_MAX_MM,
-    _guarded_descent,
-    _tool_yaw,
-    geometric_clearance,
     grasped,
+    guarded_descent,
     offset_trial,
+    tool_yaw,
 )
 from taskctl.motion.robot import RobotMotion
 
@@ -82,7 +83,7 @@ def test_gear_one_mm_off_stops_on_the_peg_top(held: Held) -> None:
     system, robot, snap = held
     system.restore_state(snap)
     a = math.radians(-30)
-    r = _guarded_descent(system, robot, (1e-3 * math.cos(a), 1e-3 * math.sin(a)), _tool_yaw(robot), F_Z)
+    r = guarded_descent(system, robot, (1e-3 * math.cos(a), 1e-3 * math.sin(a)), tool_yaw(robot), F_Z)
     assert not r["seated"] and r["outcome"] == "blocked", r
     assert abs(r["final_height_mm"]) < 0.1, r  # resting on the peg top face
     assert r["lateral_error_mm"] == pytest.approx(1.0, abs=0.1)
@@ -90,3 +91,18 @@ def test_gear_one_mm_off_stops_on_the_peg_top(held: Held) -> None:
     contact = float(py_trees.blackboard.Blackboard.get(keys.CONTACT_HEIGHT))
     assert contact == pytest.approx(system.cell.peg_top_z, abs=0.5e-3)  # the tcp felt the peg top
     assert system.gripper.holding()  # type: ignore[attr-defined]
+
+
+def test_a_chamfered_peg_guides_a_compliant_gear_on(held: Held) -> None:
+    """scene.parts.peg_chamfer: the C0.5 hull catches a bore 0.4 mm off and the compliant press
+    takes it down to the seat; 1 mm off, beyond the chamfer, it rests on the top face."""
+    system, robot = grasped(BackendConfig(scene=SceneConfig(parts=PartsConfig(peg_chamfer=0.5e-3))))
+    try:
+        snap = system.save_state()
+        r = capture_trial(system, robot, snap, 0.4, 90.0)
+        assert -0.5 < r["contact_height_mm"] < -0.2, r  # first contact on the chamfer's face
+        assert r["outcome"] == "seated" and abs(r["final_height_mm"] + 14.0) <= HEIGHT_TOLERANCE * 1e3, r
+        r = capture_trial(system, robot, snap, 1.0, 90.0)
+        assert r["outcome"] == "blocked" and abs(r["final_height_mm"]) <= HEIGHT_TOLERANCE * 1e3, r
+    finally:
+        system.shutdown()
