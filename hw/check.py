@@ -42,7 +42,6 @@ from hw.interface import (
 )
 from taskctl.errors import HardwareError, LifecycleError
 
-
 #: N: after zero(), the mean of 10 readings at rest per axis (a sensor's noise and drift allowed)
 ZERO_TOL = 0.25
 
@@ -171,7 +170,6 @@ def _control_cycle(r: _Report, system: RobotSystem, steps: int) -> None:
     for _ in range(10):
         system.step()
         forces.append(ft.read().force)
-    w = ft.read()
     mean = np.mean(forces, axis=0)
     r.check("zero() removes the bias", bool(np.all(np.abs(mean) < ZERO_TOL)),
             f"mean of 10 readings after zero() {mean.round(4)} N (within {ZERO_TOL} N expected)")

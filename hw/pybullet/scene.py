@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from hw.capabilities import Light
 from hw.pybullet import assets, gears
+from hw.pybullet import peg as peg_shape
 from taskctl import config
 from taskctl.config import nonnegative, positive
 
@@ -26,7 +27,13 @@ from taskctl.config import nonnegative, positive
 class PhysicsConfig:
     time_step: float = positive(0.001)  # s; 1 kHz (see notes/physics.md)
     solver_iterations: int = positive(50)
-    collision_margin: float = positive(2e-5)  # m, on the gears' convex pieces
+    # m, on the cell's bodies (gear pieces shrunk by it): a margin rounds every edge by its
+    # size, so 2e-5 let a 0.19 mm offset slide on; 1e-6 blocks within 3 um of the geometry
+    collision_margin: float = positive(1e-6)
+    # m, contact points farther than this are dropped (pybullet default 0.02: stale points
+    # caught the bore's rim); also pads every bounding box, so smaller is cheaper
+    contact_breaking_threshold: float = positive(5e-4)
+    contact_slop: float = nonnegative(1e-5)  # m, penetration left uncorrected (resting contacts sink this); pybullet's default
     gravity: float = positive(9.81)  # m/s^2
 
 
@@ -50,6 +57,7 @@ class PartsConfig:
     gear_mass: float = positive(0.025)  # kg, the held 20-tooth gear
     backlash: float = nonnegative(0.15e-3)  # m per gear, taken off the tooth thickness
     friction: float = positive(0.3)
+    peg_chamfer: float = nonnegative(0.0)  # m, 45 deg chamfer on the peg's top edge (one convex hull); 0 = sharp
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -170,7 +178,7 @@ def build_cell(cid: int, cfg: SceneConfig) -> Cell:
     bench = _build_bench(cid, cfg)
     tray = _build_tray(cid, cfg.tray, cfg.look)
     plate = _build_platform(cid, cfg, rng)
-    peg, shoulder, m_shoulder, m_shaft = _build_shafts(cid, cfg.parts, cfg.look, plate)
+    peg, shoulder, m_shoulder, m_shaft = _build_shafts(cid, cfg.parts, cfg.look, plate, cfg.physics.collision_margin)
     mounted = _build_mounted_gear(cid, cfg, plate)
     gear, gear_start = _build_held_gear(cid, cfg)
     for b in (peg, shoulder, m_shoulder, m_shaft, plate.body):
@@ -274,7 +282,8 @@ def _build_platform(cid: int, cfg: SceneConfig, rng: np.random.Generator) -> _Pl
     return _Plate(plate, X_WP, yaw, q_wp, peg_xy, peg_xy + np.array([0.030, 0.0]), sz)
 
 
-def _build_shafts(cid: int, parts: PartsConfig, look: LookConfig, plate: _Plate) -> tuple[int, int, int, int]:
+def _build_shafts(cid: int, parts: PartsConfig, look: LookConfig, plate: _Plate,
+                  margin: float) -> tuple[int, int, int, int]:
     """The peg with its shoulder, and the mounted gear's shoulder and shaft: primitives keep their size."""
     metal = tuple(c / 255 for c in look.metal_rgb) + (1.0,)
     sh_h = parts.shoulder_height
@@ -288,7 +297,9 @@ def _build_shafts(cid: int, parts: PartsConfig, look: LookConfig, plate: _Plate)
             basePosition=pos, baseOrientation=plate.quat, physicsClientId=cid,
         ))
 
-    peg = cylinder(parts.peg_radius, parts.peg_height, plate.peg_xy)
+    peg = (peg_shape.chamfered_peg(cid, parts.peg_radius, parts.peg_height, parts.peg_chamfer, margin,
+                                   plate.in_w(plate.peg_xy, 0.0), plate.quat, metal)
+           if parts.peg_chamfer > 0 else cylinder(parts.peg_radius, parts.peg_height, plate.peg_xy))
     shoulder = cylinder(parts.shoulder_radius, sh_h, plate.peg_xy)
     m_shoulder = cylinder(parts.shoulder_radius, sh_h, plate.mounted_xy)
     m_shaft = cylinder(mounted_gear_spec(parts).bore_radius, sh_h + mounted_gear_spec(parts).face_width + 0.002,

@@ -30,7 +30,11 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("commands", ("taskctl.commands", "taskctl.cli")),
 )
 #: Only these may import a backend package (``hw.pybullet``, ``hw.kinematic``) by name.
-BACKEND_IMPORTERS = ("hw.registry",)
+BACKEND_IMPORTERS = ("hw.registry",
+                     # the benches of the pybullet backend's own contact model: they read its contact
+                     # points and geometry, as its tests do
+                     "taskctl.evaluation.bench_insertion", "taskctl.evaluation.insertion_trials",
+                     "taskctl.evaluation.bench_capture")
 BACKENDS = ("hw.pybullet", "hw.kinematic")
 LAZY_OK = ("taskctl.commands", "taskctl.cli")
 
