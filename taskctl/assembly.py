@@ -23,10 +23,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import py_trees
 
 from hw import registry
+from hw.capabilities import CellImperfections
 from hw.interface import State
-from taskctl import config, faults
+from taskctl import config, faults, keys
 from taskctl.config import positive
 from taskctl.errors import ConfigError
 from taskctl.faults import FaultsConfig
@@ -121,12 +123,19 @@ def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
     return settings
 
 
+def _align_record() -> dict[str, Any] | None:
+    """The last Align run's attribution (who found the hole, policy steps, local searches)."""
+    bb = py_trees.blackboard.Blackboard
+    return dict(bb.get(keys.ALIGN_ATTRIBUTION)) if bb.exists(keys.ALIGN_ATTRIBUTION) else None
+
+
 def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = None,
                  display: Callable[[str], None] | None = None, models: dict[str, Any] | None = None,
                  system_hook: Callable[[Any], None] | None = None) -> dict[str, Any]:
     """Run the task once; return the summary (see ``taskctl run --help``)."""
 
     cfg = loaded.cfg
+    py_trees.blackboard.Blackboard.unset(keys.ALIGN_ATTRIBUTION)  # no record from an earlier run in this process
     root = load_tree(loaded.task_path, loaded.tree_overrides)
     settings = backend_settings(loaded, gui)
     if cfg.faults is not None:
@@ -163,6 +172,8 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
             "stages": [{"name": s.name, "status": s.status, "sim_time_s": round(s.sim_time_s, 4),
                         "start_s": s.start_s, "end_s": s.end_s} for s in result.stages],
             "result": outcome,
+            "align": _align_record(),
+            "world": system.imperfections() if isinstance(system, CellImperfections) else {"world": "ideal"},
             "recoveries": counter.count,
             "recovery_events": counter.events,
             "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
