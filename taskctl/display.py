@@ -1,18 +1,155 @@
-"""Views of a tree: unicode art with statuses (the console, the logs) and Graphviz DOT."""
+"""Views of a tree: the status vocabulary, the compact console, unicode art and Graphviz DOT.
+
+One vocabulary across ``taskctl run``, ``taskctl view`` and the stage table: a node's
+outcome is SUCCESS, FAILURE, RUNNING, STOPPED (it was running when the run or a parent
+halted it) or NOT RUN, drawn with the symbols py_trees uses (:data:`STATUS_SYMBOL`); node
+kinds have their own symbols (:data:`KIND_SYMBOL`). :func:`legend` says both in one line.
+"""
 
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TextIO
 
 import py_trees
 from py_trees.common import Status
 
 from taskctl import config
 from taskctl.tree import node_info, node_kind
+from taskctl.treelog import StatusChange, node_paths
 
 Behaviour = py_trees.behaviour.Behaviour
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+#: Outcome words and their symbols (py_trees' ✓ ✕ * -, and ■ for a node halted while running).
+STATUS_SYMBOL = {"SUCCESS": "✓", "FAILURE": "✕", "RUNNING": "*", "STOPPED": "■", "NOT RUN": "-"}
+KIND_SYMBOL = {"sequence": "→", "selector": "?", "parallel": "⇉", "decorator": "◇", "composite": "□", "leaf": "•"}
+_ANSI_COLOUR = {"SUCCESS": "32", "FAILURE": "31", "RUNNING": "34", "STOPPED": "33", "NOT RUN": "2"}
+
+
+def legend() -> str:
+    """One line naming the status symbols and the node-kind symbols."""
+    words = {"STOPPED": "STOPPED (halted while running)"}
+    return ("status: " + "  ".join(f"{sym} {words.get(w, w)}" for w, sym in STATUS_SYMBOL.items())
+            + " · nodes: → sequence  ? selector  ⇉ parallel  ◇ decorator  • leaf")
+
+
+def word(status: Status | str, *, was_running: bool = False) -> str:
+    """A py_trees status (or a stage record's status) in the vocabulary: INVALID is NOT RUN,
+    or STOPPED when the node was RUNNING before it."""
+    s = status.value if isinstance(status, Status) else str(status)
+    if s == "INVALID":
+        return "STOPPED" if was_running else "NOT RUN"
+    return s
+
+
+def paint(text: str, status: str, colour: bool) -> str:
+    """``text`` in the status's terminal colour when ``colour`` (a TTY), else unchanged."""
+    code = _ANSI_COLOUR.get(status)
+    return f"\x1b[{code}m{text}\x1b[0m" if colour and code else text
+
+
+@dataclass(frozen=True)
+class TreeRow:
+    """One node of a tree view: depth, kind, name, outcome word and last feedback."""
+
+    depth: int
+    kind: str
+    name: str
+    status: str
+    feedback: str = ""
+    leaf: bool = True
+
+
+def tree_lines(rows: Sequence[TreeRow], *, colour: bool = False, collapse: bool = False) -> list[str]:
+    """The tree as indented lines ``→ Name [SUCCESS]  feedback``; with ``collapse`` the subtrees
+    that never ran are left out and their parent says how many (``(1 branch not run)``)."""
+    out: list[str] = []
+    hidden_below: int | None = None
+    for i, r in enumerate(rows):
+        if hidden_below is not None and r.depth > hidden_below:
+            continue
+        hidden_below = None
+        if collapse and r.status == "NOT RUN" and i > 0:
+            hidden_below = r.depth
+            continue
+        line = f"{'    ' * r.depth}{KIND_SYMBOL.get(r.kind, '•')} {r.name} {paint(f'[{r.status}]', r.status, colour)}"
+        if collapse:
+            kids = [c for c in _children(rows, i) if c.status == "NOT RUN"]
+            line += f" ({len(kids)} branch{'es' if len(kids) > 1 else ''} not run)" if kids else ""
+        out.append(line + (f"  {r.feedback}" if r.feedback else ""))
+    return out
+
+
+def _children(rows: Sequence[TreeRow], i: int) -> list[TreeRow]:
+    out = []
+    for r in rows[i + 1:]:
+        if r.depth <= rows[i].depth:
+            break
+        if r.depth == rows[i].depth + 1:
+            out.append(r)
+    return out
+
+
+def live_rows(root: Behaviour, outcome: dict[str, str] | None = None) -> list[TreeRow]:
+    """Rows of a live tree; ``outcome`` (path -> word) overrides what the statuses say."""
+    rows = []
+    for path, node in node_paths(root):
+        depth = path.count("/")
+        status = (outcome or {}).get(path) or word(node.status)
+        rows.append(TreeRow(depth, node_kind(node), node.name, status, node.feedback_message, not node.children))
+    return rows
+
+
+class Console:
+    """The compact console of ``taskctl run``: one line per status change that tells something.
+
+    A leaf's changes (``t=2.956 Grasp RUNNING -> SUCCESS  holding the gear``) and a composite or
+    decorator that fails (a recovery starts there); resets to INVALID
+    are left out, but a leaf halted while running shows ``-> STOPPED``. ``verbose`` prints
+    every change. It also keeps each node's outcome for the final tree (:meth:`rows`).
+    """
+
+    def __init__(self, stream: TextIO, *, colour: bool = False, verbose: bool = False) -> None:
+        self.stream, self.colour, self.verbose = stream, colour, verbose
+        self.outcome: dict[str, str] = {}
+        self.lines = 0
+        self.root: Behaviour | None = None
+
+    def __call__(self, t: float, changes: Sequence[StatusChange]) -> None:
+        for c in changes:
+            if self.root is None:
+                node = c.node
+                while node.parent is not None:
+                    node = node.parent
+                self.root = node
+            leaf = not c.node.children
+            new = word(c.new, was_running=c.old == Status.RUNNING)
+            if new != "NOT RUN":
+                self.outcome[c.path] = new
+            show = self.verbose or (leaf and new != "NOT RUN") or new == "FAILURE"
+            if not show:
+                continue
+            old = "" if c.old == Status.INVALID else paint(word(c.old), word(c.old), self.colour) + " "
+            fb = f"  {c.node.feedback_message}" if c.node.feedback_message else ""
+            self.write(f"t={t:.3f} {c.node.name} {old}-> {paint(new, new, self.colour)}{fb}")
+
+    def write(self, line: str) -> None:
+        print(line, file=self.stream, flush=True)
+        self.lines += 1
+
+    def final_tree(self) -> None:
+        """The whole tree with each node's outcome; the branches that never ran are counted, not drawn."""
+        if self.root is None:
+            return
+        rows = live_rows(self.root, self.outcome)
+        rows = [r if r.status != "NOT RUN" else TreeRow(r.depth, r.kind, r.name, r.status, "", r.leaf)
+                for r in rows]
+        for line in tree_lines(rows, colour=self.colour, collapse=True):
+            self.write(line)
 
 
 def describe_tree(root: Behaviour, *, show_status: bool = True, colour: bool = False) -> str:

@@ -9,6 +9,13 @@ and whatever ``setup_kwargs`` the caller adds (``models=...``, ``config=...``). 
 tick the runner writes the clock to the blackboard key :data:`taskctl.keys.SIM_TIME` (and,
 once before setup, a given ``seed`` to :data:`taskctl.keys.SEED`).
 
+Recording: with a tick log, the runner also samples the sensor channels (:mod:`taskctl.channels`:
+wrench, tool pose, gripper width, the offset to the peg estimate) every ``1/sample_rate_hz``
+simulated seconds and at every status change, logs the frames, detections and policy
+actions the behaviours obtained, each new item of the ``events`` lists (fault injections,
+recoveries) and a safety stop. All of it is read-only: the run moves as it would without.
+``console`` is called with the status changes of each tick (the compact console).
+
 Stopping: on Ctrl-C (``KeyboardInterrupt``), a :class:`~taskctl.errors.SafetyError` (from a
 leaf or the system), a set ``stop_event``, the time limit, or any other error, the tree is
 halted with ``root.stop(INVALID)`` (every running leaf's ``terminate`` stops its motion), the
@@ -23,7 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -32,14 +39,25 @@ from py_trees.common import Status
 
 from hw.interface import ReturnType, RobotSystem, State
 from taskctl import keys
+from taskctl.channels import (
+    SAMPLE_RATE_HZ,
+    ChannelSource,
+    Recorder,
+    default_sources,
+    detection_dict,
+    thumbnail,
+)
 from taskctl.display import describe_tree
 from taskctl.errors import ConfigError, HardwareError, LifecycleError, SafetyError
-from taskctl.treelog import StageRecord, TickLog, TreeObserver, unique_names
+from taskctl.treelog import StageRecord, StatusChange, TickLog, TreeObserver, unique_names
 
 Behaviour = py_trees.behaviour.Behaviour
 log = logging.getLogger(__name__)
 
-__all__ = ["RunResult", "StageRecord", "run_tree", "setup_tree", "stage_nodes"]
+__all__ = ["Console", "RunResult", "StageRecord", "StatusChange", "run_tree", "setup_tree", "stage_nodes"]
+
+#: What ``run_tree(console=...)`` calls with each tick's time and status changes.
+Console = Callable[[float, Sequence[StatusChange]], None]
 
 
 class StopEvent(Protocol):
@@ -130,8 +148,11 @@ class _Stages:
                 self.raw[name] = Status.INVALID
 
     def records(self) -> list[StageRecord]:
+        def r(x: float | None) -> float | None:
+            return None if x is None else round(x, 9)
+
         return [StageRecord(name=n, status=self.status[n].value, sim_time_s=round(self.running[n], 9),
-                            start_s=self.start[n], end_s=self.end[n]) for n, _ in self.nodes]
+                            start_s=r(self.start[n]), end_s=r(self.end[n])) for n, _ in self.nodes]
 
 
 def _periods_per_tick(system: RobotSystem, rate_hz: float | None) -> int:
@@ -163,6 +184,10 @@ def run_tree(
     settle_s: float = 0.1,
     header: Mapping[str, Any] | None = None,
     seed: int | None = None,
+    console: Console | None = None,
+    channels: Sequence[ChannelSource] | None = None,
+    events: Mapping[str, Sequence[Any]] | None = None,
+    sample_rate_hz: float = SAMPLE_RATE_HZ,
 ) -> RunResult:
     """Set up and tick ``root`` against an ACTIVE ``system`` until it finishes; see the module doc.
 
@@ -172,6 +197,11 @@ def run_tree(
     ``display``: called with the tree text (statuses, feedback) whenever a status changes.
     ``header``: extra fields for the log's start line. ``seed``: written to the blackboard
     key :data:`taskctl.keys.SEED` before setup, for behaviours that draw random numbers.
+    ``console``: called with the tick's time and its status changes (old and new status).
+    ``channels``: the sensor sources to sample into the log (default
+    :func:`taskctl.channels.default_sources`); ``events``: lists that grow during the run
+    (``{"fault": injector.events, "recovery": counter.events}``), each new item logged as an
+    event of that kind. ``sample_rate_hz``: channel samples per simulated second.
     """
     if system.state is not State.ACTIVE:
         raise LifecycleError(
@@ -179,16 +209,29 @@ def run_tree(
         )
     if not (math.isfinite(max_sim_time) and max_sim_time > 0):
         raise ConfigError(f"max_sim_time must be a positive number of seconds, got {max_sim_time!r}")
+    if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise ConfigError(f"sample_rate_hz must be a positive number, got {sample_rate_hz!r}")
     run = _TreeRun(root, system, _periods_per_tick(system, rate_hz), tick_log, display, seed)
+    run.console = console
+    if tick_log is not None:
+        run.record = _Recording(system, run.observer.nodes, tick_log,
+                                list(channels) if channels is not None else default_sources(system, setup_kwargs or {}),
+                                events or {}, 1.0 / sample_rate_hz)
     pending: BaseException | None = None
     try:
         if tick_log is not None:
             tick_log.start(root, t0=run.t0, control_period=system.control_period,
-                           periods_per_tick=run.n_steps, max_sim_time=max_sim_time, **(header or {}))
+                           periods_per_tick=run.n_steps, max_sim_time=max_sim_time, sample_rate_hz=sample_rate_hz,
+                           channels={c.name: c.header() for src in run.record.sources for c in src.channels}
+                           if run.record is not None else {}, **(header or {}))
         setup_tree(root, system, setup_kwargs)
+        if run.record is not None:
+            run.record.recorder.install()
         run.loop(max_sim_time, stop_event)
     except SafetyError as exc:
         run.reason = f"safety: {exc}"
+        if run.record is not None:
+            run.record.log.event("safety", t=run.now(), message=str(exc))
     except KeyboardInterrupt as exc:
         run.reason, pending = "interrupted", exc
     except Exception as exc:  # halt the robot, then let the caller see the error
@@ -216,6 +259,8 @@ class _TreeRun:
             self.bb.set(keys.SEED, int(seed))
         self.observer = TreeObserver(root)
         self.stages = _Stages(root)
+        self.console: Console | None = None
+        self.record: _Recording | None = None
         self.ticks = 0
         self.status, self.reason = Status.FAILURE, ""
         self._last = 0.0
@@ -228,12 +273,16 @@ class _TreeRun:
             pass
         return self._last
 
-    def emit(self, t: float) -> None:
+    def emit(self, t: float, sample: bool = False) -> None:
         changed = self.observer.status_changes()
         if self.tick_log is not None:
             self.tick_log.blackboard(self.observer.blackboard_changes())
-            for path, node in changed:
-                self.tick_log.change(t=t, tick=self.ticks, path=path, node=node)
+            for c in changed:
+                self.tick_log.change(t=t, tick=self.ticks, path=c.path, node=c.node)
+        if self.record is not None:
+            self.record.after_tick(t, changed, force=sample)
+        if self.console is not None and changed:
+            self.console(t, changed)
         if self.display is not None and changed:
             self.display(describe_tree(self.root))
 
@@ -266,10 +315,12 @@ class _TreeRun:
         """Halt the robot unless the tree succeeded; close the log; the result."""
         try:
             if self.status != Status.SUCCESS:
-                self.emit(self.now())  # what an interrupted tick changed, before the halt resets it
+                self.emit(self.now(), sample=True)  # what an interrupted tick changed, before the halt resets it
                 _halt(self.root, self.system, settle_s, self.stages, self.now())
-                self.emit(self.now())
+                self.emit(self.now(), sample=True)
         finally:
+            if self.record is not None:
+                self.record.recorder.remove()
             result = RunResult(status=self.status, reason=self.reason, sim_time=round(self.now(), 9),
                                wall_time=time.perf_counter() - self.wall0, ticks=self.ticks,
                                stages=self.stages.records())
@@ -280,6 +331,54 @@ class _TreeRun:
                 log.close()
             self.bb.unregister(clear=False)
         return result
+
+
+class _Recording:
+    """The tick log's channels, frames, actions and events (see the module doc): read-only."""
+
+    def __init__(self, system: RobotSystem, nodes: Sequence[tuple[str, Behaviour]], log: TickLog,
+                 sources: list[ChannelSource], events: Mapping[str, Sequence[Any]], period: float) -> None:
+        self.log, self.sources, self.events, self.period = log, sources, events, period
+        self.leaves = [(p, n) for p, n in nodes if not n.children]
+        self.recorder = Recorder(system, nodes[0][1])
+        self.seen = {k: 0 for k in events}
+        self.next_t = 0.0
+        self.started: set[int] = set()  # ids of the leaves whose first frame of this activation is logged
+
+    def _ticked(self, changed: Sequence[StatusChange]) -> tuple[str, Behaviour] | None:
+        """The first leaf (tree order) that ran this tick: RUNNING, or finished just now."""
+        ended = {id(c.node) for c in changed if c.new in (Status.SUCCESS, Status.FAILURE)}
+        return next(((p, n) for p, n in self.leaves if n.status == Status.RUNNING or id(n) in ended), None)
+
+    def after_tick(self, t: float, changed: Sequence[StatusChange], force: bool) -> None:
+        got = self.recorder.drain()
+        if got.frames or got.actions:
+            path, leaf = self._ticked(changed) or ("", None)
+            name = leaf.name if leaf is not None else ""
+            if got.frames and leaf is not None and id(leaf) not in self.started:
+                self.started.add(id(leaf))
+                jpeg, scale = thumbnail(got.frames[0].rgb)
+                h, w = got.frames[0].rgb.shape[:2]
+                det = detection_dict(got.detections[0]) if got.detections else None
+                self.log.event("image", t=t, node=name, path=path, width=w, height=h, scale=round(scale, 6),
+                               jpeg=jpeg, detection=det)
+            for a in got.actions:
+                self.log.event("action", t=t, node=name, path=path, value=a)
+        for c in changed:
+            if c.new != Status.RUNNING:
+                self.started.discard(id(c.node))
+        for kind, items in self.events.items():
+            for item in items[self.seen[kind]:]:
+                self.log.event(kind, t=t, message=str(item))
+            self.seen[kind] = len(items)
+        if force or changed or t >= self.next_t - 1e-9:
+            values: dict[str, Any] = {}
+            for src in self.sources:
+                values.update(src.sample())
+            self.log.event("sample", t=t, **values)
+            self.next_t = (math.floor(t / self.period + 1e-6) + 1) * self.period
+        if changed:
+            self.log.flush()
 
 
 def _halt(root: Behaviour, system: RobotSystem, settle_s: float, stages: _Stages, t: float) -> None:

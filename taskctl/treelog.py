@@ -6,16 +6,26 @@ A log file (JSON Lines, UTF-8) holds::
     {"t": 0.0, "tick": 1, "node": "Grasp", "path": "GearAssembly/Grasp", "type": "Grasp",
      "status": "RUNNING", "feedback": "closing", "blackboard": {"/grasp/gear_in_hand": true}}
     ...
+    {"event": "sample", "t": 0.02, "wrench": [fx, fy, fz, tx, ty, tz], "tcp": [x, y, z, yaw], ...}
+    {"event": "fault" | "recovery" | "safety", "t": 6.1, "message": "..."}
+    {"event": "image", "t": 3.9, "node": "Detect", "path": ..., "jpeg": "<base64>", "detection": {...}}
+    {"event": "action", "t": 6.6, "node": "Align", "path": ..., "value": [dx, dy]}
     {"event": "end", "status": "SUCCESS", "reason": "", "sim_time": 14.2, "wall_time": 3.1,
      "ticks": 3550, "stages": [{"name": ..., "status": ..., "sim_time_s": ..., "start_s": ..., "end_s": ...}]}
 
-Only changes are written, so a 15 s run at 250 Hz is some dozens of lines, not 3750 x nodes.
+Status lines are written on change only, so a 15 s run at 250 Hz is some dozens of them, not
+3750 x nodes. ``sample`` lines hold the sensor channels (:mod:`taskctl.channels`; the start
+line's ``channels`` names their fields and units) at a fixed rate and at every status change;
+an ``image`` line holds the first frame a leaf obtained after it started, as a small JPEG, with
+the detection made on it. The gear assembly's log is about 10 kB per simulated second.
 ``t`` is simulated seconds since the run started; the status holds from ``t`` until the
 node's next line. ``blackboard`` carries the keys whose value changed since the previous line
 (values as JSON: numpy arrays become lists, large ones a summary). ``path`` is the node's
 names from the root joined by ``/``; a name repeated among siblings gets ``#2``, ``#3``.
 
-The file is written to ``<path>.tmp`` (flushed every ``flush_every`` lines, so a crashed run
+Every line is ASCII JSON (``\\uXXXX`` escapes), so any node name or message round-trips,
+line separators such as U+2028 and surrogate-escaped file names included, and a reader
+splits lines on ``\\n`` only. The file is written to ``<path>.tmp`` (flushed every ``flush_every`` lines, so a crashed run
 leaves a readable partial log) and renamed to ``<path>`` on :meth:`TickLog.close`.
 """
 
@@ -43,6 +53,19 @@ Behaviour = py_trees.behaviour.Behaviour
 
 #: Arrays with more elements than this are logged as a summary, not element by element.
 MAX_ARRAY_ELEMENTS = 64
+
+
+@dataclass(frozen=True)
+class StatusChange:
+    """A node whose status changed between two ticks: its path, the node, the old status."""
+
+    path: str
+    node: Behaviour
+    old: Status
+
+    @property
+    def new(self) -> Status:
+        return self.node.status
 
 
 @dataclass(frozen=True)
@@ -174,13 +197,13 @@ class TreeObserver:
         """The blackboard as of the last :meth:`blackboard_changes` call."""
         return dict(self._blackboard)
 
-    def status_changes(self) -> list[tuple[str, Behaviour]]:
-        """(path, node) of each node whose status differs from the previous call, in tree order."""
+    def status_changes(self) -> list[StatusChange]:
+        """Each node whose status differs from the previous call, in tree order."""
         changed = []
         for path, node in self.nodes:
             if node.status != self._status[path]:
+                changed.append(StatusChange(path, node, self._status[path]))
                 self._status[path] = node.status
-                changed.append((path, node))
         return changed
 
     def blackboard_changes(self) -> dict[str, Any]:
@@ -219,7 +242,7 @@ class TickLog:
         """Append one JSON line."""
         if self._file is None:
             raise ValueError(f"{self.path}: the tick log is closed")
-        self._file.write(json.dumps(jsonable(record), allow_nan=False, ensure_ascii=False) + "\n")
+        self._file.write(json.dumps(jsonable(record), allow_nan=False, ensure_ascii=True, separators=(",", ":")) + "\n")
         self.lines += 1
         if self.lines % self.flush_every == 0:
             self._file.flush()
@@ -240,6 +263,15 @@ class TickLog:
             "t": round(t, 9), "tick": tick, "node": node.name, "path": path, "type": type(node).__name__,
             "status": node.status.value, "feedback": node.feedback_message, "blackboard": bb,
         })
+
+    def event(self, kind: str, *, t: float, **fields: Any) -> None:
+        """One event line (``sample``, ``fault``, ``recovery``, ``safety``, ``image``, ``action``)."""
+        self.write({"event": kind, "t": round(t, 9), **fields})
+
+    def flush(self) -> None:
+        """Make what was written visible to a reader (``taskctl view --follow``)."""
+        if self._file is not None:
+            self._file.flush()
 
     def end(self, *, status: Status, reason: str, sim_time: float, wall_time: float, ticks: int,
             stages: Sequence[StageRecord]) -> None:
@@ -269,10 +301,16 @@ class TickLog:
 
 def read_log(path: str | Path) -> Iterator[tuple[int, dict[str, Any]]]:
     """(line number, record) for each line of a tick log; the caller checks the content."""
-    with open(path, encoding="utf-8") as f:
+    with open(path, encoding="utf-8", newline="\n") as f:
         for i, line in enumerate(f, start=1):
             if line.strip():
                 yield i, json.loads(line)
+
+
+def stage_status(status: str) -> str:
+    """A stage record's status in the one vocabulary of :mod:`taskctl.display`: a stage still
+    RUNNING when the run ended was STOPPED; one that never ran (INVALID) is NOT RUN."""
+    return {"RUNNING": "STOPPED", "INVALID": "NOT RUN"}.get(status, status)
 
 
 def _fmt_s(x: float | None) -> str:
@@ -283,7 +321,7 @@ def stage_table(stages: Sequence[StageRecord | Mapping[str, Any]]) -> str:
     """A plain-text table: stage, final status, simulated seconds running, start and end."""
     rows = [s if isinstance(s, Mapping) else dataclasses.asdict(s) for s in stages]
     header = ("stage", "status", "sim s", "start s", "end s")
-    body = [(str(r["name"]), str(r["status"]), f"{float(r['sim_time_s']):.3f}",
+    body = [(str(r["name"]), stage_status(str(r["status"])), f"{float(r['sim_time_s']):.3f}",
              _fmt_s(r.get("start_s")), _fmt_s(r.get("end_s"))) for r in rows]
     total = sum(float(r["sim_time_s"]) for r in rows)
     body.append(("total", "", f"{total:.3f}", "", ""))

@@ -96,7 +96,9 @@ class FencedSystem(TinySystem):
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()]
+    """The start line, the status lines and the end line (channel samples and events left out)."""
+    lines = [json.loads(line) for line in path.read_text(encoding="utf-8").split("\n") if line]
+    return [r for r in lines if r.get("event") in (None, "start", "end")]
 
 
 def assert_at_rest(arm: OneJointArm) -> None:
@@ -351,7 +353,9 @@ def test_stage_table_text() -> None:
     lines = table.splitlines()
     assert lines[0].split() == ["stage", "status", "sim", "s", "start", "s", "end", "s"]
     assert lines[2].split() == ["Grasp", "SUCCESS", "2.100", "0.000", "2.100"]
-    assert lines[4].split() == ["Rotate", "INVALID", "0.000", "-", "-"]
+    # the one vocabulary of run, view and the stage table (issue 15): stopped while running, never run
+    assert lines[3].split() == ["Align", "STOPPED", "10.250", "2.100", "12.350"]
+    assert lines[4].split() == ["Rotate", "NOT", "RUN", "0.000", "-", "-"]
     assert lines[-1].split() == ["total", "12.350"]
 
 
