@@ -1,0 +1,38 @@
+"""A tick log as plain text: the outcome, the tree with final statuses, events and stages."""
+
+from __future__ import annotations
+
+from taskctl.display import TreeRow, legend, tree_lines
+from taskctl.treelog import stage_table
+from taskctl.view.log import RunLog
+
+
+def headline(log: RunLog) -> str:
+    """``Root: SUCCESS after 6.400 s simulated, 641 ticks``, or what is known of an incomplete log."""
+    name, end = log.tree["name"], log.end
+    if end is not None:
+        return (f"{name}: {end['status']}" + (f" ({end['reason']})" if end.get("reason") else "")
+                + f" after {float(end['sim_time']):.3f} s simulated, {int(end.get('ticks', 0))} ticks")
+    torn = f"; the last line was cut off mid-write ({log.torn} bytes)" if log.torn else ""
+    return f"{name}: incomplete log (no end line) after {log.sim_time:.3f} s simulated{torn}"
+
+
+def tree_rows(log: RunLog) -> list[TreeRow]:
+    rows = []
+    for depth, d in log.nodes():
+        hist = log.history(d["path"])
+        fb = next((str(c.get("feedback")) for c in reversed(hist) if c.get("feedback")), "")
+        rows.append(TreeRow(depth, d.get("kind", "leaf"), d["name"], log.final_status(d["path"]), fb,
+                            not d.get("children")))
+    return rows
+
+
+def summary_text(log: RunLog) -> str:
+    """The outcome, the tree with final statuses, the events and the stage table, as plain text."""
+    lines = [headline(log), *tree_lines(tree_rows(log)), legend()]
+    events = [e for e in log.events if e["event"] in ("fault", "recovery", "safety")]
+    if events:
+        lines += ["", "events:"] + [f"  t={float(e['t']):.3f} {e['event']}: {e.get('message', '')}" for e in events]
+    if log.end is not None and log.end["stages"]:
+        lines += ["", stage_table(log.end["stages"])]
+    return "\n".join(lines)
