@@ -31,7 +31,8 @@ from taskctl.config import positive
 from taskctl.errors import ConfigError
 from taskctl.faults import FaultsConfig
 from taskctl.motion.robot import MotionConfig, RobotMotion
-from taskctl.runner import run_tree
+from taskctl.provenance import provenance
+from taskctl.runner import Console, run_tree
 from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
 from taskctl.tree import load_tree
 from taskctl.treelog import TickLog
@@ -61,6 +62,7 @@ class Loaded:
     task_path: Path
     tree_overrides: tuple[str, ...]
     raw: dict[str, Any]
+    overrides: tuple[str, ...] = ()  # the run-config side of --set (and --seed), for the provenance
 
 
 def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
@@ -106,7 +108,7 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     task = task_dir / cfg.task
     if not task.is_file():
         raise ConfigError(f"{p}: task: {cfg.task!r} not found (looked for {task})")
-    return Loaded(cfg, p, task, tuple(tree_side), data)
+    return Loaded(cfg, p, task, tuple(tree_side), data, tuple(mine))
 
 
 def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
@@ -123,12 +125,17 @@ def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
 
 def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = None,
                  display: Callable[[str], None] | None = None, models: dict[str, Any] | None = None,
-                 system_hook: Callable[[Any], None] | None = None) -> dict[str, Any]:
-    """Run the task once; return the summary (see ``taskctl run --help``)."""
+                 system_hook: Callable[[Any], None] | None = None, console: Console | None = None) -> dict[str, Any]:
+    """Run the task once; return the summary (see ``taskctl run --help``).
+
+    ``console`` gets each tick's status changes (the compact console of ``taskctl run``).
+    """
 
     cfg = loaded.cfg
     root = load_tree(loaded.task_path, loaded.tree_overrides)
     settings = backend_settings(loaded, gui)
+    prov = provenance(config_path=loaded.path, task_path=loaded.task_path, config_overrides=loaded.overrides,
+                      tree_overrides=loaded.tree_overrides, root=root, backend=settings)
     if cfg.faults is not None:
         settings = faults.apply_to_backend(cfg.faults, settings, str(loaded.path))
     system = registry.create(settings, str(loaded.path))
@@ -146,8 +153,10 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
         wrap_step(system, [h for h in (injector and injector.on_step, counter.observe, monitor and monitor.check) if h])
         tick_log = TickLog(log_path, seed=cfg.seed, config=config.to_dict(cfg)) if log_path else None
         result = run_tree(root, system, rate_hz=cfg.rate_hz, max_sim_time=cfg.max_sim_time, tick_log=tick_log,
-                          display=display, setup_kwargs={"robot": robot, "models": models},
-                          seed=cfg.seed, header={"run_config": str(loaded.path), "task": str(loaded.task_path)})
+                          display=display, setup_kwargs={"robot": robot, "models": models}, console=console,
+                          events={"fault": injector.events if injector is not None else [], "recovery": counter.events},
+                          seed=cfg.seed, header={"run_config": str(loaded.path), "task": str(loaded.task_path),
+                                                 "provenance": prov})
         truth = system.truth
         outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
         if truth is not None:
@@ -170,6 +179,7 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
             "fault_events": injector.events if injector is not None else [],
             "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended
             "at_rest": speed < AT_REST_SPEED,
+            "provenance": prov,
         }
     finally:
         system.shutdown()

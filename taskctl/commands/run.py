@@ -7,45 +7,87 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
+EPILOG = """examples:
+  taskctl run configs/gear_assembly.yaml --out runs/last
+  taskctl run configs/gear_assembly.yaml --seed 3 --set Align.method=spiral --log ticks.jsonl
+  taskctl run configs/faults/nan_wrench.yaml --set max_sim_time=40 --quiet
+"""
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("run", help="run one whole assembly (a task tree against a backend)",
-                       description="Run a task tree against the configured backend: tree status on stderr "
-                                   "whenever it changes, a per-stage table at the end.")
+                       description="Run a task tree against the configured backend: one line per status change "
+                                   "(simulated time, node, old -> new status, feedback) on stderr, the final tree, "
+                                   "and a per-stage table at the end.",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", type=Path, help="run config (YAML), e.g. configs/gear_assembly.yaml")
     p.add_argument("--seed", type=int, default=None, help="run seed (scene and behaviours); default from the config")
-    p.add_argument("--gui", action="store_true", help="open the pybullet GUI")
+    p.add_argument("--gui", action="store_true", help="open the pybullet GUI (needs a display)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="one folder for this run: DIR/summary.json, DIR/ticks.jsonl and DIR/run.html")
     p.add_argument("--summary", type=Path, default=None, help="write the run summary JSON here")
     p.add_argument("--log", type=Path, default=None, help="write the JSONL tick log here")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a run-config key (seed=3, backend.scene.seed=5) or a tree node's "
                         "parameter (Align.method=spiral); repeatable")
-    p.add_argument("--quiet", action="store_true", help="no tree drawings, only the final table")
+    p.add_argument("--verbose", action="store_true", help="every status change, and the whole tree at each")
+    p.add_argument("--quiet", action="store_true", help="no status lines or tree, only the final table")
     p.set_defaults(func=run)
+
+
+def _paths(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path | None]:
+    """(summary, log, html) paths: --out's files unless --summary / --log name others."""
+    out: Path | None = args.out
+    summary = args.summary or (out / "summary.json" if out else None)
+    log = args.log or (out / "ticks.jsonl" if out else None)
+    return summary, log, (out / "run.html" if out and log else None)
 
 
 def run(args: argparse.Namespace) -> int:
     from taskctl.assembly import load_run_config, run_assembly
+    from taskctl.display import Console, legend
+    from taskctl.errors import ConfigError
     from taskctl.io import write_json
     from taskctl.treelog import stage_table
+    from taskctl.view import write_html
 
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    if args.gui and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or
+                                                              os.environ.get("WAYLAND_DISPLAY")):
+        raise ConfigError("--gui needs a display, and DISPLAY is not set; run without --gui "
+                          "(then `taskctl view LOG --html F`), or under xvfb-run")
     loaded = load_run_config(args.config, args.overrides, args.seed)
+    summary_path, log_path, html_path = _paths(args)
+    colour = sys.stderr.isatty() and not os.environ.get("NO_COLOR")
+    console = None if args.quiet else Console(sys.stderr, colour=colour, verbose=args.verbose)
 
     def show(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
-    summary = run_assembly(loaded, gui=args.gui, log_path=args.log, display=None if args.quiet else show)
+    summary = run_assembly(loaded, gui=args.gui, log_path=log_path, console=console,
+                           display=show if args.verbose and not args.quiet else None)
+    if console is not None and not args.verbose:
+        console.final_tree()
+        console.write(legend())
     print(stage_table(summary["stages"]))
     r = summary["result"]
     print(f"{summary['status']}{' (' + summary['reason'] + ')' if summary['reason'] else ''}: "
           f"seed {summary['seed']}, {summary['sim_time_s']:.2f} s simulated, {summary['wall_time_s']:.1f} s wall"
           + (f"; seated={r['seated']} meshed={r['meshed']} lateral error {r['lateral_error_mm']:.3f} mm"
              if r["seated"] is not None else ""))
-    if args.summary:
-        write_json(args.summary, summary)
+    written = []
+    if summary_path is not None:
+        write_json(summary_path, summary)
+        written.append(summary_path)
+    if log_path is not None:
+        written.append(log_path)
+    if html_path is not None and log_path is not None:
+        written.append(write_html(log_path, html_path))
+    if written:
+        print("wrote " + ", ".join(str(p) for p in written))
     return 0 if summary["status"] == "SUCCESS" else 1
