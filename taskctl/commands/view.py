@@ -1,29 +1,51 @@
-"""``taskctl view LOG``: summarise a tick log and render it as one self-contained HTML page."""
+"""``taskctl view LOG``: summarise a tick log; an HTML page, an MCAP recording, or follow it live."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
+
+EPILOG = """examples:
+  taskctl view runs/last/ticks.jsonl --html runs/last/run.html
+  taskctl view runs/last/ticks.jsonl --mcap runs/last/run.mcap
+  taskctl view runs/live/ticks.jsonl --follow
+"""
 
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "view", help="summarise a run's tick log; --html writes a self-contained page",
-        description="Print a tick log's outcome, tree and stage table; with --html, write one HTML page "
-                    "(tree with final statuses, status timeline over simulated time, stage durations).",
+        "view", help="summarise a run's tick log; --html a page, --mcap a Foxglove recording, --follow live",
+        description="Print a tick log's outcome, tree, events and stage table. --html writes one self-contained "
+                    "page (tree, status timeline, force and height charts, x/y path, camera frames, blackboard); "
+                    "--mcap writes an MCAP file for Foxglove (tree status, wrench, poses, images); --follow "
+                    "shows the tree and the latest channels while a run writes the log.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("log", type=Path, help="tick log (JSONL) written by `taskctl run --log`")
+    p.add_argument("log", type=Path, help="tick log (JSONL) written by `taskctl run --log` (or --out)")
     p.add_argument("--html", type=Path, metavar="FILE", help="write the HTML page to FILE")
+    p.add_argument("--mcap", type=Path, metavar="FILE", help="write an MCAP recording (JSON channels) to FILE")
+    p.add_argument("--follow", action="store_true", help="refresh as the log grows, until the run ends")
+    p.add_argument("--timeout", type=float, default=3600.0, metavar="S",
+                   help="--follow: give up after S seconds without an end line (default 3600)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from taskctl.view import load_log, summary_text, write_html
+    from taskctl.view.follow import follow
+    from taskctl.view.mcap import write_mcap
 
-    log = load_log(args.log)
-    print(summary_text(log))
+    if args.follow:
+        log = follow(args.log, sys.stdout, timeout=args.timeout, tty=sys.stdout.isatty())
+    else:
+        log = load_log(args.log)
+        print(summary_text(log))
     if args.html is not None:
         write_html(log, args.html)
         print(f"wrote {args.html}")
+    if args.mcap is not None:
+        write_mcap(log, args.mcap)
+        print(f"wrote {args.mcap}")
     return 0

@@ -1,0 +1,92 @@
+"""``taskctl view LOG --follow``: the tree and the latest channels in a terminal, as the log grows.
+
+The runner writes ``<log>.tmp`` until the run ends and then renames it to ``<log>``; this
+follows whichever exists (the open file survives the rename) and stops at the end line, or
+when no end line came within ``timeout`` seconds. On a terminal each refresh redraws the
+screen; elsewhere (a pipe, a test) a frame is printed at each status change only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TextIO
+
+from taskctl.display import tree_lines
+from taskctl.errors import DatasetError
+from taskctl.view.log import LogReader, RunLog
+from taskctl.view.text import headline, tree_rows
+
+CLEAR = "\x1b[H\x1b[2J"
+
+
+def channels_text(log: RunLog) -> str:
+    """The latest sample in words: forces, tool position, gripper, offset to the peg estimate."""
+    if not log.samples:
+        return "channels: none yet"
+    s = log.samples[-1]
+    parts = [f"t={float(s['t']):.3f}"]
+    w = s.get("wrench")
+    if isinstance(w, list) and len(w) >= 3:
+        parts.append(f"F_z {w[2]:+.2f} N, |F_xy| {math.hypot(w[0], w[1]):.2f} N")
+    p = s.get("tcp")
+    if isinstance(p, list) and len(p) >= 3:
+        parts.append(f"tcp [{p[0] * 1e3:.1f}, {p[1] * 1e3:.1f}, {p[2] * 1e3:.1f}] mm")
+    g = s.get("gripper")
+    if isinstance(g, list) and g:
+        parts.append(f"gripper {g[0] * 1e3:.1f} mm")
+    o = s.get("peg_offset")
+    if isinstance(o, list) and len(o) == 2:
+        parts.append(f"peg offset ({o[0] * 1e3:+.2f}, {o[1] * 1e3:+.2f}) mm")
+    return "channels: " + " · ".join(parts)
+
+
+def frame_text(log: RunLog, events: int = 5) -> str:
+    """One screen: the headline, the tree with current statuses, the channels, the last events."""
+    lines = [headline(log) if log.end is not None else f"{log.tree['name']}: running, t={log.sim_time:.3f} s",
+             *tree_lines(tree_rows(log)), channels_text(log)]
+    recent = [e for e in log.events if e["event"] in ("fault", "recovery", "safety")][-events:]
+    lines += [f"  t={float(e['t']):.3f} {e['event']}: {e.get('message', '')}" for e in recent]
+    return "\n".join(lines)
+
+
+def _open(path: Path, deadline: float, sleep: Callable[[float], None], interval: float) -> Any:
+    tmp = path.with_name(path.name + ".tmp")
+    while True:
+        for p in (path, tmp):
+            try:
+                return open(p, "rb")  # noqa: SIM115 (closed by follow)
+            except FileNotFoundError:
+                continue
+        if time.monotonic() >= deadline:
+            raise DatasetError(f"{path}: no tick log (nor {tmp.name}) appeared; start `taskctl run --log {path}`")
+        sleep(interval)
+
+
+def follow(path: str | Path, out: TextIO, *, interval: float = 0.5, timeout: float = 3600.0,
+           tty: bool = False, sleep: Callable[[float], None] = time.sleep) -> RunLog:
+    """Show the log at ``path`` as it grows until its end line (or ``timeout`` s without one)."""
+    p = Path(path)
+    deadline = time.monotonic() + timeout
+    reader = LogReader(p)
+    shown = (-1, -1)
+    with _open(p, deadline, sleep, interval) as f:
+        while True:
+            chunk = f.read()
+            reader.feed(chunk.decode("utf-8", "surrogateescape"), final=False)
+            log = reader.log
+            if log is not None:
+                state = (len(log.changes), len(log.events)) if not tty else (len(log.samples), len(log.changes))
+                if state != shown or log.end is not None:
+                    shown = state
+                    out.write((CLEAR if tty else "\n") + frame_text(log) + "\n")
+                    out.flush()
+                if log.end is not None:
+                    return log
+            if time.monotonic() >= deadline:
+                reader.feed("", final=True)
+                return reader.result()
+            if not chunk:
+                sleep(interval)
