@@ -17,6 +17,13 @@ The tree loader (:mod:`taskctl.tree`) builds ``params`` from the YAML mapping wi
 ``cls(name, params)``. ``__init__`` does configuration and blackboard key registration only;
 hardware arrives later in ``setup(**kwargs)`` (see :mod:`taskctl.runner` for the kwargs).
 
+The reference of every leaf comes from this code, once: :func:`param_docs` reads each
+parameter's type, default and range from the dataclass and its unit and meaning from the
+field's comment (``force: float = positive(20.0)  # N, finger force``); :func:`ports` builds
+the leaf with its defaults and reads the blackboard keys its ``__init__`` registered
+(py_trees clients, READ or WRITE). ``taskctl tree --behaviours`` and ``docs/task-files.md``
+print both.
+
 :func:`load_all` imports every module of the ``behaviors`` package so that their
 ``@register`` decorators have run; the loader calls it before it looks a name up.
 """
@@ -25,11 +32,17 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
+import io
 import pkgutil
+import re
+import tokenize
+import types
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import py_trees
 
@@ -95,3 +108,116 @@ def load_all() -> dict[str, LeafSpec]:
         if not info.name.startswith("_"):
             importlib.import_module(f"behaviors.{info.name}")
     return REGISTRY
+
+
+#: Units a field comment may start with; the YAML suffix that states a value in a handier unit.
+UNITS = ("m/(N s)", "m/s^2", "m/s", "rad/s", "N m", "N", "m", "s", "rad", "px", "Hz", "DN")
+YAML_UNIT = {"m": ("_mm", 1e3, "mm"), "rad": ("_deg", 180.0 / 3.141592653589793, "deg"),
+             "m/s": ("_mm", 1e3, "mm/s")}
+
+
+@dataclass(frozen=True)
+class ParamDoc:
+    """One parameter: name, type, default (SI, None if required), unit, range and meaning."""
+
+    name: str
+    type: str
+    default: Any
+    required: bool
+    unit: str
+    range: str
+    doc: str
+
+    @property
+    def yaml(self) -> tuple[str, Any]:
+        """The key and default as a task file states them (``h_t_mm``, 3.6 for h_t = 0.0036 m)."""
+        suffix = YAML_UNIT.get(self.unit)
+        if suffix is None or isinstance(self.default, bool) or self.required:
+            return self.name, self.default
+        scale = suffix[1]
+
+        def conv(v: Any) -> Any:
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                return float(f"{v * scale:.6g}")
+            if isinstance(v, tuple | list):
+                return [conv(x) for x in v]
+            return v
+
+        return self.name + suffix[0], conv(self.default)
+
+
+def _comments(cls: type[Any]) -> dict[str, str]:
+    """Field name -> its trailing comment, read from the class source."""
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    by_line: dict[int, str] = {}
+    try:
+        for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+            if tok.type == tokenize.COMMENT:
+                by_line[tok.start[0]] = tok.string.lstrip("#").strip()
+    except (tokenize.TokenError, IndentationError):
+        return {}
+    out = {}
+    for i, line in enumerate(src.splitlines(), start=1):
+        m = re.match(r"\s+(\w+)\s*:", line)
+        if m and i in by_line:
+            out.setdefault(m.group(1), by_line[i])
+    return out
+
+
+def _type_text(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_text(a) for a in get_args(tp))
+    if origin is not None:
+        args = ", ".join("..." if a is Ellipsis else _type_text(a) for a in get_args(tp))
+        return f"{getattr(origin, '__name__', str(origin))}[{args}]"
+    return getattr(tp, "__name__", str(tp)).replace("NoneType", "None")
+
+
+def param_docs(cls: type[Any]) -> list[ParamDoc]:
+    """The parameters of a parameter dataclass, for the reference (see the module doc)."""
+    hints = typing.get_type_hints(cls)
+    notes = _comments(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        note = notes.get(f.name, "")
+        unit = next((u for u in UNITS if note == u or re.match(re.escape(u) + r"(?=[ ,;:]|$)", note)), "")
+        doc = note[len(unit):].lstrip(" ,;:") if unit else note
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        default = None if required else (f.default if f.default is not dataclasses.MISSING else f.default_factory())  # type: ignore[misc]
+        tp = hints.get(f.name, Any)
+        check = f.metadata.get("check")
+        rng = {"positive": "> 0", "nonnegative": ">= 0"}.get(str(check), "")
+        type_text = _type_text(tp)
+        if get_origin(tp) is Literal:
+            rng, type_text = "one of " + ", ".join(repr(a) for a in get_args(tp)), "str"
+        out.append(ParamDoc(f.name, type_text, default, required, unit, rng, doc))
+    return out
+
+
+def _placeholder(tp: Any) -> Any:
+    """A value of type ``tp`` for building a leaf whose parameter has no default."""
+    return {str: "/<key>", float: 1.0, int: 1, bool: False}.get(tp)
+
+
+def ports(spec: LeafSpec) -> tuple[list[str], list[str]]:
+    """(keys read, keys written) that the leaf registers, built with default parameters;
+    a key given by a parameter shows as ``<key>``."""
+    hints = typing.get_type_hints(spec.params)
+    kwargs = {f.name: _placeholder(hints.get(f.name)) for f in dataclasses.fields(spec.params)
+              if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+    node = spec.create(f"ports.{spec.name}", spec.params(**kwargs))
+    read: set[str] = set()
+    write: set[str] = set()
+    for client in node.blackboards:
+        read |= set(client.read)
+        write |= set(client.write) | set(client.exclusive)
+        client.unregister(clear=False)
+    return sorted(read), sorted(write)

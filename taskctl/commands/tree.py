@@ -4,41 +4,48 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any
 
-from taskctl import config
+EPILOG = """examples:
+  taskctl tree configs/gear_assembly.yaml
+  taskctl tree configs/tasks/gear_assembly.yaml --set Grasp.force=30 --dot tree.dot
+  taskctl tree --behaviours
+"""
 
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "tree", help="print a task tree (and write it as Graphviz DOT)",
+        "tree", help="print a task tree (and write it as Graphviz DOT); list the behaviours",
         description="Load a task file (key `tree:`) or the task file a run config names (key `task:`), "
-                    "check it against the behaviour registry and print it.",
+                    "check it against the behaviour registry and print it with each leaf's parameters "
+                    "(in the units a task file states them). --behaviours lists every behaviour with its "
+                    "parameters (type, unit, range, default) and the blackboard keys it reads and writes; "
+                    "docs/task-files.md is the same reference.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("config", type=Path, nargs="?", help="task file or run config (YAML)")
     p.add_argument("--dot", type=Path, metavar="FILE", help="also write the tree as Graphviz DOT to FILE")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME.KEY=VALUE",
-                   help="set a parameter on every node called NAME, e.g. --set Grasp.force_n=30 (repeatable)")
+                   help="set a parameter on every node called NAME, e.g. --set Grasp.force=30 (repeatable)")
     p.add_argument("--behaviours", action="store_true", help="list the registered behaviours and exit")
+    p.add_argument("--markdown", action="store_true",
+                   help="with --behaviours: the reference tables of docs/task-files.md")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from behaviors.registry import load_all
+    from behaviors.registry import param_docs
     from taskctl.display import describe_tree, to_dot
     from taskctl.errors import ConfigError
+    from taskctl.grammar import behaviours_text, reference_markdown
     from taskctl.io import atomic_write_text
     from taskctl.tree import load_tree, node_info, task_file
     from taskctl.treelog import node_paths
 
     if args.behaviours:
-        registry = load_all()
-        width = max((len(n) for n in registry), default=0)
-        for name in sorted(registry):
-            spec = registry[name]
-            keys = ", ".join(f.name for f in dataclasses.fields(spec.params))
-            print(f"{name.ljust(width)}  {spec.doc}" + (f"  [{keys}]" if keys else ""))
+        sys.stdout.write(reference_markdown() if args.markdown else behaviours_text() + "\n")
         return 0
     if args.config is None:
         raise ConfigError("taskctl tree: give a task file or run config (or --behaviours)")
@@ -49,14 +56,24 @@ def run(args: argparse.Namespace) -> int:
     for node_path, node in node_paths(root):
         info = node_info(node)
         if info is not None and not node.children:
-            params = config.to_dict(info.params)
-            rows.append(f"  {node_path}: {info.type}"
-                        + (" " + ", ".join(f"{k}={v!r}" for k, v in params.items()) if params else ""))
+            params = []
+            for d in param_docs(type(info.params)):
+                key, value = dataclasses.replace(d, default=getattr(info.params, d.name), required=False).yaml
+                params.append(f"{key}={_num(value)}")
+            rows.append(f"  {node_path}: {info.type}" + (" " + ", ".join(params) if params else ""))
     if rows:
-        print("leaf parameters (SI units):")
+        print("leaf parameters (as a task file states them: _mm in mm, _deg in degrees, others SI):")
         print("\n".join(rows))
     if args.dot is not None:
         atomic_write_text(args.dot, to_dot(root))
         print(f"wrote {args.dot}")
     return 0
 
+
+def _num(v: Any) -> str:
+    """A value without float noise (``0.0036000000000000003`` -> ``0.0036``)."""
+    if isinstance(v, float):
+        return repr(float(f"{v:.9g}"))
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_num(x) for x in v) + "]"
+    return repr(v)
