@@ -159,7 +159,7 @@ def _comments(cls: type[Any]) -> dict[str, str]:
                 by_line[tok.start[0]] = tok.string.lstrip("#").strip()
     except (tokenize.TokenError, IndentationError):
         return {}
-    out = {}
+    out: dict[str, str] = {}
     for i, line in enumerate(src.splitlines(), start=1):
         m = re.match(r"\s+(\w+)\s*:", line)
         if m and i in by_line:
@@ -191,7 +191,11 @@ def param_docs(cls: type[Any]) -> list[ParamDoc]:
         unit = next((u for u in UNITS if note == u or re.match(re.escape(u) + r"(?=[ ,;:]|$)", note)), "")
         doc = note[len(unit):].lstrip(" ,;:") if unit else note
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        default = None if required else (f.default if f.default is not dataclasses.MISSING else f.default_factory())  # type: ignore[misc]
+        default: Any = None
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
         tp = hints.get(f.name, Any)
         check = f.metadata.get("check")
         rng = {"positive": "> 0", "nonnegative": ">= 0"}.get(str(check), "")
