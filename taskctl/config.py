@@ -14,6 +14,7 @@ mapping before it is built.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import types
 import typing
@@ -29,6 +30,13 @@ T = TypeVar("T")
 
 #: Key suffixes converted once on load: suffix -> factor to SI.
 UNIT_SUFFIXES: dict[str, float] = {"_mm": 1e-3, "_deg": math.pi / 180.0, "_ms": 1e-3}
+
+
+def did_you_mean(word: str, candidates: Any) -> str:
+    """``"; did you mean 'X'?"`` for the closest of ``candidates`` (case-insensitive), or ``""``."""
+    names = {str(c).lower(): str(c) for c in candidates}
+    best = difflib.get_close_matches(word.lower(), list(names), n=1, cutoff=0.6)
+    return f"; did you mean {names[best[0]]!r}?" if best and names[best[0]] != word else ""
 
 
 def positive(default: Any = dataclasses.MISSING, **kw: Any) -> Any:
@@ -65,7 +73,7 @@ def load_yaml(path: str | Path) -> Any:
 def parse_override(item: str) -> tuple[list[str], Any]:
     """Parse ``a.b.c=value`` (value in YAML syntax) into (["a","b","c"], value)."""
     if "=" not in item:
-        raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set align.method=spiral")
+        raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set seed=3")
     key, _, raw = item.partition("=")
     parts = [k for k in key.strip().split(".") if k]
     if not parts:
@@ -236,8 +244,10 @@ def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
                     break
         sub = f"{where}.{raw_key}" if where else str(raw_key)
         if key not in fields:
+            spellings = set(fields) | {f + s for f in fields for s in UNIT_SUFFIXES}
             raise ConfigError(
-                f"{sub}: unknown key; allowed keys: {', '.join(sorted(fields))}"
+                f"{sub}: unknown key; allowed keys: {', '.join(sorted(fields))}{did_you_mean(str(raw_key), spellings)} "
+                "(SI; a _mm, _deg or _ms suffix states mm, degrees or ms)"
             )
         if key in kwargs:
             raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")

@@ -9,7 +9,7 @@ A task file has one key, ``tree:``, holding the root node. A node is one of::
     retry: {attempts: 3}      # decorator with its parameters (or nothing: `inverter: {}`)
     child: node               #   exactly one child
 
-    Grasp: {force_n: 40}      # leaf from behaviors.registry with its parameters (SI after the
+    Grasp: {force: 40}        # leaf from behaviors.registry with its parameters (SI after the
                               #   `_mm`/`_deg`/`_ms` suffixes are converted); `- Succeed` alone
                               #   is a leaf with default parameters
     include: align.yaml       # the `tree:` of another file, relative to this one
@@ -204,9 +204,12 @@ def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
                 continue
             if name not in ctx.names:
                 raise TreeError(f"{path}: --set {name}.{item}: no node is named {name!r}; "
-                                f"names: {', '.join(sorted(ctx.names))}")
+                                f"names: {', '.join(sorted(ctx.names))}{config.did_you_mean(name, ctx.names)}")
+            have = ctx.keys.get(name, set())
+            spellings = have | {k + s for k in have for s in config.UNIT_SUFFIXES}
             raise TreeError(f"{path}: --set {name}.{item}: no node named {name!r} has that parameter; "
-                            f"allowed: {', '.join(sorted(ctx.keys.get(name, set()))) or 'none'}")
+                            f"allowed: {', '.join(sorted(have)) or 'none'}"
+                            f"{config.did_you_mean(item.partition('=')[0], spellings)}")
     return root
 
 
@@ -216,7 +219,7 @@ def _parse_overrides(overrides: Sequence[str]) -> dict[str, list[str]]:
         parts, _value = config.parse_override(item)  # validates the key=value shape
         if len(parts) < 2:
             raise ConfigError(
-                f"--set {item!r}: a tree override is NODE_NAME.key=value, e.g. --set Grasp.force_n=30"
+                f"--set {item!r}: a tree override is NODE_NAME.key=value, e.g. --set Grasp.force=30"
             )
         raw = item.partition("=")[2]
         out.setdefault(parts[0], []).append(".".join(parts[1:]) + "=" + raw)
@@ -268,9 +271,10 @@ def _type_key(node: Mapping[str, Any], file: Path, where: str) -> str:
                    f"or a behaviour ({', '.join(sorted(REGISTRY))})")
     key = unknown[0]
     if key[:1].isupper():
-        raise _err(file, where, f"unknown behaviour {key!r}; allowed: {', '.join(sorted(REGISTRY))}")
+        raise _err(file, where, f"unknown behaviour {key!r}; allowed: {', '.join(sorted(REGISTRY))}"
+                   f"{config.did_you_mean(key, REGISTRY)}")
     raise _err(file, where, f"unknown node type {key!r}; allowed: {', '.join(NODE_TYPES)} "
-               f"or a behaviour ({', '.join(sorted(REGISTRY))})")
+               f"or a behaviour ({', '.join(sorted(REGISTRY))}){config.did_you_mean(key, NODE_TYPES)}")
 
 
 def _check_keys(node: Mapping[str, Any], allowed: set[str], file: Path, where: str, what: str) -> None:
