@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -32,9 +33,20 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+_RST = re.compile(r":(?:class|func|mod|data|meth|attr):`~?([^`]+)`|``([^`]+)``")
+
+
+def plain(text: str) -> str:
+    """Help text without the reStructuredText markup of the docstrings it comes from."""
+    return _RST.sub(lambda m: m.group(1) or m.group(2), text)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit 2, as argparse but shorter
         self.exit(2, f"taskctl: error: {message} (see taskctl --help)\n")
+
+    def format_help(self) -> str:
+        return plain(super().format_help())
 
 
 def build_parser() -> argparse.ArgumentParser:

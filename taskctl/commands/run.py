@@ -14,8 +14,9 @@ from typing import Any
 
 EPILOG = """examples:
   taskctl run configs/gear_assembly.yaml --out runs/last
-  taskctl run configs/gear_assembly.yaml --seed 3 --set Align.method=spiral --log ticks.jsonl
-  taskctl run configs/faults/nan_wrench.yaml --set max_sim_time=40 --quiet
+  taskctl run configs/kinematic_smoke.yaml --seed 3 --set max_sim_time=10 --log ticks.jsonl
+  taskctl run configs/faults/wrench_spike_unsafe.yaml --quiet     (a safety stop: exit 1)
+  taskctl view runs/last/ticks.jsonl --html run.html
 """
 
 

@@ -165,6 +165,14 @@ def evaluate_detector(weights: str | Path = DEFAULT_WEIGHTS, scenes: int = 100, 
         "paper_recipe_peg_error_mm": mm("paper_recipe_peg_error"),
         "box_centre_peg_error_mm": mm("box_centre_peg_error"),
         "failures": [{"seed": r["seed"], "reason": r.get("reason", "")} for r in rows if not r["detected"]],
-        "per_scene": [{k: (v * 1e3 if k.endswith(("_error", "_s")) else v) for k, v in r.items()
+        # per scene, in the units the key names: errors in mm, times in ms
+        "per_scene": [{_per_scene_key(k): (v * 1e3 if k.endswith(("_error", "_s")) else v) for k, v in r.items()
                        if k not in ("peg_true", "view", "peg")} for r in rows],
     }
+
+
+def _per_scene_key(key: str) -> str:
+    """``peg_error`` -> ``peg_error_mm``, ``detector_s`` -> ``detector_ms`` (values are scaled by 1e3)."""
+    if key.endswith("_error"):
+        return key + "_mm"
+    return key[:-2] + "_ms" if key.endswith("_s") else key

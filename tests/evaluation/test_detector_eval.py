@@ -28,6 +28,8 @@ def test_eval_detector_runs_end_to_end(tmp_path: Path) -> None:
     assert res["scenes"] == 3 and 0.0 <= res["detection_rate"] <= 1.0
     assert set(res["peg_error_mm"]) == {"mean", "p95", "max"}
     assert len(res["per_scene"]) == 3
+    # per-scene values carry the unit they are in (they are milliseconds and millimetres)
+    assert "detector_ms" in res["per_scene"][0] and "detector_s" not in res["per_scene"][0]
     # the shipped model on fresh scenes: found, and the peg within a few millimetres
     assert res["detection_rate"] == 1.0
     assert res["peg_error_mm"]["max"] < 6.0
