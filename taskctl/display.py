@@ -30,6 +30,12 @@ KIND_SYMBOL = {"sequence": "→", "selector": "?", "parallel": "⇉", "decorator
 _ANSI_COLOUR = {"SUCCESS": "32", "FAILURE": "31", "RUNNING": "34", "STOPPED": "33", "NOT RUN": "2"}
 
 
+def printable(text: str) -> str:
+    """``text`` with lone surrogates (from a surrogate-escaped file name) as ``\\udcXX`` escapes,
+    so it can be printed or written as UTF-8."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def legend() -> str:
     """One line naming the status symbols and the node-kind symbols."""
     words = {"STOPPED": "STOPPED (halted while running)"}
@@ -138,7 +144,7 @@ class Console:
             self.write(f"t={t:.3f} {c.node.name} {old}-> {paint(new, new, self.colour)}{fb}")
 
     def write(self, line: str) -> None:
-        print(line, file=self.stream, flush=True)
+        print(printable(line), file=self.stream, flush=True)
         self.lines += 1
 
     def final_tree(self) -> None:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-from taskctl.display import tree_lines
+from taskctl.display import printable, tree_lines
 from taskctl.errors import DatasetError
 from taskctl.view.log import LogReader, RunLog
 from taskctl.view.text import headline, tree_rows
@@ -49,7 +49,7 @@ def frame_text(log: RunLog, events: int = 5) -> str:
              *tree_lines(tree_rows(log)), channels_text(log)]
     recent = [e for e in log.events if e["event"] in ("fault", "recovery", "safety")][-events:]
     lines += [f"  t={float(e['t']):.3f} {e['event']}: {e.get('message', '')}" for e in recent]
-    return "\n".join(lines)
+    return printable("\n".join(lines))
 
 
 def _open(path: Path, deadline: float, sleep: Callable[[float], None], interval: float) -> Any:

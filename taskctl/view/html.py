@@ -16,7 +16,7 @@ import json
 import math
 from typing import Any
 
-from taskctl.display import STATUS_SYMBOL, legend
+from taskctl.display import STATUS_SYMBOL, legend, printable
 from taskctl.view.log import RunLog
 from taskctl.view.plots import (
     CHART_W,
@@ -242,7 +242,7 @@ def render_html(log: RunLog) -> str:
     swatches = "".join(f'<span><i style="background:{COLOURS[s]}"></i>{s.lower()}</span>'
                        for s in ("RUNNING", "SUCCESS", "FAILURE"))
     swatches += "".join(f'<span><i style="background:{c}"></i>{k}</span>' for k, c in EVENT_COLOURS.items())
-    return f"""<!DOCTYPE html>
+    return printable(f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <title>taskctl run: {html.escape(name)}</title>
 <style>{_CSS}</style></head>
@@ -266,4 +266,4 @@ def render_html(log: RunLog) -> str:
 <h2>Stages</h2>
 {stages_html(log)}
 </body></html>
-"""
+""")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from taskctl.display import TreeRow, legend, tree_lines
+from taskctl.display import TreeRow, legend, printable, tree_lines
 from taskctl.treelog import stage_table
 from taskctl.view.log import RunLog
 
@@ -35,4 +35,4 @@ def summary_text(log: RunLog) -> str:
         lines += ["", "events:"] + [f"  t={float(e['t']):.3f} {e['event']}: {e.get('message', '')}" for e in events]
     if log.end is not None and log.end["stages"]:
         lines += ["", stage_table(log.end["stages"])]
-    return "\n".join(lines)
+    return printable("\n".join(lines))
