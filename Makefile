@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/taskctl run configs/gear_assembly.yaml --summary runs/last/summary.json --log runs/last/ticks.jsonl
+	$(VENV)/bin/taskctl run configs/gear_assembly.yaml --out runs/last
 
 test: $(STAMP)
 	$(VENV)/bin/pytest

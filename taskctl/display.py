@@ -71,10 +71,13 @@ class TreeRow:
 
 
 def tree_lines(rows: Sequence[TreeRow], *, colour: bool = False, collapse: bool = False) -> list[str]:
-    """The tree as indented lines ``→ Name [SUCCESS]  feedback``; with ``collapse`` the subtrees
-    that never ran are left out and their parent says how many (``(1 branch not run)``)."""
+    """The tree as indented lines ``→ Name [SUCCESS]  feedback``. With ``collapse`` the subtrees
+    that never ran are left out (their parent says ``(1 branch not run)``) and a decorator
+    whose one child ended as it did is folded into the child's line (``◇ Retry › • Grasp``)."""
     out: list[str] = []
     hidden_below: int | None = None
+    folded = ""
+    stack: list[tuple[int, bool]] = []  # (depth, folded) of the ancestors of the current row
     for i, r in enumerate(rows):
         if hidden_below is not None and r.depth > hidden_below:
             continue
@@ -82,10 +85,21 @@ def tree_lines(rows: Sequence[TreeRow], *, colour: bool = False, collapse: bool 
         if collapse and r.status == "NOT RUN" and i > 0:
             hidden_below = r.depth
             continue
-        line = f"{'    ' * r.depth}{KIND_SYMBOL.get(r.kind, '•')} {r.name} {paint(f'[{r.status}]', r.status, colour)}"
+        while stack and stack[-1][0] >= r.depth:
+            stack.pop()
+        depth = r.depth - sum(f for _, f in stack)
+        kids = _children(rows, i)
+        fold = collapse and r.kind == "decorator" and len(kids) == 1 and kids[0].status == r.status
+        stack.append((r.depth, fold))
+        if fold:
+            folded += f"{KIND_SYMBOL['decorator']} {r.name} › "
+            continue
+        line = (f"{'    ' * depth}{folded}{KIND_SYMBOL.get(r.kind, '•')} {r.name} "
+                f"{paint(f'[{r.status}]', r.status, colour)}")
+        folded = ""
         if collapse:
-            kids = [c for c in _children(rows, i) if c.status == "NOT RUN"]
-            line += f" ({len(kids)} branch{'es' if len(kids) > 1 else ''} not run)" if kids else ""
+            idle = [c for c in kids if c.status == "NOT RUN"]
+            line += f" ({len(idle)} branch{'es' if len(idle) > 1 else ''} not run)" if idle else ""
         out.append(line + (f"  {r.feedback}" if r.feedback else ""))
     return out
 

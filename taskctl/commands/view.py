@@ -10,7 +10,7 @@ from typing import Any
 EPILOG = """examples:
   taskctl view runs/last/ticks.jsonl --html runs/last/run.html
   taskctl view runs/last/ticks.jsonl --mcap runs/last/run.mcap
-  taskctl view runs/live/ticks.jsonl --follow
+  taskctl view runs/last/ticks.jsonl --follow    (while `taskctl run ... --out runs/last` runs)
 """
 
 
