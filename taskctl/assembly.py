@@ -100,7 +100,7 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     for item in overrides:
         head = item.split("=", 1)[0].split(".", 1)[0].strip()
         base = next((head[: -len(s)] for s in config.UNIT_SUFFIXES if head.endswith(s)), head)
-        if "." not in item.partition("=")[0] and head not in run_keys and base not in run_keys:
+        if "=" in item and "." not in item.partition("=")[0] and head not in run_keys and base not in run_keys:
             raise ConfigError(f"--set {item!r}: unknown config key {head!r}{config.did_you_mean(head, run_keys)} "
                               f"(config keys: {', '.join(sorted(run_keys))}; a tree override is NODE.key=value)")
         (mine if head in run_keys or base in run_keys else tree_side).append(item)

@@ -148,3 +148,17 @@ def test_every_override_example_in_help_and_errors_is_valid() -> None:
     for item in sorted(found):
         loaded = load_run_config(REPO / "configs" / "gear_assembly.yaml", [item])
         load_tree(loaded.task_path, loaded.tree_overrides)
+
+
+def test_gui_without_a_display_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    rc, out = cli(["run", "configs/gear_assembly.yaml", "--gui"])
+    assert rc == 2 and out.strip().count("\n") == 0 and "--gui needs a display" in out
+
+
+def test_a_misspelt_config_key_says_so_with_the_closest_name() -> None:
+    rc, out = cli(["run", "configs/gear_assembly.yaml", "--set", "max_sim_tme=5"])
+    assert rc == 2 and "unknown config key 'max_sim_tme'; did you mean 'max_sim_time'?" in out
+    rc, out = cli(["tree", "configs/gear_assembly.yaml", "--set", "Algn.method=spiral"])
+    assert rc == 2 and out.rstrip().endswith("did you mean 'Align'?")

@@ -176,7 +176,8 @@ def test_unknown_behaviour_names_file_path_and_allowed(tmp_path: Path) -> None:
         """)
     msg = tree_error(p)
     allowed = ", ".join(sorted(load_all()))
-    assert msg == f"{p}: tree/children[2]/retry/child: unknown behaviour 'Grsp'; allowed: {allowed}"
+    assert msg == (f"{p}: tree/children[2]/retry/child: unknown behaviour 'Grsp'; allowed: {allowed}"
+                   "; did you mean 'Grasp'?")  # issue 15: the closest name
     assert "Wait" in allowed and "SetBlackboard" in allowed
 
 
