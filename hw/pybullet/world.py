@@ -127,19 +127,25 @@ def noisy_depth(depth: NDArray[np.float32], cfg: RealismConfig, rng: np.random.G
 
 
 class FtNoise:
-    """White noise and a random-walk bias on a wrench, advanced by the reading's time stamp."""
+    """White noise and a random-walk bias on a wrench, advanced by the reading's time stamp.
+
+    One draw per time stamp, as a sensor sampled at the physics rate: reading the sensor
+    twice in one period (the safety monitor, a behaviour, a log's channel) gives the same
+    value, so how often it is read never changes a run.
+    """
 
     def __init__(self, cfg: RealismConfig, rng: np.random.Generator) -> None:
         self.cfg, self.rng = cfg, rng
         self.bias = np.zeros(3)
         self._t: float | None = None
+        self._noise = (np.zeros(3), np.zeros(3))
 
     def __call__(self, force: NDArray[np.float64], torque: NDArray[np.float64],
                  now: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         cfg, rng = self.cfg, self.rng
-        if self._t is not None and now > self._t and cfg.ft_drift > 0:
-            self.bias = self.bias + rng.normal(0.0, cfg.ft_drift * math.sqrt(now - self._t), 3)
-        self._t = now
-        f = force + self.bias + rng.normal(0.0, cfg.ft_force_noise, 3)
-        t = torque + rng.normal(0.0, cfg.ft_torque_noise, 3)
-        return f, t
+        if self._t is None or now != self._t:
+            if self._t is not None and now > self._t and cfg.ft_drift > 0:
+                self.bias = self.bias + rng.normal(0.0, cfg.ft_drift * math.sqrt(now - self._t), 3)
+            self._t = now
+            self._noise = (rng.normal(0.0, cfg.ft_force_noise, 3), rng.normal(0.0, cfg.ft_torque_noise, 3))
+        return force + self.bias + self._noise[0], torque + self._noise[1]

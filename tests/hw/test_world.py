@@ -51,3 +51,6 @@ def test_ft_noise_drifts_slowly_and_a_tare_can_remove_it() -> None:
     s = np.asarray(samples)
     assert abs(float(np.diff(s[:, 2]).std()) / math.sqrt(2) - 0.05) < 0.005  # white part
     assert 0.005 < float(np.linalg.norm(ft.bias)) < 0.5  # drifted, by about 0.08 N per axis
+    # one draw per time stamp: reading twice in a period gives the same value
+    a, b = ft(zero, zero, 70.0)[0], ft(zero, zero, 70.0)[0]
+    assert np.array_equal(a, b)
