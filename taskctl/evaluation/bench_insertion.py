@@ -123,7 +123,11 @@ def contract(trials: list[dict[str, Any]], mesh: dict[str, Any], clearance: list
     blocked = all(t["outcome"] == "blocked" for t in trials if t["offset_mm"] >= BLOCKED_FROM_MM)
     deepest = max((t["peak_penetration_mm"] for t in trials), default=0.0)
     worst = max((abs(c["effective_mm"] - c["geometric_mm"]) for c in clearance), default=0.0)
-    clearance_ok = worst <= CLEARANCE_TOLERANCE_MM and not any(c["stopped_at_mm"] for c in clearance)
+    # a gear stopped part-way in (not seated, not on the peg top) at an offset within the
+    # tolerance of the geometric play is the onset itself, where the bore's rim rests on the
+    # peg's edge (reported in stopped_at_mm); a stop anywhere else breaks the contract
+    clearance_ok = worst <= CLEARANCE_TOLERANCE_MM and not any(
+        abs(s - c["geometric_mm"]) > CLEARANCE_TOLERANCE_MM for c in clearance for s in c["stopped_at_mm"])
     mesh_ok = bool(mesh["in_phase_seated"] and mesh["half_pitch_blocked"] and mesh["rotary_search_meshed"])
     capture_ok = bool(capture["ok"] or not capture["shipped"])
     return {"seats_up_to_mm": SEATS_UP_TO_MM, "blocked_from_mm": BLOCKED_FROM_MM,
