@@ -9,6 +9,11 @@ rad). YAML may state a length in millimetres or an angle in degrees by suffixing
 ``positive``/``nonnegative``) out-of-range values with a :class:`ConfigError` naming the
 file and the dotted key. Command-line overrides (``--set a.b=1``) are applied to the raw
 mapping before it is built.
+
+Reading is bounded: a file larger than :data:`MAX_FILE_BYTES`, YAML aliases that expand to
+more than :data:`MAX_VALUES` values (a few hundred bytes of nested aliases otherwise grow
+without bound), a recursive alias, a duplicate key, or an integer outside
++-:data:`MAX_INT` is a ConfigError. The C YAML parser is used where PyYAML has it.
 """
 
 from __future__ import annotations
@@ -27,6 +32,70 @@ from taskctl.errors import ConfigError
 
 T = TypeVar("T")
 
+#: Bytes a config, task or scene file may have (the shipped ones have a few kB).
+MAX_FILE_BYTES = 1 << 20
+#: Values (scalars, lists, mappings) a file may hold once its aliases are expanded.
+MAX_VALUES = 100_000
+#: Largest magnitude of an integer setting (seeds, counts, steps fit with room to spare).
+MAX_INT = 2**31 - 1
+
+_BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _StrictLoader(_BaseLoader):  # type: ignore[misc,valid-type]
+    """The safe loader (C where available) that refuses duplicate keys in a mapping."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node)
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r}; give each key once", key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _expanded_size(data: Any) -> int:
+    """Values in ``data`` counted as if every alias were copied out; raises ValueError on a cycle
+    or past :data:`MAX_VALUES`. Linear in the distinct objects (sizes are memoised by id)."""
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(data, False)]
+    while stack:
+        obj, done = stack.pop()
+        if not isinstance(obj, dict | list | tuple | set):
+            continue
+        key = id(obj)
+        children = [*obj.keys(), *obj.values()] if isinstance(obj, dict) else list(obj)
+        if done:
+            on_path.discard(key)
+            size[key] = 1 + sum(size.get(id(c), 1) for c in children)
+            if size[key] > MAX_VALUES:
+                raise ValueError(f"expands to more than {MAX_VALUES} values (YAML aliases); write the values out")
+            continue
+        if key in size:
+            continue
+        if key in on_path:
+            raise ValueError("a recursive alias (a value that contains itself)")
+        on_path.add(key)
+        stack.append((obj, True))
+        stack.extend((c, False) for c in children if isinstance(c, dict | list | tuple | set) and id(c) not in size)
+    return size.get(id(data), 1)
+
+
+def parse_yaml(text: str) -> Any:
+    """YAML text to data with the bounds of the module doc; raises yaml.YAMLError or ValueError."""
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    _expanded_size(data)
+    return data
+
 #: Key suffixes converted once on load: suffix -> factor to SI.
 UNIT_SUFFIXES: dict[str, float] = {"_mm": 1e-3, "_deg": math.pi / 180.0, "_ms": 1e-3}
 
@@ -42,21 +111,27 @@ def nonnegative(default: Any = dataclasses.MISSING, **kw: Any) -> Any:
 
 
 def load_yaml(path: str | Path) -> Any:
-    """Read a YAML file; missing files and syntax errors become one-line ConfigErrors."""
+    """Read a YAML file; missing, oversized and malformed files become one-line ConfigErrors."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"{p}: file not found")
+        raise ConfigError(f"{p}: {'not a regular file' if p.exists() else 'file not found'}")
     try:
-        text = p.read_text(encoding="utf-8")
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+        if len(raw) > MAX_FILE_BYTES:
+            raise ConfigError(f"{p}: larger than {MAX_FILE_BYTES // 1024} KiB; a config file is a few kB")
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read file ({exc.__class__.__name__})") from None
     try:
-        data = yaml.safe_load(text)
+        data = parse_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or "syntax error"
         raise ConfigError(f"{p}: malformed YAML{where}: {problem}") from None
+    except ValueError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
     if data is None:
         raise ConfigError(f"{p}: file is empty; expected a mapping of settings")
     return data
@@ -71,9 +146,11 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     if not parts:
         raise ConfigError(f"--set {item!r}: empty key")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = parse_yaml(raw) if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
+    except ValueError as exc:
+        raise ConfigError(f"--set {item!r}: {exc}") from None
     return parts, value
 
 
@@ -128,7 +205,10 @@ def _scale(value: Any, factor: float) -> Any:
     if isinstance(value, bool):
         return value
     if isinstance(value, int | float):
-        return float(value) * factor
+        try:
+            return float(value) * factor
+        except OverflowError:
+            return math.inf  # reported as not finite, with the key name
     if isinstance(value, list):
         return [_scale(v, factor) for v in value]
     return value  # wrong type: reported by the converter with the key name
@@ -176,12 +256,17 @@ def _convert(tp: Any, value: Any, where: str, check: str | None = None) -> Any:
                 value = int(value)
             else:
                 raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if abs(value) > MAX_INT:
+            raise ConfigError(f"{where}: {value} is outside the supported range +-{MAX_INT}")
         _check_range(value, where, check)
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
-        f = float(value)
+        try:
+            f = float(value)
+        except OverflowError:
+            f = math.inf
         if not math.isfinite(f):
             raise ConfigError(f"{where}: expected a finite number, got {value!r}")
         _check_range(f, where, check)

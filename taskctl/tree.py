@@ -23,6 +23,8 @@ decorator's class name). Decorators: ``timeout`` (``seconds``, SIMULATED time: :
 Overrides (``--set NAME.key=value``) set a parameter on every node called ``NAME``.
 
 Every mistake is a :class:`TreeError` of one line: ``<file>: <path in the tree>: <what>; allowed: ...``.
+A tree has at most :data:`MAX_NODES` nodes (includes and YAML aliases could otherwise
+multiply a few hundred bytes into millions).
 """
 
 from __future__ import annotations
@@ -141,6 +143,8 @@ DECORATORS: dict[str, DecoratorType] = {
 }
 
 INCLUDE = "include"
+#: Nodes a task tree may have (the shipped ones have a few dozen).
+MAX_NODES = 10_000
 NODE_TYPES: tuple[str, ...] = (*COMPOSITES, *DECORATORS, INCLUDE)
 
 
@@ -183,6 +187,7 @@ class _Context:
     used: set[tuple[str, str]]  # (node name, "key=value") applied to some node
     names: set[str]
     keys: dict[str, set[str]] = field(default_factory=dict)  # node name -> its parameter names
+    nodes: int = 0  # built so far, against MAX_NODES
 
 
 def _one_line(msg: str) -> str:
@@ -240,6 +245,9 @@ def _load_file(path: Path, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
 
 
 def _build(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
+    ctx.nodes += 1
+    if ctx.nodes > MAX_NODES:
+        raise _err(file, where, f"the tree has more than {MAX_NODES} nodes; split the task or remove repeated includes")
     if isinstance(node, str):
         node = {node: None}
     if not isinstance(node, Mapping) or not node:

@@ -203,6 +203,9 @@ class CartesianLine:
     TOL_ROT = 1e-7
     #: The most a profile is slowed for joint limits before the move is refused.
     MAX_SLOWDOWN = 10.0
+    #: s: the longest line planned (a slower one is a mistaken speed, not a move: 0.001 mm/s
+    #: over 25 mm would be 7 h and millions of samples).
+    MAX_DURATION = 120.0
 
     def __init__(self, times: Vec, q: NDArray[np.float64], v: NDArray[np.float64], X_WS: Vec,
                  X_WT: Vec, frame: str, slowdown: float) -> None:
@@ -313,6 +316,9 @@ class CartesianLine:
         inp.max_velocity, inp.max_acceleration, inp.max_jerk = [s_lim[0]], [s_lim[1]], [s_lim[2]]
         profile = ruckig_trajectory(inp, "CartesianLine path profile")
         duration = float(profile.duration)
+        if duration > CartesianLine.MAX_DURATION:
+            raise MotionError(f"CartesianLine.plan: {target} would take {duration:.0f} s at these speed limits "
+                              f"(more than {CartesianLine.MAX_DURATION:g} s); raise the speed")
         count = int(math.ceil(duration / dt - 1e-9))
         times = np.minimum(np.arange(count + 1) * dt, duration)
         q = np.empty((count + 1, len(q_start)))

@@ -38,7 +38,8 @@ def _kin_run(tmp: Path, extra: str = "", task: str | None = None) -> list[str]:
     task_line = "task: task.yaml" if task is not None else f"task: {CONFIGS / 'tasks' / 'kinematic_smoke.yaml'}"
     if task is not None:
         _write(tmp, "task.yaml", task)
-    text = f"{task_line}\nmax_sim_time: 5\nbackend: {{type: kinematic}}\n{extra}"
+    backend = "" if extra.startswith("backend:") else "backend: {type: kinematic}\n"  # a key once: duplicates are refused
+    text = f"{task_line}\nmax_sim_time: 5\n{backend}{extra}"
     return ["run", str(_write(tmp, "kin.yaml", text)), "--quiet"]
 
 
