@@ -6,6 +6,8 @@ line and exits with ``exit_code``.
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class TaskCtlError(Exception):
     """Base of every error taskctl raises on purpose."""
@@ -48,6 +50,27 @@ class RunError(TaskCtlError):
     the trials, a scene with no usable view); the inputs were valid."""
 
     exit_code = 1
+
+
+class OutputError(TaskCtlError):
+    """An output file could not be written whole (disk full, I/O error); nothing half-written is left."""
+
+    exit_code = 1
+
+
+class Interrupted(BaseException):
+    """SIGTERM or SIGHUP asked the process to stop (raised once the robot was halted).
+
+    A ``BaseException``, as ``KeyboardInterrupt`` is, so that no ``except Exception`` on the
+    way up (a benchmark recording crashes, a trainer's callback) swallows it. ``summary``: the
+    interrupted run's summary when one was running (the CLI writes it before exiting).
+    """
+
+    def __init__(self, signum: int, message: str, summary: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.signum = signum
+        self.exit_code = 128 + signum  # the shell's convention: 143 SIGTERM, 129 SIGHUP
+        self.summary = summary
 
 
 class MotionError(TaskCtlError):

@@ -1,12 +1,24 @@
-"""Atomic file output: write a temporary file beside the target, then rename it over.
+"""File output that a crash, a full disk or a careless path cannot turn into a half-written result.
 
-A crash or Ctrl-C never leaves a half-written result where a reader expects a whole one.
+:func:`atomic_open` writes a regular file as a uniquely named temporary file beside it,
+fsyncs it and renames it over the target, so a reader sees the whole old file or the whole
+new one. A target that is not a regular file is never replaced: a symlink is followed (the
+link stays, the file it points to is replaced), a device or FIFO is written in place
+(``--summary /dev/stdout``), a folder or socket is refused. A failed write (disk full, I/O
+error) removes the temporary file and raises :class:`~taskctl.errors.OutputError` (exit 1).
+
+:func:`check_output` is called by every command for each output path before any work:
+a folder where a file is wanted, a file where a folder is wanted, a folder that cannot be
+written, a parent that cannot be created are a one-line :class:`ConfigError` (exit 2).
 """
 
 from __future__ import annotations
 
+import errno
 import json
+import math
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -15,27 +27,101 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from taskctl.errors import ConfigError, OutputError
+
 #: Files appear readable by all, as a plain ``open()`` under the usual umask makes them
 #: (mkstemp creates 0600, which would hide results, data and models from other users).
 FILE_MODE = 0o644
+
+_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def _why(exc: OSError) -> str:
+    if exc.errno in _FULL:
+        return f"the disk is full or the file too large ({exc.strerror})"
+    return exc.strerror or type(exc).__name__
+
+
+def _kind(path: Path) -> str:
+    """``missing``, ``file``, ``device`` (character/block), ``fifo``, ``dir`` or ``other`` (follows symlinks)."""
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return "missing"
+    except OSError:
+        return "other"
+    if stat.S_ISREG(mode):
+        return "file"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "device"
+    if stat.S_ISFIFO(mode):
+        return "fifo"
+    return "dir" if stat.S_ISDIR(mode) else "other"
+
+
+@contextmanager
+def _in_place(path: Path, kind: str) -> Iterator[BinaryIO]:
+    """Write straight into a device or FIFO (nothing to rename; a FIFO needs a reader)."""
+    flags = os.O_WRONLY | (os.O_NONBLOCK if kind == "fifo" else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        if exc.errno == errno.ENXIO:
+            raise OutputError(f"{path}: a FIFO with no reader; start the reader first") from None
+        raise OutputError(f"{path}: cannot write: {_why(exc)}") from None
+    if kind == "fifo":
+        os.set_blocking(fd, True)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            yield fh
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write: {_why(exc)}") from None
 
 
 @contextmanager
 def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` whole when the block ends,
-    or not at all if it raises (the temporary file beside it is removed)."""
+    or not at all if it raises (the temporary file beside it is removed); see the module doc."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    target = Path(os.path.realpath(p)) if p.is_symlink() else p
+    kind = _kind(target)
+    if kind in ("device", "fifo"):
+        with _in_place(target, kind) as fh:
+            yield fh
+        return
+    if kind in ("dir", "other"):
+        raise ConfigError(f"{p}: is {'a folder' if kind == 'dir' else 'not a regular file'}; give a file name")
+    tmp: str | None = None
     try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
         with os.fdopen(fd, "wb") as fh:
             yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
         os.chmod(tmp, FILE_MODE)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
+        os.replace(tmp, target)
+        tmp = None
+        _fsync_dir(target.parent)
+    except OSError as exc:
+        raise OutputError(f"{p}: cannot write: {_why(exc)}") from None
+    finally:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
-        raise
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename durable (best effort: some filesystems refuse to fsync a folder)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -60,13 +146,118 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, np.integer):
         return int(x)
     if isinstance(x, np.floating):
-        return float(x)
+        x = float(x)
+    if isinstance(x, float) and not math.isfinite(x):
+        return None  # JSON has no NaN or infinity; readers of other languages reject them
     return x
 
 
+def json_text(data: Any, indent: int | None = 2, sort_keys: bool = False) -> str:
+    """``data`` as strict JSON (numpy values converted, NaN and infinities as null)."""
+    return json.dumps(_jsonable(data), indent=indent, sort_keys=sort_keys, allow_nan=False)
+
+
 def write_json(path: str | Path, data: Any) -> Path:
-    """Pretty JSON (numpy values converted), written atomically."""
-    return atomic_write_text(path, json.dumps(_jsonable(data), indent=2) + "\n")
+    """Pretty, strict JSON (see :func:`json_text`), written atomically."""
+    return atomic_write_text(path, json_text(data) + "\n")
+
+
+def _probe(folder: Path) -> str:
+    """Why a file cannot be created in the existing ``folder`` ("" if it can): a real try,
+    since permission bits say nothing to root and nothing about read-only mounts."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".taskctl-probe.", dir=folder)
+    except OSError as exc:
+        return _why(exc)
+    os.close(fd)
+    os.unlink(name)
+    return ""
+
+
+def check_output(path: str | Path, flag: str, *, folder: bool = False) -> Path:
+    """Check, before any work, that ``path`` can be written as a file (or, with ``folder``, as a
+    folder to write into); raise a one-line :class:`ConfigError` naming ``flag`` if not."""
+    p = Path(path)
+    target = Path(os.path.realpath(p)) if p.is_symlink() else p
+    kind = _kind(target)
+    where = f"{flag} {p}"
+    if folder:
+        if kind == "dir":
+            why = _probe(target)
+            if why:
+                raise ConfigError(f"{where}: cannot write into this folder ({why})")
+            return p
+        if kind != "missing":
+            raise ConfigError(f"{where}: exists and is not a folder; give a folder")
+    elif kind == "dir":
+        raise ConfigError(f"{where}: is a folder; give a file name")
+    elif kind in ("device", "fifo"):
+        if not os.access(target, os.W_OK):
+            raise ConfigError(f"{where}: not writable")
+        return p
+    elif kind == "other":
+        raise ConfigError(f"{where}: not a regular file, device or FIFO; give a file name")
+    ancestor = target.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        if ancestor.is_symlink():  # a dangling link in the way
+            raise ConfigError(f"{where}: cannot create {ancestor} (a broken symlink)")
+        ancestor = ancestor.parent
+    if _kind(ancestor) != "dir":
+        raise ConfigError(f"{where}: cannot create it: {ancestor} is not a folder")
+    why = _probe(ancestor)
+    if why:
+        raise ConfigError(f"{where}: cannot write in {ancestor} ({why})")
+    return p
+
+
+def regular_target(path: str | Path, flag: str) -> Path:
+    """The file a writer that renames into place (the tick log) may use for ``path``: its
+    symlink's target (so the link stays), never a device or FIFO (which a rename would replace)."""
+    p = Path(path)
+    target = Path(os.path.realpath(p)) if p.is_symlink() else p
+    if _kind(target) in ("device", "fifo"):
+        raise ConfigError(f"{flag} {p}: a device or FIFO; this output is renamed into place, give a file name")
+    return target
+
+
+@contextmanager
+def output_lock(path: str | Path, flag: str) -> Iterator[None]:
+    """Hold an exclusive lock on output ``path`` for the block, so that two processes never
+    write the same file at once; the second is refused with a one-line ConfigError.
+
+    The lock is ``.<name>.lock`` beside ``path`` (an flock, released if the process dies),
+    removed on the way out; a lock file replaced under us is detected and taken afresh.
+    """
+    import fcntl
+
+    p = Path(path)
+    lock = p.with_name(f".{p.name}.lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, FILE_MODE)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode("ascii", "replace").strip()
+            os.close(fd)
+            raise ConfigError(f"{flag} {p}: another taskctl process{' (pid ' + holder + ')' if holder else ''} "
+                              "is writing this file; wait for it or choose another path") from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed it between our open and our lock: take the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        try:
+            os.unlink(lock)
+        finally:
+            os.close(fd)
 
 
 def sha256_file(path: str | Path) -> str:

@@ -48,9 +48,12 @@ def _insertion(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from taskctl.commands import checks
     from taskctl.evaluation.bench_insertion import bench_insertion
     from taskctl.io import write_json
 
+    checks.ints(seed=(args.seed, 0))
+    checks.outputs(files={"--json": args.json})
     res = bench_insertion(seed=args.seed)
     t = Table(title="guarded descent onto the peg (clearance 0.15 mm radial)")
     for col in ("offset mm", "seated", "peak Fz N", "final height mm"):
@@ -74,10 +77,13 @@ def _motion(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from rich.console import Console
 
+    from taskctl.commands import checks
     from taskctl.evaluation.bench_motion import bench_kinematics
     from taskctl.evaluation.bench_realtime import bench_realtime
     from taskctl.io import write_json
 
+    checks.ints(seed=(args.seed, 0), n=(args.n, 1))
+    checks.outputs(files={"--json": args.json})
     res: dict[str, Any] = dict(bench_kinematics(n=args.n, seed=args.seed))
     rt = bench_realtime()
     res["realtime_factor"] = rt["realtime_factor"]
@@ -99,8 +105,11 @@ def _motion(args: argparse.Namespace) -> int:
 
 def _detector(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from taskctl.commands import checks
     from taskctl.evaluation.detector_bench import bench_detector
 
+    checks.ints(seed=(args.seed, 0), train=(args.train, 1), val=(args.val, 1))
+    checks.outputs(folders={"--work": args.work})
     out = bench_detector(args.work, args.train, args.val, args.seed, args.config, args.set,
                          progress=sys.stderr.isatty())
     print(json.dumps(out, indent=2))

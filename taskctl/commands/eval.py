@@ -47,12 +47,15 @@ def _add_detector(sub: Any) -> None:
 
 
 def _detector(args: argparse.Namespace) -> int:
+    from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.evaluation.detector import evaluate_detector
     from taskctl.io import write_json
 
     if args.scenes < 1:
         raise ConfigError(f"--scenes {args.scenes}: must be >= 1")
+    checks.ints(scenes=(args.scenes, 1), seed=(args.seed, 0))
+    checks.outputs(files={"--json": args.json})
     if not (math.isfinite(args.yaw_range_deg) and args.yaw_range_deg >= 0):
         raise ConfigError(f"--yaw-range-deg {args.yaw_range_deg}: must be a finite angle >= 0")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -89,12 +92,15 @@ def _add_align(sub: Any) -> None:
 
 
 def _align(args: argparse.Namespace) -> int:
+    from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.evaluation.align import eval_align_offline, eval_align_sim
     from taskctl.io import write_json
 
     if args.starts < 1:
         raise ConfigError(f"--starts must be >= 1, got {args.starts}")
+    checks.ints(starts=(args.starts, 1), seed=(args.seed, 0))
+    checks.outputs(files={"--json": args.json})
     if args.offline:
         res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid)
     else:
@@ -129,6 +135,7 @@ def _add_faults(sub: Any) -> None:
 def _faults(args: argparse.Namespace) -> int:
     import logging
 
+    from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.evaluation.faults import evaluate_faults, fault_configs, table
     from taskctl.io import write_json
@@ -136,6 +143,8 @@ def _faults(args: argparse.Namespace) -> int:
     logging.disable(logging.WARNING)  # one line per run below, not the runner's chatter
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    checks.ints(seeds=(args.seeds, 1))
+    checks.outputs(files={"--json": args.json})
     if not args.base.is_file():
         raise ConfigError(f"--base {args.base}: file not found")
     fault_configs(args.faults, args.only)  # fail fast, before the first run
@@ -183,17 +192,25 @@ def _add_paper(sub: Any) -> None:
 
 
 def _paper(args: argparse.Namespace) -> int:
+    from taskctl.commands import checks
     from taskctl.evaluation.paper.report import number
-    from taskctl.evaluation.paper.runner import run_paper
+    from taskctl.evaluation.paper.runner import check, run_paper
     from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
     from taskctl.evaluation.perturbations import parse_perturbation
+    from taskctl.io import output_lock
 
+    checks.ints(starts=(args.starts, 1), seed=(args.seed, 0), workers=(args.workers, 1),
+                pipeline_seeds=(args.pipeline_seeds, 0), perturb_starts=(args.perturb_starts, 1),
+                max_trials=(args.max_trials, 0))
+    checks.outputs(folders={"--out": args.out})
     pa = PaperArgs(starts=args.starts, seed=args.seed, methods=tuple(m for m in METHODS if m in args.methods),
                    pipeline_seeds=args.pipeline_seeds, pipeline_config=args.pipeline_config,
                    pipeline_policy=args.pipeline_policy, budget_s=args.budget_s,
                    perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts)
-    res = run_paper(pa, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
-                    fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)
+    check(pa, args.workers, args.backend)  # before the lock creates --out
+    with output_lock(Path(args.out) / "trials.jsonl", "--out"):  # two evaluations never append to one log
+        res = run_paper(pa, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
+                        fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)
     for s in res["methods"].values():
         if s.get("n"):
             print(f"{s['label']:>15}: SR {s['success_rate'] * 100:5.1f} % of {s['n']}, time mean "

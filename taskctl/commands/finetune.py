@@ -39,6 +39,7 @@ def _add_rl_finetuner(sub: Any, name: str) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from taskctl import config as cfg
+    from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.training.finetune import FinetuneConfig, finetune
 
@@ -50,7 +51,9 @@ def _run(args: argparse.Namespace) -> int:
     overrides.append(f"algo={args.algo}")
     if any(o.split("=", 1)[0].strip() == "algo" for o in args.overrides):
         raise ConfigError(f"--set algo=...: the algorithm is the command's (`taskctl finetune {args.algo}`)")
+    checks.ints(seed=(args.seed, 0))
     conf = cfg.load(FinetuneConfig, args.config, overrides)
+    checks.outputs(folders={"--out": conf.out_dir()})
     print(f"taskctl finetune {conf.algo}: parent {conf.parent_dir()}, up to {conf.total_timesteps} steps or "
           f"{conf.max_wall_s:.0f} s wall, seed {conf.seed}, out {conf.out_dir()}")
     r = finetune(conf, progress=not args.no_progress, log=print)

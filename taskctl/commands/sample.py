@@ -23,8 +23,11 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from taskctl import config
+    from taskctl.commands import checks
     from taskctl.training.sample import SampleConfig, sample_grid
 
+    checks.ints(seed=(args.seed, 0))
+    checks.outputs(files={"--out": args.out})
     cfg = config.load(SampleConfig, args.config, args.overrides)
     data = sample_grid(cfg, args.seed, args.out, progress=not args.no_progress,
                        teach_task=args.config.parent / cfg.teach_task)

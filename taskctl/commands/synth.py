@@ -23,17 +23,23 @@ def register(sub: Any) -> None:
     p.add_argument("--height", type=int, default=240, help="image height, px (default 240)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a SynthConfig field, e.g. --set platform_yaw_range_deg=5 (repeatable)")
+    p.add_argument("--add", action="store_true",
+                   help="write into --out even though it already holds other files (never over a dataset)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     from taskctl import config
+    from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.training.synth import SynthConfig, synthesize
 
     if args.count < 1:
         raise ConfigError(f"--count {args.count}: must be >= 1")
+    checks.ints(count=(args.count, 1), seed=(args.seed, 0), width=(args.width, 1), height=(args.height, 1))
+    checks.outputs(folders={"--out": args.out})
+    checks.empty_folder(args.out, "--out", allow=args.add, allow_flag="--add")
     base = dataclasses.asdict(SynthConfig())
     base.update(count=args.count, seed=args.seed, val_frac=args.val_frac, width=args.width, height=args.height)
     raw = config.apply_overrides(base, args.overrides)

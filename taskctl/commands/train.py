@@ -33,6 +33,7 @@ def _add_rl_trainer(sub: Any, name: str) -> None:
 
 def _run_rl(args: argparse.Namespace) -> int:
     from taskctl import config as cfg
+    from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.training.rl import TrainConfig, train
 
@@ -42,6 +43,7 @@ def _run_rl(args: argparse.Namespace) -> int:
     if args.out is not None:
         overrides.append(f"out={args.out}")
     conf = cfg.load(TrainConfig, args.config, overrides)
+    checks.outputs(folders={"--out": conf.out})
     if conf.algo != args.algo:
         raise ConfigError(f"{args.config}: algo is {conf.algo!r} but the command is `taskctl train {args.algo}`; "
                           f"use configs/train/{args.algo}.yaml or --set algo={args.algo}")
@@ -77,9 +79,11 @@ def _add_detector_trainer(sub: Any, name: str) -> None:
     def run(args: argparse.Namespace) -> int:
         import sys
 
+        from taskctl.commands import checks
         from taskctl.training.detector import load_config, train_detector
 
         conf = load_config(args.config, args.overrides)
+        checks.outputs(folders={"out": Path(conf.out)})
         print(f"taskctl train detector: dataset {conf.dataset}, input {conf.input_size[0]}x{conf.input_size[1]}, "
               f"{conf.epochs} epochs, seed {conf.seed}, out {conf.out}")
         m = train_detector(conf, progress=not args.no_progress and sys.stderr.isatty())

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from behaviors.registry import load_all
     from taskctl.display import describe_tree, to_dot
     from taskctl.errors import ConfigError
-    from taskctl.io import atomic_write_text
+    from taskctl.io import atomic_write_text, check_output
     from taskctl.tree import load_tree, node_info, task_file
     from taskctl.treelog import node_paths
 
@@ -42,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.config is None:
         raise ConfigError("taskctl tree: give a task file or run config (or --behaviours)")
+    if args.dot is not None:
+        check_output(args.dot, "--dot")
     path = task_file(args.config)
     root = load_tree(path, args.overrides)
     print(describe_tree(root, show_status=False), end="")

@@ -19,8 +19,11 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from taskctl.io import check_output
     from taskctl.view import load_log, summary_text, write_html
 
+    if args.html is not None:
+        check_output(args.html, "--html")
     log = load_log(args.log)
     print(summary_text(log))
     if args.html is not None:

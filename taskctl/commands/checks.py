@@ -1,0 +1,55 @@
+"""Checks every verb runs on its flags before any work: integer ranges and output paths.
+
+A bad value is one :class:`~taskctl.errors.ConfigError` line naming the flag (exit 2), so a
+run never gets as far as loading a model or starting the simulator with an output it
+cannot write or a seed numpy refuses.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from taskctl.config import MAX_INT
+from taskctl.errors import ConfigError
+from taskctl.io import check_output
+
+
+def ints(**flags: tuple[int | None, int]) -> None:
+    """``flag=(value, minimum)``: each value that is given lies in [minimum, MAX_INT].
+
+    The flag's name is the keyword with ``_`` as ``-`` (``max_trials`` -> ``--max-trials``).
+    """
+    for key, (value, low) in flags.items():
+        if value is None:
+            continue
+        if not low <= value <= MAX_INT:
+            flag = "--" + key.replace("_", "-")
+            raise ConfigError(f"{flag} {value}: must be {'>= ' + str(low) if value < low else '<= ' + str(MAX_INT)}")
+
+
+def outputs(*, files: dict[str, Path | None] | None = None, folders: dict[str, Path | None] | None = None) -> None:
+    """Each given output file (``{"--json": path}``) and folder can be written; and no two are one."""
+    seen: dict[Path, str] = {}
+    for flag, path in (files or {}).items():
+        if path is not None:
+            check_output(path, flag)
+            seen.setdefault(Path(path).resolve(), flag)
+    for flag, path in (folders or {}).items():
+        if path is not None:
+            check_output(path, flag, folder=True)
+            other = seen.get(Path(path).resolve())
+            if other is not None:
+                raise ConfigError(f"{flag} {path} and {other} name the same path; give two")
+
+
+def empty_folder(path: Path, flag: str, *, allow: bool, allow_flag: str) -> None:
+    """Refuse to write into a folder that already holds files, unless ``allow`` (``allow_flag``)."""
+    if allow or not path.is_dir():
+        return
+    first = next(iter(sorted(path.iterdir())), None)
+    if first is not None:
+        raise ConfigError(f"{flag} {path}: the folder is not empty (it holds {first.name}); "
+                          f"give a new or empty folder, or pass {allow_flag} to add to it")
+
+
+__all__ = ["empty_folder", "ints", "outputs"]
