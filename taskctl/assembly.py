@@ -10,6 +10,10 @@ file's keys on it, mapping by mapping (``configs/faults/*.yaml`` are the base ru
 ``faults:`` section). ``faults:`` injects run-time faults (:mod:`taskctl.faults`);
 ``safety:`` sets the limits enforced below the behaviours every control cycle
 (:mod:`taskctl.safety`, on by default).
+
+SIGTERM or SIGHUP during a run (:mod:`taskctl.signals`) stops the tree before its next tick;
+the runner halts the arm and closes the tick log, and :func:`run_assembly` raises
+:class:`~taskctl.errors.Interrupted` carrying the summary (status ``INTERRUPTED``).
 """
 
 from __future__ import annotations
@@ -26,9 +30,9 @@ import numpy as np
 
 from hw import registry
 from hw.interface import State
-from taskctl import config, faults
-from taskctl.config import positive
-from taskctl.errors import ConfigError
+from taskctl import config, faults, signals
+from taskctl.config import nonnegative, positive
+from taskctl.errors import ConfigError, Interrupted
 from taskctl.faults import FaultsConfig
 from taskctl.motion.robot import MotionConfig, RobotMotion
 from taskctl.runner import run_tree
@@ -40,18 +44,27 @@ log = logging.getLogger("taskctl.assembly")
 
 #: rad/s: every joint slower than this when the run ends = the robot is at rest.
 AT_REST_SPEED = 0.02
+#: s: the longest simulated time a run may ask for (an assembly takes some 10-30 s).
+MAX_SIM_TIME = 3600.0
 
 
 @dataclass(frozen=True, kw_only=True)
 class RunConfig:
     task: str  # task tree file, relative to the run config
-    seed: int = 0  # drives the scene (platform pose) and the behaviours' random draws
-    max_sim_time: float = positive(60.0)  # s of simulated time before the run fails
-    rate_hz: float | None = None  # tree ticks per simulated second (default: the control rate)
+    seed: int = nonnegative(0)  # drives the scene (platform pose) and the behaviours' random draws
+    max_sim_time: float = positive(60.0)  # s of simulated time before the run fails (<= MAX_SIM_TIME)
+    rate_hz: float | None = positive(None)  # tree ticks per simulated second (default: the control rate)
     motion: MotionConfig = field(default_factory=MotionConfig)
     backend: dict[str, Any] = field(default_factory=lambda: {"type": "pybullet"})
     faults: FaultsConfig | None = None  # run-time fault injection (tests, `taskctl eval faults`)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def validate(self) -> None:
+        if self.max_sim_time > MAX_SIM_TIME:
+            raise ValueError(f"max_sim_time: {self.max_sim_time:g} s is more than {MAX_SIM_TIME:g} s")
+        if self.rate_hz is not None and 1.0 / self.rate_hz > self.max_sim_time:
+            raise ValueError(f"rate_hz: {self.rate_hz:g} Hz ticks less than once in max_sim_time "
+                             f"({self.max_sim_time:g} s); use the control rate (leave it out) or a divisor of it")
 
 
 @dataclass(frozen=True)
@@ -124,8 +137,25 @@ def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
 def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = None,
                  display: Callable[[str], None] | None = None, models: dict[str, Any] | None = None,
                  system_hook: Callable[[Any], None] | None = None) -> dict[str, Any]:
-    """Run the task once; return the summary (see ``taskctl run --help``)."""
+    """Run the task once; return the summary (see ``taskctl run --help``).
 
+    Raises :class:`Interrupted` (with the summary) when SIGTERM or SIGHUP stopped the run.
+    """
+    with signals.stop_on_signal() as stop:
+        summary = _run(loaded, gui, log_path, display, models, system_hook, stop)
+    if stop.signum is not None:
+        how = signals.name(stop.signum)
+        if summary["reason"] == "stopped":  # else the tree had finished before the signal came
+            summary.update(status="INTERRUPTED", reason=f"interrupted by {how}")
+        rest = "at rest" if summary["at_rest"] else f"not yet at rest ({summary['final_joint_speed']} rad/s)"
+        raise Interrupted(stop.signum, f"interrupted by {how}: the run was stopped and the arm halted, {rest}",
+                          summary=summary)
+    return summary
+
+
+def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[str], None] | None,
+         models: dict[str, Any] | None, system_hook: Callable[[Any], None] | None,
+         stop: signals.StopFlag) -> dict[str, Any]:
     cfg = loaded.cfg
     root = load_tree(loaded.task_path, loaded.tree_overrides)
     settings = backend_settings(loaded, gui)
@@ -146,7 +176,7 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
         wrap_step(system, [h for h in (injector and injector.on_step, counter.observe, monitor and monitor.check) if h])
         tick_log = TickLog(log_path, seed=cfg.seed, config=config.to_dict(cfg)) if log_path else None
         result = run_tree(root, system, rate_hz=cfg.rate_hz, max_sim_time=cfg.max_sim_time, tick_log=tick_log,
-                          display=display, setup_kwargs={"robot": robot, "models": models},
+                          display=display, setup_kwargs={"robot": robot, "models": models}, stop_event=stop,
                           seed=cfg.seed, header={"run_config": str(loaded.path), "task": str(loaded.task_path)})
         truth = system.truth
         outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}

@@ -3,7 +3,9 @@
 Each verb lives in ``taskctl/commands/<verb>.py`` and defines ``register(subparsers)``,
 which adds its parser and sets ``func`` (``args -> exit code``). Errors the product raises
 on purpose (:class:`TaskCtlError`) become one line on stderr and exit code 2 (usage, config,
-model, data) or 1 (a run that failed); nothing prints a traceback.
+model, data) or 1 (a run that failed, an output that could not be written); SIGTERM and
+SIGHUP exit 143 and 129 after the robot was halted, Ctrl-C 130 (:mod:`taskctl.signals`);
+nothing prints a traceback.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from taskctl.errors import TaskCtlError
+from taskctl import signals
+from taskctl.errors import Interrupted, TaskCtlError
 
 #: The verb modules, in the order ``taskctl --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -51,16 +54,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args))
-    except TaskCtlError as exc:
-        print(f"taskctl: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("taskctl: interrupted", file=sys.stderr)
-        return 130
+    with signals.handling():
+        try:
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            signals.arm()
+            return int(args.func(args))
+        except TaskCtlError as exc:
+            print(f"taskctl: error: {exc}", file=sys.stderr)
+            return exc.exit_code
+        except Interrupted as exc:
+            print(f"taskctl: {exc}", file=sys.stderr)
+            return exc.exit_code
+        except KeyboardInterrupt:
+            print("taskctl: interrupted", file=sys.stderr)
+            return 130
+        except OSError as exc:  # an output the product did not foresee (a log on a full disk)
+            print(f"taskctl: error: {exc.filename or ''}{': ' if exc.filename else ''}"
+                  f"{exc.strerror or type(exc).__name__}", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":

@@ -1,6 +1,9 @@
 """``taskctl run CONFIG``: one whole assembly with the shipped models.
 
-Exit 0 when the task succeeds, 1 when it fails, 2 for a usage or config error.
+Exit 0 when the task succeeds, 1 when it fails (or an output cannot be written), 2 for a usage
+or config error (every output path is checked before the run starts), 143 / 129 when SIGTERM /
+SIGHUP stopped it (the arm halted, the log closed, the summary written with status
+``INTERRUPTED``), 130 for Ctrl-C.
 """
 
 from __future__ import annotations
@@ -29,17 +32,36 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from contextlib import nullcontext
+
     from taskctl.assembly import load_run_config, run_assembly
-    from taskctl.io import write_json
+    from taskctl.errors import ConfigError, Interrupted
+    from taskctl.io import check_output, output_lock, regular_target, write_json
     from taskctl.treelog import stage_table
 
+    if args.summary is not None:
+        check_output(args.summary, "--summary")
+    log_path = None
+    if args.log is not None:
+        check_output(args.log, "--log")
+        log_path = regular_target(args.log, "--log")
+        if args.summary is not None and Path(args.summary).resolve() == log_path.resolve():
+            raise ConfigError(f"--log {args.log} and --summary {args.summary} are the same file; give two names")
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     loaded = load_run_config(args.config, args.overrides, args.seed)
 
     def show(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
-    summary = run_assembly(loaded, gui=args.gui, log_path=args.log, display=None if args.quiet else show)
+    with output_lock(log_path, "--log") if log_path is not None else nullcontext():
+        try:
+            summary = run_assembly(loaded, gui=args.gui, log_path=log_path, display=None if args.quiet else show)
+        except Interrupted as exc:
+            if exc.summary is not None:
+                print(stage_table(exc.summary["stages"]))
+                if args.summary:
+                    write_json(args.summary, exc.summary)
+            raise
     print(stage_table(summary["stages"]))
     r = summary["result"]
     print(f"{summary['status']}{' (' + summary['reason'] + ')' if summary['reason'] else ''}: "
