@@ -18,7 +18,7 @@ from taskctl.motion.robot import tool_down
 @dataclass(frozen=True, kw_only=True)
 class ReturnParams:
     view: tuple[float, float, float] = (0.55, 0.10, 0.36)  # m, tool position of the viewing pose (W)
-    xy_range: tuple[float, float] = (0.0, 0.0)  # m, +- uniform random offset of the viewing pose (seeded)
+    xy_range: tuple[float, float] = nonnegative((0.0, 0.0))  # m, +- uniform random offset of the viewing pose (seeded)
     yaw: float | None = None  # rad; default: keep the grasp's tool yaw
 
 

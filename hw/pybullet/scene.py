@@ -33,7 +33,7 @@ class PhysicsConfig:
 class PlatformConfig:
     size: tuple[float, float, float] = (0.12, 0.09, 0.02)  # m, x/y/z of the plate
     centre: tuple[float, float] = (0.55, 0.10)  # m, nominal x/y of the plate centre in W
-    xy_range: tuple[float, float] = (0.04, 0.04)  # m, +- uniform randomisation of the centre
+    xy_range: tuple[float, float] = nonnegative((0.04, 0.04))  # m, +- uniform randomisation of the centre
     yaw: float = 0.0  # rad, nominal yaw of P in W
     yaw_range: float = nonnegative(0.0)  # rad, +- uniform randomisation of the yaw
     peg_offset: tuple[float, float] = (-0.025, 0.0)  # m, peg axis in P

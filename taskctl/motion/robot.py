@@ -41,6 +41,11 @@ class MotionConfig:
     z_speed: float = positive(0.003)  # m/s, force-regulated z in free air
     force_gain: float = positive(2.5e-4)  # m/(N s), in contact
 
+    def validate(self) -> None:
+        if self.speed_scale > 1.0:  # checked at load: the same bound scaled() enforces at run time
+            raise ValueError(f"speed_scale: {self.speed_scale:g} is above 1 (the Panda's published limits); "
+                             "give a fraction in (0, 1]")
+
 
 def tool_down(position: Vec | tuple[float, float, float], yaw: float) -> Vec:
     """X_WT of the tool pointing down (hand z = -world z) at ``position``, turned by ``yaw``."""
