@@ -103,6 +103,8 @@ class ArchSpec:
 
     @classmethod
     def from_dict(cls, d: Any) -> ArchSpec:
+        """The spec a manifest records; every value's JSON type and size is checked (a forged
+        manifest must not build a network of gigabytes)."""
         if not isinstance(d, dict):
             raise ValueError("architecture must be a mapping")
         known = {f.name for f in dataclasses.fields(cls)}
@@ -110,13 +112,33 @@ class ArchSpec:
         if unknown:
             raise ValueError(f"unknown architecture key(s) {sorted(unknown)}")
         spec = cls(
-            input_size=(int(d["input_size"][0]), int(d["input_size"][1])),
-            widths=tuple(int(v) for v in d["widths"]),
-            extra=tuple(int(v) for v in d["extra"]),
-            anchor=(float(d["anchor"][0]), float(d["anchor"][1])),
+            input_size=_ints(d["input_size"], "input_size", 1, MAX_INPUT_SIDE, (2, 2)),  # type: ignore[arg-type]
+            widths=_ints(d["widths"], "widths", 1, MAX_WIDTH, (1, MAX_STAGES)),
+            extra=_ints(d["extra"], "extra", 0, MAX_EXTRA, (1, MAX_STAGES)),
+            anchor=_floats(d["anchor"], "anchor"),
         )
         spec.validate()
         return spec
+
+
+#: Bounds on a manifest's architecture: input side (px), stage width, stages, extra convs a stage.
+MAX_INPUT_SIDE, MAX_WIDTH, MAX_STAGES, MAX_EXTRA = 1024, 1024, 8, 8
+
+
+def _ints(v: Any, key: str, low: int, high: int, count: tuple[int, int]) -> tuple[int, ...]:
+    ok = isinstance(v, list) and count[0] <= len(v) <= count[1] and all(
+        isinstance(x, int) and not isinstance(x, bool) and low <= x <= high for x in v)
+    if not ok:
+        raise ValueError(f"{key} must be a list of {count[0]}..{count[1]} integers in [{low}, {high}], got "
+                         f"{json.dumps(v)[:60]}")
+    return tuple(v)
+
+
+def _floats(v: Any, key: str) -> tuple[float, float]:
+    if not (isinstance(v, list) and len(v) == 2
+            and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
+        raise ValueError(f"{key} must be a list of two numbers, got {json.dumps(v)[:60]}")
+    return float(v[0]), float(v[1])
 
 
 def _conv(c_in: int, c_out: int, stride: int) -> nn.Sequential:
@@ -301,6 +323,8 @@ def read_manifest(weights_dir: str | Path) -> dict[str, Any]:
     for key in ("sha256", "architecture"):
         if key not in m:
             raise ModelError(f"{path}: missing key {key!r}; retrain the detector")
+    if not isinstance(m["sha256"], str):
+        raise ModelError(f"{path}: key 'sha256': expected a hex string, got {json.dumps(m['sha256'])[:60]}")
     try:
         ArchSpec.from_dict(m["architecture"])
     except (KeyError, TypeError, ValueError, IndexError) as exc:

@@ -13,13 +13,19 @@ A policy directory holds two files, both written atomically:
 :func:`load_policy` rebuilds the network from the manifest, checks the sha256 and loads the
 tensors with safetensors: nothing is unpickled, and SB3 ``.zip`` files are refused (an operator
 converts a trusted one once, explicitly: ``taskctl import-policy MODEL.zip --trust-pickle``).
+
+:func:`read_manifest` checks every field it hands on (JSON type, range, sizes bounded so a
+forged manifest cannot ask for gigabytes), that the weights file named stays inside the
+policy folder, and :func:`load_policy` runs the network once on a blank observation, so an
+observation shape it cannot take is refused at load, not at the first step.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Mapping
+import math
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +44,10 @@ WEIGHTS_NAME = "policy.safetensors"
 MANIFEST_FORMAT = "taskctl-policy"
 MANIFEST_VERSION = 1
 _REFUSED_SUFFIXES = (".zip", ".pt", ".pth", ".pkl", ".pickle", ".ckpt", ".bin")
+#: Bounds on a manifest's sizes: image side (px), layer width, hidden layers, outputs.
+MAX_SIDE, MAX_WIDTH, MAX_LAYERS, MAX_OUTPUTS = 1024, 4096, 8, 1024
+#: m: the largest PPO step a manifest may scale its actions to (the shipped ones use 5 mm).
+MAX_STEP_LIMIT = 0.05
 
 
 class AlignNet(nn.Module):
@@ -263,7 +273,67 @@ def read_manifest(path: str | Path) -> tuple[Path, dict[str, Any]]:
             raise ModelError(f"{mpath}: manifest lacks key {key!r}")
     if manifest["algo"] not in ("ppo", "dqn"):
         raise ModelError(f"{mpath}: key 'algo': {manifest['algo']!r} is not one of 'ppo', 'dqn'")
+    _check_fields(mpath, manifest)
     return mpath, manifest
+
+
+def _int(x: Any, low: int, high: int) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and low <= x <= high
+
+
+def _number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _check_fields(mpath: Path, m: dict[str, Any]) -> None:
+    """Every field :func:`load_policy` and :class:`AlignPolicy` use: its JSON type and range."""
+
+    def bad(key: str, want: str, got: Any) -> ModelError:
+        return ModelError(f"{mpath}: key {key!r}: expected {want}, got {json.dumps(got)[:80]}")
+
+    w = m["weights"]
+    if not isinstance(w, dict) or not isinstance(w.get("sha256"), str):
+        raise bad("weights", "an object with a 'sha256' string", w)
+    file = w.get("file", WEIGHTS_NAME)
+    if not isinstance(file, str) or not file:
+        raise bad("weights.file", "a file name", file)
+    folder = mpath.parent.resolve()
+    if not (folder / file).resolve().is_relative_to(folder):
+        raise ModelError(f"{mpath}: key 'weights.file': {file!r} lies outside the policy folder; "
+                         "a manifest names a file beside it")
+    arch = m["architecture"]
+    if not isinstance(arch, dict):
+        raise bad("architecture", "an object", arch)
+    for key, low, high in (("in_channels", 3, 3), ("features_dim", 1, MAX_WIDTH), ("n_outputs", 1, MAX_OUTPUTS)):
+        if not _int(arch.get(key), low, high):
+            raise bad(f"architecture.{key}", f"an integer in [{low}, {high}]" if low < high else str(low), arch.get(key))
+    hidden = arch.get("net_arch")
+    if not (isinstance(hidden, list) and len(hidden) <= MAX_LAYERS and all(_int(v, 1, MAX_WIDTH) for v in hidden)):
+        raise bad("architecture.net_arch", f"a list of at most {MAX_LAYERS} widths in [1, {MAX_WIDTH}]", hidden)
+    shape = m["obs_shape"]
+    if not (isinstance(shape, list) and len(shape) == 3 and shape[2] == 3
+            and all(_int(v, 1, MAX_SIDE) for v in shape[:2])):
+        raise bad("obs_shape", f"[H, W, 3] with H and W in [1, {MAX_SIDE}]", shape)
+    _check_action(m, arch["n_outputs"], bad)
+
+
+def _check_action(m: dict[str, Any], n_outputs: int, bad: Callable[[str, str, Any], ModelError]) -> None:
+    action = m["action"]
+    if not isinstance(action, dict):
+        raise bad("action", "an object", action)
+    if m["algo"] == "ppo":
+        step = action.get("max_step_m", DEFAULT_MAX_STEP)
+        if not (_number(step) and 0 < step <= MAX_STEP_LIMIT):
+            raise bad("action.max_step_m", f"a step in metres in (0, {MAX_STEP_LIMIT}]", step)
+        if n_outputs != 2:
+            raise bad("architecture.n_outputs", "2 (dx, dy) for PPO", n_outputs)
+        return
+    offsets = action.get("offsets_m", [list(o) for o in DISCRETE_OFFSETS])
+    if not (isinstance(offsets, list) and len(offsets) == n_outputs and all(
+            isinstance(o, list) and len(o) == 2 and all(_number(v) and abs(v) <= MAX_STEP_LIMIT for v in o)
+            for o in offsets)):
+        raise bad("action.offsets_m", f"{n_outputs} [dx, dy] steps in metres (one per output, |v| <= "
+                  f"{MAX_STEP_LIMIT})", offsets)
 
 
 def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
@@ -311,9 +381,13 @@ def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
     except RuntimeError as exc:
         first = str(exc).strip().splitlines()
         raise ModelError(f"{wfile}: tensors do not fit the manifest's architecture ({' '.join(first)[:300]})") from None
-    obs_shape = manifest["obs_shape"]
-    if not (isinstance(obs_shape, list) and len(obs_shape) == 3 and obs_shape[2] == 3):
-        raise ModelError(f"{mpath}: key 'obs_shape': expected [H, W, 3], got {obs_shape!r}")
+    h, w, c = manifest["obs_shape"]
+    try:
+        with torch.inference_mode():
+            net.eval()(torch.zeros(1, c, h, w))
+    except RuntimeError:
+        raise ModelError(f"{mpath}: key 'obs_shape': the network cannot take {h} x {w} images "
+                         "(the alignment CNN needs at least 8 x 8)") from None
     return AlignPolicy(net, manifest, seed=seed)
 
 

@@ -21,6 +21,11 @@ key           dtype / shape               meaning
 ``meta``      str (unicode), ()           JSON object: config, seed, calibration error,
                                           camera, wall time, ... (free-form, JSON-able)
 ============  ==========================  ==============================================
+
+Before any array is read, its ``.npy`` header is checked: the size it claims must fit the
+archive member that holds it and :data:`MAX_ARRAY_BYTES` (a forged header would otherwise
+ask numpy for terabytes). Images must be at least :data:`MIN_IMAGE_SIDE` pixels on a side,
+the smallest input the alignment CNN (:mod:`taskctl.policy.networks`) can take.
 """
 
 from __future__ import annotations
@@ -45,6 +50,10 @@ DEFAULT_PITCH = 0.001
 DEFAULT_TARGET_RC = (15, 17)
 
 _REQUIRED_KEYS = ("version", "images", "pitch", "target_rc", "meta")
+#: Bytes one array of a grid file may claim (the paper's grid at 320 x 240 is about 0.25 GB).
+MAX_ARRAY_BYTES = 4 << 30
+#: px: the alignment CNN's three strided convolutions need an image at least this wide and high.
+MIN_IMAGE_SIDE = 8
 
 
 @dataclass
@@ -126,6 +135,9 @@ def _validate(data: GridData, source: str) -> None:
         raise DatasetError(
             f"{source}: key 'images': expected at least 2 cells and non-empty images, got {tuple(img.shape)}"
         )
+    if min(img.shape[2:4]) < MIN_IMAGE_SIDE:
+        raise DatasetError(f"{source}: key 'images': images of {img.shape[3]} x {img.shape[2]} px are smaller than "
+                           f"the {MIN_IMAGE_SIDE} x {MIN_IMAGE_SIDE} px the alignment network takes")
     if not (math.isfinite(data.pitch) and data.pitch > 0):
         raise DatasetError(f"{source}: key 'pitch': expected a finite pitch > 0 m, got {data.pitch!r}")
     r, c = data.target_rc
@@ -175,7 +187,10 @@ def load_grid(path: str | Path) -> GridData:
                 f"{p}: missing key(s) {', '.join(missing)}; a grid file holds {', '.join(_REQUIRED_KEYS)}"
             )
         arrays: dict[str, np.ndarray] = {}
+        archive = npz.zip
+        assert archive is not None  # an open NpzFile has its ZipFile
         for key in _REQUIRED_KEYS:
+            _check_header(archive, key, p)
             try:
                 arrays[key] = npz[key]
             except ValueError as exc:  # object arrays refuse to load without pickle
@@ -209,6 +224,29 @@ def load_grid(path: str | Path) -> GridData:
     data.meta = meta
     _validate(data, str(p))
     return data
+
+
+def _check_header(archive: zipfile.ZipFile, key: str, p: Path) -> None:
+    """Refuse an array whose ``.npy`` header claims more bytes than its member holds or than
+    :data:`MAX_ARRAY_BYTES`, before numpy allocates them."""
+    name = key + ".npy"
+    try:
+        info = archive.getinfo(name)
+        with archive.open(info) as fh:
+            version = np.lib.format.read_magic(fh)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _fortran, dtype = read(fh)
+            header = fh.tell()
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise DatasetError(f"{p}: key {key!r}: unreadable array header ({exc.__class__.__name__}: {exc})") from None
+    if dtype.hasobject:
+        raise DatasetError(f"{p}: key {key!r}: cannot load without unpickling (it holds Python objects); "
+                           "a grid file holds plain arrays only")
+    claimed = math.prod(int(n) for n in shape) * dtype.itemsize
+    if claimed > MAX_ARRAY_BYTES or claimed > info.file_size - header:
+        raise DatasetError(f"{p}: key {key!r}: the header claims {tuple(shape)} {dtype} ({claimed} bytes) but the "
+                           f"file holds {max(0, info.file_size - header)} bytes for it (limit {MAX_ARRAY_BYTES}); "
+                           "the file is corrupt or forged")
 
 
 def make_synthetic_grid(
