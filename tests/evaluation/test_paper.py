@@ -18,7 +18,7 @@ import pytest
 from taskctl.errors import ConfigError
 from taskctl.evaluation.paper import PaperArgs, run_paper, trial_seed
 from taskctl.evaluation.paper.aggregate import aggregate
-from taskctl.evaluation.paper.log import open_log, record_key
+from taskctl.evaluation.paper.log import append_record, open_log, record_key, run_id
 from taskctl.evaluation.paper.report import discussion, report_markdown
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
 
@@ -26,13 +26,15 @@ SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_
 
 
 def _results(out: Path) -> dict[tuple[str, str, str, int], dict[str, Any]]:
-    """Trial results by key, without the wall time (the only field allowed to differ)."""
+    """Trial results by key, without the wall time (the only field allowed to differ) and the
+    record's check (a hash over it)."""
     lines = (out / "trials.jsonl").read_text().splitlines()
     assert "header" in json.loads(lines[0])
     recs = {}
     for ln in lines[1:]:
         r = json.loads(ln)
         r["result"].pop("wall_s")
+        r.pop("check")
         recs[(r["kind"], r["method"], r["perturb"], r["index"])] = r
     return recs
 
@@ -88,7 +90,8 @@ def test_log_header_and_torn_line(tmp_path: Path) -> None:
     assert open_log(log, SMALL.header(), fresh=False) == {}
     rec = _rec("ppo", 0, True, [[1.0, 0.0], [0.0, 0.0]], 1.0)
     with open(log, "a") as fh:
-        fh.write(json.dumps(rec) + "\n" + '{"kind": "trial", "meth')  # killed mid-write
+        append_record(fh, rec, run_id(SMALL.header()))
+        fh.write('{"kind": "trial", "meth')  # killed mid-write
     done = open_log(log, SMALL.header(), fresh=False)
     assert list(done) == [("trial", "ppo", "", 0)]
     assert log.read_text().endswith("}\n") and len(log.read_text().splitlines()) == 2

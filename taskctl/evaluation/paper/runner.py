@@ -12,7 +12,7 @@ from taskctl.errors import ConfigError
 from taskctl.evaluation.paper.aggregate import aggregate
 from taskctl.evaluation.paper.executors import execute
 from taskctl.evaluation.paper.figures import write_figures
-from taskctl.evaluation.paper.log import RecordKey, append_record, open_log, record_key
+from taskctl.evaluation.paper.log import RecordKey, append_record, open_log, record_key, run_id
 from taskctl.evaluation.paper.report import report_markdown
 from taskctl.evaluation.paper.tasks import METHODS, PaperArgs, build_tasks, policy_id
 from taskctl.evaluation.perturbations import parse_perturbation
@@ -71,7 +71,7 @@ def _twins(available: Mapping[str, str]) -> dict[str, str]:
 
 
 def _run_missing(todo: list[dict[str, Any]], records: dict[RecordKey, dict[str, Any]], log_path: Path, total: int,
-                 workers: int, backend: str, ray_address: str | None, progress: bool) -> None:
+                 workers: int, backend: str, ray_address: str | None, progress: bool, rid: str) -> None:
     """Run ``todo``, appending each record to the log and to ``records`` as it finishes."""
     from tqdm import tqdm
 
@@ -79,8 +79,7 @@ def _run_missing(todo: list[dict[str, Any]], records: dict[RecordKey, dict[str, 
             total=total, initial=len(records), desc="eval paper", unit="run", disable=not progress,
             dynamic_ncols=True) as bar:
         for rec in execute(todo, workers, backend, ray_address):
-            append_record(log, rec)
-            records[record_key(rec)] = rec
+            records[record_key(rec)] = append_record(log, rec, rid)
             bar.set_postfix_str(f"{rec['method']}{'/' + rec['perturb'] if rec['perturb'] else ''} #{rec['index']}",
                                 refresh=False)
             bar.update(1)
@@ -105,7 +104,7 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
         todo = todo[:max_trials]
     wall0 = time.perf_counter()
     if todo:
-        _run_missing(todo, records, log_path, len(tasks), workers, backend, ray_address, progress)
+        _run_missing(todo, records, log_path, len(tasks), workers, backend, ray_address, progress, run_id(args.header()))
     for alias, twin in aliases.items():
         for rec in [r for r in records.values() if r.get("method") == twin]:
             copy = {**rec, "method": alias, "same_weights_as": twin}
