@@ -12,6 +12,9 @@ every ``system.step()`` it checks
 - the measured joint positions against the limits (``joint_tolerance`` rad of slack) and
   the joint speeds against ``velocity_factor`` x the published velocity limits.
 
+Every comparison is NaN-safe: a NaN joint position or velocity, or a NaN tool pose, trips
+the monitor at once (only the force sensor gets ``max_invalid`` cycles of grace).
+
 On a violation it holds the arm and raises :class:`~taskctl.errors.SafetyError`; the runner
 turns that into a halt (tree stopped, arm held, log closed, FAILURE ``"safety: ..."``). The
 monitor latches: the settling steps of the halt do not raise again.
@@ -95,22 +98,29 @@ class SafetyMonitor:
             raise SafetyError(f"{why} at t = {self.system.now():.3f} s; motion stopped")
 
     def _arm_violation(self) -> str:
+        """Why the arm's state breaks a limit ("" if it does not). Every test is written so that
+        NaN fails it: a NaN joint reading or tool pose is a violation, never a pass."""
         c = self.cfg
         arm = self.system.arm
         js = arm.read()
         lim = arm.limits
-        q, v = js.position, js.velocity
-        out = np.flatnonzero((q < lim.lower - c.joint_tolerance) | (q > lim.upper + c.joint_tolerance))
+        q, v = np.asarray(js.position, dtype=float), np.asarray(js.velocity, dtype=float)
+        for what, x in (("position", q), ("velocity", v)):
+            bad = np.flatnonzero(~np.isfinite(x))
+            if bad.size:
+                return f"joint {int(bad[0]) + 1} {what} reads {x[bad[0]]} (sensor fault)"
+        inside = (q >= lim.lower - c.joint_tolerance) & (q <= lim.upper + c.joint_tolerance)
+        out = np.flatnonzero(~inside)
         if out.size:
             j = int(out[0])
             return (f"joint {j + 1} at {q[j]:.3f} rad outside its limits [{lim.lower[j]:.3f}, {lim.upper[j]:.3f}]")
-        fast = np.flatnonzero(np.abs(v) > c.velocity_factor * lim.velocity)
+        fast = np.flatnonzero(~(np.abs(v) <= c.velocity_factor * lim.velocity))
         if fast.size:
             j = int(fast[0])
             return f"joint {j + 1} at {v[j]:.2f} rad/s above {c.velocity_factor * lim.velocity[j]:.2f} rad/s"
-        p = self.tool_pose(q)[:3, 3]
+        p = np.asarray(self.tool_pose(q), dtype=float)[:3, 3]
         lo, hi = np.asarray(c.workspace_min), np.asarray(c.workspace_max)
-        if np.any(p < lo) or np.any(p > hi):
+        if not np.all((p >= lo) & (p <= hi)):
             return (f"tool at {np.round(p * 1e3, 1).tolist()} mm outside the workspace "
                     f"{np.round(lo * 1e3).tolist()}..{np.round(hi * 1e3).tolist()} mm")
         return ""
