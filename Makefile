@@ -4,7 +4,7 @@ PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: run test lint clean
+.PHONY: run test lint redteam clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -18,6 +18,9 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/pytest
+
+redteam: $(STAMP)  # every bad input of issue 14 as a real process: handled/total
+	$(PY) scripts/redteam.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check taskctl behaviors hw tests

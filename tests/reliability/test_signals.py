@@ -1,0 +1,83 @@
+"""SIGTERM and SIGHUP halt the arm at rest, close the log, write the summary (INTERRUPTED) and
+exit 143 / 129; SIGINT works in a run a script started in the background; a signal during
+start-up is one line, not a traceback.
+
+The mid-motion signals are sent from inside a kinematic run (at a fixed control step, while
+Return moves the arm), so they land at the same moment every time; the start-up and
+background cases need real processes and run side by side.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hw.kinematic.system import KinematicSystem
+from taskctl import signals
+from taskctl.cli import main
+from tests.reliability.harness import SIGNALS, finish_signal, slow_run, start_signal
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_signal_while_the_arm_moves_halts_it_at_rest(sig: int, code: int, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    inner = KinematicSystem._step
+    steps = {"n": 0, "speed": 0.0}
+
+    def step(self: KinematicSystem) -> object:
+        steps["n"] += 1
+        if steps["n"] == 1000:  # 4 s into a 13 s Return
+            steps["speed"] = float(np.max(np.abs(self.arm.read().velocity)))
+            os.kill(os.getpid(), sig)
+        return inner(self)
+
+    monkeypatch.setattr(KinematicSystem, "_step", step)
+    code_got = main([*slow_run(tmp_path), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code_got == code, err
+    assert err[-1].startswith(f"taskctl: interrupted by {signal.Signals(sig).name}") and "at rest" in err[-1]
+    assert steps["speed"] > 0.05, "the arm was not moving when the signal came"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "INTERRUPTED" and summary["reason"] == f"interrupted by {signal.Signals(sig).name}"
+    assert summary["at_rest"] and summary["final_joint_speed"] < 0.02
+    assert summary["stages"][0]["status"] == "RUNNING"  # stopped in Return
+    end = json.loads((tmp_path / "ticks.jsonl").read_text().splitlines()[-1])
+    assert end["event"] == "end" and end["reason"] == "stopped"
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith((".tmp", ".lock"))]
+    assert signal.getsignal(sig) is signal.SIG_DFL  # handed back after the command
+
+
+def test_outside_the_cli_nothing_is_taken_over() -> None:
+    before = {s: signal.getsignal(s) for s in signals.HANDLED}
+    with signals.stop_on_signal() as flag:
+        assert not flag.is_set()
+    assert before == {s: signal.getsignal(s) for s in signals.HANDLED}
+
+
+def test_nohup_is_respected() -> None:
+    old = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        with signals.handling():
+            signals.arm()
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, old)
+
+
+def test_signals_to_real_processes(tmp_path: Path) -> None:
+    """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run: side by side."""
+    chosen = [s for s in SIGNALS if s.id != "sighup-while-moving"]  # SIGHUP: in-process above
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    started = []
+    for s in chosen:
+        (tmp_path / s.id).mkdir()
+        started.append((s, start_signal(s, tmp_path / s.id, env=env)))
+    outcomes = [finish_signal(s, tmp_path / s.id, p) for s, p in started]
+    bad = [(o.id, o.problems, o.lines) for o in outcomes if not o.handled]
+    assert not bad, bad
