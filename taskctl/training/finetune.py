@@ -344,11 +344,12 @@ class _FinetuneRun:
 
     def shared_eval(self, act: Callable[[Any], Any], where: Any) -> dict[str, Any]:
         """Evaluate in the eval env; the training episode's state is saved and restored around it."""
-        snap = self.train_env.system.save_state()  # type: ignore[attr-defined]
+        snapshots = self.train_env.trials.snapshots
+        snap = snapshots.save_state()
         try:
             return evaluate_sim(self.eval_env, act, where)
         finally:
-            self.train_env.system.restore_state(snap)  # type: ignore[attr-defined]
+            snapshots.restore_state(snap)
 
     def evaluate(self, step: int) -> None:
         te = time.perf_counter()
