@@ -119,6 +119,8 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     task = task_dir / cfg.task
     if not task.is_file():
         raise ConfigError(f"{p}: task: {cfg.task!r} not found (looked for {task})")
+    if cfg.faults is not None:  # a fault's trigger must name a node of this tree: checked now, not at install
+        faults.validate(cfg.faults, {n.name for n in load_tree(task, tuple(tree_side)).iterate()}, str(p))
     return Loaded(cfg, p, task, tuple(tree_side), data)
 
 

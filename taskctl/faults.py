@@ -31,7 +31,7 @@ advertises :class:`hw.capabilities.HeldPart`, the platform fault one whose scene
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -117,6 +117,23 @@ class FaultsConfig:
 
     def active(self) -> list[str]:
         return [f.name for f in dataclasses.fields(self) if f.name != "seed" and getattr(self, f.name) is not None]
+
+
+def validate(cfg: FaultsConfig, node_names: Collection[str], source: str) -> None:
+    """Load-time checks the field markers cannot make: every ``at`` / ``slip_at`` names a node
+    of the task tree (else the fault would never fire), ``seed`` >= 0, ``depth_holes.fraction`` <= 1."""
+    if cfg.seed < 0:
+        raise ConfigError(f"{source}: faults.seed: must be >= 0, got {cfg.seed}")
+    for name in cfg.active():
+        params = getattr(cfg, name)
+        for f in dataclasses.fields(params):
+            node = getattr(params, f.name)
+            if (f.name == "at" or f.name.endswith("_at")) and node not in node_names:
+                raise ConfigError(f"{source}: faults.{name}.{f.name}: no tree node is named {node!r}, so the fault "
+                                  f"would never fire; names: {', '.join(sorted(node_names))}")
+    if cfg.depth_holes is not None and cfg.depth_holes.fraction > 1:
+        raise ConfigError(f"{source}: faults.depth_holes.fraction: {cfg.depth_holes.fraction:g} is more than the "
+                          "whole image; give a fraction in (0, 1]")
 
 
 def apply_to_backend(cfg: FaultsConfig, settings: dict[str, Any], source: str) -> dict[str, Any]:

@@ -288,6 +288,10 @@ CASES: list[Case] = [
          "--seed -1: must be >= 0"),
     Case("policy-nan-max-step", "validation",
          lambda t: align(t, policy_dir(t, lambda m: m["action"].update(max_step_m=float("nan")))), "max_step_m"),
+    Case("fault-seed-negative", "validation", lambda t: kin(t, "faults: {seed: -3, wrench: {}}\n"),
+         "faults.seed: must be >= 0"),
+    Case("fault-fraction-above-one", "validation",
+         lambda t: kin(t, "faults: {depth_holes: {fraction: 5, at: Return}}\n"), "faults.depth_holes.fraction"),
     # -- 5. model folders ------------------------------------------------------------------------
     Case("policy-weights-outside-folder", "models", lambda t: align(t, policy_dir(
         t, lambda m: m["weights"].update(file=f"../{policy_dir(t, lambda _m: None, 'other').name}/policy.safetensors"))),

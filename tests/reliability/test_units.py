@@ -145,3 +145,15 @@ def test_a_record_reads_back_as_it_was_stamped() -> None:
     assert problem(rec, run_id(HEADER)) == "field 'result.time_s' missing or of the wrong type"
     assert problem(json.loads(_line(REC)), run_id(HEADER)) == ""
     assert "identity" in problem(dict(REC), run_id(HEADER))
+
+
+# -- 4. validation at load ------------------------------------------------------------------------------
+
+
+def test_a_fault_trigger_is_checked_when_the_config_is_loaded(tmp_path: Path) -> None:
+    from taskctl.assembly import load_run_config
+    from tests.reliability.cases import kin
+
+    cfg = kin(tmp_path, "faults: {wrench: {at: Nowhere}}\n")[1]
+    with pytest.raises(ConfigError, match=r"faults\.wrench\.at: no tree node is named 'Nowhere'"):
+        load_run_config(cfg)  # before any backend exists
