@@ -16,6 +16,7 @@ capability            on       what it gives
 :class:`SceneStaging` system   joints, the held part and the platform posed without physics
 :class:`DomainRandomisation` system  random looks and clutter (synthetic training images)
 :class:`SimTiming`    system   wall time spent in physics and rendering
+:class:`ForceReflex`  system   hold the arm within one physics step when the wrist force passes a limit
 :class:`TrueMount`    camera   render from a mount other than the nominal ``X_HC`` (calibration error)
 :class:`SeededNoise`  camera   re-seed the image noise (per trial)
 ===================== ======== ===========================================================
@@ -210,6 +211,41 @@ class SimTiming(Capability):
 
     @abstractmethod
     def _wall_times(self) -> dict[str, float]: ...
+
+
+@dataclass(frozen=True)
+class ReflexReading:
+    """What the force reflex saw: N of contact force at the physics rate (no sensor, so no sensor faults)."""
+
+    period_peak: float  # the largest over the physics steps of the last control period
+    run_peak: float  # the largest since the reflex was set (the halt's settling included)
+    tripped: bool  # it passed the limit and has held the arm since (latched)
+
+
+class ForceReflex(Capability):
+    """Hold the arm within one physics step once the contact force on it passes a limit (as the
+    Panda's own 1 kHz collision reflex does): a stiff contact cannot overshoot between control periods.
+
+    The force is the simulator's: what the world's bodies exert on the arm and the part it holds,
+    not the wrist sensor's reading (which carries the hand's inertia, noise and injected faults).
+    """
+
+    @requires(*READ)
+    def set_force_reflex(self, limit: float) -> None:
+        """Watch the contact force (N) against ``limit`` from now on; clears the peaks and the latch."""
+        if not (np.isfinite(limit) and limit > 0):
+            raise HardwareError(f"set_force_reflex: the limit must be a force > 0 N, got {limit!r}")
+        self._set_force_reflex(float(limit))
+
+    @requires(*READ)
+    def force_reflex(self) -> ReflexReading:
+        return self._force_reflex()
+
+    @abstractmethod
+    def _set_force_reflex(self, limit: float) -> None: ...
+
+    @abstractmethod
+    def _force_reflex(self) -> ReflexReading: ...
 
 
 class TrueMount(Capability):

@@ -155,6 +155,10 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
     return summary
 
 
+def _round(x: float | None) -> float | None:
+    return None if x is None else round(x, 3)
+
+
 def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[str], None] | None,
          models: dict[str, Any] | None, system_hook: Callable[[Any], None] | None,
          stop: signals.StopFlag) -> dict[str, Any]:
@@ -198,6 +202,7 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
             "recoveries": counter.count,
             "recovery_events": counter.events,
             "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
+            "peak_contact_force_n": _round(monitor.peak_contact_force if monitor is not None else None),
             "faults": cfg.faults.active() if cfg.faults is not None else [],
             "fault_events": injector.events if injector is not None else [],
             "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended

@@ -18,6 +18,12 @@ the monitor at once (only the force sensor gets ``max_invalid`` cycles of grace)
 On a violation it holds the arm and raises :class:`~taskctl.errors.SafetyError`; the runner
 turns that into a halt (tree stopped, arm held, log closed, FAILURE ``"safety: ..."``). The
 monitor latches: the settling steps of the halt do not raise again.
+
+A backend with :class:`hw.capabilities.ForceReflex` checks the force limit at its physics
+rate too and holds the arm within the physics step the contact passes it (a stiff contact
+rises 10-20 N in one 4 ms control period); the monitor then trips on the reflex and reports
+its peak. ``peak_force`` is the sensor reading the monitor saw (sensor faults included),
+``peak_contact_force`` the physical contact force at the physics rate (None without a reflex).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from hw.capabilities import ForceReflex
 from hw.interface import RobotSystem, State
 from taskctl.config import nonnegative, positive
 from taskctl.errors import SafetyError
@@ -67,6 +74,14 @@ class SafetyMonitor:
         self.invalid = 0
         self.tripped: str | None = None
         self.checks = 0
+        self.reflex = system if isinstance(system, ForceReflex) else None
+        if self.reflex is not None:
+            self.reflex.set_force_reflex(cfg.force_limit)
+
+    @property
+    def peak_contact_force(self) -> float | None:
+        """N, the physical contact force's peak at the physics rate, the halt included (None: no reflex)."""
+        return self.reflex.force_reflex().run_peak if self.reflex is not None else None
 
     def contact_force(self) -> float:
         """|raw force - free-air reference| (N); NaN when the sensor reads NaN."""
@@ -90,6 +105,10 @@ class SafetyMonitor:
             self.peak_force = max(self.peak_force, f)
             if f > c.force_limit:
                 why = f"contact force {f:.1f} N above the limit {c.force_limit:g} N"
+        if self.reflex is not None and self.reflex.force_reflex().tripped:
+            r = self.reflex.force_reflex()
+            why = (f"contact force {r.period_peak:.1f} N above the limit {c.force_limit:g} N (held within one "
+                   "physics step)")
         if not why:
             why = self._arm_violation()
         if why:

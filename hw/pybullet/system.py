@@ -27,9 +27,11 @@ from numpy.typing import NDArray
 from hw import panda
 from hw.capabilities import (
     DomainRandomisation,
+    ForceReflex,
     HeldPart,
     Light,
     PlatformGeometry,
+    ReflexReading,
     SceneRender,
     SceneStaging,
     SimTiming,
@@ -119,7 +121,8 @@ class PandaGripper(Gripper):
         return self._sys._grasp_cid is not None
 
 
-class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, DomainRandomisation, SimTiming):
+class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, DomainRandomisation, SimTiming,
+                     ForceReflex):
     """The simulated cell. Build with :func:`hw.registry.create` or directly from a BackendConfig."""
 
     def __init__(self, cfg: BackendConfig | None = None) -> None:
@@ -222,14 +225,42 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
     def _step(self) -> ReturnType:
         dt = self.cfg.scene.physics.time_step
         t0 = time.perf_counter()
+        self._reflex_period = 0.0
         for _ in range(self._substeps):
             self._apply_motors()
             p.stepSimulation(physicsClientId=self.cid)
             self._time += dt
             self._update_grasp()
+            if self._reflex is not None:
+                self._watch_force(self._reflex)
         self.wall["physics_s"] += time.perf_counter() - t0
         self.wall["steps"] += self._substeps
         return ReturnType.OK
+
+    # -- force reflex (hw.capabilities.ForceReflex): read-only until it trips ---------------
+    _reflex: float | None = None  # N, the limit
+    _reflex_period, _reflex_peak, _reflex_tripped = 0.0, 0.0, False
+
+    def _set_force_reflex(self, limit: float) -> None:
+        self._reflex, self._reflex_period, self._reflex_peak, self._reflex_tripped = limit, 0.0, 0.0, False
+
+    def _force_reflex(self) -> ReflexReading:
+        return ReflexReading(self._reflex_period, self._reflex_peak, self._reflex_tripped)
+
+    def _watch_force(self, limit: float) -> None:
+        """The world's contact force on the arm and the held gear (normal and friction), against ``limit``."""
+        own = (self.robot, self.cell.gear) if self._grasp_cid is not None else (self.robot,)
+        total = np.zeros(3)
+        for body in own:
+            for c in p.getContactPoints(bodyA=body, physicsClientId=self.cid):
+                if c[2] not in own:  # (bodyB, ..., normal on B, distance, normal force, friction 1, dir 1, 2, dir 2)
+                    total += c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
+        f = float(np.linalg.norm(total))
+        self._reflex_period, self._reflex_peak = max(self._reflex_period, f), max(self._reflex_peak, f)
+        if f > limit and not self._reflex_tripped:  # hold here, not at the end of the control period
+            self._reflex_tripped = True
+            self._q_cmd, self._v_cmd, self._v_list = self._joint_state().position, np.zeros(7), [0.0] * 7
+            self._t_cmd = self._time
 
     def _apply_motors(self) -> None:
         """Joint references for this physics step: the command extrapolated by its velocity."""
