@@ -39,7 +39,8 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--count {args.count}: must be >= 1")
     checks.ints(count=(args.count, 1), seed=(args.seed, 0), width=(args.width, 1), height=(args.height, 1))
     checks.outputs(folders={"--out": args.out})
-    checks.empty_folder(args.out, "--out", allow=args.add, allow_flag="--add")
+    if not ((args.out / "dataset.json").exists() or (args.out / "images").exists()):  # synthesize refuses those
+        checks.empty_folder(args.out, "--out", allow=args.add, allow_flag="--add")
     base = dataclasses.asdict(SynthConfig())
     base.update(count=args.count, seed=args.seed, val_frac=args.val_frac, width=args.width, height=args.height)
     raw = config.apply_overrides(base, args.overrides)
