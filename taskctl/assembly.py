@@ -10,6 +10,10 @@ file's keys on it, mapping by mapping (``configs/faults/*.yaml`` are the base ru
 ``faults:`` section). ``faults:`` injects run-time faults (:mod:`taskctl.faults`);
 ``safety:`` sets the limits enforced below the behaviours every control cycle
 (:mod:`taskctl.safety`, on by default).
+
+SIGTERM or SIGHUP during a run (:mod:`taskctl.signals`) stops the tree before its next tick;
+the runner halts the arm and closes the tick log, and :func:`run_assembly` raises
+:class:`~taskctl.errors.Interrupted` carrying the summary (status ``INTERRUPTED``).
 """
 
 from __future__ import annotations
@@ -28,9 +32,9 @@ import py_trees
 from hw import registry
 from hw.capabilities import CellImperfections
 from hw.interface import State
-from taskctl import config, faults, keys
-from taskctl.config import positive
-from taskctl.errors import ConfigError
+from taskctl import config, faults, keys, signals
+from taskctl.config import nonnegative, positive
+from taskctl.errors import ConfigError, Interrupted
 from taskctl.faults import FaultsConfig
 from taskctl.motion.robot import MotionConfig, RobotMotion
 from taskctl.provenance import provenance
@@ -43,18 +47,27 @@ log = logging.getLogger("taskctl.assembly")
 
 #: rad/s: every joint slower than this when the run ends = the robot is at rest.
 AT_REST_SPEED = 0.02
+#: s: the longest simulated time a run may ask for (an assembly takes some 10-30 s).
+MAX_SIM_TIME = 3600.0
 
 
 @dataclass(frozen=True, kw_only=True)
 class RunConfig:
     task: str  # task tree file, relative to the run config
-    seed: int = 0  # drives the scene (platform pose) and the behaviours' random draws
-    max_sim_time: float = positive(60.0)  # s of simulated time before the run fails
-    rate_hz: float | None = None  # tree ticks per simulated second (default: the control rate)
+    seed: int = nonnegative(0)  # drives the scene (platform pose) and the behaviours' random draws
+    max_sim_time: float = positive(60.0)  # s of simulated time before the run fails (<= MAX_SIM_TIME)
+    rate_hz: float | None = positive(None)  # tree ticks per simulated second (default: the control rate)
     motion: MotionConfig = field(default_factory=MotionConfig)
     backend: dict[str, Any] = field(default_factory=lambda: {"type": "pybullet"})
     faults: FaultsConfig | None = None  # run-time fault injection (tests, `taskctl eval faults`)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def validate(self) -> None:
+        if self.max_sim_time > MAX_SIM_TIME:
+            raise ValueError(f"max_sim_time: {self.max_sim_time:g} s is more than {MAX_SIM_TIME:g} s")
+        if self.rate_hz is not None and 1.0 / self.rate_hz > self.max_sim_time:
+            raise ValueError(f"rate_hz: {self.rate_hz:g} Hz ticks less than once in max_sim_time "
+                             f"({self.max_sim_time:g} s); use the control rate (leave it out) or a divisor of it")
 
 
 @dataclass(frozen=True)
@@ -113,6 +126,8 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     task = task_dir / cfg.task
     if not task.is_file():
         raise ConfigError(f"{p}: task: {cfg.task!r} not found (looked for {task})")
+    if cfg.faults is not None:  # a fault's trigger must name a node of this tree: checked now, not at install
+        faults.validate(cfg.faults, {n.name for n in load_tree(task, tuple(tree_side)).iterate()}, str(p))
     return Loaded(cfg, p, task, tuple(tree_side), data, tuple(mine))
 
 
@@ -140,8 +155,28 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
     """Run the task once; return the summary (see ``taskctl run --help``).
 
     ``console`` gets each tick's status changes (the compact console of ``taskctl run``).
-    """
 
+    Raises :class:`Interrupted` (with the summary) when SIGTERM or SIGHUP stopped the run.
+    """
+    with signals.stop_on_signal() as stop:
+        summary = _run(loaded, gui, log_path, display, models, system_hook, stop, console)
+    if stop.signum is not None:
+        how = signals.name(stop.signum)
+        if summary["reason"] == "stopped":  # else the tree had finished before the signal came
+            summary.update(status="INTERRUPTED", reason=f"interrupted by {how}")
+        rest = "at rest" if summary["at_rest"] else f"not yet at rest ({summary['final_joint_speed']} rad/s)"
+        raise Interrupted(stop.signum, f"interrupted by {how}: the run was stopped and the arm halted, {rest}",
+                          summary=summary)
+    return summary
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None else round(x, 3)
+
+
+def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[str], None] | None,
+         models: dict[str, Any] | None, system_hook: Callable[[Any], None] | None,
+         stop: signals.StopFlag, console: Console | None = None) -> dict[str, Any]:
     cfg = loaded.cfg
     py_trees.blackboard.Blackboard.unset(keys.ALIGN_ATTRIBUTION)  # no record from an earlier run in this process
     root = load_tree(loaded.task_path, loaded.tree_overrides)
@@ -167,8 +202,8 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
         result = run_tree(root, system, rate_hz=cfg.rate_hz, max_sim_time=cfg.max_sim_time, tick_log=tick_log,
                           display=display, setup_kwargs={"robot": robot, "models": models}, console=console,
                           events={"fault": injector.events if injector is not None else [], "recovery": counter.events},
-                          seed=cfg.seed, header={"run_config": str(loaded.path), "task": str(loaded.task_path),
-                                                 "provenance": prov})
+                          stop_event=stop, seed=cfg.seed,
+                          header={"run_config": str(loaded.path), "task": str(loaded.task_path), "provenance": prov})
         truth = system.truth
         outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
         if truth is not None:
@@ -189,6 +224,7 @@ def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = N
             "recoveries": counter.count,
             "recovery_events": counter.events,
             "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
+            "peak_contact_force_n": _round(monitor.peak_contact_force if monitor is not None else None),
             "faults": cfg.faults.active() if cfg.faults is not None else [],
             "fault_events": injector.events if injector is not None else [],
             "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended

@@ -12,9 +12,18 @@ every ``system.step()`` it checks
 - the measured joint positions against the limits (``joint_tolerance`` rad of slack) and
   the joint speeds against ``velocity_factor`` x the published velocity limits.
 
+Every comparison is NaN-safe: a NaN joint position or velocity, or a NaN tool pose, trips
+the monitor at once (only the force sensor gets ``max_invalid`` cycles of grace).
+
 On a violation it holds the arm and raises :class:`~taskctl.errors.SafetyError`; the runner
 turns that into a halt (tree stopped, arm held, log closed, FAILURE ``"safety: ..."``). The
 monitor latches: the settling steps of the halt do not raise again.
+
+A backend with :class:`hw.capabilities.ForceReflex` checks the force limit at its physics
+rate too and holds the arm within the physics step the contact passes it (a stiff contact
+rises 10-20 N in one 4 ms control period); the monitor then trips on the reflex and reports
+its peak. ``peak_force`` is the sensor reading the monitor saw (sensor faults included),
+``peak_contact_force`` the physical contact force at the physics rate (None without a reflex).
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from hw.capabilities import ForceReflex
 from hw.interface import RobotSystem, State
 from taskctl.config import nonnegative, positive
 from taskctl.errors import SafetyError
@@ -64,6 +74,14 @@ class SafetyMonitor:
         self.invalid = 0
         self.tripped: str | None = None
         self.checks = 0
+        self.reflex = system if isinstance(system, ForceReflex) else None
+        if self.reflex is not None:
+            self.reflex.set_force_reflex(cfg.force_limit)
+
+    @property
+    def peak_contact_force(self) -> float | None:
+        """N, the physical contact force's peak at the physics rate, the halt included (None: no reflex)."""
+        return self.reflex.force_reflex().run_peak if self.reflex is not None else None
 
     def contact_force(self) -> float:
         """|raw force - free-air reference| (N); NaN when the sensor reads NaN."""
@@ -87,6 +105,10 @@ class SafetyMonitor:
             self.peak_force = max(self.peak_force, f)
             if f > c.force_limit:
                 why = f"contact force {f:.1f} N above the limit {c.force_limit:g} N"
+        if self.reflex is not None and self.reflex.force_reflex().tripped:
+            r = self.reflex.force_reflex()
+            why = (f"contact force {r.period_peak:.1f} N above the limit {c.force_limit:g} N (held within one "
+                   "physics step)")
         if not why:
             why = self._arm_violation()
         if why:
@@ -95,22 +117,29 @@ class SafetyMonitor:
             raise SafetyError(f"{why} at t = {self.system.now():.3f} s; motion stopped")
 
     def _arm_violation(self) -> str:
+        """Why the arm's state breaks a limit ("" if it does not). Every test is written so that
+        NaN fails it: a NaN joint reading or tool pose is a violation, never a pass."""
         c = self.cfg
         arm = self.system.arm
         js = arm.read()
         lim = arm.limits
-        q, v = js.position, js.velocity
-        out = np.flatnonzero((q < lim.lower - c.joint_tolerance) | (q > lim.upper + c.joint_tolerance))
+        q, v = np.asarray(js.position, dtype=float), np.asarray(js.velocity, dtype=float)
+        for what, x in (("position", q), ("velocity", v)):
+            bad = np.flatnonzero(~np.isfinite(x))
+            if bad.size:
+                return f"joint {int(bad[0]) + 1} {what} reads {x[bad[0]]} (sensor fault)"
+        inside = (q >= lim.lower - c.joint_tolerance) & (q <= lim.upper + c.joint_tolerance)
+        out = np.flatnonzero(~inside)
         if out.size:
             j = int(out[0])
             return (f"joint {j + 1} at {q[j]:.3f} rad outside its limits [{lim.lower[j]:.3f}, {lim.upper[j]:.3f}]")
-        fast = np.flatnonzero(np.abs(v) > c.velocity_factor * lim.velocity)
+        fast = np.flatnonzero(~(np.abs(v) <= c.velocity_factor * lim.velocity))
         if fast.size:
             j = int(fast[0])
             return f"joint {j + 1} at {v[j]:.2f} rad/s above {c.velocity_factor * lim.velocity[j]:.2f} rad/s"
-        p = self.tool_pose(q)[:3, 3]
+        p = np.asarray(self.tool_pose(q), dtype=float)[:3, 3]
         lo, hi = np.asarray(c.workspace_min), np.asarray(c.workspace_max)
-        if np.any(p < lo) or np.any(p > hi):
+        if not np.all((p >= lo) & (p <= hi)):
             return (f"tool at {np.round(p * 1e3, 1).tolist()} mm outside the workspace "
                     f"{np.round(lo * 1e3).tolist()}..{np.round(hi * 1e3).tolist()} mm")
         return ""

@@ -1,6 +1,9 @@
 """``taskctl run CONFIG``: one whole assembly with the shipped models.
 
-Exit 0 when the task succeeds, 1 when it fails, 2 for a usage or config error.
+Exit 0 when the task succeeds, 1 when it fails (or an output cannot be written), 2 for a usage
+or config error (every output path is checked before the run starts), 143 / 129 when SIGTERM /
+SIGHUP stopped it (the arm halted, the log closed, the summary written with status
+``INTERRUPTED``), 130 for Ctrl-C.
 """
 
 from __future__ import annotations
@@ -50,28 +53,47 @@ def _paths(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path | N
 
 
 def run(args: argparse.Namespace) -> int:
+    from contextlib import nullcontext
+
     from taskctl.assembly import load_run_config, run_assembly
     from taskctl.display import Console, legend
-    from taskctl.errors import ConfigError
-    from taskctl.io import write_json
+    from taskctl.errors import ConfigError, Interrupted
+    from taskctl.io import check_output, output_lock, regular_target, write_json
     from taskctl.treelog import stage_table
     from taskctl.view import write_html
 
+    summary_path, log_path, html_path = _paths(args)
+    if summary_path is not None:
+        check_output(summary_path, "--summary" if args.summary else "--out")
+    if log_path is not None:
+        check_output(log_path, "--log" if args.log else "--out")
+        log_path = regular_target(log_path, "--log" if args.log else "--out")
+        if summary_path is not None and Path(summary_path).resolve() == log_path.resolve():
+            raise ConfigError(f"--log {log_path} and --summary {summary_path} are the same file; give two names")
+    if html_path is not None:
+        check_output(html_path, "--out")
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     if args.gui and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or
                                                               os.environ.get("WAYLAND_DISPLAY")):
         raise ConfigError("--gui needs a display, and DISPLAY is not set; run without --gui "
                           "(then `taskctl view LOG --html F`), or under xvfb-run")
     loaded = load_run_config(args.config, args.overrides, args.seed)
-    summary_path, log_path, html_path = _paths(args)
     colour = sys.stderr.isatty() and not os.environ.get("NO_COLOR")
     console = None if args.quiet else Console(sys.stderr, colour=colour, verbose=args.verbose)
 
     def show(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
-    summary = run_assembly(loaded, gui=args.gui, log_path=log_path, console=console,
-                           display=show if args.verbose and not args.quiet else None)
+    with output_lock(log_path, "--log") if log_path is not None else nullcontext():
+        try:
+            summary = run_assembly(loaded, gui=args.gui, log_path=log_path, console=console,
+                                   display=show if args.verbose and not args.quiet else None)
+        except Interrupted as exc:
+            if exc.summary is not None:
+                print(stage_table(exc.summary["stages"]))
+                if summary_path is not None:
+                    write_json(summary_path, exc.summary)
+            raise
     if console is not None and not args.verbose:
         console.final_tree()
         console.write(legend())

@@ -33,10 +33,13 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from taskctl.io import check_output
     from taskctl.view import load_log, summary_text, write_html
     from taskctl.view.follow import follow
     from taskctl.view.mcap import write_mcap
 
+    if args.html is not None:
+        check_output(args.html, "--html")
     if args.follow:
         log = follow(args.log, sys.stdout, timeout=args.timeout, tty=sys.stdout.isatty())
     else:
