@@ -81,6 +81,10 @@ class AlignParams:
     f_deadband: float = positive(1.5)  # N of lateral force (friction) not yielded to
     f_jam: float = positive(4.0)  # N lateral: the bore caught the peg's edge
     f_catch: float = positive(10.0)  # N lateral in the local spiral: caught on the peg's edge
+    # N: the contact force under the push falls below this: the bore is over the hole and the
+    # gear begins to fall, so the sideways move stops and yields (moving on, the falling bore
+    # strikes the peg's side at the exact clearance: 31 N, a safety stop, on realistic seed 18)
+    f_lost: float = positive(1.0)
     comply_gain: float = positive(2.5e-4)  # m/(N s), yielding to the lateral force
     comply_time: float = positive(0.4)  # s of yielding before the search resumes
     still_sinking: float = positive(0.0001)  # m deeper than when the yielding began: yield on
@@ -263,13 +267,15 @@ class Align(RobotLeaf):
     def _search_tick(self, r: Reading) -> Status | None:
         """Pause the search when the peg's edge catches the bore, else plan its next move.
 
-        Caught: the bore sank onto the peg's edge, or (in the slow local spiral, where
-        sliding friction stays under about 6 N) the peg's edge pushes back sideways.
+        Caught: the bore sank onto the peg's edge, the push lost its contact (the bore is over
+        the hole), or (in the slow local spiral, where sliding friction stays under about 6 N)
+        the peg's edge pushes back sideways.
         """
         z_rest = self.run.z_rest
         assert z_rest is not None
         local = self.phase is Phase.LOCAL_SPIRAL
-        if z_rest - r.z > self.p.sink_depth or (local and r.f_lat > self.p.f_catch):
+        lost = float(r.force[2]) < self.p.f_lost  # the push found nothing to press on: over the hole
+        if z_rest - r.z > self.p.sink_depth or (local and r.f_lat > self.p.f_catch) or lost:
             self._yield = Yielding(r.now + self.p.comply_time, r.now, r.depth, self.phase, self._clock())
             self.phase = Phase.YIELD
             self.run.yields += 1

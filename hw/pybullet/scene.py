@@ -28,13 +28,13 @@ class PhysicsConfig:
     time_step: float = positive(0.001)  # s; 1 kHz (see notes/physics.md)
     solver_iterations: int = positive(50)
     # m, on the cell's bodies (gear pieces shrunk by it): a margin rounds every edge by its
-    # size, so 2e-5 let a 0.19 mm offset slide on; 2e-6 blocks within ~5 um of the geometry.
-    # 1e-6 (within 3 um) made the contact so stiff that a bore falling into the hole while
-    # moving sideways struck the peg at 25-33 N (3 of 20 stage-2 trials over the safety limit)
-    collision_margin: float = positive(2e-6)
+    # size, so 2e-5 let a 0.19 mm offset slide on; 1e-6 blocks within 3 um of the geometry
+    # (2e-6 with a 2 mm breaking threshold: within 5 um, but a dead stop at the onset and 7 of
+    # 20 whole runs needing the fallback spiral, against 1 of 20 with these settings)
+    collision_margin: float = positive(1e-6)
     # m, contact points farther than this are dropped (pybullet default 0.02: stale points
     # caught the bore's rim); also pads every bounding box, so smaller is cheaper
-    contact_breaking_threshold: float = positive(0.002)
+    contact_breaking_threshold: float = positive(5e-4)
     contact_slop: float = nonnegative(1e-5)  # m, penetration left uncorrected (resting contacts sink this); pybullet's default
     gravity: float = positive(9.81)  # m/s^2
 

@@ -54,13 +54,16 @@ def test_make_run_is_compact_and_writes_the_run_folder(make_run: tuple[int, str]
     rc, out = make_run
     lines = out.splitlines()
     assert rc == 0 and len(lines) <= 58, f"{len(lines)} lines: `make run` must stay at about 60"
-    assert "t=2.956 Grasp RUNNING -> SUCCESS  holding the gear, finger width 21.1 mm" in lines
+    grasp = [line for line in lines if line.startswith("t=") and " Grasp RUNNING -> SUCCESS  holding the gear" in line]
+    assert grasp and re.fullmatch(r"t=\d+\.\d{3} Grasp RUNNING -> SUCCESS  holding the gear, finger width \d+\.\d mm",
+                                  grasp[0]), grasp
     assert sum(line.startswith("t=") for line in lines) >= 10
     assert any(line.startswith("status: ✓ SUCCESS  ✕ FAILURE") for line in lines), "the legend"
     assert lines[-1] == "wrote runs/last/summary.json, runs/last/ticks.jsonl, runs/last/run.html"
     run = workdir / "runs" / "last"
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["status"] == "SUCCESS" and summary["stages"][0]["end_s"] == 2.956
+    grasp_end = float(grasp[0].split()[0][2:])
+    assert summary["status"] == "SUCCESS" and summary["stages"][0]["end_s"] == grasp_end  # the console's time
     prov = summary["provenance"]
     config = REPO / "configs" / "gear_assembly.yaml"
     assert prov["config"] == {"path": str(config), "sha256": hashlib.sha256(config.read_bytes()).hexdigest()}

@@ -16,12 +16,13 @@ import pytest
 from py_trees.common import Status
 
 from behaviors.registry import load_all
+from hw.interface import Wrench
 from taskctl.channels import Recorder, RobotChannels
 from taskctl.errors import SafetyError
 from taskctl.runner import run_tree
 from taskctl.treelog import TickLog
 from taskctl.view import load_log
-from tests.backend import TinySystem, active_system
+from tests.backend import MapWrench, TinySystem, active_system
 
 R, S = Status.RUNNING, Status.SUCCESS
 
@@ -50,7 +51,8 @@ class Driver(py_trees.behaviour.Behaviour):
             self.system.camera.capture()  # a second frame of the same activation: not logged again
         if self.n == 5 and self.events is not None:
             self.events.append("wrench spike injected")
-            self.system.ft.ft_offset = np.array([0.0, 0.0, 45.0])  # type: ignore[attr-defined]
+            self.system.ft.faults.install(MapWrench(lambda w: Wrench(w.force + (0.0, 0.0, 45.0), w.torque,
+                                                                     w.frame, w.stamp)))
         if self.raise_at is not None and self.n >= self.raise_at:
             raise SafetyError("contact force 45.0 N above the limit 30 N")
         self.feedback_message = f"tick {self.n}"

@@ -222,7 +222,8 @@ def finish_signal(s: SignalScenario, folder: Path, p: subprocess.Popen[str], tim
     else:
         for line in p.stderr:
             err.append(line)
-            if f"{s.when} [*]" in line:  # the display's first drawing with that node RUNNING
+            # the console's first line with that node RUNNING (compact, or the --verbose tree)
+            if f" {s.when} -> RUNNING" in line or f"{s.when} [*]" in line:
                 break
         time.sleep(0.2)
     p.send_signal(s.sig)
