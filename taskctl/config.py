@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -38,6 +39,8 @@ MAX_FILE_BYTES = 1 << 20
 #: Values (scalars, lists, mappings) a file may hold once its aliases are expanded.
 MAX_VALUES = 100_000
 #: Largest magnitude of an integer setting (seeds, counts, steps fit with room to spare).
+#: a float in scientific notation without a dot (``1e-4``), which YAML 1.1 leaves a string
+_YAML11_FLOAT = re.compile(r"[-+]?\d+[eE][-+]?\d+")
 MAX_INT = 2**31 - 1
 
 _BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -269,6 +272,8 @@ def _convert(tp: Any, value: Any, where: str, check: str | None = None) -> Any:
         _check_range(value, where, check)
         return value
     if tp is float:
+        if isinstance(value, str) and _YAML11_FLOAT.fullmatch(value.strip()):
+            value = float(value)  # YAML 1.1 reads 1e-4 (no dot) as a string; it means the number
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
         try:

@@ -165,3 +165,37 @@ def test_a_misspelt_config_key_says_so_with_the_closest_name() -> None:
     assert rc == 2 and "unknown config key 'max_sim_tme'; did you mean 'max_sim_time'?" in out
     rc, out = cli(["tree", "configs/gear_assembly.yaml", "--set", "Algn.method=spiral"])
     assert rc == 2 and out.rstrip().endswith("did you mean 'Align'?")
+
+
+def test_every_set_example_of_the_other_commands_loads() -> None:
+    """The `e.g. --set k=v` examples of sample, train, synth, finetune and eval align, applied to
+    the config they name (and 1e-4, which YAML 1.1 reads as a string, is the number)."""
+    from behaviors.align import AlignParams
+    from taskctl import config
+    from taskctl.evaluation.align import node_overrides
+    from taskctl.training.finetune import FinetuneConfig
+    from taskctl.training.rl import TrainConfig
+    from taskctl.training.sample import SampleConfig
+    from taskctl.training.synth import SynthConfig
+
+    sub = next(a for a in build_parser()._actions if a.choices)  # noqa: SLF001
+    text = []
+    for name, p in sub.choices.items():  # type: ignore[union-attr]
+        inner = next((a for a in p._actions if a.choices), None)  # noqa: SLF001 (eval/train verbs)
+        parsers = [(name, p)] + ([(f"{name} {k}", q) for k, q in inner.choices.items()] if inner else [])
+        for label, q in parsers:
+            text += [(label, a.help or "") for a in q._actions]  # noqa: SLF001
+    examples = {(label, m) for label, h in text for m in re.findall(r"--set ([A-Za-z_][\w.]*=[\w./+-]+)", h)}
+    labels = {label for label, _ in examples}
+    assert {"sample", "train ppo", "synth", "finetune ppo", "eval align"} <= labels, labels
+    for label, item in sorted(examples):
+        if label == "sample":
+            config.load(SampleConfig, CONFIGS / "sample.yaml", [item])
+        elif label.startswith("train") and label != "train detector":
+            config.load(TrainConfig, CONFIGS / "train" / f"{label.split()[1]}.yaml", [item])
+        elif label == "synth":
+            config.build(SynthConfig, config.apply_overrides({}, [item]), source="synth --set")
+        elif label.startswith("finetune"):
+            config.load(FinetuneConfig, CONFIGS / "train" / "finetune.yaml", [f"algo={label.split()[1]}", item])
+        elif label == "eval align":
+            config.build(AlignParams, node_overrides([item]), source="eval align --set")
