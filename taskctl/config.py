@@ -225,6 +225,22 @@ def _scale(value: Any, factor: float) -> Any:
     return value  # wrong type: reported by the converter with the key name
 
 
+def _to_float(value: Any, where: str, check: str | None) -> float:
+    """A finite float in range; YAML 1.1 reads ``1e-4`` (no dot) as a string: it means the number."""
+    if isinstance(value, str) and _YAML11_FLOAT.fullmatch(value.strip()):
+        value = float(value)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{where}: expected a number, got {value!r}")
+    try:
+        f = float(value)
+    except OverflowError:
+        f = math.inf
+    if not math.isfinite(f):
+        raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+    _check_range(f, where, check)
+    return f
+
+
 def _convert(tp: Any, value: Any, where: str, check: str | None = None) -> Any:
     origin = get_origin(tp)
     if tp is Any:
@@ -272,18 +288,7 @@ def _convert(tp: Any, value: Any, where: str, check: str | None = None) -> Any:
         _check_range(value, where, check)
         return value
     if tp is float:
-        if isinstance(value, str) and _YAML11_FLOAT.fullmatch(value.strip()):
-            value = float(value)  # YAML 1.1 reads 1e-4 (no dot) as a string; it means the number
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        try:
-            f = float(value)
-        except OverflowError:
-            f = math.inf
-        if not math.isfinite(f):
-            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
-        _check_range(f, where, check)
-        return f
+        return _to_float(value, where, check)
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: expected a string, got {value!r}")
