@@ -56,7 +56,8 @@ def run_one(path: Path, seed: int) -> dict[str, Any]:
         "seed": seed, "success": s["status"] == "SUCCESS" and bool(s["result"]["meshed"]), "crashed": False,
         "status": s["status"], "reason": s["reason"], "sim_time_s": s["sim_time_s"],
         "wall_time_s": s["wall_time_s"], "recoveries": s["recoveries"], "recovery_events": s["recovery_events"],
-        "peak_force_n": s["peak_force_n"], "at_rest": s["at_rest"], "fault_events": s["fault_events"],
+        "peak_force_n": s["peak_force_n"], "peak_contact_force_n": s.get("peak_contact_force_n"),
+        "at_rest": s["at_rest"], "fault_events": s["fault_events"],
         "lateral_error_mm": s["result"]["lateral_error_mm"], "meshed": s["result"]["meshed"],
         "stages": {st["name"]: st["status"] for st in s["stages"]},
     }
@@ -72,6 +73,9 @@ def summarise(name: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
         "all_at_rest": all(r["at_rest"] for r in ok) and len(ok) == n,
         "recoveries_mean": round(sum(r["recoveries"] for r in ok) / len(ok), 3) if ok else None,
         "peak_force_n": max((r["peak_force_n"] or 0.0 for r in ok), default=None),
+        # the simulator's contact force at the physics rate (the sensor's peak above can be an
+        # injected glitch: the 45 N spike fault trips the limit with nothing touching hard)
+        "peak_contact_force_n": max((r.get("peak_contact_force_n") or 0.0 for r in ok), default=None),
         "sim_time_s_mean": round(sum(r["sim_time_s"] for r in ok) / len(ok), 3) if ok else None,
         "reasons": sorted({r["reason"] for r in ok if r["reason"]}),
         "details": runs,
@@ -100,10 +104,11 @@ def evaluate_faults(base: Path, directory: Path, seeds: int, only: list[str] | N
 
 
 def table(res: dict[str, Any]) -> str:
-    rows = [("fault", "success", "recoveries", "peak N", "at rest", "crashes")]
+    rows = [("fault", "success", "recoveries", "peak N (sensor)", "peak N (contact)", "at rest", "crashes")]
     for f in res["faults"]:
         rows.append((f["fault"], f"{f['success_rate'] * 100:.0f} %", f"{f['recoveries_mean']}",
                      f"{f['peak_force_n']:.1f}" if f["peak_force_n"] is not None else "-",
+                     f"{f['peak_contact_force_n']:.1f}" if f.get("peak_contact_force_n") is not None else "-",
                      "yes" if f["all_at_rest"] else "NO", str(f["crashes"])))
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return "\n".join("  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows)
