@@ -23,6 +23,7 @@ def register(sub: Any) -> None:
     _add_align(es)
     _add_faults(es)
     _add_paper(es)
+    _add_paper_summary(es)
 
 
 # -- taskctl eval detector --------------------------------------------------------------------------
@@ -189,6 +190,11 @@ def _add_paper(sub: Any) -> None:
     p.add_argument("--perturb", action="append", default=[], metavar="NAME=VALUE",
                    help="repeatable; one of: " + "; ".join(f"{k}: {v}" for k, v in PERTURBATIONS.items()))
     p.add_argument("--perturb-starts", type=int, default=30, help="starts per method under each perturbation")
+    p.add_argument("--no-policy-only", dest="policy_only", action="store_false",
+                   help="leave out the policy-only rows (each policy's offsets alone, the paper's system)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="Align.KEY=VALUE",
+                   help="an Align parameter for every trial and pipeline run, as in a task file, e.g. "
+                        "--set Align.micro_radius_mm=2")
     p.add_argument("--max-trials", type=int, default=None, help="stop after this many new runs (resume later)")
     p.add_argument("--fresh", action="store_true", help="discard DIR/trials.jsonl and start over")
     p.add_argument("--no-progress", action="store_true")
@@ -204,20 +210,41 @@ def _paper(args: argparse.Namespace) -> int:
     pa = PaperArgs(starts=args.starts, seed=args.seed, methods=tuple(m for m in METHODS if m in args.methods),
                    pipeline_seeds=args.pipeline_seeds, pipeline_config=args.pipeline_config,
                    pipeline_policy=args.pipeline_policy, budget_s=args.budget_s,
-                   perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts, world=args.world)
+                   perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts,
+                   world=args.world, policy_only=args.policy_only, align_set=tuple(args.overrides))
     res = run_paper(pa, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                     fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)
     for s in res["methods"].values():
         if s.get("n"):
-            print(f"{s['label']:>15}: SR {s['success_rate'] * 100:5.1f} % of {s['n']}, time mean "
-                  f"{s['time_s']['mean']:.2f} s, ATS12 {number(s['ats_12'])}, ATS {number(s['ats'])}")
+            lo, hi = s["success_ci95"]
+            print(f"{s['label']:>32}: SR {s['success_rate'] * 100:5.1f} % [{lo * 100:.0f}, {hi * 100:.0f}] of "
+                  f"{s['n']}, time mean {s['time_s']['mean']:.2f} s, ATS measured {number(s['ats_measured'])}, "
+                  f"set-points {number(s['ats'])}")
         else:
-            print(f"{s['label']:>15}: {s.get('reason', 'not run')}")
+            print(f"{s['label']:>32}: {s.get('reason', 'not run')}")
     pipe = res["pipeline"]
     if pipe.get("n"):
-        print(f"{'pipeline':>15}: SR {pipe['success_rate'] * 100:.0f} % of {pipe['n']}, stages 1+2 "
+        print(f"{'pipeline':>32}: SR {pipe['success_rate'] * 100:.0f} % of {pipe['n']}, stages 1+2 "
               f"{pipe['assembly_s']['mean']:.2f} s, stage 1 {pipe['stage1_s']['mean']:.2f} s")
     r = res["runs"]
     print(f"{r['done']}/{r['total']} runs done ({r['this_call']} this call, {r['this_call_wall_s']:.0f} s); "
           f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def _add_paper_summary(sub: Any) -> None:
+    p = sub.add_parser("paper-summary", help="the paper's table for several worlds side by side",
+                       description="Read the results.json of `taskctl eval paper` runs (one per world, e.g. "
+                                   "docs/results/realistic and docs/results/ideal) and write one report with their "
+                                   "tables side by side, the paper's numbers and the local search's contribution.")
+    p.add_argument("--runs", type=Path, nargs="+", required=True, metavar="DIR", help="evaluation folders")
+    p.add_argument("--out", type=Path, required=True, help="the report to write (markdown)")
+    p.set_defaults(func=_paper_summary)
+
+
+def _paper_summary(args: argparse.Namespace) -> int:
+    from taskctl.evaluation.paper.summary import write_summary
+
+    write_summary(args.runs, args.out)
+    print(f"wrote {args.out}")
     return 0

@@ -20,7 +20,7 @@ from behaviors.approach import ApproachParams, ApproachUntilForce
 from behaviors.grasp import Grasp, GraspParams
 from hw import registry
 from hw.capabilities import CellImperfections, Snapshots, missing_capability
-from hw.interface import RobotSystem
+from hw.interface import GroundTruth, RobotSystem
 from taskctl import keys
 from taskctl.clock import SimTimeout
 from taskctl.config import build
@@ -95,6 +95,40 @@ class ToolPath(py_trees.behaviour.Behaviour):
         return {k: round(v * 1e3, 4) for k, v in out.items()}
 
 
+#: A trial's stop condition: reads the simulator's truth each tick; a reason ends the trial as a failure.
+StopCondition = Callable[[GroundTruth], str | None]
+
+
+def slid_off(truth: GroundTruth) -> str | None:
+    """The gear has left the peg top: it is more than 2 mm below the peg's top face and more than
+    1 mm from its axis, i.e. beside the peg, not in the bore. No search recovers from there (Align
+    never lifts), so a trial can end at once instead of running out its budget. Scoring only:
+    it reads the simulator's truth, which no behaviour may."""
+    below = float(truth.peg_top()[2] - truth.gear_pose()[2, 3])
+    lateral = truth.lateral_error()
+    if below > 2e-3 and lateral > 1e-3:
+        return (f"stopped: the gear slid off the peg top ({lateral * 1e3:.1f} mm from the axis, "
+                f"{below * 1e3:.1f} mm below its top)")
+    return None
+
+
+class Watch(py_trees.behaviour.Behaviour):
+    """RUNNING until ``stop`` gives a reason, then FAILURE with it: beside Align in a parallel, it
+    ends the trial. Evaluation-side: the condition may read the simulator's truth."""
+
+    def __init__(self, stop: StopCondition, truth: GroundTruth, name: str = "Watch") -> None:
+        super().__init__(name)
+        self._stop, self._truth = stop, truth
+        self.reason: str | None = None
+
+    def update(self) -> py_trees.common.Status:
+        self.reason = self._stop(self._truth)
+        if self.reason is None:
+            return py_trees.common.Status.RUNNING
+        self.feedback_message = self.reason
+        return py_trees.common.Status.FAILURE
+
+
 def measured_path_summary(points: list[tuple[float, float]], target_xy: np.ndarray,
                           spacing_m: float = 1e-4) -> dict[str, Any]:
     """Length, straight distance and traveling score of a measured path (mm), and the path
@@ -164,11 +198,14 @@ class AlignTrials:
         return None if res.success else f"approach failed: {approach.feedback_message}"
 
     def trial(self, start_mm: tuple[float, float], budget_s: float = BUDGET_S,
-              cell_seed: int | None = None) -> dict[str, Any]:
+              cell_seed: int | None = None, stop: StopCondition | None = None) -> dict[str, Any]:
         """Approach from ``start_mm`` and align within ``budget_s`` simulated seconds.
 
         ``cell_seed``: in a realistic cell, a re-calibrated cell for this trial (its own
         hand-eye residual and sensor-noise streams, drawn from the seed); the record says which.
+        ``stop`` (e.g. :func:`slid_off`): checked every tick; its reason ends the trial as a
+        failure at once (``stopped`` in the record says why; the time counts the full budget,
+        as every failure's does).
         """
         cell: dict[str, Any] = {}
         if self.imperfect is not None and cell_seed is not None:
@@ -188,9 +225,10 @@ class AlignTrials:
                        source="eval align")
         align = Align("Align", params)
         recorder = ToolPath(phase=lambda: align.phase.value)
+        watch = Watch(stop, truth) if stop is not None else None
         both = py_trees.composites.Parallel(
             "Align+ToolPath", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([align]),
-            children=[align, recorder])
+            children=[align, recorder, *([watch] if watch is not None else [])])
         root = SimTimeout("budget", both, duration=budget_s)
         t0 = sys.now()
         res = run_tree(root, sys, max_sim_time=budget_s + 1.0,
@@ -201,6 +239,7 @@ class AlignTrials:
         ok = bool(res.success and truth.on_peg())
         return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok,
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
-                "note": align.feedback_message, **measured_path_summary(recorder.until_drop(), peg),
+                "note": align.feedback_message if watch is None or watch.reason is None else watch.reason,
+                **({"stopped": watch.reason} if watch is not None else {}), **measured_path_summary(recorder.until_drop(), peg),
                 "travel_mm_by_phase": recorder.travel_by_phase(), **align.run.attribution(),
                 **({"cell": cell} if cell else {})}

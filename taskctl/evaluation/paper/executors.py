@@ -19,10 +19,10 @@ from hw.capabilities import SeededNoise
 from taskctl import keys
 from taskctl.assembly import load_run_config, run_assembly
 from taskctl.errors import ConfigError
-from taskctl.evaluation.paper.published import STAGE1, STAGE2
-from taskctl.evaluation.paper.tasks import METHODS
+from taskctl.evaluation.paper.published import STAGE1, STAGE2, TRAJ_STARTS
+from taskctl.evaluation.paper.tasks import METHODS, row_method
 from taskctl.evaluation.perturbations import Perturbation, parse_perturbation
-from taskctl.training.trials import AlignTrials
+from taskctl.training.trials import AlignTrials, slid_off
 
 #: Blackboard keys a trial reads or writes: cleared before each trial so none leaks from the last.
 _TRIAL_KEYS = ("ALIGN_PATH", "ALIGN_TIME", "ALIGN_STEPS", "CONTACT_HEIGHT", "PEG_TOP_Z")
@@ -32,7 +32,8 @@ _MAX_CELLS = 6
 
 
 def _cell(method: str, pert: Perturbation | None, world: str = "realistic") -> Any:
-    """This process's AlignTrials for the method (and scene perturbation), built once and kept."""
+    """This process's AlignTrials for the method (and scene perturbation), built once and kept;
+    a row's Align overrides are set per trial (policy-only and assisted share the cell)."""
 
     backend = {**(pert.backend() if pert is not None else {}), "world": world}
     key = (method, json.dumps(backend, sort_keys=True))
@@ -71,7 +72,8 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
     import py_trees
 
     pert = parse_perturbation(task["perturb"]) if task["perturb"] else None
-    cell = _cell(task["method"], pert, str(task.get("world", "realistic")))
+    cell = _cell(row_method(task["method"]), pert, str(task.get("world", "realistic")))
+    cell.align_overrides = dict(task.get("align", {}))
     bb = py_trees.blackboard.Blackboard
     for name in _TRIAL_KEYS:
         k = getattr(keys, name)
@@ -83,16 +85,18 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
         cam.seed_noise([seed, 17])
     undo = pert.install(cell.system, np.random.default_rng([seed, 23])) if pert is not None else (lambda: None)
     try:
-        res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]), cell_seed=seed)
+        res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]), cell_seed=seed, stop=slid_off)
     finally:
         undo()
     res.pop("start_mm", None)
+    if int(task["index"]) >= TRAJ_STARTS:  # the figures draw the first starts' paths; the log stays small
+        res.pop("measured_path_mm", None)
     return dict(res)
 
 
 def _pipeline_run(task: Mapping[str, Any]) -> dict[str, Any]:
     overrides = [f"Align.policy={task['policy']}"] if task.get("policy") else []
-    overrides.append(f"backend.world={task.get('world', 'realistic')}")
+    overrides += [*task.get("align_set", []), f"backend.world={task.get('world', 'realistic')}"]
     summary = run_assembly(load_run_config(task["config"], overrides, seed=int(task["seed"])))
     stages = {s["name"]: s["sim_time_s"] for s in summary["stages"]}
     s1 = sum(stages.get(n, 0.0) for n in STAGE1)
@@ -101,7 +105,7 @@ def _pipeline_run(task: Mapping[str, Any]) -> dict[str, Any]:
     return {"success": ok, "status": summary["status"], "reason": summary["reason"],
             "sim_time_s": summary["sim_time_s"], "assembly_s": round(s1 + s2, 4), "stage1_s": round(s1, 4),
             "stage2_s": round(s2, 4), "stages": stages, "sim_wall_s": summary["wall_time_s"],
-            "result": summary["result"]}
+            "result": summary["result"], "align": summary.get("align"), "world": summary.get("world")}
 
 
 def execute(tasks: Sequence[dict[str, Any]], workers: int, backend: str,

@@ -15,12 +15,18 @@ import numpy as np
 
 from taskctl.evaluation.paper.log import RecordKey
 from taskctl.evaluation.paper.published import PAPER, STAGE1, STAGE2, TRAJ_STARTS
-from taskctl.evaluation.paper.tasks import LABELS
+from taskctl.evaluation.paper.tasks import row_label, row_method
 from taskctl.io import atomic_write_bytes
 from taskctl.training.trials import GRID_X_MM, GRID_Y_MM
 
 COLOURS = {"spiral": "tab:gray", "dqn": "tab:orange", "ppo": "tab:blue", "dqn_finetuned": "tab:red",
            "ppo_finetuned": "tab:green"}
+
+
+def colour(row: str) -> str:
+    """A row's colour: its method's (a policy-only row and its assisted row share it)."""
+    return COLOURS[row_method(row)]
+
 PEG_RADIUS_MM = 4.85
 
 #: Method -> its nominal (unperturbed) trial records, by start index.
@@ -63,7 +69,7 @@ def robustness(results: Mapping[str, Any], nominal: Nominal, outdir: Path) -> st
         ax.scatter(xy[ok, 0], xy[ok, 1], s=14, c="tab:blue", label=f"success ({ok.sum()})")
         ax.scatter(xy[~ok, 0], xy[~ok, 1], s=14, c="purple", marker="x", label=f"failure ({(~ok).sum()})")
         _peg(ax)
-        ax.set_title(f"{LABELS[m]}: SR {results['methods'][m]['success_rate'] * 100:.0f} %")
+        ax.set_title(f"{row_label(m)}: SR {results['methods'][m]['success_rate'] * 100:.0f} %")
     axes[0][0].legend(loc="lower left", fontsize=7, framealpha=0.9)
     axes[0][0].set_ylabel("y offset from the peg axis (mm)")
     fig.suptitle(f"Robustness: {len(nominal[done[0]])} random starts, {results['arguments']['budget_s']:g} s budget")
@@ -77,11 +83,11 @@ def runtime(results: Mapping[str, Any], nominal: Nominal, outdir: Path) -> str:
     done = list(nominal)
     fig, ax = plt.subplots(figsize=(1.6 * len(done) + 3, 4.5))
     data = [[r["result"]["time_s"] for r in nominal[m]] for m in done]
-    ax.boxplot(data, whis=(2.5, 97.5), showfliers=True, tick_labels=[LABELS[m] for m in done])
+    ax.boxplot(data, whis=(2.5, 97.5), showfliers=True, tick_labels=[row_label(m) for m in done])
     for i, m in enumerate(done, start=1):
         t = results["methods"][m]["time_s"]
         ax.errorbar([i + 0.25], [t["mean"]], yerr=[[t["mean"] - t["ci95_low"]], [t["ci95_high"] - t["mean"]]],
-                    fmt="o", color=COLOURS[m], capsize=4, label="mean, 95 % CI" if i == 1 else None)
+                    fmt="o", color=colour(m), capsize=4, label="mean, 95 % CI" if i == 1 else None)
     ax.axhline(results["arguments"]["budget_s"], color="0.5", ls=":", lw=1, label="budget (failures)")
     for m, v in PAPER["time_s"].items():
         if m in done:
@@ -112,7 +118,7 @@ def trajectories(results: Mapping[str, Any], nominal: Nominal, outdir: Path) -> 
                 ax.plot(path[:, 0], path[:, 1], "-", color=col, lw=1.0 if m != "spiral" else 0.5)
         _peg(ax, grid=True)
         a = results["methods"][m]["ats_12"]
-        ax.set_title(f"{LABELS[m]}: ATS {a:.2f}" if a is not None else f"{LABELS[m]}: no success", fontsize=10)
+        ax.set_title(f"{row_label(m)}: ATS {a:.2f}" if a is not None else f"{row_label(m)}: no success", fontsize=10)
     axes[0][0].set_ylabel("y offset from the peg axis (mm)")
     fig.suptitle(f"Trajectories from the first {TRAJ_STARTS} starts (o: success, x: failure; "
                  "a run stopped by the budget records no path)")
@@ -160,7 +166,7 @@ def perturbations(results: Mapping[str, Any], ms: list[str], outdir: Path) -> st
         vals = [results["methods"][m].get("success_rate", np.nan) if k == "nominal"
                 else pert[k].get(m, {}).get("success_rate", np.nan) for k in keys_]
         ax.bar(np.arange(len(keys_)) + (i - (len(ms) - 1) / 2) * w, np.asarray(vals, float) * 100, w,
-               color=COLOURS[m], label=LABELS[m])
+               color=colour(m), label=row_label(m))
     ax.set_xticks(np.arange(len(keys_)), keys_, rotation=20, fontsize=8)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 105)

@@ -4,17 +4,25 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from behaviors.align import AlignParams
+from taskctl import config
 from taskctl.errors import ConfigError
 from taskctl.evaluation.paper.aggregate import aggregate
 from taskctl.evaluation.paper.executors import execute
 from taskctl.evaluation.paper.figures import write_figures
 from taskctl.evaluation.paper.log import RecordKey, append_record, open_log, record_key
 from taskctl.evaluation.paper.report import report_markdown
-from taskctl.evaluation.paper.tasks import METHODS, PaperArgs, build_tasks, policy_id
+from taskctl.evaluation.paper.tasks import (
+    METHODS,
+    PaperArgs,
+    build_tasks,
+    kept_parent,
+    policy_id,
+    row_method,
+)
 from taskctl.evaluation.perturbations import parse_perturbation
 from taskctl.io import atomic_write_text, write_json
 
@@ -38,6 +46,9 @@ def check(args: PaperArgs, workers: int, backend: str) -> None:
         raise ConfigError(f"--methods: unknown {', '.join(bad)}; allowed: {', '.join(METHODS)}")
     for p in args.perturb:
         parse_perturbation(p)
+    for row in args.rows():  # a bad --set fails here, not in every worker
+        config.build(AlignParams, {"method": METHODS[row_method(row)][0], **args.align_overrides(row)},
+                     source="eval paper --set")
     if args.pipeline_seeds and not Path(args.pipeline_config).is_file():
         raise ConfigError(f"--pipeline-config {args.pipeline_config}: no such file")
 
@@ -53,21 +64,6 @@ def _availability(methods: tuple[str, ...]) -> tuple[dict[str, str], dict[str, s
         else:
             available[m] = pid
     return available, unavailable
-
-
-def _twins(available: Mapping[str, str]) -> dict[str, str]:
-    """Method -> an earlier method with byte-identical weights.
-
-    Such twins (e.g. a fine-tune that found nothing better than its parent) give identical
-    trials: they run once and are reported under both names.
-    """
-    aliases: dict[str, str] = {}
-    for m in list(available):
-        twin = next((o for o in available if o != m and o not in aliases and available[o] == available[m]
-                     and available[m] != "" and list(available).index(o) < list(available).index(m)), None)
-        if twin is not None:
-            aliases[m] = twin
-    return aliases
 
 
 def _run_missing(todo: list[dict[str, Any]], records: dict[RecordKey, dict[str, Any]], log_path: Path, total: int,
@@ -95,9 +91,9 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
     outdir.mkdir(parents=True, exist_ok=True)
     log_path = outdir / "trials.jsonl"
     available, unavailable = _availability(args.methods)
-    aliases = _twins(available)
+    kept = kept_parent(available)  # a fine-tune equal to its parent: no rows of its own
     done = open_log(log_path, args.header(), fresh)
-    tasks = build_tasks(args, {m: pid for m, pid in available.items() if m not in aliases})
+    tasks = build_tasks(args, {m: pid for m, pid in available.items() if m not in kept})
     wanted = {record_key(t): t for t in tasks}
     records = {k: r for k, r in done.items() if k in wanted and r.get("policy_id") == wanted[k]["policy_id"]}
     todo = [t for t in tasks if record_key(t) not in records]
@@ -106,13 +102,8 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
     wall0 = time.perf_counter()
     if todo:
         _run_missing(todo, records, log_path, len(tasks), workers, backend, ray_address, progress)
-    for alias, twin in aliases.items():
-        for rec in [r for r in records.values() if r.get("method") == twin]:
-            copy = {**rec, "method": alias, "same_weights_as": twin}
-            records[record_key(copy)] = copy
-    results = aggregate(args, records, available, unavailable)
-    results["same_weights"] = aliases
-    n_done = sum(record_key(t) in records for t in tasks)  # not the copies made for twins
+    results = aggregate(args, records, available, unavailable, kept)
+    n_done = sum(record_key(t) in records for t in tasks)
     results["complete"] = n_done == len(tasks)
     results["runs"] = {"done": n_done, "total": len(tasks), "this_call": len(todo),
                        "this_call_wall_s": round(time.perf_counter() - wall0, 1), "workers": workers,

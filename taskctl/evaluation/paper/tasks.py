@@ -1,8 +1,9 @@
 """What an evaluation runs: the methods, the arguments that define it, and its list of tasks.
 
 A task is a JSON-able dict (``kind`` ``trial`` or ``pipeline``, method, perturbation, index,
-start, seed, policy id): it goes to a worker process as it is and comes back, with its result,
-as a record of the trial log.
+start, seed, policy id; a trial's ``align`` overrides): it goes to a worker process as it is and
+comes back, with its result, as a record of the trial log. A trial's ``method`` is its report
+row: ``ppo`` is PPO assisted by Align's local search, ``ppo_policy_only`` PPO alone.
 """
 
 from __future__ import annotations
@@ -16,7 +17,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from safetensors import safe_open
 
+from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
 from taskctl.models import resolve
 from taskctl.training.trials import draw_starts
@@ -31,6 +34,28 @@ METHODS: dict[str, tuple[str, str | None]] = {
 }
 LABELS = {"spiral": "Spiral search", "dqn": "Offline DQN", "ppo": "Offline PPO",
           "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO"}
+#: A fine-tuned method -> the method whose weights it started from.
+PARENT = {"dqn_finetuned": "dqn", "ppo_finetuned": "ppo"}
+#: The suffix of a policy's policy-only row: its offsets alone (AlignParams.local_search false),
+#: the paper's system; the row without it is the policy assisted by Align's local search.
+POLICY_ONLY = "_policy_only"
+
+
+def row_method(row: str) -> str:
+    """The method of a report row (``ppo_policy_only`` -> ``ppo``)."""
+    return row.removesuffix(POLICY_ONLY)
+
+
+def is_policy_only(row: str) -> bool:
+    return row.endswith(POLICY_ONLY)
+
+
+def row_label(row: str) -> str:
+    """``Offline PPO, policy only`` / ``Offline PPO + local search`` / ``Spiral search``."""
+    m = row_method(row)
+    if METHODS[m][1] is None:
+        return LABELS[m]
+    return LABELS[m] + (", policy only" if is_policy_only(row) else " + local search")
 
 
 def trial_seed(seed: int, index: int, perturb: str = "") -> int:
@@ -39,8 +64,21 @@ def trial_seed(seed: int, index: int, perturb: str = "") -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
+def tensors_digest(path: Path) -> str:
+    """sha256 prefix of the tensors in a safetensors file: names, dtypes, shapes and values in
+    name order. Not of the file: its JSON header's order is not fixed, so equal weights can
+    be different files."""
+    h = hashlib.sha256()
+    with safe_open(str(path), framework="numpy") as f:
+        for name in sorted(f.keys()):
+            t = np.ascontiguousarray(f.get_tensor(name))
+            h.update(f"{name}:{t.dtype.str}:{t.shape};".encode())
+            h.update(t.tobytes())
+    return h.hexdigest()[:16]
+
+
 def policy_id(method: str) -> tuple[str | None, str | None]:
-    """(sha256 prefix of the method's weights or "" for spiral, None) or (None, why it is unavailable)."""
+    """(digest of the method's tensors or "" for spiral, None) or (None, why it is unavailable)."""
 
     folder = METHODS[method][1]
     if folder is None:
@@ -51,10 +89,14 @@ def policy_id(method: str) -> tuple[str | None, str | None]:
     weights = sorted(path.glob("*.safetensors"))
     if not (path / "manifest.json").is_file() or not weights:
         return None, f"policy folder {path} has no manifest.json and *.safetensors weights"
-    h = hashlib.sha256()
-    for w in weights:
-        h.update(w.read_bytes())
-    return h.hexdigest()[:16], None
+    return "+".join(tensors_digest(w) for w in weights), None
+
+
+def kept_parent(available: Mapping[str, str]) -> dict[str, str]:
+    """Fine-tuned method -> its parent, where both are available and their tensors are equal
+    (the fine-tune found nothing better and kept the parent): it would rerun the parent's trials."""
+    return {m: parent for m, parent in PARENT.items()
+            if m in available and parent in available and available[m] == available[parent]}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -71,12 +113,32 @@ class PaperArgs:
     perturb: tuple[str, ...] = ()
     perturb_starts: int = 30
     world: str = "realistic"  # the cell's world (hw.pybullet.world): "realistic" or "ideal"
+    policy_only: bool = True  # each policy also policy-only (no local search), beside the assisted row
+    align_set: tuple[str, ...] = ()  # Align.KEY=VALUE overrides, for every trial and pipeline run
 
     def header(self) -> dict[str, Any]:
         return {"starts": self.starts, "seed": self.seed, "methods": list(self.methods),
                 "pipeline_seeds": self.pipeline_seeds, "pipeline_config": self.pipeline_config,
                 "pipeline_policy": self.pipeline_policy, "budget_s": self.budget_s,
-                "perturb": list(self.perturb), "perturb_starts": self.perturb_starts, "world": self.world}
+                "perturb": list(self.perturb), "perturb_starts": self.perturb_starts, "world": self.world,
+                "policy_only": self.policy_only, "align_set": list(self.align_set)}
+
+    def rows(self) -> list[str]:
+        """The report's rows in its order: for each policy its policy-only row (when asked for)
+        first and the assisted one after it, the spiral last."""
+        out: list[str] = []
+        for m in sorted(self.methods, key=lambda m: (METHODS[m][1] is None, list(METHODS).index(m))):
+            if self.policy_only and METHODS[m][1] is not None:
+                out.append(m + POLICY_ONLY)
+            out.append(m)
+        return out
+
+    def align_overrides(self, row: str) -> dict[str, Any]:
+        """The AlignParams overrides of a row's trials: ``--set``, and policy-only's local_search false."""
+        out = node_overrides(self.align_set)
+        if is_policy_only(row):
+            out["local_search"] = False
+        return out
 
     def command(self, out: str | Path, workers: int, backend: str) -> str:
         """The ``taskctl eval paper`` command line that reproduces (or resumes) this evaluation."""
@@ -95,6 +157,10 @@ class PaperArgs:
             parts += ["--perturb-starts", str(self.perturb_starts)]
         if self.world != PaperArgs.world:
             parts += ["--world", self.world]
+        if not self.policy_only:
+            parts += ["--no-policy-only"]
+        for item in self.align_set:
+            parts += ["--set", item]
         return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -106,7 +172,8 @@ def pipeline_policy(args: PaperArgs) -> str:
 
 
 def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str, Any]]:
-    """Every run of the evaluation: the policies' trials, the pipeline runs among them, the spiral's last."""
+    """Every run of the evaluation: the policies' trials (rows of the methods in ``available``),
+    the pipeline runs among them, the spiral's last."""
 
     starts = draw_starts(args.starts, args.seed)
     tasks: list[dict[str, Any]] = []
@@ -114,18 +181,19 @@ def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str,
                                       for p in args.perturb]
     # the policies first, the spiral (whose failures use the whole budget) last: an interrupted
     # run keeps the cheap, informative rows, and a resume finishes the rest
-    for method in sorted(available, key=lambda m: (m == "spiral", list(METHODS).index(m))):
+    for row in (r for r in args.rows() if row_method(r) in available):
         for perturb, n in perturbs:
             for i in range(n):
-                tasks.append({"kind": "trial", "method": method, "perturb": perturb, "index": i,
+                tasks.append({"kind": "trial", "method": row, "perturb": perturb, "index": i,
                               "start_mm": [round(float(v), 6) for v in starts[i]],
                               "seed": trial_seed(args.seed, i, perturb), "budget_s": args.budget_s,
-                              "policy_id": available[method], "world": args.world})
+                              "policy_id": available[row_method(row)], "world": args.world,
+                              "align": args.align_overrides(row)})
     if args.pipeline_seeds:
         pol = pipeline_policy(args)
         for i in range(args.pipeline_seeds):
             tasks.insert(min(len(tasks), i * 4), {  # spread among the long trials
                 "kind": "pipeline", "method": "pipeline", "perturb": "", "index": i, "start_mm": None,
                 "seed": args.seed + i, "config": args.pipeline_config, "policy": pol, "policy_id": pol,
-                "world": args.world})
+                "world": args.world, "align_set": list(args.align_set)})
     return tasks
