@@ -1,12 +1,13 @@
 """``taskctl eval paper``: aggregation on hand-made records, perturbations on a real cell,
 worker-count independence, resume after an interruption, the Ray backend.
 
-The simulated runs are small (2 spiral + 2 PPO starts, a 2 s budget, no pipeline) so the
-file stays within a couple of minutes on 2 shared cores.
+The simulated runs are small (2 starts each of spiral, PPO policy-only and PPO assisted, a 2 s
+budget, no pipeline) so the file stays within a couple of minutes on 2 shared cores.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -20,7 +21,10 @@ from taskctl.evaluation.paper import PaperArgs, run_paper, trial_seed
 from taskctl.evaluation.paper.aggregate import aggregate
 from taskctl.evaluation.paper.log import open_log, record_key
 from taskctl.evaluation.paper.report import discussion, report_markdown
+from taskctl.evaluation.paper.summary import write_summary
+from taskctl.evaluation.paper.tasks import kept_parent, tensors_digest
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
+from taskctl.metrics import wilson_interval
 
 SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0, world="ideal")
 
@@ -53,10 +57,12 @@ def test_aggregate_hand_made() -> None:
     recs.append(_rec("ppo", 13, False, [], 50.0))
     recs.append(_rec("ppo", 0, False, [], 50.0, perturb="light=dim"))
     records = {record_key(r): r for r in recs}
-    args = PaperArgs(starts=14, methods=("spiral", "ppo", "dqn_finetuned"), pipeline_seeds=0, perturb=("light=dim",))
+    args = PaperArgs(starts=14, methods=("spiral", "ppo", "dqn_finetuned"), pipeline_seeds=0, perturb=("light=dim",),
+                     policy_only=False)
     res = aggregate(args, records, {"spiral": "", "ppo": "x"}, {"dqn_finetuned": "policy folder missing"})
     s = res["methods"]["ppo"]
     assert s["n"] == 14 and s["successes"] == 13 and s["success_rate"] == pytest.approx(13 / 14, abs=1e-4)
+    assert s["success_ci95"] == [round(v, 4) for v in wilson_interval(13, 14)]
     assert s["ats_12"] == pytest.approx(1.2) and s["ats_12_n"] == 12
     assert s["ats"] == pytest.approx((6 * 1.0 + 6 * 1.4 + 17.0) / 13, abs=1e-4)
     assert s["time_s"]["mean"] == pytest.approx((12 * 2 + 4 + 50) / 14, abs=1e-4)
@@ -67,8 +73,99 @@ def test_aggregate_hand_made() -> None:
     assert res["methods"]["spiral"]["n"] == 0
     assert res["perturbations"]["light=dim"]["ppo"]["success_rate"] == 0.0
     md = report_markdown(res)
-    assert "| Offline PPO | 100 % | **93 %** (13/14)" in md and "not available" in md
-    assert any("Offline PPO: success 93 % vs the paper's 100 % (behind it" in d for d in discussion(res))
+    assert "| Offline PPO + local search | **93 % [69, 99] (13/14)** | — |" in md and "not available" in md
+
+
+def _trial(method: str, i: int, ok: bool, found: str | None, local: int, travel: dict[str, float],
+           measured: float | None) -> dict[str, Any]:
+    rec = _rec(method, i, ok, [[3.0, 4.0], [0.0, 0.0]] if ok else [], 2.0 if ok else 50.0)
+    rec["result"] |= {"found_by": found, "local_searches": local, "policy_steps": 3, "travel_mm_by_phase": travel,
+                      "measured_ats": measured, "stopped": None}
+    return rec
+
+
+def test_policy_only_rows_attribution_and_kept_parent() -> None:
+    recs = [_trial("ppo", 0, True, "policy", 0, {"policy": 5.0}, 1.1),
+            _trial("ppo", 1, True, "local_search", 2, {"policy": 4.0, "local spiral": 8.0}, 3.0),
+            _trial("ppo", 2, True, "local_search", 1, {"policy": 2.0, "local spiral": 1.0}, 2.0),
+            _trial("ppo", 3, False, None, 3, {"policy": 4.0, "local spiral": 6.0}, 4.0),
+            _trial("ppo_policy_only", 0, True, "policy", 0, {"policy": 5.0}, 1.1),
+            *[_trial("ppo_policy_only", i, False, None, 0, {"policy": 9.0}, None) for i in (1, 2, 3)]]
+    recs[-1]["result"]["stopped"] = "stopped: the gear slid off the peg top"
+    args = PaperArgs(starts=4, methods=("ppo", "ppo_finetuned"), pipeline_seeds=0)
+    assert args.rows() == ["ppo_policy_only", "ppo", "ppo_finetuned_policy_only", "ppo_finetuned"]
+    assert args.align_overrides("ppo_policy_only") == {"local_search": False} and args.align_overrides("ppo") == {}
+    assert "policy_only" in args.header() and "world" in args.header()
+    res = aggregate(args, {record_key(r): r for r in recs}, {"ppo": "a", "ppo_finetuned": "a"}, {},
+                    {"ppo_finetuned": "ppo"})
+    po, asst = res["methods"]["ppo_policy_only"], res["methods"]["ppo"]
+    assert po["policy_only"] and po["success_rate"] == 0.25 and po["stopped_slid_off"] == 1
+    assert asst["ats_measured"] == pytest.approx((1.1 + 3.0 + 2.0) / 3, abs=1e-4)  # over the successes only
+    a = asst["attribution"]
+    assert a["found_by"] == {"policy": 1, "local_search": 2}
+    assert a["share_policy"] == pytest.approx(1 / 3, abs=1e-4) and a["share_local_search"] == pytest.approx(2 / 3, abs=1e-4)
+    assert a["local_searches_mean"] == 1.5 and a["with_local_search"] == 3
+    assert a["local_travel_share"] == pytest.approx(15 / 30)  # every trial's travel, failures included
+    assert res["methods"]["ppo_finetuned"]["kept_parent"] == "ppo" and res["methods"]["ppo_finetuned"]["n"] == 0
+    md = report_markdown(res)
+    rows = [ln for ln in md.splitlines() if ln.startswith("| Offline PPO")]
+    assert rows[0].startswith("| Offline PPO, policy only | **25 % [5, 70] (1/4)** | 100 % |")  # the paper's system
+    assert "~6 s (fine-tuned)" in rows[0] and rows[0].endswith("| 3 (1) |")
+    assert rows[1].startswith("| Offline PPO + local search | **75 % [30, 95] (3/4)** | — |")  # not the paper's
+    assert "| 1 / 2 | 1.50 | 50 % |" in rows[1]
+    assert "kept its parent" in md
+    words = discussion(res)
+    assert any(d.startswith("Offline PPO: alone it succeeds 25 %") and "local search in 67 %" in d for d in words)
+
+
+def test_tensor_digest_ignores_the_file_layout(tmp_path: Path) -> None:
+    from safetensors.numpy import save_file
+
+    a = {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "b": np.ones(3, dtype=np.float32)}
+    save_file(a, tmp_path / "one.safetensors", metadata={"x": "1"})
+    save_file(dict(reversed(list(a.items()))), tmp_path / "two.safetensors", metadata={"y": "2", "x": "3"})
+    assert (tmp_path / "one.safetensors").read_bytes() != (tmp_path / "two.safetensors").read_bytes()
+    assert tensors_digest(tmp_path / "one.safetensors") == tensors_digest(tmp_path / "two.safetensors")
+    save_file({**a, "b": np.full(3, 1.0001, dtype=np.float32)}, tmp_path / "three.safetensors")
+    assert tensors_digest(tmp_path / "three.safetensors") != tensors_digest(tmp_path / "one.safetensors")
+    assert kept_parent({"ppo": "d1", "ppo_finetuned": "d1", "dqn": "d2", "dqn_finetuned": "d3"}) == {
+        "ppo_finetuned": "ppo"}
+
+
+def test_pipeline_rows_report_aligns_attribution() -> None:
+    def run(i: int, found: str, steps: int, local: int) -> dict[str, Any]:
+        stages = {"Return": 1.0, "Detect": 0.2, "ApproachUntilForce": 2.0, "Align": 1.5, "LowerTo": 0.1}
+        return {"kind": "pipeline", "method": "pipeline", "perturb": "", "index": i, "seed": i, "start_mm": None,
+                "policy_id": "p", "result": {"success": True, "status": "SUCCESS", "reason": "", "sim_time_s": 9.0,
+                                             "assembly_s": 4.8, "stage1_s": 3.2, "stage2_s": 1.6, "stages": stages,
+                                             "sim_wall_s": 5.0, "align": {"found_by": found, "policy_steps": steps,
+                                                                          "local_searches": local}}}
+    recs = [run(0, "policy", 3, 0), run(1, "local_search", 4, 1), run(2, "spiral", 60, 2)]
+    args = PaperArgs(starts=1, methods=("spiral",), pipeline_seeds=3)
+    pipe = aggregate(args, {record_key(r): r for r in recs}, {"spiral": ""}, {})["pipeline"]
+    assert pipe["align"]["found_by"] == {"policy": 1, "local_search": 1, "spiral": 1}
+    assert pipe["align"]["policy_steps_mean"] == pytest.approx(67 / 3, abs=1e-3)
+    assert pipe["success_ci95"] == [round(v, 4) for v in wilson_interval(3, 3)]
+
+
+def test_summary_puts_the_worlds_side_by_side(tmp_path: Path) -> None:
+    recs = [_trial("ppo", 0, True, "local_search", 1, {"policy": 1.0, "local spiral": 3.0}, 2.0),
+            _trial("ppo_policy_only", 0, False, None, 0, {"policy": 1.0}, None)]
+    folders = []
+    for world in ("realistic", "ideal"):
+        args = PaperArgs(starts=1, methods=("ppo",), pipeline_seeds=0, world=world)
+        res = aggregate(args, {record_key(r): r for r in recs}, {"ppo": "a"}, {})
+        folders.append(tmp_path / world)
+        folders[-1].mkdir()
+        (folders[-1] / "results.json").write_text(json.dumps(res))
+    text = write_summary(folders, tmp_path / "report.md")
+    assert (tmp_path / "report.md").read_text() == text
+    table = [ln for ln in text.splitlines() if ln.startswith("| Offline PPO")]
+    assert table[0].startswith("| Offline PPO, policy only | 100 %")  # policy only first, the paper beside it
+    assert "[realistic](realistic/report.md)" in text and "Align's local search is a small" in text
+    assert "- ideal: Offline PPO: alone it succeeds 0 %" in text
+    with pytest.raises(ConfigError, match="results.json"):
+        write_summary([tmp_path / "nowhere"], tmp_path / "x.md")
 
 
 def test_perturbation_parsing_and_seeds() -> None:
@@ -95,6 +192,9 @@ def test_log_header_and_torn_line(tmp_path: Path) -> None:
     other = PaperArgs(starts=3, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0).header()
     with pytest.raises(ConfigError, match="starts: 2 now 3"):
         open_log(log, other, fresh=False)
+    for changed in ({"world": "realistic"}, {"policy_only": False}, {"align_set": ("Align.micro_radius_mm=2",)}):
+        with pytest.raises(ConfigError, match=next(iter(changed))):  # no stale record mixed in
+            open_log(log, dataclasses.replace(SMALL, **changed).header(), fresh=False)
     assert open_log(log, other, fresh=True) == {}
 
 
@@ -104,6 +204,11 @@ def test_cli_rejects_bad_arguments(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["eval", "paper", "--out", str(tmp_path), "--perturb", "gravity=2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "camera_rot_deg" in err[0]
+    for bad in ("Grasp.speed=1", "Align.no_such_key=1"):
+        assert main(["eval", "paper", "--out", str(tmp_path / "x"), "--set", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and bad.split("=")[0].split(".")[-1] in err[0]
+    assert not (tmp_path / "x").exists()  # rejected before anything is written
 
 
 # -- a real cell ------------------------------------------------------------------------------
@@ -151,13 +256,17 @@ def test_perturbations_change_the_cell() -> None:
 def serial_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("serial")
     res = run_paper(SMALL, out, workers=1, progress=False)
-    assert res["complete"] and res["runs"]["this_call"] == 4
+    assert res["complete"] and res["runs"]["this_call"] == 6  # ppo policy only, ppo assisted, spiral: 2 starts each
     return out
 
 
 def test_outputs(serial_run: Path) -> None:
     res = json.loads((serial_run / "results.json").read_text())
     assert res["methods"]["ppo"]["success_rate"] == 1.0  # the shipped PPO from 2 starts
+    assert res["methods"]["ppo_policy_only"]["policy_only"] and res["methods"]["ppo"]["attribution"] is not None
+    recs = _results(serial_run)
+    assert all(r["result"]["local_searches"] == 0 for k, r in recs.items() if k[1] == "ppo_policy_only")
+    assert all("measured_ats" in r["result"] and "stopped" in r["result"] for k, r in recs.items())
     for f in res["figures"].values():
         assert (serial_run / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (serial_run / "report.md").read_text()
@@ -176,11 +285,11 @@ def test_resume_after_interruption(serial_run: Path, tmp_path: Path) -> None:
     with open(tmp_path / "trials.jsonl", "a") as fh:
         fh.write('{"kind": "trial", "method": "pp')  # and it was killed while writing the next one
     res = run_paper(SMALL, tmp_path, workers=1, progress=False, figures=False)
-    assert res["complete"] and res["runs"]["this_call"] == 3  # only the missing ones ran
+    assert res["complete"] and res["runs"]["this_call"] == 5  # only the missing ones ran
     assert (tmp_path / "trials.jsonl").read_text().startswith(before)
     assert _results(tmp_path) == _results(serial_run)
     fresh = json.loads((serial_run / "results.json").read_text())
-    for m in ("spiral", "ppo"):
+    for m in ("spiral", "ppo", "ppo_policy_only"):
         a, b = res["methods"][m], fresh["methods"][m]
         assert {k: v for k, v in a.items() if k != "wall_s_mean"} == {k: v for k, v in b.items() if k != "wall_s_mean"}
     again = run_paper(SMALL, tmp_path, workers=1, progress=False, figures=False)

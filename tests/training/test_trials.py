@@ -1,10 +1,13 @@
-"""The measured-path summary of a stage-2 trial (the honest traveling score)."""
+"""The measured-path summary of a stage-2 trial (the honest traveling score), and its stop condition."""
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
 
-from taskctl.training.trials import measured_path_summary
+import numpy as np
+import py_trees
+
+from taskctl.training.trials import Watch, measured_path_summary, slid_off
 
 
 def test_measured_path_counts_every_sample_and_thins_the_stored_path() -> None:
@@ -19,3 +22,43 @@ def test_measured_path_counts_every_sample_and_thins_the_stored_path() -> None:
     assert pts[0].tolist() == [3.0, 0.0] and np.allclose(pts[-1], [0.0, 0.0])
     assert len(pts) < 100  # thinned to 0.1 mm spacing; the length is of the full path
     assert measured_path_summary([(0.0, 0.0)], np.zeros(3))["measured_ats"] is None
+
+
+class _Truth:
+    """A scripted ground truth: the peg top at z = 0.1 m on the axis, the gear where it is put."""
+
+    def __init__(self) -> None:
+        self.xy, self.z = (0.0, 0.0), 0.101
+
+    def peg_top(self) -> np.ndarray:
+        return np.array([0.0, 0.0, 0.1])
+
+    def gear_pose(self) -> np.ndarray:
+        X = np.eye(4)
+        X[:3, 3] = (*self.xy, self.z)
+        return X
+
+    def lateral_error(self) -> float:
+        return float(np.hypot(*self.xy))
+
+
+def test_slid_off_only_beside_the_peg_below_its_top() -> None:
+    t: Any = _Truth()
+    t.xy, t.z = (0.012, 0.0), 0.1002  # resting on the peg top, far out
+    assert slid_off(t) is None
+    t.xy, t.z = (0.0001, 0.0), 0.095  # in the bore, down on the peg: not slid off
+    assert slid_off(t) is None
+    t.xy, t.z = (0.013, 0.0), 0.0975  # beside the peg, 2.5 mm below its top
+    reason = slid_off(t)
+    assert reason is not None and "13.0 mm from the axis" in reason and "2.5 mm below" in reason
+
+
+def test_watch_fails_with_the_reason_once_the_condition_holds() -> None:
+    t: Any = _Truth()
+    w = Watch(slid_off, t)
+    w.tick_once()
+    assert w.status == py_trees.common.Status.RUNNING and w.reason is None
+    t.xy, t.z = (0.013, 0.0), 0.097
+    w.tick_once()
+    assert w.status == py_trees.common.Status.FAILURE and w.feedback_message == w.reason
+    assert w.reason is not None and w.reason.startswith("stopped: the gear slid off")

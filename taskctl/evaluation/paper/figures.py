@@ -102,7 +102,8 @@ def runtime(results: Mapping[str, Any], nominal: Nominal, outdir: Path) -> str:
 
 
 def trajectories(results: Mapping[str, Any], nominal: Nominal, outdir: Path) -> str:
-    """The x/y paths from the first 12 starts, per method, with its traveling score."""
+    """The measured x/y paths of the tool from the first 12 starts, per row, with its measured ATS
+    (the set-points where a record has no measured path)."""
     import matplotlib.pyplot as plt
 
     done = list(nominal)
@@ -110,18 +111,19 @@ def trajectories(results: Mapping[str, Any], nominal: Nominal, outdir: Path) -> 
                              layout="constrained")
     for ax, m in zip(axes[0], done, strict=True):
         for j, r in enumerate(r for r in nominal[m] if r["index"] < TRAJ_STARTS):
-            path = np.asarray(r["result"]["path_mm"])
+            res = r["result"]
+            path = np.asarray(res.get("measured_path_mm") or res["path_mm"])
             col = plt.get_cmap("tab20")(j % 20)
             s = r["start_mm"]
-            ax.plot(s[0], s[1], "o" if r["result"]["success"] else "x", color=col, ms=5)
+            ax.plot(s[0], s[1], "o" if res["success"] else "x", color=col, ms=5)
             if len(path) >= 2:
-                ax.plot(path[:, 0], path[:, 1], "-", color=col, lw=1.0 if m != "spiral" else 0.5)
+                ax.plot(path[:, 0], path[:, 1], "-", color=col, lw=1.0 if row_method(m) != "spiral" else 0.5)
         _peg(ax, grid=True)
-        a = results["methods"][m]["ats_12"]
-        ax.set_title(f"{row_label(m)}: ATS {a:.2f}" if a is not None else f"{row_label(m)}: no success", fontsize=10)
+        a = results["methods"][m].get("ats_measured_12")
+        ax.set_title(f"{row_label(m)}: ATS {a:.2f}" if a is not None else f"{row_label(m)}: no success", fontsize=9)
     axes[0][0].set_ylabel("y offset from the peg axis (mm)")
-    fig.suptitle(f"Trajectories from the first {TRAJ_STARTS} starts (o: success, x: failure; "
-                 "a run stopped by the budget records no path)")
+    fig.suptitle(f"Measured tool paths from the first {TRAJ_STARTS} starts, up to the drop (o: success, x: failure); "
+                 "ATS on the measured path")
     return _save(fig, outdir / "trajectories.png")
 
 

@@ -74,6 +74,10 @@ def stage2_rows(results: Mapping[str, Any]) -> list[str]:
     kept = results.get("kept_parent", {})
     lines = [STAGE2_HEAD, "| " + " | ".join("---" for _ in range(STAGE2_HEAD.count("|") - 1)) + " |"]
     for row, s in results["methods"].items():
+        if s.get("kept_parent"):  # one line per fine-tune, not one per row
+            if not row.endswith(POLICY_ONLY):
+                lines.append(f"| {LABELS[row_method(row)]} | {s['reason']} | | | | | | | | | | |")
+            continue
         psr, pt, pa = paper_numbers(row, kept)
         if not s.get("n"):
             lines.append(f"| {s['label']} | {s.get('reason', 'not run')} | {psr} | | {pt} | | {pa} | | | | | |")

@@ -23,7 +23,7 @@ from taskctl.evaluation.paper.report import (
            paper_numbers,
            sr_ci,
 )
-from taskctl.evaluation.paper.tasks import POLICY_ONLY
+from taskctl.evaluation.paper.tasks import LABELS, POLICY_ONLY, row_method
 from taskctl.io import atomic_write_text
 
 
@@ -61,8 +61,11 @@ def _table(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]]) -> list[str
     for row in _order(runs):
         ss = [res["methods"].get(row) for res in runs]
         label = next((s["label"] for s in ss if s), row)
-        if any(s and s.get("kept_parent") for s in ss):
-            lines.append(f"| {label} | | " + " | ".join("kept its parent (identical tensors)" for _ in worlds) + " |")
+        if any(s and s.get("kept_parent") for s in ss):  # one line per fine-tune
+            if not row.endswith(POLICY_ONLY):
+                parent = next(s["kept_parent"] for s in ss if s and s.get("kept_parent"))
+                lines.append(f"| {LABELS[row_method(row)]} | | " + " | ".join(
+                    f"kept its parent (tensors identical to {LABELS[parent]}'s)" for _ in worlds) + " |")
             continue
         psr, pt, pa = paper_numbers(row, kept)
         paper = "—" if (psr, pt, pa) == ("—", "—", "—") else f"{psr}; {pt}; {pa}"
