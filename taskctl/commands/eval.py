@@ -167,11 +167,13 @@ def _add_paper(sub: Any) -> None:
     from taskctl.evaluation.perturbations import PERTURBATIONS
 
     p = sub.add_parser("paper", help="the paper's experiments: all methods from the same starts, the whole pipeline",
-                       description="Rerun the paper's experiments in the physics sim: success rate, run time (95 % "
-                                   "intervals), traveling score for spiral search and the offline and fine-tuned "
-                                   "DQN/PPO from the same random starts, the whole pipeline's time by stage, and "
-                                   "optionally the same under perturbations. Resumable (DIR/trials.jsonl); writes "
-                                   "DIR/results.json, DIR/report.md and PNG figures.")
+                       description="Rerun the paper's experiments in the physics sim: success rate (Wilson 95 % "
+                                   "interval), run time, traveling score on the measured tool path (and on the "
+                                   "set-points) for spiral search and the offline and fine-tuned DQN/PPO, each "
+                                   "policy alone (the paper's system) and assisted by Align's local search, with "
+                                   "who found the hole, from the same random starts; the whole pipeline's time by "
+                                   "stage, and optionally the same under perturbations. Resumable "
+                                   "(DIR/trials.jsonl); writes DIR/results.json, DIR/report.md and PNG figures.")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--starts", type=int, default=100, help="random starts per method (default 100, the paper's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, the trial seeds and the pipeline seeds")
