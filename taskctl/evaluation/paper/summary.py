@@ -27,6 +27,15 @@ from taskctl.evaluation.paper.tasks import LABELS, POLICY_ONLY, row_method
 from taskctl.io import atomic_write_text
 
 
+#: The two worlds in words (the magnitudes and their sources: hw/pybullet/world.py).
+WORLDS = ("**realistic** (the default): each trial a re-calibrated cell, drawn from its seed: hand-eye calibration "
+          "residual 0.5 mm and 0.2 deg per axis (std), fixture yaw 0.3 deg, peg position 0.1 mm, RGB read noise and "
+          "exposure, the D415's depth noise, wrist F/T noise and bias drift; the controller keeps the nominal "
+          "calibration, as a real one would. **ideal**: exact calibration, noiseless sensors (the world this "
+          "report used before). Sources of the magnitudes: `hw/pybullet/world.py`. In both, the policies were "
+          "trained offline on a grid sampled in the ideal cell.")
+
+
 def load_results(folder: Path) -> dict[str, Any]:
     """A world's results.json; a ConfigError naming the file when it is missing or not an evaluation's."""
     path = folder / "results.json"
@@ -115,6 +124,7 @@ def summary_markdown(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]], l
              f"{a['starts']} random starts per row (seed {a['seed']}), {a['budget_s']:g} s budget, "
              f"{a['pipeline_seeds']} whole-pipeline runs per world. Each world's full report: "
              + ", ".join(f"[{w}]({link})" for w, link in zip(worlds, links, strict=True)) + ".", ""]
+    lines += [WORLDS, ""]
     for w, res in zip(worlds, runs, strict=True):
         if not res.get("complete", True):
             r = res.get("runs", {})
