@@ -10,6 +10,7 @@ search, how many local searches a trial took and what share of the measured trav
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Mapping
 from typing import Any
 
@@ -67,6 +68,21 @@ def attribution(trials: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+#: How a trial failed, from Align's last message (the first pattern found in it).
+CAUSES = (("stopped: the gear slid off", "slid off the peg top (stopped at once)"),
+          ("dropped, but not onto the peg", "slid off the peg's edge (Align's probes found no peg)"),
+          ("no drop after", "the policy's step limit ran out"),
+          ("above the safety limit", "force above the safety limit"),
+          ("spiral search exhausted", "the spiral ended without a drop"),
+          ("approach failed", "the approach failed"),
+          ("dropped onto the peg", "Align saw a drop the simulator does not confirm"))
+
+
+def failure_cause(note: str) -> str:
+    """A failed trial's cause in words; a message of a search still running means the budget ran out."""
+    return next((cause for pattern, cause in CAUSES if pattern in note), "the time budget ran out")
+
+
 def _method_summary(row: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
     """One row's trials: success rate (Wilson 95 %), times, traveling scores, attribution, failures."""
     recs = sorted(recs, key=lambda r: r["index"])
@@ -86,6 +102,8 @@ def _method_summary(row: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
         "time_success_s": _mean([t["time_s"] for t in trials if t["success"]]),
         "wall_s_mean": round(float(np.mean([r["result"].get("wall_s", 0.0) for r in recs])), 3),
         "stopped_slid_off": sum(bool(t.get("stopped")) for t in trials),
+        "failure_causes": dict(sorted(Counter(failure_cause(str(t.get("note", ""))) for t in trials
+                                              if not t["success"]).items(), key=lambda kv: -kv[1])),
         "attribution": attribution(trials) if METHODS[row_method(row)][1] is not None else None,
         "failures": [{"index": r["index"], "start_mm": r["start_mm"], "note": r["result"].get("note", "")}
                      for r in recs if not r["result"]["success"]],

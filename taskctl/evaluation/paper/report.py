@@ -255,14 +255,15 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
     sp = ms.get("spiral", {})
     if sp.get("n") and sp.get("failures"):
         far = [math.hypot(*f["start_mm"]) for f in sp["failures"]]
-        out.append(f"Spiral search fails {len(far)} of {sp['n']} (the nearest failure {min(far):.1f} mm from the axis; "
-                   f"{sp.get('stopped_slid_off', 0)} slid off the peg top and were stopped at once): its radius grows "
-                   "with the square root of time, so the budget bounds the reachable distance; the paper saw the same "
+        out.append(f"Spiral search fails {len(far)} of {sp['n']} (the nearest failure {min(far):.1f} mm from the axis): "
+                   "its radius grows with the square root of time, so the budget bounds the reachable distance, and "
+                   "from the farther starts it carries the gear over the peg's edge; the paper saw the same "
                    "sensitivity to the distance.")
-    for row, s in ms.items():
-        if s.get("n") and s.get("failures") and METHODS[row_method(row)][1] is not None:
-            notes = sorted({f["note"].split(":")[0].split("(")[0].strip()[:60] for f in s["failures"]})
-            out.append(f"{s['label']} failed {len(s['failures'])} of {s['n']}: " + "; ".join(notes) + ".")
+    for s in ms.values():
+        if s.get("n") and s.get("failures"):
+            causes = s.get("failure_causes") or {}
+            out.append(f"{s['label']} failed {len(s['failures'])} of {s['n']}: "
+                       + "; ".join(f"{c} {n}" for c, n in causes.items()) + ".")
         elif not s.get("available", True):
             out.append(f"{s['label']}: {s['reason']}; its row is empty.")
     pipe = results["pipeline"]

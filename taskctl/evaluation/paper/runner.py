@@ -107,7 +107,9 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
     results["complete"] = n_done == len(tasks)
     results["runs"] = {"done": n_done, "total": len(tasks), "this_call": len(todo),
                        "this_call_wall_s": round(time.perf_counter() - wall0, 1), "workers": workers,
-                       "backend": backend}
+                       "backend": backend,
+                       # the finished runs' own wall times added up (every call, every worker)
+                       "run_wall_s_total": round(sum(float(r["result"].get("wall_s", 0.0)) for r in records.values()), 1)}
     results["command"] = args.command(out, workers, backend)
     write_json(outdir / "results.json", results)
     if figures:

@@ -16,16 +16,15 @@ from typing import Any
 from taskctl.errors import ConfigError
 from taskctl.evaluation.paper.published import PAPER
 from taskctl.evaluation.paper.report import (
-           attribution_cells,
-           contribution,
-           local_search_words,
-           number,
-           paper_numbers,
-           sr_ci,
+    attribution_cells,
+    contribution,
+    local_search_words,
+    number,
+    paper_numbers,
+    sr_ci,
 )
 from taskctl.evaluation.paper.tasks import LABELS, POLICY_ONLY, row_method
 from taskctl.io import atomic_write_text
-
 
 #: The two worlds in words (the magnitudes and their sources: hw/pybullet/world.py).
 WORLDS = ("**realistic** (the default): each trial a re-calibrated cell, drawn from its seed: hand-eye calibration "
