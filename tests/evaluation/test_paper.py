@@ -147,7 +147,11 @@ def test_pipeline_rows_report_aligns_attribution() -> None:
     args = PaperArgs(starts=1, methods=("spiral",), pipeline_seeds=3)
     pipe = aggregate(args, {record_key(r): r for r in recs}, {"spiral": ""}, {})["pipeline"]
     assert pipe["align"]["found_by"] == {"policy": 1, "local_search": 1, "spiral": 1}
-    assert pipe["align"]["policy_steps_mean"] == pytest.approx(67 / 3, abs=1e-3)
+    # the fallback spiral's record (its "steps" are millimetres of spiral) is not the policy's
+    assert pipe["align"]["policy_steps_mean"] == 3.5 and pipe["align"]["fell_back"] == 1
+    assert pipe["align"]["local_searches_mean"] == 0.5 and pipe["align"]["with_local_search"] == 1
+    assert "the policy 1, the local search 1, the fallback spiral 1" in report_markdown(
+        aggregate(args, {record_key(r): r for r in recs}, {"spiral": ""}, {}))
     assert pipe["success_ci95"] == [round(v, 4) for v in wilson_interval(3, 3)]
 
 

@@ -130,17 +130,24 @@ def _perturbations(args: PaperArgs, by: Mapping[tuple[str, str], list[dict[str, 
 
 
 def _pipeline_align(pipe: list[dict[str, Any]]) -> dict[str, Any]:
-    """Align's attribution over the whole runs (the summaries' "align" field): in a whole run,
-    ``spiral`` is the tree's fallback spiral, not the baseline."""
+    """Align's attribution over the whole runs (the summaries' "align" field).
+
+    The summary keeps the LAST Align run's record: in a run that fell back, that is the tree's
+    fallback spiral (``found_by`` ``spiral``; its step count is millimetres of spiral), so the
+    policy's steps and local searches are averaged over the other runs only. ``rest``: the gear
+    dropped while the push settled, before any search.
+    """
     aligns = [r.get("align") or {} for r in pipe]
     found: dict[str, int] = {}
     for r, a in zip(pipe, aligns, strict=True):
         if r["success"]:
             found[str(a.get("found_by"))] = found.get(str(a.get("found_by")), 0) + 1
-    return {"found_by": found, "recorded": sum(bool(a) for a in aligns),
-            "policy_steps_mean": _mean([float(a.get("policy_steps", 0)) for a in aligns if a], 3),
-            "local_searches_mean": _mean([float(a.get("local_searches", 0)) for a in aligns if a], 3),
-            "with_local_search": sum(int(a.get("local_searches", 0)) > 0 for a in aligns if a)}
+    policy = [a for a in aligns if a and a.get("found_by") != "spiral"]
+    return {"found_by": found, "recorded": sum(bool(a) for a in aligns), "policy_runs": len(policy),
+            "fell_back": sum(a.get("found_by") == "spiral" for a in aligns),
+            "policy_steps_mean": _mean([float(a.get("policy_steps", 0)) for a in policy], 3),
+            "local_searches_mean": _mean([float(a.get("local_searches", 0)) for a in policy], 3),
+            "with_local_search": sum(int(a.get("local_searches", 0)) > 0 for a in policy)}
 
 
 def _pipeline(args: PaperArgs, records: Mapping[RecordKey, dict[str, Any]]) -> dict[str, Any]:

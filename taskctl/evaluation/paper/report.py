@@ -52,6 +52,16 @@ def paper_numbers(row: str, kept: Mapping[str, str]) -> tuple[str, str, str]:
     return out[0], out[1], out[2]
 
 
+#: The names of ``found_by`` in a whole run.
+FOUND_WORDS = {"policy": "the policy", "local_search": "the local search", "spiral": "the fallback spiral",
+               "rest": "no search (dropped as the push settled)"}
+
+
+def found_words(found: Mapping[str, int]) -> str:
+    """``the policy 4, the local search 15, the fallback spiral 1``."""
+    return ", ".join(f"{FOUND_WORDS.get(k, k)} {v}" for k, v in sorted(found.items(), key=lambda kv: -kv[1])) or "—"
+
+
 def attribution_cells(s: Mapping[str, Any]) -> tuple[str, str, str]:
     """(found by policy / local search, local searches per trial, local-search share of the travel)."""
     a = s.get("attribution")
@@ -140,14 +150,15 @@ def _pipeline(pipe: Mapping[str, Any]) -> list[str]:
         t = pipe[key]
         lines.append(f"| {label} | {number(paper, ' s', 0)} | {t['mean']:.2f} [{t['ci95_low']:.2f}, "
                      f"{t['ci95_high']:.2f}] | {t['median']:.2f} / {t['p95']:.2f} |")
-    lines += [f"| Align: policy steps per run | — | {number(al.get('policy_steps_mean'))} | |",
+    n_pol = al.get("policy_runs", al.get("recorded", 0))
+    lines += [f"| Align: policy steps per run ({n_pol} runs without the fallback) | — | "
+              f"{number(al.get('policy_steps_mean'))} | |",
               f"| Align: local searches per run (runs with one) | — | {number(al.get('local_searches_mean'))} "
-              f"({al.get('with_local_search', 0)} of {al.get('recorded', 0)}) | |",
-              f"| successes found by policy / local search / fallback spiral | — | {found.get('policy', 0)} / "
-              f"{found.get('local_search', 0)} / {found.get('spiral', 0)} | |"]
+              f"({al.get('with_local_search', 0)} of {n_pol}) | |",
+              f"| successes found by | — | {found_words(found)} | |"]
     lines += ["", "Mean simulated time per stage: " + ", ".join(f"{k} {v:.2f} s" for k, v in pipe["stages_mean_s"].items())
-              + ". Align's attribution is the run summary's `align` field: the last Align run of the tree, so "
-              "`spiral` there is the tree's fallback spiral after the policy's Align failed.", ""]
+              + ". Align's attribution is the run summary's `align` field, the tree's last Align run: after a "
+              "fallback it is the fallback spiral's, so the policy's steps are averaged over the other runs.", ""]
     if pipe["failures"]:
         lines += ["Failed runs: " + "; ".join(f"seed {f['seed']}: {f['status']} {f['reason']}" for f in pipe["failures"]), ""]
     return lines

@@ -18,6 +18,7 @@ from taskctl.evaluation.paper.published import PAPER
 from taskctl.evaluation.paper.report import (
     attribution_cells,
     contribution,
+    found_words,
     local_search_words,
     number,
     paper_numbers,
@@ -30,8 +31,8 @@ from taskctl.io import atomic_write_text
 WORLDS = ("**realistic** (the default): each trial a re-calibrated cell, drawn from its seed: hand-eye calibration "
           "residual 0.5 mm and 0.2 deg per axis (std), fixture yaw 0.3 deg, peg position 0.1 mm, RGB read noise and "
           "exposure, the D415's depth noise, wrist F/T noise and bias drift; the controller keeps the nominal "
-          "calibration, as a real one would. **ideal**: exact calibration, noiseless sensors (the world this "
-          "report used before). Sources of the magnitudes: `hw/pybullet/world.py`. In both, the policies were "
+          "calibration, as a real one would. **ideal**: exact calibration, noiseless sensors (the world of "
+          "the earlier report). Sources of the magnitudes: `hw/pybullet/world.py`. In both, the policies were "
           "trained offline on a grid sampled in the ideal cell.")
 
 
@@ -103,10 +104,10 @@ def _pipeline(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]]) -> list[
     def cell(p: Mapping[str, Any]) -> str:
         if not p.get("n"):
             return "not run"
-        al, found = p.get("align", {}), p.get("align", {}).get("found_by", {})
+        al = p.get("align", {})
         return (f"{sr_ci(p)}; stages 1 + 2 {p['assembly_s']['mean']:.1f} s (stage 1 {p['stage1_s']['mean']:.1f} s); "
-                f"policy steps {number(al.get('policy_steps_mean'), nd=1)}; found by policy / local search / "
-                f"fallback spiral {found.get('policy', 0)} / {found.get('local_search', 0)} / {found.get('spiral', 0)}")
+                f"policy steps {number(al.get('policy_steps_mean'), nd=1)} per run; found by "
+                f"{found_words(al.get('found_by', {}))}")
 
     return ["## Whole pipeline", "", "| | paper | " + " | ".join(worlds) + " |",
             "| --- | --- | " + " | ".join("---" for _ in worlds) + " |",
