@@ -92,7 +92,7 @@ def test_policy_only_rows_attribution_and_kept_parent() -> None:
             _trial("ppo_policy_only", 0, True, "policy", 0, {"policy": 5.0}, 1.1),
             *[_trial("ppo_policy_only", i, False, None, 0, {"policy": 9.0}, None) for i in (1, 2, 3)]]
     recs[-1]["result"]["stopped"] = recs[-1]["result"]["note"] = "stopped: the gear slid off the peg top (14 mm ...)"
-    recs[-2]["result"]["note"] = "no drop after 60 policy steps"
+    recs[-2]["result"] |= {"note": "no drop after 60 policy steps", "path_mm": [[3.0, 4.0], [0.3, 0.4]]}
     args = PaperArgs(starts=4, methods=("ppo", "ppo_finetuned"), pipeline_seeds=0)
     assert args.rows() == ["ppo_policy_only", "ppo", "ppo_finetuned_policy_only", "ppo_finetuned"]
     assert args.align_overrides("ppo_policy_only") == {"local_search": False} and args.align_overrides("ppo") == {}
@@ -103,6 +103,7 @@ def test_policy_only_rows_attribution_and_kept_parent() -> None:
     assert po["policy_only"] and po["success_rate"] == 0.25 and po["stopped_slid_off"] == 1
     assert po["failure_causes"] == {"the time budget ran out": 1, "the policy's step limit ran out": 1,
                                     "slid off the peg top (stopped at once)": 1}
+    assert po["step_limit_end_mm_median"] == 0.5  # where the policy alone stopped: 0.5 mm from the axis
     assert asst["ats_measured"] == pytest.approx((1.1 + 3.0 + 2.0) / 3, abs=1e-4)  # over the successes only
     a = asst["attribution"]
     assert a["found_by"] == {"policy": 1, "local_search": 2}

@@ -40,6 +40,10 @@ def _mean(values: list[float], nd: int = 4) -> float | None:
     return round(float(np.mean(values)), nd) if values else None
 
 
+def _median(values: list[float]) -> float | None:
+    return round(float(np.median(values)), 3) if values else None
+
+
 def attribution(trials: list[dict[str, Any]]) -> dict[str, Any]:
     """Who found the hole in the successful trials, and what the local search cost in all of them.
 
@@ -68,10 +72,11 @@ def attribution(trials: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+STEP_LIMIT = "the policy's step limit ran out"
 #: How a trial failed, from Align's last message (the first pattern found in it).
 CAUSES = (("stopped: the gear slid off", "slid off the peg top (stopped at once)"),
           ("dropped, but not onto the peg", "slid off the peg's edge (Align's probes found no peg)"),
-          ("no drop after", "the policy's step limit ran out"),
+          ("no drop after", STEP_LIMIT),
           ("above the safety limit", "force above the safety limit"),
           ("spiral search exhausted", "the spiral ended without a drop"),
           ("approach failed", "the approach failed"),
@@ -102,6 +107,10 @@ def _method_summary(row: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
         "time_success_s": _mean([t["time_s"] for t in trials if t["success"]]),
         "wall_s_mean": round(float(np.mean([r["result"].get("wall_s", 0.0) for r in recs])), 3),
         "stopped_slid_off": sum(bool(t.get("stopped")) for t in trials),
+        # where the failures that ran out of policy steps ended: the last set-point's distance to the axis
+        "step_limit_end_mm_median": _median([float(np.hypot(*t["path_mm"][-1])) for t in trials
+                                             if not t["success"] and t["path_mm"]
+                                             and failure_cause(str(t.get("note", ""))) == STEP_LIMIT]),
         "failure_causes": dict(sorted(Counter(failure_cause(str(t.get("note", ""))) for t in trials
                                               if not t["success"]).items(), key=lambda kv: -kv[1])),
         "attribution": attribution(trials) if METHODS[row_method(row)][1] is not None else None,

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from behaviors.align import AlignParams
+from taskctl.evaluation.paper.aggregate import STEP_LIMIT
 from taskctl.evaluation.paper.published import PAPER, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import LABELS, METHODS, POLICY_ONLY, row_label, row_method
 
@@ -235,7 +236,11 @@ def contribution(results: Mapping[str, Any], method: str) -> str | None:
             f"Of the assisted successes the policy's own move found the hole in {percent(at['share_policy'])} and "
             f"the local search in {percent(at['share_local_search'])}; {at['with_local_search']} of {asst['n']} "
             f"trials needed one ({number(at['local_searches_mean'])} per trial on average), and the local searches "
-            f"were {percent(at['local_travel_share'])} of the measured travel.")
+            f"were {percent(at['local_travel_share'])} of the measured travel."
+            + (f" Alone, {po['failure_causes'].get(STEP_LIMIT, 0)} of its {po['n'] - po['successes']} failures used "
+               f"up the {AlignParams().max_steps} policy steps, ending a median "
+               f"{po['step_limit_end_mm_median']:.2f} mm from the axis (the bore's radial play is 0.15 mm)."
+               if po.get("step_limit_end_mm_median") is not None else ""))
 
 
 def discussion(results: Mapping[str, Any]) -> list[str]:
