@@ -60,10 +60,15 @@ class Run:
     found_by: str | None = None  # the search phase in force at the drop (see Align.attribution)
     found_while_yielding: bool = False  # the drop came while yielding to the peg's edge
 
-    def attribution(self) -> dict[str, object]:
-        """Who found the hole, and what it took (for the evaluations' per-trial records)."""
+    def attribution(self, spiral: bool) -> dict[str, object]:
+        """Who found the hole, and what it took (for the evaluations' per-trial records).
+
+        ``spiral``: the run was the spiral method, whose ``steps`` count millimetres of spiral
+        (``spiral_mm``), not policy steps.
+        """
         return {"found_by": self.found_by, "found_while_yielding": self.found_while_yielding,
-                "policy_steps": self.steps, "local_searches": self.local_searches, "yields": self.yields}
+                "policy_steps": 0 if spiral else self.steps, "spiral_mm": self.steps if spiral else 0,
+                "local_searches": self.local_searches, "yields": self.yields}
 
     def record(self, pt: Point) -> None:
         """Append ``pt`` to the path unless it is within 10 um of the last point."""

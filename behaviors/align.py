@@ -209,6 +209,10 @@ class Align(RobotLeaf):
         status = self._handlers[self.phase](r)
         return self._servo_step(fz) if status is None else status
 
+    def attribution(self) -> dict[str, object]:
+        """This run's record of who found the hole (see :meth:`Run.attribution`)."""
+        return self.run.attribution(spiral=self.p.method == "spiral")
+
     # -- typed access to the run's state -----------------------------------------------------
     @property
     def _servo(self) -> CartesianServo:
@@ -242,7 +246,7 @@ class Align(RobotLeaf):
         self.bb.set(keys.ALIGN_PATH, np.asarray(run.path))
         self.bb.set(keys.ALIGN_TIME, self.now() - run.t0)
         self.bb.set(keys.ALIGN_STEPS, run.steps)
-        self.bb.set(keys.ALIGN_ATTRIBUTION, run.attribution())
+        self.bb.set(keys.ALIGN_ATTRIBUTION, self.attribution())
         self.feedback_message = message
         return status
 

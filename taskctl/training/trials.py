@@ -241,5 +241,5 @@ class AlignTrials:
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
                 "note": align.feedback_message if watch is None or watch.reason is None else watch.reason,
                 **({"stopped": watch.reason} if watch is not None else {}), **measured_path_summary(recorder.until_drop(), peg),
-                "travel_mm_by_phase": recorder.travel_by_phase(), **align.run.attribution(),
+                "travel_mm_by_phase": recorder.travel_by_phase(), **align.attribution(),
                 **({"cell": cell} if cell else {})}
