@@ -33,6 +33,11 @@ class ApproachParams:
     on_peg_depth: float = positive(0.0015)  # m: contact this far below the estimated peg top = the bore went over the peg
     lift_radius: float = positive(0.04)  # m: starting below the clearance height this close to the peg, lift first
     lift_speed: float = positive(0.02)  # m/s
+    # s held still above the peg before the F/T sensor is tared: at the instant a move's
+    # set-points end the arm is still ringing, and the wrist reads an inertial transient
+    # (measured: 6 N lateral at the end of the joint move, gone within 50 ms); a tare taken
+    # then biased every later reading by it
+    tare_settle: float = positive(0.1)
 
 
 @register("ApproachUntilForce", params=ApproachParams)
@@ -45,6 +50,7 @@ class ApproachUntilForce(RobotLeaf):
         self.keys(read=(keys.PEG_POSITION, keys.TOOL_YAW), write=(keys.CONTACT_HEIGHT, keys.PEG_TOP_Z))
         self._phase = ""
         self._peak = 0.0
+        self._t_tare = 0.0
 
     def initialise(self) -> None:
         peg = np.asarray(self.bb.get(keys.PEG_POSITION), dtype=float)
@@ -83,12 +89,17 @@ class ApproachUntilForce(RobotLeaf):
             return Status.RUNNING
         if self._phase == "above":
             if status is MotionStatus.DONE:
+                self._phase, self._t_tare = "tare", self.sys.now()  # track() holds the end point
+            self.feedback_message = "moving above the peg estimate"
+            return Status.RUNNING
+        if self._phase == "tare":
+            if self.sys.now() - self._t_tare >= self.p.tare_settle - 1e-9:
                 self.sys.ft.zero()  # the held gear's weight, at rest in free air
                 zone = tool_down(self._peg + (0.0, 0.0, self.p.slow_zone), self._yaw)
                 self.follow(GuardedMove(self.arm.plan_line(zone, speed=self.p.fast_speed),
                                         force_exceeds(self.p.f_z), self.arm.limits))
                 self._phase = "fast"
-            self.feedback_message = "moving above the peg estimate"
+            self.feedback_message = "settling before the force sensor is tared"
             return Status.RUNNING
         if self._phase == "fast" and status is MotionStatus.DONE:
             down = tool_down(self._start - (0.0, 0.0, self.p.travel), self._yaw)

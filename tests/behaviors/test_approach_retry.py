@@ -56,3 +56,14 @@ def test_a_retry_from_the_peg_top_lifts_straight_up_before_moving_sideways(trial
     drift = np.linalg.norm(tcp[:first_high, :2] - start[:2], axis=1)
     assert drift.max() < 2e-4, f"moved {drift.max() * 1e3:.2f} mm sideways while still near the peg top"
     assert max(rec.force) < 15.0
+
+
+def test_the_force_sensor_is_tared_at_rest_not_while_the_arm_still_rings(trials: AlignTrials) -> None:
+    # at the end of the joint move above the peg the wrist read a 6 N lateral transient; a tare
+    # taken then biased every later reading (Align's yields, the policy's wrench) by it
+    assert trials.approach((2.0, 0.0)) is None
+    bias_f, _ = trials.system.ft.bias
+    assert np.hypot(bias_f[0], bias_f[1]) < 0.2, f"lateral bias {bias_f[:2]} N: tared while moving"
+    assert bias_f[2] == pytest.approx(-10.15, abs=0.3)  # the hand, fingers and gear's weight
+    f = trials.system.ft.read().force  # resting on the peg top 2 mm off its axis
+    assert abs(f[1]) < 0.5 and 0.3 < f[0] < 2.0, f"{f}: the lateral force should push the bore back along +x"
