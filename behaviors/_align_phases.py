@@ -14,6 +14,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
+from taskctl.motion.touch import Touch
 from taskctl.policy.spiral import SpiralSearch
 
 Point = tuple[float, float]
@@ -44,6 +45,7 @@ class Reading:
     depth: float  # m below the contact height
     f_lat: float  # N, lateral force magnitude
     now: float  # s
+    torque: NDArray[np.float64] | None = None  # (3,) bias-removed, N m (a feeling policy reads it)
 
 
 @dataclass
@@ -101,6 +103,7 @@ class PolicyWalk:
     t_settled: float | None = None
     local_runs: int = 0
     local: SpiralRun | None = None  # the local spiral, while one runs (Phase.LOCAL_SPIRAL)
+    touch: Touch | None = None  # a feeling policy's step: the touch under way (lift, move, press, rest)
 
     def at_rest(self, settled: bool, now: float, settle: float) -> bool:
         """Whether the arm has been settled for ``settle`` s (a moving arm restarts the wait)."""
@@ -110,6 +113,10 @@ class PolicyWalk:
         if self.t_settled is None:
             self.t_settled = now
         return now - self.t_settled >= settle
+
+    def touching(self) -> bool:
+        """A touch is in free air or coming down: the contact checks do not apply."""
+        return self.touch is not None and self.touch.moving
 
     def returned_to(self, here: Point, within: float = 0.4e-3) -> int | None:
         """Index of the first visited point within ``within`` m of ``here``, if any."""

@@ -11,6 +11,11 @@ Methods:
   of ``micro_pitch`` (below the 0.3 mm diametral play), centred where the policy stopped or
   on the mean of the points it cycles over, then finds the hole; the policy resumes if that
   spiral ends without a drop, and the next local spiral is larger.
+- a policy that feels (its manifest's ``obs_wrench``) reads the wrench beside the image, and
+  each of its steps is a fresh touch (:class:`taskctl.motion.touch.Touch`: lift 0.3 mm, move,
+  set down under the push, rest) as the grid was recorded, so the reading is the contact's,
+  not the last slide's friction; it resolves the play itself, so it "arrives" or "cycles"
+  only within ``fine_arrive_tol``.
 - ``spiral``: the paper's baseline, an Archimedean spiral about the contact point with a
   pitch matched to the clearance, at constant speed.
 
@@ -64,7 +69,8 @@ from taskctl.config import positive
 from taskctl.errors import MotionError
 from taskctl.models import resolve
 from taskctl.motion.servo import CartesianServo
-from taskctl.policy.observation import preprocess
+from taskctl.motion.touch import Touch, TouchParams
+from taskctl.policy.observation import preprocess, wrench_features
 from taskctl.policy.spiral import SpiralSearch
 from taskctl.policy.weights import AlignPolicy, load_policy
 
@@ -102,6 +108,9 @@ class AlignParams:
     # max_steps; no local spiral when the policy stops or cycles (the compliance to the peg's
     # edge and the probes after a drop stay: they are the arm's and the check's, not a search)
     local_search: bool = True
+    # m: a feeling policy (it resolves the play itself) has arrived, or come back to a point,
+    # only within this; the image-only policies use arrive_tol and 0.4 mm
+    fine_arrive_tol: float = positive(0.00005)
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -191,8 +200,14 @@ class Align(RobotLeaf):
         super().terminate(new_status)
         self._awaiting = self._answer = None
 
+    @property
+    def feels(self) -> bool:
+        """Whether the policy reads the wrench (and steps by touches)."""
+        return self.policy is not None and self.policy.wrench_dim > 0
+
     def update(self) -> Status:
-        force = self.sys.ft.read().force  # one reading and one FK per tick (this loop is hot)
+        wrench = self.sys.ft.read()  # one reading and one FK per tick (this loop is hot)
+        force = wrench.force
         fz = float(force[2])
         if not np.all(np.isfinite(force)):
             self.arm.hold()
@@ -201,7 +216,8 @@ class Align(RobotLeaf):
             self.arm.hold()
             return self._finish(Status.FAILURE, f"force {fz:.1f} N above the safety limit {self.p.f_max:.1f} N")
         z = float(self.arm.tcp_pose()[2, 3])
-        r = Reading(force, z, self.run.z_contact - z, math.hypot(float(force[0]), float(force[1])), self.now())
+        r = Reading(force, z, self.run.z_contact - z, math.hypot(float(force[0]), float(force[1])), self.now(),
+                    wrench.torque)
         if self.phase not in (Phase.PROBE, Phase.CENTRE) and r.depth > self.p.drop_depth:
             self._credit()
             self._begin_probing()
@@ -277,6 +293,8 @@ class Align(RobotLeaf):
         """
         z_rest = self.run.z_rest
         assert z_rest is not None
+        if self.phase is Phase.POLICY and self._walk.touching():
+            return self._plans[self.phase](r)  # lifted, moving or coming down: nothing to catch on
         local = self.phase is Phase.LOCAL_SPIRAL
         lost = float(r.force[2]) < self.p.f_lost  # the push found nothing to press on: over the hole
         if z_rest - r.z > self.p.sink_depth or (local and r.f_lat > self.p.f_catch) or lost:
@@ -338,6 +356,12 @@ class Align(RobotLeaf):
     def _policy_plan(self, r: Reading) -> Status | None:
         """Once the arm has rested ``settle`` s: a picture, the policy's offset, the move."""
         walk, servo = self._walk, self._servo
+        if walk.touch is not None:
+            if not walk.touch.done:
+                walk.touch.tick(float(r.force[2]), r.now)
+                return None
+            walk.touch = None
+            self.run.record(self._here())
         if not walk.at_rest(servo.xy_settled, r.now, self.p.settle):
             return None
         if self.run.steps >= self.p.max_steps:
@@ -346,29 +370,42 @@ class Align(RobotLeaf):
         if frame is None:
             self.feedback_message = "the camera dropped a frame; retrying"
             return None
-        offset = self._decide(frame.rgb)
+        offset = self._decide(frame.rgb, r)
         if offset is None:  # waiting for an outside answer: this tick commands nothing
             return Status.RUNNING
         dx, dy = offset
         self.run.steps += 1
         here = self._here()
-        first = walk.returned_to(here)
-        if self.p.local_search and (math.hypot(dx, dy) < self.p.arrive_tol or first is not None):
+        feels = self.feels
+        first = walk.returned_to(here, within=self.p.fine_arrive_tol if feels else 0.4e-3)
+        arrive = self.p.fine_arrive_tol if feels else self.p.arrive_tol
+        if self.p.local_search and (math.hypot(dx, dy) < arrive or first is not None):
             self._begin_local_spiral(here, first, r.now)
             return None
         walk.visited.append(here)
-        servo.offset_xy(dx, dy)
+        if feels:
+            assert self.policy is not None and self.policy.touch is not None and self.run.z_rest is not None
+            t = self.policy.touch
+            walk.touch = Touch(servo, servo.target_x + dx, servo.target_y + dy, self.run.z_rest,
+                               TouchParams(lift=t["lift"], press_force=t["press_force"], rest_time=t["rest_time"]))
+        else:
+            servo.offset_xy(dx, dy)
         self.run.record(self._here())
         self.feedback_message = f"step {self.run.steps}: offset ({dx * 1e3:+.1f}, {dy * 1e3:+.1f}) mm"
         return None
 
-    def _decide(self, rgb: np.ndarray) -> Point | None:
-        """The policy's offset (m, clipped) for this picture; None while an outside answer is due."""
+    def _decide(self, rgb: np.ndarray, r: Reading) -> Point | None:
+        """The policy's offset (m, clipped) for this picture (and this reading, for a policy
+        that feels); None while an outside answer is due."""
         shape = self.policy.obs_shape if self.policy is not None else self.agent_obs_shape
         assert shape is not None
         obs = preprocess(rgb, (shape[0], shape[1]))
         if self.policy is not None:
-            raw = self.policy.predict(obs)
+            if self.feels:
+                assert r.torque is not None
+                raw = self.policy.predict({"image": obs, "wrench": wrench_features(r.force, r.torque)})
+            else:
+                raw = self.policy.predict(obs)
         elif self._answer is not None:
             raw, self._answer = np.array(self._answer, dtype=np.float64), None
         else:

@@ -27,6 +27,7 @@ def _add_rl_trainer(sub: Any, name: str) -> None:
                    help="override a config key, e.g. --set ppo.learning_rate=1e-4 (repeatable)")
     p.add_argument("--steps", type=int, default=None, help="total environment steps (overrides total_timesteps)")
     p.add_argument("--out", type=Path, default=None, help="policy output directory (overrides out)")
+    p.add_argument("--seed", type=int, default=None, help="training seed (overrides seed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_rl, algo=name)
 
@@ -42,6 +43,9 @@ def _run_rl(args: argparse.Namespace) -> int:
         overrides.append(f"total_timesteps={int(args.steps)}")
     if args.out is not None:
         overrides.append(f"out={args.out}")
+    if args.seed is not None:
+        checks.ints(seed=(args.seed, 0))
+        overrides.append(f"seed={int(args.seed)}")
     conf = cfg.load(TrainConfig, args.config, overrides)
     checks.outputs(folders={"--out": conf.out})
     if conf.algo != args.algo:

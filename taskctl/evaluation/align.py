@@ -31,6 +31,7 @@ from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
 from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
+from taskctl.training.touch_env import evaluate_touch, touch_starts
 from taskctl.training.trials import AlignTrials, draw_starts
 
 
@@ -106,6 +107,16 @@ def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, 
         raise ConfigError("eval align --offline: the offline grid env evaluates policies (ppo, dqn), not spiral")
     g = load_grid(grid)
     pol = load_policy(resolve(policy or f"models/policies/{method}"))
+    if g.touched or pol.wrench_dim:
+        if not (g.touched and pol.wrench_dim):
+            raise ConfigError(f"eval align --offline: {'the grid' if not g.touched else 'the policy'} "
+                              f"{'has no touch record' if not g.touched else 'reads the image alone'}; a feeling "
+                              "policy is evaluated on a touch record (`taskctl sample --config configs/sample_touch.yaml`)")
+        starts_m = touch_starts(g, starts, seed)  # held out: drawn off the nodes
+        tres = evaluate_touch(pol, g, starts=starts_m)
+        return {"method": method, "mode": "offline", "starts": len(starts_m), "seed": seed, "held_out": True,
+                "success_rate": tres["success_rate"], "mean_steps": tres["mean_steps"], "ats": tres["ats"],
+                "success_ci95": list(wilson_interval(tres["n_success"], tres["n_starts"])), "offline": tres}
     rng = np.random.default_rng(seed)
     cells = g.start_cells()
     pick = [cells[i] for i in rng.choice(len(cells), size=min(starts, len(cells)), replace=False)]

@@ -10,6 +10,11 @@ the stride-4 responses.
 
 :class:`CnnTrunk` is plain torch (used for inference without SB3); :class:`AlignCNN` wraps
 it as an SB3 ``BaseFeaturesExtractor`` for training.
+
+A feeling policy's observation is a dict: the image, and the scaled wrench
+(:func:`taskctl.policy.observation.wrench_features`), which a small MLP
+(:class:`WrenchNet`: 6 -> 64 -> 64, ReLU) encodes beside the CNN; the features are both,
+concatenated (``align_cnn_wrench_v1``).
 """
 
 from __future__ import annotations
@@ -21,7 +26,9 @@ from torch import nn
 
 #: Name recorded in manifests; bump when the layer layout changes.
 ARCHITECTURE = "align_cnn_v1"
+ARCHITECTURE_WRENCH = "align_cnn_wrench_v1"
 DEFAULT_FEATURES_DIM = 256
+WRENCH_HIDDEN = 64
 
 
 class CnnTrunk(nn.Module):
@@ -47,16 +54,40 @@ class CnnTrunk(nn.Module):
         return self.linear(self.conv(x))
 
 
-class AlignCNN(BaseFeaturesExtractor):
-    """SB3 features extractor around :class:`CnnTrunk` (channels-first image spaces)."""
+class WrenchNet(nn.Module):
+    """The scaled wrench (N, d) -> (N, hidden): two ReLU layers."""
 
-    def __init__(self, observation_space: gym.spaces.Box, features_dim: int = DEFAULT_FEATURES_DIM) -> None:
-        super().__init__(observation_space, features_dim)
-        shape = observation_space.shape
+    def __init__(self, in_dim: int, hidden: int = WRENCH_HIDDEN) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.in_dim, self.hidden = in_dim, hidden
+
+    def forward(self, w: torch.Tensor) -> torch.Tensor:
+        return self.net(w)
+
+
+class AlignCNN(BaseFeaturesExtractor):
+    """SB3 features extractor around :class:`CnnTrunk` (channels-first image spaces), and for a
+    dict space ``{"image", "wrench"}`` a :class:`WrenchNet` beside it (features concatenated)."""
+
+    def __init__(self, observation_space: gym.spaces.Box | gym.spaces.Dict,
+                 features_dim: int = DEFAULT_FEATURES_DIM) -> None:
+        if isinstance(observation_space, gym.spaces.Dict):
+            image, wrench = observation_space["image"], observation_space["wrench"]
+            assert wrench.shape is not None and len(wrench.shape) == 1, "AlignCNN: the wrench must be a vector"
+            wrench_dim = int(wrench.shape[0])
+        else:
+            image, wrench_dim = observation_space, 0
+        super().__init__(observation_space, features_dim + (WRENCH_HIDDEN if wrench_dim else 0))
+        shape = image.shape
         assert shape is not None and len(shape) == 3, "AlignCNN needs an image observation space"
         self.trunk = CnnTrunk(int(shape[0]), features_dim)
+        self.wrench_net: WrenchNet | None = WrenchNet(wrench_dim) if wrench_dim else None
 
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+    def forward(self, observations: torch.Tensor | dict[str, torch.Tensor]) -> torch.Tensor:
+        if isinstance(observations, dict):
+            assert self.wrench_net is not None
+            return torch.cat([self.trunk(observations["image"]), self.wrench_net(observations["wrench"])], dim=1)
         return self.trunk(observations)
 
 

@@ -29,6 +29,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
@@ -36,8 +37,16 @@ from torch import nn
 import taskctl
 from taskctl.errors import ModelError
 from taskctl.io import atomic_write_bytes, sha256_file
-from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS
-from taskctl.policy.networks import ARCHITECTURE, AlignCNN, CnnTrunk, build_head
+from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS, discrete_offsets
+from taskctl.policy.networks import (
+    ARCHITECTURE,
+    ARCHITECTURE_WRENCH,
+    AlignCNN,
+    CnnTrunk,
+    WrenchNet,
+    build_head,
+)
+from taskctl.policy.observation import WRENCH_DIM
 
 MANIFEST_NAME = "manifest.json"
 WEIGHTS_NAME = "policy.safetensors"
@@ -54,18 +63,25 @@ class AlignNet(nn.Module):
     """Plain-torch inference network: CNN trunk + MLP head (+ PPO's ``log_std``)."""
 
     def __init__(
-        self, *, in_channels: int, features_dim: int, net_arch: list[int], n_outputs: int, with_log_std: bool
+        self, *, in_channels: int, features_dim: int, net_arch: list[int], n_outputs: int, with_log_std: bool,
+        wrench_dim: int = 0, wrench_hidden: int = 0,
     ) -> None:
         super().__init__()
         self.features = CnnTrunk(in_channels, features_dim)
-        self.head = build_head(features_dim, net_arch, n_outputs)
+        self.wrench: WrenchNet | None = WrenchNet(wrench_dim, wrench_hidden) if wrench_dim else None
+        self.head = build_head(features_dim + (wrench_hidden if wrench_dim else 0), net_arch, n_outputs)
         self.log_std: nn.Parameter | None = (
             nn.Parameter(torch.zeros(n_outputs)) if with_log_std else None
         )
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: float (N, C, H, W) in [0, 1] -> head output (PPO mean action or DQN Q values)."""
-        return self.head(self.features(x))
+    def forward(self, x: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+        """x: float (N, C, H, W) in [0, 1] (and w: the scaled wrench (N, d) for a feeling
+        policy) -> head output (PPO mean action or DQN Q values)."""
+        f = self.features(x)
+        if self.wrench is not None:
+            assert w is not None, "this policy reads the wrench"
+            f = torch.cat([f, self.wrench(w)], dim=1)
+        return self.head(f)
 
 
 # -- export ------------------------------------------------------------------------------
@@ -110,13 +126,16 @@ def inference_state(model: Any) -> tuple[str, dict[str, torch.Tensor], dict[str,
         raise ModelError(f"export: unsupported model type {type(model).__name__}; expected SB3 PPO or DQN")
     if not isinstance(fe, AlignCNN):
         raise ModelError(f"export: features extractor is {type(fe).__name__}; only AlignCNN policies can be exported")
-    arch = {
+    arch: dict[str, Any] = {
         "name": ARCHITECTURE,
         "in_channels": int(fe.trunk.in_channels),
-        "features_dim": int(fe.features_dim),
+        "features_dim": int(fe.trunk.features_dim),
         "net_arch": hidden,
         "n_outputs": n_out,
     }
+    if fe.wrench_net is not None:
+        tensors.update(_prefixed("wrench.", fe.wrench_net))
+        arch.update(name=ARCHITECTURE_WRENCH, wrench_dim=fe.wrench_net.in_dim, wrench_hidden=fe.wrench_net.hidden)
     return algo, tensors, arch
 
 
@@ -131,6 +150,8 @@ def export_policy(
     grid_meta: Mapping[str, Any] | None = None,
     metrics: Mapping[str, Any] | None = None,
     train_info: Mapping[str, Any] | None = None,
+    action_table: str = "paper",
+    touch: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``policy.safetensors`` and ``manifest.json`` for an SB3 model; returns the manifest path.
 
@@ -140,15 +161,21 @@ def export_policy(
 
     algo, tensors, arch = inference_state(model)
     space = model.observation_space
-    c, h, w = (int(v) for v in space.shape)  # SB3 holds the channels-first (transposed) space
+    image_space = space["image"] if isinstance(space, gym.spaces.Dict) else space
+    shape = tuple(int(v) for v in (image_space.shape or ()))
+    c, h, w = shape  # SB3 holds the channels-first (transposed) space
     if c != 3:
-        h, w, c = (int(v) for v in space.shape)
+        h, w, c = shape
     payload = st_save(tensors, metadata={"format": MANIFEST_FORMAT, "algo": algo})
     out = Path(out_dir)
     weights = out / WEIGHTS_NAME
     atomic_write_bytes(weights, payload)
     if algo == "dqn":
-        action: dict[str, Any] = {"mode": "discrete", "offsets_m": [list(o) for o in DISCRETE_OFFSETS]}
+        table = discrete_offsets(action_table)
+        if len(table) != arch["n_outputs"]:
+            raise ModelError(f"export: the DQN has {arch['n_outputs']} actions but the {action_table!r} table "
+                             f"{len(table)}")
+        action: dict[str, Any] = {"mode": "discrete", "table": action_table, "offsets_m": [list(o) for o in table]}
     else:
         action = {"mode": "continuous", "max_step_m": float(max_step), "low": -1.0, "high": 1.0}
     grid_info: dict[str, Any] | None = None
@@ -165,6 +192,8 @@ def export_policy(
         "obs_shape": [h, w, 3],
         "obs_dtype": "uint8",
         "obs_layout": "HWC RGB, scaled to [0, 1] and transposed to CHW inside the network",
+        **({"obs_wrench": {"dim": int(arch["wrench_dim"]), "features": "taskctl.policy.observation.wrench_features",
+                           "touch": dict(touch or {})}} if "wrench_dim" in arch else {}),
         "action": action,
         "weights": {"file": WEIGHTS_NAME, "sha256": hashlib.sha256(payload).hexdigest(), "bytes": len(payload)},
         "seed": seed,
@@ -180,12 +209,18 @@ def export_policy(
 
 
 # -- load --------------------------------------------------------------------------------
-class AlignPolicy:
-    """A loaded alignment policy: image in, (dx, dy) gear offset in metres out.
+Obs = np.ndarray | Mapping[str, np.ndarray]
 
-    ``predict(obs)`` takes one uint8 (H, W, 3) RGB image of ``obs_shape``. DQN returns the
-    step of its argmax action (always greedy); PPO its mean action clipped to [-1, 1] times
-    ``max_step`` (or, with ``deterministic=False``, a seeded sample of its Gaussian).
+
+class AlignPolicy:
+    """A loaded alignment policy: observation in, (dx, dy) gear offset in metres out.
+
+    ``predict(obs)`` takes one uint8 (H, W, 3) RGB image of ``obs_shape`` or, for a feeling
+    policy (:attr:`wrench_dim` > 0), ``{"image": ..., "wrench": (6,) float32}``. DQN returns
+    the step of its argmax action (always greedy); PPO its mean action clipped to [-1, 1]
+    times ``max_step`` (or, with ``deterministic=False``, a seeded sample of its Gaussian).
+    :attr:`touch` holds the touch a feeling policy's readings were recorded with (lift m,
+    press_force N, rest_time s), or None.
     """
 
     def __init__(self, net: AlignNet, manifest: Mapping[str, Any], *, seed: int = 0) -> None:
@@ -193,26 +228,44 @@ class AlignPolicy:
         self.manifest = dict(manifest)
         self.algo: str = str(manifest["algo"])
         self.obs_shape: tuple[int, int, int] = tuple(int(v) for v in manifest["obs_shape"])  # type: ignore[assignment]
+        self.wrench_dim = net.wrench.in_dim if net.wrench is not None else 0
+        ow = manifest.get("obs_wrench")
+        self.touch: dict[str, float] | None = (
+            {k: float(v) for k, v in ow["touch"].items() if k in ("lift", "press_force", "rest_time")}
+            if self.wrench_dim and isinstance(ow, dict) else None)
         action = manifest["action"]
         self.max_step = float(action.get("max_step_m", DEFAULT_MAX_STEP))
         self.offsets = np.asarray(action.get("offsets_m", DISCRETE_OFFSETS), dtype=np.float64)
         self._rng = np.random.default_rng(seed)
 
-    def _tensor(self, obs: np.ndarray, batched: bool) -> torch.Tensor:
-        a = np.asarray(obs)
-        expect = self.obs_shape if not batched else (a.shape[0], *self.obs_shape)
-        if a.dtype != np.uint8 or a.shape != expect:
+    def _tensors(self, obs: Obs, batched: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if self.wrench_dim:
+            if not isinstance(obs, Mapping) or "image" not in obs or "wrench" not in obs:
+                raise ModelError("this policy reads the wrench: its input is {'image': uint8 (H, W, 3), "
+                                 "'wrench': float32 (6,)}")
+            img, wr = np.asarray(obs["image"]), np.asarray(obs["wrench"], dtype=np.float32)
+            want = (img.shape[0], self.wrench_dim) if batched else (self.wrench_dim,)
+            if wr.shape != want or not np.all(np.isfinite(wr)):
+                raise ModelError(f"policy wrench input must be finite float32 {want}, got {wr.shape}")
+            w_t: torch.Tensor | None = torch.as_tensor(wr if batched else wr[None])
+        else:
+            if isinstance(obs, Mapping):
+                raise ModelError("this policy reads the image alone: pass the uint8 (H, W, 3) image")
+            img, w_t = np.asarray(obs), None
+        expect = self.obs_shape if not batched else (img.shape[0], *self.obs_shape)
+        if img.dtype != np.uint8 or img.shape != expect:
             raise ModelError(
                 f"policy input must be uint8 {'(N, ' if batched else '('}{', '.join(map(str, self.obs_shape))}) "
-                f"RGB, got {a.dtype} {a.shape}; resize the camera image to the policy's obs_shape"
+                f"RGB, got {img.dtype} {img.shape}; resize the camera image to the policy's obs_shape"
             )
-        x = torch.as_tensor(a if batched else a[None])
-        return x.permute(0, 3, 1, 2).float() / 255.0
+        x = torch.as_tensor(img if batched else img[None])
+        return x.permute(0, 3, 1, 2).float() / 255.0, w_t
 
     @torch.inference_mode()
-    def actions_batch(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """Raw actions for a batch (N, H, W, 3): DQN int indices (N,), PPO float32 (N, 2) in [-1, 1]."""
-        out = self.net(self._tensor(obs, batched=True))
+    def actions_batch(self, obs: Obs, deterministic: bool = True) -> np.ndarray:
+        """Raw actions for a batch (N, H, W, 3) (or a dict of batches): DQN int indices (N,),
+        PPO float32 (N, 2) in [-1, 1]."""
+        out = self.net(*self._tensors(obs, batched=True))
         if self.algo == "dqn":
             return out.argmax(dim=1).numpy()
         mean = out.numpy().astype(np.float32)
@@ -222,9 +275,14 @@ class AlignPolicy:
             mean = mean + std * self._rng.standard_normal(mean.shape).astype(np.float32)
         return np.clip(mean, -1.0, 1.0)
 
-    def predict_action(self, obs: np.ndarray, deterministic: bool = True) -> int | np.ndarray:
-        """Raw action for one image: DQN index, PPO (2,) float32 in [-1, 1]."""
-        a = self.actions_batch(np.asarray(obs)[None], deterministic)[0]
+    def _one(self, obs: Obs) -> Obs:
+        if isinstance(obs, Mapping):
+            return {k: np.asarray(v)[None] for k, v in obs.items()}
+        return np.asarray(obs)[None]
+
+    def predict_action(self, obs: Obs, deterministic: bool = True) -> int | np.ndarray:
+        """Raw action for one observation: DQN index, PPO (2,) float32 in [-1, 1]."""
+        a = self.actions_batch(self._one(obs), deterministic)[0]
         return int(a) if self.algo == "dqn" else a
 
     def offsets_of(self, actions: np.ndarray) -> np.ndarray:
@@ -233,13 +291,13 @@ class AlignPolicy:
             return np.asarray(self.offsets[np.asarray(actions, dtype=np.int64)], dtype=np.float64)
         return np.asarray(actions, dtype=np.float64).reshape(-1, 2) * self.max_step
 
-    def predict_batch(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """(N, 2) offsets in metres for a batch of uint8 (N, H, W, 3) images."""
+    def predict_batch(self, obs: Obs, deterministic: bool = True) -> np.ndarray:
+        """(N, 2) offsets in metres for a batch of observations."""
         return self.offsets_of(self.actions_batch(obs, deterministic))
 
-    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """(dx, dy) metres for one uint8 (H, W, 3) image."""
-        return self.predict_batch(np.asarray(obs)[None], deterministic)[0]
+    def predict(self, obs: Obs, deterministic: bool = True) -> np.ndarray:
+        """(dx, dy) metres for one observation."""
+        return self.predict_batch(self._one(obs), deterministic)[0]
 
 
 def _manifest_path(path: Path) -> Path:
@@ -310,6 +368,16 @@ def _check_fields(mpath: Path, m: dict[str, Any]) -> None:
     hidden = arch.get("net_arch")
     if not (isinstance(hidden, list) and len(hidden) <= MAX_LAYERS and all(_int(v, 1, MAX_WIDTH) for v in hidden)):
         raise bad("architecture.net_arch", f"a list of at most {MAX_LAYERS} widths in [1, {MAX_WIDTH}]", hidden)
+    if arch.get("name") == ARCHITECTURE_WRENCH:
+        for key in ("wrench_dim", "wrench_hidden"):
+            if not _int(arch.get(key), 1, MAX_WIDTH):
+                raise bad(f"architecture.{key}", f"an integer in [1, {MAX_WIDTH}]", arch.get(key))
+        if arch["wrench_dim"] != WRENCH_DIM:
+            raise bad("architecture.wrench_dim", f"{WRENCH_DIM} (force and torque)", arch["wrench_dim"])
+        touch = m.get("obs_wrench", {}).get("touch", {}) if isinstance(m.get("obs_wrench"), dict) else None
+        if not isinstance(touch, dict) or not all(_number(touch.get(k)) and touch[k] > 0
+                                                  for k in ("lift", "press_force", "rest_time")):
+            raise bad("obs_wrench.touch", "an object with lift (m), press_force (N) and rest_time (s) > 0", touch)
     shape = m["obs_shape"]
     if not (isinstance(shape, list) and len(shape) == 3 and shape[2] == 3
             and all(_int(v, 1, MAX_SIDE) for v in shape[:2])):
@@ -364,9 +432,11 @@ def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
     except (SafetensorError, ValueError, RuntimeError) as exc:
         raise ModelError(f"{wfile}: corrupt safetensors file ({exc})".replace("\n", " ")) from None
     arch = manifest["architecture"]
-    if arch.get("name") != ARCHITECTURE:
-        raise ModelError(f"{mpath}: architecture {arch.get('name')!r} is not supported (expected {ARCHITECTURE!r})")
+    if arch.get("name") not in (ARCHITECTURE, ARCHITECTURE_WRENCH):
+        raise ModelError(f"{mpath}: architecture {arch.get('name')!r} is not supported "
+                         f"(expected {ARCHITECTURE!r} or {ARCHITECTURE_WRENCH!r})")
     algo = manifest["algo"]
+    wrench_dim = int(arch.get("wrench_dim", 0)) if arch["name"] == ARCHITECTURE_WRENCH else 0
     try:
         net = AlignNet(
             in_channels=int(arch["in_channels"]),
@@ -374,6 +444,8 @@ def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
             net_arch=[int(v) for v in arch["net_arch"]],
             n_outputs=int(arch["n_outputs"]),
             with_log_std=algo == "ppo",
+            wrench_dim=wrench_dim,
+            wrench_hidden=int(arch.get("wrench_hidden", 0)),
         )
         net.load_state_dict(tensors, strict=True)
     except (KeyError, TypeError, ValueError) as exc:
@@ -384,7 +456,7 @@ def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
     h, w, c = manifest["obs_shape"]
     try:
         with torch.inference_mode():
-            net.eval()(torch.zeros(1, c, h, w))
+            net.eval()(torch.zeros(1, c, h, w), torch.zeros(1, wrench_dim) if wrench_dim else None)
     except RuntimeError:
         raise ModelError(f"{mpath}: key 'obs_shape': the network cannot take {h} x {w} images "
                          "(the alignment CNN needs at least 8 x 8)") from None

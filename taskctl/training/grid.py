@@ -22,6 +22,20 @@ key           dtype / shape               meaning
                                           camera, wall time, ... (free-form, JSON-able)
 ============  ==========================  ==============================================
 
+Format 2 adds the touch record (optional; a format-1 file, or a grid sampled without touching,
+has none of these keys): at every node the robot set the gear down on the peg top under the
+policy's push and recorded the bias-removed wrench, and whether the bore dropped over the peg;
+a second, finer grid about the target records the same where the 0.15 mm play lives.
+
+=================  =====================  ===========================================
+``wrench``         float32, (R, C, 6)     force (N) then torque (N m) at rest under the push
+``dropped``        bool, (R, C)           the bore went over the peg when set down there
+``fine_images``    uint8, (r, c, H, W, 3) the fine grid's images (centred on the target)
+``fine_wrench``    float32, (r, c, 6)     ... its wrenches
+``fine_dropped``   bool, (r, c)           ... its drops
+``fine_pitch``     float64, ()            the fine grid's pitch (m)
+=================  =====================  ===========================================
+
 Before any array is read, its ``.npy`` header is checked: the size it claims must fit the
 archive member that holds it and :data:`MAX_ARRAY_BYTES` (a forged header would otherwise
 ask numpy for terabytes). Images must be at least :data:`MIN_IMAGE_SIDE` pixels on a side,
@@ -42,8 +56,9 @@ import numpy as np
 from taskctl.errors import DatasetError
 from taskctl.io import atomic_open
 
-#: Current version of the grid file format.
-GRID_FORMAT_VERSION = 1
+#: Current version of the grid file format (2 adds the optional touch record; 1 still loads).
+GRID_FORMAT_VERSION = 2
+_TOUCH_KEYS = ("wrench", "dropped", "fine_images", "fine_wrench", "fine_dropped", "fine_pitch")
 #: The paper's grid: 30 rows (y) by 35 columns (x), 1 mm pitch.
 DEFAULT_ROWS, DEFAULT_COLS = 30, 35
 DEFAULT_PITCH = 0.001
@@ -54,6 +69,35 @@ _REQUIRED_KEYS = ("version", "images", "pitch", "target_rc", "meta")
 MAX_ARRAY_BYTES = 4 << 30
 #: px: the alignment CNN's three strided convolutions need an image at least this wide and high.
 MIN_IMAGE_SIDE = 8
+
+
+@dataclass
+class FineGrid:
+    """The touch record of the fine grid about the target: node (i, j) is the gear displaced
+    from the peg axis by ((j - c0) * pitch, (i - r0) * pitch), (r0, c0) its centre node."""
+
+    images: np.ndarray  # uint8 (r, c, H, W, 3)
+    wrench: np.ndarray  # float32 (r, c, 6)
+    dropped: np.ndarray  # bool (r, c)
+    pitch: float
+
+    @property
+    def centre(self) -> tuple[int, int]:
+        return int(self.dropped.shape[0] // 2), int(self.dropped.shape[1] // 2)
+
+    @property
+    def half_extent(self) -> float:
+        """m: how far from the axis the fine grid reaches (its last node), the smaller axis."""
+        r0, c0 = self.centre
+        return min(r0, c0) * self.pitch
+
+    def node_of(self, x: float, y: float) -> tuple[int, int] | None:
+        """The fine node nearest to offset (x, y) m, or None outside the fine grid."""
+        r0, c0 = self.centre
+        r, c = int(math.floor(y / self.pitch + 0.5)) + r0, int(math.floor(x / self.pitch + 0.5)) + c0
+        if 0 <= r < self.dropped.shape[0] and 0 <= c < self.dropped.shape[1]:
+            return r, c
+        return None
 
 
 @dataclass
@@ -69,11 +113,19 @@ class GridData:
     pitch: float = DEFAULT_PITCH
     target_rc: tuple[int, int] = DEFAULT_TARGET_RC
     meta: dict[str, Any] = field(default_factory=dict)
+    wrench: np.ndarray | None = None  # float32 (R, C, 6): the touch record (format 2), or None
+    dropped: np.ndarray | None = None  # bool (R, C)
+    fine: FineGrid | None = None
 
     def __post_init__(self) -> None:
         self.target_rc = (int(self.target_rc[0]), int(self.target_rc[1]))
         self.pitch = float(self.pitch)
         _validate(self, "GridData")
+
+    @property
+    def touched(self) -> bool:
+        """Whether the grid holds the touch record (wrench and drop at every node, a fine grid)."""
+        return self.wrench is not None and self.dropped is not None and self.fine is not None
 
     @property
     def n_rows(self) -> int:
@@ -147,6 +199,40 @@ def _validate(data: GridData, source: str) -> None:
         )
     if not isinstance(data.meta, dict):
         raise DatasetError(f"{source}: key 'meta': expected a JSON object, got {type(data.meta).__name__}")
+    _validate_touch(data, source)
+
+
+def _validate_touch(data: GridData, source: str) -> None:
+    have = [data.wrench is not None, data.dropped is not None, data.fine is not None]
+    if not any(have):
+        return
+    if not all(have):
+        raise DatasetError(f"{source}: the touch record needs all of {', '.join(_TOUCH_KEYS)}; some are missing")
+    assert data.wrench is not None and data.dropped is not None and data.fine is not None
+    rc = data.images.shape[:2]
+    _check_touch_arrays(source, "", data.wrench, data.dropped, rc)
+    f = data.fine
+    if f.images.dtype != np.uint8 or f.images.ndim != 5 or f.images.shape[2:] != data.images.shape[2:]:
+        raise DatasetError(f"{source}: key 'fine_images': expected uint8 (r, c, {', '.join(map(str, data.images.shape[2:]))}),"
+                           f" got {f.images.dtype} {tuple(f.images.shape)}")
+    _check_touch_arrays(source, "fine_", f.wrench, f.dropped, f.images.shape[:2])
+    if not (math.isfinite(f.pitch) and 0 < f.pitch <= data.pitch):
+        raise DatasetError(f"{source}: key 'fine_pitch': expected a pitch > 0 and <= the grid's {data.pitch} m, got {f.pitch!r}")
+    if min(f.dropped.shape) < 3 or f.dropped.shape[0] % 2 == 0 or f.dropped.shape[1] % 2 == 0:
+        raise DatasetError(f"{source}: key 'fine_dropped': the fine grid needs an odd number (>= 3) of rows and "
+                           f"columns about its centre, got {tuple(f.dropped.shape)}")
+
+
+def _check_touch_arrays(source: str, prefix: str, wrench: np.ndarray, dropped: np.ndarray,
+                        rc: tuple[int, ...]) -> None:
+    if not isinstance(wrench, np.ndarray) or wrench.dtype != np.float32 or wrench.shape != (*rc, 6):
+        raise DatasetError(f"{source}: key '{prefix}wrench': expected float32 {(*rc, 6)}, got "
+                           f"{getattr(wrench, 'dtype', type(wrench).__name__)} {getattr(wrench, 'shape', '')}")
+    if not np.all(np.isfinite(wrench)):
+        raise DatasetError(f"{source}: key '{prefix}wrench': holds NaN or infinite values")
+    if not isinstance(dropped, np.ndarray) or dropped.dtype != np.bool_ or dropped.shape != rc:
+        raise DatasetError(f"{source}: key '{prefix}dropped': expected bool {rc}, got "
+                           f"{getattr(dropped, 'dtype', type(dropped).__name__)} {getattr(dropped, 'shape', '')}")
 
 
 def save_grid(path: str | Path, data: GridData) -> Path:
@@ -157,14 +243,21 @@ def save_grid(path: str | Path, data: GridData) -> Path:
         meta_json = json.dumps(data.meta, sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise DatasetError(f"{p}: key 'meta': not JSON-serialisable ({exc})") from None
+    touch: dict[str, Any] = {}
+    if data.touched:
+        assert data.wrench is not None and data.dropped is not None and data.fine is not None
+        touch = {"wrench": data.wrench, "dropped": data.dropped, "fine_images": np.ascontiguousarray(data.fine.images),
+                 "fine_wrench": data.fine.wrench, "fine_dropped": data.fine.dropped,
+                 "fine_pitch": np.float64(data.fine.pitch)}
     with atomic_open(p) as fh:
         np.savez_compressed(
             fh,
-            version=np.int64(GRID_FORMAT_VERSION),
+            version=np.int64(GRID_FORMAT_VERSION if touch else 1),
             images=np.ascontiguousarray(data.images),
             pitch=np.float64(data.pitch),
             target_rc=np.asarray(data.target_rc, dtype=np.int64),
             meta=np.array(meta_json),
+            **touch,
         )
     return p
 
@@ -189,7 +282,11 @@ def load_grid(path: str | Path) -> GridData:
         arrays: dict[str, np.ndarray] = {}
         archive = npz.zip
         assert archive is not None  # an open NpzFile has its ZipFile
-        for key in _REQUIRED_KEYS:
+        present = [k for k in _TOUCH_KEYS if k in npz.files]
+        if present and len(present) != len(_TOUCH_KEYS):
+            missing_t = [k for k in _TOUCH_KEYS if k not in npz.files]
+            raise DatasetError(f"{p}: the touch record is incomplete: missing key(s) {', '.join(missing_t)}")
+        for key in (*_REQUIRED_KEYS, *present):
             _check_header(archive, key, p)
             try:
                 arrays[key] = npz[key]
@@ -200,8 +297,8 @@ def load_grid(path: str | Path) -> GridData:
     version = arrays["version"]
     if version.shape != () or not np.issubdtype(version.dtype, np.integer):
         raise DatasetError(f"{p}: key 'version': expected an integer scalar, got {version.dtype} {version.shape}")
-    if int(version) != GRID_FORMAT_VERSION:
-        raise DatasetError(f"{p}: key 'version': format {int(version)} is not supported (expected {GRID_FORMAT_VERSION})")
+    if int(version) not in (1, GRID_FORMAT_VERSION):
+        raise DatasetError(f"{p}: key 'version': format {int(version)} is not supported (expected 1 or {GRID_FORMAT_VERSION})")
     pitch = arrays["pitch"]
     if pitch.shape != () or not np.issubdtype(pitch.dtype, np.floating):
         raise DatasetError(f"{p}: key 'pitch': expected a float scalar in metres, got {pitch.dtype} {pitch.shape}")
@@ -222,6 +319,14 @@ def load_grid(path: str | Path) -> GridData:
     data.pitch = float(pitch)
     data.target_rc = (int(target[0]), int(target[1]))
     data.meta = meta
+    data.wrench = data.dropped = data.fine = None
+    if "wrench" in arrays:
+        fp = arrays["fine_pitch"]
+        if fp.shape != () or not np.issubdtype(fp.dtype, np.floating):
+            raise DatasetError(f"{p}: key 'fine_pitch': expected a float scalar in metres, got {fp.dtype} {fp.shape}")
+        data.wrench, data.dropped = arrays["wrench"], arrays["dropped"]
+        data.fine = FineGrid(images=arrays["fine_images"], wrench=arrays["fine_wrench"],
+                             dropped=arrays["fine_dropped"], pitch=float(fp))
     _validate(data, str(p))
     return data
 

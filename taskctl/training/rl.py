@@ -28,6 +28,7 @@ from taskctl.policy.weights import export_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData, load_grid
 from taskctl.training.offline_env import OfflineGridEnv
+from taskctl.training.touch_env import PLAY, TouchGridEnv, evaluate_touch, touch_starts
 
 __all__ = [
     "DQNParams",
@@ -85,6 +86,9 @@ class EnvParams:
     max_step: float = positive(0.005)  # m (YAML max_step_mm), PPO's action scale
     noise_std: float = nonnegative(0.0)  # grey levels of Gaussian observation noise (0 = off)
     jitter_px: int = nonnegative(0)  # random image shift in pixels (0 = off)
+    wrench_noise: float = nonnegative(0.0)  # N (and N m per cm) of Gaussian wrench noise, touch grids only
+    play: float = positive(PLAY)  # m (YAML play_mm): success within this of the hole, touch grids only
+    eval_starts: int = positive(500)  # held-out starts of the exact evaluation on a touch grid
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -135,9 +139,15 @@ class TrainResult:
     model: Any = field(default=None, repr=False)  # the SB3 model, best weights restored
 
 
-def make_env(grid: GridData, config: TrainConfig) -> OfflineGridEnv:
-    """The training environment for ``config`` (discrete for DQN, continuous for PPO)."""
+def make_env(grid: GridData, config: TrainConfig) -> OfflineGridEnv | TouchGridEnv:
+    """The training environment for ``config`` (discrete for DQN, continuous for PPO): the
+    touch env (image + wrench, continuous state, the real play) on a grid with a touch record,
+    else the paper's grid env."""
     e = config.env
+    if grid.touched:
+        return TouchGridEnv(grid, action_mode="discrete" if config.algo == "dqn" else "continuous",
+                            max_steps=e.max_steps, beta=e.beta, max_step=e.max_step, noise_std=e.noise_std,
+                            wrench_noise=e.wrench_noise, play=e.play)
     return OfflineGridEnv(
         grid,
         action_mode="discrete" if config.algo == "dqn" else "continuous",
@@ -173,13 +183,16 @@ def policy_kwargs(algo: str, features_dim: int, net_arch: list[int] | tuple[int,
 
 def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, seed: int, device: str,
               tensorboard_log: str | None = None) -> Any:
+    import gymnasium as gym
+
     """SB3 PPO or DQN (``CnnPolicy``) on ``venv``; ``params`` is a PPO/DQN settings dataclass,
     whose field names are SB3's keyword arguments (less :data:`_NOT_SB3`)."""
     from stable_baselines3 import DQN, PPO
 
     kw = {k: v for k, v in to_dict(params).items() if k not in _NOT_SB3}
     cls = PPO if algo == "ppo" else DQN
-    return cls("CnnPolicy", venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,
+    kind = "MultiInputPolicy" if isinstance(venv.observation_space, gym.spaces.Dict) else "CnnPolicy"
+    return cls(kind, venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,
                tensorboard_log=tensorboard_log, verbose=0)
 
 
@@ -267,15 +280,19 @@ class _BestKeeper:
         self.eval_time = 0.0
         self.history: list[dict[str, Any]] = []
         self.t0 = time.perf_counter()
+        # a touch grid: held-out starts off the nodes, fixed for the run (seeded apart from training)
+        self.starts = touch_starts(grid, config.env.eval_starts, seed=10_000 + config.seed) if grid.touched else None
 
     def evaluate(self, step: int) -> bool:
         """Exact evaluation at ``step``; returns True when training should stop."""
         config, t0 = self.config, self.t0
         te = time.perf_counter()
-        metrics = evaluate_offline(
-            SB3Predictor(self.model, config.env.max_step), self.grid,
-            max_steps=config.env.max_steps, beta=config.env.beta,
-        )
+        predictor = SB3Predictor(self.model, config.env.max_step, table="fine" if self.grid.touched else "paper")
+        if self.starts is not None:
+            metrics = evaluate_touch(predictor, self.grid, starts=self.starts, max_steps=config.env.max_steps,
+                                     play=config.env.play)
+        else:
+            metrics = evaluate_offline(predictor, self.grid, max_steps=config.env.max_steps, beta=config.env.beta)
         row = {
             "step": step,
             "wall_s": round(time.perf_counter() - t0, 3),
@@ -306,6 +323,8 @@ class _BestKeeper:
             self.model, config.out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
             grid_path=config.grid, grid_meta=self.grid.meta,
             metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
+            action_table="fine" if self.grid.touched else "paper",
+            touch=self.grid.meta.get("touch") if self.grid.touched else None,
             train_info={
                 "best_step": best_step, "steps": steps, "wall_time_s": round(wall, 3),
                 "eval_time_s": round(self.eval_time, 3),

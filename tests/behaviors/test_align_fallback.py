@@ -21,6 +21,7 @@ class ScriptedPolicy:
     """Returns ``offsets`` (m) in turn, whatever the image."""
 
     obs_shape = (64, 64, 3)
+    wrench_dim = 0  # reads the image alone, as the paper's policies do
 
     def __init__(self, offsets: list[tuple[float, float]]) -> None:
         self.offsets, self.calls = offsets, 0

@@ -76,3 +76,22 @@ def test_eval_align_in_the_sim_writes_the_issue_schema(tmp_path: Path) -> None:
     # the measured tool path includes everything the servo did: never shorter than the set-points'
     assert res["ats_measured"] is not None and res["ats_measured"] >= res["ats"] - 1e-6
     assert 0.0 <= res["success_ci95"][0] <= res["success_rate"] <= res["success_ci95"][1] <= 1.0
+
+
+def test_sample_with_touch_records_the_wrench_and_where_the_bore_drops(tmp_path: Path) -> None:
+    out = tmp_path / "touch.npz"
+    code = main(["sample", "--config", "configs/sample_touch.yaml", "--out", str(out), "--seed", "0", "--no-progress",
+                 "--set", "rows=3", "--set", "cols=5", "--set", "target_rc=[1, 2]",
+                 "--set", "fine_pitch_mm=0.25", "--set", "fine_half_mm=0.5"])
+    assert code == 0
+    g = load_grid(out)
+    assert g.touched and g.wrench is not None and g.dropped is not None and g.fine is not None
+    assert g.fine.dropped.shape == (5, 5) and g.fine.pitch == pytest.approx(2.5e-4)
+    # the bore drops over the peg at the taught centre only (0.25 mm off is outside the 0.15 mm play)
+    assert g.fine.dropped[2, 2] and g.fine.dropped.sum() == 1 and g.dropped[1, 2] and g.dropped.sum() == 1
+    # elsewhere it rests on the peg top under the 3 N push, and the contact pushes it outwards
+    rest = g.wrench[~g.dropped]
+    assert np.all(rest[:, 2] > 2.0) and np.all(rest[:, 2] < 4.0)
+    assert g.wrench[1, 0, 0] < -0.05 < 0.05 < g.wrench[1, 4, 0]  # 2 mm to -x: pushed to -x; to +x: +x
+    assert g.wrench[1, 0, 4] > 0 > g.wrench[1, 4, 4]  # and its moment about y, the other way round
+    assert g.meta["touch"]["press_force"] == 3.0 and g.meta["touch"]["fine_dropped_nodes"] == 1

@@ -1,0 +1,37 @@
+# Offline DQN training on the touch record (`taskctl train dqn --config configs/train/dqn_touch.yaml`):
+# image + wrench, a continuous state, success within the 0.15 mm play (the fine +-0.2/1/5 mm table).
+# Settings measured to work on this task: shared/notes/rl.md (buffer 50k, learning_starts
+# 1000, exploration_fraction 0.3, target update 1000, lr 1e-4). Greedy DQN's success
+# swings between evaluations: the best exact evaluation is the one exported.
+algo: dqn
+grid: data/touch_grid.npz         # `taskctl sample --config configs/sample_touch.yaml`
+out: taskctl/models/policies/dqn_touch
+total_timesteps: 150000
+seed: 0
+eval_every: 10000
+target_success: 0.99
+stop_after: 3
+features_dim: 256
+net_arch: [128]
+device: cpu
+torch_threads: 0
+env:
+  max_steps: 30
+  beta: 10.0
+  max_step_mm: 5.0
+  noise_std: 2.0               # pixel noise (0-255) against the live images
+  jitter_px: 0
+  wrench_noise: 0.05            # N: a real wrist F/T sensor's noise (torque 0.05 N at 1 cm)
+  play_mm: 0.15                # success: within the bore's radial play of the hole
+  eval_starts: 500             # held-out starts (off the nodes) of each exact evaluation
+dqn:
+  buffer_size: 50000            # about 1.6 GB of RAM at 64 x 64 x 3
+  learning_starts: 1000
+  exploration_fraction: 0.3
+  exploration_final_eps: 0.05
+  target_update_interval: 1000
+  learning_rate: 1.0e-4
+  batch_size: 32
+  train_freq: 4
+  gradient_steps: 1
+  gamma: 0.99

@@ -1,0 +1,249 @@
+"""The offline touch environment: the grid world over a touch record (grid format 2).
+
+A touch record (``taskctl sample`` with ``touch: true``) holds, at every node of the paper's
+1 mm grid and of a 0.1 mm grid within 1 mm of the taught centre, what a feeling policy gets
+at one of its steps: the wrist image and the wrench with the gear set down on the peg top
+under the push, and whether the bore dropped over the peg there.
+
+Unlike :class:`~taskctl.training.offline_env.OfflineGridEnv` the state is a continuous x/y
+offset from the taught centre. The observation is the record of the nearest node (the fine
+grid's where the state lies within it, else the coarse grid's): ``{"image": uint8 (H, W, 3),
+"wrench": float32 (6,)}`` (:func:`taskctl.policy.observation.wrench_features`). Success is
+the real play, not a cell: the state lies within ``play`` (0.15 mm, the bore's radial play)
+of the hole the record itself locates, the centroid of the fine nodes where the bore dropped.
+
+Actions (:mod:`taskctl.policy.actions`): DQN's discrete table ``fine`` (+-0.2, +-1, +-5 mm
+along x, then y; a 0.2 mm lattice reaches within 0.14 mm of any point) or PPO's continuous
+step scaled to +-``max_step``. Reward: the paper's normalised Manhattan distance term each
+step (continuous), 1 on success, the distance term minus ``beta`` when a step leaves the grid
+or sets the gear down beside the peg (a coarse node where it sank past the peg top: in the
+cell it would land there, a failure), and the episode ends, the state staying where it was;
+truncation after ``max_steps``.
+
+Starts are drawn uniformly over the grid's region, at least ``min_start`` from the hole
+(off the nodes: every start is a held-out position). Augmentation (seeded): Gaussian pixel
+noise and wrench noise at a real sensor's level.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from taskctl.errors import DatasetError
+from taskctl.metrics import ats, path_length
+from taskctl.policy.actions import DEFAULT_MAX_STEP, ActionMode, action_to_offset, discrete_offsets
+from taskctl.policy.observation import WRENCH_DIM, WRENCH_SCALE, wrench_features
+from taskctl.training.grid import GridData
+
+DEFAULT_MAX_STEPS = 30
+DEFAULT_BETA = 10.0
+PLAY = 0.00015  # m, the bore's radial play on the peg
+MIN_START = 0.0005  # m
+
+
+class TouchRecord:
+    """Lookups over a touch record: observation at an offset, the hole, the region."""
+
+    def __init__(self, grid: GridData, play: float = PLAY) -> None:
+        if not grid.touched:
+            raise DatasetError("the grid holds no touch record (sample it with `touch: true`, grid format 2)")
+        assert grid.wrench is not None and grid.dropped is not None and grid.fine is not None
+        self.grid, self.fine, self.play = grid, grid.fine, float(play)
+        if self.fine.half_extent < grid.pitch / 2:
+            raise DatasetError(f"the touch record's fine grid reaches {self.fine.half_extent * 1e3:.2f} mm from the "
+                               f"centre, less than half the {grid.pitch * 1e3:.1f} mm pitch: between them the "
+                               "nearest coarse node is the centre's (sample with fine_half >= pitch / 2)")
+        drops = np.argwhere(self.fine.dropped)
+        if len(drops) == 0:
+            raise DatasetError("the touch record's fine grid has no node where the bore dropped: the hole is not "
+                               "within it (re-teach the peg, or widen fine_half)")
+        r0, c0 = self.fine.centre
+        p = self.fine.pitch
+        self.hole = np.array([(drops[:, 1] - c0).mean() * p, (drops[:, 0] - r0).mean() * p])
+        tr, tc = grid.target_rc
+        self.x_range = (-(tc + 0.5) * grid.pitch, (grid.n_cols - tc - 0.5) * grid.pitch)
+        self.y_range = (-(tr + 0.5) * grid.pitch, (grid.n_rows - tr - 0.5) * grid.pitch)
+        self.span = np.array([grid.n_cols * grid.pitch, grid.n_rows * grid.pitch])
+        self._coarse_w = np.array([wrench_features(w[:3], w[3:]) for w in grid.wrench.reshape(-1, 6)]).reshape(
+            grid.n_rows, grid.n_cols, WRENCH_DIM)
+        self._fine_w = np.array([wrench_features(w[:3], w[3:]) for w in self.fine.wrench.reshape(-1, 6)]).reshape(
+            *self.fine.dropped.shape, WRENCH_DIM)
+
+    def missed(self, xy: np.ndarray) -> bool:
+        """Set down here the gear misses the peg (a coarse node beyond the fine grid where it sank
+        past the peg top): in the cell it would land beside the peg, a failure."""
+        if self.fine.node_of(float(xy[0]), float(xy[1])) is not None:
+            return False
+        cell = self.grid.nearest_cell(float(xy[0]), float(xy[1]))
+        return cell is None or bool(self.grid.dropped[cell])  # type: ignore[index]
+
+    def inside(self, xy: np.ndarray) -> bool:
+        return bool(self.x_range[0] <= xy[0] < self.x_range[1] and self.y_range[0] <= xy[1] < self.y_range[1])
+
+    def success(self, xy: np.ndarray) -> bool:
+        return bool(math.dist(xy, self.hole) <= self.play)
+
+    def observe(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(image, wrench features) of the node nearest to ``xy`` (fine grid first)."""
+        node = self.fine.node_of(float(xy[0]), float(xy[1]))
+        if node is not None:
+            return self.fine.images[node], self._fine_w[node]
+        cell = self.grid.nearest_cell(float(xy[0]), float(xy[1]))
+        assert cell is not None, f"offset {xy} is off the grid"
+        return self.grid.images[cell], self._coarse_w[cell]
+
+    def distance_term(self, xy: np.ndarray) -> float:
+        d = np.abs(np.asarray(xy) - self.hole) / self.span
+        return -float(d.sum()) / 2.0
+
+    def draw_start(self, rng: np.random.Generator, min_start: float = MIN_START) -> np.ndarray:
+        while True:
+            xy = np.array([rng.uniform(*self.x_range), rng.uniform(*self.y_range)])
+            if math.dist(xy, self.hole) >= min_start and self.inside(xy) and not self.missed(xy):
+                return xy
+
+
+class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
+    """Gymnasium env over a :class:`TouchRecord` (see the module doc)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, grid: GridData, *, action_mode: ActionMode = "discrete", max_steps: int = DEFAULT_MAX_STEPS,
+                 beta: float = DEFAULT_BETA, max_step: float = DEFAULT_MAX_STEP, noise_std: float = 0.0,
+                 wrench_noise: float = 0.0, play: float = PLAY, render_mode: str | None = None) -> None:
+        if action_mode not in ("discrete", "continuous"):
+            raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
+        if max_steps < 1 or max_step <= 0 or beta < 0 or noise_std < 0 or wrench_noise < 0 or play <= 0:
+            raise ValueError("max_steps >= 1, max_step > 0, beta >= 0, noise_std >= 0, wrench_noise >= 0, play > 0")
+        self.record = TouchRecord(grid, play)
+        self.action_mode: ActionMode = action_mode
+        self.max_steps, self.beta, self.max_step = int(max_steps), float(beta), float(max_step)
+        self.noise_std, self.wrench_noise = float(noise_std), float(wrench_noise)
+        self.render_mode = render_mode
+        h, w, _ = grid.image_shape
+        self.observation_space = gym.spaces.Dict({  # type: ignore[assignment]
+            "image": gym.spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
+            "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM,), dtype=np.float32)})
+        self.action_space: gym.spaces.Space[Any] = (
+            gym.spaces.Discrete(len(discrete_offsets("fine"))) if action_mode == "discrete"
+            else gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32))
+        self._xy = np.zeros(2)
+        self._path: list[tuple[float, float]] = []
+        self._steps = 0
+
+    def action_to_offset(self, action: Any) -> tuple[float, float]:
+        return action_to_offset(action, self.action_mode, self.max_step, table="fine")
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        img, w = self.record.observe(self._xy)
+        if self.noise_std:
+            noisy = img.astype(np.float32) + self.np_random.normal(0.0, self.noise_std, img.shape)
+            img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        else:
+            img = np.array(img, dtype=np.uint8, copy=True)
+        w = np.array(w, dtype=np.float32, copy=True)
+        if self.wrench_noise:
+            sigma = self.wrench_noise * np.r_[np.ones(3), np.full(3, 0.01)] / WRENCH_SCALE  # N, and N m at 1 cm
+            w = (w + self.np_random.normal(0.0, 1.0, WRENCH_DIM) * sigma).astype(np.float32)
+        return {"image": img, "wrench": w}
+
+    def _info(self, out: bool = False) -> dict[str, Any]:
+        return {"offset": (float(self._xy[0]), float(self._xy[1])), "path": list(self._path),
+                "out_of_bounds": out, "is_success": self.record.success(self._xy)}
+
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        start = (options or {}).get("start")
+        if start is None:
+            self._xy = self.record.draw_start(self.np_random)
+        else:
+            self._xy = np.array([float(start[0]), float(start[1])])
+            if not self.record.inside(self._xy):
+                raise ValueError(f"start {self._xy.tolist()} m is outside the grid's region")
+        self._path, self._steps = [(float(self._xy[0]), float(self._xy[1]))], 0
+        return self._obs(), self._info()
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        dx, dy = self.action_to_offset(action)
+        self._steps += 1
+        new = self._xy + (dx, dy)
+        rec = self.record
+        if not rec.inside(new) or rec.missed(new):  # off the grid, or beside the peg: the episode fails
+            return self._obs(), rec.distance_term(new) - self.beta, True, False, self._info(True)
+        self._xy = new
+        self._path.append((float(new[0]), float(new[1])))
+        if rec.success(new):
+            return self._obs(), 1.0, True, False, self._info()
+        truncated = self._steps >= self.max_steps
+        return self._obs(), rec.distance_term(new), False, truncated, self._info()
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        return np.array(self.record.observe(self._xy)[0], copy=True) if self.render_mode == "rgb_array" else None
+
+
+def touch_starts(grid: GridData, n: int, seed: int) -> np.ndarray:
+    """``n`` held-out starts (m), off the nodes, drawn as the env draws them."""
+    rec = TouchRecord(grid)
+    rng = np.random.default_rng(seed)
+    return np.array([rec.draw_start(rng) for _ in range(n)]).reshape(n, 2)
+
+
+def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[float]] | np.ndarray,
+                   max_steps: int = DEFAULT_MAX_STEPS, play: float = PLAY, batch_size: int = 512) -> dict[str, Any]:
+    """Deterministic episodes from ``starts`` (m) in lock-step with batched inference.
+
+    ``predictor.predict_batch({"image": (N, H, W, 3), "wrench": (N, 6)})`` -> (N, 2) offsets (m).
+    Returns ``success_rate``, ``n_starts``, ``n_success``, ``n_out_of_bounds``, ``n_timeout``,
+    ``mean_steps`` (successes), ``ats`` (path length over the straight distance to the hole),
+    ``median_final_error_mm`` (failures: how far from the hole they ended).
+    """
+    rec = TouchRecord(grid, play)
+    xy = np.asarray(starts, dtype=np.float64).reshape(-1, 2).copy()
+    n = len(xy)
+    if n == 0:
+        raise ValueError("evaluate_touch: no starts")
+    paths = [[tuple(p)] for p in xy]
+    done = np.zeros(n, bool)
+    success = np.array([rec.success(p) for p in xy])
+    done |= success
+    out = np.zeros(n, bool)
+    steps = np.zeros(n, np.int64)
+    for _ in range(max_steps):
+        active = np.flatnonzero(~done)
+        if active.size == 0:
+            break
+        for lo in range(0, active.size, batch_size):
+            idx = active[lo: lo + batch_size]
+            obs = [rec.observe(xy[i]) for i in idx]
+            batch = {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
+            offsets = np.asarray(predictor.predict_batch(batch, deterministic=True), dtype=np.float64).reshape(-1, 2)
+            for i, d in zip(idx, offsets, strict=True):
+                steps[i] += 1
+                new = xy[i] + d
+                if not rec.inside(new) or rec.missed(new):
+                    out[i] = done[i] = True
+                    continue
+                xy[i] = new
+                paths[i].append((float(new[0]), float(new[1])))
+                if rec.success(new):
+                    success[i] = done[i] = True
+    hole = (float(rec.hole[0]), float(rec.hole[1]))
+    trials: list[dict[str, Any]] = [{"success": bool(success[i]), "path_xy": paths[i], "target_xy": hole}
+                                    for i in range(n)]
+    n_success = int(success.sum())
+    final_err = [math.dist(xy[i], rec.hole) * 1e3 for i in range(n) if not success[i]]
+    return {
+        "success_rate": n_success / n, "n_starts": n, "n_success": n_success,
+        "n_out_of_bounds": int(out.sum()), "n_timeout": int((~success & ~out).sum()),
+        "mean_steps": float(steps[success].mean()) if n_success else None,
+        "mean_path_length_m": float(np.mean([path_length(t["path_xy"]) for t in trials if t["success"]]))
+        if n_success else None,
+        "ats": ats(trials), "max_steps": max_steps, "play_m": play,
+        "median_final_error_mm": float(np.median(final_err)) if final_err else None,
+    }

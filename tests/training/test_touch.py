@@ -1,0 +1,161 @@
+"""The touch record: grid format 2, the touch env, its exact evaluation, feeling policies' files."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taskctl.errors import DatasetError, ModelError
+from taskctl.policy.actions import FINE_OFFSETS, discrete_offsets
+from taskctl.policy.observation import wrench_features
+from taskctl.training.grid import FineGrid, GridData, load_grid, make_synthetic_grid, save_grid
+from taskctl.training.touch_env import TouchGridEnv, TouchRecord, evaluate_touch, touch_starts
+
+
+def _wrench_at(x: float, y: float) -> np.ndarray:
+    """A contact-like wrench: 3 N up, 0.3 N pushing the gear away from the axis, its moment."""
+    d = math.hypot(x, y)
+    u = (x / d, y / d) if d > 0 else (0.0, 0.0)
+    return np.array([0.3 * u[0], 0.3 * u[1], 3.0, 0.01 * u[1], -0.01 * u[0], 0.0], np.float32)
+
+
+def touch_grid(rows: int = 7, cols: int = 9, k: int = 6, hole: tuple[float, float] = (0.0, 0.0)) -> GridData:
+    """A synthetic touch record: the scene's images, a wrench that points away from ``hole``
+    (m, from the taught centre), drops within 0.14 mm of it."""
+    g = make_synthetic_grid(n_rows=rows, n_cols=cols, image_size=16, seed=1)
+    tr, tc = g.target_rc
+    wrench = np.zeros((rows, cols, 6), np.float32)
+    dropped = np.zeros((rows, cols), bool)
+    for r in range(rows):
+        for c in range(cols):
+            x, y = (c - tc) * g.pitch - hole[0], (r - tr) * g.pitch - hole[1]
+            wrench[r, c], dropped[r, c] = _wrench_at(x, y), math.hypot(x, y) <= 1.4e-4
+    n = 2 * k + 1
+    fw = np.zeros((n, n, 6), np.float32)
+    fd = np.zeros((n, n), bool)
+    for i in range(n):
+        for j in range(n):
+            x, y = (j - k) * 1e-4 - hole[0], (i - k) * 1e-4 - hole[1]
+            fw[i, j], fd[i, j] = _wrench_at(x, y), math.hypot(x, y) <= 1.4e-4
+    fine = FineGrid(images=np.repeat(np.repeat(g.images[tr:tr + 1, tc:tc + 1], n, 0), n, 1), wrench=fw,
+                    dropped=fd, pitch=1e-4)
+    return GridData(images=g.images, pitch=g.pitch, target_rc=g.target_rc, meta={"touch": {"lift": 3e-4, "press_force": 3.0, "rest_time": 0.06}},
+                    wrench=wrench, dropped=dropped, fine=fine)
+
+
+def test_a_touch_record_survives_the_file_and_a_format_1_grid_still_loads(tmp_path: Path) -> None:
+    g = touch_grid()
+    back = load_grid(save_grid(tmp_path / "t.npz", g))
+    assert back.touched and back.fine is not None and g.fine is not None
+    assert np.array_equal(back.wrench, g.wrench) and np.array_equal(back.fine.dropped, g.fine.dropped)
+    assert back.fine.pitch == pytest.approx(1e-4)
+    plain = load_grid(save_grid(tmp_path / "p.npz", make_synthetic_grid(image_size=8)))
+    assert not plain.touched and int(np.load(tmp_path / "p.npz")["version"]) == 1
+
+
+def test_an_incomplete_or_non_finite_touch_record_is_refused_by_name(tmp_path: Path) -> None:
+    g = touch_grid()
+    with pytest.raises(DatasetError, match="touch record needs all"):
+        GridData(images=g.images, target_rc=g.target_rc, wrench=g.wrench, dropped=g.dropped)
+    bad = g.wrench.copy() if g.wrench is not None else None
+    assert bad is not None
+    bad[0, 0, 2] = np.nan
+    with pytest.raises(DatasetError, match="'wrench'.*NaN"):
+        GridData(images=g.images, target_rc=g.target_rc, wrench=bad, dropped=g.dropped, fine=g.fine)
+    path = save_grid(tmp_path / "t.npz", g)
+    arrays = dict(np.load(path))
+    del arrays["fine_dropped"]
+    np.savez(tmp_path / "cut.npz", **arrays)
+    with pytest.raises(DatasetError, match="missing key.*fine_dropped"):
+        load_grid(tmp_path / "cut.npz")
+
+
+def test_the_record_locates_the_hole_from_its_own_drops_and_success_is_the_real_play() -> None:
+    rec = TouchRecord(touch_grid(hole=(1e-4, 0.0)))
+    assert rec.hole == pytest.approx([1e-4, 0.0], abs=1e-9)  # the drops' centroid, not the taught centre
+    assert rec.success(np.array([1e-4 + 1.4e-4, 0.0]))
+    assert not rec.success(np.array([1e-4 + 1.6e-4, 0.0]))  # 0.16 mm off: blocked, as the peg blocks it
+    assert not rec.success(np.array([0.0, 0.0]) + 5e-4)
+
+
+def test_observations_come_from_the_fine_grid_near_the_hole_and_the_coarse_one_beyond() -> None:
+    g = touch_grid()
+    rec = TouchRecord(g)
+    assert g.fine is not None and g.wrench is not None
+    _, w = rec.observe(np.array([2e-4, 0.0]))
+    assert np.array_equal(w, wrench_features(g.fine.wrench[6, 8, :3], g.fine.wrench[6, 8, 3:]))
+    _, w = rec.observe(np.array([2.2e-3, 0.0]))
+    tr, tc = g.target_rc
+    assert np.array_equal(w, wrench_features(g.wrench[tr, tc + 2, :3], g.wrench[tr, tc + 2, 3:]))
+
+
+def test_the_env_ends_on_the_play_and_penalises_leaving_the_grid() -> None:
+    env = TouchGridEnv(touch_grid(), action_mode="continuous", max_step=0.005)
+    obs, info = env.reset(seed=0, options={"start": (3e-4, 0.0)})
+    assert set(obs) == {"image", "wrench"} and obs["wrench"].dtype == np.float32
+    _, reward, terminated, _, info = env.step(np.array([-0.3e-3 / 0.005, 0.0]))
+    assert terminated and reward == 1.0 and info["is_success"]
+    env.reset(seed=0, options={"start": (3e-3, 0.0)})
+    _, reward, terminated, _, info = env.step(np.array([1.0, 0.0]))
+    assert terminated and info["out_of_bounds"] and reward < -9
+    d = TouchGridEnv(touch_grid(), action_mode="discrete")
+    assert d.action_space.n == 12 and d.action_to_offset(1) == (0.0002, 0.0)
+
+
+def test_evaluate_touch_an_oracle_that_reads_the_wrench_succeeds_and_standing_still_fails() -> None:
+    g = touch_grid()
+    starts = touch_starts(g, 40, seed=3)
+    assert all(math.hypot(*s) >= 5e-4 for s in starts)  # held out: off the nodes, away from the hole
+
+    class FeelTheWay:  # steps against the wrench's lateral push, 0.1 mm at a time near the hole
+        def predict_batch(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
+            f = obs["wrench"][:, :2] * 10.0  # N
+            u = -f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-9)
+            return u * 1e-4
+
+    class Still:
+        def predict_batch(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
+            return np.zeros((len(obs["wrench"]), 2))
+
+    ok = evaluate_touch(FeelTheWay(), g, starts=starts[:10] * 0.2, max_steps=60)  # within 1 mm: fine steps
+    assert ok["success_rate"] == 1.0 and ok["ats"] is not None and ok["ats"] < 1.3
+    still = evaluate_touch(Still(), g, starts=starts, max_steps=5)
+    assert still["success_rate"] == 0.0 and still["n_timeout"] == 40 and still["median_final_error_mm"] > 0.5
+
+
+def test_the_fine_action_table_reaches_every_point_within_the_play() -> None:
+    assert discrete_offsets("fine") == FINE_OFFSETS and len(FINE_OFFSETS) == 12
+    assert math.hypot(0.1e-3, 0.1e-3) < 0.15e-3  # the 0.2 mm lattice's worst case lies inside the play
+    with pytest.raises(ValueError, match="unknown action table"):
+        discrete_offsets("coarse")
+
+
+@pytest.mark.parametrize("algo", ["ppo", "dqn"])
+def test_a_feeling_policy_exports_and_loads_as_data_and_acts_as_trained(tmp_path: Path, algo: str) -> None:
+    from taskctl.policy.weights import load_policy
+    from taskctl.training.rl import TrainConfig, train
+
+    grid_path = save_grid(tmp_path / "g.npz", touch_grid())
+    cfg = TrainConfig(algo=algo, grid=grid_path, out=tmp_path / algo, total_timesteps=256, eval_every=256,
+                      net_arch=(16,), features_dim=32)
+    if algo == "ppo":
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, n_envs=2, n_steps=64, batch_size=64, n_epochs=1))
+    res = train(cfg, progress=False)
+    pol = load_policy(res.out_dir)
+    assert pol.wrench_dim == 6 and pol.touch == {"lift": 3e-4, "press_force": 3.0, "rest_time": 0.06}
+    rec = TouchRecord(touch_grid())
+    obs = [rec.observe(np.array([x, 0.0])) for x in (-2e-3, 3e-4, 2e-3)]
+    batch = {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
+    sb3, _ = res.model.predict(batch, deterministic=True)
+    mine = pol.actions_batch(batch)
+    if algo == "dqn":
+        assert np.array_equal(mine, sb3) and pol.offsets.shape == (12, 2)
+    else:
+        assert np.allclose(mine, np.clip(sb3, -1, 1), atol=1e-5)
+    with pytest.raises(ModelError, match="reads the wrench"):
+        pol.predict(batch["image"][0])
