@@ -16,13 +16,14 @@ from __future__ import annotations
 import copy
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from taskctl.config import nonnegative, positive, to_dict
 from taskctl.errors import ConfigError
+from taskctl.io import sha256_file
 from taskctl.policy.networks import AlignCNN
 from taskctl.policy.weights import export_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
@@ -89,6 +90,8 @@ class EnvParams:
     wrench_noise: float = nonnegative(0.0)  # N (and N m per cm) of Gaussian wrench noise, touch grids only
     play: float = positive(PLAY)  # m (YAML play_mm): success within this of the hole, touch grids only
     eval_starts: int = positive(500)  # held-out starts of the exact evaluation on a touch grid
+    near_starts: float = nonnegative(0.0)  # touch grids: the fraction of episodes starting near the hole
+    near_radius: float = positive(0.002)  # m (YAML near_radius_mm)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,6 +100,11 @@ class TrainConfig:
 
     algo: Literal["ppo", "dqn"]
     grid: Path = Path("data/grid.npz")  # grid file recorded by `taskctl sample`
+    # touch records of further cells: each episode replays one of grid + these, drawn at random
+    more_grids: tuple[Path, ...] = ()
+    # a touch record of a cell not trained on: the exact evaluations' (held-out cell and starts);
+    # None = the first training record's (held-out starts only)
+    eval_grid: Path | None = None
     out: Path  # policy directory (manifest.json + policy.safetensors)
     total_timesteps: int = positive(200_000)  # environment steps (upper bound)
     seed: int = 0
@@ -139,15 +147,16 @@ class TrainResult:
     model: Any = field(default=None, repr=False)  # the SB3 model, best weights restored
 
 
-def make_env(grid: GridData, config: TrainConfig) -> OfflineGridEnv | TouchGridEnv:
+def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ()) -> OfflineGridEnv | TouchGridEnv:
     """The training environment for ``config`` (discrete for DQN, continuous for PPO): the
     touch env (image + wrench, continuous state, the real play) on a grid with a touch record,
     else the paper's grid env."""
     e = config.env
     if grid.touched:
-        return TouchGridEnv(grid, action_mode="discrete" if config.algo == "dqn" else "continuous",
+        return TouchGridEnv([grid, *more], jitter_px=e.jitter_px, action_mode="discrete" if config.algo == "dqn" else "continuous",
                             max_steps=e.max_steps, beta=e.beta, max_step=e.max_step, noise_std=e.noise_std,
-                            wrench_noise=e.wrench_noise, play=e.play)
+                            wrench_noise=e.wrench_noise, play=e.play, near_starts=e.near_starts,
+                            near_radius=e.near_radius)
     return OfflineGridEnv(
         grid,
         action_mode="discrete" if config.algo == "dqn" else "continuous",
@@ -196,7 +205,7 @@ def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, s
                tensorboard_log=tensorboard_log, verbose=0)
 
 
-def _build_model(config: TrainConfig, grid: GridData) -> Any:
+def _build_model(config: TrainConfig, grid: GridData, more: Sequence[GridData] = ()) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
 
     tb = str(config.tensorboard) if config.tensorboard else None
@@ -207,7 +216,7 @@ def _build_model(config: TrainConfig, grid: GridData) -> Any:
             raise ConfigError("tensorboard: the `tensorboard` package is not installed; pip install tensorboard or drop the key") from None
     ppo = config.algo == "ppo"
     params = config.ppo if ppo else config.dqn
-    venv = make_vec_env(lambda: make_env(grid, config), n_envs=config.ppo.n_envs if ppo else 1, seed=config.seed)
+    venv = make_vec_env(lambda: make_env(grid, config, more), n_envs=config.ppo.n_envs if ppo else 1, seed=config.seed)
     kw = policy_kwargs(config.algo, config.features_dim, config.net_arch, config.ppo.log_std_init if ppo else None)
     return sb3_model(config.algo, venv, params, kw, seed=config.seed, device=config.device, tensorboard_log=tb)
 
@@ -236,12 +245,19 @@ def train(
     if config.torch_threads:
         torch.set_num_threads(config.torch_threads)
     grid = load_grid(config.grid)
+    more = [load_grid(p) for p in config.more_grids]
+    if more and not (grid.touched and all(g.touched for g in more)):
+        raise ConfigError("more_grids: several records train a feeling policy only: every grid needs a touch record")
+    eval_grid = load_grid(config.eval_grid) if config.eval_grid is not None else grid
+    if eval_grid.touched != grid.touched:
+        raise ConfigError(f"eval_grid: {config.eval_grid} {'has' if eval_grid.touched else 'lacks'} a touch record, "
+                          f"the training grid {'has' if grid.touched else 'lacks'} one")
     if config.algo == "ppo" and config.ppo.batch_size > config.ppo.n_envs * config.ppo.n_steps:
         raise ConfigError(
             f"ppo.batch_size {config.ppo.batch_size} exceeds n_envs * n_steps = {config.ppo.n_envs * config.ppo.n_steps}"
         )
-    model = _build_model(config, grid)
-    keeper = _BestKeeper(config, grid, model, log or (lambda _msg: None))
+    model = _build_model(config, grid, more)
+    keeper = _BestKeeper(config, eval_grid, model, log or (lambda _msg: None), train_meta=grid.meta)
     cb = _eval_callback(keeper, config.eval_every)
     model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
     steps = int(model.num_timesteps)
@@ -270,8 +286,13 @@ def train(
 class _BestKeeper:
     """Exact offline evaluations during training; keeps (and exports) the best weights."""
 
-    def __init__(self, config: TrainConfig, grid: GridData, model: Any, say: Callable[[str], None]) -> None:
+    def __init__(self, config: TrainConfig, grid: GridData, model: Any, say: Callable[[str], None],
+                 train_meta: dict[str, Any] | None = None) -> None:
         self.config, self.grid, self.model, self.say = config, grid, model, say
+        self.train_meta = grid.meta if train_meta is None else train_meta
+        self.records = {"more_grids": [{"path": str(p), "sha256": sha256_file(p)} for p in config.more_grids],
+                        "eval_grid": None if config.eval_grid is None else
+                        {"path": str(config.eval_grid), "sha256": sha256_file(config.eval_grid)}}
         self.cfg_dict = to_dict(config)
         self.best: dict[str, Any] | None = None
         self.best_step = 0
@@ -321,7 +342,7 @@ class _BestKeeper:
         config = self.config
         return export_policy(
             self.model, config.out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
-            grid_path=config.grid, grid_meta=self.grid.meta,
+            grid_path=config.grid, grid_meta=self.train_meta,
             metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
             action_table="fine" if self.grid.touched else "paper",
             touch=self.grid.meta.get("touch") if self.grid.touched else None,
@@ -330,6 +351,7 @@ class _BestKeeper:
                 "eval_time_s": round(self.eval_time, 3),
                 "train_steps_per_s": round(steps / (wall - self.eval_time), 2) if wall > self.eval_time else None,
                 "history": list(self.history),
+                **self.records,
             },
         )
 

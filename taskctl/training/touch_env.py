@@ -20,8 +20,10 @@ or sets the gear down beside the peg (a coarse node where it sank past the peg t
 cell it would land there, a failure), and the episode ends, the state staying where it was;
 truncation after ``max_steps``.
 
-Starts are drawn uniformly over the grid's region, at least ``min_start`` from the hole
-(off the nodes: every start is a held-out position). Augmentation (seeded): Gaussian pixel
+Starts are drawn uniformly over the grid's region where the gear rests on the peg top, at
+least ``min_start`` from the hole (off the nodes: every start is a held-out position); with
+``near_starts`` > 0 that fraction of the training episodes starts within ``near_radius`` of
+the hole instead (a curriculum for the fine approach; the evaluations keep the uniform draw). Augmentation (seeded): Gaussian pixel
 noise and wrench noise at a real sensor's level.
 """
 
@@ -101,31 +103,57 @@ class TouchRecord:
         d = np.abs(np.asarray(xy) - self.hole) / self.span
         return -float(d.sum()) / 2.0
 
-    def draw_start(self, rng: np.random.Generator, min_start: float = MIN_START) -> np.ndarray:
+    def draw_start(self, rng: np.random.Generator, min_start: float = MIN_START, near: float = 0.0) -> np.ndarray:
+        """A start uniform over the region where the gear rests on the peg top (or, ``near`` > 0,
+        uniform over the disc of that radius about the hole), ``min_start`` or more from the hole."""
         while True:
-            xy = np.array([rng.uniform(*self.x_range), rng.uniform(*self.y_range)])
+            if near > 0:
+                r, a = near * math.sqrt(rng.uniform()), rng.uniform(0.0, 2 * math.pi)
+                xy = self.hole + (r * math.cos(a), r * math.sin(a))
+            else:
+                xy = np.array([rng.uniform(*self.x_range), rng.uniform(*self.y_range)])
             if math.dist(xy, self.hole) >= min_start and self.inside(xy) and not self.missed(xy):
                 return xy
 
 
 class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
-    """Gymnasium env over a :class:`TouchRecord` (see the module doc)."""
+    """Gymnasium env over one or more :class:`TouchRecord` (see the module doc).
+
+    ``grid`` may be a list of records sampled in different cells (each its own calibration
+    residuals, fixture and sensor-noise draw): each episode replays one, drawn at random, so
+    the policy meets the spread of real cells rather than one cell's images. ``jitter_px``
+    shifts each image by up to that many pixels (seeded).
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, grid: GridData, *, action_mode: ActionMode = "discrete", max_steps: int = DEFAULT_MAX_STEPS,
-                 beta: float = DEFAULT_BETA, max_step: float = DEFAULT_MAX_STEP, noise_std: float = 0.0,
-                 wrench_noise: float = 0.0, play: float = PLAY, render_mode: str | None = None) -> None:
+    def __init__(self, grid: GridData | Sequence[GridData], *, action_mode: ActionMode = "discrete",
+                 max_steps: int = DEFAULT_MAX_STEPS, beta: float = DEFAULT_BETA, max_step: float = DEFAULT_MAX_STEP,
+                 noise_std: float = 0.0, wrench_noise: float = 0.0, jitter_px: int = 0, play: float = PLAY,
+                 near_starts: float = 0.0, near_radius: float = 0.002, render_mode: str | None = None) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
         if max_steps < 1 or max_step <= 0 or beta < 0 or noise_std < 0 or wrench_noise < 0 or play <= 0:
             raise ValueError("max_steps >= 1, max_step > 0, beta >= 0, noise_std >= 0, wrench_noise >= 0, play > 0")
-        self.record = TouchRecord(grid, play)
+        if not 0.0 <= near_starts <= 1.0 or near_radius <= MIN_START:
+            raise ValueError(f"near_starts in [0, 1] and near_radius > {MIN_START} m required")
+        self.near_starts, self.near_radius = float(near_starts), float(near_radius)
+        grids = [grid] if isinstance(grid, GridData) else list(grid)
+        if not grids:
+            raise ValueError("TouchGridEnv: no touch record")
+        self.records = [TouchRecord(g, play) for g in grids]
+        shapes = {g.image_shape for g in grids}
+        if len(shapes) != 1:
+            raise DatasetError(f"TouchGridEnv: the records' images differ in size ({sorted(shapes)})")
+        self.record = self.records[0]
+        self.jitter_px = int(jitter_px)
+        if self.jitter_px < 0:
+            raise ValueError("jitter_px >= 0 required")
         self.action_mode: ActionMode = action_mode
         self.max_steps, self.beta, self.max_step = int(max_steps), float(beta), float(max_step)
         self.noise_std, self.wrench_noise = float(noise_std), float(wrench_noise)
         self.render_mode = render_mode
-        h, w, _ = grid.image_shape
+        h, w, _ = grids[0].image_shape
         self.observation_space = gym.spaces.Dict({  # type: ignore[assignment]
             "image": gym.spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
             "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM,), dtype=np.float32)})
@@ -141,6 +169,11 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
 
     def _obs(self) -> dict[str, np.ndarray]:
         img, w = self.record.observe(self._xy)
+        if self.jitter_px:
+            j = self.jitter_px
+            sy, sx = (int(v) for v in self.np_random.integers(-j, j + 1, size=2))
+            h, wd, _ = img.shape
+            img = np.pad(img, ((j, j), (j, j), (0, 0)), mode="edge")[j + sy: j + sy + h, j + sx: j + sx + wd]
         if self.noise_std:
             noisy = img.astype(np.float32) + self.np_random.normal(0.0, self.noise_std, img.shape)
             img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
@@ -159,9 +192,12 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        start = (options or {}).get("start")
+        opts = options or {}
+        self.record = self.records[int(opts.get("record", self.np_random.integers(len(self.records))))]
+        start = opts.get("start")
         if start is None:
-            self._xy = self.record.draw_start(self.np_random)
+            near = self.near_radius if self.np_random.uniform() < self.near_starts else 0.0
+            self._xy = self.record.draw_start(self.np_random, near=near)
         else:
             self._xy = np.array([float(start[0]), float(start[1])])
             if not self.record.inside(self._xy):

@@ -159,3 +159,27 @@ def test_a_feeling_policy_exports_and_loads_as_data_and_acts_as_trained(tmp_path
         assert np.allclose(mine, np.clip(sb3, -1, 1), atol=1e-5)
     with pytest.raises(ModelError, match="reads the wrench"):
         pol.predict(batch["image"][0])
+
+
+def test_the_env_replays_one_of_several_cells_records_per_episode() -> None:
+    a, b = touch_grid(hole=(0.0, 0.0)), touch_grid(hole=(2e-4, 0.0))
+    env = TouchGridEnv([a, b], action_mode="continuous", jitter_px=1)
+    holes = set()
+    for ep in range(12):
+        env.reset(seed=ep)
+        holes.add(round(float(env.record.hole[0]) * 1e4))
+    assert holes == {0, 2}  # both cells' records come up
+    env.reset(seed=0, options={"record": 1, "start": (2e-4 + 3e-4, 0.0)})
+    _, reward, terminated, _, _ = env.step(np.array([-3e-4 / 0.005, 0.0]))
+    assert terminated and reward == 1.0  # the second cell's hole, not the first's
+
+
+def test_train_config_takes_more_cells_and_a_held_out_cell(tmp_path: Path) -> None:
+    from taskctl import config
+    from taskctl.training.rl import TrainConfig
+
+    (tmp_path / "t.yaml").write_text("algo: ppo\nout: o\ngrid: a.npz\nmore_grids: [b.npz, c.npz]\neval_grid: d.npz\n"
+                                     "env:\n  near_radius_mm: 3\n  near_starts: 0.5\n")
+    c = config.load(TrainConfig, tmp_path / "t.yaml", [])
+    assert c.more_grids == (Path("b.npz"), Path("c.npz")) and c.eval_grid == Path("d.npz")
+    assert c.env.near_radius == pytest.approx(0.003) and c.env.near_starts == 0.5
