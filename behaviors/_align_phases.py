@@ -115,7 +115,8 @@ class PolicyWalk:
         return now - self.t_settled >= settle
 
     def touching(self) -> bool:
-        """A touch is in free air or coming down: the contact checks do not apply."""
+        """A touch is under way (in free air, coming down or not yet at rest): the contact
+        checks do not apply."""
         return self.touch is not None and self.touch.moving
 
     def returned_to(self, here: Point, within: float = 0.4e-3) -> int | None:

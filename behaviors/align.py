@@ -140,13 +140,14 @@ class Align(RobotLeaf):
     """
 
     def __init__(self, name: str, params: AlignParams, *,
-                 agent_obs_shape: tuple[int, int, int] | None = None) -> None:
+                 agent_obs_shape: tuple[int, int, int] | None = None, agent_touch: TouchParams | None = None) -> None:
         super().__init__(name)
         self.p = params
         self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT),
                   write=(keys.ALIGN_PATH, keys.ALIGN_TIME, keys.ALIGN_STEPS, keys.ALIGN_ATTRIBUTION,
                          keys.PEG_POSITION))
         self.agent_obs_shape = agent_obs_shape
+        self.agent_touch = agent_touch  # the outside agent feels: it steps by touches and reads the wrench
         self.policy: AlignPolicy | None = None
         self.servo: CartesianServo | None = None
         self.phase = Phase.REST
@@ -154,7 +155,7 @@ class Align(RobotLeaf):
         self._search: SpiralRun | PolicyWalk | None = None  # the method's search, for the whole run
         self._yield: Yielding | None = None  # in Phase.YIELD
         self._probe: Probing | None = None  # in Phase.PROBE and Phase.CENTRE
-        self._awaiting: np.ndarray | None = None
+        self._awaiting: np.ndarray | dict[str, np.ndarray] | None = None
         self._answer: Point | None = None
         self._handlers: dict[Phase, Handler] = {
             Phase.REST: self._rest, Phase.SPIRAL: self._search_tick, Phase.POLICY: self._search_tick,
@@ -170,8 +171,9 @@ class Align(RobotLeaf):
 
     # -- decisions from outside ------------------------------------------------------------
     @property
-    def awaiting(self) -> np.ndarray | None:
-        """The image (the policy's input, uint8) a policy step waits on; None when not waiting."""
+    def awaiting(self) -> np.ndarray | dict[str, np.ndarray] | None:
+        """The observation a policy step waits on (the image, uint8, or for an agent that feels
+        ``{"image", "wrench"}``); None when not waiting."""
         return self._awaiting
 
     def act(self, offset: Point) -> None:
@@ -203,7 +205,15 @@ class Align(RobotLeaf):
     @property
     def feels(self) -> bool:
         """Whether the policy reads the wrench (and steps by touches)."""
-        return self.policy is not None and self.policy.wrench_dim > 0
+        return self.touch_params is not None
+
+    @property
+    def touch_params(self) -> TouchParams | None:
+        """The touch a feeling policy steps by (its manifest's, or the outside agent's); else None."""
+        if self.policy is None:
+            return self.agent_touch
+        t = self.policy.touch if self.policy.wrench_dim > 0 else None
+        return None if t is None else TouchParams(lift=t["lift"], press_force=t["press_force"], rest_time=t["rest_time"])
 
     def update(self) -> Status:
         wrench = self.sys.ft.read()  # one reading and one FK per tick (this loop is hot)
@@ -383,11 +393,10 @@ class Align(RobotLeaf):
             self._begin_local_spiral(here, first, r.now)
             return None
         walk.visited.append(here)
-        if feels:
-            assert self.policy is not None and self.policy.touch is not None and self.run.z_rest is not None
-            t = self.policy.touch
-            walk.touch = Touch(servo, servo.target_x + dx, servo.target_y + dy, self.run.z_rest,
-                               TouchParams(lift=t["lift"], press_force=t["press_force"], rest_time=t["rest_time"]))
+        touch = self.touch_params
+        if touch is not None:
+            assert self.run.z_rest is not None
+            walk.touch = Touch(servo, servo.target_x + dx, servo.target_y + dy, self.run.z_rest, touch)
         else:
             servo.offset_xy(dx, dy)
         self.run.record(self._here())
@@ -399,13 +408,13 @@ class Align(RobotLeaf):
         that feels); None while an outside answer is due."""
         shape = self.policy.obs_shape if self.policy is not None else self.agent_obs_shape
         assert shape is not None
-        obs = preprocess(rgb, (shape[0], shape[1]))
+        image = preprocess(rgb, (shape[0], shape[1]))
+        obs: np.ndarray | dict[str, np.ndarray] = image
+        if self.feels:
+            assert r.torque is not None
+            obs = {"image": image, "wrench": wrench_features(r.force, r.torque)}
         if self.policy is not None:
-            if self.feels:
-                assert r.torque is not None
-                raw = self.policy.predict({"image": obs, "wrench": wrench_features(r.force, r.torque)})
-            else:
-                raw = self.policy.predict(obs)
+            raw = self.policy.predict(obs)
         elif self._answer is not None:
             raw, self._answer = np.array(self._answer, dtype=np.float64), None
         else:

@@ -4,7 +4,9 @@
 # 1000, exploration_fraction 0.3, target update 1000, lr 1e-4). Greedy DQN's success
 # swings between evaluations: the best exact evaluation is the one exported.
 algo: dqn
-grid: data/touch_grid.npz         # `taskctl sample --config configs/sample_touch.yaml`
+grid: data/touch_grid_s0.npz      # touch records: `make touch-grids` (taskctl sample --config configs/sample_touch.yaml --seed N)
+more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz]  # three cells, each its own calibration residuals
+eval_grid: data/touch_grid_s3.npz  # a fourth cell, never trained on: the exact evaluations' (held-out cell, held-out starts)
 out: taskctl/models/policies/dqn_touch
 total_timesteps: 150000
 seed: 0
@@ -20,10 +22,12 @@ env:
   beta: 10.0
   max_step_mm: 5.0
   noise_std: 2.0               # pixel noise (0-255) against the live images
-  jitter_px: 0
+  jitter_px: 1                 # px (1.6 mm at 64 px, measured): beyond a cell's calibration residual (~0.6 mm); the wrench says exactly where
   wrench_noise: 0.05            # N: a real wrist F/T sensor's noise (torque 0.05 N at 1 cm)
   play_mm: 0.15                # success: within the bore's radial play of the hole
   eval_starts: 500             # held-out starts (off the nodes) of each exact evaluation
+  near_starts: 0.3             # of the training episodes start within near_radius of the hole
+  near_radius_mm: 2.0
 dqn:
   buffer_size: 50000            # about 1.6 GB of RAM at 64 x 64 x 3
   learning_starts: 1000

@@ -3,7 +3,9 @@
 # Settings measured to work on this task: shared/notes/rl.md (8 envs, n_steps 128,
 # batch 128, 10 epochs, lr 3e-4, ent_coef 0, log_std_init -1).
 algo: ppo
-grid: data/touch_grid.npz         # `taskctl sample --config configs/sample_touch.yaml`
+grid: data/touch_grid_s0.npz      # touch records: `make touch-grids` (taskctl sample --config configs/sample_touch.yaml --seed N)
+more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz]  # three cells, each its own calibration residuals
+eval_grid: data/touch_grid_s3.npz  # a fourth cell, never trained on: the exact evaluations' (held-out cell, held-out starts)
 out: taskctl/models/policies/ppo_touch
 total_timesteps: 300000         # upper bound; stops early once solved
 seed: 0
@@ -19,10 +21,12 @@ env:
   beta: 10.0
   max_step_mm: 5.0              # PPO's [-1, 1] actions scaled to +-5 mm
   noise_std: 2.0               # pixel noise (0-255) against the live images
-  jitter_px: 0
+  jitter_px: 1                 # px (1.6 mm at 64 px, measured): beyond a cell's calibration residual (~0.6 mm); the wrench says exactly where
   wrench_noise: 0.05            # N: a real wrist F/T sensor's noise (torque 0.05 N at 1 cm)
   play_mm: 0.15                # success: within the bore's radial play of the hole
   eval_starts: 500             # held-out starts (off the nodes) of each exact evaluation
+  near_starts: 0.3             # of the training episodes start within near_radius of the hole
+  near_radius_mm: 2.0
 ppo:
   n_envs: 8
   n_steps: 128

@@ -10,7 +10,8 @@ move this way for policies that read the wrench.
 :class:`Touch` drives a :class:`~taskctl.motion.servo.CartesianServo`; each control cycle the
 caller passes the contact force and the time and commands the servo's output. Phases: LIFT
 (position mode, to ``z_rest + lift``), MOVE (x/y at the servo's speed), PRESS (force mode
-down to the push), REST (``rest_time`` in contact), DONE. A bore over the hole keeps sinking
+down to the push), REST (``rest_time`` in contact without a break: a bounce off the stiff
+contact sends it back to PRESS), DONE. A bore over the hole keeps sinking
 in PRESS: the caller's drop check sees it (the touch never leaves PRESS then).
 """
 
@@ -57,8 +58,8 @@ class Touch:
 
     @property
     def moving(self) -> bool:
-        """In free air (LIFT, MOVE) or still coming down (PRESS): contact checks do not apply."""
-        return self.phase in (TouchPhase.LIFT, TouchPhase.MOVE, TouchPhase.PRESS)
+        """Not yet at rest in contact (LIFT, MOVE, PRESS, REST): contact checks do not apply."""
+        return self.phase is not TouchPhase.DONE
 
     def tick(self, f_z: float, now: float) -> TouchPhase:
         """Advance on this cycle's contact force (N, + = pushed up) and time (s)."""
@@ -73,6 +74,8 @@ class Touch:
             self.phase, self._t_down = TouchPhase.REST, now
         elif self.phase is TouchPhase.REST:
             assert self._t_down is not None
-            if now - self._t_down >= p.rest_time - 1e-9:
+            if f_z < p.contact_fraction * p.press_force:  # it bounced off the stiff contact: wait it out
+                self.phase, self._t_down = TouchPhase.PRESS, None
+            elif now - self._t_down >= p.rest_time - 1e-9:
                 self.phase = TouchPhase.DONE
         return self.phase

@@ -36,6 +36,7 @@ from typing import Any, Literal
 from taskctl.config import nonnegative, positive, to_dict
 from taskctl.errors import ConfigError, ModelError
 from taskctl.models import MODELS_DIR, resolve
+from taskctl.motion.touch import TouchParams
 from taskctl.policy.weights import (
     WEIGHTS_NAME,
     export_policy,
@@ -168,12 +169,15 @@ def load_inference_weights(model: Any, tensors: dict[str, Any], arch: dict[str, 
 
 
     feats = {k.removeprefix("features."): v for k, v in tensors.items() if k.startswith("features.")}
+    wrench = {k.removeprefix("wrench."): v for k, v in tensors.items() if k.startswith("wrench.")}
     head = {k.removeprefix("head."): v for k, v in tensors.items() if k.startswith("head.")}
     n_hidden = len(arch["net_arch"])
     try:
         if isinstance(model, PPO):
             pol: Any = model.policy
             pol.features_extractor.trunk.load_state_dict(feats, strict=True)
+            if wrench:
+                pol.features_extractor.wrench_net.load_state_dict(wrench, strict=True)
             last = f"{2 * n_hidden}."
             pol.mlp_extractor.policy_net.load_state_dict(
                 {k: v for k, v in head.items() if not k.startswith(last)}, strict=True)
@@ -186,11 +190,13 @@ def load_inference_weights(model: Any, tensors: dict[str, Any], arch: dict[str, 
         elif isinstance(model, DQN):
             qn: Any = model.policy.q_net
             qn.features_extractor.trunk.load_state_dict(feats, strict=True)
+            if wrench:
+                qn.features_extractor.wrench_net.load_state_dict(wrench, strict=True)
             qn.q_net.load_state_dict(head, strict=True)
             model.policy.q_net_target.load_state_dict(qn.state_dict())
         else:
             raise ModelError(f"fine-tune: unsupported model type {type(model).__name__}")
-    except (RuntimeError, KeyError) as exc:
+    except (RuntimeError, KeyError, AttributeError) as exc:
         first = " ".join(str(exc).strip().splitlines())[:300]
         raise ModelError(f"fine-tune: the parent's tensors do not fit the SB3 model ({first})") from None
     _, back, _ = inference_state(model)
@@ -260,10 +266,16 @@ def finetune(
     max_step = float(manifest["action"].get("max_step_m", 0.005))
     mode: Literal["discrete", "continuous"] = "discrete" if config.algo == "dqn" else "continuous"
     e = config.env
+    ow = manifest.get("obs_wrench")
+    feel = None if not isinstance(ow, dict) else TouchParams(
+        lift=float(ow["touch"]["lift"]), press_force=float(ow["touch"]["press_force"]),
+        rest_time=float(ow["touch"]["rest_time"]))
+    table = str(manifest["action"].get("table", "paper"))
 
     def make_env(trials: Any = None) -> SimAlignEnv:
         return SimAlignEnv(action_mode=mode, max_steps=e.max_steps, max_step=max_step, obs_size=(h, w),
-                           reach_mm=e.reach * 1e3, step_time_limit=e.step_time_limit, trials=trials)
+                           reach_mm=e.reach * 1e3, step_time_limit=e.step_time_limit, trials=trials,
+                           feel=feel, action_table=table)
 
     t0 = time.perf_counter()
     train_env = make_env()
@@ -312,6 +324,9 @@ class _FinetuneRun:
         self.starts = draw_starts(config.eval_starts, config.eval_seed, config.env.reach * 1e3)
         self.cfg_dict = to_dict(config)
         self.cfg_dict.update(policy=str(parent), out=str(out))
+        self.action_table = str(manifest["action"].get("table", "paper"))
+        ow = manifest.get("obs_wrench")
+        self.touch = dict(ow["touch"]) if isinstance(ow, dict) else None
         self.parent_info = {
             "path": str(parent), "sha256": parent_sha, "algo": manifest["algo"],
             "offline_metrics": manifest.get("metrics", {}), "grid": manifest.get("grid"),
@@ -332,7 +347,7 @@ class _FinetuneRun:
         config = self.config
         return export_policy(
             self.model, config.out_dir(), max_step=self.max_step, config=self.cfg_dict, seed=config.seed,
-            metrics={"sim": _summary(metrics)},
+            metrics={"sim": _summary(metrics)}, action_table=self.action_table, touch=self.touch,
             train_info={
                 "kind": "finetune", "env": "SimAlignEnv (pybullet, real Align behaviour, sparse reward)",
                 "parent": self.parent_info, "note": self.value_note, "best_step": self.best_step, "steps": steps,

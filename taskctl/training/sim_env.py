@@ -24,6 +24,11 @@ ends (the drop onto the peg; or the gear slid off the peg's edge, or any other f
 reward 0); truncated after ``max_steps`` actions, or when one action's execution runs past
 ``step_time_limit`` simulated seconds.
 
+With ``feel`` (a :class:`~taskctl.motion.touch.TouchParams`) the agent is a feeling policy's:
+Align steps by touches, the observation is ``{"image", "wrench"}`` (the wrench at rest under
+the push, :func:`~taskctl.policy.observation.wrench_features`) and the discrete actions are
+``action_table``'s (the fine table for the feeling DQN).
+
 ``info``: ``start_mm``, ``steps``, ``sim_time_s`` (since contact), ``lateral_error_mm``
 (true gear-to-peg axis distance), ``outcome`` (``running``, ``on_peg``, ``off_peg``,
 ``failed``, ``stuck``, ``max_steps``), ``note`` (Align's feedback) and ``is_success``.
@@ -42,8 +47,9 @@ from behaviors.align import Align, AlignParams
 from hw.interface import ReturnType
 from taskctl.config import build
 from taskctl.errors import HardwareError, MotionError
-from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS, action_to_offset
-from taskctl.policy.observation import preprocess
+from taskctl.motion.touch import TouchParams
+from taskctl.policy.actions import DEFAULT_MAX_STEP, action_to_offset, discrete_offsets
+from taskctl.policy.observation import WRENCH_DIM, preprocess, wrench_features
 from taskctl.runner import setup_tree
 from taskctl.training.offline_env import DEFAULT_MAX_STEPS
 from taskctl.training.trials import AlignTrials, draw_start
@@ -80,6 +86,8 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         backend: dict[str, Any] | None = None,
         trials: AlignTrials | None = None,
         render_mode: str | None = None,
+        feel: TouchParams | None = None,
+        action_table: str = "paper",
     ) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
@@ -96,10 +104,13 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         self.step_time_limit = float(step_time_limit)
         self.render_mode = render_mode
         h, w = self.obs_size
-        self.observation_space = gym.spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8)
+        self.feel, self.action_table = feel, action_table
+        image = gym.spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8)
+        self.observation_space: gym.spaces.Space[Any] = image if feel is None else gym.spaces.Dict(
+            {"image": image, "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM,), dtype=np.float32)})
         self.action_space: gym.spaces.Space[Any]
         if action_mode == "discrete":
-            self.action_space = gym.spaces.Discrete(len(DISCRETE_OFFSETS))
+            self.action_space = gym.spaces.Discrete(len(discrete_offsets(action_table)))
         else:
             self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         algo = "dqn" if action_mode == "discrete" else "ppo"
@@ -108,7 +119,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         self.system = self.trials.system
         params = build(AlignParams, {"method": algo, "max_steps": self.max_steps + 1, **(align_overrides or {})},
                        source="SimAlignEnv align_overrides")
-        self.align = Align("Align", params, agent_obs_shape=(h, w, 3))  # the agent decides, through step()
+        self.align = Align("Align", params, agent_obs_shape=(h, w, 3), agent_touch=feel)  # the agent decides
         setup_tree(self.align, self.system, {"robot": self.trials.robot})
         self._start_mm = (0.0, 0.0)
         self._steps = 0
@@ -118,15 +129,19 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
 
     # -- helpers -----------------------------------------------------------------------
     def action_to_offset(self, action: Any) -> tuple[float, float]:
-        return action_to_offset(action, self.action_mode, self.max_step)
+        return action_to_offset(action, self.action_mode, self.max_step, table=self.action_table)
 
-    def _capture(self) -> np.ndarray:
+    def _capture(self) -> Any:
         frame = self.system.camera.capture()
         if frame is None:
             raise HardwareError("SimAlignEnv: the camera dropped a frame")
-        return preprocess(frame.rgb, self.obs_size)
+        image = preprocess(frame.rgb, self.obs_size)
+        if self.feel is None:
+            return image
+        w = self.system.ft.read()
+        return {"image": image, "wrench": wrench_features(w.force, w.torque)}
 
-    def _advance(self) -> tuple[str, np.ndarray | None]:
+    def _advance(self) -> tuple[str, Any]:
         """Tick Align until it waits for an offset ("obs", image), ends ("done") or overruns ("stuck")."""
         sys, align = self.system, self.align
         t_end = sys.now() + self.step_time_limit
@@ -161,7 +176,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
     # -- gymnasium API -----------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[Any, dict[str, Any]]:
         """Restore the grasped cell, approach a start (``options["start_mm"]`` or drawn), first image.
 
         A drawn start whose approach fails, or where the gear drops before the first image
@@ -189,7 +204,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
             why = f"start ({start[0]:.2f}, {start[1]:.2f}) mm: {failed}"
         raise MotionError(f"SimAlignEnv.reset: {why}")
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._done:
             raise RuntimeError("SimAlignEnv.step() after the episode ended: call reset()")
         self.align.act(self.action_to_offset(action))

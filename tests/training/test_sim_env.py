@@ -141,3 +141,43 @@ def test_finetune_refuses_a_parent_of_the_other_algo(tmp_path: Path, monkeypatch
                    "--config", str(REPO / "configs/train/finetune.yaml"), "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "parent policy is 'ppo'" in err and "\n" not in err
+
+
+def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -> None:
+    """A feeling policy's tensors (CNN, wrench MLP, head) round-trip into SB3 for the fine-tune;
+    its sim env returns {"image", "wrench"} and steps Align by touches."""
+    import dataclasses
+
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from taskctl.motion.touch import TouchParams
+    from taskctl.policy.weights import load_policy
+    from taskctl.training.finetune import FinetuneConfig, _read_parent, build_model
+    from taskctl.training.grid import save_grid
+    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.touch_env import TouchGridEnv
+    from tests.training.test_touch import touch_grid
+
+    grid = touch_grid()
+    cfg = TrainConfig(algo="ppo", grid=save_grid(tmp_path / "g.npz", grid), out=tmp_path / "p", total_timesteps=128,
+                      eval_every=128, net_arch=(16,), features_dim=32)
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, n_envs=2, n_steps=64, batch_size=64, n_epochs=1))
+    parent = train(cfg, progress=False).out_dir
+    manifest, tensors, _ = _read_parent(parent, "ppo")
+    venv = make_vec_env(lambda: TouchGridEnv(grid, action_mode="continuous"), n_envs=1, seed=0)
+    model = build_model(FinetuneConfig(algo="ppo"), venv, manifest, tensors)  # checks the round trip itself
+    env = TouchGridEnv(grid, action_mode="continuous")
+    obs = [env.reset(seed=i)[0] for i in range(4)]
+    batch = {k: np.stack([o[k] for o in obs]) for k in ("image", "wrench")}
+    np.testing.assert_allclose(model.predict(batch, deterministic=True)[0], load_policy(parent).actions_batch(batch),
+                               atol=1e-5)
+    sim = SimAlignEnv(action_mode="continuous", obs_size=(16, 16), feel=TouchParams(),
+                      backend={"type": "pybullet", "world": "ideal"})
+    try:
+        o, _ = sim.reset(seed=0, options={"start_mm": (3.0, 0.0)})
+        assert set(o) == {"image", "wrench"} and o["image"].shape == (16, 16, 3) and 0.2 < o["wrench"][2] < 0.4
+        o, _, term, trunc, info = sim.step(np.array([-0.2, 0.0]))  # 1 mm towards the axis, by a touch
+        assert set(o) == {"image", "wrench"} and not term and info["steps"] == 1
+        assert sim.align.run.path[-1][0] == pytest.approx(sim.align.run.path[0][0] - 0.001, abs=1e-4)
+    finally:
+        sim.close()

@@ -20,7 +20,7 @@ from taskctl.io import atomic_write_bytes
 from taskctl.training.trials import GRID_X_MM, GRID_Y_MM
 
 COLOURS = {"spiral": "tab:gray", "dqn": "tab:orange", "ppo": "tab:blue", "dqn_finetuned": "tab:red",
-           "ppo_finetuned": "tab:green"}
+           "ppo_finetuned": "tab:green", "dqn_touch": "tab:brown", "ppo_touch": "tab:purple"}
 
 
 def colour(row: str) -> str:

@@ -247,7 +247,7 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
     """Plain sentences: the local search's contribution, then the rows against the paper's numbers."""
     ms = results["methods"]
     kept = results.get("kept_parent", {})
-    out = [c for c in (contribution(results, m) for m in ("ppo", "dqn", "ppo_finetuned", "dqn_finetuned")) if c]
+    out = [c for c in (contribution(results, m) for m in ("ppo_touch", "dqn_touch", "ppo", "dqn", "ppo_finetuned", "dqn_finetuned")) if c]
     for row, s in ms.items():
         m = row_method(row)
         if not s.get("n") or (METHODS[m][1] is not None and not row.endswith(POLICY_ONLY)) or m not in PAPER["success_rate"]:

@@ -137,7 +137,7 @@ def summary_markdown(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]], l
               "## What the local search is and how much it contributes", "",
               local_search_words(a.get("align_set")), "", *_attribution(worlds, runs), ""]
     for w, res in zip(worlds, runs, strict=True):
-        for m in ("ppo", "dqn", "ppo_finetuned", "dqn_finetuned"):
+        for m in ("ppo_touch", "dqn_touch", "ppo", "dqn", "ppo_finetuned", "dqn_finetuned"):
             c = contribution(res, m)
             if c:
                 lines.append(f"- {w}: {c}")

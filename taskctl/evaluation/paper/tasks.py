@@ -31,9 +31,13 @@ METHODS: dict[str, tuple[str, str | None]] = {
     "ppo": ("ppo", "models/policies/ppo"),
     "dqn_finetuned": ("dqn", "models/policies/dqn_finetuned"),
     "ppo_finetuned": ("ppo", "models/policies/ppo_finetuned"),
+    # beyond the paper: policies that read the wrench and step by touches (the touch record)
+    "dqn_touch": ("dqn", "models/policies/dqn_touch"),
+    "ppo_touch": ("ppo", "models/policies/ppo_touch"),
 }
 LABELS = {"spiral": "Spiral search", "dqn": "Offline DQN", "ppo": "Offline PPO",
-          "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO"}
+          "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO",
+          "dqn_touch": "Feeling DQN (image + wrench)", "ppo_touch": "Feeling PPO (image + wrench)"}
 #: A fine-tuned method -> the method whose weights it started from.
 PARENT = {"dqn_finetuned": "dqn", "ppo_finetuned": "ppo"}
 #: The suffix of a policy's policy-only row: its offsets alone (AlignParams.local_search false),
