@@ -342,7 +342,7 @@ class Align(RobotLeaf):
             return None
         if self.run.steps >= self.p.max_steps:
             return self._finish(Status.FAILURE, f"no drop after {self.run.steps} policy steps")
-        frame = self.sys.camera.capture()
+        frame = self.sys.camera.capture(size=self.policy.obs_shape if self.policy is not None else self.agent_obs_shape)
         if frame is None:
             self.feedback_message = "the camera dropped a frame; retrying"
             return None

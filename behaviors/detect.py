@@ -13,7 +13,7 @@ from behaviors.registry import register
 from taskctl import keys
 from taskctl.config import positive
 from taskctl.models import resolve
-from taskctl.perception.detector import Detector, YoloDetector
+from taskctl.perception.detector import Detector, SizedDetector, YoloDetector
 from taskctl.perception.localize import LocalizationError, localize_platform_top, peg_from_platform
 
 
@@ -57,11 +57,13 @@ class Detect(RobotLeaf):
         if self.now() - self._t < self.p.settle:
             self.feedback_message = "settling before the picture"
             return Status.RUNNING
-        frame = self.sys.camera.capture()
+        assert self.detector is not None
+        # the detector's input size: a camera rendering at the reader's resolution renders at it
+        size = self.detector.input_shape if isinstance(self.detector, SizedDetector) else None
+        frame = self.sys.camera.capture(size=size)
         if frame is None:
             self.feedback_message = "the camera dropped the frame"
             return Status.FAILURE
-        assert self.detector is not None
         X_WC = self.arm.hand_pose() @ self.sys.camera.X_HC  # extrinsics via kinematics
         try:
             det = self.detector.predict(frame.rgb)

@@ -142,8 +142,36 @@ def _inactive_reads(r: _Report, system: RobotSystem) -> None:
                 frame.depth.dtype == np.float32 and frame.depth.shape == (K.height, K.width)
                 and bool(np.all((frame.depth == 0) | ((frame.depth >= K.near * 0.999) & (frame.depth <= K.far))))
                 and bool(np.any(frame.depth > 0)))
+    _sized_capture(r, system)
     r.check("camera mount X_HC is a rigid transform", _rigid(camera.X_HC))
     r.check("gripper width within [0, max_width]", 0.0 <= gripper.width() <= gripper.max_width + 1e-6)
+
+
+def _sized_capture(r: _Report, system: RobotSystem) -> None:
+    """capture(size=...) is a hint: the frame comes at the asked size (intrinsics scaled) or the camera's own,
+    its image always at its own intrinsics' size; a size that is not one is refused."""
+    camera = system.camera
+    K = camera.intrinsics
+    want = (max(1, K.height // 2), max(1, K.width // 2))
+    frame = camera.capture(size=want)
+    ok = frame is not None
+    detail = "no frame"
+    if frame is not None:
+        Kf = frame.intrinsics
+        got = (Kf.height, Kf.width)
+        S = K.scaled(Kf.width, Kf.height)
+        ok = (got in (want, (K.height, K.width)) and frame.rgb.shape == (*got, 3) and frame.depth.shape == got
+              and bool(np.allclose((Kf.fx, Kf.fy, Kf.cx, Kf.cy), (S.fx, S.fy, S.cx, S.cy), rtol=1e-9)))
+        detail = f"asked {want}, got {frame.rgb.shape} with intrinsics {got}, fx {Kf.fx:g} (scaled: {S.fx:g})"
+    refused = True
+    for bad in ((0, 4), (4,), (2.5, 4)):
+        try:
+            camera.capture(size=bad)  # type: ignore[arg-type]
+            refused = False
+        except HardwareError:
+            pass
+    r.check("capture(size=...) gives the asked or the camera's own size with intrinsics to match, refuses a bad size",
+            ok and refused, detail if not ok else "a bad size was accepted")
 
 
 def _control_cycle(r: _Report, system: RobotSystem, steps: int) -> None:

@@ -37,14 +37,14 @@ from __future__ import annotations
 import enum
 import functools
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from taskctl.errors import LifecycleError
+from taskctl.errors import HardwareError, LifecycleError
 
 F = TypeVar("F", bound=Callable[..., Any])
 Mat = NDArray[np.float64]
@@ -352,6 +352,12 @@ class RGBDCamera(Device):
 
     Every capture passes through the installed ``faults``: any of them may drop it (asked
     before the backend captures), then each may change the frame.
+
+    A reader may say what resolution it needs (``capture(size=...)``, e.g. the policy's input
+    shape): a camera that can produce it (a simulator rendering on demand, configured to
+    honour it) renders at that size with its intrinsics scaled (:meth:`CameraIntrinsics.scaled`);
+    any other camera returns its own frame. Readers therefore use the frame's own
+    ``intrinsics`` and image shape, never ``camera.intrinsics``.
     """
 
     intrinsics: CameraIntrinsics
@@ -362,19 +368,40 @@ class RGBDCamera(Device):
         self.faults: FaultHooks[FrameFault] = FaultHooks(system)
 
     @requires(*READ)
-    def capture(self) -> RGBDFrame | None:
-        """One frame, or ``None`` when the camera dropped it (a real camera can)."""
+    def capture(self, size: Sequence[int] | None = None) -> RGBDFrame | None:
+        """One frame, or ``None`` when the camera dropped it (a real camera can).
+
+        ``size``: the resolution the reader needs, ``(height, width)`` px or an image shape
+        ``(height, width, channels)``; a hint (see the class doc), ``None`` for the camera's own.
+        """
+        hw = _image_size(size)
         if any(fault.drops() for fault in self.faults):
             return None
-        frame = self._capture()
+        frame = self._capture_at(hw)
         if frame is None:
             return None
         for fault in self.faults:
             frame = fault.corrupt(frame)
         return frame
 
+    def _capture_at(self, size: tuple[int, int] | None) -> RGBDFrame | None:
+        """Hook for a camera that can capture at the reader's ``(height, width)``; default: its own frame."""
+        return self._capture()
+
     @abstractmethod
     def _capture(self) -> RGBDFrame | None: ...
+
+
+def _image_size(size: Sequence[int] | None) -> tuple[int, int] | None:
+    """``(height, width)`` from a size or an image shape; HardwareError naming the allowed forms."""
+    if size is None:
+        return None
+    dims = tuple(size)
+    if len(dims) not in (2, 3) or not all(isinstance(d, int | np.integer) and not isinstance(d, bool) and d > 0
+                                          for d in dims):
+        raise HardwareError(f"capture(size={size!r}): expected (height, width) or (height, width, channels) "
+                            "in positive whole pixels, or None for the camera's own resolution")
+    return int(dims[0]), int(dims[1])
 
 
 class Clock(Protocol):

@@ -167,8 +167,8 @@ class Recorder:
         had = "capture" in vars(cam)
         inner = cam.capture
 
-        def capture() -> RGBDFrame | None:
-            frame = inner()
+        def capture(size: Sequence[int] | None = None) -> RGBDFrame | None:
+            frame = inner(size=size)
             if frame is not None:
                 self.now.frames.append(frame)
             return frame

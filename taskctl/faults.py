@@ -201,6 +201,11 @@ class BiasedDetector:
         x0, y0, x1, y1 = det.box
         return dataclasses.replace(det, box=(x0 + dx, y0 + dy, x1 + dx, y1 + dy))
 
+    def __getattr__(self, name: str) -> Any:  # input_shape, ... of the wrapped detector
+        if name == "inner":  # not set yet (copying, unpickling)
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
 
 def _rpy(r: tuple[float, float, float]) -> NDArray[np.float64]:
     cr, sr, cp, sp, cy, sy = np.cos(r[0]), np.sin(r[0]), np.cos(r[1]), np.sin(r[1]), np.cos(r[2]), np.sin(r[2])

@@ -6,14 +6,30 @@
 - The RGB-D camera renders with TinyRenderer (headless) at RealSense D415 intrinsics, from
   its mount (:class:`~hw.capabilities.TrueMount`: a calibration error renders from another
   one), with optional Gaussian image noise from a re-seedable generator.
+
+The camera's ``mode`` says when it renders (``CameraConfig``):
+
+- ``on_demand`` (default): a frame is rendered when a reader captures one, stamped with the
+  simulated time of the render; nothing is rendered between reads. ``resolution: native``
+  (default) renders ``width`` x ``height`` whatever the reader asks for, so the readers see
+  the pixels of a continuous stream's frame taken at that instant (runs repeat those of a
+  stream-free cell exactly); ``resolution: reader`` renders at the size the reader asks for
+  (``capture(size=...)``: the policy's input, the detector's), intrinsics scaled: cheaper,
+  but the pixels differ (TinyRenderer point-samples; a reader's own downsampling averages).
+- ``stream``: like a real camera, a frame every ``1 / rate_hz`` s of simulated time, rendered
+  at the end of the control period in which it falls; ``capture()`` returns the latest (its
+  stamp is its render time; the first one is rendered at the first read). For watching in
+  the GUI and for ``taskctl bench motion``'s continuous-camera figure. Changing the mount,
+  the noise seed or restoring a snapshot restarts the stream.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import pybullet as p
@@ -26,6 +42,10 @@ from taskctl.config import nonnegative, positive
 
 if TYPE_CHECKING:  # the system owns its sensors; only the type is needed here
     from hw.pybullet.system import PybulletSystem
+
+
+CameraMode = Literal["on_demand", "stream"]
+Resolution = Literal["native", "reader"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -44,6 +64,9 @@ class CameraConfig:
     mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, optical frame w.r.t. the hand
     depth_noise: float = nonnegative(0.0)  # m, std of Gaussian depth noise
     rgb_noise: float = nonnegative(0.0)  # std of Gaussian pixel noise (0-255)
+    mode: CameraMode = "on_demand"  # on_demand: render when read; stream: every 1 / rate_hz s (module doc)
+    rate_hz: float = positive(10.0)  # Hz of simulated time, the stream's frame rate (mode: stream)
+    resolution: Resolution = "native"  # on_demand: native = width x height; reader = the size the reader asks for
 
 
 def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
@@ -94,13 +117,21 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
         #: the cell's hand-eye residual: the images come from X_HC @ this unless a fault or a
         #: perturbation sets another true mount (identity in the ideal world)
         self._X_cell = system.draw.X_mount.copy()
+        #: stream mode: the latest frame and the simulated time the next one is due
+        self._latest: RGBDFrame | None = None
+        self._next_frame = 0.0
 
     def set_cell_mount(self, X_err: NDArray[np.float64]) -> None:
         """The cell's hand-eye residual (true mount = X_HC @ X_err); see CellImperfections.redraw."""
         self._X_cell = np.array(X_err, dtype=float)
+        self.restart_stream()
 
     def cell_mount_error(self) -> NDArray[np.float64]:
         return self._X_cell.copy()
+
+    def set_true_mount(self, X_HC: NDArray[np.float64] | None) -> None:
+        super().set_true_mount(X_HC)
+        self.restart_stream()
 
     def render_mount(self) -> NDArray[np.float64]:
         return self.X_HC @ self._X_cell if self._X_HC_true is None else self._X_HC_true
@@ -111,10 +142,43 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
 
     def _seed_noise(self, seed: int | Sequence[int]) -> None:
         self._rng = np.random.default_rng(seed)
+        self.restart_stream()
+
+    # -- when frames are rendered (module doc) --------------------------------------------------
+    @property
+    def streaming(self) -> bool:
+        return self.cfg.mode == "stream"
+
+    def restart_stream(self) -> None:
+        """Stream mode: forget the latest frame; the next read or control period renders a fresh one."""
+        self._latest, self._next_frame = None, self._sys._time
+
+    def stream_tick(self) -> None:
+        """Called by the system after each control period: render the frame that fell due in it."""
+        now = self._sys._time
+        if now < self._next_frame - 1e-9:
+            return
+        self._latest = self._render(None)
+        self._next_frame = (math.floor(now * self.cfg.rate_hz + 1e-6) + 1) / self.cfg.rate_hz
+
+    def _capture_at(self, size: tuple[int, int] | None) -> RGBDFrame | None:
+        if self.streaming:
+            if self._latest is None:  # nothing streamed yet (before the first control period)
+                self._latest = self._render(None)
+                self._next_frame = (math.floor(self._sys._time * self.cfg.rate_hz + 1e-6) + 1) / self.cfg.rate_hz
+            return self._latest
+        return self._render(size if self.cfg.resolution == "reader" else None)
 
     def _capture(self) -> RGBDFrame | None:
+        return self._capture_at(None)
+
+    def _render(self, size: tuple[int, int] | None) -> RGBDFrame:
+        """One frame now, at ``size`` (height, width) with the intrinsics scaled, or at the configured size."""
+        K = self.intrinsics
+        if size is not None and size != (K.height, K.width):
+            K = K.scaled(size[1], size[0])
         X_WC = self.pose()
-        rgb, depth, _ = self._sys._render(X_WC, self.intrinsics, False, None)
+        rgb, depth, _ = self._sys._render(X_WC, K, False, None)
         if self._realism is not None:
             rgb, depth = noisy_rgb(rgb, self._realism, self._rng), noisy_depth(depth, self._realism, self._rng)
         if self.cfg.rgb_noise > 0:
@@ -122,7 +186,7 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
         if self.cfg.depth_noise > 0:
             valid = depth > 0
             depth = np.where(valid, depth + self._rng.normal(0, self.cfg.depth_noise, depth.shape), 0).astype(np.float32)
-        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=self.intrinsics, stamp=self._sys._time, X_WC=X_WC)
+        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=K, stamp=self._sys._time, X_WC=X_WC)
 
 
 def render_image(cid: int, X_WC: NDArray[np.float64], K: CameraIntrinsics, light: Light, segmentation: bool,

@@ -248,6 +248,8 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
                 self._watch_force(self._reflex)
         self.wall["physics_s"] += time.perf_counter() - t0
         self.wall["steps"] += self._substeps
+        if self._wrist_camera.streaming:
+            self._wrist_camera.stream_tick()
         return ReturnType.OK
 
     # -- force reflex (hw.capabilities.ForceReflex): read-only until it trips ---------------
@@ -381,6 +383,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             v = snap[k]
             setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
         self.ft._bias_f, self.ft._bias_t = (b.copy() for b in snap["_bias"])
+        self._wrist_camera.restart_stream()
 
     # -- sensing -------------------------------------------------------------------------
     def _joint_state(self) -> JointState:

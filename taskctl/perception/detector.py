@@ -63,6 +63,15 @@ class Detector(Protocol):
     def predict(self, rgb: NDArray[np.uint8]) -> Detection | None: ...
 
 
+@runtime_checkable
+class SizedDetector(Detector, Protocol):
+    """A detector that says the image shape its network takes (``(height, width, 3)``): a camera
+    that renders at the reader's resolution can then render at it (``capture(size=...)``)."""
+
+    @property
+    def input_shape(self) -> tuple[int, int, int]: ...
+
+
 @dataclass(frozen=True, kw_only=True)
 class ArchSpec:
     """TinyYolo's architecture, stored in the manifest so weights and code must agree.
@@ -274,6 +283,12 @@ class YoloDetector:
         self.model = load_model(self.dir, self.manifest, self.spec)
         self._net = _fuse_bn(self.model).to(self.device)
         self._head = self.model.head.to(self.device)
+
+    @property
+    def input_shape(self) -> tuple[int, int, int]:
+        """(height, width, 3): the network's input (every frame is resized to it)."""
+        w, h = self.spec.input_size
+        return h, w, 3
 
     def _run(self, x: torch.Tensor) -> tuple[float, NDArray[np.float64]]:
         with torch.inference_mode():

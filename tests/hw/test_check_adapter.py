@@ -11,6 +11,7 @@ from hw.capabilities import Snapshots
 from hw.check import AdapterCheckError, check_adapter
 from hw.interface import JointState, ReturnType, RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet.sensors import CameraConfig
 from taskctl.errors import HardwareError
 from tests.backend import OneJointArm, SyntheticCamera, TinySystem
 
@@ -20,7 +21,9 @@ ALL_CHECKS = [
     "arm dof matches joint_names", "joint state shapes", "joint limits shapes", "joint limits ordered and positive",
     "start state within joint limits", "commands refused while INACTIVE", "wrench readable while INACTIVE",
     "camera frame readable while INACTIVE", "rgb is uint8 (H, W, 3) at the intrinsics' size",
-    "depth is float32 (H, W) metres, 0 or within [near, far]", "camera mount X_HC is a rigid transform",
+    "depth is float32 (H, W) metres, 0 or within [near, far]",
+    "capture(size=...) gives the asked or the camera's own size with intrinsics to match, refuses a bad size",
+    "camera mount X_HC is a rigid transform",
     "gripper width within [0, max_width]", "activate() -> ACTIVE", "step() returns OK",
     "step() advances the clock by one control period", "command outside joint limits -> ERROR",
     "non-finite command -> ERROR", "wrong-shape command -> ERROR", "arm tracks a small joint target",
@@ -55,6 +58,12 @@ def test_pybullet_backend_passes_every_check() -> None:
 
     assert check_adapter(make) == ALL_CHECKS + FAULT_CHECKS + PYBULLET_CHECKS
     assert made[0].cid == -1 and made[1].cid == -1  # the check shut both down and disconnected
+
+
+@pytest.mark.parametrize("camera", [{"mode": "stream"}, {"resolution": "reader"}], ids=["stream", "reader"])
+def test_pybullet_backend_passes_every_check_in_the_other_camera_modes(camera: dict[str, str]) -> None:
+    assert check_adapter(lambda: PybulletSystem(BackendConfig(camera=CameraConfig(**camera)))) == (
+        ALL_CHECKS + FAULT_CHECKS + PYBULLET_CHECKS)
 
 
 def test_tiny_backend_passes_every_check() -> None:
@@ -105,6 +114,25 @@ class FloatRGB(TinySystem):
         self.camera = FloatRGBCamera(self)
 
 
+class UnscaledCamera(SyntheticCamera):
+    """Crops to the asked size but reports the full frame's intrinsics."""
+
+    def _capture_at(self, size: tuple[int, int] | None) -> RGBDFrame | None:
+        f = super()._capture()
+        assert f is not None
+        if size is None:
+            return f
+        h, w = size
+        return RGBDFrame(rgb=f.rgb[:h, :w], depth=f.depth[:h, :w], intrinsics=f.intrinsics, stamp=f.stamp)
+
+
+@dataclass
+class Unscaled(TinySystem):
+    def _on_configure(self) -> None:
+        super()._on_configure()
+        self.camera = UnscaledCamera(self)
+
+
 class StuckArm(OneJointArm):
     """Accepts commands (OK) but never moves."""
 
@@ -149,6 +177,8 @@ class FailsToConnect(TinySystem):
     [
         (FrozenClock, ["step() advances the clock by one control period: dt = 0.0"]),
         (FloatRGB, ["rgb is uint8 (H, W, 3) at the intrinsics' size: float32 (12, 16, 3)"]),
+        (Unscaled, ["capture(size=...) gives the asked or the camera's own size with intrinsics to match, refuses a "
+                    "bad size: asked (6, 8), got (6, 8, 3) with intrinsics (12, 16)"]),
         (Stuck, ["arm tracks a small joint target: moved +0.0000 of +0.0200 rad"]),
         (FlatState, ["joint state shapes: (1,), (2,)"]),
         (ErrorStep, ["step() returns OK", "arm tracks a small joint target"]),
