@@ -203,8 +203,9 @@ class DomainRandomisation(Capability):
 class SimTiming(Capability):
     """Where a simulated run's wall time goes (``taskctl bench``)."""
 
-    #: the keys of :meth:`wall_times`: wall seconds in physics steps and rendering, and their counts
-    WALL_KEYS = ("physics_s", "steps", "render_s", "frames")
+    #: the keys of :meth:`wall_times`: wall seconds in physics steps (the force reflex's queries
+    #: apart, :class:`ForceReflex`; 0 without one) and rendering, and their counts
+    WALL_KEYS = ("physics_s", "steps", "reflex_s", "render_s", "frames")
 
     def wall_times(self) -> dict[str, float]:
         """A copy of the running totals (any state), keyed by :data:`WALL_KEYS`."""

@@ -22,6 +22,7 @@ import dataclasses
 import logging
 import time
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ from taskctl.motion.robot import MotionConfig, RobotMotion
 from taskctl.provenance import provenance
 from taskctl.runner import Console, run_tree
 from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
+from taskctl.timing import WallSplit
 from taskctl.tree import load_tree
 from taskctl.treelog import TickLog
 
@@ -151,15 +153,21 @@ def _align_record() -> dict[str, Any] | None:
 
 def run_assembly(loaded: Loaded, *, gui: bool = False, log_path: Path | None = None,
                  display: Callable[[str], None] | None = None, models: dict[str, Any] | None = None,
-                 system_hook: Callable[[Any], None] | None = None, console: Console | None = None) -> dict[str, Any]:
+                 system_hook: Callable[[Any], None] | None = None, console: Console | None = None,
+                 timing: WallSplit | None = None) -> dict[str, Any]:
     """Run the task once; return the summary (see ``taskctl run --help``).
 
     ``console`` gets each tick's status changes (the compact console of ``taskctl run``).
+    ``system_hook`` is called with the ACTIVE system before anything wraps its ``step``.
+    ``timing`` gets the wall time of the run's parts (:mod:`taskctl.timing`): ``setup`` (the
+    system's configure and activate; the tree's parts as :func:`~taskctl.runner.run_tree`
+    says), ``safety`` (the monitor's checks every control cycle) and ``faults`` (the fault
+    injector and the recovery counter).
 
     Raises :class:`Interrupted` (with the summary) when SIGTERM or SIGHUP stopped the run.
     """
     with signals.stop_on_signal() as stop:
-        summary = _run(loaded, gui, log_path, display, models, system_hook, stop, console)
+        summary = _run(loaded, gui, log_path, display, models, system_hook, stop, console, timing)
     if stop.signum is not None:
         how = signals.name(stop.signum)
         if summary["reason"] == "stopped":  # else the tree had finished before the signal came
@@ -176,7 +184,7 @@ def _round(x: float | None) -> float | None:
 
 def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[str], None] | None,
          models: dict[str, Any] | None, system_hook: Callable[[Any], None] | None,
-         stop: signals.StopFlag, console: Console | None = None) -> dict[str, Any]:
+         stop: signals.StopFlag, console: Console | None = None, timing: WallSplit | None = None) -> dict[str, Any]:
     cfg = loaded.cfg
     py_trees.blackboard.Blackboard.unset(keys.ALIGN_ATTRIBUTION)  # no record from an earlier run in this process
     root = load_tree(loaded.task_path, loaded.tree_overrides)
@@ -188,8 +196,9 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
     system = registry.create(settings, str(loaded.path))
     wall0 = time.perf_counter()
     try:
-        system.configure()
-        system.activate()
+        with timing.part("setup") if timing is not None else nullcontext():
+            system.configure()
+            system.activate()
         if system_hook is not None:
             system_hook(system)
         robot = RobotMotion(system, cfg.motion)
@@ -197,12 +206,14 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
         injector = faults.install(cfg.faults, system, root, models, str(loaded.path)) if cfg.faults else None
         counter = faults.RecoveryCounter(root)
         monitor = SafetyMonitor(cfg.safety, system, robot.tcp_pose) if cfg.safety.enabled else None
-        wrap_step(system, [h for h in (injector and injector.on_step, counter.observe, monitor and monitor.check) if h])
+        hooks = [(h, "faults") for h in (injector and injector.on_step, counter.observe) if h]
+        hooks += [(monitor.check, "safety")] if monitor is not None else []
+        wrap_step(system, [timing.timed(h, part) if timing is not None else h for h, part in hooks])
         tick_log = TickLog(log_path, seed=cfg.seed, config=config.to_dict(cfg)) if log_path else None
         result = run_tree(root, system, rate_hz=cfg.rate_hz, max_sim_time=cfg.max_sim_time, tick_log=tick_log,
                           display=display, setup_kwargs={"robot": robot, "models": models}, console=console,
                           events={"fault": injector.events if injector is not None else [], "recovery": counter.events},
-                          stop_event=stop, seed=cfg.seed,
+                          stop_event=stop, seed=cfg.seed, timing=timing,
                           header={"run_config": str(loaded.path), "task": str(loaded.task_path), "provenance": prov})
         truth = system.truth
         outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}

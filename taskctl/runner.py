@@ -31,12 +31,15 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import py_trees
 from py_trees.common import Status
 
+from behaviors.align import Align
+from behaviors.detect import Detect
 from hw.interface import ReturnType, RobotSystem, State
 from taskctl import keys
 from taskctl.channels import (
@@ -49,6 +52,7 @@ from taskctl.channels import (
 )
 from taskctl.display import describe_tree
 from taskctl.errors import ConfigError, HardwareError, LifecycleError, SafetyError
+from taskctl.timing import TimedModel, WallSplit
 from taskctl.treelog import StageRecord, StatusChange, TickLog, TreeObserver, unique_names
 
 Behaviour = py_trees.behaviour.Behaviour
@@ -188,6 +192,7 @@ def run_tree(
     channels: Sequence[ChannelSource] | None = None,
     events: Mapping[str, Sequence[Any]] | None = None,
     sample_rate_hz: float = SAMPLE_RATE_HZ,
+    timing: WallSplit | None = None,
 ) -> RunResult:
     """Set up and tick ``root`` against an ACTIVE ``system`` until it finishes; see the module doc.
 
@@ -202,6 +207,9 @@ def run_tree(
     :func:`taskctl.channels.default_sources`); ``events``: lists that grow during the run
     (``{"fault": injector.events, "recovery": counter.events}``), each new item logged as an
     event of that kind. ``sample_rate_hz``: channel samples per simulated second.
+    ``timing``: charge the wall time of the run's parts to it (:mod:`taskctl.timing`): ``setup``
+    (the nodes' setup, model loading), ``tree`` (the ticks), ``inference`` (each Detect's
+    detector and each Align's policy), ``log`` (the tick log) and ``sampler`` (its channels).
     """
     if system.state is not State.ACTIVE:
         raise LifecycleError(
@@ -211,22 +219,26 @@ def run_tree(
         raise ConfigError(f"max_sim_time must be a positive number of seconds, got {max_sim_time!r}")
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
         raise ConfigError(f"sample_rate_hz must be a positive number, got {sample_rate_hz!r}")
-    run = _TreeRun(root, system, _periods_per_tick(system, rate_hz), tick_log, display, seed)
+    run = _TreeRun(root, system, _periods_per_tick(system, rate_hz), tick_log, display, seed, timing)
     run.console = console
     if tick_log is not None:
         run.record = _Recording(system, run.observer.nodes, tick_log,
                                 list(channels) if channels is not None else default_sources(system, setup_kwargs or {}),
-                                events or {}, 1.0 / sample_rate_hz)
+                                events or {}, 1.0 / sample_rate_hz, run.part)
     pending: BaseException | None = None
     try:
         if tick_log is not None:
-            tick_log.start(root, t0=run.t0, control_period=system.control_period,
-                           periods_per_tick=run.n_steps, max_sim_time=max_sim_time, sample_rate_hz=sample_rate_hz,
-                           channels={c.name: c.header() for src in run.record.sources for c in src.channels}
-                           if run.record is not None else {}, **(header or {}))
-        setup_tree(root, system, setup_kwargs)
-        if run.record is not None:
-            run.record.recorder.install()
+            with run.part("log"):
+                tick_log.start(root, t0=run.t0, control_period=system.control_period,
+                               periods_per_tick=run.n_steps, max_sim_time=max_sim_time, sample_rate_hz=sample_rate_hz,
+                               channels={c.name: c.header() for src in run.record.sources for c in src.channels}
+                               if run.record is not None else {}, **(header or {}))
+        with run.part("setup"):
+            setup_tree(root, system, setup_kwargs)
+            if timing is not None:
+                run.undo.append(_time_models(root, timing))
+            if run.record is not None:
+                run.record.recorder.install()
         run.loop(max_sim_time, stop_event)
     except SafetyError as exc:
         run.reason = f"safety: {exc}"
@@ -246,8 +258,10 @@ class _TreeRun:
     """The state of one :func:`run_tree`: the clock, the observers and the outcome so far."""
 
     def __init__(self, root: Behaviour, system: RobotSystem, n_steps: int, tick_log: TickLog | None,
-                 display: Callable[[str], None] | None, seed: int | None) -> None:
+                 display: Callable[[str], None] | None, seed: int | None, timing: WallSplit | None = None) -> None:
         self.root, self.system, self.n_steps = root, system, n_steps
+        self.part: Callable[[str], AbstractContextManager[None]] = timing.part if timing is not None else _untimed
+        self.undo: list[Callable[[], None]] = []
         self.tick_log, self.display = tick_log, display
         self.wall0 = time.perf_counter()
         self.t0 = system.now()
@@ -296,9 +310,11 @@ class _TreeRun:
             t = self.now()
             self.bb.set(keys.SIM_TIME, system.now())
             self.ticks += 1
-            root.tick_once()
+            with self.part("tree"):
+                root.tick_once()
             self.stages.observe(t)
-            self.emit(t)
+            with self.part("log"):
+                self.emit(t)
             if root.status in (Status.SUCCESS, Status.FAILURE):
                 self.status = root.status
                 self.reason = "" if root.status == Status.SUCCESS else "failure"
@@ -321,6 +337,8 @@ class _TreeRun:
         finally:
             if self.record is not None:
                 self.record.recorder.remove()
+            while self.undo:
+                self.undo.pop()()
             result = RunResult(status=self.status, reason=self.reason, sim_time=round(self.now(), 9),
                                wall_time=time.perf_counter() - self.wall0, ticks=self.ticks,
                                stages=self.stages.records())
@@ -337,8 +355,9 @@ class _Recording:
     """The tick log's channels, frames, actions and events (see the module doc): read-only."""
 
     def __init__(self, system: RobotSystem, nodes: Sequence[tuple[str, Behaviour]], log: TickLog,
-                 sources: list[ChannelSource], events: Mapping[str, Sequence[Any]], period: float) -> None:
-        self.log, self.sources, self.events, self.period = log, sources, events, period
+                 sources: list[ChannelSource], events: Mapping[str, Sequence[Any]], period: float,
+                 part: Callable[[str], AbstractContextManager[None]]) -> None:
+        self.log, self.sources, self.events, self.period, self.part = log, sources, events, period, part
         self.leaves = [(p, n) for p, n in nodes if not n.children]
         self.recorder = Recorder(system, nodes[0][1])
         self.seen = {k: 0 for k in events}
@@ -373,12 +392,37 @@ class _Recording:
             self.seen[kind] = len(items)
         if force or changed or t >= self.next_t - 1e-9:
             values: dict[str, Any] = {}
-            for src in self.sources:
-                values.update(src.sample())
+            with self.part("sampler"):
+                for src in self.sources:
+                    values.update(src.sample())
             self.log.event("sample", t=t, **values)
             self.next_t = (math.floor(t / self.period + 1e-6) + 1) * self.period
         if changed:
             self.log.flush()
+
+
+_UNTIMED = nullcontext()
+
+
+def _untimed(name: str) -> AbstractContextManager[None]:
+    return _UNTIMED
+
+
+def _time_models(root: Behaviour, split: WallSplit) -> Callable[[], None]:
+    """Charge each Detect's detector and each Align's policy to ``inference``; the undo."""
+    wrapped: list[tuple[Behaviour, str, Any]] = []
+    for node in root.iterate():
+        attr = "detector" if isinstance(node, Detect) else "policy" if isinstance(node, Align) else None
+        inner = getattr(node, attr) if attr is not None else None
+        if attr is not None and inner is not None:
+            setattr(node, attr, TimedModel(inner, split, "inference"))
+            wrapped.append((node, attr, inner))
+
+    def undo() -> None:
+        for node, attr, inner in reversed(wrapped):
+            setattr(node, attr, inner)
+
+    return undo
 
 
 def _halt(root: Behaviour, system: RobotSystem, settle_s: float, stages: _Stages, t: float) -> None:

@@ -138,9 +138,9 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         self.cfg = cfg
         self.cid = -1
         self._time = 0.0
-        #: wall seconds spent in pybullet's physics steps and renderer, and their counts:
-        #: where a run's wall time goes (``taskctl bench motion`` reports them)
-        self.wall: dict[str, float] = {"physics_s": 0.0, "steps": 0, "render_s": 0.0, "frames": 0}
+        #: wall seconds spent in pybullet's physics steps, the force reflex's contact queries and
+        #: the renderer, and their counts: where a run's wall time goes (``taskctl bench motion``)
+        self.wall: dict[str, float] = {"physics_s": 0.0, "steps": 0, "reflex_s": 0.0, "render_s": 0.0, "frames": 0}
         self.gear_spec = held_gear_spec(cfg.scene.parts)
         self.world = cfg.world
         #: this cell's drawn errors (simulator-side; the controller never reads them)
@@ -238,6 +238,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
     def _step(self) -> ReturnType:
         dt = self.cfg.scene.physics.time_step
         t0 = time.perf_counter()
+        reflex = 0.0  # s of wall time in the reflex's contact queries
         self._reflex_period = 0.0
         for _ in range(self._substeps):
             self._apply_motors()
@@ -245,8 +246,11 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             self._time += dt
             self._update_grasp()
             if self._reflex is not None:
+                r0 = time.perf_counter()
                 self._watch_force(self._reflex)
-        self.wall["physics_s"] += time.perf_counter() - t0
+                reflex += time.perf_counter() - r0
+        self.wall["physics_s"] += time.perf_counter() - t0 - reflex
+        self.wall["reflex_s"] += reflex
         self.wall["steps"] += self._substeps
         if self._wrist_camera.streaming:
             self._wrist_camera.stream_tick()

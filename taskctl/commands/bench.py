@@ -22,10 +22,21 @@ def register(sub: Any) -> None:
     ins.add_argument("--json", type=Path, default=None, help="write the results here")
     ins.add_argument("--seed", type=int, default=0, help="directions of the offsets")
     ins.set_defaults(func=_insertion)
-    mo = bs.add_parser("motion", help="FK vs pybullet, IK, Ruckig timing, real-time factor")
+    mo = bs.add_parser("motion", help="FK vs pybullet, IK, Ruckig timing; real-time factor and where the time goes",
+                       description="The motion library's accuracy and timing, then the real-time factor of grasp + "
+                                   "return and of the whole assembly, each with the camera streaming (320x240 at "
+                                   "10 Hz) and on demand, their wall time split by part (physics, force reflex, "
+                                   "rendering, controller, inference, safety, logging, channel sampler, setup).")
     mo.add_argument("--json", type=Path, default=None, help="write the results here")
+    mo.add_argument("--markdown", type=Path, default=None, help="write the real-time table here (markdown)")
     mo.add_argument("--n", type=int, default=1000, help="random configurations / targets (default 1000)")
     mo.add_argument("--seed", type=int, default=0)
+    mo.add_argument("--config", type=Path, default=Path("configs/gear_assembly.yaml"),
+                    help="the whole assembly's run config (default: make run's)")
+    mo.add_argument("--grasp-config", type=Path, default=Path("configs/bench_grasp_return.yaml"),
+                    help="the grasp + return run config")
+    mo.add_argument("--runs", choices=("grasp_return", "assembly", "both"), default="both",
+                    help="which real-time runs (default both)")
     mo.set_defaults(func=_motion)
     _add_detector(bs)
 
@@ -82,29 +93,32 @@ def _motion(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from rich.console import Console
 
+    from taskctl.assembly import load_run_config
     from taskctl.commands import checks
     from taskctl.evaluation.bench_motion import bench_kinematics
-    from taskctl.evaluation.bench_realtime import bench_realtime
-    from taskctl.io import write_json
+    from taskctl.evaluation.bench_realtime import PARTS, RUNS, bench_realtime, markdown
+    from taskctl.io import atomic_write_text, write_json
 
     checks.ints(seed=(args.seed, 0), n=(args.n, 1))
-    checks.outputs(files={"--json": args.json})
+    checks.outputs(files={"--json": args.json, "--markdown": args.markdown})
+    for cfg in (args.config, args.grasp_config):  # a bad config fails now, not after the kinematics
+        load_run_config(cfg)
     res: dict[str, Any] = dict(bench_kinematics(n=args.n, seed=args.seed))
-    rt = bench_realtime()
-    res["realtime_factor"] = rt["realtime_factor"]
-    res["realtime"] = rt
-    res["realtime_policy_camera"] = bench_realtime(width=160, height=120)
     c = Console()
     c.print(f"FK max error {res['fk_max_error_m']:.2e} m; IK success {res['ik_success_rate'] * 100:.1f} %, "
             f"median {res['ik_median_ms']:.3f} ms, p99 {res['ik_p99_ms']:.3f} ms; Ruckig median "
             f"{res['ruckig_median_ms']:.4f} ms")
-    for r in (rt, res["realtime_policy_camera"]):
-        split = ", ".join(f"{k} {v:.3f}" for k, v in r["wall_s_per_sim_s"].items())
-        c.print(f"real-time factor {r['realtime_factor']:.2f} (camera {r['camera']}): wall s per simulated s: {split} "
-                f"({r['physics_ms_per_step']:.3f} ms per physics step, {r['render_ms_per_frame']:.1f} ms per frame, "
-                f"{r['controller_ms_per_tick']:.3f} ms per control tick)")
+    rt = bench_realtime(args.config, args.grasp_config, RUNS if args.runs == "both" else (args.runs,))
+    res["realtime"] = rt
+    for r in rt["runs"]:
+        split = ", ".join(f"{k} {r['wall_s_per_sim_s'][k]:.3f}" for k in PARTS)
+        c.print(f"{r['name']}: {r['status']}, {r['realtime_factor']:.2f}x real time ({r['sim_time_s']:.2f} s simulated "
+                f"in {r['wall_time_s']:.2f} s; camera {r['camera']}, {r['frames']} frames); wall s per simulated s: "
+                f"{split}")
     if args.json:
         write_json(args.json, res)
+    if args.markdown:
+        atomic_write_text(args.markdown, markdown(rt))
     return 0
 
 

@@ -1,66 +1,166 @@
-"""Real-time factor of the simulated cell: simulated seconds per wall second while the arm
-moves (a grasp and the return to the viewing pose, with real contacts) and the wrist camera
-renders at 10 Hz."""
+"""Real-time factor of the simulated cell, and where its wall time goes.
+
+Runs each task as ``taskctl run --out`` does (:func:`~taskctl.assembly.run_assembly` with a
+tick log, the safety monitor and the backend's force reflex), in one process, one after the
+other, so that the ratios between them compare like with like on a shared machine:
+
+- grasp + return (``configs/bench_grasp_return.yaml``: the first two stages of the whole
+  task) and the whole assembly (``configs/gear_assembly.yaml``, ``make run``'s config);
+- each with the wrist camera on demand (the default: a frame is rendered when a behaviour
+  reads one) and streaming 320 x 240 at 10 Hz (``camera.mode: stream``: the continuous
+  camera of this bench's earlier figure, and of the GUI).
+
+The wall time of every run is split into its parts (:mod:`taskctl.timing`, timed at the
+seams that own them, each part charged for itself only), reported as wall seconds per
+simulated second (their sum is 1 / the real-time factor):
+
+========================  ================================================================
+``physics``               the backend's control periods: motors, pybullet's steps, the grasp
+``force_reflex``          the backend's per-physics-step contact query (``ForceReflex``)
+``rendering``             TinyRenderer frames and the camera's noise, wherever rendered
+``controller``            the tree's ticks: the leaves' own work (IK, servo, planning)
+``inference``             the detector's and the policy's ``predict``
+``safety``                the safety monitor's check after every control period
+``faults``                the fault injector and the recovery counter (after every period)
+``logging``               the tick log: status and blackboard changes, events, JSON lines
+``channel_sampler``       the log's 50 Hz channels (wrench, tool pose, gripper, peg offset)
+``setup``                 configure and activate the cell, set the tree up (models load)
+``other``                 the rest: the runner's own loop
+========================  ================================================================
+"""
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
-import py_trees
-from py_trees.common import ParallelPolicy, Status
-
-from behaviors.grasp import Grasp, GraspParams
-from behaviors.move import Return, ReturnParams
-from hw import registry
 from hw.capabilities import SimTiming, missing_capability
-from hw.interface import RobotSystem
-from taskctl.motion.robot import RobotMotion
-from taskctl.runner import run_tree
+from hw.interface import RGBDFrame, RobotSystem
+from taskctl.assembly import load_run_config, run_assembly
+from taskctl.timing import WallSplit
+
+DEFAULT_ASSEMBLY = Path("configs/gear_assembly.yaml")
+DEFAULT_GRASP_RETURN = Path("configs/bench_grasp_return.yaml")
+#: The continuous camera of the bench's earlier figure (at the configured 320 x 240).
+STREAM: dict[str, Any] = {"mode": "stream", "rate_hz": 10.0}
+PARTS = ("physics", "force_reflex", "rendering", "controller", "inference", "safety", "faults", "logging",
+         "channel_sampler", "setup", "other")
+RUNS = ("grasp_return", "assembly")
 
 
-class _Camera(py_trees.behaviour.Behaviour):
-    def __init__(self, system: RobotSystem, rate_hz: float) -> None:
-        super().__init__("camera")
-        self.system, self.period, self.next, self.frames = system, 1.0 / rate_hz, 0.0, 0
+class _SystemSeams:
+    """Times the system's ``step`` and the camera's ``capture`` (pass-through wrappers), and
+    the renderer's share of the captures, for the split of the backend's counters."""
 
-    def update(self) -> Status:
-        if self.system.now() >= self.next:
-            self.system.camera.capture()
-            self.frames += 1
-            self.next += self.period
-        return Status.RUNNING
+    def __init__(self, split: WallSplit) -> None:
+        self.split = split
+        self.system: RobotSystem | None = None
+        self.start: dict[str, float] = {}
+        self.render_in_capture = 0.0
+
+    def __call__(self, system: RobotSystem) -> None:
+        if not isinstance(system, SimTiming):
+            raise missing_capability(system, SimTiming, "bench motion")
+        self.system, self.start = system, system.wall_times()
+        split, timing = self.split, system
+        system.step = split.timed(system.step, "step")  # type: ignore[method-assign]
+        inner = system.camera.capture
+
+        def capture(size: Sequence[int] | None = None) -> RGBDFrame | None:
+            r0 = timing.wall_times()["render_s"]
+            try:
+                return split.timed(inner, "camera")(size=size)
+            finally:
+                self.render_in_capture += timing.wall_times()["render_s"] - r0
+
+        system.camera.capture = capture  # type: ignore[method-assign]
+
+    def backend(self) -> dict[str, float]:
+        """The backend's counters over the run."""
+        assert isinstance(self.system, SimTiming)
+        end = self.system.wall_times()
+        return {k: end[k] - self.start.get(k, 0.0) for k in end}
 
 
-def bench_realtime(width: int = 320, height: int = 240, rate_hz: float = 10.0) -> dict[str, Any]:
-    system = registry.create({"type": "pybullet", "camera": {"width": width, "height": height}}, "bench realtime")
-    if not isinstance(system, SimTiming):
-        raise missing_capability(system, SimTiming, "bench realtime")
-    system.configure()
-    system.activate()
-    try:
-        robot = RobotMotion(system)
-        work = py_trees.composites.Sequence("work", memory=True, children=[
-            Grasp("Grasp", GraspParams()), Return("Return", ReturnParams())])
-        cam = _Camera(system, rate_hz)
-        root = py_trees.composites.Parallel("bench", policy=ParallelPolicy.SuccessOnSelected([work]), children=[work, cam])
-        w0 = system.wall_times()
-        t0 = time.perf_counter()
-        res = run_tree(root, system, max_sim_time=30, setup_kwargs={"robot": robot}, settle_s=0.0)
-        wall = time.perf_counter() - t0
-        w1 = system.wall_times()
-        w = {k: w1[k] - w0[k] for k in w0}
-        sim = res.sim_time
-        physics, render = w["physics_s"], w["render_s"]
-        ticks = max(1, round(sim / system.control_period))
-        # Where each simulated second goes (wall seconds): the real-time factor is 1 / their sum.
-        per_sim_s = {"physics": physics / sim, "camera": render / sim, "controller": (wall - physics - render) / sim}
-        return {"realtime_factor": round(sim / wall, 3), "sim_time_s": round(sim, 3),
-                "wall_time_s": round(wall, 3), "camera": f"{width}x{height} at {rate_hz:g} Hz", "frames": cam.frames,
-                "status": res.status.name,
-                "physics_ms_per_step": round(physics / max(1, w["steps"]) * 1e3, 4),
-                "render_ms_per_frame": round(render / max(1, w["frames"]) * 1e3, 3),
-                "controller_ms_per_tick": round((wall - physics - render) / ticks * 1e3, 4),
-                "wall_s_per_sim_s": {k: round(v, 4) for k, v in per_sim_s.items()}}
-    finally:
-        system.shutdown()
+def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str = "") -> dict[str, Any]:
+    """One run of ``config`` (camera settings overridden by ``camera``), timed by part."""
+    overrides = [f"backend.camera.{k}={v}" for k, v in (camera or {}).items()]
+    loaded = load_run_config(config, overrides)
+    split = WallSplit()
+    seams = _SystemSeams(split)
+    with tempfile.TemporaryDirectory(prefix="taskctl-bench-") as tmp:
+        summary = run_assembly(loaded, log_path=Path(tmp) / "ticks.jsonl", system_hook=seams, timing=split)
+    wall, sim = float(summary["wall_time_s"]), float(summary["sim_time_s"])
+    own, w = split.seconds, seams.backend()
+    render_in_step = w["render_s"] - seams.render_in_capture
+    parts = {
+        "physics": own.get("step", 0.0) - w["reflex_s"] - render_in_step,
+        "force_reflex": w["reflex_s"],
+        "rendering": w["render_s"] + own.get("camera", 0.0) - seams.render_in_capture,
+        "controller": own.get("tree", 0.0),
+        "inference": own.get("inference", 0.0),
+        "safety": own.get("safety", 0.0),
+        "faults": own.get("faults", 0.0),
+        "logging": own.get("log", 0.0),
+        "channel_sampler": own.get("sampler", 0.0),
+        "setup": own.get("setup", 0.0),
+    }
+    parts["other"] = wall - sum(parts.values())
+    cam = loaded.cfg.backend.get("camera", {})
+    size = f"{cam.get('width', 320)}x{cam.get('height', 240)}"
+    mode = cam.get("mode", "on_demand")
+    ticks = max(1, split.calls.get("tree", 0))
+    return {
+        "name": name or config.stem,
+        "config": str(config),
+        "camera": f"stream {size} at {cam.get('rate_hz', 10.0):g} Hz" if mode == "stream"
+        else f"on demand, {cam.get('resolution', 'native')} resolution ({size} configured)",
+        "status": summary["status"],
+        "sim_time_s": round(sim, 3),
+        "wall_time_s": round(wall, 3),
+        "realtime_factor": round(sim / wall, 3),
+        # without configuring the cell and loading the models: the factor of a longer run
+        "realtime_factor_running": round(sim / (wall - parts["setup"]), 3),
+        "frames": int(w["frames"]),
+        "physics_steps": int(w["steps"]),
+        "ticks": ticks,
+        "physics_ms_per_step": round(parts["physics"] / max(1, w["steps"]) * 1e3, 4),
+        "render_ms_per_frame": round(w["render_s"] / max(1, w["frames"]) * 1e3, 3),
+        "controller_ms_per_tick": round(parts["controller"] / ticks * 1e3, 4),
+        "wall_s": {k: round(v, 4) for k, v in parts.items()},
+        "wall_s_per_sim_s": {k: round(v / sim, 4) for k, v in parts.items()},
+        "outcome": {"result": summary["result"], "stages": [(s["name"], s["status"]) for s in summary["stages"]],
+                    "align": summary["align"]},
+    }
+
+
+def bench_realtime(assembly: Path = DEFAULT_ASSEMBLY, grasp_return: Path = DEFAULT_GRASP_RETURN,
+                   runs: Iterable[str] = RUNS) -> dict[str, Any]:
+    """Each of ``runs`` with the streaming camera, then on demand; their ratios."""
+    configs = {"grasp_return": grasp_return, "assembly": assembly}
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    out: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "load_avg_1min_at_start": load}, "runs": [],
+                           "on_demand_speedup": {}}
+    t0 = time.perf_counter()
+    for run in runs:
+        stream = bench_run(configs[run], STREAM, f"{run}, stream camera")
+        demand = bench_run(configs[run], None, f"{run}, on demand")
+        out["runs"] += [stream, demand]
+        out["on_demand_speedup"][run] = round(demand["realtime_factor"] / stream["realtime_factor"], 3)
+    out["bench_wall_s"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+def markdown(res: Mapping[str, Any]) -> str:
+    """The runs as a short markdown table: wall seconds per simulated second by part."""
+    head = ["run", "camera", "sim s", "wall s", "x real time", *PARTS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in res["runs"]:
+        split = [f"{r['wall_s_per_sim_s'][k]:.3f}" for k in PARTS]
+        lines.append(f"| {r['name']} | {r['camera']} | {r['sim_time_s']:.2f} | {r['wall_time_s']:.2f} "
+                     f"| {r['realtime_factor']:.2f} | " + " | ".join(split) + " |")
+    return "\n".join(lines) + "\n"

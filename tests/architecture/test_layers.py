@@ -18,7 +18,7 @@ PACKAGES = ("taskctl", "behaviors", "hw")
 
 #: Lowest first; a module belongs to the longest prefix that names it.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("core", ("taskctl", "taskctl.errors", "taskctl.config", "taskctl.keys", "taskctl.io",
+    ("core", ("taskctl", "taskctl.errors", "taskctl.config", "taskctl.keys", "taskctl.io", "taskctl.timing",
               "taskctl.models", "taskctl.metrics")),
     ("hw", ("hw",)),
     ("runtime", ("taskctl.motion", "taskctl.perception", "taskctl.policy", "taskctl.clock")),

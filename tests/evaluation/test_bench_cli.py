@@ -10,6 +10,7 @@ import pytest
 
 from taskctl.cli import main
 from taskctl.evaluation import bench_capture, bench_insertion
+from taskctl.evaluation.bench_realtime import PARTS
 from tests.paths import CONFIGS
 
 
@@ -43,22 +44,35 @@ def test_bench_insertion_meets_the_clearance_contract(tmp_path: Path, monkeypatc
 
 
 def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path: Path) -> None:
-    out = tmp_path / "motion.json"
-    assert main(["bench", "motion", "--n", "30", "--json", str(out)]) == 0
+    out, md = tmp_path / "motion.json", tmp_path / "motion.md"
+    assert main(["bench", "motion", "--n", "30", "--runs", "grasp_return", "--json", str(out),
+                 "--markdown", str(md)]) == 0
     res = json.loads(out.read_text())
     assert res["fk_max_error_m"] < 1e-6
     assert res["ik_success_rate"] == 1.0
     assert res["ik_median_ms"] > 0 and res["ruckig_median_ms"] > 0
-    for rt in (res["realtime"], res["realtime_policy_camera"]):
-        assert rt["status"] == "SUCCESS"
-        assert rt["frames"] == pytest.approx(rt["sim_time_s"] * 10, abs=1.5)  # 10 Hz
-        split = rt["wall_s_per_sim_s"]
-        assert all(v > 0 for v in split.values())
-        # the three parts account for the whole wall time: their sum is 1 / RTF
-        assert sum(split.values()) == pytest.approx(1 / rt["realtime_factor"], rel=0.02)
-    assert res["realtime_factor"] == res["realtime"]["realtime_factor"]
-    # a 320 x 240 frame has four times the pixels of a 160 x 120 one
-    assert res["realtime"]["render_ms_per_frame"] > 2 * res["realtime_policy_camera"]["render_ms_per_frame"]
+    rt = res["realtime"]
+    stream, demand = rt["runs"]
+    assert (stream["name"], demand["name"]) == ("grasp_return, stream camera", "grasp_return, on demand")
+    assert stream["camera"] == "stream 320x240 at 10 Hz" and demand["camera"].startswith("on demand")
+    for r in (stream, demand):
+        assert r["status"] == "SUCCESS" and r["physics_steps"] == round(r["sim_time_s"] / 0.001)
+        split = r["wall_s_per_sim_s"]
+        assert list(split) == list(PARTS) == list(r["wall_s"])
+        # the parts account for the whole wall time: their sum is 1 / the real-time factor
+        assert sum(split.values()) == pytest.approx(1 / r["realtime_factor"], rel=0.02)
+        assert all(split[k] > 0 for k in ("physics", "force_reflex", "controller", "safety", "logging",
+                                          "channel_sampler", "setup"))
+        assert split["other"] > -1e-3 and split["inference"] == 0.0  # grasp + return runs no model
+        assert r["realtime_factor_running"] > r["realtime_factor"]
+    # the stream renders at 10 Hz whoever reads; grasp + return reads no frame, so on demand renders none
+    assert stream["frames"] == pytest.approx(stream["sim_time_s"] * 10, abs=1.5) and stream["render_ms_per_frame"] > 0
+    assert demand["frames"] == 0 and demand["wall_s"]["rendering"] == 0.0
+    assert demand["outcome"] == stream["outcome"] and demand["sim_time_s"] == stream["sim_time_s"]  # same motion
+    assert rt["on_demand_speedup"]["grasp_return"] == pytest.approx(
+        demand["realtime_factor"] / stream["realtime_factor"], abs=1e-3)
+    table = md.read_text().splitlines()
+    assert len(table) == 4 and table[0].startswith("| run | camera |") and "grasp_return, on demand" in table[3]
 
 
 def test_bench_insertion_without_a_grasp_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch,
