@@ -92,6 +92,9 @@ def _add_align(sub: Any) -> None:
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
     p.add_argument("--policy-only", action="store_true",
                    help="the policy's offsets alone (the paper's system): no local search when it stops")
+    p.add_argument("--camera-resolution", choices=("native", "reader"), default="native",
+                   help="render the wrist camera's frames at its 320x240 (default) or at the size the reader "
+                        "asks for (the policy's input): backend.camera.resolution")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="Align.KEY=VALUE",
                    help="an Align parameter, as in a task file, e.g. --set Align.micro_radius_mm=2")
     p.add_argument("--no-progress", action="store_true")
@@ -115,7 +118,8 @@ def _align(args: argparse.Namespace) -> int:
         if args.policy_only:
             overrides["local_search"] = False
         res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress,
-                             align_overrides=overrides, backend={"type": "pybullet", "world": args.world})
+                             align_overrides=overrides, backend={"type": "pybullet", "world": args.world,
+                                                                 "camera": {"resolution": args.camera_resolution}})
     t = res.get("time_s", {})
     print(f"{res['method']} ({res['mode']}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
           + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")

@@ -75,7 +75,8 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
                                              disable=not progress))]
         extra = {"mode": "sim", "seed": seed, "wall_time_s": round(time.perf_counter() - wall0, 2),
                  "policy_only": method != "spiral" and overrides.get("local_search", True) is False,
-                 "world": runner.world, "align_overrides": overrides}
+                 "world": runner.world, "align_overrides": overrides,
+                 "camera_resolution": (backend or {}).get("camera", {}).get("resolution", "native")}
         return summarise(method, trials, extra)
     finally:
         runner.close()
