@@ -77,6 +77,11 @@ class SafetyMonitor:
         self.reflex = system if isinstance(system, ForceReflex) else None
         if self.reflex is not None:
             self.reflex.set_force_reflex(cfg.force_limit)
+        # the bounds every check compares against, computed once (this runs every control cycle)
+        lim = system.arm.limits
+        self._q_lo, self._q_hi = lim.lower - cfg.joint_tolerance, lim.upper + cfg.joint_tolerance
+        self._v_max = cfg.velocity_factor * lim.velocity
+        self._box = np.asarray(cfg.workspace_min, dtype=float), np.asarray(cfg.workspace_max, dtype=float)
 
     @property
     def peak_contact_force(self) -> float | None:
@@ -86,7 +91,7 @@ class SafetyMonitor:
     def contact_force(self) -> float:
         """|raw force - free-air reference| (N); NaN when the sensor reads NaN."""
         f = self.system.ft.read_raw().force
-        return float(np.linalg.norm(f - self.reference)) if np.all(np.isfinite(f)) else math.nan
+        return float(np.linalg.norm(f - self.reference)) if np.isfinite(f).all() else math.nan
 
     def check(self) -> None:
         """Raise SafetyError (after holding the arm) when a limit is violated."""
@@ -119,11 +124,22 @@ class SafetyMonitor:
     def _arm_violation(self) -> str:
         """Why the arm's state breaks a limit ("" if it does not). Every test is written so that
         NaN fails it: a NaN joint reading or tool pose is a violation, never a pass."""
-        c = self.cfg
-        arm = self.system.arm
-        js = arm.read()
-        lim = arm.limits
+        js = self.system.arm.read()
         q, v = np.asarray(js.position, dtype=float), np.asarray(js.velocity, dtype=float)
+        # the common case in one pass (NaN fails every comparison); the reasons only when it fails
+        if not (((q >= self._q_lo) & (q <= self._q_hi)).all() and (np.abs(v) <= self._v_max).all()):
+            return self._joint_violation(q, v)
+        p = np.asarray(self.tool_pose(q), dtype=float)[:3, 3]
+        lo, hi = self._box
+        if not ((p >= lo) & (p <= hi)).all():
+            return (f"tool at {np.round(p * 1e3, 1).tolist()} mm outside the workspace "
+                    f"{np.round(lo * 1e3).tolist()}..{np.round(hi * 1e3).tolist()} mm")
+        return ""
+
+    def _joint_violation(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> str:
+        """The first joint reading that breaks a limit: a non-finite one, a position, a speed."""
+        c = self.cfg
+        lim = self.system.arm.limits
         for what, x in (("position", q), ("velocity", v)):
             bad = np.flatnonzero(~np.isfinite(x))
             if bad.size:
@@ -134,15 +150,8 @@ class SafetyMonitor:
             j = int(out[0])
             return (f"joint {j + 1} at {q[j]:.3f} rad outside its limits [{lim.lower[j]:.3f}, {lim.upper[j]:.3f}]")
         fast = np.flatnonzero(~(np.abs(v) <= c.velocity_factor * lim.velocity))
-        if fast.size:
-            j = int(fast[0])
-            return f"joint {j + 1} at {v[j]:.2f} rad/s above {c.velocity_factor * lim.velocity[j]:.2f} rad/s"
-        p = np.asarray(self.tool_pose(q), dtype=float)[:3, 3]
-        lo, hi = np.asarray(c.workspace_min), np.asarray(c.workspace_max)
-        if not np.all((p >= lo) & (p <= hi)):
-            return (f"tool at {np.round(p * 1e3, 1).tolist()} mm outside the workspace "
-                    f"{np.round(lo * 1e3).tolist()}..{np.round(hi * 1e3).tolist()} mm")
-        return ""
+        j = int(fast[0])
+        return f"joint {j + 1} at {v[j]:.2f} rad/s above {c.velocity_factor * lim.velocity[j]:.2f} rad/s"
 
 
 def wrap_step(system: RobotSystem, hooks: list[Callable[[], None]]) -> None:

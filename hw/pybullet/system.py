@@ -269,12 +269,19 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
     def _watch_force(self, limit: float) -> None:
         """The world's contact force on the arm and the held gear (normal and friction), against ``limit``."""
         own = (self.robot, self.cell.gear) if self._grasp_cid is not None else (self.robot,)
-        total = np.zeros(3)
+        # summed in plain floats, in numpy's order (n f_n + d1 f_1) + d2 f_2 per axis: the same
+        # bits as numpy's vector sum, without its per-contact overhead (this runs every physics step)
+        fx = fy = fz = 0.0
+        touching = False
         for body in own:
             for c in p.getContactPoints(bodyA=body, physicsClientId=self.cid):
                 if c[2] not in own:  # (bodyB, ..., normal on B, distance, normal force, friction 1, dir 1, 2, dir 2)
-                    total += c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
-        f = float(np.linalg.norm(total))
+                    fn, n, f1, d1, f2, d2 = c[9], c[7], c[10], c[11], c[12], c[13]
+                    fx += fn * n[0] + f1 * d1[0] + f2 * d2[0]
+                    fy += fn * n[1] + f1 * d1[1] + f2 * d2[1]
+                    fz += fn * n[2] + f1 * d1[2] + f2 * d2[2]
+                    touching = True
+        f = float(np.linalg.norm((fx, fy, fz))) if touching else 0.0
         self._reflex_period, self._reflex_peak = max(self._reflex_period, f), max(self._reflex_peak, f)
         if f > limit and not self._reflex_tripped:  # hold here, not at the end of the control period
             self._reflex_tripped = True

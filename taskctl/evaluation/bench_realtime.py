@@ -93,7 +93,9 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
     split = WallSplit()
     seams = _SystemSeams(split)
     with tempfile.TemporaryDirectory(prefix="taskctl-bench-") as tmp:
+        cpu0 = time.process_time()
         summary = run_assembly(loaded, log_path=Path(tmp) / "ticks.jsonl", system_hook=seams, timing=split)
+        cpu = time.process_time() - cpu0
     wall, sim = float(summary["wall_time_s"]), float(summary["sim_time_s"])
     own, w = split.seconds, seams.backend()
     render_in_step = w["render_s"] - seams.render_in_capture
@@ -125,6 +127,10 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
         "realtime_factor": round(sim / wall, 3),
         # without configuring the cell and loading the models: the factor of a longer run
         "realtime_factor_running": round(sim / (wall - parts["setup"]), 3),
+        # the process's CPU time (all threads, the run's preparation too): on a machine shared with
+        # other jobs, sim / CPU time is the factor the run would have on a core of its own
+        "cpu_time_s": round(cpu, 3),
+        "realtime_factor_cpu": round(sim / cpu, 3),
         "frames": int(w["frames"]),
         "physics_steps": int(w["steps"]),
         "ticks": ticks,
@@ -156,11 +162,19 @@ def bench_realtime(assembly: Path = DEFAULT_ASSEMBLY, grasp_return: Path = DEFAU
 
 
 def markdown(res: Mapping[str, Any]) -> str:
-    """The runs as a short markdown table: wall seconds per simulated second by part."""
-    head = ["run", "camera", "sim s", "wall s", "x real time", *PARTS]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    """The runs as a short markdown table: the real-time factors, and wall seconds per simulated
+    second by part; a line says how loaded the machine was."""
+    m = res["machine"]
+    load = m.get("load_avg_1min_at_start")
+    shared = load is not None and m.get("cpus") and load > 0.5
+    note = (f"{m.get('cpus')} CPUs, 1-minute load average {load:.2f} when the bench started"
+            + (" (shared with other jobs: wall times are inflated; x real time (CPU) is sim time over "
+               "the process's CPU time)" if shared else "") if load is not None else f"{m.get('cpus')} CPUs")
+    head = ["run", "camera", "sim s", "wall s", "x real time", "x real time (CPU)", *PARTS]
+    lines = [f"`taskctl bench motion`: {note}.", "", "Wall seconds per simulated second, by part:", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in res["runs"]:
         split = [f"{r['wall_s_per_sim_s'][k]:.3f}" for k in PARTS]
         lines.append(f"| {r['name']} | {r['camera']} | {r['sim_time_s']:.2f} | {r['wall_time_s']:.2f} "
-                     f"| {r['realtime_factor']:.2f} | " + " | ".join(split) + " |")
+                     f"| {r['realtime_factor']:.2f} | {r['realtime_factor_cpu']:.2f} | " + " | ".join(split) + " |")
     return "\n".join(lines) + "\n"

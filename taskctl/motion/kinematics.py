@@ -63,6 +63,7 @@ class PandaKinematics:
         self.lower: NDArray[np.float64] = limits.lower.copy()
         self.upper: NDArray[np.float64] = limits.upper.copy()
         self.data: pin.Data = self.model.createData()
+        self._frame_ids: dict[str, int] = {}  # frames are only ever added, so a name keeps its id
         X = np.eye(4) if X_WB is None else np.asarray(X_WB, dtype=float)
         if X.shape != (4, 4) or not np.all(np.isfinite(X)):
             raise MotionError(f"X_WB must be a finite 4x4 pose, got shape {X.shape}")
@@ -72,11 +73,14 @@ class PandaKinematics:
 
     # -- frames ---------------------------------------------------------------------------
     def frame_id(self, frame: str) -> int:
-        if not self.model.existFrame(frame):
-            raise MotionError(
-                f"unknown frame {frame!r}; known frames: {', '.join(f.name for f in self.model.frames)}"
-            )
-        return int(self.model.getFrameId(frame))
+        fid = self._frame_ids.get(frame)  # every FK, Jacobian and IK call asks: looked up once per name
+        if fid is None:
+            if not self.model.existFrame(frame):
+                raise MotionError(
+                    f"unknown frame {frame!r}; known frames: {', '.join(f.name for f in self.model.frames)}"
+                )
+            fid = self._frame_ids[frame] = int(self.model.getFrameId(frame))
+        return fid
 
     def add_frame(self, name: str, parent: str = "panda_hand", X_PF: ArrayLike | None = None) -> int:
         """Add a tool frame F rigidly attached to frame ``parent`` at ``X_PF`` (e.g. a held gear's centre)."""

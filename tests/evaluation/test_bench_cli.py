@@ -65,6 +65,7 @@ def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path
                                           "channel_sampler", "setup"))
         assert split["other"] > -1e-3 and split["inference"] == 0.0  # grasp + return runs no model
         assert r["realtime_factor_running"] > r["realtime_factor"]
+        assert r["realtime_factor_cpu"] == pytest.approx(r["sim_time_s"] / r["cpu_time_s"], rel=1e-2)
     # the stream renders at 10 Hz whoever reads; grasp + return reads no frame, so on demand renders none
     assert stream["frames"] == pytest.approx(stream["sim_time_s"] * 10, abs=1.5) and stream["render_ms_per_frame"] > 0
     assert demand["frames"] == 0 and demand["wall_s"]["rendering"] == 0.0
@@ -72,7 +73,8 @@ def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path
     assert rt["on_demand_speedup"]["grasp_return"] == pytest.approx(
         demand["realtime_factor"] / stream["realtime_factor"], abs=1e-3)
     table = md.read_text().splitlines()
-    assert len(table) == 4 and table[0].startswith("| run | camera |") and "grasp_return, on demand" in table[3]
+    assert table[0].startswith("`taskctl bench motion`: ") and table[4].startswith("| run | camera |")
+    assert len(table) == 8 and "grasp_return, on demand" in table[7]
 
 
 def test_bench_insertion_without_a_grasp_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch,
