@@ -128,7 +128,7 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
         # without configuring the cell and loading the models: the factor of a longer run
         "realtime_factor_running": round(sim / (wall - parts["setup"]), 3),
         # the process's CPU time (all threads, the run's preparation too): on a machine shared with
-        # other jobs, sim / CPU time is the factor the run would have on a core of its own
+        # other jobs it leaves out the time spent waiting for a core (not a core slowed by its neighbours)
         "cpu_time_s": round(cpu, 3),
         "realtime_factor_cpu": round(sim / cpu, 3),
         "frames": int(w["frames"]),
@@ -168,8 +168,9 @@ def markdown(res: Mapping[str, Any]) -> str:
     load = m.get("load_avg_1min_at_start")
     shared = load is not None and m.get("cpus") and load > 0.5
     note = (f"{m.get('cpus')} CPUs, 1-minute load average {load:.2f} when the bench started"
-            + (" (shared with other jobs: wall times are inflated; x real time (CPU) is sim time over "
-               "the process's CPU time)" if shared else "") if load is not None else f"{m.get('cpus')} CPUs")
+            + (" (shared with other jobs: the times are inflated; x real time (CPU) divides by the "
+               "process's own CPU time, which leaves out waiting for a core but not a core slowed by its "
+               "neighbours)" if shared else "") if load is not None else f"{m.get('cpus')} CPUs")
     head = ["run", "camera", "sim s", "wall s", "x real time", "x real time (CPU)", *PARTS]
     lines = [f"`taskctl bench motion`: {note}.", "", "Wall seconds per simulated second, by part:", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
