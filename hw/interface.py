@@ -374,10 +374,10 @@ class RGBDCamera(Device):
         ``size``: the resolution the reader needs, ``(height, width)`` px or an image shape
         ``(height, width, channels)``; a hint (see the class doc), ``None`` for the camera's own.
         """
-        hw = _image_size(size)
+        wanted = _image_size(size)
         if any(fault.drops() for fault in self.faults):
             return None
-        frame = self._capture_at(hw)
+        frame = self._capture_at(wanted)
         if frame is None:
             return None
         for fault in self.faults:

@@ -11,15 +11,14 @@ The camera's ``mode`` says when it renders (``CameraConfig``):
 
 - ``on_demand`` (default): a frame is rendered when a reader captures one, stamped with the
   simulated time of the render; nothing is rendered between reads. ``resolution: native``
-  (default) renders ``width`` x ``height`` whatever the reader asks for, so the readers see
-  the pixels of a continuous stream's frame taken at that instant (runs repeat those of a
-  stream-free cell exactly); ``resolution: reader`` renders at the size the reader asks for
+  (default) renders ``width`` x ``height`` whatever the reader asks for: the pixels a
+  streaming camera's frame would have at the instant of the read; ``resolution: reader`` renders at the size the reader asks for
   (``capture(size=...)``: the policy's input, the detector's), intrinsics scaled: cheaper,
   but the pixels differ (TinyRenderer point-samples; a reader's own downsampling averages).
 - ``stream``: like a real camera, a frame every ``1 / rate_hz`` s of simulated time, rendered
   at the end of the control period in which it falls; ``capture()`` returns the latest (its
-  stamp is its render time; the first one is rendered at the first read). For watching in
-  the GUI and for ``taskctl bench motion``'s continuous-camera figure. Changing the mount,
+  stamp is its render time; the first one is rendered at the first read). For the GUI
+  and for ``taskctl bench motion``'s continuous-camera figure. Changing the mount,
   the noise seed or restoring a snapshot restarts the stream.
 """
 
