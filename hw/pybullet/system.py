@@ -138,9 +138,9 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         self.cfg = cfg
         self.cid = -1
         self._time = 0.0
-        #: wall seconds spent in pybullet's physics steps and renderer, and their counts:
-        #: where a run's wall time goes (``taskctl bench motion`` reports them)
-        self.wall: dict[str, float] = {"physics_s": 0.0, "steps": 0, "render_s": 0.0, "frames": 0}
+        #: wall seconds spent in pybullet's physics steps, the force reflex's contact queries and
+        #: the renderer, and their counts: where a run's wall time goes (``taskctl bench motion``)
+        self.wall: dict[str, float] = {"physics_s": 0.0, "steps": 0, "reflex_s": 0.0, "render_s": 0.0, "frames": 0}
         self.gear_spec = held_gear_spec(cfg.scene.parts)
         self.world = cfg.world
         #: this cell's drawn errors (simulator-side; the controller never reads them)
@@ -238,6 +238,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
     def _step(self) -> ReturnType:
         dt = self.cfg.scene.physics.time_step
         t0 = time.perf_counter()
+        reflex = 0.0  # s of wall time in the reflex's contact queries
         self._reflex_period = 0.0
         for _ in range(self._substeps):
             self._apply_motors()
@@ -245,9 +246,14 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             self._time += dt
             self._update_grasp()
             if self._reflex is not None:
+                r0 = time.perf_counter()
                 self._watch_force(self._reflex)
-        self.wall["physics_s"] += time.perf_counter() - t0
+                reflex += time.perf_counter() - r0
+        self.wall["physics_s"] += time.perf_counter() - t0 - reflex
+        self.wall["reflex_s"] += reflex
         self.wall["steps"] += self._substeps
+        if self._wrist_camera.streaming:
+            self._wrist_camera.stream_tick()
         return ReturnType.OK
 
     # -- force reflex (hw.capabilities.ForceReflex): read-only until it trips ---------------
@@ -263,12 +269,19 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
     def _watch_force(self, limit: float) -> None:
         """The world's contact force on the arm and the held gear (normal and friction), against ``limit``."""
         own = (self.robot, self.cell.gear) if self._grasp_cid is not None else (self.robot,)
-        total = np.zeros(3)
+        # summed in plain floats, in numpy's order (n f_n + d1 f_1) + d2 f_2 per axis: the same
+        # bits as numpy's vector sum, without its per-contact overhead (this runs every physics step)
+        fx = fy = fz = 0.0
+        touching = False
         for body in own:
             for c in p.getContactPoints(bodyA=body, physicsClientId=self.cid):
                 if c[2] not in own:  # (bodyB, ..., normal on B, distance, normal force, friction 1, dir 1, 2, dir 2)
-                    total += c[9] * np.asarray(c[7]) + c[10] * np.asarray(c[11]) + c[12] * np.asarray(c[13])
-        f = float(np.linalg.norm(total))
+                    fn, n, f1, d1, f2, d2 = c[9], c[7], c[10], c[11], c[12], c[13]
+                    fx += fn * n[0] + f1 * d1[0] + f2 * d2[0]
+                    fy += fn * n[1] + f1 * d1[1] + f2 * d2[1]
+                    fz += fn * n[2] + f1 * d1[2] + f2 * d2[2]
+                    touching = True
+        f = float(np.linalg.norm((fx, fy, fz))) if touching else 0.0
         self._reflex_period, self._reflex_peak = max(self._reflex_period, f), max(self._reflex_peak, f)
         if f > limit and not self._reflex_tripped:  # hold here, not at the end of the control period
             self._reflex_tripped = True
@@ -381,6 +394,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             v = snap[k]
             setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
         self.ft._bias_f, self.ft._bias_t = (b.copy() for b in snap["_bias"])
+        self._wrist_camera.restart_stream()
 
     # -- sensing -------------------------------------------------------------------------
     def _joint_state(self) -> JointState:
