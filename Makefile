@@ -4,7 +4,7 @@ PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 export OMP_WAIT_POLICY ?= PASSIVE
 
-.PHONY: run test lint redteam clean
+.PHONY: run test lint redteam clean touch-grids touch-policies
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -21,6 +21,17 @@ test: $(STAMP)
 
 redteam: $(STAMP)  # every bad input of issue 14 as a real process: handled/total
 	$(PY) scripts/redteam.py
+
+# The feeling policies' data and training, one command each (about 7 min a cell, 15-25 min a policy on 2 cores)
+TOUCH_GRIDS := $(foreach s,0 1 2 3,data/touch_grid_s$(s).npz)
+data/touch_grid_s%.npz: configs/sample_touch.yaml | $(STAMP)
+	$(VENV)/bin/taskctl sample --config configs/sample_touch.yaml --seed $* --out $@
+
+touch-grids: $(TOUCH_GRIDS)
+
+touch-policies: $(TOUCH_GRIDS)
+	$(VENV)/bin/taskctl train ppo --config configs/train/ppo_touch.yaml
+	$(VENV)/bin/taskctl train dqn --config configs/train/dqn_touch.yaml
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check taskctl behaviors hw tests

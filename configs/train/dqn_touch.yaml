@@ -8,7 +8,7 @@ grid: data/touch_grid_s0.npz      # touch records: `make touch-grids` (taskctl s
 more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz]  # three cells, each its own calibration residuals
 eval_grid: data/touch_grid_s3.npz  # a fourth cell, never trained on: the exact evaluations' (held-out cell, held-out starts)
 out: taskctl/models/policies/dqn_touch
-total_timesteps: 150000
+total_timesteps: 200000
 seed: 0
 eval_every: 10000
 target_success: 0.99
@@ -31,7 +31,7 @@ env:
 dqn:
   buffer_size: 50000            # about 1.6 GB of RAM at 64 x 64 x 3
   learning_starts: 1000
-  exploration_fraction: 0.3
+  exploration_fraction: 0.2
   exploration_final_eps: 0.05
   target_update_interval: 1000
   learning_rate: 1.0e-4
