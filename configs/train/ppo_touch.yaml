@@ -22,7 +22,7 @@ env:
   max_step_mm: 5.0              # PPO's [-1, 1] actions scaled to +-5 mm
   noise_std: 2.0               # pixel noise (0-255) against the live images
   jitter_px: 1                 # px (1.6 mm at 64 px, measured): beyond a cell's calibration residual (~0.6 mm); the wrench says exactly where
-  wrench_noise: 0.05            # N: a real wrist F/T sensor's noise (torque 0.05 N at 1 cm)
+  wrench_noise: 0.1             # N, and 0.01 N m: two touches at one place differ by this much (measured)
   play_mm: 0.15                # success: within the bore's radial play of the hole
   eval_starts: 500             # held-out starts (off the nodes) of each exact evaluation
   near_starts: 0.3             # of the training episodes start within near_radius of the hole

@@ -24,7 +24,9 @@ Starts are drawn uniformly over the grid's region where the gear rests on the pe
 least ``min_start`` from the hole (off the nodes: every start is a held-out position); with
 ``near_starts`` > 0 that fraction of the training episodes starts within ``near_radius`` of
 the hole instead (a curriculum for the fine approach; the evaluations keep the uniform draw). Augmentation (seeded): Gaussian pixel
-noise and wrench noise at a real sensor's level.
+noise and wrench noise (``wrench_noise`` N on each force axis, and that force's moment at
+0.1 m on each torque axis: the touch-to-touch spread of the readings at one place, measured
+in the cell at about 0.1 N and 0.01 N m, is far above the sensor's own noise).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ DEFAULT_MAX_STEPS = 30
 DEFAULT_BETA = 10.0
 PLAY = 0.00015  # m, the bore's radial play on the peg
 MIN_START = 0.0005  # m
+TORQUE_LEVER = 0.1  # m: the wrench noise's torque is its force's at this lever (contact to wrist)
 
 
 class TouchRecord:
@@ -181,7 +184,9 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
             img = np.array(img, dtype=np.uint8, copy=True)
         w = np.array(w, dtype=np.float32, copy=True)
         if self.wrench_noise:
-            sigma = self.wrench_noise * np.r_[np.ones(3), np.full(3, 0.01)] / WRENCH_SCALE  # N, and N m at 1 cm
+            # N, and its moment about the wrist through the ~0.1 m from the contact to the sensor:
+            # measured, two touches at one place differ by about 0.1 N and 0.01 N m
+            sigma = self.wrench_noise * np.r_[np.ones(3), np.full(3, TORQUE_LEVER)] / WRENCH_SCALE
             w = (w + self.np_random.normal(0.0, 1.0, WRENCH_DIM) * sigma).astype(np.float32)
         return {"image": img, "wrench": w}
 
