@@ -1,5 +1,5 @@
-"""``taskctl bench insertion|motion|detector``: the physics and motion contract of the cell, and the
-detector's training and latency on procedural images."""
+"""``taskctl bench insertion|motion|detector|eval``: the physics and motion contract of the cell, the
+detector's training and latency on procedural images, and the evaluation's throughput by worker count."""
 
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ def register(sub: Any) -> None:
     mo.add_argument("--seed", type=int, default=0)
     mo.set_defaults(func=_motion)
     _add_detector(bs)
+    _add_eval(bs)
 
 
 def _add_detector(bs: Any) -> None:
@@ -42,6 +43,57 @@ def _add_detector(bs: Any) -> None:
     de.add_argument("--config", type=Path, default=detector_bench.DEFAULT_CONFIG)
     de.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     de.set_defaults(func=_detector)
+
+
+def _add_eval(bs: Any) -> None:
+    from taskctl.evaluation.paper.tasks import METHODS
+
+    ev = bs.add_parser("eval", help="eval paper's runs per wall minute at 1 and 2 workers; where the time goes",
+                       description="Run one small, fixed `taskctl eval paper` (default: 4 starts each of the spiral "
+                                   "and the assisted PPO, seed 0, 50 s budget, no pipeline runs) once per worker "
+                                   "count; report runs per wall minute, the speed-up over the first count, the "
+                                   "worker-seconds spent on start-up, cell builds, trials and idle, the machine's "
+                                   "other load, and whether the records are identical.")
+    ev.add_argument("--workers", type=int, nargs="+", default=[1, 2], metavar="N",
+                    help="worker counts, the first is the baseline (default 1 2)")
+    ev.add_argument("--starts", type=int, default=4, help="starts per method (default 4)")
+    ev.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=["spiral", "ppo"])
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--budget-s", type=float, default=50.0, help="stage-2 budget per trial (s, default 50)")
+    ev.add_argument("--world", choices=("realistic", "ideal"), default="realistic")
+    ev.add_argument("--backend", choices=("local", "ray"), default="local")
+    ev.add_argument("--json", type=Path, default=None, help="write the results here")
+    ev.set_defaults(func=_eval)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import math
+
+    from taskctl.commands import checks
+    from taskctl.errors import ConfigError
+    from taskctl.evaluation.bench_eval import bench_eval
+    from taskctl.io import write_json
+
+    checks.ints(starts=(args.starts, 1), seed=(args.seed, 0))
+    for w in args.workers:
+        checks.ints(workers=(w, 1))
+    checks.outputs(files={"--json": args.json})
+    if not (math.isfinite(args.budget_s) and args.budget_s > 0):
+        raise ConfigError(f"--budget-s must be a positive number of seconds, got {args.budget_s}")
+    res = bench_eval(workers=args.workers, starts=args.starts, methods=args.methods, seed=args.seed,
+                     budget_s=args.budget_s, world=args.world, backend=args.backend)
+    for c in res["counts"]:
+        ws = c["worker_s"]
+        load = "n/a" if c["other_load_cores"] is None else f"{c['other_load_cores']:.2f}"
+        print(f"{c['workers']} worker(s): {c['runs']} runs in {c['wall_s']:.1f} s = {c['runs_per_min']:.2f} runs/min "
+              f"(x{c['speedup']:.2f}); worker-s {ws['total']:.1f}: start-up {ws['startup_s']:.1f}, cells "
+              f"{ws['cells_s']:.1f} ({c['cells_built']} built), trials {ws['trials_s']:.1f}, idle {ws['idle_s']:.1f}; "
+              f"other load {load} cores of {res['cpus']}")
+    print(f"records identical across worker counts: {res['identical_results']}")
+    if args.json:
+        write_json(args.json, res)
+    return 0 if res["identical_results"] and all(c["complete"] for c in res["counts"]) else 1
 
 
 def _insertion(args: argparse.Namespace) -> int:

@@ -186,10 +186,13 @@ def _add_paper(sub: Any) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--starts", type=int, default=100, help="random starts per method (default 100, the paper's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, the trial seeds and the pipeline seeds")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (local) or CPUs of a local Ray instance")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes (local) or CPUs of a local Ray instance (not used with --address)")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="local: multiprocessing (spawn); ray: a Ray cluster (--ray-address) or a local instance")
-    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local instance)")
+                   help="local: multiprocessing (spawn); ray: a Ray cluster (--address) or a local instance")
+    p.add_argument("--address", "--ray-address", dest="ray_address", default=None, metavar="ADDR",
+                   help="with --backend ray: the cluster (HOST:PORT, or auto: $RAY_ADDRESS or the one `ray start` "
+                        "started here); default: start a local instance of --workers CPUs")
     p.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(METHODS))
     p.add_argument("--pipeline-seeds", type=int, default=20, help="whole-pipeline runs (0: none)")
     p.add_argument("--pipeline-config", default=PaperArgs.pipeline_config)
@@ -214,6 +217,7 @@ def _add_paper(sub: Any) -> None:
 
 def _paper(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
+    from taskctl.errors import ConfigError
     from taskctl.evaluation.paper.report import number
     from taskctl.evaluation.paper.runner import check, run_paper
     from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
@@ -230,6 +234,8 @@ def _paper(args: argparse.Namespace) -> int:
                    perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts,
                    world=args.world, policy_only=args.policy_only, align_set=tuple(args.overrides))
     check(pa, args.workers, args.backend)  # before the lock creates --out
+    if args.ray_address and args.backend != "ray":
+        raise ConfigError(f"--address {args.ray_address}: only with --backend ray")
     with output_lock(Path(args.out) / "trials.jsonl", "--out"):  # two evaluations never append to one log
         res = run_paper(pa, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
                         fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)

@@ -82,3 +82,31 @@ def test_bench_detector_trains_and_times_a_small_detector(tmp_path: Path, capsys
     assert (tmp_path / "model" / "manifest.json").is_file()
     assert main(argv) == 0  # the dataset is there now: not generated again
     assert "generate_s" not in json.loads(capsys.readouterr().out)
+
+
+def test_bench_eval_reports_runs_per_minute_and_where_the_time_goes(tmp_path: Path) -> None:
+    out = tmp_path / "eval.json"
+    assert main(["bench", "eval", "--workers", "1", "2", "--starts", "1", "--budget-s", "1", "--world", "ideal",
+                 "--json", str(out)]) == 0  # exit 1 when the records differ between worker counts
+    res = json.loads(out.read_text())
+    assert [c["workers"] for c in res["counts"]] == [1, 2]
+    assert res["identical_results"] and all(c["complete"] and c["runs"] == 2 for c in res["counts"])
+    one, two = res["counts"]
+    assert one["speedup"] == 1.0 and two["speedup"] == pytest.approx(two["runs_per_min"] / one["runs_per_min"], rel=0.01)
+    assert one["cells_built"] == 1 and 1 <= two["cells_built"] <= 2  # one cell per worker, spiral and PPO on it
+    for c in res["counts"]:
+        ws = c["worker_s"]
+        assert c["runs_per_min"] == pytest.approx(c["runs"] / c["wall_s"] * 60, rel=0.01)
+        assert ws["cells_s"] > 0 and ws["trials_s"] > 0
+        assert ws["total"] == pytest.approx(c["workers"] * c["wall_s"], abs=0.05)
+        assert sum(ws[k] for k in ("startup_s", "cells_s", "trials_s", "idle_s")) == pytest.approx(ws["total"], abs=0.05)
+        assert c["other_load_cores"] is not None and c["other_load_cores"] >= 0  # /proc/stat on Linux
+    assert one["worker_s"]["startup_s"] == 0 and two["worker_s"]["startup_s"] > 0  # 1 worker: this process
+    assert res["workload"]["command"].startswith("taskctl eval paper --out DIR --starts 1 --seed 0")
+
+
+def test_bench_eval_rejects_bad_counts(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv in (["--workers", "0"], ["--starts", "0"], ["--budget-s", "nan"]):
+        assert main(["bench", "eval", *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and argv[0] in err[0]

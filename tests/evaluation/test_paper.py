@@ -1,5 +1,6 @@
 """``taskctl eval paper``: aggregation on hand-made records, perturbations on a real cell,
-worker-count independence, resume after an interruption, the Ray backend.
+worker-count independence, one cell per worker, a dead worker, resume after an interruption, the
+Ray backend on a local two-node cluster.
 
 The simulated runs are small (2 starts each of spiral, PPO policy-only and PPO assisted, a 2 s
 budget, no pipeline) so the file stays within a couple of minutes on 2 shared cores.
@@ -8,36 +9,41 @@ budget, no pipeline) so the file stays within a couple of minutes on 2 shared co
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
-import shutil
+import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from taskctl.errors import ConfigError
+from taskctl.errors import ConfigError, RunError
 from taskctl.evaluation.paper import PaperArgs, run_paper, trial_seed
 from taskctl.evaluation.paper.aggregate import aggregate
+from taskctl.evaluation.paper.executors import _execute_pool
 from taskctl.evaluation.paper.log import append_record, open_log, record_key, run_id
 from taskctl.evaluation.paper.report import discussion, report_markdown
 from taskctl.evaluation.paper.summary import write_summary
 from taskctl.evaluation.paper.tasks import kept_parent, tensors_digest
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
 from taskctl.metrics import wilson_interval
+from tests.evaluation.dying_task import die
 
 SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0, world="ideal")
 
 
 def _results(out: Path) -> dict[tuple[str, str, str, int], dict[str, Any]]:
-    """Trial results by key, without the wall time (the only field allowed to differ) and the
-    record's check (a hash over it)."""
+    """Trial results by key, without the wall times (the only fields allowed to differ: the run's
+    and the cell build's in it) and the record's check (a hash over them)."""
     lines = (out / "trials.jsonl").read_text().splitlines()
     assert "header" in json.loads(lines[0])
     recs = {}
     for ln in lines[1:]:
         r = json.loads(ln)
         r["result"].pop("wall_s")
+        r["result"].pop("setup_s")
         r.pop("check")
         recs[(r["kind"], r["method"], r["perturb"], r["index"])] = r
     return recs
@@ -307,12 +313,67 @@ def test_resume_after_interruption(serial_run: Path, tmp_path: Path) -> None:
     assert again["runs"]["this_call"] == 0
 
 
-def test_ray_backend_local_instance(serial_run: Path, tmp_path: Path) -> None:
-    pytest.importorskip("ray", reason="Ray is not installed (pip install 'taskctl[ray]')")
-    args = PaperArgs(starts=2, methods=("ppo",), pipeline_seeds=0, budget_s=2.0)
-    shutil.rmtree(tmp_path, ignore_errors=True)
-    res = run_paper(args, tmp_path, workers=2, backend="ray", progress=False, figures=False)
-    assert res["complete"] and res["runs"]["this_call"] == 2
-    ours = _results(tmp_path)
-    ref = {k: v for k, v in _results(serial_run).items() if k[1] == "ppo"}
-    assert ours == ref
+def test_a_dead_worker_is_an_error_not_a_hang() -> None:
+    tasks = [{"index": i} for i in range(4)]
+    with pytest.raises(RunError, match="a worker process died.*rerun the same command to resume"):
+        list(_execute_pool(tasks, 2, fn=die))
+
+
+def test_cells_are_built_once_per_worker(serial_run: Path) -> None:
+    recs = [json.loads(ln)["result"] for ln in (serial_run / "trials.jsonl").read_text().splitlines()[1:]]
+    built = [r for r in recs if r["setup_s"] > 0]
+    assert len(recs) == 6 and len(built) == 1  # spiral and PPO share the one cell, grasped once
+    assert all(0 <= r["setup_s"] < r["wall_s"] for r in recs)
+
+
+@pytest.fixture
+def ray_cluster(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """A Ray cluster of two nodes with one CPU each on this machine (as `ray start --head` and
+    `ray start --address` would make on two); its address in RAY_ADDRESS, as `--address auto` reads it."""
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # read at import: the nodes listen on 127.0.0.1 only
+    try:
+        from ray.cluster_utils import Cluster
+    except ModuleNotFoundError:
+        if os.environ.get("CI"):
+            pytest.fail("Ray is not installed, but CI installs the ray extra (Makefile: pip install -e '.[dev,ray]')")
+        pytest.skip("Ray is not installed (pip install 'taskctl[ray]'); CI installs it and runs this test")
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # inherited by the nodes' workers
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        monkeypatch.setenv("RAY_ADDRESS", cluster.address)
+        yield cluster.address
+    finally:
+        cluster.shutdown()
+
+
+def test_ray_cluster_gives_the_local_backends_results(serial_run: Path, tmp_path: Path, ray_cluster: str,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    from taskctl.cli import main
+
+    argv = ["eval", "paper", "--out", str(tmp_path), "--starts", "2", "--methods", "spiral", "ppo",
+            "--pipeline-seeds", "0", "--budget-s", "2", "--world", "ideal", "--no-progress",
+            "--backend", "ray", "--address", "auto"]
+    assert main(argv) == 0
+    assert "6/6 runs done" in capsys.readouterr().out
+    assert _results(tmp_path) == _results(serial_run)  # the same records as one local worker's
+
+
+def test_ray_address_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    from taskctl.cli import main
+
+    assert main(["eval", "paper", "--out", str(tmp_path / "a"), "--address", "auto"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "only with --backend ray" in err[0]
+    if importlib.util.find_spec("ray") is None:
+        assert main(["eval", "paper", "--out", str(tmp_path / "b"), "--backend", "ray", "--starts", "1",
+                     "--methods", "spiral", "--pipeline-seeds", "0", "--no-progress"]) == 2
+        assert "pip install 'taskctl[ray]'" in capsys.readouterr().err
+        return
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)  # and no cluster is running here (the fixture's is gone)
+    assert main(["eval", "paper", "--out", str(tmp_path / "b"), "--backend", "ray", "--address", "auto",
+                 "--starts", "1", "--methods", "spiral", "--pipeline-seeds", "0", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--address auto: no Ray cluster there" in err[-1] and "ray start --head" in err[-1]

@@ -1,8 +1,8 @@
 """Where the tasks run: in this process, a process pool (spawn) or Ray; and what a worker does.
 
-A worker keeps one grasped cell per (method, scene perturbation) and restores its snapshot
-before each trial, so a trial's outcome depends only on its task (method, start, seed), not
-on the worker that ran it nor on the order. Executors yield records as they finish.
+A worker keeps one grasped cell per backend (world and scene perturbation), shared by all
+methods, and restores its snapshot before each trial, so a trial's outcome depends only on its
+task (method, start, seed), not on the worker that ran it nor on the order. Executors yield records as they finish.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -18,7 +18,7 @@ import numpy as np
 from hw.capabilities import SeededNoise
 from taskctl import keys
 from taskctl.assembly import load_run_config, run_assembly
-from taskctl.errors import ConfigError
+from taskctl.errors import ConfigError, RunError
 from taskctl.evaluation.paper.published import STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import METHODS, row_method
 from taskctl.evaluation.perturbations import Perturbation, parse_perturbation
@@ -27,24 +27,41 @@ from taskctl.training.trials import AlignTrials, slid_off
 #: Blackboard keys a trial reads or writes: cleared before each trial so none leaks from the last.
 _TRIAL_KEYS = ("ALIGN_PATH", "ALIGN_TIME", "ALIGN_STEPS", "CONTACT_HEIGHT", "PEG_TOP_Z")
 
-_CELLS: dict[tuple[str, str], Any] = {}  # per worker process: (method, backend key) -> AlignTrials
+_CELLS: dict[str, Any] = {}  # per worker process: backend key (world, scene perturbation) -> AlignTrials
 _MAX_CELLS = 6
 
 
-def _cell(method: str, pert: Perturbation | None, world: str = "realistic") -> Any:
-    """This process's AlignTrials for the method (and scene perturbation), built once and kept;
-    a row's Align overrides are set per trial (policy-only and assisted share the cell)."""
+def _cell(method: str, pert: Perturbation | None, world: str = "realistic") -> tuple[Any, float]:
+    """This process's cell for the world and scene perturbation, set up for ``method``; and the
+    seconds spent building it now (0 when it was there).
+
+    One cell per backend, built (and grasped) once and shared by every method and row: a trial
+    restores the grasped snapshot first, and the method, policy and Align overrides are set per
+    trial, so it does not matter which trials the cell ran before (the policy weights stay
+    loaded in the cell's ``models``).
+    """
 
     backend = {**(pert.backend() if pert is not None else {}), "world": world}
-    key = (method, json.dumps(backend, sort_keys=True))
+    key = json.dumps(backend, sort_keys=True)
+    align_method, folder = METHODS[method]
+    built = 0.0
     if key in _CELLS:
         _CELLS[key] = _CELLS.pop(key)  # most recently used last
-        return _CELLS[key]
-    while len(_CELLS) >= _MAX_CELLS:
+    else:
+        while len(_CELLS) >= _MAX_CELLS:
+            _CELLS.pop(next(iter(_CELLS))).close()
+        t0 = time.perf_counter()
+        _CELLS[key] = AlignTrials(align_method, folder, backend={"type": "pybullet", **backend})
+        built = time.perf_counter() - t0
+    cell = _CELLS[key]
+    cell.method, cell.policy = align_method, folder
+    return cell, built
+
+
+def close_cells() -> None:
+    """Shut down this process's cells (the next trial builds a new one)."""
+    while _CELLS:
         _CELLS.pop(next(iter(_CELLS))).close()
-    align_method, folder = METHODS[method]
-    _CELLS[key] = AlignTrials(align_method, folder, backend={"type": "pybullet", **backend})
-    return _CELLS[key]
 
 
 def _one_thread() -> None:
@@ -56,23 +73,30 @@ def _one_thread() -> None:
 
 
 def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
-    """Run one task (an align trial or a pipeline run) in this process; return its JSON record."""
+    """Run one task (an align trial or a pipeline run) in this process; return its JSON record.
+
+    Its result's ``wall_s`` is the task's wall time, ``setup_s`` the part of it spent building
+    this worker's cell (0 when the cell was already there): the only fields that may differ
+    between two runs of the same task.
+    """
     _one_thread()
     wall0 = time.perf_counter()
     if task["kind"] == "pipeline":
-        result = _pipeline_run(task)
+        result, setup_s = _pipeline_run(task), 0.0
     else:
-        result = _align_trial(task)
+        result, setup_s = _align_trial(task)
     result["wall_s"] = round(time.perf_counter() - wall0, 3)
+    result["setup_s"] = round(setup_s, 3)
     return {k: task[k] for k in ("kind", "method", "perturb", "index", "start_mm", "seed", "policy_id")} | {
         "result": result}
 
 
-def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
+def _align_trial(task: Mapping[str, Any]) -> tuple[dict[str, Any], float]:
+    """The trial's result, and the seconds spent building this worker's cell for it (0: reused)."""
     import py_trees
 
     pert = parse_perturbation(task["perturb"]) if task["perturb"] else None
-    cell = _cell(row_method(task["method"]), pert, str(task.get("world", "realistic")))
+    cell, setup_s = _cell(row_method(task["method"]), pert, str(task.get("world", "realistic")))
     cell.align_overrides = dict(task.get("align", {}))
     bb = py_trees.blackboard.Blackboard
     for name in _TRIAL_KEYS:
@@ -91,7 +115,7 @@ def _align_trial(task: Mapping[str, Any]) -> dict[str, Any]:
     res.pop("start_mm", None)
     if int(task["index"]) >= TRAJ_STARTS:  # the figures draw the first starts' paths; the log stays small
         res.pop("measured_path_mm", None)
-    return dict(res)
+    return dict(res), setup_s
 
 
 def _pipeline_run(task: Mapping[str, Any]) -> dict[str, Any]:
@@ -123,22 +147,67 @@ def _execute_serial(tasks: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]
         yield run_task(t)
 
 
-def _execute_pool(tasks: Sequence[dict[str, Any]], workers: int) -> Iterator[dict[str, Any]]:
+def _execute_pool(tasks: Sequence[dict[str, Any]], workers: int,
+                  fn: Callable[[Mapping[str, Any]], dict[str, Any]] = run_task) -> Iterator[dict[str, Any]]:
+    """``fn`` of each task in ``workers`` spawned processes, each taking the next task as it
+    finishes one. A worker that dies (a crash, the OOM killer) ends the evaluation with an error
+    instead of a hang; the runs finished by then are in the log, and a rerun resumes."""
     import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the spawned workers
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    ctx = mp.get_context("spawn")
-    pool = ctx.Pool(workers)
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    finished = False
     try:
-        yield from pool.imap_unordered(run_task, tasks, chunksize=1)
-        pool.close()
+        pending = {pool.submit(fn, t) for t in tasks}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield fut.result()
+        finished = True
+    except BrokenProcessPool:
+        raise RunError("eval paper: a worker process died (killed, out of memory or crashed); the runs "
+                       "finished so far are in the log: rerun the same command to resume") from None
+    finally:
+        if not finished:  # stopped early (an error, Ctrl-C): end the running trials too
+            procs = getattr(pool, "_processes", None) or {}  # no public way to stop a running task
+            for proc in list(procs.values()):
+                proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ready(_: int) -> float:
+    """An empty task: what a worker costs before its first trial (process start, imports, torch)."""
+    _one_thread()
+    time.sleep(0.5)  # hold this worker so that each of the pool's gets one task
+    return time.perf_counter()
+
+
+def startup_seconds(workers: int) -> float:
+    """Wall seconds from starting a pool of ``workers`` spawned processes until each has run an
+    empty task (the workers start side by side): a worker's start-up before its first trial."""
+    import multiprocessing as mp
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    t0 = time.perf_counter()
+    pool = mp.get_context("spawn").Pool(workers)
+    try:
+        pool.map(_ready, range(workers), chunksize=1)
+        return max(0.0, time.perf_counter() - t0 - 0.5)
     finally:
         pool.terminate()
         pool.join()
 
 
 def _execute_ray(tasks: Sequence[dict[str, Any]], workers: int, address: str | None) -> Iterator[dict[str, Any]]:
+    """Each task a Ray task of one CPU: on the cluster at ``address`` (``auto``: ``RAY_ADDRESS``, else
+    the cluster ``ray start`` started on this machine), whose CPUs decide how many run at once;
+    without an address, on a local instance of ``workers`` CPUs started for this call."""
+    if not address:  # read when Ray is imported: a local instance listens on the loopback address only
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
     except ModuleNotFoundError:
@@ -146,7 +215,12 @@ def _execute_ray(tasks: Sequence[dict[str, Any]], workers: int, address: str | N
     started = not ray.is_initialized()
     if started:
         if address:
-            ray.init(address=address, log_to_driver=False)
+            try:
+                ray.init(address=address, log_to_driver=False)
+            except ConnectionError as exc:
+                raise ConfigError(f"--address {address}: no Ray cluster there ({exc}); start one with "
+                                  "`ray start --head` (see the README), or leave --address out for a local "
+                                  "instance") from None
         else:  # a local instance with one CPU per worker
             os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the local raylet's workers
             os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
