@@ -9,8 +9,9 @@ count's, measured minutes apart in the same process.
 Where the time goes, per worker count (worker-seconds: ``workers * wall``):
 ``cells_s`` building the workers' grasped cells (each worker builds its own, once), ``trials_s``
 the trials themselves, ``startup_s`` a worker's process start and imports (measured apart, by a
-pool of as many workers running an empty task), and ``idle_s`` the rest: workers waiting at the
-end for the last, long trials and the parent's log writing.
+pool of as many workers running an empty task; 0 for one worker, which is this process, and not
+measured for Ray), and ``idle_s`` the rest: workers waiting at the end for the last, long
+trials, the parent's log writing (and, with Ray, starting the instance).
 
 The machine's other load is measured, not assumed: the CPU-seconds the whole machine spent busy
 during each call (``/proc/stat``) minus this process's and its workers' own (``getrusage``),
