@@ -15,7 +15,10 @@ trials, the parent's log writing (and, with Ray, starting the instance).
 
 The machine's other load is measured, not assumed: the CPU-seconds the whole machine spent busy
 during each call (``/proc/stat``) minus this process's and its workers' own (``getrusage``),
-as a mean number of busy cores (``other_load_cores``), beside the load averages.
+as a mean number of busy cores (``other_load_cores``), beside the load averages. Wall-time
+speed-ups mean little when that load takes the cores; ``cpu_s_per_run`` (this process's and its
+workers' CPU-seconds per run) does not depend on it, and says what running in parallel costs
+in extra work (each worker's start-up and cell).
 """
 
 from __future__ import annotations
@@ -85,7 +88,7 @@ def _one_count(args: PaperArgs, out: Path, workers: int, backend: str) -> dict[s
             "worker_s": {"total": round(workers * wall, 2), "cells_s": round(cells_s, 2),
                          "trials_s": round(task_s - cells_s, 2)},
             "cells_built": sum(1 for r in recs if float(r.get("setup_s", 0.0)) > 0),
-            "own_cpu_s": round(own1 - own0, 2),
+            "own_cpu_s": round(own1 - own0, 2), "cpu_s_per_run": round((own1 - own0) / max(1, len(recs)), 2),
             "other_load_cores": None if other is None else round(other, 2),
             "loadavg_1min": [round(load0[0], 2), round(load1[0], 2)]}
 
@@ -104,8 +107,10 @@ def bench_eval(*, workers: Sequence[int] = (1, 2), starts: int = 4, methods: Seq
         results: list[dict[str, dict[str, Any]]] = []
         for n in workers:
             out = root / f"workers{n}"
+            # before the count, so that its processes' CPU time is not counted as the count's
+            startup = n * startup_seconds(n) if backend == "local" and n > 1 else 0.0
             c = _one_count(args, out, n, backend)
-            c["worker_s"]["startup_s"] = round(n * startup_seconds(n), 2) if backend == "local" and n > 1 else 0.0
+            c["worker_s"]["startup_s"] = round(startup, 2)
             ws = c["worker_s"]
             ws["idle_s"] = round(ws["total"] - ws["cells_s"] - ws["trials_s"] - ws["startup_s"], 2)
             counts.append(c)

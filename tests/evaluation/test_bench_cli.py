@@ -101,6 +101,7 @@ def test_bench_eval_reports_runs_per_minute_and_where_the_time_goes(tmp_path: Pa
         assert ws["total"] == pytest.approx(c["workers"] * c["wall_s"], abs=0.05)
         assert sum(ws[k] for k in ("startup_s", "cells_s", "trials_s", "idle_s")) == pytest.approx(ws["total"], abs=0.05)
         assert c["other_load_cores"] is not None and c["other_load_cores"] >= 0  # /proc/stat on Linux
+        assert 0 < c["cpu_s_per_run"] * c["runs"] <= c["workers"] * c["wall_s"] * 1.2  # about one core a worker at most
     assert one["worker_s"]["startup_s"] == 0 and two["worker_s"]["startup_s"] > 0  # 1 worker: this process
     assert res["workload"]["command"].startswith("taskctl eval paper --out DIR --starts 1 --seed 0")
 
