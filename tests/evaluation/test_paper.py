@@ -331,6 +331,7 @@ def ray_cluster(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
     """A Ray cluster of two nodes with one CPU each on this machine (as `ray start --head` and
     `ray start --address` would make on two); its address in RAY_ADDRESS, as `--address auto` reads it."""
     monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # read at import: the nodes listen on 127.0.0.1 only
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")  # nothing sent out
     try:
         from ray.cluster_utils import Cluster
     except ModuleNotFoundError:

@@ -206,7 +206,10 @@ def _execute_ray(tasks: Sequence[dict[str, Any]], workers: int, address: str | N
     """Each task a Ray task of one CPU: on the cluster at ``address`` (``auto``: ``RAY_ADDRESS``, else
     the cluster ``ray start`` started on this machine), whose CPUs decide how many run at once;
     without an address, on a local instance of ``workers`` CPUs started for this call."""
-    if not address:  # read when Ray is imported: a local instance listens on the loopback address only
+    # read when Ray is imported or an instance starts: no usage statistics sent out (Ray's default
+    # is to send them), and a local instance listens on the loopback address only
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if not address:
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
