@@ -89,7 +89,8 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"{c['workers']} worker(s): {c['runs']} runs in {c['wall_s']:.1f} s = {c['runs_per_min']:.2f} runs/min "
               f"(x{c['speedup']:.2f}); worker-s {ws['total']:.1f}: start-up {ws['startup_s']:.1f}, cells "
               f"{ws['cells_s']:.1f} ({c['cells_built']} built), trials {ws['trials_s']:.1f}, idle {ws['idle_s']:.1f}; "
-              f"{c['cpu_s_per_run']:.1f} CPU-s per run; other load {load} cores of {res['cpus']}")
+              f"{c['cpu_s_per_run']:.1f} CPU-s per run; other load {load} cores of {res['cpus']}"
+              + (f"; free cores would give x{c['free_cores_bound']:.2f} (projected)" if "free_cores_bound" in c else ""))
     print(f"records identical across worker counts: {res['identical_results']}")
     if args.json:
         write_json(args.json, res)

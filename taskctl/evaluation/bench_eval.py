@@ -18,7 +18,10 @@ during each call (``/proc/stat``) minus this process's and its workers' own (``g
 as a mean number of busy cores (``other_load_cores``), beside the load averages. Wall-time
 speed-ups mean little when that load takes the cores; ``cpu_s_per_run`` (this process's and its
 workers' CPU-seconds per run) does not depend on it, and says what running in parallel costs
-in extra work (each worker's start-up and cell).
+in extra work (each worker's start-up and cell). ``free_cores_bound`` is a projection, not a
+measurement: the speed-up the one-worker count's own trial times would give on that many free
+cores, scheduled as the pool schedules them (each worker starting late by its measured start-up
+and cell build): the ceiling that the few long trials at the end of a small evaluation set.
 """
 
 from __future__ import annotations
@@ -80,6 +83,7 @@ def _one_count(args: PaperArgs, out: Path, workers: int, backend: str) -> dict[s
     wall = time.perf_counter() - t0
     busy1, own1, load1 = _busy_cpu_s(), _own_cpu_s(), os.getloadavg()
     recs = [json.loads(ln)["result"] for ln in (out / "trials.jsonl").read_text().splitlines()[1:]]
+    trial_walls = [float(r["wall_s"]) - float(r.get("setup_s", 0.0)) for r in recs]  # in the order they finished
     task_s = sum(float(r["wall_s"]) for r in recs)
     cells_s = sum(float(r.get("setup_s", 0.0)) for r in recs)
     other = None if busy0 is None or busy1 is None else max(0.0, (busy1 - busy0) - (own1 - own0)) / wall
@@ -90,7 +94,17 @@ def _one_count(args: PaperArgs, out: Path, workers: int, backend: str) -> dict[s
             "cells_built": sum(1 for r in recs if float(r.get("setup_s", 0.0)) > 0),
             "own_cpu_s": round(own1 - own0, 2), "cpu_s_per_run": round((own1 - own0) / max(1, len(recs)), 2),
             "other_load_cores": None if other is None else round(other, 2),
-            "loadavg_1min": [round(load0[0], 2), round(load1[0], 2)]}
+            "loadavg_1min": [round(load0[0], 2), round(load1[0], 2)], "_trial_walls": trial_walls}
+
+
+def list_schedule(durations: Sequence[float], workers: int, overhead: float) -> float:
+    """When the last of ``durations`` ends, each task in turn going to the first free of ``workers``
+    that each start ``overhead`` late (the pool's dynamic scheduling, as on free cores)."""
+    free = [overhead] * workers
+    for d in durations:
+        i = free.index(min(free))
+        free[i] += d
+    return max(free)
 
 
 def bench_eval(*, workers: Sequence[int] = (1, 2), starts: int = 4, methods: Sequence[str] = ("spiral", "ppo"),
@@ -116,8 +130,18 @@ def bench_eval(*, workers: Sequence[int] = (1, 2), starts: int = 4, methods: Seq
             counts.append(c)
             results.append(trial_results(out))
     base = counts[0]["runs_per_min"]
+    first = counts[0]
+    walls = first.pop("_trial_walls")
+    cell = first["worker_s"]["cells_s"] / max(1, first["cells_built"])
+    for c in counts[1:]:
+        c.pop("_trial_walls")
     for c in counts:
         c["speedup"] = round(c["runs_per_min"] / base, 3)
+        # what free cores would give: the first (one-worker, in-order) count's trial times list-scheduled
+        # on this many workers, each starting late by its measured start-up and a cell build
+        if workers[0] == 1:
+            late = c["worker_s"]["startup_s"] / c["workers"] + cell
+            c["free_cores_bound"] = round(first["wall_s"] / list_schedule(walls, c["workers"], late), 3)
     return {"workload": {"starts": starts, "methods": list(methods), "seed": seed, "budget_s": budget_s,
                          "world": world, "policy_only": False, "pipeline_seeds": 0, "backend": backend,
                          "command": args.command("DIR", workers[0], backend)},

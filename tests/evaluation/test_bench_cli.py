@@ -103,7 +103,17 @@ def test_bench_eval_reports_runs_per_minute_and_where_the_time_goes(tmp_path: Pa
         assert c["other_load_cores"] is not None and c["other_load_cores"] >= 0  # /proc/stat on Linux
         assert 0 < c["cpu_s_per_run"] * c["runs"] <= c["workers"] * c["wall_s"] * 1.2  # about one core a worker at most
     assert one["worker_s"]["startup_s"] == 0 and two["worker_s"]["startup_s"] > 0  # 1 worker: this process
+    assert one["free_cores_bound"] == pytest.approx(1.0, abs=0.05) and 0 < two["free_cores_bound"] <= 2.0
     assert res["workload"]["command"].startswith("taskctl eval paper --out DIR --starts 1 --seed 0")
+
+
+def test_list_schedule_is_the_pools_dynamic_scheduling() -> None:
+    from taskctl.evaluation.bench_eval import list_schedule
+
+    assert list_schedule([1.0, 1.0, 1.0, 1.0], 2, 0.5) == 2.5
+    assert list_schedule([4.0, 1.0, 1.0, 1.0], 2, 0.0) == 4.0  # the long one first: the others fill the gap
+    assert list_schedule([1.0, 1.0, 1.0, 4.0], 2, 0.0) == 5.0  # last: the tail a small evaluation pays
+    assert list_schedule([2.0, 3.0], 1, 1.0) == 6.0
 
 
 def test_bench_eval_rejects_bad_counts(capsys: pytest.CaptureFixture[str]) -> None:
