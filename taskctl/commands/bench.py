@@ -62,6 +62,9 @@ def _add_eval(bs: Any) -> None:
     ev.add_argument("--budget-s", type=float, default=50.0, help="stage-2 budget per trial (s, default 50)")
     ev.add_argument("--world", choices=("realistic", "ideal"), default="realistic")
     ev.add_argument("--backend", choices=("local", "ray"), default="local")
+    ev.add_argument("--from-log", type=Path, default=None, metavar="DIR",
+                    help="run nothing: project the worker counts' speed-up from an `eval paper --out DIR` log's "
+                         "measured run times, scheduled as the pool schedules them")
     ev.add_argument("--json", type=Path, default=None, help="write the results here")
     ev.set_defaults(func=_eval)
 
@@ -72,7 +75,7 @@ def _eval(args: argparse.Namespace) -> int:
 
     from taskctl.commands import checks
     from taskctl.errors import ConfigError
-    from taskctl.evaluation.bench_eval import bench_eval
+    from taskctl.evaluation.bench_eval import bench_eval, schedule_log
     from taskctl.io import write_json
 
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0))
@@ -81,6 +84,14 @@ def _eval(args: argparse.Namespace) -> int:
     checks.outputs(files={"--json": args.json})
     if not (math.isfinite(args.budget_s) and args.budget_s > 0):
         raise ConfigError(f"--budget-s must be a positive number of seconds, got {args.budget_s}")
+    if args.from_log is not None:
+        proj = schedule_log(args.from_log, args.workers)
+        print(f"{proj['log']}: {proj['runs']} runs, {proj['run_wall_s_total']:.0f} s of run wall time (longest "
+              f"{proj['longest_run_s']:.1f} s); on free cores, projected: " + ", ".join(
+                  f"{n} worker(s) x{b:.2f}" for n, b in proj["free_cores_bound"].items()))
+        if args.json:
+            write_json(args.json, proj)
+        return 0
     res = bench_eval(workers=args.workers, starts=args.starts, methods=args.methods, seed=args.seed,
                      budget_s=args.budget_s, world=args.world, backend=args.backend)
     for c in res["counts"]:

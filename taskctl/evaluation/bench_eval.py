@@ -107,6 +107,21 @@ def list_schedule(durations: Sequence[float], workers: int, overhead: float) -> 
     return max(free)
 
 
+def schedule_log(folder: Path, workers: Sequence[int] = (1, 2)) -> dict[str, Any]:
+    """The free-cores projection for an evaluation that has run: its log's measured run times
+    (``wall_s``, the cell builds in them) list-scheduled in the log's order on each worker count.
+    Nothing is run; the ratio is to the count's sum (one worker doing every run)."""
+    log = Path(folder) / "trials.jsonl"
+    if not log.is_file():
+        raise ConfigError(f"--from-log {folder}: no trials.jsonl there (a `taskctl eval paper --out` folder)")
+    walls = [float(json.loads(ln)["result"]["wall_s"]) for ln in log.read_text(encoding="utf-8").splitlines()[1:]]
+    if not walls:
+        raise ConfigError(f"--from-log {folder}: the log holds no runs")
+    total = sum(walls)
+    return {"log": str(log), "runs": len(walls), "run_wall_s_total": round(total, 1), "longest_run_s": max(walls),
+            "free_cores_bound": {str(n): round(total / list_schedule(walls, n, 0.0), 3) for n in workers}}
+
+
 def bench_eval(*, workers: Sequence[int] = (1, 2), starts: int = 4, methods: Sequence[str] = ("spiral", "ppo"),
                seed: int = 0, budget_s: float = 50.0, world: str = "realistic", backend: str = "local",
                work: Path | None = None) -> dict[str, Any]:

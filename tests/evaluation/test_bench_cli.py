@@ -116,6 +116,18 @@ def test_list_schedule_is_the_pools_dynamic_scheduling() -> None:
     assert list_schedule([2.0, 3.0], 1, 1.0) == 6.0
 
 
+def test_bench_eval_from_a_log_runs_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    walls = [4.0, 1.0, 1.0, 1.0, 1.0]
+    lines = [json.dumps({"header": {}})] + [json.dumps({"result": {"wall_s": w}}) for w in walls]
+    (tmp_path / "trials.jsonl").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "proj.json"
+    assert main(["bench", "eval", "--from-log", str(tmp_path), "--workers", "1", "2", "3", "--json", str(out)]) == 0
+    proj = json.loads(out.read_text())
+    assert proj["runs"] == 5 and proj["free_cores_bound"] == {"1": 1.0, "2": 2.0, "3": 2.0}  # 8 s, then the 4 s one
+    assert main(["bench", "eval", "--from-log", str(tmp_path / "nowhere")]) == 2
+    assert "no trials.jsonl there" in capsys.readouterr().err
+
+
 def test_bench_eval_rejects_bad_counts(capsys: pytest.CaptureFixture[str]) -> None:
     for argv in (["--workers", "0"], ["--starts", "0"], ["--budget-s", "nan"]):
         assert main(["bench", "eval", *argv]) == 2
