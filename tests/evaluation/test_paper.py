@@ -12,6 +12,7 @@ import dataclasses
 import importlib.util
 import json
 import os
+import signal
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -339,6 +340,7 @@ def ray_cluster(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
             pytest.fail("Ray is not installed, but CI installs the ray extra (Makefile: pip install -e '.[dev,ray]')")
         pytest.skip("Ray is not installed (pip install 'taskctl[ray]'); CI installs it and runs this test")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")  # inherited by the nodes' workers
+    sigterm = signal.getsignal(signal.SIGTERM)  # the nodes started in this process install their own
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     try:
         cluster.add_node(num_cpus=1)
@@ -347,6 +349,7 @@ def ray_cluster(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
         yield cluster.address
     finally:
         cluster.shutdown()
+        signal.signal(signal.SIGTERM, sigterm)
 
 
 def test_ray_cluster_gives_the_local_backends_results(serial_run: Path, tmp_path: Path, ray_cluster: str,
@@ -356,9 +359,11 @@ def test_ray_cluster_gives_the_local_backends_results(serial_run: Path, tmp_path
     argv = ["eval", "paper", "--out", str(tmp_path), "--starts", "2", "--methods", "spiral", "ppo",
             "--pipeline-seeds", "0", "--budget-s", "2", "--world", "ideal", "--no-progress",
             "--backend", "ray", "--address", "auto"]
+    before = signal.getsignal(signal.SIGTERM)
     assert main(argv) == 0
     assert "6/6 runs done" in capsys.readouterr().out
     assert _results(tmp_path) == _results(serial_run)  # the same records as one local worker's
+    assert signal.getsignal(signal.SIGTERM) is before  # Ray's handler is not left behind
 
 
 def test_ray_address_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
@@ -216,6 +218,7 @@ def _execute_ray(tasks: Sequence[dict[str, Any]], workers: int, address: str | N
     except ModuleNotFoundError:
         raise ConfigError("--backend ray needs Ray: pip install 'taskctl[ray]' (or pip install 'ray>=2.9')") from None
     started = not ray.is_initialized()
+    sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own SIGTERM handler and leaves it
     if started:
         if address:
             try:
@@ -239,3 +242,5 @@ def _execute_ray(tasks: Sequence[dict[str, Any]], workers: int, address: str | N
             ray.cancel(ref, force=True)
         if started:
             ray.shutdown()
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, sigterm)
