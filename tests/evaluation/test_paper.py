@@ -348,8 +348,14 @@ def ray_cluster(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
         monkeypatch.setenv("RAY_ADDRESS", cluster.address)
         yield cluster.address
     finally:
-        cluster.shutdown()
-        signal.signal(signal.SIGTERM, sigterm)
+        try:
+            import ray
+
+            if ray.is_initialized():  # a failed run's driver: the cluster refuses to stop under it
+                ray.shutdown()
+            cluster.shutdown()
+        finally:
+            signal.signal(signal.SIGTERM, sigterm)
 
 
 def test_ray_cluster_gives_the_local_backends_results(serial_run: Path, tmp_path: Path, ray_cluster: str,
