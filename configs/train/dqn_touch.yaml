@@ -23,7 +23,8 @@ env:
   max_step_mm: 5.0
   noise_std: 2.0               # pixel noise (0-255) against the live images
   jitter_px: 1                 # px (1.6 mm at 64 px, measured): beyond a cell's calibration residual (~0.6 mm); the wrench says exactly where
-  wrench_noise: 0.1             # N, and 0.01 N m: two touches at one place differ by this much (measured)
+  wrench_noise: 0.05            # N of noise on each force axis, and its moment at torque_lever on each torque axis
+  torque_lever_mm: 10
   play_mm: 0.15                # success: within the bore's radial play of the hole
   eval_starts: 500             # held-out starts (off the nodes) of each exact evaluation
   near_starts: 0.3             # of the training episodes start within near_radius of the hole

@@ -92,6 +92,7 @@ class EnvParams:
     eval_starts: int = positive(500)  # held-out starts of the exact evaluation on a touch grid
     near_starts: float = nonnegative(0.0)  # touch grids: the fraction of episodes starting near the hole
     near_radius: float = positive(0.002)  # m (YAML near_radius_mm)
+    torque_lever: float = positive(0.1)  # m (YAML torque_lever_mm): the wrench noise's torque = its force x this
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -156,7 +157,7 @@ def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ())
         return TouchGridEnv([grid, *more], jitter_px=e.jitter_px, action_mode="discrete" if config.algo == "dqn" else "continuous",
                             max_steps=e.max_steps, beta=e.beta, max_step=e.max_step, noise_std=e.noise_std,
                             wrench_noise=e.wrench_noise, play=e.play, near_starts=e.near_starts,
-                            near_radius=e.near_radius)
+                            near_radius=e.near_radius, torque_lever=e.torque_lever)
     return OfflineGridEnv(
         grid,
         action_mode="discrete" if config.algo == "dqn" else "continuous",

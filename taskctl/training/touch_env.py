@@ -133,7 +133,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
     def __init__(self, grid: GridData | Sequence[GridData], *, action_mode: ActionMode = "discrete",
                  max_steps: int = DEFAULT_MAX_STEPS, beta: float = DEFAULT_BETA, max_step: float = DEFAULT_MAX_STEP,
                  noise_std: float = 0.0, wrench_noise: float = 0.0, jitter_px: int = 0, play: float = PLAY,
-                 near_starts: float = 0.0, near_radius: float = 0.002, render_mode: str | None = None) -> None:
+                 near_starts: float = 0.0, near_radius: float = 0.002, torque_lever: float = TORQUE_LEVER,
+                 render_mode: str | None = None) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
         if max_steps < 1 or max_step <= 0 or beta < 0 or noise_std < 0 or wrench_noise < 0 or play <= 0:
@@ -141,6 +142,9 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         if not 0.0 <= near_starts <= 1.0 or near_radius <= MIN_START:
             raise ValueError(f"near_starts in [0, 1] and near_radius > {MIN_START} m required")
         self.near_starts, self.near_radius = float(near_starts), float(near_radius)
+        if torque_lever <= 0:
+            raise ValueError("torque_lever > 0 required")
+        self.torque_lever = float(torque_lever)
         grids = [grid] if isinstance(grid, GridData) else list(grid)
         if not grids:
             raise ValueError("TouchGridEnv: no touch record")
@@ -186,7 +190,7 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         if self.wrench_noise:
             # N, and its moment about the wrist through the ~0.1 m from the contact to the sensor:
             # measured, two touches at one place differ by about 0.1 N and 0.01 N m
-            sigma = self.wrench_noise * np.r_[np.ones(3), np.full(3, TORQUE_LEVER)] / WRENCH_SCALE
+            sigma = self.wrench_noise * np.r_[np.ones(3), np.full(3, self.torque_lever)] / WRENCH_SCALE
             w = (w + self.np_random.normal(0.0, 1.0, WRENCH_DIM) * sigma).astype(np.float32)
         return {"image": img, "wrench": w}
 
