@@ -1,7 +1,7 @@
 # One whole assembly with the shipped models: `taskctl run configs/gear_assembly.yaml`.
 task: tasks/gear_assembly.yaml
 seed: 0
-max_sim_time: 60.0             # s of simulated time
+max_sim_time: 90.0             # s of simulated time (a run that falls back to the spiral: ~75 s)
 motion:
   speed_scale: 0.6             # of the Panda's published joint limits
   tcp_offset_mm: 115.9         # flange to the held gear's bottom face

@@ -83,10 +83,10 @@ tree:
                   ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
       - selector: Align
         children:
-          - timeout: {seconds: 8}       # the policy takes well under 1 s when it works
+          - timeout: {seconds: 25}      # the feeling policy: ~0.45 s a touch, 10-15 touches typical, 60 at most
             name: AlignPolicy
             child:
-              Align: {method: ppo, press_force: 3.0}
+              Align: {method: ppo, policy: models/policies/ppo_touch, press_force: 3.0}
           - sequence: SpiralFallback
             children:
               - timeout: {seconds: 8}

@@ -24,6 +24,7 @@ def register(sub: Any) -> None:
     _add_faults(es)
     _add_paper(es)
     _add_paper_summary(es)
+    _add_spread(es)
 
 
 # -- taskctl eval detector --------------------------------------------------------------------------
@@ -201,7 +202,7 @@ def _add_paper(sub: Any) -> None:
     p.add_argument("--pipeline-seeds", type=int, default=20, help="whole-pipeline runs (0: none)")
     p.add_argument("--pipeline-config", default=PaperArgs.pipeline_config)
     p.add_argument("--pipeline-policy", default=None,
-                   help="Align policy for the pipeline (default: models/policies/ppo_finetuned if present, else ppo)")
+                   help="Align policy for the pipeline (default: the one the task file's Align node names)")
     p.add_argument("--budget-s", type=float, default=50.0, help="stage-2 time budget per trial (s, default 50)")
     p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
@@ -276,4 +277,36 @@ def _paper_summary(args: argparse.Namespace) -> int:
 
     write_summary(args.runs, args.out)
     print(f"wrote {args.out}")
+    return 0
+
+
+# -- taskctl eval spread ----------------------------------------------------------------------------
+
+
+def _add_spread(sub: Any) -> None:
+    p = sub.add_parser("spread", help="mean +- sd over training seeds of eval align runs on the same starts",
+                       description="Read the JSON of `taskctl eval align` runs, one per training seed of a design, "
+                                   "from the same starts (method, starts, seed, world and policy-only equal), and "
+                                   "report each seed's figures and their mean +- sd (sample sd): success rate, "
+                                   "stage-2 mean time, measured-path ATS.")
+    p.add_argument("--runs", type=Path, nargs="+", required=True, metavar="JSON", help="eval align --json outputs")
+    p.add_argument("--labels", nargs="+", default=None, help="one label per run (default: the policy folder)")
+    p.add_argument("--json", type=Path, default=None, help="write the spread here (atomically)")
+    p.add_argument("--md", type=Path, default=None, help="write the table here (markdown)")
+    p.set_defaults(func=_spread)
+
+
+def _spread(args: argparse.Namespace) -> int:
+    from taskctl.commands import checks
+    from taskctl.evaluation.spread import seed_spread, spread_markdown
+    from taskctl.io import atomic_write_text, write_json
+
+    checks.outputs(files={"--json": args.json, "--md": args.md})
+    res = seed_spread(args.runs, args.labels)
+    table = spread_markdown(res)
+    if args.json:
+        write_json(args.json, res)
+    if args.md:
+        atomic_write_text(args.md, table)
+    print(table, end="")
     return 0

@@ -32,9 +32,8 @@ def run(args: argparse.Namespace) -> int:
     data = sample_grid(cfg, args.seed, args.out, progress=not args.no_progress,
                        teach_task=args.config.parent / cfg.teach_task)
     m = data.meta
-    points = data.n_rows * data.n_cols + (int(data.fine.dropped.size) if data.fine is not None else 0)
     touch = f" + a {data.fine.dropped.shape[0]} x {data.fine.dropped.shape[1]} fine grid, touched" if data.fine is not None else ""
     print(f"wrote {args.out}: {data.n_rows} x {data.n_cols} images of {data.image_shape[1]}x{data.image_shape[0]}{touch}, "
-          f"{m['sim_time_s']:.1f} s simulated, {m['wall_time_s']:.1f} s wall, {points / max(m['wall_time_s'], 1e-9):.1f} "
-          "points/s (the paper: about 30 min on the robot)")
+          f"{m['sim_time_s']:.1f} s simulated, {m['wall_time_s']:.1f} s wall (teach-in {m['teach_wall_s']:.1f} s, "
+          f"grid {m['grid_wall_s']:.1f} s: {m['points_per_s']:.1f} points/s; the paper: about 30 min on the robot)")
     return 0

@@ -74,7 +74,7 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
         trials = [runner.trial(tuple(s), cell_seed=cell_seed(seed, i))
                   for i, s in enumerate(tqdm(draw_starts(starts, seed), desc=f"align {method}", unit="trial",
                                              disable=not progress))]
-        extra = {"mode": "sim", "seed": seed, "wall_time_s": round(time.perf_counter() - wall0, 2),
+        extra = {"mode": "sim", "seed": seed, "policy": policy, "wall_time_s": round(time.perf_counter() - wall0, 2),
                  "policy_only": method != "spiral" and overrides.get("local_search", True) is False,
                  "world": runner.world, "align_overrides": overrides,
                  "camera_resolution": (backend or {}).get("camera", {}).get("resolution", "native")}

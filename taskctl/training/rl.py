@@ -302,6 +302,7 @@ class _BestKeeper:
         self.eval_time = 0.0
         self.history: list[dict[str, Any]] = []
         self.t0 = time.perf_counter()
+        self._since: tuple[int, float] = (0, self.t0)  # (step, time) at the end of the last evaluation
         # a touch grid: held-out starts off the nodes, fixed for the run (seeded apart from training)
         self.starts = touch_starts(grid, config.env.eval_starts, seed=10_000 + config.seed) if grid.touched else None
 
@@ -309,6 +310,8 @@ class _BestKeeper:
         """Exact evaluation at ``step``; returns True when training should stop."""
         config, t0 = self.config, self.t0
         te = time.perf_counter()
+        # training throughput since the last evaluation (its own time left out)
+        train_rate = (step - self._since[0]) / (te - self._since[1]) if te > self._since[1] else 0.0
         predictor = SB3Predictor(self.model, config.env.max_step, table="fine" if self.grid.touched else "paper")
         if self.starts is not None:
             metrics = evaluate_touch(predictor, self.grid, starts=self.starts, max_steps=config.env.max_steps,
@@ -322,6 +325,7 @@ class _BestKeeper:
             "success_rate": metrics["success_rate"],
             "mean_steps": metrics["mean_steps"],
             "ats": metrics["ats"],
+            "train_steps_per_s": round(train_rate, 1),
         }
         self.history.append(row)
         self.eval_time += row["eval_s"]
@@ -334,8 +338,10 @@ class _BestKeeper:
         steps_txt = f"{metrics['mean_steps']:.1f}" if metrics["mean_steps"] is not None else "-"
         self.say(
             f"eval @ {step} steps: SR {metrics['success_rate']:.3f} ({metrics['n_success']}/{metrics['n_starts']}), "
-            f"mean steps {steps_txt}, ATS {ats_txt}{'  [best]' if improved else ''}"
+            f"mean steps {steps_txt}, ATS {ats_txt}; {train_rate:.0f} env steps/s training, eval {row['eval_s']:.1f} s"
+            f"{'  [best]' if improved else ''}"
         )
+        self._since = (step, time.perf_counter())
         self.solved_in_row = self.solved_in_row + 1 if metrics["success_rate"] >= config.target_success else 0
         return bool(config.stop_after and self.solved_in_row >= config.stop_after)
 

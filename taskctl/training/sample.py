@@ -217,6 +217,7 @@ def sample_grid(cfg: SampleConfig, seed: int, out: Path, progress: bool = True,
         servo = robot.servo()
         servo.limits = dataclasses.replace(servo.limits, lin_speed=cfg.speed)
         servo.hold_height(z)
+        wall_grid0 = time.perf_counter()  # the teach-in and the first move are over: the grid itself from here
         h, w = cfg.image_size
         touched: dict[str, Any] = {}
         if cfg.touch:
@@ -239,10 +240,14 @@ def sample_grid(cfg: SampleConfig, seed: int, out: Path, progress: bool = True,
                 robot.command(*servo.update(0.0))
                 system.step()
             images[r, col] = preprocess(_capture(system, f"cell ({r}, {col})"), (h, w))
-        wall = time.perf_counter() - wall0
+        wall_end = time.perf_counter()
+        wall, grid_wall = wall_end - wall0, wall_end - wall_grid0
+        points = cfg.rows * cfg.cols + (int(touched["fine"].dropped.size) if cfg.touch else 0)
         meta = {
             "config": config.to_dict(cfg), "seed": seed, "sim_time_s": round(system.now(), 3),
-            "wall_time_s": round(wall, 2), "taught_centre_m": taught.tolist(), "taught_peg_top_m": peg_top,
+            "wall_time_s": round(wall, 2), "teach_wall_s": round(wall_grid0 - wall0, 2),
+            "grid_wall_s": round(grid_wall, 2), "points": points,
+            "points_per_s": round(points / grid_wall, 3) if grid_wall > 0 else None, "taught_centre_m": taught.tolist(), "taught_peg_top_m": peg_top,
             "calibration_error": config.to_dict(cfg.calibration), "hover_m": cfg.hover,
             "camera": {"width": system.camera.intrinsics.width, "height": system.camera.intrinsics.height},
             "world": str(settings.get("world", "realistic")),

@@ -165,6 +165,21 @@ def test_pipeline_rows_report_aligns_attribution() -> None:
     assert pipe["success_ci95"] == [round(v, 4) for v in wilson_interval(3, 3)]
 
 
+def test_pipeline_policy_is_the_task_files_unless_asked(tmp_path: Path) -> None:
+    from taskctl.evaluation.paper.tasks import pipeline_policy
+
+    config = str(Path(__file__).parents[2] / "configs" / "gear_assembly.yaml")
+    assert pipeline_policy(PaperArgs(pipeline_config=config)) == "models/policies/ppo_touch"
+    assert pipeline_policy(PaperArgs(pipeline_config=config, pipeline_policy="models/policies/ppo")) == (
+        "models/policies/ppo")
+    spiral_only = tmp_path / "tasks" / "spiral.yaml"
+    spiral_only.parent.mkdir()
+    spiral_only.write_text("tree:\n  Align: {method: spiral}\n")
+    (tmp_path / "run.yaml").write_text("task: tasks/spiral.yaml\n")
+    with pytest.raises(ConfigError, match="no policy-driven Align node"):
+        pipeline_policy(PaperArgs(pipeline_config=str(tmp_path / "run.yaml")))
+
+
 def test_summary_puts_the_worlds_side_by_side(tmp_path: Path) -> None:
     recs = [_trial("ppo", 0, True, "local_search", 1, {"policy": 1.0, "local spiral": 3.0}, 2.0),
             _trial("ppo_policy_only", 0, False, None, 0, {"policy": 1.0}, None)]

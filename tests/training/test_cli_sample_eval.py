@@ -32,6 +32,10 @@ def test_sample_records_an_image_at_every_grid_point(small_grid: Path) -> None:
     assert all(g.images[r, c].std() > 1.0 for r in range(4) for c in range(5))
     assert not np.array_equal(g.images[2, 2], g.images[2, 3])
     assert g.meta["wall_time_s"] > 0
+    # the split: the teach-in apart from the grid, whose throughput is reported on its own
+    assert 0 < g.meta["teach_wall_s"] < g.meta["wall_time_s"] and g.meta["points"] == 20
+    assert g.meta["grid_wall_s"] <= g.meta["wall_time_s"] - g.meta["teach_wall_s"] + 0.01
+    assert g.meta["points_per_s"] == pytest.approx(20 / g.meta["grid_wall_s"], rel=0.01)
     # the teach-in found the peg by itself (detect, approach, search): within the 0.15 mm play
     # plus the probes' resolution of the true axis (truth read here for scoring only)
     system = registry.create({"type": "pybullet", "scene": {"seed": 0}}, "test")

@@ -198,8 +198,13 @@ def offline_metrics(methods: tuple[str, ...]) -> dict[str, Any]:
             continue
         path = resolve(folder) / "manifest.json"
         if path.is_file():
-            metrics = json.loads(path.read_text(encoding="utf-8")).get("metrics") or {}
-            out[m] = {k: metrics.get(k) for k in ("n_starts", "success_rate", "ats", "mean_steps")}
+            manifest = json.loads(path.read_text(encoding="utf-8"))
+            metrics = manifest.get("metrics") or {}
+            # a feeling policy's exact evaluations ran on a cell it never trained on (config.eval_grid),
+            # from starts drawn off the record's nodes; an image-only one's on its training grid's cells
+            eval_grid = (manifest.get("config") or {}).get("eval_grid")
+            out[m] = {**{k: metrics.get(k) for k in ("n_starts", "success_rate", "ats", "mean_steps")},
+                      "held_out": bool(eval_grid and manifest.get("obs_wrench")), "eval_grid": eval_grid}
     return out
 
 

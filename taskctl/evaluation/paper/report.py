@@ -170,14 +170,17 @@ def _offline(results: Mapping[str, Any]) -> list[str]:
     if not off:
         return []
     lines = ["## Offline (the grid env)", "",
-             "From the policies' manifests: the offline grid env from every start cell of the grid the policy was "
-             "trained on. **These are training cells, not held-out positions**: the grid's images exist only at its "
-             "1 mm nodes, so an off-node start would need new renders; the physics-sim rows above are the held-out "
-             "test (continuous starts, a re-calibrated cell per trial).", "",
-             "| policy | start cells | SR | ATS | mean steps |", "| --- | --- | --- | --- | --- |"]
+             "From the policies' manifests (their best exact evaluation during training). For the image-only "
+             "policies, the offline grid env from every start cell of the grid the policy was trained on: "
+             "**training cells, not held-out positions** (the paper's grid has images only at its 1 mm nodes; "
+             "the README gives them on another cell's grid). For a feeling policy, a touch record of a cell it "
+             "never trained on, from starts drawn off the record's nodes: **held out**. The physics-sim rows "
+             "above are the test that counts (continuous starts, a re-calibrated cell per trial).", "",
+             "| policy | evaluated on | starts | SR | ATS | mean steps |", "| --- | --- | --- | --- | --- | --- |"]
     for m, v in off.items():
-        lines.append(f"| {LABELS[m]} | {v.get('n_starts')} | {percent(v.get('success_rate'))} | {number(v.get('ats'))} "
-                     f"| {number(v.get('mean_steps'), nd=1)} |")
+        where = f"held-out cell `{v['eval_grid']}`, off-node starts" if v.get("held_out") else "its training grid's cells"
+        lines.append(f"| {LABELS[m]} | {where} | {v.get('n_starts')} | {percent(v.get('success_rate'))} | "
+                     f"{number(v.get('ats'))} | {number(v.get('mean_steps'), nd=1)} |")
     return lines + [""]
 
 

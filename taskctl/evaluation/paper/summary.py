@@ -32,8 +32,10 @@ WORLDS = ("**realistic** (the default): each trial a re-calibrated cell, drawn f
           "residual 0.5 mm and 0.2 deg per axis (std), fixture yaw 0.3 deg, peg position 0.1 mm, RGB read noise and "
           "exposure, the D415's depth noise, wrist F/T noise and bias drift; the controller keeps the nominal "
           "calibration, as a real one would. **ideal**: exact calibration, noiseless sensors (the world of "
-          "the earlier report). Sources of the magnitudes: `hw/pybullet/world.py`. In both, the policies were "
-          "trained offline on a grid sampled in the ideal cell.")
+          "the earlier report). Sources of the magnitudes: `hw/pybullet/world.py`. In both, the paper's image-only "
+          "policies (DQN, PPO) were trained offline on the paper's 1 mm grid sampled in the ideal cell; the feeling "
+          "PPO (image + wrench) on the touch records of three realistic cells (`configs/train/ppo_touch.yaml`), "
+          "never on the evaluation's cells.")
 
 
 def load_results(folder: Path) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from safetensors import safe_open
 
+from taskctl.errors import ConfigError
 from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
 from taskctl.models import resolve
@@ -112,7 +113,7 @@ class PaperArgs:
     methods: tuple[str, ...] = tuple(METHODS)
     pipeline_seeds: int = 20
     pipeline_config: str = "configs/gear_assembly.yaml"
-    pipeline_policy: str | None = None  # None: the fine-tuned PPO when it exists, else the offline PPO
+    pipeline_policy: str | None = None  # None: the policy the task file's Align node names
     budget_s: float = 50.0
     perturb: tuple[str, ...] = ()
     perturb_starts: int = 30
@@ -169,10 +170,24 @@ class PaperArgs:
 
 
 def pipeline_policy(args: PaperArgs) -> str:
-    """The Align policy of the pipeline runs: the one asked for, else the fine-tuned PPO if present."""
+    """The Align policy of the pipeline runs: the one asked for, else the task file's own."""
     if args.pipeline_policy:
         return args.pipeline_policy
-    return "models/policies/ppo_finetuned" if policy_id("ppo_finetuned")[0] is not None else "models/policies/ppo"
+    return task_align_policy(args.pipeline_config)
+
+
+def task_align_policy(config_path: str | Path) -> str:
+    """The policy folder the run config's tree gives its (first) policy-driven Align node."""
+    from behaviors.align import Align
+    from taskctl.assembly import load_run_config
+    from taskctl.tree import load_tree
+
+    loaded = load_run_config(config_path)
+    for node in load_tree(loaded.task_path, loaded.tree_overrides).iterate():
+        if isinstance(node, Align) and node.p.method != "spiral":
+            return node.p.policy or f"models/policies/{node.p.method}"
+    raise ConfigError(f"{config_path}: the task tree has no policy-driven Align node "
+                      f"(give the pipeline's policy with --pipeline-policy)")
 
 
 def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str, Any]]:
