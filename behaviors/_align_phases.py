@@ -102,6 +102,7 @@ class PolicyWalk:
     visited: list[Point] = field(default_factory=list)
     t_settled: float | None = None
     local_runs: int = 0
+    stalls: int = 0  # arrivals and returns to a visited point since the last local spiral
     local: SpiralRun | None = None  # the local spiral, while one runs (Phase.LOCAL_SPIRAL)
     touch: Touch | None = None  # a feeling policy's step: the touch under way (lift, move, press, rest)
 

@@ -111,6 +111,10 @@ class AlignParams:
     # m: a feeling policy (it resolves the play itself) has arrived, or come back to a point,
     # only within this; the image-only policies use arrive_tol and 0.4 mm
     fine_arrive_tol: float = positive(0.00005)
+    # the local search begins at the policy's Nth arrival or return to a visited point since the
+    # last one (1: at the first); a feeling policy's touches differ enough that it often breaks a
+    # cycle by itself: a larger value gives it that chance before the safety net takes over
+    local_patience: int = positive(1)
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -390,8 +394,10 @@ class Align(RobotLeaf):
         first = walk.returned_to(here, within=self.p.fine_arrive_tol if feels else 0.4e-3)
         arrive = self.p.fine_arrive_tol if feels else self.p.arrive_tol
         if self.p.local_search and (math.hypot(dx, dy) < arrive or first is not None):
-            self._begin_local_spiral(here, first, r.now)
-            return None
+            walk.stalls += 1
+            if walk.stalls >= self.p.local_patience:
+                self._begin_local_spiral(here, first, r.now)
+                return None
         walk.visited.append(here)
         touch = self.touch_params
         if touch is not None:
@@ -436,6 +442,7 @@ class Align(RobotLeaf):
             z = float(np.asarray(self.bb.get(keys.PEG_POSITION))[2])
             self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
         walk.local_runs += 1
+        walk.stalls = 0
         self.run.local_searches += 1
         walk.visited.clear()
         self.phase = Phase.LOCAL_SPIRAL

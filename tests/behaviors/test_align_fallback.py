@@ -61,6 +61,18 @@ def test_a_policy_cycling_around_the_goal_is_searched_about_the_cycle_centre(tri
     assert (estimate[:2] - peg[:2]) * 1e3 == pytest.approx([0.3, -0.7], abs=0.02)
 
 
+def test_local_patience_lets_the_policy_cycle_before_the_local_search(trials: AlignTrials,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    # the same cycle; with a patience of 3 the first two returns are executed as policy steps
+    # (up, down, up, down), the third starts the local spiral about the same centre
+    monkeypatch.setattr(trials, "align_overrides", {"local_patience": 3})
+    policy = ScriptedPolicy([(0.0, 0.001), (0.0, -0.001)])
+    res = run(trials, policy, (0.3, -1.2))
+    assert res["success"], res["note"]
+    assert policy.calls == 5 and res["policy_steps"] == 5 and res["local_searches"] == 1
+    assert res["found_by"] == "local_search"
+
+
 def test_each_further_local_spiral_is_larger(trials: AlignTrials) -> None:
     # The policy "arrives" 1.5 mm from the peg: the first local spiral (1.2 mm) misses,
     # the policy is asked again and stays, and the second (1.8 mm) finds the hole.
