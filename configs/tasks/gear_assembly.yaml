@@ -86,7 +86,11 @@ tree:
           - timeout: {seconds: 25}      # the feeling policy: ~0.45 s a touch, 10-15 touches typical, 60 at most
             name: AlignPolicy
             child:
-              Align: {method: ppo, policy: models/policies/ppo_touch, press_force: 3.0}
+              # local_patience 6: the local search starts at the feeling policy's 6th stall (arrived,
+              # or back at a point it touched), not its first: its touches differ enough that it often
+              # breaks a cycle by itself (20 realistic runs: found by the policy 15 / 17 / 18 with a
+              # patience of 1 / 3 / 6, Align 4.1 / 5.0 / 5.1 s on average; all 20 seated each time)
+              Align: {method: ppo, policy: models/policies/ppo_touch, press_force: 3.0, local_patience: 6}
           - sequence: SpiralFallback
             children:
               - timeout: {seconds: 8}
