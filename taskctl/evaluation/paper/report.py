@@ -173,7 +173,7 @@ def _offline(results: Mapping[str, Any]) -> list[str]:
              "From the policies' manifests (their best exact evaluation during training). For the image-only "
              "policies, the offline grid env from every start cell of the grid the policy was trained on: "
              "**training cells, not held-out positions** (the paper's grid has images only at its 1 mm nodes; "
-             "the README gives them on another cell's grid). For a feeling policy, a touch record of a cell it "
+             "`docs/results/offline_heldout/` gives them on other cells' grids). For a feeling policy, a touch record of a cell it "
              "never trained on, from starts drawn off the record's nodes: **held out**. The physics-sim rows "
              "above are the test that counts (continuous starts, a re-calibrated cell per trial).", "",
              "| policy | evaluated on | starts | SR | ATS | mean steps |", "| --- | --- | --- | --- | --- | --- |"]
