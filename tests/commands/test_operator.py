@@ -68,8 +68,8 @@ def test_make_run_is_compact_and_writes_the_run_folder(make_run: tuple[int, str]
     config = REPO / "configs" / "gear_assembly.yaml"
     assert prov["config"] == {"path": str(config), "sha256": hashlib.sha256(config.read_bytes()).hexdigest()}
     assert [m["method"] for m in prov["methods"]] == ["ppo", "spiral"]
-    manifest = json.loads((REPO / "taskctl/models/policies/ppo/manifest.json").read_text())
-    ppo = next(m for m in prov["models"] if m["folder"] == "models/policies/ppo")
+    manifest = json.loads((REPO / "taskctl/models/policies/ppo_touch/manifest.json").read_text())
+    ppo = next(m for m in prov["models"] if m["folder"] == "models/policies/ppo_touch")  # the task file's policy
     assert ppo["sha256"] == manifest["weights"]["sha256"]
     assert prov["world"]["scene_seed"] == 0 and prov["code"]["version"]
     head = json.loads((run / "ticks.jsonl").read_text().split("\n", 1)[0])

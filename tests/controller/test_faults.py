@@ -122,13 +122,15 @@ def test_nan_wrench_in_the_approach_is_recovered(tmp_path: Path, capsys: pytest.
 
 def test_a_grasp_offset_is_recovered_by_the_spiral_fallback_without_a_safety_halt(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    # The gear held 1.5 mm off the tool axis: the policy, which sees the peg and not the bore,
-    # stops 1.5 mm off; the fallback re-approaches and spirals. This run once tripped the 30 N
-    # safety limit: the spiral resumed while the bore was still sinking over the peg and
-    # dragged the half-engaged gear sideways (another seed did so in the re-approach, which
-    # now lifts clear first: tests/behaviors/test_approach_retry.py).
+    # The gear held 1.5 mm off the tool axis: the paper's image-only policy, which sees the
+    # peg and not the bore, stops 1.5 mm off; the fallback re-approaches and spirals. This run
+    # once tripped the 30 N safety limit: the spiral resumed while the bore was still sinking
+    # over the peg and dragged the half-engaged gear sideways (another seed did so in the
+    # re-approach, which now lifts clear first: tests/behaviors/test_approach_retry.py).
     summary = tmp_path / "s.json"
     code = main(["run", str(CONFIGS / "faults" / "grasp_offset.yaml"), "--quiet", "--seed", "2",
+                 "--set", "Align.policy=models/policies/ppo", "--set", "Align.local_patience=1",
+                 "--set", "AlignPolicy.seconds=8",  # the image-only policy's budget before the fallback
                  "--summary", str(summary)])
     out = capsys.readouterr().out
     s = json.loads(summary.read_text())
@@ -136,3 +138,18 @@ def test_a_grasp_offset_is_recovered_by_the_spiral_fallback_without_a_safety_hal
     assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
     assert any("fallback Align" in e for e in s["recovery_events"]), s["recovery_events"]
     assert s["peak_force_n"] < 30.0  # the safety limit
+
+
+def test_the_feeling_policy_finds_the_bore_of_an_offset_grasp_by_itself(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # The same 1.5 mm grasp offset with the task file's feeling policy: the wrench says where
+    # the bore is against the peg, whatever the image says, so no fallback is needed.
+    summary = tmp_path / "s.json"
+    code = main(["run", str(CONFIGS / "faults" / "grasp_offset.yaml"), "--quiet", "--seed", "2",
+                 "--summary", str(summary)])
+    out = capsys.readouterr().out
+    s = json.loads(summary.read_text())
+    assert code == 0, out
+    assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
+    assert not any("fallback Align" in e for e in s["recovery_events"]), s["recovery_events"]
+    assert s["align"]["found_by"] == "policy" and s["peak_force_n"] < 30.0

@@ -19,11 +19,14 @@ from typing import Any
 import numpy as np
 from safetensors import safe_open
 
+from behaviors.align import Align
+from taskctl.assembly import load_run_config
 from taskctl.errors import ConfigError
 from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
 from taskctl.models import resolve
 from taskctl.training.trials import draw_starts
+from taskctl.tree import load_tree
 
 #: Method name -> (Align method, policy folder or None).
 METHODS: dict[str, tuple[str, str | None]] = {
@@ -178,10 +181,6 @@ def pipeline_policy(args: PaperArgs) -> str:
 
 def task_align_policy(config_path: str | Path) -> str:
     """The policy folder the run config's tree gives its (first) policy-driven Align node."""
-    from behaviors.align import Align
-    from taskctl.assembly import load_run_config
-    from taskctl.tree import load_tree
-
     loaded = load_run_config(config_path)
     for node in load_tree(loaded.task_path, loaded.tree_overrides).iterate():
         if isinstance(node, Align) and node.p.method != "spiral":
