@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import py_trees
@@ -106,13 +107,18 @@ def test_recovery_counter_counts_retries_and_fallbacks() -> None:
     assert counter.events[1].startswith("fallback Sel: First failed")
 
 
-def test_nan_wrench_in_the_approach_is_recovered(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def _fault_run(tmp_path: Path, capsys: pytest.CaptureFixture[str], fault: str, *extra: str) -> dict[str, Any]:
+    """``taskctl run configs/faults/FAULT.yaml --seed 2`` (+ ``extra``): its summary; exit 0 asserted."""
     summary = tmp_path / "s.json"
-    code = main(["run", str(CONFIGS / "faults" / "nan_wrench.yaml"), "--quiet", "--seed", "2",
+    code = main(["run", str(CONFIGS / "faults" / f"{fault}.yaml"), "--quiet", "--seed", "2", *extra,
                  "--summary", str(summary)])
     out = capsys.readouterr().out
-    s = json.loads(summary.read_text())
     assert code == 0, out
+    return dict(json.loads(summary.read_text()))
+
+
+def test_nan_wrench_in_the_approach_is_recovered(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    s = _fault_run(tmp_path, capsys, "nan_wrench")
     assert s["status"] == "SUCCESS" and s["result"]["meshed"] and s["at_rest"]
     assert s["recoveries"] >= 1
     assert any("the force sensor reads NaN" in e for e in s["recovery_events"]), s["recovery_events"]
@@ -127,14 +133,9 @@ def test_a_grasp_offset_is_recovered_by_the_spiral_fallback_without_a_safety_hal
     # once tripped the 30 N safety limit: the spiral resumed while the bore was still sinking
     # over the peg and dragged the half-engaged gear sideways (another seed did so in the
     # re-approach, which now lifts clear first: tests/behaviors/test_approach_retry.py).
-    summary = tmp_path / "s.json"
-    code = main(["run", str(CONFIGS / "faults" / "grasp_offset.yaml"), "--quiet", "--seed", "2",
-                 "--set", "Align.policy=models/policies/ppo", "--set", "Align.local_patience=1",
-                 "--set", "AlignPolicy.seconds=8",  # the image-only policy's budget before the fallback
-                 "--summary", str(summary)])
-    out = capsys.readouterr().out
-    s = json.loads(summary.read_text())
-    assert code == 0, out
+    s = _fault_run(tmp_path, capsys, "grasp_offset", "--set", "Align.policy=models/policies/ppo",
+                   "--set", "Align.local_patience=1",
+                   "--set", "AlignPolicy.seconds=8")  # the image-only policy's budget before the fallback
     assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
     assert any("fallback Align" in e for e in s["recovery_events"]), s["recovery_events"]
     assert s["peak_force_n"] < 30.0  # the safety limit
@@ -144,12 +145,7 @@ def test_the_feeling_policy_finds_the_bore_of_an_offset_grasp_by_itself(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # The same 1.5 mm grasp offset with the task file's feeling policy: the wrench says where
     # the bore is against the peg, whatever the image says, so no fallback is needed.
-    summary = tmp_path / "s.json"
-    code = main(["run", str(CONFIGS / "faults" / "grasp_offset.yaml"), "--quiet", "--seed", "2",
-                 "--summary", str(summary)])
-    out = capsys.readouterr().out
-    s = json.loads(summary.read_text())
-    assert code == 0, out
+    s = _fault_run(tmp_path, capsys, "grasp_offset")
     assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
     assert not any("fallback Align" in e for e in s["recovery_events"]), s["recovery_events"]
     assert s["align"]["found_by"] == "policy" and s["peak_force_n"] < 30.0
