@@ -38,7 +38,13 @@ def test_signal_while_the_arm_moves_halts_it_at_rest(sig: int, code: int, tmp_pa
         return inner(self)
 
     monkeypatch.setattr(KinematicSystem, "_step", step)
-    code_got = main([*slow_run(tmp_path), "--quiet"])
+    # a signal inherited as ignored (the tests started under nohup) stays ignored by design
+    # (test_nohup_is_respected): give this run the default disposition
+    inherited = signal.signal(sig, signal.SIG_DFL)
+    try:
+        code_got = main([*slow_run(tmp_path), "--quiet"])
+    finally:
+        signal.signal(sig, inherited)
     err = capsys.readouterr().err.strip().splitlines()
     assert code_got == code, err
     assert err[-1].startswith(f"taskctl: interrupted by {signal.Signals(sig).name}") and "at rest" in err[-1]
