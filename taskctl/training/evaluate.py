@@ -62,6 +62,50 @@ def as_predictor(policy: Any, max_step: float = DEFAULT_MAX_STEP) -> OffsetPredi
     raise TypeError(f"cannot evaluate {type(policy).__name__}: expected an AlignPolicy, SB3 model or callable")
 
 
+def lockstep(solved: np.ndarray, predictor: Any, observe: Callable[[np.ndarray], Any],
+             advance: Callable[[int, np.ndarray], str | None], *, max_steps: int,
+             batch_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Deterministic episodes stepped in lock-step with batched inference.
+
+    ``solved``: episodes already successful at their start; ``observe(idx)`` gives the batch of
+    observations of the active episodes ``idx``; ``advance(i, offset)`` applies episode ``i``'s
+    offset (m) and says ``"out"`` (it ended in failure), ``"success"`` or None (it goes on).
+    Returns the boolean ``success`` and ``out`` arrays and the steps each episode took.
+    """
+    n = len(solved)
+    success, done = solved.astype(bool).copy(), solved.astype(bool).copy()
+    out = np.zeros(n, dtype=bool)
+    steps = np.zeros(n, dtype=np.int64)
+    for _ in range(max_steps):
+        active = np.flatnonzero(~done)
+        if active.size == 0:
+            break
+        for lo in range(0, active.size, batch_size):
+            idx = active[lo: lo + batch_size]
+            offsets = np.asarray(predictor.predict_batch(observe(idx), deterministic=True),
+                                 dtype=np.float64).reshape(-1, 2)
+            for i, d in zip(idx, offsets, strict=True):
+                steps[i] += 1
+                outcome = advance(int(i), d)
+                if outcome == "out":
+                    out[i] = done[i] = True
+                elif outcome == "success":
+                    success[i] = done[i] = True
+    return success, out, steps
+
+
+def episode_counts(success: np.ndarray, out: np.ndarray, steps: np.ndarray,
+                   trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The counts every exact evaluation reports: success rate, out of bounds, timeouts, and
+    the successes' mean steps and path length (``trials``' ``path_xy``; None without one)."""
+    n, n_success = len(success), int(success.sum())
+    lengths = [path_length(t["path_xy"]) for t in trials if t["success"]]
+    return {"success_rate": n_success / n, "n_starts": n, "n_success": n_success,
+            "n_out_of_bounds": int(out.sum()), "n_timeout": int((~success & ~out).sum()),
+            "mean_steps": float(steps[success].mean()) if n_success else None,
+            "mean_path_length_m": float(np.mean(lengths)) if lengths else None}
+
+
 def evaluate_offline(
     policy: Any,
     grid: GridData,
@@ -88,46 +132,27 @@ def evaluate_offline(
     if n == 0:
         raise ValueError("evaluate_offline: no start cells")
     paths: list[list[tuple[int, int]]] = [[c] for c in cells]
-    done = np.zeros(n, dtype=bool)
-    success = np.zeros(n, dtype=bool)
-    out = np.zeros(n, dtype=bool)
-    steps = np.zeros(n, dtype=np.int64)
-    for i, c in enumerate(cells):  # a start on the target counts as solved in 0 steps
-        if c == grid.target_rc:
-            done[i] = success[i] = True
-    for _ in range(max_steps):
-        active = np.flatnonzero(~done)
-        if active.size == 0:
-            break
-        for lo in range(0, active.size, batch_size):
-            idx = active[lo : lo + batch_size]
-            obs = grid.images[[paths[i][-1][0] for i in idx], [paths[i][-1][1] for i in idx]]
-            offsets = predictor.predict_batch(obs, deterministic=True)
-            for i, (dx, dy) in zip(idx, offsets, strict=True):
-                cell, _, terminated, oob = transition(grid, paths[i][-1], float(dx), float(dy), beta)
-                steps[i] += 1
-                if oob:
-                    out[i] = done[i] = True
-                    continue
-                paths[i].append(cell)
-                if terminated:
-                    success[i] = done[i] = True
+
+    def observe(idx: np.ndarray) -> np.ndarray:
+        return grid.images[[paths[i][-1][0] for i in idx], [paths[i][-1][1] for i in idx]]
+
+    def advance(i: int, d: np.ndarray) -> str | None:
+        cell, _, terminated, oob = transition(grid, paths[i][-1], float(d[0]), float(d[1]), beta)
+        if oob:
+            return "out"
+        paths[i].append(cell)
+        return "success" if terminated else None
+
+    # a start on the target counts as solved in 0 steps
+    solved = np.array([c == grid.target_rc for c in cells], dtype=bool)
+    success, out, steps = lockstep(solved, predictor, observe, advance, max_steps=max_steps, batch_size=batch_size)
     trials: list[dict[str, Any]] = [
         {"success": bool(success[i]), "path_xy": [grid.offset_of(*c) for c in paths[i]]}
         for i in range(n)
         if cells[i] != grid.target_rc
     ]
-    n_success = int(success.sum())
     return {
-        "success_rate": n_success / n,
-        "n_starts": n,
-        "n_success": n_success,
-        "n_out_of_bounds": int(out.sum()),
-        "n_timeout": int((~success & ~out).sum()),
-        "mean_steps": float(steps[success].mean()) if n_success else None,
-        "mean_path_length_m": float(np.mean([path_length(t["path_xy"]) for t in trials if t["success"]]))
-        if n_success
-        else None,
+        **episode_counts(success, out, steps, trials),
         "ats": ats(trials),
         "max_steps": max_steps,
         "failed_starts": [list(cells[i]) for i in np.flatnonzero(~success)],

@@ -39,9 +39,10 @@ import gymnasium as gym
 import numpy as np
 
 from taskctl.errors import DatasetError
-from taskctl.metrics import ats, path_length
+from taskctl.metrics import ats
 from taskctl.policy.actions import DEFAULT_MAX_STEP, ActionMode, action_to_offset, discrete_offsets
 from taskctl.policy.observation import WRENCH_DIM, WRENCH_SCALE, wrench_features
+from taskctl.training.evaluate import episode_counts, lockstep
 from taskctl.training.grid import GridData
 
 DEFAULT_MAX_STEPS = 30
@@ -254,41 +255,27 @@ def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[
     if n == 0:
         raise ValueError("evaluate_touch: no starts")
     paths = [[tuple(p)] for p in xy]
-    done = np.zeros(n, bool)
-    success = np.array([rec.success(p) for p in xy])
-    done |= success
-    out = np.zeros(n, bool)
-    steps = np.zeros(n, np.int64)
-    for _ in range(max_steps):
-        active = np.flatnonzero(~done)
-        if active.size == 0:
-            break
-        for lo in range(0, active.size, batch_size):
-            idx = active[lo: lo + batch_size]
-            obs = [rec.observe(xy[i]) for i in idx]
-            batch = {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
-            offsets = np.asarray(predictor.predict_batch(batch, deterministic=True), dtype=np.float64).reshape(-1, 2)
-            for i, d in zip(idx, offsets, strict=True):
-                steps[i] += 1
-                new = xy[i] + d
-                if not rec.inside(new) or rec.missed(new):
-                    out[i] = done[i] = True
-                    continue
-                xy[i] = new
-                paths[i].append((float(new[0]), float(new[1])))
-                if rec.success(new):
-                    success[i] = done[i] = True
+
+    def observe(idx: np.ndarray) -> dict[str, np.ndarray]:
+        obs = [rec.observe(xy[i]) for i in idx]
+        return {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
+
+    def advance(i: int, d: np.ndarray) -> str | None:
+        new = xy[i] + d
+        if not rec.inside(new) or rec.missed(new):
+            return "out"
+        xy[i] = new
+        paths[i].append((float(new[0]), float(new[1])))
+        return "success" if rec.success(new) else None
+
+    solved = np.array([rec.success(p) for p in xy], dtype=bool)
+    success, out, steps = lockstep(solved, predictor, observe, advance, max_steps=max_steps, batch_size=batch_size)
     hole = (float(rec.hole[0]), float(rec.hole[1]))
     trials: list[dict[str, Any]] = [{"success": bool(success[i]), "path_xy": paths[i], "target_xy": hole}
                                     for i in range(n)]
-    n_success = int(success.sum())
     final_err = [math.dist(xy[i], rec.hole) * 1e3 for i in range(n) if not success[i]]
     return {
-        "success_rate": n_success / n, "n_starts": n, "n_success": n_success,
-        "n_out_of_bounds": int(out.sum()), "n_timeout": int((~success & ~out).sum()),
-        "mean_steps": float(steps[success].mean()) if n_success else None,
-        "mean_path_length_m": float(np.mean([path_length(t["path_xy"]) for t in trials if t["success"]]))
-        if n_success else None,
+        **episode_counts(success, out, steps, trials),
         "ats": ats(trials), "max_steps": max_steps, "play_m": play,
         "median_final_error_mm": float(np.median(final_err)) if final_err else None,
     }
