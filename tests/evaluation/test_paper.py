@@ -172,6 +172,9 @@ def test_pipeline_policy_is_the_task_files_unless_asked(tmp_path: Path) -> None:
     assert pipeline_policy(PaperArgs(pipeline_config=config)) == "models/policies/ppo_touch"
     assert pipeline_policy(PaperArgs(pipeline_config=config, pipeline_policy="models/policies/ppo")) == (
         "models/policies/ppo")
+    # the evaluation's --set reaches the pipeline runs, so it names their policy too
+    assert pipeline_policy(PaperArgs(pipeline_config=config, align_set=("Align.policy=models/policies/dqn",))) == (
+        "models/policies/dqn")
     spiral_only = tmp_path / "tasks" / "spiral.yaml"
     spiral_only.parent.mkdir()
     spiral_only.write_text("tree:\n  Align: {method: spiral}\n")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import shlex
 import zlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -173,15 +173,17 @@ class PaperArgs:
 
 
 def pipeline_policy(args: PaperArgs) -> str:
-    """The Align policy of the pipeline runs: the one asked for, else the task file's own."""
+    """The Align policy of the pipeline runs: the one asked for, else the task file's own (with
+    the evaluation's ``--set Align.KEY=VALUE``, which the runs apply too)."""
     if args.pipeline_policy:
         return args.pipeline_policy
-    return task_align_policy(args.pipeline_config)
+    return task_align_policy(args.pipeline_config, args.align_set)
 
 
-def task_align_policy(config_path: str | Path) -> str:
-    """The policy folder the run config's tree gives its (first) policy-driven Align node."""
-    loaded = load_run_config(config_path)
+def task_align_policy(config_path: str | Path, overrides: Sequence[str] = ()) -> str:
+    """The policy folder the run config's tree (with ``overrides``) gives its first
+    policy-driven Align node."""
+    loaded = load_run_config(config_path, overrides)
     for node in load_tree(loaded.task_path, loaded.tree_overrides).iterate():
         if isinstance(node, Align) and node.p.method != "spiral":
             return node.p.policy or f"models/policies/{node.p.method}"
