@@ -15,7 +15,6 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-import pybullet as p
 import pytest
 
 from hw import registry
@@ -54,8 +53,7 @@ def look_at_platform(system: PybulletSystem, height: float = 0.25) -> None:
     X_WH = looking_down((cx, cy, height)) @ np.linalg.inv(system.camera.X_HC)
     assert np.allclose(X_WH[:3, :3], tool_down((0, 0, 0), 0.0)[:3, :3])
     q = RobotMotion(system).solve(X_WH, frame="panda_hand")
-    for j, qj in zip(system.arm_joints, q, strict=True):
-        p.resetJointState(system.robot, j, float(qj), physicsClientId=system.cid)
+    system.set_arm(q)
     system.arm.command(q)
 
 

@@ -12,7 +12,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 import pytest
 
 from behaviors.grasp import Grasp, GraspParams
@@ -85,8 +84,7 @@ def test_wrist_camera_depth_from_the_arm_pose(system: PybulletSystem, robot: Rob
     X_WH = X_WC_goal @ np.linalg.inv(X_HC)
     assert np.allclose(X_WH[:3, :3], tool_down((0, 0, 0), 0.0)[:3, :3])  # the mount has no tilt
     q = robot.solve(X_WH, frame="panda_hand")
-    for j, qj in zip(system.arm_joints, q, strict=True):
-        p.resetJointState(system.robot, j, float(qj), physicsClientId=system.cid)
+    system.set_arm(q)
     assert system.arm.command(q) is ReturnType.OK  # the motors hold the new pose
     frame = system.camera.capture()
     assert isinstance(frame, RGBDFrame) and frame.X_WC is not None
@@ -174,3 +172,25 @@ def test_the_realistic_world_has_real_sensors_and_a_calibration_residual() -> No
         assert s.imperfections() == after
     finally:
         s.shutdown()
+
+
+def test_readings_are_taken_once_per_physics_step_and_follow_every_jump(system: PybulletSystem) -> None:
+    """The arm, hand and wrist readings are cached per physics step (read by the safety monitor,
+    the behaviours and the log in one period); a step or a jump of the state (set_arm) renews them."""
+    q0 = system.arm.read().position
+    a, b = system.arm.read(), system.arm.read()
+    assert a.position is not b.position and np.array_equal(a.position, b.position)
+    a.position[0] += 1.0  # a reader's copy: the cached reading is untouched
+    assert np.array_equal(system.arm.read().position, q0)
+    X = system.hand_pose()
+    q1 = q0.copy()
+    q1[0] += 0.05
+    system.set_arm(q1)
+    assert system.arm.read().position == pytest.approx(q1) and not np.allclose(system.hand_pose(), X)
+    w0 = system.ft.read_raw()
+    system.step()
+    w1 = system.ft.read_raw()
+    assert w1.stamp > w0.stamp
+    system.set_arm(q0)
+    system.step()
+    assert system.arm.read().position == pytest.approx(q0, abs=1e-3)

@@ -177,3 +177,18 @@ def test_add_frame_tool_pose_and_ik() -> None:
 def test_invalid_input_raises_motion_error(call) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(MotionError):
         call()
+
+
+def test_fk_answers_again_from_its_last_call_only_for_the_same_q_and_frame() -> None:
+    kin = PandaKinematics()
+    q = np.array(Q_READY, dtype=float)
+    X = kin.fk(q)
+    X[0, 3] = 99.0  # the caller's copy: the kept answer is untouched
+    again = kin.fk(q.copy())
+    assert again[0, 3] != 99.0 and np.array_equal(again, kin.fk(q))
+    q2 = q.copy()
+    q2[0] += 1e-6
+    assert not np.array_equal(kin.fk(q2), again)
+    kin.add_frame("tcp_test", "panda_hand", make_pose([0, 0, 0.1]))
+    tcp = kin.fk(q2, "tcp_test")
+    assert tcp[:3, 3] == pytest.approx(kin.fk(q2)[:3, 3] + kin.fk(q2)[:3, 2] * 0.1)

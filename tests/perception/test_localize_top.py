@@ -4,7 +4,6 @@ ray-plane intersection; checked on synthetic depth and on real renders of the ce
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
 import pytest
 
 from hw.interface import CameraIntrinsics, RGBDFrame
@@ -65,8 +64,7 @@ def test_on_the_rendered_cell_the_top_face_beats_the_box_centre_recipe() -> None
             robot = RobotMotion(system)
             rng = np.random.default_rng(seed)
             q = robot.solve(tool_down((0.55 + rng.uniform(-0.05, 0.05), 0.10 + rng.uniform(-0.05, 0.05), 0.36), 0.0))
-            for j, v in enumerate(q):
-                p.resetJointState(system.robot, j, float(v), physicsClientId=system.cid)
+            system.set_arm(q)
             frame = system.camera.capture()
             assert frame is not None and frame.X_WC is not None
             _, _, seg = system.render(frame.X_WC, frame.intrinsics, segmentation=True)

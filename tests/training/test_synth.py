@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 import pytest
 
 from hw.pybullet import BackendConfig, PybulletSystem
@@ -101,8 +100,7 @@ def test_shipped_detector_finds_the_platform_in_a_fresh_render() -> None:
     try:
         robot = RobotMotion(system)
         q = robot.solve(tool_down((0.57, 0.08, 0.36), 0.0))
-        for j, v in enumerate(q):
-            p.resetJointState(system.robot, j, float(v), physicsClientId=system.cid)
+        system.set_arm(q)
         frame = system.camera.capture()
         assert frame is not None and frame.X_WC is not None
         _, _, seg = system.render(frame.X_WC, frame.intrinsics, segmentation=True)
