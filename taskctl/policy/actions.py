@@ -35,11 +35,18 @@ DISCRETE_OFFSETS: tuple[tuple[float, float], ...] = (
 FINE_OFFSETS: tuple[tuple[float, float], ...] = tuple(
     (s * d, 0.0) for d in (0.0002, 0.001, 0.005) for s in (-1, 1)) + tuple(
     (0.0, s * d) for d in (0.0002, 0.001, 0.005) for s in (-1, 1))
-TABLES = {"paper": DISCRETE_OFFSETS, "fine": FINE_OFFSETS}
+#: A finer feeling table (16 actions: +-0.1, +-0.5, +-2, +-6 mm along x, then y): on its 0.1 mm
+#: lattice about seven points lie within the 0.15 mm play of any hole instead of one or two.
+FINE01_OFFSETS: tuple[tuple[float, float], ...] = tuple(
+    (s * d, 0.0) for d in (0.0001, 0.0005, 0.002, 0.006) for s in (-1, 1)) + tuple(
+    (0.0, s * d) for d in (0.0001, 0.0005, 0.002, 0.006) for s in (-1, 1))
+TABLES = {"paper": DISCRETE_OFFSETS, "fine": FINE_OFFSETS, "fine01": FINE01_OFFSETS}
+#: The tables a feeling policy (a touch record) may train with.
+FEELING_TABLES = ("fine", "fine01")
 
 
 def discrete_offsets(table: str) -> tuple[tuple[float, float], ...]:
-    """The discrete action table named ``table`` (``paper`` or ``fine``)."""
+    """The discrete action table named ``table`` (``paper``, ``fine`` or ``fine01``)."""
     if table not in TABLES:
         raise ValueError(f"unknown action table {table!r}; expected one of {', '.join(TABLES)}")
     return TABLES[table]

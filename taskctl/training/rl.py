@@ -93,6 +93,8 @@ class EnvParams:
     near_starts: float = nonnegative(0.0)  # touch grids: the fraction of episodes starting near the hole
     near_radius: float = positive(0.002)  # m (YAML near_radius_mm)
     torque_lever: float = positive(0.1)  # m (YAML torque_lever_mm): the wrench noise's torque = its force x this
+    progress: float = nonnegative(0.0)  # touch grids: potential-based reward per mm closed on the hole (0 = off)
+    action_table: Literal["fine", "fine01"] = "fine"  # touch grids, DQN: the discrete table (taskctl.policy.actions)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -157,7 +159,9 @@ def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ())
         return TouchGridEnv([grid, *more], jitter_px=e.jitter_px, action_mode="discrete" if config.algo == "dqn" else "continuous",
                             max_steps=e.max_steps, beta=e.beta, max_step=e.max_step, noise_std=e.noise_std,
                             wrench_noise=e.wrench_noise, play=e.play, near_starts=e.near_starts,
-                            near_radius=e.near_radius, torque_lever=e.torque_lever)
+                            near_radius=e.near_radius, torque_lever=e.torque_lever, progress=e.progress,
+                            gamma=config.dqn.gamma if config.algo == "dqn" else config.ppo.gamma,
+                            table=e.action_table)
     return OfflineGridEnv(
         grid,
         action_mode="discrete" if config.algo == "dqn" else "continuous",
@@ -312,7 +316,8 @@ class _BestKeeper:
         te = time.perf_counter()
         # training throughput since the last evaluation (its own time left out)
         train_rate = (step - self._since[0]) / (te - self._since[1]) if te > self._since[1] else 0.0
-        predictor = SB3Predictor(self.model, config.env.max_step, table="fine" if self.grid.touched else "paper")
+        predictor = SB3Predictor(self.model, config.env.max_step,
+                                 table=config.env.action_table if self.grid.touched else "paper")
         if self.starts is not None:
             metrics = evaluate_touch(predictor, self.grid, starts=self.starts, max_steps=config.env.max_steps,
                                      play=config.env.play)
@@ -351,7 +356,7 @@ class _BestKeeper:
             self.model, config.out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
             grid_path=config.grid, grid_meta=self.train_meta,
             metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
-            action_table="fine" if self.grid.touched else "paper",
+            action_table=config.env.action_table if self.grid.touched else "paper",
             touch=self.grid.meta.get("touch") if self.grid.touched else None,
             train_info={
                 "best_step": best_step, "steps": steps, "wall_time_s": round(wall, 3),

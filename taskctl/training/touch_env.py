@@ -13,12 +13,17 @@ the real play, not a cell: the state lies within ``play`` (0.15 mm, the bore's r
 of the hole the record itself locates, the centroid of the fine nodes where the bore dropped.
 
 Actions (:mod:`taskctl.policy.actions`): DQN's discrete table ``fine`` (+-0.2, +-1, +-5 mm
-along x, then y; a 0.2 mm lattice reaches within 0.14 mm of any point) or PPO's continuous
+along x, then y; a 0.2 mm lattice reaches within 0.14 mm of any point) or ``fine01``
+(+-0.1, +-0.5, +-2, +-6 mm: about seven lattice points within the play), or PPO's continuous
 step scaled to +-``max_step``. Reward: the paper's normalised Manhattan distance term each
 step (continuous), 1 on success, the distance term minus ``beta`` when a step leaves the grid
 or sets the gear down beside the peg (a coarse node where it sank past the peg top: in the
 cell it would land there, a failure), and the episode ends, the state staying where it was;
-truncation after ``max_steps``.
+truncation after ``max_steps``. With ``progress`` > 0 each step that stays on the grid also
+earns ``progress`` per millimetre it closed on the hole (``gamma * phi(s') - phi(s)`` with
+``phi = -progress * distance / 1 mm``, potential-based, so the optimal policy is unchanged):
+the paper's term moves by about 0.003 over a 0.2 mm step, too little for a discrete policy's
+value estimates to tell the fine moves apart.
 
 Starts are drawn uniformly over the grid's region where the gear rests on the peg top, at
 least ``min_start`` from the hole (off the nodes: every start is a held-out position); with
@@ -40,7 +45,13 @@ import numpy as np
 
 from taskctl.errors import DatasetError
 from taskctl.metrics import ats
-from taskctl.policy.actions import DEFAULT_MAX_STEP, ActionMode, action_to_offset, discrete_offsets
+from taskctl.policy.actions import (
+    DEFAULT_MAX_STEP,
+    FEELING_TABLES,
+    ActionMode,
+    action_to_offset,
+    discrete_offsets,
+)
 from taskctl.policy.observation import WRENCH_DIM, WRENCH_SCALE, wrench_features
 from taskctl.training.evaluate import episode_counts, lockstep
 from taskctl.training.grid import GridData
@@ -135,6 +146,7 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
                  max_steps: int = DEFAULT_MAX_STEPS, beta: float = DEFAULT_BETA, max_step: float = DEFAULT_MAX_STEP,
                  noise_std: float = 0.0, wrench_noise: float = 0.0, jitter_px: int = 0, play: float = PLAY,
                  near_starts: float = 0.0, near_radius: float = 0.002, torque_lever: float = TORQUE_LEVER,
+                 progress: float = 0.0, gamma: float = 0.99, table: str = "fine",
                  render_mode: str | None = None) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
@@ -145,6 +157,12 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         self.near_starts, self.near_radius = float(near_starts), float(near_radius)
         if torque_lever <= 0:
             raise ValueError("torque_lever > 0 required")
+        if progress < 0 or not 0.0 < gamma <= 1.0:
+            raise ValueError("progress >= 0 and gamma in (0, 1] required")
+        self.progress, self.gamma = float(progress), float(gamma)
+        if table not in FEELING_TABLES:
+            raise ValueError(f"table must be one of {', '.join(FEELING_TABLES)}, got {table!r}")
+        self.table = table
         self.torque_lever = float(torque_lever)
         grids = [grid] if isinstance(grid, GridData) else list(grid)
         if not grids:
@@ -166,14 +184,14 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
             "image": gym.spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
             "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM,), dtype=np.float32)})
         self.action_space: gym.spaces.Space[Any] = (
-            gym.spaces.Discrete(len(discrete_offsets("fine"))) if action_mode == "discrete"
+            gym.spaces.Discrete(len(discrete_offsets(table))) if action_mode == "discrete"
             else gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32))
         self._xy = np.zeros(2)
         self._path: list[tuple[float, float]] = []
         self._steps = 0
 
     def action_to_offset(self, action: Any) -> tuple[float, float]:
-        return action_to_offset(action, self.action_mode, self.max_step, table="fine")
+        return action_to_offset(action, self.action_mode, self.max_step, table=self.table)
 
     def _obs(self) -> dict[str, np.ndarray]:
         img, w = self.record.observe(self._xy)
@@ -222,12 +240,20 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         rec = self.record
         if not rec.inside(new) or rec.missed(new):  # off the grid, or beside the peg: the episode fails
             return self._obs(), rec.distance_term(new) - self.beta, True, False, self._info(True)
+        shaping = self._shaping(self._xy, new)
         self._xy = new
         self._path.append((float(new[0]), float(new[1])))
         if rec.success(new):
-            return self._obs(), 1.0, True, False, self._info()
+            return self._obs(), 1.0 + shaping, True, False, self._info()
         truncated = self._steps >= self.max_steps
-        return self._obs(), rec.distance_term(new), False, truncated, self._info()
+        return self._obs(), rec.distance_term(new) + shaping, False, truncated, self._info()
+
+    def _shaping(self, old: np.ndarray, new: np.ndarray) -> float:
+        """The potential-based progress term, ``gamma * phi(new) - phi(old)``."""
+        if not self.progress:
+            return 0.0
+        hole = self.record.hole
+        return self.progress * (math.dist(old, hole) - self.gamma * math.dist(new, hole)) / 1e-3
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         return np.array(self.record.observe(self._xy)[0], copy=True) if self.render_mode == "rgb_array" else None

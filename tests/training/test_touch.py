@@ -133,6 +133,40 @@ def test_the_fine_action_table_reaches_every_point_within_the_play() -> None:
         discrete_offsets("coarse")
 
 
+def test_the_progress_term_pays_per_millimetre_closed_and_leaves_the_paper_reward_alone() -> None:
+    g = touch_grid()
+    plain = TouchGridEnv(g, action_mode="discrete")
+    shaped = TouchGridEnv(g, action_mode="discrete", progress=1.0, gamma=0.9)
+    rewards = []
+    for env in (plain, shaped):
+        env.reset(seed=0, options={"start": (1.0e-3, 0.5e-3)})
+        _, towards, *_ = env.step(0)  # -0.2 mm along x: 0.2 mm closer to the hole
+        _, away, *_ = env.step(1)  # back
+        rewards.append((towards, away))
+    (p_to, p_away), (s_to, s_away) = rewards
+    d0, d1 = math.hypot(1.0e-3, 0.5e-3), math.hypot(0.8e-3, 0.5e-3)
+    assert s_to - p_to == pytest.approx((d0 - 0.9 * d1) / 1e-3)  # gamma * phi(s') - phi(s), phi = -d / 1 mm
+    assert s_away - p_away == pytest.approx((d1 - 0.9 * d0) / 1e-3)
+    assert s_to > 0.15 > p_to + 0.1 and s_away < p_away  # the fine move is now worth telling apart
+    with pytest.raises(ValueError, match="progress"):
+        TouchGridEnv(g, progress=-1.0)
+
+
+def test_the_fine01_table_puts_several_lattice_points_within_the_play() -> None:
+    t = discrete_offsets("fine01")
+    assert len(t) == 16 and min(abs(dx) + abs(dy) for dx, dy in t) == pytest.approx(1e-4)
+    env = TouchGridEnv(touch_grid(), action_mode="discrete", table="fine01")
+    assert env.action_space.n == 16 and env.action_to_offset(1) == (0.0001, 0.0)
+    # any hole has at least 4 points of a 0.1 mm lattice within 0.15 mm (one or two for 0.2 mm)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        h = rng.uniform(0, 1e-4, 2)
+        pts = [(i * 1e-4, j * 1e-4) for i in range(-3, 4) for j in range(-3, 4)]
+        assert sum(math.dist(p, h) <= 1.5e-4 for p in pts) >= 4
+    with pytest.raises(ValueError, match="table must be one of"):
+        TouchGridEnv(touch_grid(), table="paper")
+
+
 @pytest.mark.parametrize("algo", ["ppo", "dqn"])
 def test_a_feeling_policy_exports_and_loads_as_data_and_acts_as_trained(tmp_path: Path, algo: str) -> None:
     from taskctl.policy.weights import load_policy
