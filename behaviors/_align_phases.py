@@ -105,6 +105,16 @@ class PolicyWalk:
     stalls: int = 0  # arrivals and returns to a visited point since the last local spiral
     local: SpiralRun | None = None  # the local spiral, while one runs (Phase.LOCAL_SPIRAL)
     touch: Touch | None = None  # a feeling policy's step: the touch under way (lift, move, press, rest)
+    gain: float = 1.0  # the step-size schedule's factor on the policy's offsets (AlignParams.step_decay)
+    last_offset: Point | None = None  # the policy's previous offset, before the factor
+
+    def schedule(self, offset: Point, decay: float, floor: float) -> Point:
+        """The step-size schedule: each time the policy reverses (its offset points against
+        the previous one) the factor shrinks by ``decay``, down to ``floor``; 1 = off."""
+        prev, self.last_offset = self.last_offset, offset
+        if decay < 1.0 and prev is not None and offset[0] * prev[0] + offset[1] * prev[1] < 0.0:
+            self.gain = max(floor, self.gain * decay)
+        return offset[0] * self.gain, offset[1] * self.gain
 
     def at_rest(self, settled: bool, now: float, settle: float) -> bool:
         """Whether the arm has been settled for ``settle`` s (a moving arm restarts the wait)."""

@@ -115,6 +115,16 @@ class AlignParams:
     # last one (1: at the first); a feeling policy's touches differ enough that it often breaks a
     # cycle by itself: a larger value gives it that chance before the safety net takes over
     local_patience: int = positive(1)
+    # the step-size schedule: each reversal of the policy's direction multiplies its later offsets
+    # by this (1 = off), down to step_min_gain; near the hole a policy that overshoots by about its
+    # own step (0.3-0.8 mm around the axis for 60 steps: the realistic policy-only failures) converges
+    step_decay: float = positive(1.0)
+    step_min_gain: float = positive(0.125)
+
+    def validate(self) -> None:
+        if self.step_decay > 1.0 or self.step_min_gain > 1.0:
+            raise ValueError(f"step_decay and step_min_gain must be <= 1 (1 = no schedule), got "
+                             f"{self.step_decay:g} and {self.step_min_gain:g}")
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -387,7 +397,7 @@ class Align(RobotLeaf):
         offset = self._decide(frame.rgb, r)
         if offset is None:  # waiting for an outside answer: this tick commands nothing
             return Status.RUNNING
-        dx, dy = offset
+        dx, dy = walk.schedule(offset, self.p.step_decay, self.p.step_min_gain)
         self.run.steps += 1
         here = self._here()
         feels = self.feels

@@ -73,3 +73,15 @@ def test_run_records_only_moves_over_10_um() -> None:
     run.record((5e-6, 0.0))
     run.record((2e-5, 0.0))
     assert run.path == [(0.0, 0.0), (2e-5, 0.0)]
+
+
+def test_the_step_schedule_shrinks_the_offsets_at_each_reversal_down_to_its_floor() -> None:
+    off = PolicyWalk()
+    assert off.schedule((1e-3, 0.0), 1.0, 0.125) == (1e-3, 0.0)
+    assert off.schedule((-1e-3, 0.0), 1.0, 0.125) == (-1e-3, 0.0)  # decay 1: no schedule
+    walk = PolicyWalk()
+    assert walk.schedule((2e-3, 1e-3), 0.5, 0.3) == (2e-3, 1e-3)
+    assert walk.schedule((1e-3, 1e-3), 0.5, 0.3) == (1e-3, 1e-3)  # same way: unchanged
+    assert walk.schedule((-1e-3, 0.0), 0.5, 0.3) == pytest.approx((-0.5e-3, 0.0))  # reversed
+    assert walk.schedule((1e-3, 0.0), 0.5, 0.3) == pytest.approx((0.3e-3, 0.0))  # again: at the floor
+    assert walk.gain == 0.3
