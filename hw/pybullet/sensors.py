@@ -13,8 +13,13 @@ The camera's ``mode`` says when it renders (``CameraConfig``):
   simulated time of the render; nothing is rendered between reads. ``resolution: native``
   (default) renders ``width`` x ``height`` whatever the reader asks for: the pixels a
   streaming camera's frame would have at the instant of the read; ``resolution: reader`` renders at the size the reader asks for
-  (``capture(size=...)``: the policy's input, the detector's), intrinsics scaled: cheaper,
-  but the pixels differ (TinyRenderer point-samples; a reader's own downsampling averages).
+  (``capture(size=...)``: the policy's input, the detector's), intrinsics scaled: cheaper.
+  TinyRenderer point-samples while a reader's own downsampling of a native frame averages,
+  so a reader's frame is rendered at ``supersample`` times its size (at most the native
+  size) and area-averaged down, its colour noise drawn at that size with the spread that
+  leaves the averaged pixel as noisy as the native frame's average (measured at 64 x 64 on
+  the peg: 2.6-3.4 DN mean difference from native-then-resized point-sampled, 0.6-0.7 at
+  3x, for about half the native render's time).
 - ``stream``: like a real camera, a frame every ``1 / rate_hz`` s of simulated time, rendered
   at the end of the control period in which it falls; ``capture()`` returns the latest (its
   stamp is its render time; the first one is rendered at the first read). For the GUI
@@ -24,12 +29,14 @@ The camera's ``mode`` says when it renders (``CameraConfig``):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
+import cv2
 import numpy as np
 import pybullet as p
 from numpy.typing import NDArray
@@ -66,6 +73,7 @@ class CameraConfig:
     mode: CameraMode = "on_demand"  # on_demand: render when read; stream: every 1 / rate_hz s (module doc)
     rate_hz: float = positive(10.0)  # Hz of simulated time, the stream's frame rate (mode: stream)
     resolution: Resolution = "native"  # on_demand: native = width x height; reader = the size the reader asks for
+    supersample: int = positive(3)  # resolution reader: render at this many times the reader's size, then average
 
 
 def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
@@ -176,14 +184,27 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
         return self._capture_at(None)
 
     def _render(self, size: tuple[int, int] | None) -> RGBDFrame:
-        """One frame now, at ``size`` (height, width) with the intrinsics scaled, or at the configured size."""
-        K = self.intrinsics
+        """One frame now, at ``size`` (height, width) with the intrinsics scaled, or at the configured size
+        (a reader's size: supersampled and averaged down, see the module doc)."""
+        K = native = self.intrinsics
+        m = 1
         if size is not None and size != (K.height, K.width):
             K = K.scaled(size[1], size[0])
+            m = max(1, min(self.cfg.supersample, native.width // K.width, native.height // K.height))
         X_WC = self.pose()
-        rgb, depth, _ = self._sys._render(X_WC, K, False, None)
+        rgb, depth, _ = self._sys._render(X_WC, K.scaled(K.width * m, K.height * m) if m > 1 else K, False, None)
         if self._realism is not None:
-            rgb, depth = noisy_rgb(rgb, self._realism, self._rng), noisy_depth(depth, self._realism, self._rng)
+            # the averaged pixel as noisy as a native one averaged over the same patch
+            noise = self._realism if K is native else dataclasses.replace(self._realism, rgb_noise=(
+                self._realism.rgb_noise * m * math.sqrt(K.width * K.height / (native.width * native.height))))
+            rgb = noisy_rgb(rgb, noise, self._rng)
+        if m > 1:
+            rgb = np.ascontiguousarray(cv2.resize(rgb, (K.width, K.height), interpolation=cv2.INTER_AREA))
+            # depth unmixed (a surface's): the fine pixel that the coarse one's ray goes through
+            ox, oy = (int(round((m - 1) * o)) for o in K.pixel_offset)
+            depth = np.ascontiguousarray(depth[oy::m, ox::m][:K.height, :K.width])
+        if self._realism is not None:
+            depth = noisy_depth(depth, self._realism, self._rng)
         if self.cfg.rgb_noise > 0:
             rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
         if self.cfg.depth_noise > 0:

@@ -149,3 +149,36 @@ def test_a_stream_frame_has_the_pixels_of_an_on_demand_frame_at_that_instant() -
 def test_a_bad_camera_mode_is_one_config_error_naming_the_key() -> None:
     with pytest.raises(ConfigError, match=r"backend\.camera\.mode.*on_demand.*stream"):
         registry.create({"type": "pybullet", "camera": {"mode": "continuous"}}, "run.yaml")
+
+
+@pytest.mark.parametrize("world", ["ideal", "realistic"])
+def test_a_readers_frame_is_supersampled_to_look_like_the_native_frame_resized(world: str) -> None:
+    """At ``resolution: reader`` a 64 x 64 frame is rendered 3x larger and averaged down: its
+    pixels and its colour noise match the native frame resized by the policy's preprocessing,
+    which point-sampling at 64 x 64 does not (measured 2.6-3.4 DN mean difference)."""
+    from taskctl.policy.observation import preprocess
+
+    def frames(m: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """(native frames resized, reader frames) from one pose, six of each."""
+        s = PybulletSystem(BackendConfig(world=world, camera=CameraConfig(resolution="reader", supersample=m)))
+        s.configure()
+        s.activate()
+        try:
+            look_at_platform(s, height=0.12)
+            native = [s.camera.capture() for _ in range(6)]  # no size asked: the native frame
+            reader = [s.camera.capture(size=(64, 64)) for _ in range(6)]
+            return ([preprocess(f.rgb, (64, 64)).astype(np.float32) for f in native if f is not None],
+                    [f.rgb.astype(np.float32) for f in reader if f is not None])
+        finally:
+            s.shutdown()
+
+    native, point = frames(1)
+    _, supersampled = frames(3)
+    ref = np.mean(native, axis=0)
+    err_point, err_super = (float(np.abs(np.mean(x, axis=0) - ref).mean()) for x in (point, supersampled))
+    assert err_super < 0.5 * err_point, (err_point, err_super)
+    if world == "ideal":  # (realistic: each frame's exposure gain, 3 %, leaves ~2 DN in six frames' mean)
+        assert err_super < 1.5, err_super
+    else:  # the frame-to-frame noise of a pixel, as in the native frame resized
+        spread = float(np.std(supersampled, axis=0).mean()) / float(np.std(native, axis=0).mean())
+        assert 0.6 < spread < 1.6, spread
