@@ -93,18 +93,14 @@ class WristFT(ForceTorqueSensor, SeededNoise):
         if self._noise is not None:
             self._noise = FtNoise(self._noise.cfg, np.random.default_rng(seed))
 
-    _cache: tuple[int, NDArray[np.float64], NDArray[np.float64]] | None = None
-
     def _read_raw(self) -> Wrench:
         s = self._sys
-        c = self._cache
-        if c is None or c[0] != s._epoch:  # one reading per physics step (PybulletSystem._epoch)
-            react = p.getJointState(s.robot, s.hand_link, physicsClientId=s.cid)[2]
-            # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);
-            # rotate it into world axes and flip it into "environment on the tool".
-            R = s.hand_pose()[:3, :3]
-            c = self._cache = (s._epoch, -(R @ np.array(react[:3])), -(R @ np.array(react[3:])))
-        f, t = c[1].copy(), c[2].copy()
+        react = p.getJointState(s.robot, s.hand_link, physicsClientId=s.cid)[2]
+        # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);
+        # rotate it into world axes and flip it into "environment on the tool".
+        R = s.hand_pose()[:3, :3]
+        f = -(R @ np.array(react[:3]))
+        t = -(R @ np.array(react[3:]))
         if self._noise is not None:
             f, t = self._noise(f, t, s._time)
         return Wrench(force=f, torque=t, frame=self.frame, stamp=s._time)

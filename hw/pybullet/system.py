@@ -211,7 +211,6 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             p.stepSimulation(physicsClientId=cid)
         p.changeDynamics(self.cell.gear, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=cid)
         self._time = 0.0
-        self._epoch += 1
         self._stage = Stage(cid, self.cell, self.scene, self.gear_spec)
 
     def _on_deactivate(self) -> None:
@@ -244,7 +243,6 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         for _ in range(self._substeps):
             self._apply_motors()
             p.stepSimulation(physicsClientId=self.cid)
-            self._epoch += 1
             self._time += dt
             self._update_grasp()
             if self._reflex is not None:
@@ -392,7 +390,6 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         if (snap["_grasp_cid"] is None) != (self._grasp_cid is None):
             raise HardwareError("restore_state: the grasp constraint differs from the snapshot's")
         p.restoreState(snap["_bullet"], physicsClientId=self.cid)
-        self._epoch += 1
         for k in self._SNAPSHOT_FIELDS:
             v = snap[k]
             setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
@@ -400,26 +397,13 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         self._wrist_camera.restart_stream()
 
     # -- sensing -------------------------------------------------------------------------
-    #: advances with every physics step and every jump of the state (restore, set_arm): the
-    #: readings below are computed once per value of it (the safety monitor, the behaviours and
-    #: the log all read the arm and the wrist within one control period)
-    _epoch = 0
-    _js_cache: tuple[int, NDArray[np.float64], NDArray[np.float64]] | None = None
-    _hand_cache: tuple[int, NDArray[np.float64]] | None = None
-
     def _joint_state(self) -> JointState:
-        c = self._js_cache
-        if c is None or c[0] != self._epoch:
-            s = p.getJointStates(self.robot, self.arm_joints, physicsClientId=self.cid)
-            c = self._js_cache = (self._epoch, np.array([x[0] for x in s]), np.array([x[1] for x in s]))
-        return JointState(c[1].copy(), c[2].copy(), self._time)
+        s = p.getJointStates(self.robot, self.arm_joints, physicsClientId=self.cid)
+        return JointState(np.array([x[0] for x in s]), np.array([x[1] for x in s]), self._time)
 
     def hand_pose(self) -> NDArray[np.float64]:
-        c = self._hand_cache
-        if c is None or c[0] != self._epoch:
-            ls = p.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True, physicsClientId=self.cid)
-            c = self._hand_cache = (self._epoch, pose_matrix(ls[4], ls[5]))
-        return c[1].copy()
+        ls = p.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True, physicsClientId=self.cid)
+        return pose_matrix(ls[4], ls[5])
 
     # -- capabilities: rendering, staging, randomisation, timing ------------------------------
     def _render(self, X_WC: NDArray[np.float64], K: CameraIntrinsics, segmentation: bool, light: Light | None,
@@ -434,7 +418,6 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             raise HardwareError(f"set_arm: expected {len(self.arm_joints)} joint angles, got shape {q.shape}")
         for j, v in zip(self.arm_joints, q, strict=True):
             p.resetJointState(self.robot, j, float(v), physicsClientId=self.cid)
-        self._epoch += 1
 
     def _place_held_part(self, X_WT: NDArray[np.float64]) -> None:
         self._stage.place_held_part(X_WT)

@@ -64,7 +64,6 @@ class PandaKinematics:
         self.upper: NDArray[np.float64] = limits.upper.copy()
         self.data: pin.Data = self.model.createData()
         self._frame_ids: dict[str, int] = {}  # frames are only ever added, so a name keeps its id
-        self._fk_last: tuple[tuple[str, bytes], NDArray[np.float64]] | None = None  # fk's last answer
         X = np.eye(4) if X_WB is None else np.asarray(X_WB, dtype=float)
         if X.shape != (4, 4) or not np.all(np.isfinite(X)):
             raise MotionError(f"X_WB must be a finite 4x4 pose, got shape {X.shape}")
@@ -95,7 +94,6 @@ class PandaKinematics:
         placement = P.placement * pin.SE3(X[:3, :3], X[:3, 3])
         fid = self.model.addFrame(pin.Frame(name, P.parentJoint, pid, placement, pin.FrameType.OP_FRAME))
         self.data = self.model.createData()
-        self._fk_last = None
         return int(fid)
 
     # -- kinematics -----------------------------------------------------------------------
@@ -106,20 +104,11 @@ class PandaKinematics:
         return arr
 
     def fk(self, q: ArrayLike, frame: str = "panda_hand") -> NDArray[np.float64]:
-        """X_WF: pose of ``frame`` in the world (4x4).
-
-        The last answer is kept: within one control period the servo, the safety monitor and
-        the log ask for the same measured q (same bits, same frame: the same answer)."""
-        arr = self._q(q)
-        key = (frame, arr.tobytes())
-        if self._fk_last is not None and self._fk_last[0] == key:
-            return self._fk_last[1].copy()
+        """X_WF: pose of ``frame`` in the world (4x4)."""
         fid = self.frame_id(frame)
-        pin.forwardKinematics(self.model, self.data, arr)
+        pin.forwardKinematics(self.model, self.data, self._q(q))
         pin.updateFramePlacement(self.model, self.data, fid)
-        X = self.X_WB @ self.data.oMf[fid].homogeneous
-        self._fk_last = (key, X)
-        return X.copy()
+        return self.X_WB @ self.data.oMf[fid].homogeneous
 
     def jacobian(self, q: ArrayLike, frame: str = "panda_hand", reference: Reference = "world_aligned") -> NDArray[np.float64]:
         """(6, 7) frame Jacobian, rows [linear; angular].

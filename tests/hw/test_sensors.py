@@ -174,9 +174,9 @@ def test_the_realistic_world_has_real_sensors_and_a_calibration_residual() -> No
         s.shutdown()
 
 
-def test_readings_are_taken_once_per_physics_step_and_follow_every_jump(system: PybulletSystem) -> None:
-    """The arm, hand and wrist readings are cached per physics step (read by the safety monitor,
-    the behaviours and the log in one period); a step or a jump of the state (set_arm) renews them."""
+def test_readings_are_the_callers_copies_and_follow_every_step_and_jump(system: PybulletSystem) -> None:
+    """A reader may change its copy of a reading; a step or a jump of the state (set_arm) shows
+    in the next reading of the arm, the hand and the wrist."""
     q0 = system.arm.read().position
     a, b = system.arm.read(), system.arm.read()
     assert a.position is not b.position and np.array_equal(a.position, b.position)

@@ -179,11 +179,11 @@ def test_invalid_input_raises_motion_error(call) -> None:  # type: ignore[no-unt
         call()
 
 
-def test_fk_answers_again_from_its_last_call_only_for_the_same_q_and_frame() -> None:
+def test_fk_returns_the_callers_copy_and_follows_q_and_the_frame() -> None:
     kin = PandaKinematics()
     q = np.array(Q_READY, dtype=float)
     X = kin.fk(q)
-    X[0, 3] = 99.0  # the caller's copy: the kept answer is untouched
+    X[0, 3] = 99.0  # the caller's copy: the next answer is untouched
     again = kin.fk(q.copy())
     assert again[0, 3] != 99.0 and np.array_equal(again, kin.fk(q))
     q2 = q.copy()
