@@ -120,11 +120,6 @@ class AlignParams:
     # own step (0.3-0.8 mm around the axis for 60 steps: the realistic policy-only failures) converges
     step_decay: float = positive(1.0)
     step_min_gain: float = positive(0.125)
-
-    def validate(self) -> None:
-        if self.step_decay > 1.0 or self.step_min_gain > 1.0:
-            raise ValueError(f"step_decay and step_min_gain must be <= 1 (1 = no schedule), got "
-                             f"{self.step_decay:g} and {self.step_min_gain:g}")
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -133,6 +128,11 @@ class AlignParams:
     max_offset: float = positive(0.006)  # m, clip on one policy step
     verify_move: float = positive(0.0006)  # m: after a drop, sideways probes (both ways) the peg must stop
     verify_speed: float = positive(0.003)  # m/s: slow, the bore meets a stiff peg (~250 N/mm)
+
+    def validate(self) -> None:
+        if self.step_decay > 1.0 or self.step_min_gain > 1.0:
+            raise ValueError(f"step_decay and step_min_gain must be <= 1 (1 = no schedule), got "
+                             f"{self.step_decay:g} and {self.step_min_gain:g}")
 
 
 def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:

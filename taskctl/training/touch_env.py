@@ -21,7 +21,8 @@ or sets the gear down beside the peg (a coarse node where it sank past the peg t
 cell it would land there, a failure), and the episode ends, the state staying where it was;
 truncation after ``max_steps``. With ``progress`` > 0 each step that stays on the grid also
 earns ``progress`` per millimetre it closed on the hole (``gamma * phi(s') - phi(s)`` with
-``phi = -progress * distance / 1 mm``, potential-based, so the optimal policy is unchanged):
+``phi = -progress * distance / 1 mm``, potential-based on every move that stays on the grid;
+the step that leaves it keeps the paper's penalty alone):
 the paper's term moves by about 0.003 over a 0.2 mm step, too little for a discrete policy's
 value estimates to tell the fine moves apart.
 
