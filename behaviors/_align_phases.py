@@ -14,6 +14,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
+from hw.interface import Wrench
 from taskctl.motion.touch import Touch
 from taskctl.policy.spiral import SpiralSearch
 
@@ -105,6 +106,7 @@ class PolicyWalk:
     stalls: int = 0  # arrivals and returns to a visited point since the last local spiral
     local: SpiralRun | None = None  # the local spiral, while one runs (Phase.LOCAL_SPIRAL)
     touch: Touch | None = None  # a feeling policy's step: the touch under way (lift, move, press, rest)
+    reading: Wrench | None = None  # the last touch's own reading (tared, averaged), when it took one
     gain: float = 1.0  # the step-size schedule's factor on the policy's offsets (AlignParams.step_decay)
     last_offset: Point | None = None  # the policy's previous offset, before the factor
 

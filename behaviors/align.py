@@ -227,7 +227,7 @@ class Align(RobotLeaf):
         if self.policy is None:
             return self.agent_touch
         t = self.policy.touch if self.policy.wrench_dim > 0 else None
-        return None if t is None else TouchParams(lift=t["lift"], press_force=t["press_force"], rest_time=t["rest_time"])
+        return None if t is None else TouchParams.from_record(t)
 
     def update(self) -> Status:
         wrench = self.sys.ft.read()  # one reading and one FK per tick (this loop is hot)
@@ -305,7 +305,15 @@ class Align(RobotLeaf):
         if r.now - self.run.t0 >= self.p.rest_time:
             self.run.z_rest = r.z
             self.phase = Phase.SPIRAL if self.p.method == "spiral" else Phase.POLICY
+            touch = self.touch_params
+            if self.phase is Phase.POLICY and touch is not None and touch.uses_sensor:
+                # the first reading as the record's were taken: a touch in place (tared, averaged)
+                self._walk.touch = self._touch(self._servo.target_x, self._servo.target_y, touch)
         return None
+
+    def _touch(self, x: float, y: float, params: TouchParams) -> Touch:
+        assert self.run.z_rest is not None
+        return Touch(self._servo, x, y, self.run.z_rest, params, self.sys.ft if params.uses_sensor else None)
 
     # -- the search phases and YIELD --------------------------------------------------------
     def _search_tick(self, r: Reading) -> Status | None:
@@ -384,7 +392,7 @@ class Align(RobotLeaf):
             if not walk.touch.done:
                 walk.touch.tick(float(r.force[2]), r.now)
                 return None
-            walk.touch = None
+            walk.reading, walk.touch = walk.touch.wrench, None
             self.run.record(self._here())
         if not walk.at_rest(servo.xy_settled, r.now, self.p.settle):
             return None
@@ -412,7 +420,7 @@ class Align(RobotLeaf):
         touch = self.touch_params
         if touch is not None:
             assert self.run.z_rest is not None
-            walk.touch = Touch(servo, servo.target_x + dx, servo.target_y + dy, self.run.z_rest, touch)
+            walk.touch = self._touch(servo.target_x + dx, servo.target_y + dy, touch)
         else:
             servo.offset_xy(dx, dy)
         self.run.record(self._here())
@@ -427,8 +435,10 @@ class Align(RobotLeaf):
         image = preprocess(rgb, (shape[0], shape[1]))
         obs: np.ndarray | dict[str, np.ndarray] = image
         if self.feels:
-            assert r.torque is not None
-            obs = {"image": image, "wrench": wrench_features(r.force, r.torque)}
+            w, self._walk.reading = self._walk.reading, None  # the last touch's own (averaged) reading, if any
+            force, torque = (r.force, r.torque) if w is None else (w.force, w.torque)
+            assert torque is not None
+            obs = {"image": image, "wrench": wrench_features(force, torque)}
         if self.policy is not None:
             raw = self.policy.predict(obs)
         elif self._answer is not None:

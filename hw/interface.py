@@ -304,8 +304,10 @@ class ForceTorqueSensor(Device):
     """A wrist force/torque sensor with bias removal.
 
     ``read()`` returns the bias-removed wrench. ``zero()`` stores the current raw reading
-    as the bias (e.g. to remove the held gear's weight before an approach). Every raw
-    reading (``read``, ``read_raw``, ``zero``) passes through the installed ``faults``.
+    as the bias (e.g. to remove the held gear's weight before an approach); ``zero_to(raw)``
+    stores the mean of raw readings the caller took (one per control period, to average the
+    sensor's noise out of the bias). Every raw reading (``read``, ``read_raw``, ``zero``)
+    passes through the installed ``faults``.
     """
 
     frame: str
@@ -332,6 +334,16 @@ class ForceTorqueSensor(Device):
             return w  # never store a NaN bias
         self._bias_f, self._bias_t = w.force.copy(), w.torque.copy()
         return w
+
+    def zero_to(self, raw: Sequence[Wrench]) -> None:
+        """Store the mean of ``raw`` (readings of :meth:`read_raw`) as the bias; a NaN among
+        them leaves the bias as it was."""
+        if not raw:
+            raise ValueError("zero_to: no readings")
+        f = np.mean([w.force for w in raw], axis=0)
+        t = np.mean([w.torque for w in raw], axis=0)
+        if np.all(np.isfinite(f)) and np.all(np.isfinite(t)):
+            self._bias_f, self._bias_t = f, t
 
     @property
     def bias(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

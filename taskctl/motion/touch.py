@@ -9,24 +9,50 @@ move this way for policies that read the wrench.
 
 :class:`Touch` drives a :class:`~taskctl.motion.servo.CartesianServo`; each control cycle the
 caller passes the contact force and the time and commands the servo's output. Phases: LIFT
-(position mode, to ``z_rest + lift``), MOVE (x/y at the servo's speed), PRESS (force mode
-down to the push), REST (``rest_time`` in contact without a break: a bounce off the stiff
-contact sends it back to PRESS), DONE. A bore over the hole keeps sinking
-in PRESS: the caller's drop check sees it (the touch never leaves PRESS then).
+(position mode, to ``z_rest + lift``), MOVE (x/y at the servo's speed), TARE (with ``tare``:
+``tare_settle`` at rest in free air, then the sensor is zeroed on the mean of ``average`` raw
+readings), PRESS (force mode down to the push), REST (``rest_time`` in contact without a
+break: a bounce off the stiff contact sends it back to PRESS), DONE. A bore over the hole
+keeps sinking in PRESS: the caller's drop check sees it (the touch never leaves PRESS then).
+
+Given the sensor, :attr:`Touch.wrench` at DONE is the mean of the last ``average`` readings of
+the rest. Both matter for a record that must read as the live cell does: a strain-gauge
+sensor's bias drifts (the realistic cell: a random walk of 0.01 N per sqrt(s) and axis), so a
+grid of 1500 touches after one tare carries up to about 0.3 N of drift in its last readings,
+as large as the contact's own 0.2-0.3 N; a tare in free air before each set-down leaves only
+what drifted within the touch, and averaging takes the sensor's white noise (0.05 N a
+reading) down by the square root of the count.
 """
 
 from __future__ import annotations
 
 import enum
+from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, Protocol
 
+import numpy as np
+
+from hw.interface import Wrench
 from taskctl.config import positive
 from taskctl.motion.servo import CartesianServo
+
+
+class TouchSensor(Protocol):
+    """What a touch needs of the force/torque sensor (:class:`hw.interface.ForceTorqueSensor`)."""
+
+    def read(self) -> Wrench: ...
+
+    def read_raw(self) -> Wrench: ...
+
+    def zero_to(self, raw: Sequence[Wrench]) -> None: ...
 
 
 class TouchPhase(enum.Enum):
     LIFT = "lift"
     MOVE = "move"
+    TARE = "tare"
     PRESS = "press"
     REST = "rest"
     DONE = "done"
@@ -38,16 +64,42 @@ class TouchParams:
     press_force: float = positive(3.0)  # N, the push the reading is taken under
     rest_time: float = positive(0.06)  # s in contact before the reading
     contact_fraction: float = positive(0.8)  # of the push: the gear is down
+    tare: bool = False  # zero the sensor in free air before each set-down (the drift since is all that is left)
+    tare_settle: float = positive(0.03)  # s at rest in free air before the tare: the move's transient
+    average: int = positive(1)  # readings averaged: the tare's (raw) and, at the end of the rest, the reading's
+
+    @property
+    def uses_sensor(self) -> bool:
+        """Whether the touch reads the sensor itself (tare or averaging): pass it to :class:`Touch`."""
+        return self.tare or self.average > 1
+
+    @classmethod
+    def from_record(cls, d: Mapping[str, Any]) -> TouchParams:
+        """The touch a record (or a policy's manifest, ``obs_wrench.touch``) was taken with; a
+        record from before ``tare`` and ``average`` existed took neither."""
+        return cls(lift=float(d["lift"]), press_force=float(d["press_force"]), rest_time=float(d["rest_time"]),
+                   tare=bool(d.get("tare", False)), tare_settle=float(d.get("tare_settle", 0.03)),
+                   average=int(d.get("average", 1)))
 
 
 class Touch:
-    """One touch to ``(x, y)`` from a contact at height ``z_rest`` (see the module doc)."""
+    """One touch to ``(x, y)`` from a contact at height ``z_rest`` (see the module doc);
+    ``sensor`` is required when ``params.uses_sensor``."""
 
-    def __init__(self, servo: CartesianServo, x: float, y: float, z_rest: float, params: TouchParams) -> None:
-        self.servo, self.p = servo, params
+    def __init__(self, servo: CartesianServo, x: float, y: float, z_rest: float, params: TouchParams,
+                 sensor: TouchSensor | None = None) -> None:
+        if params.uses_sensor and sensor is None:
+            raise ValueError("Touch: a touch that tares or averages needs the force/torque sensor")
+        if params.average < 1:
+            raise ValueError(f"Touch: average must be >= 1, got {params.average}")
+        self.servo, self.p, self.sensor = servo, params, sensor
         self.x, self.y = float(x), float(y)
         self.phase = TouchPhase.LIFT
         self._t_down: float | None = None
+        self._t_still: float | None = None
+        self._raw: list[Wrench] = []
+        self._rest: deque[Wrench] = deque(maxlen=params.average)
+        self.wrench: Wrench | None = None  # with a sensor: the reading at DONE (the rest's mean)
         servo.stop_xy()
         servo.hold_height(z_rest + params.lift)
         self._z_lift = z_rest + params.lift
@@ -68,14 +120,39 @@ class Touch:
             s.move_xy(self.x, self.y)
             self.phase = TouchPhase.MOVE
         if self.phase is TouchPhase.MOVE and s.xy_settled:
-            s.press(p.press_force)
-            self.phase = TouchPhase.PRESS
+            if p.tare:
+                self.phase, self._t_still = TouchPhase.TARE, now
+            else:
+                self._press()
+        elif self.phase is TouchPhase.TARE:
+            assert self._t_still is not None and self.sensor is not None
+            if now - self._t_still >= p.tare_settle - 1e-9:
+                self._raw.append(self.sensor.read_raw())
+                if len(self._raw) >= p.average:
+                    self.sensor.zero_to(self._raw)
+                    self._press()
         elif self.phase is TouchPhase.PRESS and f_z >= p.contact_fraction * p.press_force:
             self.phase, self._t_down = TouchPhase.REST, now
-        elif self.phase is TouchPhase.REST:
+            self._rest.clear()
+        if self.phase is TouchPhase.REST:
             assert self._t_down is not None
             if f_z < p.contact_fraction * p.press_force:  # it bounced off the stiff contact: wait it out
                 self.phase, self._t_down = TouchPhase.PRESS, None
-            elif now - self._t_down >= p.rest_time - 1e-9:
+                return self.phase
+            if self.sensor is not None:
+                self._rest.append(self.sensor.read())
+            if now - self._t_down >= p.rest_time - 1e-9:
                 self.phase = TouchPhase.DONE
+                if self._rest:
+                    self.wrench = _mean(self._rest)
         return self.phase
+
+    def _press(self) -> None:
+        self.servo.press(self.p.press_force)
+        self.phase = TouchPhase.PRESS
+
+
+def _mean(readings: Sequence[Wrench] | deque[Wrench]) -> Wrench:
+    last = readings[-1]
+    return Wrench(np.mean([w.force for w in readings], axis=0), np.mean([w.torque for w in readings], axis=0),
+                  last.frame, last.stamp)

@@ -57,6 +57,9 @@ _REFUSED_SUFFIXES = (".zip", ".pt", ".pth", ".pkl", ".pickle", ".ckpt", ".bin")
 MAX_SIDE, MAX_WIDTH, MAX_LAYERS, MAX_OUTPUTS = 1024, 4096, 8, 1024
 #: m: the largest PPO step a manifest may scale its actions to (the shipped ones use 5 mm).
 MAX_STEP_LIMIT = 0.05
+#: The keys of a feeling policy's touch (``obs_wrench.touch``) a policy acts on: the first
+#: three required, the rest (later records) optional (:meth:`TouchParams.from_record`).
+TOUCH_KEYS = ("lift", "press_force", "rest_time", "tare", "tare_settle", "average")
 
 
 class AlignNet(nn.Module):
@@ -231,7 +234,7 @@ class AlignPolicy:
         self.wrench_dim = net.wrench.in_dim if net.wrench is not None else 0
         ow = manifest.get("obs_wrench")
         self.touch: dict[str, float] | None = (
-            {k: float(v) for k, v in ow["touch"].items() if k in ("lift", "press_force", "rest_time")}
+            {k: float(v) for k, v in ow["touch"].items() if k in TOUCH_KEYS}
             if self.wrench_dim and isinstance(ow, dict) else None)
         action = manifest["action"]
         self.max_step = float(action.get("max_step_m", DEFAULT_MAX_STEP))
@@ -378,6 +381,12 @@ def _check_fields(mpath: Path, m: dict[str, Any]) -> None:
         if not isinstance(touch, dict) or not all(_number(touch.get(k)) and touch[k] > 0
                                                   for k in ("lift", "press_force", "rest_time")):
             raise bad("obs_wrench.touch", "an object with lift (m), press_force (N) and rest_time (s) > 0", touch)
+        if not isinstance(touch.get("tare", False), bool):
+            raise bad("obs_wrench.touch.tare", "true or false", touch.get("tare"))
+        if not (_number(touch.get("tare_settle", 0.03)) and touch.get("tare_settle", 0.03) > 0):
+            raise bad("obs_wrench.touch.tare_settle", "a number of seconds > 0", touch.get("tare_settle"))
+        if not _int(touch.get("average", 1), 1, 1000):
+            raise bad("obs_wrench.touch.average", "an integer in [1, 1000]", touch.get("average"))
     shape = m["obs_shape"]
     if not (isinstance(shape, list) and len(shape) == 3 and shape[2] == 3
             and all(_int(v, 1, MAX_SIDE) for v in shape[:2])):

@@ -267,9 +267,7 @@ def finetune(
     mode: Literal["discrete", "continuous"] = "discrete" if config.algo == "dqn" else "continuous"
     e = config.env
     ow = manifest.get("obs_wrench")
-    feel = None if not isinstance(ow, dict) else TouchParams(
-        lift=float(ow["touch"]["lift"]), press_force=float(ow["touch"]["press_force"]),
-        rest_time=float(ow["touch"]["rest_time"]))
+    feel = None if not isinstance(ow, dict) else TouchParams.from_record(ow["touch"])
     table = str(manifest["action"].get("table", "paper"))
 
     def make_env(trials: Any = None) -> SimAlignEnv:

@@ -4,7 +4,10 @@ read at rest beside the image. Physics sim; a small policy trained here on a syn
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator
+import json
+import math
+import shutil
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +16,9 @@ import pytest
 from py_trees.common import ParallelPolicy, Status
 
 from behaviors.align import Align, AlignParams
+from hw.interface import Wrench
+from taskctl.errors import ModelError
+from taskctl.motion.touch import Touch, TouchParams
 from taskctl.policy.weights import load_policy
 from taskctl.runner import run_tree
 from taskctl.training.grid import save_grid
@@ -70,3 +76,98 @@ def test_a_feeling_policys_steps_are_touches_and_it_reads_the_wrench(trials: Ali
     if len(seen) >= 2:  # between two readings the gear was lifted clear of the peg top
         assert z.max() - z.min() > 0.25e-3
     assert res.success or "policy steps" in align.feedback_message, align.feedback_message
+
+
+@pytest.fixture(scope="module")
+def tared_policy(feeling_policy: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same weights, recorded with tared, averaged touches (as configs/sample_touch.yaml)."""
+    d = tmp_path_factory.mktemp("tared") / "ppo"
+    shutil.copytree(feeling_policy, d)
+    m = json.loads((d / "manifest.json").read_text())
+    m["obs_wrench"]["touch"].update(tare=True, tare_settle=0.03, average=10)
+    (d / "manifest.json").write_text(json.dumps(m))
+    return d
+
+
+def test_a_tared_policys_readings_each_follow_a_tare_in_free_air(trials: AlignTrials, tared_policy: Path) -> None:
+    """Its first reading is a touch in place, and every reading it acts on is a touch's own
+    mean, taken after the sensor was zeroed in free air above the peg top."""
+    assert trials.approach((3.0, 0.0)) is None
+    align = Align("Align", AlignParams(method="ppo", policy=str(tared_policy), local_search=False, max_steps=3))
+    ft = trials.system.ft
+    events: list[tuple[str, float]] = []
+    zero_to = ft.zero_to
+
+    def spy_zero(raw: Sequence[Wrench]) -> None:
+        events.append(("tare", float(trials.robot.tcp_pose()[2, 3])))
+        zero_to(raw)
+
+    policy = load_policy(tared_policy)
+    predict = policy.predict
+
+    def spy_predict(obs: object, deterministic: bool = True) -> np.ndarray:
+        events.append(("read", float(np.asarray(obs["wrench"])[2]) * 10.0))  # type: ignore[index]
+        return predict(obs, deterministic)  # type: ignore[arg-type]
+
+    ft.zero_to = spy_zero  # type: ignore[method-assign]
+    policy.predict = spy_predict  # type: ignore[method-assign]
+    try:
+        setup = {"robot": trials.robot, "models": {f"policy:{tared_policy}": policy}}
+        run_tree(align, trials.system, max_sim_time=15, setup_kwargs=setup, settle_s=0.0)
+    finally:
+        del ft.zero_to
+    kinds = [k for k, _ in events]
+    assert kinds[:2] == ["tare", "read"], kinds  # the first reading comes after a touch in place
+    assert all(kinds[i - 1] == "tare" for i, k in enumerate(kinds) if k == "read")
+    assert all(2.0 < fz < 4.0 for k, fz in events if k == "read")  # at rest under the 3 N push
+    z_tares = [z for k, z in events if k == "tare"]
+    z_rest = align.run.z_rest
+    assert z_rest is not None and min(z_tares) > z_rest + 0.2e-3  # lifted clear of the peg top
+
+
+def _spread_of_touches(trials: AlignTrials, params: TouchParams, n: int) -> float:
+    """N, RMS of the lateral force's deviation from its mean over ``n`` touches at one place
+    0.5 mm off the peg's axis, each coming from 1 mm away in another direction."""
+    assert trials.approach((0.5, 0.0)) is None
+    sys, robot = trials.system, trials.robot
+    servo = robot.servo()
+    z_rest, x0, y0 = float(robot.tcp_pose()[2, 3]), servo.x, servo.y
+    lateral = []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        for x, y in ((x0 + 1e-3 * math.cos(a), y0 + 1e-3 * math.sin(a)), (x0, y0)):
+            touch = Touch(servo, x, y, z_rest, params, sys.ft if params.uses_sensor else None)
+            while not touch.done:
+                fz = float(sys.ft.read().force[2])
+                touch.tick(fz, sys.now())
+                robot.command(*servo.update(fz))
+                sys.step()
+        w = touch.wrench if touch.wrench is not None else sys.ft.read()
+        lateral.append(w.force[:2].copy())
+    f = np.asarray(lateral)
+    assert float(np.linalg.norm(f.mean(axis=0))) > 0.1  # the bore's edge pushes it away from the axis
+    return float(np.sqrt(((f - f.mean(axis=0)) ** 2).sum(axis=1).mean()))
+
+
+def test_tared_averaged_touches_repeat_closer_in_the_realistic_cell() -> None:
+    """The realistic sensor (0.05 N of white noise a reading, a drifting bias): the tare in
+    free air and the mean of 20 readings cut the touch-to-touch spread at one place (measured
+    in the cell: 0.13 N -> 0.04 N between two touches)."""
+    t = AlignTrials("ppo", None, {"type": "pybullet", "scene": {"seed": 3}})
+    try:
+        plain = _spread_of_touches(t, TouchParams(), 8)
+        tared = _spread_of_touches(t, TouchParams(tare=True, average=20), 8)
+    finally:
+        t.close()
+    assert tared < 0.6 * plain, (tared, plain)
+
+
+@pytest.mark.parametrize(("key", "value"), [("tare", "yes"), ("average", 0), ("average", 2.5), ("tare_settle", -1)])
+def test_a_manifests_bad_touch_is_refused_by_name(feeling_policy: Path, tmp_path: Path, key: str, value: object) -> None:
+    d = tmp_path / "ppo"
+    shutil.copytree(feeling_policy, d)
+    m = json.loads((d / "manifest.json").read_text())
+    m["obs_wrench"]["touch"][key] = value
+    (d / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(ModelError, match=f"obs_wrench.touch.{key}"):
+        load_policy(d)

@@ -146,6 +146,25 @@ def test_zero_removes_the_weight_and_a_nan_is_never_the_bias(system: PybulletSys
     assert np.abs(ft.read().force).max() < 0.05
 
 
+def test_zero_to_stores_the_mean_of_the_callers_raw_readings(system: PybulletSystem, grasp: GraspReading) -> None:
+    ft = system.ft
+    raw = []
+    for _ in range(10):
+        system.arm.hold()
+        system.step()
+        raw.append(ft.read_raw())
+    ft.zero_to(raw)
+    assert ft.bias[0] == pytest.approx(np.mean([w.force for w in raw], axis=0))
+    assert ft.bias[1] == pytest.approx(np.mean([w.torque for w in raw], axis=0))
+    before = ft.bias
+    nan = Wrench(np.full(3, np.nan), np.zeros(3), raw[0].frame, raw[0].stamp)
+    ft.zero_to([*raw, nan])
+    assert np.array_equal(ft.bias[0], before[0])  # a NaN among them: the bias is kept
+    with pytest.raises(ValueError, match="no readings"):
+        ft.zero_to([])
+    ft.zero()
+
+
 def test_the_realistic_world_has_real_sensors_and_a_calibration_residual() -> None:
     """The default world: F/T noise at the stated level, a hand-eye residual the controller's
     nominal mount does not know, a re-calibration that draws another, determinism by seed."""

@@ -1,10 +1,14 @@
-"""Touch: lift off the contact, move in free air, set down under the push, rest. Pinocchio and
-the servo only; the contact is a stiff spring under the resting height (no physics engine)."""
+"""Touch: lift off the contact, move in free air, (tare,) set down under the push, rest. Pinocchio
+and the servo only; the contact is a stiff spring under the resting height (no physics engine)
+and, for the tared touch, a sensor whose bias drifts (the pybullet cell's own sensor:
+tests/hw/test_sensors.py)."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+from hw.interface import Wrench
 from taskctl.motion.touch import Touch, TouchParams, TouchPhase
 from tests.motion.test_servo import DT, servo
 
@@ -48,3 +52,66 @@ def test_over_the_hole_a_touch_keeps_coming_down_for_the_callers_drop_check() ->
         s.update(0.0)
         now += DT
     assert t.phase is TouchPhase.PRESS and s.z < z_rest - 0.001
+
+
+class _DriftingSensor:
+    """The TouchSensor a touch reads: the spring's push plus a bias that drifts 1 N/s and
+    +-0.1 N of noise on x alternating with the control period (a mean over an even count of
+    periods cancels it)."""
+
+    def __init__(self, s: object, z_surface: float) -> None:
+        self.s, self.z_surface, self.now, self.bias = s, z_surface, 0.0, np.zeros(3)
+        self.zeroed_at: list[tuple[float, float]] = []  # (time, tool height) of each tare
+
+    def _raw_force(self) -> np.ndarray:
+        noise = 0.1 if round(self.now / DT) % 2 else -0.1
+        return np.array([0.5 + 1.0 * self.now + noise, 0.0, contact(self.s.z, self.z_surface)])  # type: ignore[attr-defined]
+
+    def read_raw(self) -> Wrench:
+        return Wrench(self._raw_force(), np.zeros(3), "hand_z_up", self.now)
+
+    def read(self) -> Wrench:
+        w = self.read_raw()
+        return Wrench(w.force - self.bias, w.torque, w.frame, w.stamp)
+
+    def zero_to(self, raw: list[Wrench]) -> None:
+        self.bias = np.mean([w.force for w in raw], axis=0)
+        self.zeroed_at.append((self.now, self.s.z))  # type: ignore[attr-defined]
+
+
+def test_a_tared_averaged_touch_zeroes_in_free_air_and_reads_the_rests_mean() -> None:
+    s = servo()
+    z_rest = s.z
+    p = TouchParams(tare=True, tare_settle=0.03, average=10)
+    sensor = _DriftingSensor(s, z_rest)
+    with pytest.raises(ValueError, match="needs the force/torque sensor"):
+        Touch(s, s.x, s.y, z_rest, p)
+    t = Touch(s, s.x + 0.001, s.y, z_rest, p, sensor)
+    now, seen, t_tare_start = 0.0, [], None
+    while not t.done and now < 3.0:
+        sensor.now = now
+        fz = float(sensor.read().force[2])
+        phase = t.tick(fz, now)
+        if phase is TouchPhase.TARE and t_tare_start is None:
+            t_tare_start = now
+        seen.append(phase)
+        s.update(contact(s.z, z_rest))
+        now += DT
+    assert t.done and t.wrench is not None
+    assert [ph for i, ph in enumerate(seen) if i == 0 or seen[i - 1] is not ph] == [
+        TouchPhase.LIFT, TouchPhase.MOVE, TouchPhase.TARE, TouchPhase.PRESS, TouchPhase.REST, TouchPhase.DONE]
+    assert len(sensor.zeroed_at) == 1
+    t_zero, z_zero = sensor.zeroed_at[0]
+    assert t_tare_start is not None and t_zero >= t_tare_start + p.tare_settle - 1e-9  # the move's transient waited out
+    assert z_zero >= z_rest + p.lift - 1e-9  # in free air
+    # the tare and the reading are each the mean of 10 periods: the noise cancels, the drift
+    # between the two windows (both end at their last reading) is what is left
+    assert float(t.wrench.force[0]) == pytest.approx(1.0 * (t.wrench.stamp - t_zero), abs=1e-6)
+    assert float(t.wrench.force[2]) >= 0.8 * p.press_force
+
+
+def test_the_old_records_touch_params_load_without_tare_or_averaging() -> None:
+    old = TouchParams.from_record({"lift": 3e-4, "press_force": 3.0, "rest_time": 0.06})
+    assert not old.tare and old.average == 1 and not old.uses_sensor
+    new = TouchParams.from_record({"lift": 3e-4, "press_force": 3.0, "rest_time": 0.06, "tare": True, "average": 20.0})
+    assert new.tare and new.average == 20 and new.uses_sensor
