@@ -117,7 +117,8 @@ class _Toucher:
     def visit(self, x: float, y: float, where: str) -> tuple[np.ndarray, np.ndarray, bool]:
         """Touch at (x, y): (image (H, W, 3), wrench (6,) float32, dropped)."""
         sysm, cfg = self.system, self.cfg
-        touch = Touch(self.servo, x, y, self.peg_top, cfg.touch_params, sysm.ft)
+        touch = Touch(self.servo, x, y, self.peg_top, cfg.touch_params,
+                      sysm.ft if cfg.touch_params.uses_sensor else None)
         t_end = sysm.now() + 3.0
         dropped = False
         while not touch.done:
@@ -133,7 +134,7 @@ class _Toucher:
                                f"({touch.phase.value}); the taught peg top may be wrong")
             self.robot.command(*self.servo.update(fz))
             sysm.step()
-        w = touch.wrench if touch.wrench is not None else sysm.ft.read()  # dropped: the reading now
+        w = touch.wrench if touch.wrench is not None else sysm.ft.read()  # a plain touch (or a drop): now
         wrench = np.concatenate([w.force, w.torque]).astype(np.float32)
         return _capture(sysm, where), wrench, dropped
 
