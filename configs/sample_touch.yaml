@@ -3,6 +3,10 @@
 # the policy's 3 N push (lift 0.3 mm, move, press, rest 60 ms) and the image, the wrench and
 # whether the bore dropped are recorded; then a 0.1 mm grid within 1 mm of the taught centre,
 # where the 0.15 mm radial play lives (a 1 mm grid cannot say which 0.1 mm the bore is in).
+# Before each set-down the sensor is zeroed in free air (the mean of 20 raw readings, 30 ms
+# after the move) and the reading is the mean of the rest's last 20: after one tare at the
+# teach-in the drifting bias had grown to 0.1-0.55 N across the fine grid by the time it was
+# touched, larger than the contact's own 0.2-0.3 N (see the README, "Policies that feel").
 rows: 30
 cols: 35
 pitch_mm: 1.0
@@ -15,6 +19,9 @@ touch_params:
   lift_mm: 0.3
   press_force: 3.0
   rest_time: 0.06
+  tare: true          # zero the F/T sensor in free air before each set-down
+  tare_settle: 0.03   # s at rest in free air first (the move's transient)
+  average: 20         # readings averaged: the tare's, and the rest's last ones (the reading)
 fine_pitch_mm: 0.1
 fine_half_mm: 1.0
 drop_depth_mm: 0.8

@@ -90,7 +90,10 @@ tree:
               # or back at a point it touched), not its first: its touches differ enough that it often
               # breaks a cycle by itself (20 realistic runs: found by the policy 15 / 17 / 18 with a
               # patience of 1 / 3 / 6, Align 4.1 / 5.0 / 5.1 s on average; all 20 seated each time)
-              Align: {method: ppo, policy: models/policies/ppo_touch, press_force: 3.0, local_patience: 6}
+              # step_decay 0.7 / step_min_gain 0.3: each reversal shrinks the policy's later offsets by
+              # 0.7, down to 0.3 of them (100 realistic starts, policy only: ATS 1.80 -> 1.27, 7.3 -> 5.2 s)
+              Align: {method: ppo, policy: models/policies/ppo_touch, press_force: 3.0, local_patience: 6,
+                      step_decay: 0.7, step_min_gain: 0.3}
           - sequence: SpiralFallback
             children:
               - timeout: {seconds: 8}

@@ -15,7 +15,7 @@ stop_after: 3                   # consecutive solved evaluations before stopping
 features_dim: 256
 net_arch: [128]
 device: cpu
-torch_threads: 0                # 0 = torch default
+torch_threads: 1                # one thread: the shipped run's (the weights depend on it)
 env:
   max_steps: 30
   beta: 10.0

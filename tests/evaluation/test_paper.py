@@ -105,6 +105,9 @@ def test_policy_only_rows_attribution_and_kept_parent() -> None:
     args = PaperArgs(starts=4, methods=("ppo", "ppo_finetuned"), pipeline_seeds=0)
     assert args.rows() == ["ppo_policy_only", "ppo", "ppo_finetuned_policy_only", "ppo_finetuned"]
     assert args.align_overrides("ppo_policy_only") == {"local_search": False} and args.align_overrides("ppo") == {}
+    schedule = {"step_decay": 0.7, "step_min_gain": 0.3}  # the feeling PPO's rows run with its step schedule
+    assert args.align_overrides("ppo_touch_policy_only") == {**schedule, "local_search": False}
+    assert PaperArgs(align_set=("Align.step_decay=1.0",)).align_overrides("ppo_touch") == {**schedule, "step_decay": 1.0}
     assert "policy_only" in args.header() and "world" in args.header()
     res = aggregate(args, {record_key(r): r for r in recs}, {"ppo": "a", "ppo_finetuned": "a"}, {},
                     {"ppo_finetuned": "ppo"})

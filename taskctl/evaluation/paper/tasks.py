@@ -39,6 +39,10 @@ METHODS: dict[str, tuple[str, str | None]] = {
     "dqn_touch": ("dqn", "models/policies/dqn_touch"),
     "ppo_touch": ("ppo", "models/policies/ppo_touch"),
 }
+#: Method name -> the AlignParams its rows run with (before ``--set``): the feeling PPO's step
+#: schedule (each reversal shrinks its later offsets by 0.7, down to 0.3 of them; README,
+#: "Policies that feel": the ablation without it).
+METHOD_ALIGN: dict[str, dict[str, Any]] = {"ppo_touch": {"step_decay": 0.7, "step_min_gain": 0.3}}
 LABELS = {"spiral": "Spiral search", "dqn": "Offline DQN", "ppo": "Offline PPO",
           "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO",
           "dqn_touch": "Feeling DQN (image + wrench)", "ppo_touch": "Feeling PPO (image + wrench)"}
@@ -142,8 +146,9 @@ class PaperArgs:
         return out
 
     def align_overrides(self, row: str) -> dict[str, Any]:
-        """The AlignParams overrides of a row's trials: ``--set``, and policy-only's local_search false."""
-        out = node_overrides(self.align_set)
+        """The AlignParams overrides of a row's trials: its method's (:data:`METHOD_ALIGN`), then
+        ``--set``, and policy-only's local_search false."""
+        out = {**METHOD_ALIGN.get(row_method(row), {}), **node_overrides(self.align_set)}
         if is_policy_only(row):
             out["local_search"] = False
         return out
