@@ -95,6 +95,7 @@ class EnvParams:
     torque_lever: float = positive(0.1)  # m (YAML torque_lever_mm): the wrench noise's torque = its force x this
     progress: float = nonnegative(0.0)  # touch grids: potential-based reward per mm closed on the hole (0 = off)
     action_table: Literal["fine", "fine01"] = "fine"  # touch grids, DQN: the discrete table (taskctl.policy.actions)
+    rotate: float = nonnegative(0.0)  # rad (YAML rotate_deg), touch grids: an episode's view turned within +-this
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -161,7 +162,7 @@ def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ())
                             wrench_noise=e.wrench_noise, play=e.play, near_starts=e.near_starts,
                             near_radius=e.near_radius, torque_lever=e.torque_lever, progress=e.progress,
                             gamma=config.dqn.gamma if config.algo == "dqn" else config.ppo.gamma,
-                            table=e.action_table)
+                            table=e.action_table, rotate=e.rotate)
     return OfflineGridEnv(
         grid,
         action_mode="discrete" if config.algo == "dqn" else "continuous",

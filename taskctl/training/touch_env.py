@@ -138,7 +138,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
     ``grid`` may be a list of records sampled in different cells (each its own calibration
     residuals, fixture and sensor-noise draw): each episode replays one, drawn at random, so
     the policy meets the spread of real cells rather than one cell's images. ``jitter_px``
-    shifts each image by up to that many pixels (seeded).
+    shifts each image by up to that many pixels (seeded); ``rotate`` (rad) turns an episode's
+    images by an angle drawn uniformly within +-``rotate`` (seeded).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -147,7 +148,7 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
                  max_steps: int = DEFAULT_MAX_STEPS, beta: float = DEFAULT_BETA, max_step: float = DEFAULT_MAX_STEP,
                  noise_std: float = 0.0, wrench_noise: float = 0.0, jitter_px: int = 0, play: float = PLAY,
                  near_starts: float = 0.0, near_radius: float = 0.002, torque_lever: float = TORQUE_LEVER,
-                 progress: float = 0.0, gamma: float = 0.99, table: str = "fine",
+                 progress: float = 0.0, gamma: float = 0.99, table: str = "fine", rotate: float = 0.0,
                  render_mode: str | None = None) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
@@ -165,6 +166,9 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
             raise ValueError(f"table must be one of {', '.join(FEELING_TABLES)}, got {table!r}")
         self.table = table
         self.torque_lever = float(torque_lever)
+        if not 0.0 <= rotate <= math.pi / 4:
+            raise ValueError(f"rotate must be in [0, pi/4] rad, got {rotate}")
+        self.rotate, self._angle = float(rotate), 0.0
         grids = [grid] if isinstance(grid, GridData) else list(grid)
         if not grids:
             raise ValueError("TouchGridEnv: no touch record")
@@ -196,6 +200,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
 
     def _obs(self) -> dict[str, np.ndarray]:
         img, w = self.record.observe(self._xy)
+        if self._angle:
+            img = rotate_image(img, self._angle)
         if self.jitter_px:
             j = self.jitter_px
             sy, sx = (int(v) for v in self.np_random.integers(-j, j + 1, size=2))
@@ -223,6 +229,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         super().reset(seed=seed)
         opts = options or {}
         self.record = self.records[int(opts.get("record", self.np_random.integers(len(self.records))))]
+        # a view turned about the optical axis for the whole episode (a platform's yaw error, a camera turned on its mount)
+        self._angle = float(self.np_random.uniform(-self.rotate, self.rotate)) if self.rotate else 0.0
         start = opts.get("start")
         if start is None:
             near = self.near_radius if self.np_random.uniform() < self.near_starts else 0.0
@@ -258,6 +266,26 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         return np.array(self.record.observe(self._xy)[0], copy=True) if self.render_mode == "rgb_array" else None
+
+
+def rotate_image(img: np.ndarray, angle: float) -> np.ndarray:
+    """``img`` (H, W, C) uint8 turned by ``angle`` rad about its centre, bilinear, the border's
+    pixels repeated where the turned view reaches past the frame."""
+    h, w = img.shape[:2]
+    cy, cx = (h - 1) / 2.0, (w - 1) / 2.0
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    c, s = math.cos(angle), math.sin(angle)
+    # the source pixel of each output pixel: the inverse turn
+    sx = c * (xx - cx) + s * (yy - cy) + cx
+    sy = -s * (xx - cx) + c * (yy - cy) + cy
+    sx, sy = np.clip(sx, 0, w - 1), np.clip(sy, 0, h - 1)
+    x0, y0 = np.floor(sx).astype(int), np.floor(sy).astype(int)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = (sx - x0)[..., None], (sy - y0)[..., None]
+    f = img.astype(np.float64)
+    out = (f[y0, x0] * (1 - fx) * (1 - fy) + f[y0, x1] * fx * (1 - fy) + f[y1, x0] * (1 - fx) * fy
+           + f[y1, x1] * fx * fy)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
 def touch_starts(grid: GridData, n: int, seed: int) -> np.ndarray:

@@ -12,7 +12,13 @@ from taskctl.errors import DatasetError, ModelError
 from taskctl.policy.actions import FINE_OFFSETS, discrete_offsets
 from taskctl.policy.observation import wrench_features
 from taskctl.training.grid import FineGrid, GridData, load_grid, make_synthetic_grid, save_grid
-from taskctl.training.touch_env import TouchGridEnv, TouchRecord, evaluate_touch, touch_starts
+from taskctl.training.touch_env import (
+    TouchGridEnv,
+    TouchRecord,
+    evaluate_touch,
+    rotate_image,
+    touch_starts,
+)
 
 
 def _wrench_at(x: float, y: float) -> np.ndarray:
@@ -217,3 +223,24 @@ def test_train_config_takes_more_cells_and_a_held_out_cell(tmp_path: Path) -> No
     c = config.load(TrainConfig, tmp_path / "t.yaml", [])
     assert c.more_grids == (Path("b.npz"), Path("c.npz")) and c.eval_grid == Path("d.npz")
     assert c.env.near_radius == pytest.approx(0.003) and c.env.near_starts == 0.5
+
+
+def test_an_episodes_view_is_turned_by_one_angle_within_rotate() -> None:
+    img = np.zeros((9, 9, 3), np.uint8)
+    img[4, 7] = 200  # 3 px right of the centre
+    assert np.array_equal(rotate_image(img, 0.0), img)
+    turned = rotate_image(img, math.pi / 2)  # +90 deg: x -> y (image rows grow downwards)
+    assert turned[7, 4, 0] == 200 and turned[4, 7, 0] == 0
+    g = touch_grid()
+    env = TouchGridEnv(g, action_mode="continuous", rotate=math.radians(3))
+    angles = set()
+    for ep in range(6):
+        obs, _ = env.reset(seed=ep)
+        a = env._angle
+        assert abs(a) <= math.radians(3) + 1e-12
+        angles.add(round(a, 6))
+        obs2, *_ = env.step(np.zeros(2, np.float32))  # a step of zero: the same node, the same turn
+        assert np.array_equal(obs["image"], obs2["image"])
+    assert len(angles) == 6
+    with pytest.raises(ValueError, match="rotate"):
+        TouchGridEnv(g, rotate=1.0)
