@@ -313,7 +313,7 @@ class Align(RobotLeaf):
 
     def _touch(self, x: float, y: float, params: TouchParams) -> Touch:
         assert self.run.z_rest is not None
-        return Touch(self._servo, x, y, self.run.z_rest, params, self.sys.ft if params.uses_sensor else None)
+        return Touch(self._servo, x, y, self.run.z_rest, params, self.sys.ft)
 
     # -- the search phases and YIELD --------------------------------------------------------
     def _search_tick(self, r: Reading) -> Status | None:

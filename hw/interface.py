@@ -98,6 +98,13 @@ class Wrench:
     stamp: float
 
 
+def mean_wrench(readings: Sequence[Wrench]) -> Wrench:
+    """The mean of ``readings`` (one frame), stamped as the last of them."""
+    last = readings[-1]
+    return Wrench(np.mean([w.force for w in readings], axis=0), np.mean([w.torque for w in readings], axis=0),
+                  last.frame, last.stamp)
+
+
 @dataclass(frozen=True)
 class CameraIntrinsics:
     width: int
@@ -330,20 +337,17 @@ class ForceTorqueSensor(Device):
     @requires(*READ)
     def zero(self) -> Wrench:
         w = self._faulty_raw()
-        if not (np.all(np.isfinite(w.force)) and np.all(np.isfinite(w.torque))):
-            return w  # never store a NaN bias
-        self._bias_f, self._bias_t = w.force.copy(), w.torque.copy()
+        self.zero_to([w])
         return w
 
     def zero_to(self, raw: Sequence[Wrench]) -> None:
         """Store the mean of ``raw`` (readings of :meth:`read_raw`) as the bias; a NaN among
-        them leaves the bias as it was."""
+        them leaves the bias as it was (never a NaN bias)."""
         if not raw:
             raise ValueError("zero_to: no readings")
-        f = np.mean([w.force for w in raw], axis=0)
-        t = np.mean([w.torque for w in raw], axis=0)
-        if np.all(np.isfinite(f)) and np.all(np.isfinite(t)):
-            self._bias_f, self._bias_t = f, t
+        m = mean_wrench(raw)
+        if np.all(np.isfinite(m.force)) and np.all(np.isfinite(m.torque)):
+            self._bias_f, self._bias_t = m.force, m.torque
 
     @property
     def bias(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

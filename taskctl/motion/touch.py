@@ -32,9 +32,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import numpy as np
-
-from hw.interface import Wrench
+from hw.interface import Wrench, mean_wrench
 from taskctl.config import positive
 from taskctl.motion.servo import CartesianServo
 
@@ -77,14 +75,16 @@ class TouchParams:
     def from_record(cls, d: Mapping[str, Any]) -> TouchParams:
         """The touch a record (or a policy's manifest, ``obs_wrench.touch``) was taken with; a
         record from before ``tare`` and ``average`` existed took neither."""
+        base = cls()
         return cls(lift=float(d["lift"]), press_force=float(d["press_force"]), rest_time=float(d["rest_time"]),
-                   tare=bool(d.get("tare", False)), tare_settle=float(d.get("tare_settle", 0.03)),
-                   average=int(d.get("average", 1)))
+                   tare=bool(d.get("tare", base.tare)), tare_settle=float(d.get("tare_settle", base.tare_settle)),
+                   average=int(d.get("average", base.average)))
 
 
 class Touch:
     """One touch to ``(x, y)`` from a contact at height ``z_rest`` (see the module doc);
-    ``sensor`` is required when ``params.uses_sensor``."""
+    ``sensor`` is required when ``params.uses_sensor`` and read only then (a plain touch
+    leaves the reading to its caller: :attr:`wrench` stays None)."""
 
     def __init__(self, servo: CartesianServo, x: float, y: float, z_rest: float, params: TouchParams,
                  sensor: TouchSensor | None = None) -> None:
@@ -92,7 +92,8 @@ class Touch:
             raise ValueError("Touch: a touch that tares or averages needs the force/torque sensor")
         if params.average < 1:
             raise ValueError(f"Touch: average must be >= 1, got {params.average}")
-        self.servo, self.p, self.sensor = servo, params, sensor
+        self.servo, self.p = servo, params
+        self.sensor = sensor if params.uses_sensor else None
         self.x, self.y = float(x), float(y)
         self.phase = TouchPhase.LIFT
         self._t_down: float | None = None
@@ -144,15 +145,10 @@ class Touch:
             if now - self._t_down >= p.rest_time - 1e-9:
                 self.phase = TouchPhase.DONE
                 if self._rest:
-                    self.wrench = _mean(self._rest)
+                    self.wrench = mean_wrench(self._rest)
         return self.phase
 
     def _press(self) -> None:
         self.servo.press(self.p.press_force)
         self.phase = TouchPhase.PRESS
 
-
-def _mean(readings: Sequence[Wrench] | deque[Wrench]) -> Wrench:
-    last = readings[-1]
-    return Wrench(np.mean([w.force for w in readings], axis=0), np.mean([w.torque for w in readings], axis=0),
-                  last.frame, last.stamp)

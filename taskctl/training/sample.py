@@ -117,8 +117,7 @@ class _Toucher:
     def visit(self, x: float, y: float, where: str) -> tuple[np.ndarray, np.ndarray, bool]:
         """Touch at (x, y): (image (H, W, 3), wrench (6,) float32, dropped)."""
         sysm, cfg = self.system, self.cfg
-        touch = Touch(self.servo, x, y, self.peg_top, cfg.touch_params,
-                      sysm.ft if cfg.touch_params.uses_sensor else None)
+        touch = Touch(self.servo, x, y, self.peg_top, cfg.touch_params, sysm.ft)
         t_end = sysm.now() + 3.0
         dropped = False
         while not touch.done:

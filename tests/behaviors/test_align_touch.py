@@ -78,15 +78,19 @@ def test_a_feeling_policys_steps_are_touches_and_it_reads_the_wrench(trials: Ali
     assert res.success or "policy steps" in align.feedback_message, align.feedback_message
 
 
+def _with_touch(policy: Path, out: Path, **touch: object) -> Path:
+    """A copy of ``policy`` whose manifest's touch (``obs_wrench.touch``) has ``touch`` set."""
+    shutil.copytree(policy, out)
+    m = json.loads((out / "manifest.json").read_text())
+    m["obs_wrench"]["touch"].update(touch)
+    (out / "manifest.json").write_text(json.dumps(m))
+    return out
+
+
 @pytest.fixture(scope="module")
 def tared_policy(feeling_policy: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The same weights, recorded with tared, averaged touches (as configs/sample_touch.yaml)."""
-    d = tmp_path_factory.mktemp("tared") / "ppo"
-    shutil.copytree(feeling_policy, d)
-    m = json.loads((d / "manifest.json").read_text())
-    m["obs_wrench"]["touch"].update(tare=True, tare_settle=0.03, average=10)
-    (d / "manifest.json").write_text(json.dumps(m))
-    return d
+    return _with_touch(feeling_policy, tmp_path_factory.mktemp("tared") / "ppo", tare=True, tare_settle=0.03, average=10)
 
 
 def test_a_tared_policys_readings_each_follow_a_tare_in_free_air(trials: AlignTrials, tared_policy: Path) -> None:
@@ -136,7 +140,7 @@ def _spread_of_touches(trials: AlignTrials, params: TouchParams, n: int) -> floa
     for k in range(n):
         a = 2 * math.pi * k / n
         for x, y in ((x0 + 1e-3 * math.cos(a), y0 + 1e-3 * math.sin(a)), (x0, y0)):
-            touch = Touch(servo, x, y, z_rest, params, sys.ft if params.uses_sensor else None)
+            touch = Touch(servo, x, y, z_rest, params, sys.ft)
             while not touch.done:
                 fz = float(sys.ft.read().force[2])
                 touch.tick(fz, sys.now())
@@ -164,10 +168,6 @@ def test_tared_averaged_touches_repeat_closer_in_the_realistic_cell() -> None:
 
 @pytest.mark.parametrize(("key", "value"), [("tare", "yes"), ("average", 0), ("average", 2.5), ("tare_settle", -1)])
 def test_a_manifests_bad_touch_is_refused_by_name(feeling_policy: Path, tmp_path: Path, key: str, value: object) -> None:
-    d = tmp_path / "ppo"
-    shutil.copytree(feeling_policy, d)
-    m = json.loads((d / "manifest.json").read_text())
-    m["obs_wrench"]["touch"][key] = value
-    (d / "manifest.json").write_text(json.dumps(m))
+    d = _with_touch(feeling_policy, tmp_path / "ppo", **{key: value})
     with pytest.raises(ModelError, match=f"obs_wrench.touch.{key}"):
         load_policy(d)
