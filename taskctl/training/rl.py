@@ -76,6 +76,9 @@ class DQNParams:
     train_freq: int = positive(4)
     gradient_steps: int = positive(1)
     gamma: float = positive(0.99)
+    # n-step returns (SB3's n_steps): each target sums n rewards before bootstrapping, so a
+    # success's value reaches the starts n times faster than with one-step targets
+    n_steps: int = positive(1)
 
 
 @dataclass(frozen=True, kw_only=True)

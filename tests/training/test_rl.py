@@ -280,3 +280,21 @@ def test_bad_observation_is_a_model_error(trained: Any) -> None:
         policy.predict(np.zeros((64, 64, 3), dtype=np.uint8))
     with pytest.raises(ModelError, match="uint8"):
         policy.predict(np.zeros((32, 32, 3), dtype=np.float32))
+
+
+def test_dqn_n_step_returns_reach_sb3_and_train(small_grid_file: Path, tmp_path: Path) -> None:
+    """``dqn.n_steps`` is SB3's n-step target: its replay buffer sums n discounted rewards."""
+    import torch
+    from stable_baselines3.common.buffers import NStepReplayBuffer
+
+    torch.set_num_threads(1)
+    config = cfg.load(TrainConfig, REPO / "configs" / "train" / "dqn.yaml",
+                      [f"grid={small_grid_file}", f"out={tmp_path / 'dqn'}", "total_timesteps=64", "eval_every=32",
+                       *TINY, "dqn.n_steps=3"])
+    result = train(config, progress=False)
+    model = result.model
+    assert model.n_steps == 3 and isinstance(model.replay_buffer, NStepReplayBuffer)
+    assert model.replay_buffer.n_steps == 3 and model.replay_buffer.pos > 0
+    assert (result.out_dir / "manifest.json").is_file()
+    manifest = json.loads((result.out_dir / "manifest.json").read_text())
+    assert manifest["config"]["dqn"]["n_steps"] == 3
