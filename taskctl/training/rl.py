@@ -201,15 +201,21 @@ def policy_kwargs(algo: str, features_dim: int, net_arch: list[int] | tuple[int,
 
 def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, seed: int, device: str,
               tensorboard_log: str | None = None) -> Any:
-    import gymnasium as gym
-
     """SB3 PPO or DQN (``CnnPolicy``) on ``venv``; ``params`` is a PPO/DQN settings dataclass,
-    whose field names are SB3's keyword arguments (less :data:`_NOT_SB3`)."""
+    whose field names are SB3's keyword arguments (less :data:`_NOT_SB3`); DQN's ``n_steps`` on
+    dict observations goes to :class:`~taskctl.training.nstep.NStepDictReplayBuffer`."""
+    import gymnasium as gym
     from stable_baselines3 import DQN, PPO
 
     kw = {k: v for k, v in to_dict(params).items() if k not in _NOT_SB3}
     cls = PPO if algo == "ppo" else DQN
-    kind = "MultiInputPolicy" if isinstance(venv.observation_space, gym.spaces.Dict) else "CnnPolicy"
+    dict_obs = isinstance(venv.observation_space, gym.spaces.Dict)
+    kind = "MultiInputPolicy" if dict_obs else "CnnPolicy"
+    if algo == "dqn" and dict_obs and kw.get("n_steps", 1) > 1:  # SB3 sets n-step targets up for arrays only
+        from taskctl.training.nstep import NStepDictReplayBuffer
+
+        kw.update(replay_buffer_class=NStepDictReplayBuffer,
+                  replay_buffer_kwargs={"n_steps": kw.pop("n_steps"), "gamma": kw["gamma"]})
     return cls(kind, venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,
                tensorboard_log=tensorboard_log, verbose=0)
 

@@ -298,3 +298,39 @@ def test_dqn_n_step_returns_reach_sb3_and_train(small_grid_file: Path, tmp_path:
     assert (result.out_dir / "manifest.json").is_file()
     manifest = json.loads((result.out_dir / "manifest.json").read_text())
     assert manifest["config"]["dqn"]["n_steps"] == 3
+
+
+def test_n_step_dict_buffer_sums_rewards_up_to_an_episode_end() -> None:
+    """Hand-computed n-step targets on a dict buffer: a full window, one cut by a termination
+    (no bootstrap), one cut by a time limit (bootstrap after it), one at the newest transition."""
+    import gymnasium as gym
+
+    from taskctl.training.nstep import NStepDictReplayBuffer
+
+    space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (2, 2, 3), np.uint8),
+                             "wrench": gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)})
+    buf = NStepDictReplayBuffer(16, space, gym.spaces.Discrete(4), device="cpu", n_steps=3, gamma=0.5)
+    # t:      0    1    2    3(done) 4    5(time limit) 6    7 (newest)
+    rewards = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0]
+    done = [False, False, False, True, False, True, False, False]
+    limit = [False] * 5 + [True, False, False]
+
+    def obs(t: int) -> dict[str, np.ndarray]:
+        return {"image": np.full((1, 2, 2, 3), t, np.uint8), "wrench": np.full((1, 6), t, np.float32)}
+
+    for t, r in enumerate(rewards):
+        buf.add(obs(t), obs(t + 1), np.array([[t % 4]]), np.array([r]), np.array([done[t]]),
+                [{"TimeLimit.truncated": limit[t]}])
+    s = buf._get_samples(np.array([0, 1, 4, 6, 7]))
+    returns = s.rewards.numpy().ravel()
+    np.testing.assert_allclose(returns, [1 + 0.5 * 2 + 0.25 * 4,  # t=0: three rewards, then bootstrap at 3
+                                         2 + 0.5 * 4 + 0.25 * 8,  # t=1: ends at the termination at 3
+                                         16 + 0.5 * 32,  # t=4: cut at the time limit at 5
+                                         64 + 0.5 * 128,  # t=6: the newest transition ends it
+                                         128])
+    np.testing.assert_allclose(s.discounts.numpy().ravel(), [0.125, 0.125, 0.25, 0.25, 0.5])
+    assert s.dones.numpy().ravel().tolist() == [0, 1, 0, 0, 0]  # a time limit is not a termination
+    assert s.next_observations["wrench"][:, 0].numpy().tolist() == [3, 4, 6, 8, 8]
+    assert s.observations["image"][:, 0, 0, 0].numpy().tolist() == [0, 1, 4, 6, 7]
+    assert s.actions.numpy().ravel().tolist() == [0, 1, 0, 2, 3]
+

@@ -244,3 +244,20 @@ def test_an_episodes_view_is_turned_by_one_angle_within_rotate() -> None:
     assert len(angles) == 6
     with pytest.raises(ValueError, match="rotate"):
         TouchGridEnv(g, rotate=1.0)
+
+
+def test_dqn_n_steps_on_a_touch_record_train_through_the_dict_buffer(tmp_path: Path) -> None:
+    import dataclasses
+
+    from taskctl.training.nstep import NStepDictReplayBuffer
+    from taskctl.training.rl import TrainConfig, train
+
+    grid_path = save_grid(tmp_path / "g.npz", touch_grid())
+    cfg = TrainConfig(algo="dqn", grid=grid_path, out=tmp_path / "dqn", total_timesteps=256, eval_every=256,
+                      net_arch=(16,), features_dim=32)
+    cfg = dataclasses.replace(cfg, dqn=dataclasses.replace(cfg.dqn, n_steps=3, learning_starts=32, buffer_size=500))
+    res = train(cfg, progress=False)
+    buf = res.model.replay_buffer
+    assert isinstance(buf, NStepDictReplayBuffer) and buf.n_steps == 3 and buf.gamma == cfg.dqn.gamma
+    assert res.model.n_steps == 1  # SB3's own n-step set-up (arrays only) stays off
+    assert res.history and (res.out_dir / "manifest.json").is_file()
