@@ -269,3 +269,33 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+#: torch dtype name -> safetensors dtype tag, for the tensors the product writes.
+_SAFETENSORS_DTYPES = {"float32": "F32", "float64": "F64", "float16": "F16", "int64": "I64", "int32": "I32",
+                       "int16": "I16", "int8": "I8", "uint8": "U8", "bool": "BOOL"}
+
+
+def safetensors_bytes(tensors: dict[str, Any], metadata: dict[str, str] | None = None) -> bytes:
+    """``tensors`` (name -> torch tensor) as a safetensors file, byte for byte the same for the
+    same tensors and metadata: names sorted, the header's JSON keys sorted, the data in name
+    order, the header padded with spaces to 8 bytes (the format's rule). The library's own
+    writer orders the metadata by a hash map, so two exports of one model differed in bytes
+    (and sha256) though their tensors were identical."""
+    header: dict[str, Any] = {}
+    if metadata:
+        header["__metadata__"] = {str(k): str(v) for k, v in sorted(metadata.items())}
+    chunks, offset = [], 0
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        tag = _SAFETENSORS_DTYPES.get(str(t.dtype).removeprefix("torch."))
+        if tag is None:
+            raise ValueError(f"safetensors_bytes: tensor {name!r} has dtype {t.dtype}, not one of "
+                             f"{', '.join(_SAFETENSORS_DTYPES)}")
+        raw = t.numpy().astype(t.numpy().dtype.newbyteorder("<"), copy=False).tobytes()
+        header[name] = {"dtype": tag, "shape": list(t.shape), "data_offsets": [offset, offset + len(raw)]}
+        chunks.append(raw)
+        offset += len(raw)
+    text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    return len(text).to_bytes(8, "little") + text + b"".join(chunks)

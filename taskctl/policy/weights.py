@@ -36,7 +36,7 @@ from torch import nn
 
 import taskctl
 from taskctl.errors import ModelError
-from taskctl.io import atomic_write_bytes, sha256_file
+from taskctl.io import atomic_write_bytes, safetensors_bytes, sha256_file
 from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS, discrete_offsets
 from taskctl.policy.networks import (
     ARCHITECTURE,
@@ -160,8 +160,6 @@ def export_policy(
 
     ``max_step`` (metres) scales PPO's [-1, 1] actions; DQN uses :data:`DISCRETE_OFFSETS`.
     """
-    from safetensors.torch import save as st_save
-
     algo, tensors, arch = inference_state(model)
     space = model.observation_space
     image_space = space["image"] if isinstance(space, gym.spaces.Dict) else space
@@ -169,7 +167,7 @@ def export_policy(
     c, h, w = shape  # SB3 holds the channels-first (transposed) space
     if c != 3:
         h, w, c = shape
-    payload = st_save(tensors, metadata={"format": MANIFEST_FORMAT, "algo": algo})
+    payload = safetensors_bytes(tensors, {"format": MANIFEST_FORMAT, "algo": algo})
     out = Path(out_dir)
     weights = out / WEIGHTS_NAME
     atomic_write_bytes(weights, payload)

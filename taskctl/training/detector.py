@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from taskctl import config
 from taskctl.errors import DatasetError
-from taskctl.io import atomic_write_bytes, atomic_write_text
+from taskctl.io import atomic_write_bytes, atomic_write_text, safetensors_bytes
 from taskctl.perception.detector import (
     MANIFEST_FILE,
     MANIFEST_FORMAT,
@@ -337,10 +337,8 @@ def _write_model(cfg: DetectorTrainConfig, spec: Any, model: TinyYolo, metrics: 
                  x_train: torch.Tensor, b_train: torch.Tensor, x_val: torch.Tensor,
                  image_size: tuple[int, int]) -> None:
     """Write the weights and the manifest (config, seed, data, metrics, sha256) to ``cfg.out``."""
-    from safetensors.torch import save as st_save
-
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    blob = st_save(state)
+    blob = safetensors_bytes(state)
     sha = hashlib.sha256(blob).hexdigest()
     manifest = {
         "format": MANIFEST_FORMAT,
