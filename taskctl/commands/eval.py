@@ -98,6 +98,8 @@ def _add_align(sub: Any) -> None:
                         "asks for (the policy's input): backend.camera.resolution")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="Align.KEY=VALUE",
                    help="an Align parameter, as in a task file, e.g. --set Align.micro_radius_mm=2")
+    p.add_argument("--perturb", default=None, metavar="NAME=VALUE",
+                   help="a change to the cell, as in eval paper (e.g. platform_yaw_deg=3, camera_rot_deg=1)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_align)
 
@@ -106,23 +108,28 @@ def _align(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.evaluation.align import eval_align_offline, eval_align_sim, node_overrides
+    from taskctl.evaluation.perturbations import parse_perturbation
     from taskctl.io import write_json
 
     if args.starts < 1:
         raise ConfigError(f"--starts must be >= 1, got {args.starts}")
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0))
     checks.outputs(files={"--json": args.json})
+    if args.offline and args.perturb:
+        raise ConfigError(f"--perturb {args.perturb}: a change to the simulated cell; --offline replays a grid file")
     if args.offline:
         res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid)
     else:
         overrides = node_overrides(args.overrides)
         if args.policy_only:
             overrides["local_search"] = False
+        pert = parse_perturbation(args.perturb) if args.perturb else None
         res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress,
                              align_overrides=overrides, backend={"type": "pybullet", "world": args.world,
-                                                                 "camera": {"resolution": args.camera_resolution}})
+                                                                 "camera": {"resolution": args.camera_resolution}},
+                             perturb=pert)
     t = res.get("time_s", {})
-    print(f"{res['method']} ({res['mode']}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
+    print(f"{res['method']} ({res['mode']}{', ' + res['perturb'] if res.get('perturb') else ''}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
           + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")
           + f"ATS {res['ats'] if res['ats'] is None else round(res['ats'], 3)}"
           + (f", measured ATS {res['ats_measured']}, found by {res['found_by']}" if "found_by" in res else ""))

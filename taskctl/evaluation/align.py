@@ -26,6 +26,7 @@ import numpy as np
 
 from taskctl import config
 from taskctl.errors import ConfigError
+from taskctl.evaluation.perturbations import Perturbation
 from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
@@ -59,22 +60,41 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
 
 def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = None,
                    progress: bool = True, *, align_overrides: dict[str, Any] | None = None,
-                   backend: dict[str, Any] | None = None) -> dict[str, Any]:
+                   backend: dict[str, Any] | None = None, perturb: Perturbation | None = None) -> dict[str, Any]:
     """``starts`` trials of ``method`` in the physics sim from seeded starts.
 
     ``align_overrides``: AlignParams keys (``{"local_search": False}`` is policy-only);
-    ``backend``: the cell's backend settings (default the pybullet cell).
+    ``backend``: the cell's backend settings (default the pybullet cell); ``perturb``: a change
+    to the cell (:mod:`taskctl.evaluation.perturbations`), its scene part in the backend and
+    its per-trial part installed before each trial from the trial's cell seed, as eval paper
+    does.
     """
     from tqdm import tqdm
 
     overrides = dict(align_overrides or {})
-    runner = AlignTrials(method, policy, backend=backend, align_overrides=overrides)
+    settings = dict(backend or {"type": "pybullet"})
+    if perturb is not None:
+        scene = perturb.backend()
+        clash = sorted(set(scene) & set(settings))
+        if clash:
+            raise ConfigError(f"--perturb {perturb.key}: it sets the backend's {', '.join(clash)} already given")
+        settings.update(scene)
+    runner = AlignTrials(method, policy, backend=settings, align_overrides=overrides)
+
+    def one(i: int, start: np.ndarray) -> dict[str, Any]:
+        cs = cell_seed(seed, i)
+        undo = perturb.install(runner.system, np.random.default_rng([cs, 23])) if perturb else (lambda: None)
+        try:
+            return runner.trial(tuple(start), cell_seed=cs)
+        finally:
+            undo()
+
     try:
         wall0 = time.perf_counter()
-        trials = [runner.trial(tuple(s), cell_seed=cell_seed(seed, i))
-                  for i, s in enumerate(tqdm(draw_starts(starts, seed), desc=f"align {method}", unit="trial",
-                                             disable=not progress))]
+        trials = [one(i, s) for i, s in enumerate(tqdm(draw_starts(starts, seed), desc=f"align {method}",
+                                                        unit="trial", disable=not progress))]
         extra = {"mode": "sim", "seed": seed, "policy": policy, "wall_time_s": round(time.perf_counter() - wall0, 2),
+                 "perturb": perturb.key if perturb else None, "backend": settings,
                  "policy_only": method != "spiral" and overrides.get("local_search", True) is False,
                  "world": runner.world, "align_overrides": overrides,
                  "camera_resolution": (backend or {}).get("camera", {}).get("resolution", "native")}

@@ -99,3 +99,21 @@ def test_sample_with_touch_records_the_wrench_and_where_the_bore_drops(tmp_path:
     assert g.wrench[1, 0, 0] < -0.05 < 0.05 < g.wrench[1, 4, 0]  # 2 mm to -x: pushed to -x; to +x: +x
     assert g.wrench[1, 0, 4] > 0 > g.wrench[1, 4, 4]  # and its moment about y, the other way round
     assert g.meta["touch"]["press_force"] == 3.0 and g.meta["touch"]["fine_dropped_nodes"] == 1
+
+
+def test_eval_align_under_a_perturbation_records_it_and_refuses_it_offline(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "yaw.json"
+    code = main(["eval", "align", "--method", "ppo", "--policy", "models/policies/ppo_touch", "--policy-only",
+                 "--starts", "1", "--seed", "0", "--perturb", "platform_yaw_deg=3", "--json", str(out),
+                 "--no-progress"])
+    assert code == 0
+    res = json.loads(out.read_text())
+    assert res["perturb"] == "platform_yaw_deg=3" and res["policy_only"] and len(res["trials"]) == 1
+    assert res["backend"]["scene"]["platform"]["yaw"] == pytest.approx(np.radians(3.0))
+    assert "platform_yaw_deg=3" in capsys.readouterr().out
+    for argv, needle in ((["--perturb", "platform_yaw=3"], "expected NAME=VALUE with NAME one of"),
+                         (["--perturb", "platform_yaw_deg=3", "--offline"], "--offline replays a grid file")):
+        assert main(["eval", "align", "--method", "ppo", "--starts", "1", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and "\n" not in err
