@@ -5,7 +5,7 @@ STAMP   := $(VENV)/.installed
 export OMP_WAIT_POLICY ?= PASSIVE
 export RAY_USAGE_STATS_ENABLED ?= 0
 
-.PHONY: run test lint redteam clean touch-grids touch-policies
+.PHONY: run test lint redteam clean touch-grids touch-policies view-grids
 
 $(STAMP): pyproject.toml Makefile
 	python3 -m venv $(VENV)
@@ -29,6 +29,21 @@ data/touch_grid_s%.npz: configs/sample_touch.yaml | $(STAMP)
 	$(VENV)/bin/taskctl sample --config configs/sample_touch.yaml --seed $* --out $@
 
 touch-grids: $(TOUCH_GRIDS)
+
+# Cells whose view differs by more than a calibration residual (the view-robust PPO's records):
+# the platform turned by 2.5 / -3.5 / 4 deg (scene seeds 8-10), the camera mount's hand-eye
+# residual drawn at 0.35 deg per axis (0.51 / 0.72 deg in all; seeds 12, 18)
+VIEW_SEEDS := 8 9 10 12 18
+VIEW_SET_8 := backend.scene.platform.yaw_deg=2.5
+VIEW_SET_9 := backend.scene.platform.yaw_deg=-3.5
+VIEW_SET_10 := backend.scene.platform.yaw_deg=4.0
+VIEW_SET_12 := backend.realism.camera_rotation_deg=0.35
+VIEW_SET_18 := backend.realism.camera_rotation_deg=0.35
+VIEW_GRIDS := $(foreach s,$(VIEW_SEEDS),data/touch_grid_v$(s).npz)
+data/touch_grid_v%.npz: configs/sample_touch.yaml | $(STAMP)
+	$(VENV)/bin/taskctl sample --config configs/sample_touch.yaml --seed $* --out $@ --set $(VIEW_SET_$*)
+
+view-grids: $(VIEW_GRIDS)
 
 touch-policies: $(TOUCH_GRIDS)
 	$(VENV)/bin/taskctl train ppo --config configs/train/ppo_touch.yaml

@@ -73,3 +73,27 @@ def test_unknown_trainer_is_a_usage_error(capsys: pytest.CaptureFixture[str]) ->
     with pytest.raises(SystemExit) as exc:
         cli.main(["train", "yolo"])
     assert exc.value.code == 2 and "invalid choice" in capsys.readouterr().err
+
+
+def test_every_touch_record_a_shipped_config_trains_on_has_a_make_recipe() -> None:
+    """The feeling policies' records are reproducible: each grid a `*_touch*.yaml` names comes
+    from `taskctl sample --config configs/sample_touch.yaml` through the Makefile (dry run)."""
+    import shutil
+    import subprocess
+
+    from taskctl import config as cfg
+    from taskctl.training.rl import TrainConfig
+
+    if shutil.which("make") is None:
+        pytest.skip("make is not installed")
+    grids: set[Path] = set()
+    for path in sorted((REPO / "configs" / "train").glob("*_touch*.yaml")):
+        conf = cfg.load(TrainConfig, path)
+        grids |= {conf.grid, *conf.more_grids, *([conf.eval_grid] if conf.eval_grid else [])}
+    assert Path("data/touch_grid_v9.npz") in grids  # the view cells are among them
+    for grid in sorted(grids):
+        out = subprocess.run(["make", "-n", "-B", str(grid)], cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, f"{grid}: {out.stderr.strip()}"
+        recipe = out.stdout.strip().splitlines()[-1]
+        seed = grid.stem.rsplit("_", 1)[1][1:]
+        assert f"taskctl sample --config configs/sample_touch.yaml --seed {seed} --out {grid}" in recipe, recipe
