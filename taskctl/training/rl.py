@@ -28,6 +28,7 @@ from taskctl.policy.networks import AlignCNN
 from taskctl.policy.weights import export_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData, load_grid
+from taskctl.training.nstep import NStepDictReplayBuffer
 from taskctl.training.offline_env import OfflineGridEnv
 from taskctl.training.touch_env import PLAY, TouchGridEnv, evaluate_touch, touch_starts
 
@@ -212,8 +213,6 @@ def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, s
     dict_obs = isinstance(venv.observation_space, gym.spaces.Dict)
     kind = "MultiInputPolicy" if dict_obs else "CnnPolicy"
     if algo == "dqn" and dict_obs and kw.get("n_steps", 1) > 1:  # SB3 sets n-step targets up for arrays only
-        from taskctl.training.nstep import NStepDictReplayBuffer
-
         kw.update(replay_buffer_class=NStepDictReplayBuffer,
                   replay_buffer_kwargs={"n_steps": kw.pop("n_steps"), "gamma": kw["gamma"]})
     return cls(kind, venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,

@@ -92,8 +92,9 @@ def test_every_touch_record_a_shipped_config_trains_on_has_a_make_recipe() -> No
         grids |= {conf.grid, *conf.more_grids, *([conf.eval_grid] if conf.eval_grid else [])}
     assert Path("data/touch_grid_v9.npz") in grids  # the view cells are among them
     for grid in sorted(grids):
-        out = subprocess.run(["make", "-n", "-B", str(grid)], cwd=REPO, capture_output=True, text=True, timeout=60)
+        out = subprocess.run(["make", "--no-print-directory", "-n", "-B", str(grid)], cwd=REPO, capture_output=True,
+                             text=True, timeout=60)
         assert out.returncode == 0, f"{grid}: {out.stderr.strip()}"
-        recipe = out.stdout.strip().splitlines()[-1]
+        recipe = next((line for line in out.stdout.splitlines() if "taskctl sample" in line), out.stdout)
         seed = grid.stem.rsplit("_", 1)[1][1:]
         assert f"taskctl sample --config configs/sample_touch.yaml --seed {seed} --out {grid}" in recipe, recipe
