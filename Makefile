@@ -45,7 +45,7 @@ data/touch_grid_v%.npz: configs/sample_touch.yaml | $(STAMP)
 
 view-grids: $(VIEW_GRIDS)
 
-touch-policies: $(TOUCH_GRIDS)
+touch-policies: $(TOUCH_GRIDS) $(VIEW_GRIDS)
 	$(VENV)/bin/taskctl train ppo --config configs/train/ppo_touch.yaml
 	$(VENV)/bin/taskctl train dqn --config configs/train/dqn_touch.yaml
 
