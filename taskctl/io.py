@@ -292,7 +292,8 @@ def safetensors_bytes(tensors: dict[str, Any], metadata: dict[str, str] | None =
         if tag is None:
             raise ValueError(f"safetensors_bytes: tensor {name!r} has dtype {t.dtype}, not one of "
                              f"{', '.join(_SAFETENSORS_DTYPES)}")
-        raw = t.numpy().astype(t.numpy().dtype.newbyteorder("<"), copy=False).tobytes()
+        a = t.numpy()
+        raw = a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
         header[name] = {"dtype": tag, "shape": list(t.shape), "data_offsets": [offset, offset + len(raw)]}
         chunks.append(raw)
         offset += len(raw)

@@ -26,7 +26,7 @@ import numpy as np
 
 from taskctl import config
 from taskctl.errors import ConfigError
-from taskctl.evaluation.perturbations import Perturbation
+from taskctl.evaluation.perturbations import Perturbation, for_trial
 from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
@@ -83,11 +83,8 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
 
     def one(i: int, start: np.ndarray) -> dict[str, Any]:
         cs = cell_seed(seed, i)
-        undo = perturb.install(runner.system, np.random.default_rng([cs, 23])) if perturb else (lambda: None)
-        try:
+        with for_trial(perturb, runner.system, cs):
             return runner.trial(tuple(start), cell_seed=cs)
-        finally:
-            undo()
 
     try:
         wall0 = time.perf_counter()
@@ -97,7 +94,7 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
                  "perturb": perturb.key if perturb else None, "backend": settings,
                  "policy_only": method != "spiral" and overrides.get("local_search", True) is False,
                  "world": runner.world, "align_overrides": overrides,
-                 "camera_resolution": (backend or {}).get("camera", {}).get("resolution", "native")}
+                 "camera_resolution": settings.get("camera", {}).get("resolution", "native")}
         return summarise(method, trials, extra)
     finally:
         runner.close()

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -66,6 +67,16 @@ class Perturbation:
     def install(self, system: RobotSystem, rng: np.random.Generator) -> Callable[[], None]:
         """Apply the per-trial part to a configured system; return the undo."""
         return lambda: None
+
+    @contextmanager
+    def for_trial(self, system: RobotSystem, trial_seed: int) -> Iterator[None]:
+        """The per-trial part installed for one trial, its draws from ``trial_seed`` (the same
+        trial seed, the same draw, in eval paper and eval align), undone after it."""
+        undo = self.install(system, np.random.default_rng([trial_seed, 23]))
+        try:
+            yield
+        finally:
+            undo()
 
 
 class _CameraMount(Perturbation, ABC):
@@ -196,3 +207,8 @@ def parse_perturbation(text: str) -> Perturbation:
     if not sep or kind is None:
         raise ConfigError(f"--perturb {text!r}: expected NAME=VALUE with NAME one of {', '.join(PERTURBATIONS)}")
     return kind.parse(raw, text)
+
+
+def for_trial(perturbation: Perturbation | None, system: RobotSystem, trial_seed: int) -> AbstractContextManager[None]:
+    """:meth:`Perturbation.for_trial`, or nothing to install when there is no perturbation."""
+    return nullcontext() if perturbation is None else perturbation.for_trial(system, trial_seed)

@@ -15,15 +15,13 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
-import numpy as np
-
 from hw.capabilities import SeededNoise
 from taskctl import keys
 from taskctl.assembly import load_run_config, run_assembly
 from taskctl.errors import ConfigError, RunError
 from taskctl.evaluation.paper.published import STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import METHODS, row_method
-from taskctl.evaluation.perturbations import Perturbation, parse_perturbation
+from taskctl.evaluation.perturbations import Perturbation, for_trial, parse_perturbation
 from taskctl.training.trials import AlignTrials, slid_off
 
 #: Blackboard keys a trial reads or writes: cleared before each trial so none leaks from the last.
@@ -109,11 +107,8 @@ def _align_trial(task: Mapping[str, Any]) -> tuple[dict[str, Any], float]:
     cam = cell.system.camera
     if isinstance(cam, SeededNoise):  # image noise (when configured) from the trial's seed, not the trial order
         cam.seed_noise([seed, 17])
-    undo = pert.install(cell.system, np.random.default_rng([seed, 23])) if pert is not None else (lambda: None)
-    try:
+    with for_trial(pert, cell.system, seed):
         res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]), cell_seed=seed, stop=slid_off)
-    finally:
-        undo()
     res.pop("start_mm", None)
     if int(task["index"]) >= TRAJ_STARTS:  # the figures draw the first starts' paths; the log stays small
         res.pop("measured_path_mm", None)
