@@ -120,6 +120,11 @@ class AlignParams:
     # own step (0.3-0.8 mm around the axis for 60 steps: the realistic policy-only failures) converges
     step_decay: float = positive(1.0)
     step_min_gain: float = positive(0.125)
+    # m/s of a feeling policy's touches in free air (the lift and the set-down to 0.1 mm above
+    # the resting height; the press that meets the peg keeps the servo's 3 mm/s, as the record
+    # was taken); 0 = the record's own (everything at 3 mm/s). 10 mm/s: a touch 0.52 -> 0.41 s,
+    # the same readings (seed 31's first 30 starts, policy only: 30 / 30 either way, 6.27 -> 5.38 s)
+    touch_z_speed: float = 0.01
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
@@ -130,6 +135,8 @@ class AlignParams:
     verify_speed: float = positive(0.003)  # m/s: slow, the bore meets a stiff peg (~250 N/mm)
 
     def validate(self) -> None:
+        if not (math.isfinite(self.touch_z_speed) and 0.0 <= self.touch_z_speed <= 0.05):
+            raise ValueError(f"touch_z_speed must be within [0, 0.05] m/s (0 = the record's), got {self.touch_z_speed:g}")
         if self.step_decay > 1.0 or self.step_min_gain > 1.0:
             raise ValueError(f"step_decay and step_min_gain must be <= 1 (1 = no schedule), got "
                              f"{self.step_decay:g} and {self.step_min_gain:g}")
@@ -225,9 +232,13 @@ class Align(RobotLeaf):
     def touch_params(self) -> TouchParams | None:
         """The touch a feeling policy steps by (its manifest's, or the outside agent's); else None."""
         if self.policy is None:
-            return self.agent_touch
-        t = self.policy.touch if self.policy.wrench_dim > 0 else None
-        return None if t is None else TouchParams.from_record(t)
+            params = self.agent_touch
+        else:
+            t = self.policy.touch if self.policy.wrench_dim > 0 else None
+            params = None if t is None else TouchParams.from_record(t)
+        if params is None or self.p.touch_z_speed == 0.0:
+            return params
+        return dataclasses.replace(params, z_speed=self.p.touch_z_speed)
 
     def update(self) -> Status:
         wrench = self.sys.ft.read()  # one reading and one FK per tick (this loop is hot)

@@ -6,7 +6,8 @@ controller (pitasc, a Cartesian impedance) does it. Each control cycle:
 
 - x, y and yaw move towards their targets with a trapezoidal velocity profile
   (``lin_speed``/``lin_acc``, ``yaw_speed``/``yaw_acc``);
-- z either tracks a height (``z_mode="position"``) or regulates the measured contact force
+- z either tracks a height (``z_mode="position"``, at ``z_speed`` or the speed
+  :meth:`CartesianServo.hold_height` was given) or regulates the measured contact force
   to ``force`` (``z_mode="force"``): ``dz/dt = -clip(gain * (force - f_z), z_speed)`` in
   contact, and ``-z_speed`` once the force has stayed below 30 % of the set force for a few
   cycles (free air, or the gear just dropped). The loop gain per cycle is ``gain * stiffness * dt``: keep it well below 1 (the
@@ -69,6 +70,7 @@ class CartesianServo:
         self.target_x, self.target_y, self.target_yaw = self.x, self.y, 0.0
         self.z_mode: Literal["position", "force"] = "position"
         self.target_z = self.z
+        self._z_hold_speed: float | None = None  # m/s of the height set-point in position mode (None: z_speed)
         self.force = 0.0
         self.free_air = 0.3  # below this fraction of the set force the tool is not in contact
         self.free_cycles = 5  # ... for this many cycles in a row
@@ -104,8 +106,11 @@ class CartesianServo:
     def turn_to(self, yaw: float) -> None:
         self.target_yaw = float(yaw)
 
-    def hold_height(self, z: float) -> None:
-        self.z_mode, self.target_z = "position", float(z)
+    def hold_height(self, z: float, speed: float | None = None) -> None:
+        """Go to height ``z`` and hold it, at ``speed`` (m/s; default the limits' ``z_speed``)."""
+        if speed is not None and not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"CartesianServo.hold_height: speed must be a positive number of m/s, got {speed!r}")
+        self.z_mode, self.target_z, self._z_hold_speed = "position", float(z), speed
 
     def press(self, force: float) -> None:
         self.z_mode, self.force = "force", float(force)
@@ -153,7 +158,8 @@ class CartesianServo:
             self.z += vz * dt
         else:
             dz = self.target_z - self.z
-            self.z += max(-lim.z_speed * dt, min(lim.z_speed * dt, dz))
+            step = (lim.z_speed if self._z_hold_speed is None else self._z_hold_speed) * dt
+            self.z += max(-step, min(step, dz))
         res = self.kin.ik(self.pose(), self.q, self.frame, tol_pos=1e-7, tol_rot=1e-6, max_iter=20, retry_wrist=False)
         if not res.success:
             raise MotionError(

@@ -11,9 +11,15 @@ move this way for policies that read the wrench.
 caller passes the contact force and the time and commands the servo's output. Phases: LIFT
 (position mode, to ``z_rest + lift``), MOVE (x/y at the servo's speed), TARE (with ``tare``:
 ``tare_settle`` at rest in free air, then the sensor is zeroed on the mean of ``average`` raw
-readings), PRESS (force mode down to the push), REST (``rest_time`` in contact without a
+readings), DESCEND (with ``z_speed``: position mode at that speed down to ``press_gap`` above
+``z_rest``), PRESS (force mode down to the push), REST (``rest_time`` in contact without a
 break: a bounce off the stiff contact sends it back to PRESS), DONE. A bore over the hole
 keeps sinking in PRESS: the caller's drop check sees it (the touch never leaves PRESS then).
+
+``z_speed`` moves the free-air parts (LIFT and DESCEND) faster than the servo's own
+``z_speed`` (3 mm/s, the speed the force-mode press meets the peg at, which stays): at
+3 mm/s the 0.3 mm lift and set-down took 0.19 s of a 0.52 s touch (the realistic cell,
+ppo_touch's walk). The reading is taken at the end of the rest, after the same final press.
 
 Given the sensor, :attr:`Touch.wrench` at DONE is the mean of the last ``average`` readings of
 the rest. Both matter for a record that must read as the live cell does: a strain-gauge
@@ -27,6 +33,7 @@ reading) down by the square root of the count.
 from __future__ import annotations
 
 import enum
+import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -51,6 +58,7 @@ class TouchPhase(enum.Enum):
     LIFT = "lift"
     MOVE = "move"
     TARE = "tare"
+    DESCEND = "descend"
     PRESS = "press"
     REST = "rest"
     DONE = "done"
@@ -65,6 +73,10 @@ class TouchParams:
     tare: bool = False  # zero the sensor in free air before each set-down (the drift since is all that is left)
     tare_settle: float = positive(0.03)  # s at rest in free air before the tare: the move's transient
     average: int = positive(1)  # readings averaged: the tare's (raw) and, at the end of the rest, the reading's
+    # m/s of the lift and of the set-down in free air (DESCEND, to press_gap above the resting
+    # height); 0 = both at the servo's z_speed, and the press begins at the lift height
+    z_speed: float = 0.0
+    press_gap: float = positive(0.0001)  # m above the resting height where DESCEND hands over to the press
 
     @property
     def uses_sensor(self) -> bool:
@@ -78,7 +90,8 @@ class TouchParams:
         base = cls()
         return cls(lift=float(d["lift"]), press_force=float(d["press_force"]), rest_time=float(d["rest_time"]),
                    tare=bool(d.get("tare", base.tare)), tare_settle=float(d.get("tare_settle", base.tare_settle)),
-                   average=int(d.get("average", base.average)))
+                   average=int(d.get("average", base.average)), z_speed=float(d.get("z_speed", base.z_speed)),
+                   press_gap=float(d.get("press_gap", base.press_gap)))
 
 
 class Touch:
@@ -92,6 +105,10 @@ class Touch:
             raise ValueError("Touch: a touch that tares or averages needs the force/torque sensor")
         if params.average < 1:
             raise ValueError(f"Touch: average must be >= 1, got {params.average}")
+        if not (math.isfinite(params.z_speed) and params.z_speed >= 0):
+            raise ValueError(f"Touch: z_speed must be >= 0 m/s (0 = the servo's), got {params.z_speed!r}")
+        if params.z_speed > 0 and not 0 < params.press_gap < params.lift:
+            raise ValueError(f"Touch: press_gap must lie within the lift (0, {params.lift:g}) m, got {params.press_gap:g}")
         self.servo, self.p = servo, params
         self.sensor = sensor if params.uses_sensor else None
         self.x, self.y = float(x), float(y)
@@ -101,9 +118,11 @@ class Touch:
         self._raw: list[Wrench] = []
         self._rest: deque[Wrench] = deque(maxlen=params.average)
         self.wrench: Wrench | None = None  # with a sensor: the reading at DONE (the rest's mean)
+        self._fast = params.z_speed if params.z_speed > 0 else None
         servo.stop_xy()
-        servo.hold_height(z_rest + params.lift)
+        servo.hold_height(z_rest + params.lift, self._fast)
         self._z_lift = z_rest + params.lift
+        self._z_gap = z_rest + params.press_gap
 
     @property
     def done(self) -> bool:
@@ -124,14 +143,18 @@ class Touch:
             if p.tare:
                 self.phase, self._t_still = TouchPhase.TARE, now
             else:
-                self._press()
+                self._set_down()
         elif self.phase is TouchPhase.TARE:
             assert self._t_still is not None and self.sensor is not None
             if now - self._t_still >= p.tare_settle - 1e-9:
                 self._raw.append(self.sensor.read_raw())
                 if len(self._raw) >= p.average:
                     self.sensor.zero_to(self._raw)
-                    self._press()
+                    self._set_down()
+        elif self.phase is TouchPhase.DESCEND:
+            # at the gap, or touching already (a peg top above the resting height): the press
+            if s.z <= self._z_gap + 1e-9 or f_z >= s.free_air * p.press_force:
+                self._press()
         elif self.phase is TouchPhase.PRESS and f_z >= p.contact_fraction * p.press_force:
             self.phase, self._t_down = TouchPhase.REST, now
             self._rest.clear()
@@ -147,6 +170,13 @@ class Touch:
                 if self._rest:
                     self.wrench = mean_wrench(self._rest)
         return self.phase
+
+    def _set_down(self) -> None:
+        if self._fast is None:
+            self._press()
+        else:
+            self.servo.hold_height(self._z_gap, self._fast)
+            self.phase = TouchPhase.DESCEND
 
     def _press(self) -> None:
         self.servo.press(self.p.press_force)

@@ -129,14 +129,14 @@ def test_a_tared_policys_readings_each_follow_a_tare_in_free_air(trials: AlignTr
     assert z_rest is not None and min(z_tares) > z_rest + 0.2e-3  # lifted clear of the peg top
 
 
-def _spread_of_touches(trials: AlignTrials, params: TouchParams, n: int) -> float:
-    """N, RMS of the lateral force's deviation from its mean over ``n`` touches at one place
-    0.5 mm off the peg's axis, each coming from 1 mm away in another direction."""
+def _touches(trials: AlignTrials, params: TouchParams, n: int) -> tuple[np.ndarray, float]:
+    """The readings (n, 3) N of ``n`` touches at one place 0.5 mm off the peg's axis, each
+    coming from 1 mm away in another direction, and the simulated seconds they took."""
     assert trials.approach((0.5, 0.0)) is None
     sys, robot = trials.system, trials.robot
     servo = robot.servo()
     z_rest, x0, y0 = float(robot.tcp_pose()[2, 3]), servo.x, servo.y
-    lateral = []
+    readings, t0 = [], sys.now()
     for k in range(n):
         a = 2 * math.pi * k / n
         for x, y in ((x0 + 1e-3 * math.cos(a), y0 + 1e-3 * math.sin(a)), (x0, y0)):
@@ -147,8 +147,13 @@ def _spread_of_touches(trials: AlignTrials, params: TouchParams, n: int) -> floa
                 robot.command(*servo.update(fz))
                 sys.step()
         w = touch.wrench if touch.wrench is not None else sys.ft.read()
-        lateral.append(w.force[:2].copy())
-    f = np.asarray(lateral)
+        readings.append(w.force.copy())
+    return np.asarray(readings), sys.now() - t0
+
+
+def _spread_of_touches(trials: AlignTrials, params: TouchParams, n: int) -> float:
+    """N, RMS of the lateral force's deviation from its mean over the ``n`` touches of :func:`_touches`."""
+    f = _touches(trials, params, n)[0][:, :2]
     assert float(np.linalg.norm(f.mean(axis=0))) > 0.1  # the bore's edge pushes it away from the axis
     return float(np.sqrt(((f - f.mean(axis=0)) ** 2).sum(axis=1).mean()))
 
@@ -164,6 +169,23 @@ def test_tared_averaged_touches_repeat_closer_in_the_realistic_cell() -> None:
     finally:
         t.close()
     assert tared < 0.6 * plain, (tared, plain)
+
+
+def test_touches_fast_in_free_air_read_as_the_records_slow_ones_in_the_realistic_cell() -> None:
+    """Align's touches lift and set down at 10 mm/s in free air (touch_z_speed), the record's at
+    the servo's 3 mm/s; the press that meets the peg is the same. At one place the readings
+    agree within their own touch-to-touch spread, and the touches take a fifth less time."""
+    t = AlignTrials("ppo", None, {"type": "pybullet", "scene": {"seed": 3}})
+    record = TouchParams(tare=True, average=20)
+    try:
+        slow, t_slow = _touches(t, record, 8)
+        fast, t_fast = _touches(t, dataclasses.replace(record, z_speed=AlignParams().touch_z_speed), 8)
+    finally:
+        t.close()
+    spread = float(np.sqrt(((slow[:, :2] - slow[:, :2].mean(axis=0)) ** 2).sum(axis=1).mean()))
+    assert float(np.linalg.norm(fast[:, :2].mean(axis=0) - slow[:, :2].mean(axis=0))) < max(spread, 0.03), (fast, slow)
+    assert abs(float(fast[:, 2].mean() - slow[:, 2].mean())) < 0.1
+    assert t_fast < 0.85 * t_slow, (t_fast, t_slow)
 
 
 @pytest.mark.parametrize(("key", "value"), [("tare", "yes"), ("average", 0), ("average", 2.5), ("tare_settle", -1)])

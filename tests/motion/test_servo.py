@@ -129,6 +129,19 @@ def test_position_mode_z_moves_at_z_speed() -> None:
     assert s.z == pytest.approx(z0, abs=1e-12)
 
 
+def test_a_height_given_its_own_speed_is_reached_at_it_and_the_next_set_point_goes_back_to_z_speed() -> None:
+    s = servo()
+    z0 = s.z
+    s.hold_height(z0 + 0.001, speed=0.01)
+    dz = np.diff(run(s, 40)[:, 2])
+    assert dz.max() == pytest.approx(0.01 * DT) and s.z == pytest.approx(z0 + 0.001, abs=1e-12)
+    s.hold_height(z0)  # no speed given: the limits' z_speed again
+    assert np.abs(np.diff(run(s, 10)[:, 2])).max() == pytest.approx(LIM.z_speed * DT)
+    for bad in (0.0, -0.01, float("nan")):
+        with pytest.raises(ValueError, match="speed must be a positive"):
+            s.hold_height(z0, speed=bad)
+
+
 def test_force_mode_sinks_at_z_speed_in_free_air() -> None:
     s = servo()
     s.press(3.0)

@@ -115,3 +115,65 @@ def test_the_old_records_touch_params_load_without_tare_or_averaging() -> None:
     assert not old.tare and old.average == 1 and not old.uses_sensor
     new = TouchParams.from_record({"lift": 3e-4, "press_force": 3.0, "rest_time": 0.06, "tare": True, "average": 20.0})
     assert new.tare and new.average == 20 and new.uses_sensor
+
+
+
+def _run(p: TouchParams, z_surface_above: float = 0.0) -> tuple[list[TouchPhase], float, float, float, object]:
+    """One touch 1 mm across onto a surface ``z_surface_above`` above the resting height:
+    (the phases in order, the time it took, the fastest set-point speed down, the set-point's
+    height above the resting height when the press began, the servo)."""
+    s = servo()
+    z_rest = s.z
+    t = Touch(s, s.x + 0.001, s.y, z_rest, p)
+    now, seen, z_prev, v_down, z_press = 0.0, [], s.z, 0.0, float("nan")
+    while not t.done and now < 3.0:
+        fz = contact(s.z, z_rest + z_surface_above)
+        phase = t.tick(fz, now)
+        if not seen or seen[-1] is not phase:
+            seen.append(phase)
+            if phase is TouchPhase.PRESS:
+                z_press = s.z - z_rest
+        s.update(fz)
+        v_down, z_prev = max(v_down, (z_prev - s.z) / DT), s.z
+        now += DT
+    assert t.done, f"stuck in {t.phase}"
+    return seen, now, v_down, z_press, s
+
+
+def test_a_fast_touch_lifts_and_sets_down_in_free_air_at_its_speed_and_presses_at_the_servos() -> None:
+    slow_p = TouchParams(lift=0.0003, press_force=3.0, rest_time=0.06)
+    fast_p = TouchParams(lift=0.0003, press_force=3.0, rest_time=0.06, z_speed=0.01, press_gap=0.0001)
+    slow, t_slow, v_slow, z_slow, _ = _run(slow_p)
+    fast, t_fast, v_fast, z_fast, s = _run(fast_p)
+    assert slow == [TouchPhase.LIFT, TouchPhase.MOVE, TouchPhase.PRESS, TouchPhase.REST, TouchPhase.DONE]
+    assert fast == [TouchPhase.LIFT, TouchPhase.MOVE, TouchPhase.DESCEND, TouchPhase.PRESS, TouchPhase.REST,
+                    TouchPhase.DONE]
+    assert v_slow == pytest.approx(s.limits.z_speed) and v_fast == pytest.approx(0.01)
+    assert z_slow == pytest.approx(0.0003) and z_fast == pytest.approx(0.0001)  # the press meets the peg at 3 mm/s
+    # 0.3 mm up and 0.2 mm down at 10 mm/s instead of 3: about 0.11 s shorter
+    assert t_slow - t_fast == pytest.approx(0.3e-3 / 0.003 + 0.2e-3 / 0.003 - 0.5e-3 / 0.01, abs=0.02)
+    assert s.z_mode == "force"
+
+
+def test_a_fast_set_down_meeting_the_peg_early_hands_over_to_the_press_at_once() -> None:
+    """A peg top 0.15 mm above the resting height (within the lift, above the gap): the
+    position-mode descent stops at the contact and the servo's slow press takes the push."""
+    p = TouchParams(lift=0.0003, press_force=3.0, rest_time=0.06, z_speed=0.01, press_gap=0.0001)
+    seen, _, _, z_press, s = _run(p, z_surface_above=0.00015)
+    assert seen[2:4] == [TouchPhase.DESCEND, TouchPhase.PRESS]
+    assert 0.0001 < z_press < 0.00015 and s.z_mode == "force"
+
+
+@pytest.mark.parametrize("kw, match", [({"z_speed": -0.01}, "z_speed"), ({"z_speed": float("nan")}, "z_speed"),
+                                       ({"z_speed": 0.01, "press_gap": 0.0004}, "press_gap")])
+def test_a_bad_free_air_speed_or_gap_is_refused(kw: dict[str, float], match: str) -> None:
+    s = servo()
+    with pytest.raises(ValueError, match=match):
+        Touch(s, s.x, s.y, s.z, TouchParams(lift=0.0003, **kw))
+
+
+def test_a_records_touch_params_carry_the_free_air_speed() -> None:
+    base = {"lift": 3e-4, "press_force": 3.0, "rest_time": 0.06}
+    assert TouchParams.from_record(base).z_speed == 0.0
+    p = TouchParams.from_record({**base, "z_speed": 0.01, "press_gap": 5e-5})
+    assert (p.z_speed, p.press_gap) == (0.01, 5e-5)
