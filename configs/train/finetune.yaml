@@ -13,6 +13,8 @@ final_eval_starts: 20           # parent vs fine-tuned on the same starts at the
 final_eval_seed: 2000
 device: cpu
 torch_threads: 1
+align:                          # Align parameters of the sim env (a task file's keys)
+  local_search: false           # policy only: the reward is for the policy's own drop, no local spiral's
 env:
   max_steps: 30                 # actions per episode
   reach_mm: 15.0                # starts within this of the peg axis

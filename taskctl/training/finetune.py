@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from taskctl.config import nonnegative, positive, to_dict
+from behaviors.align import AlignParams
+from taskctl.config import build, nonnegative, positive, to_dict
 from taskctl.errors import ConfigError, ModelError
 from taskctl.models import MODELS_DIR, resolve
 from taskctl.motion.touch import TouchParams
@@ -120,6 +121,9 @@ class FinetuneConfig:
     device: str = "cpu"
     torch_threads: int = nonnegative(1)  # torch intra-op threads (0 = torch default)
     env: SimEnvParams = field(default_factory=SimEnvParams)
+    # Align parameters of the sim env, as a task file gives them (e.g. the feeling PPO's step
+    # schedule, step_decay 0.7 / step_min_gain 0.3): the policy is tuned as it is deployed
+    align: dict[str, Any] = field(default_factory=dict)
     ppo: FinetunePPO = field(default_factory=FinetunePPO)
     dqn: FinetuneDQN = field(default_factory=FinetuneDQN)
 
@@ -128,6 +132,13 @@ class FinetuneConfig:
             raise ValueError("dqn.exploration_fraction must be <= 1")
         if self.ppo.batch_size > self.ppo.n_steps:
             raise ValueError(f"ppo.batch_size {self.ppo.batch_size} exceeds ppo.n_steps {self.ppo.n_steps}")
+        if {"method", "policy", "max_steps"} & set(self.align):
+            raise ValueError("align: method, policy and max_steps are the fine-tune's own (its algo, the agent, "
+                             "env.max_steps)")
+        try:
+            build(AlignParams, {"method": self.algo, **self.align}, source="align")
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
 
     def parent_dir(self) -> Path:
 
@@ -273,7 +284,7 @@ def finetune(
     def make_env(trials: Any = None) -> SimAlignEnv:
         return SimAlignEnv(action_mode=mode, max_steps=e.max_steps, max_step=max_step, obs_size=(h, w),
                            reach_mm=e.reach * 1e3, step_time_limit=e.step_time_limit, trials=trials,
-                           feel=feel, action_table=table)
+                           feel=feel, action_table=table, align_overrides=config.align)
 
     t0 = time.perf_counter()
     train_env = make_env()

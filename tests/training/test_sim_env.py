@@ -111,14 +111,27 @@ def test_weights_round_trip_into_sb3() -> None:
 
 def test_finetune_ppo_cli_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                      capsys: pytest.CaptureFixture[str]) -> None:
+    from taskctl.training import finetune as ft
+
     monkeypatch.setattr(cli, "COMMAND_MODULES", ("taskctl.commands.finetune",))
+    envs: list[SimAlignEnv] = []
+
+    def spy_env(*args: object, **kwargs: object) -> SimAlignEnv:
+        envs.append(SimAlignEnv(*args, **kwargs))  # type: ignore[arg-type]
+        return envs[-1]
+
+    monkeypatch.setattr(ft, "SimAlignEnv", spy_env)
     out = tmp_path / "ppo_ft"
     rc = cli.main(["finetune", "ppo", "--policy", str(PPO_DIR), "--steps", "64", "--out", str(out), "--seed", "3",
                    "--config", str(REPO / "configs/train/finetune.yaml"), "--no-progress", "--max-wall-s", "300",
                    "--set", "ppo.n_steps=64", "--set", "eval_starts=1", "--set", "eval_every=1000",
-                   "--set", "final_eval_starts=1"])
+                   "--set", "final_eval_starts=1", "--set", "align.step_decay=0.7"])
     assert rc == 0
+    # the config's Align parameters (policy only, from the file; the schedule, from --set) are
+    # the training and evaluation envs' own
+    assert len(envs) == 2 and all(not e.align.p.local_search and e.align.p.step_decay == 0.7 for e in envs)
     m = json.loads((out / "manifest.json").read_text())
+    assert m["config"]["align"] == {"local_search": False, "step_decay": 0.7}
     parent = m["train"]["parent"]
     assert m["algo"] == "ppo" and m["train"]["kind"] == "finetune" and m["seed"] == 3
     assert parent["path"] == str(PPO_DIR)
@@ -141,6 +154,20 @@ def test_finetune_refuses_a_parent_of_the_other_algo(tmp_path: Path, monkeypatch
                    "--config", str(REPO / "configs/train/finetune.yaml"), "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "parent policy is 'ppo'" in err and "\n" not in err
+
+
+@pytest.mark.parametrize("setting, words", [("align.step_dcay=0.7", ["align", "step_dcay", "did you mean 'step_decay'"]),
+                                            ("align.max_steps=5", ["align", "env.max_steps"])])
+def test_finetune_refuses_a_bad_align_parameter_by_name(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str], setting: str,
+                                                        words: list[str]) -> None:
+    monkeypatch.setattr(cli, "COMMAND_MODULES", ("taskctl.commands.finetune",))
+    out = tmp_path / "x"
+    rc = cli.main(["finetune", "ppo", "--policy", str(PPO_DIR), "--steps", "8", "--out", str(out),
+                   "--config", str(REPO / "configs/train/finetune.yaml"), "--no-progress", "--set", setting])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and all(w in err for w in words) and "finetune.yaml" in err and "\n" not in err, err
+    assert not out.exists()
 
 
 def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -> None:
