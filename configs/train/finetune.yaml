@@ -2,11 +2,12 @@
 # (`taskctl finetune ppo|dqn`; algo, parent policy and output folder come from the command:
 # --policy defaults to taskctl/models/policies/<algo>, --out to .../<algo>_finetuned).
 # The paper fine-tunes on the real robot for about 10 minutes: max_wall_s bounds training and
-# its periodic evaluations (one sim step costs about 0.3-1 s of wall time on this machine).
-total_timesteps: 2000           # env steps (upper bound; PPO rounds up to whole rollouts)
-max_wall_s: 480                 # s of wall time for training + periodic evaluations
+# its periodic evaluations. The feeling PPO's 1024 touches with two evaluations took 423 s
+# here (its 10 mm/s touches, one core; docs/results/finetune/), within the budget.
+total_timesteps: 1024           # env steps (upper bound; PPO rounds up to whole rollouts)
+max_wall_s: 600                 # s of wall time for training + periodic evaluations
 seed: 0
-eval_every: 256                 # env steps between evaluations on the fixed starts
+eval_every: 512                 # env steps between evaluations on the fixed starts
 eval_starts: 10                 # fixed starts of the periodic evaluation (draw_starts rule)
 eval_seed: 1000
 final_eval_starts: 20           # parent vs fine-tuned on the same starts at the end (0 = skip)
