@@ -14,6 +14,7 @@ success rate has been >= ``target_success`` for ``stop_after`` evaluations in a 
 from __future__ import annotations
 
 import copy
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -53,6 +54,8 @@ class PPOParams:
     batch_size: int = positive(128)
     n_epochs: int = positive(10)
     learning_rate: float = positive(3e-4)
+    # the rate at the end of total_timesteps, linear from learning_rate (None: constant)
+    learning_rate_final: float | None = None
     ent_coef: float = nonnegative(0.0)
     log_std_init: float = -1.0  # log of the initial action std (actions in [-1, 1])
     gamma: float = positive(0.99)
@@ -60,6 +63,11 @@ class PPOParams:
     clip_range: float = positive(0.2)
     vf_coef: float = nonnegative(0.5)
     max_grad_norm: float = positive(0.5)
+
+    def validate(self) -> None:
+        f = self.learning_rate_final
+        if f is not None and not (math.isfinite(f) and 0 < f <= self.learning_rate):
+            raise ValueError(f"ppo.learning_rate_final must lie in (0, learning_rate = {self.learning_rate:g}], got {f!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -179,7 +187,7 @@ def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ())
 
 
 #: Fields of the PPO/DQN settings that are not SB3 keyword arguments.
-_NOT_SB3 = ("n_envs", "log_std_init")
+_NOT_SB3 = ("n_envs", "log_std_init", "learning_rate_final")
 
 
 def policy_kwargs(algo: str, features_dim: int, net_arch: list[int] | tuple[int, ...],
@@ -207,8 +215,12 @@ def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, s
     dict observations goes to :class:`~taskctl.training.nstep.NStepDictReplayBuffer`."""
     import gymnasium as gym
     from stable_baselines3 import DQN, PPO
+    from stable_baselines3.common.utils import LinearSchedule
 
     kw = {k: v for k, v in to_dict(params).items() if k not in _NOT_SB3}
+    final = getattr(params, "learning_rate_final", None)
+    if final is not None:  # SB3 calls it with the fraction of the run left, 1 -> 0
+        kw["learning_rate"] = LinearSchedule(kw["learning_rate"], final, 1.0)
     cls = PPO if algo == "ppo" else DQN
     dict_obs = isinstance(venv.observation_space, gym.spaces.Dict)
     kind = "MultiInputPolicy" if dict_obs else "CnnPolicy"

@@ -300,6 +300,27 @@ def test_dqn_n_step_returns_reach_sb3_and_train(small_grid_file: Path, tmp_path:
     assert manifest["config"]["dqn"]["n_steps"] == 3
 
 
+def test_ppo_learning_rate_falls_linearly_to_its_final_value(small_grid_file: Path, tmp_path: Path) -> None:
+    """``ppo.learning_rate_final``: SB3's optimiser steps at a rate that falls linearly from
+    learning_rate at the start of total_timesteps to the final value at its end."""
+    import torch
+
+    torch.set_num_threads(1)
+    config = cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml",
+                      [f"grid={small_grid_file}", f"out={tmp_path / 'ppo'}", "total_timesteps=128", "eval_every=64",
+                       *TINY, "ppo.learning_rate=4e-4", "ppo.learning_rate_final=1e-4"])
+    result = train(config, progress=False)
+    model = result.model
+    assert [model.lr_schedule(f) for f in (1.0, 0.5, 0.0)] == pytest.approx([4e-4, 2.5e-4, 1e-4])
+    # two rollouts of 64 steps: the last update ran at the end of the run, at the final rate
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(1e-4)
+    manifest = json.loads((result.out_dir / "manifest.json").read_text())
+    assert manifest["config"]["ppo"]["learning_rate_final"] == pytest.approx(1e-4)
+    for bad in ("5e-4", "0", "nan"):
+        with pytest.raises(cfg.ConfigError, match="learning_rate_final"):
+            cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml", [f"ppo.learning_rate_final={bad}"])
+
+
 def test_n_step_dict_buffer_sums_rewards_up_to_an_episode_end() -> None:
     """Hand-computed n-step targets on a dict buffer: a full window, one cut by a termination
     (no bootstrap), one cut by a time limit (bootstrap after it), one at the newest transition."""
