@@ -83,7 +83,7 @@ tree:
                   ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
       - selector: Align
         children:
-          - timeout: {seconds: 25}      # the feeling policy: ~0.45 s a touch, 10-15 touches typical, 60 at most
+          - timeout: {seconds: 25}      # the feeling policy: ~0.42 s a touch (Align.touch_z_speed), 10-15 typical, 60 at most
             name: AlignPolicy
             child:
               # local_patience 6: the local search starts at the feeling policy's 6th stall (arrived,
