@@ -63,8 +63,13 @@ class PPOParams:
     clip_range: float = positive(0.2)
     vf_coef: float = nonnegative(0.5)
     max_grad_norm: float = positive(0.5)
+    # an update's epochs stop once the policy's approximate KL from the rollout's passes 1.5x
+    # this (SB3's target_kl; None: all n_epochs)
+    target_kl: float | None = None
 
     def validate(self) -> None:
+        if self.target_kl is not None and not (math.isfinite(self.target_kl) and self.target_kl > 0):
+            raise ValueError(f"ppo.target_kl must be a positive number (or absent), got {self.target_kl!r}")
         f = self.learning_rate_final
         if f is not None and not (math.isfinite(f) and 0 < f <= self.learning_rate):
             raise ValueError(f"ppo.learning_rate_final must lie in (0, learning_rate = {self.learning_rate:g}], got {f!r}")

@@ -321,6 +321,27 @@ def test_ppo_learning_rate_falls_linearly_to_its_final_value(small_grid_file: Pa
             cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml", [f"ppo.learning_rate_final={bad}"])
 
 
+def test_ppo_target_kl_reaches_sb3_and_cuts_an_updates_epochs(small_grid_file: Path, tmp_path: Path) -> None:
+    """``ppo.target_kl`` is SB3's: with a tiny target an update stops after its first minibatch
+    step, so the optimiser takes fewer steps than n_epochs x minibatches."""
+    import torch
+
+    torch.set_num_threads(1)
+
+    def steps(*extra: str) -> int:
+        config = cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml",
+                          [f"grid={small_grid_file}", f"out={tmp_path / str(len(extra))}", "total_timesteps=64",
+                           "eval_every=64", *TINY, *extra])
+        model = train(config, progress=False).model
+        state = model.policy.optimizer.state_dict()["state"]
+        return int(next(iter(state.values()))["step"])
+
+    full, cut = steps(), steps("ppo.target_kl=1e-9")
+    assert full == 2 * (64 // 32) and cut < full  # n_epochs 2 x 2 minibatches of 32
+    with pytest.raises(cfg.ConfigError, match="target_kl"):
+        cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml", ["ppo.target_kl=-1"])
+
+
 def test_n_step_dict_buffer_sums_rewards_up_to_an_episode_end() -> None:
     """Hand-computed n-step targets on a dict buffer: a full window, one cut by a termination
     (no bootstrap), one cut by a time limit (bootstrap after it), one at the newest transition."""
