@@ -8,7 +8,10 @@ fraction 0.3, target update 1000, lr 1e-4.
 Every ``eval_every`` environment steps (and at the end) the deterministic policy is
 evaluated EXACTLY from every non-target start cell; the best evaluation is kept (greedy
 DQN swings between evaluations) and exported to ``out``; training stops early once the
-success rate has been >= ``target_success`` for ``stop_after`` evaluations in a row.
+success rate has been >= ``target_success`` for ``stop_after`` evaluations in a row, and
+then the export is the best of those: a single solved evaluation between unsolved ones (PPO
+swings too) did not carry over to the sim (the feeling PPO's seed 0: 100 % offline at 57k
+steps, 36 % of seed 31's 100 sim starts), the runs that held did.
 """
 
 from __future__ import annotations
@@ -329,6 +332,9 @@ class _BestKeeper:
         self.best_step = 0
         self.best_weights: Any = None
         self.solved_in_row = 0
+        # the best of the current run of solved evaluations: (metrics, step, weights)
+        self.run_best: tuple[dict[str, Any], int, Any] | None = None
+        self.chosen = "the best evaluation"
         self.eval_time = 0.0
         self.history: list[dict[str, Any]] = []
         self.t0 = time.perf_counter()
@@ -373,8 +379,21 @@ class _BestKeeper:
             f"{'  [best]' if improved else ''}"
         )
         self._since = (step, time.perf_counter())
-        self.solved_in_row = self.solved_in_row + 1 if metrics["success_rate"] >= config.target_success else 0
-        return bool(config.stop_after and self.solved_in_row >= config.stop_after)
+        solved = metrics["success_rate"] >= config.target_success
+        self.solved_in_row = self.solved_in_row + 1 if solved else 0
+        if not solved:
+            self.run_best = None
+        elif self.run_best is None or _better(metrics, self.run_best[0]):
+            weights = self.best_weights if improved else copy.deepcopy(self.model.policy.state_dict())
+            self.run_best = (metrics, step, weights)
+        stop = bool(config.stop_after and self.solved_in_row >= config.stop_after)
+        if stop and self.run_best is not None and self.run_best[1] != self.best_step:
+            self.best, self.best_step, self.best_weights = self.run_best
+            self.say(f"export: the best of the {self.solved_in_row} solved evaluations in a row, @ {self.best_step} "
+                     "steps (a better one before them did not hold)")
+        if stop:
+            self.chosen = f"the best of the last {self.solved_in_row} solved evaluations in a row (the stop rule)"
+        return stop
 
     def export(self, metrics: dict[str, Any] | None, best_step: int, wall: float, steps: int) -> Path:
         config = self.config
@@ -385,7 +404,7 @@ class _BestKeeper:
             action_table=config.env.action_table if self.grid.touched else "paper",
             touch=self.grid.meta.get("touch") if self.grid.touched else None,
             train_info={
-                "best_step": best_step, "steps": steps, "wall_time_s": round(wall, 3),
+                "best_step": best_step, "chosen": self.chosen, "steps": steps, "wall_time_s": round(wall, 3),
                 "eval_time_s": round(self.eval_time, 3),
                 "train_steps_per_s": round(steps / (wall - self.eval_time), 2) if wall > self.eval_time else None,
                 "history": list(self.history),

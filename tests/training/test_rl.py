@@ -342,6 +342,47 @@ def test_ppo_target_kl_reaches_sb3_and_cuts_an_updates_epochs(small_grid_file: P
         cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml", ["ppo.target_kl=-1"])
 
 
+@pytest.mark.parametrize("rates, steps, exported, chosen", [
+    # a lucky early evaluation (fewest steps), then three solved in a row: the best of the three
+    ([1.0, 0.5, 1.0, 1.0, 1.0], [2.0, 9.0, 5.0, 4.0, 6.0], 4, "solved evaluations in a row"),
+    # never three in a row: the best evaluation, as before
+    ([1.0, 0.5, 1.0, 1.0, 0.2, 0.9], [2.0, 9.0, 5.0, 4.0, 9.0, 9.0], 1, "the best evaluation"),
+])
+def test_after_the_stop_rule_the_export_is_the_best_of_the_solved_run(
+        small_grid_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, rates: list[float],
+        steps: list[float], exported: int, chosen: str) -> None:
+    """Scripted exact evaluations (SR, mean steps) at every 32 env steps: with stop_after 3 the
+    exported weights are those of the best of the last three solved evaluations, not of a
+    better single one before them; the manifest says which rule chose them."""
+    import torch
+
+    from taskctl.training import rl
+
+    torch.set_num_threads(1)
+    script = iter(zip(rates, steps, strict=True))
+    weights_at: dict[int, Any] = {}
+
+    def scripted(predictor: Any, grid: Any, **_: Any) -> dict[str, Any]:
+        sr, n = next(script)
+        weights_at[len(weights_at) + 1] = {k: v.clone() for k, v in predictor.model.policy.state_dict().items()}
+        return {"success_rate": sr, "mean_steps": n, "ats": 1.0, "n_success": int(sr * 10), "n_starts": 10}
+
+    monkeypatch.setattr(rl, "evaluate_offline", scripted)
+    config = cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml",
+                      [f"grid={small_grid_file}", f"out={tmp_path / 'ppo'}", f"total_timesteps={32 * len(rates)}",
+                       "eval_every=32", *TINY, "ppo.n_envs=1", "ppo.n_steps=32", "stop_after=3",
+                       "target_success=0.99"])
+    result = train(config, progress=False)
+    assert result.best_step == 32 * exported
+    manifest = json.loads((result.out_dir / "manifest.json").read_text())
+    assert manifest["train"]["best_step"] == 32 * exported and chosen in manifest["train"]["chosen"]
+    assert manifest["metrics"]["mean_steps"] == steps[exported - 1]
+    live = result.model.policy.state_dict()
+    assert all(torch.equal(live[k], v) for k, v in weights_at[exported].items())
+    tensors = load_file(str(result.out_dir / "policy.safetensors"))
+    assert tensors and load_policy(result.out_dir).algo == "ppo"
+
+
 def test_n_step_dict_buffer_sums_rewards_up_to_an_episode_end() -> None:
     """Hand-computed n-step targets on a dict buffer: a full window, one cut by a termination
     (no bootstrap), one cut by a time limit (bootstrap after it), one at the newest transition."""
