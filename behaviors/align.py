@@ -120,10 +120,9 @@ class AlignParams:
     # own step (0.3-0.8 mm around the axis for 60 steps: the realistic policy-only failures) converges
     step_decay: float = positive(1.0)
     step_min_gain: float = positive(0.125)
-    # m/s of a feeling policy's touches in free air (the lift and the set-down to 0.1 mm above
-    # the resting height; the press that meets the peg keeps the servo's 3 mm/s, as the record
-    # was taken); 0 = the record's own (everything at 3 mm/s). 10 mm/s: a touch 0.52 -> 0.41 s,
-    # the same readings (seed 31's first 30 starts, policy only: 30 / 30 either way, 6.27 -> 5.38 s)
+    # the lift and the set-down to 0.1 mm above the resting height; the press that meets the peg
+    # keeps the servo's 3 mm/s, as the record was taken. 10 mm/s: a touch 0.51 -> 0.42 s, the
+    # same readings (seed 31's first 30 starts, policy only: 30 / 30 either way, 6.27 -> 5.38 s)
     touch_z_speed: float = 0.01  # m/s: a feeling policy's touches in free air (0 = the record's 3 mm/s)
     micro_pitch: float = positive(0.0002)  # m
     micro_speed: float = positive(0.006)  # m/s
