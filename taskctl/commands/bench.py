@@ -1,5 +1,6 @@
-"""``taskctl bench insertion|motion|detector|eval``: the physics and motion contract of the cell, the
-detector's training and latency on procedural images, and the evaluation's throughput by worker count."""
+"""``taskctl bench insertion|motion|detector|eval|train``: the physics and motion contract of the cell,
+the detector's training and latency on procedural images, the evaluation's throughput by worker count,
+and offline training's throughput by image pool and torch threads."""
 
 from __future__ import annotations
 
@@ -40,6 +41,50 @@ def register(sub: Any) -> None:
     mo.set_defaults(func=_motion)
     _add_detector(bs)
     _add_eval(bs)
+    _add_train(bs)
+
+
+def _add_train(bs: Any) -> None:
+    from taskctl.evaluation import bench_train
+
+    tr = bs.add_parser("train", help="offline training's env steps/s by image_pool and torch threads, one run",
+                       description=bench_train.__doc__)
+    tr.add_argument("--config", type=Path, default=Path("configs/train/ppo_touch.yaml"),
+                    help="training config (default configs/train/ppo_touch.yaml)")
+    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    tr.add_argument("--steps", type=int, default=4096, help="timed env steps per variant (default 4096)")
+    tr.add_argument("--pools", type=int, nargs="+", default=[1, 2], metavar="P",
+                    help="image_pool values (default 1 2; the first is the baseline's)")
+    tr.add_argument("--threads", type=int, nargs="+", default=[1, 2], metavar="T",
+                    help="torch thread counts (default 1 2; the first is the baseline's)")
+    tr.add_argument("--json", type=Path, default=None, help="write the results here")
+    tr.set_defaults(func=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from taskctl import config as cfg
+    from taskctl.commands import checks
+    from taskctl.evaluation.bench_train import bench_train
+    from taskctl.io import write_json
+    from taskctl.policy.networks import IMAGE_POOLS
+    from taskctl.training.rl import TrainConfig
+
+    checks.ints(steps=(args.steps, 1))
+    for t in args.threads:
+        checks.ints(threads=(t, 1))
+    for p in args.pools:
+        if p not in IMAGE_POOLS:
+            raise cfg.ConfigError(f"--pools: {p} is not an image_pool (allowed: {', '.join(map(str, IMAGE_POOLS))})")
+    checks.outputs(files={"--json": args.json})
+    config = cfg.load(TrainConfig, args.config, args.set)
+    res = bench_train(config, [(p, t) for p in args.pools for t in args.threads], args.steps)
+    for r in res["variants"]:
+        print(f"image_pool {r['image_pool']}, {r['threads']} thread(s): {r['steps']} steps in {r['wall_s']:.1f} s = "
+              f"{r['steps_per_s']:.0f} env steps/s (x{r['speedup']:.2f}); rollouts {r['rollout_s']:.1f} s, "
+              f"updates {r['update_s']:.1f} s")
+    if args.json:
+        write_json(args.json, res)
+    return 0
 
 
 def _add_detector(bs: Any) -> None:

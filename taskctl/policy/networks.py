@@ -29,13 +29,22 @@ ARCHITECTURE = "align_cnn_v1"
 ARCHITECTURE_WRENCH = "align_cnn_wrench_v1"
 DEFAULT_FEATURES_DIM = 256
 WRENCH_HIDDEN = 64
+#: The image pools a trunk may average its input over before the first convolution.
+IMAGE_POOLS = (1, 2)
 
 
 class CnnTrunk(nn.Module):
-    """conv 8x8/4 (32) -> conv 4x4/2 (64) -> conv 3x3/2 (64) -> pool 4x4 -> linear -> ReLU."""
+    """conv 8x8/4 (32) -> conv 4x4/2 (64) -> conv 3x3/2 (64) -> pool 4x4 -> linear -> ReLU.
 
-    def __init__(self, in_channels: int = 3, features_dim: int = DEFAULT_FEATURES_DIM) -> None:
+    ``image_pool`` > 1 averages the image over that many pixels a side before the first
+    convolution (no parameters: the tensors' names and shapes stay those of the plain trunk).
+    """
+
+    def __init__(self, in_channels: int = 3, features_dim: int = DEFAULT_FEATURES_DIM, image_pool: int = 1) -> None:
         super().__init__()
+        if image_pool not in IMAGE_POOLS:
+            raise ValueError(f"image_pool must be one of {', '.join(map(str, IMAGE_POOLS))}, got {image_pool!r}")
+        self.image_pool = int(image_pool)
         self.conv = nn.Sequential(
             nn.Conv2d(in_channels, 32, kernel_size=8, stride=4, padding=2),
             nn.ReLU(),
@@ -51,6 +60,8 @@ class CnnTrunk(nn.Module):
         self.features_dim = features_dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.image_pool > 1:
+            x = nn.functional.avg_pool2d(x, self.image_pool)
         return self.linear(self.conv(x))
 
 
@@ -71,7 +82,7 @@ class AlignCNN(BaseFeaturesExtractor):
     dict space ``{"image", "wrench"}`` a :class:`WrenchNet` beside it (features concatenated)."""
 
     def __init__(self, observation_space: gym.spaces.Box | gym.spaces.Dict,
-                 features_dim: int = DEFAULT_FEATURES_DIM) -> None:
+                 features_dim: int = DEFAULT_FEATURES_DIM, image_pool: int = 1) -> None:
         if isinstance(observation_space, gym.spaces.Dict):
             image, wrench = observation_space["image"], observation_space["wrench"]
             assert wrench.shape is not None and len(wrench.shape) == 1, "AlignCNN: the wrench must be a vector"
@@ -81,7 +92,7 @@ class AlignCNN(BaseFeaturesExtractor):
         super().__init__(observation_space, features_dim + (WRENCH_HIDDEN if wrench_dim else 0))
         shape = image.shape
         assert shape is not None and len(shape) == 3, "AlignCNN needs an image observation space"
-        self.trunk = CnnTrunk(int(shape[0]), features_dim)
+        self.trunk = CnnTrunk(int(shape[0]), features_dim, image_pool)
         self.wrench_net: WrenchNet | None = WrenchNet(wrench_dim) if wrench_dim else None
 
     def forward(self, observations: torch.Tensor | dict[str, torch.Tensor]) -> torch.Tensor:

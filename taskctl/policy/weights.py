@@ -41,6 +41,7 @@ from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS, discrete_
 from taskctl.policy.networks import (
     ARCHITECTURE,
     ARCHITECTURE_WRENCH,
+    IMAGE_POOLS,
     AlignCNN,
     CnnTrunk,
     WrenchNet,
@@ -67,10 +68,10 @@ class AlignNet(nn.Module):
 
     def __init__(
         self, *, in_channels: int, features_dim: int, net_arch: list[int], n_outputs: int, with_log_std: bool,
-        wrench_dim: int = 0, wrench_hidden: int = 0,
+        wrench_dim: int = 0, wrench_hidden: int = 0, image_pool: int = 1,
     ) -> None:
         super().__init__()
-        self.features = CnnTrunk(in_channels, features_dim)
+        self.features = CnnTrunk(in_channels, features_dim, image_pool)
         self.wrench: WrenchNet | None = WrenchNet(wrench_dim, wrench_hidden) if wrench_dim else None
         self.head = build_head(features_dim + (wrench_hidden if wrench_dim else 0), net_arch, n_outputs)
         self.log_std: nn.Parameter | None = (
@@ -136,6 +137,8 @@ def inference_state(model: Any) -> tuple[str, dict[str, torch.Tensor], dict[str,
         "net_arch": hidden,
         "n_outputs": n_out,
     }
+    if fe.trunk.image_pool > 1:  # written only when on: earlier manifests read as before
+        arch["image_pool"] = int(fe.trunk.image_pool)
     if fe.wrench_net is not None:
         tensors.update(_prefixed("wrench.", fe.wrench_net))
         arch.update(name=ARCHITECTURE_WRENCH, wrench_dim=fe.wrench_net.in_dim, wrench_hidden=fe.wrench_net.hidden)
@@ -366,6 +369,8 @@ def _check_fields(mpath: Path, m: dict[str, Any]) -> None:
     for key, low, high in (("in_channels", 3, 3), ("features_dim", 1, MAX_WIDTH), ("n_outputs", 1, MAX_OUTPUTS)):
         if not _int(arch.get(key), low, high):
             raise bad(f"architecture.{key}", f"an integer in [{low}, {high}]" if low < high else str(low), arch.get(key))
+    if arch.get("image_pool", 1) not in IMAGE_POOLS or isinstance(arch.get("image_pool", 1), bool):
+        raise bad("architecture.image_pool", " or ".join(map(str, IMAGE_POOLS)), arch.get("image_pool"))
     hidden = arch.get("net_arch")
     if not (isinstance(hidden, list) and len(hidden) <= MAX_LAYERS and all(_int(v, 1, MAX_WIDTH) for v in hidden)):
         raise bad("architecture.net_arch", f"a list of at most {MAX_LAYERS} widths in [1, {MAX_WIDTH}]", hidden)
@@ -453,6 +458,7 @@ def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
             with_log_std=algo == "ppo",
             wrench_dim=wrench_dim,
             wrench_hidden=int(arch.get("wrench_hidden", 0)),
+            image_pool=int(arch.get("image_pool", 1)),
         )
         net.load_state_dict(tensors, strict=True)
     except (KeyError, TypeError, ValueError) as exc:

@@ -219,7 +219,7 @@ def build_model(config: FinetuneConfig, venv: Any, parent_manifest: dict[str, An
     """SB3 PPO/DQN on ``venv`` with the parent's architecture and weights (see the module doc)."""
 
     arch = parent_manifest["architecture"]
-    kw = policy_kwargs(config.algo, arch["features_dim"], arch["net_arch"])
+    kw = policy_kwargs(config.algo, arch["features_dim"], arch["net_arch"], image_pool=int(arch.get("image_pool", 1)))
     params = config.ppo if config.algo == "ppo" else config.dqn
     model = sb3_model(config.algo, venv, params, kw, seed=config.seed, device=config.device)
     load_inference_weights(model, tensors, arch)

@@ -28,7 +28,7 @@ from typing import Any, Literal
 from taskctl.config import nonnegative, positive, to_dict
 from taskctl.errors import ConfigError
 from taskctl.io import sha256_file
-from taskctl.policy.networks import AlignCNN
+from taskctl.policy.networks import IMAGE_POOLS, AlignCNN
 from taskctl.policy.weights import export_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData, load_grid
@@ -42,6 +42,7 @@ __all__ = [
     "PPOParams",
     "TrainConfig",
     "TrainResult",
+    "build_model",
     "evaluate_offline",
     "make_env",
     "train",
@@ -138,6 +139,9 @@ class TrainConfig:
     tensorboard: Path | None = None  # SB3 tensorboard log dir (needs `tensorboard`)
     features_dim: int = positive(256)  # CNN output width
     net_arch: tuple[int, ...] = ()  # hidden widths of the MLP head after the CNN
+    # the CNN averages the image over this many pixels a side first (1 = off; 2: 64 px -> 32 px,
+    # about half the cost of a PPO update on this machine's CPU)
+    image_pool: int = positive(1)
     device: str = "cpu"  # torch device for SB3 ("cpu", "cuda", "auto")
     torch_threads: int = nonnegative(0)  # torch intra-op threads (0 = torch default)
     env: EnvParams = field(default_factory=EnvParams)
@@ -151,6 +155,8 @@ class TrainConfig:
             raise ValueError(f"net_arch widths must be > 0, got {list(self.net_arch)}")
         if self.dqn.exploration_fraction > 1.0:
             raise ValueError("dqn.exploration_fraction must be <= 1")
+        if self.image_pool not in IMAGE_POOLS:
+            raise ValueError(f"image_pool must be one of {', '.join(map(str, IMAGE_POOLS))}, got {self.image_pool}")
 
 
 @dataclass
@@ -199,7 +205,7 @@ _NOT_SB3 = ("n_envs", "log_std_init", "learning_rate_final")
 
 
 def policy_kwargs(algo: str, features_dim: int, net_arch: list[int] | tuple[int, ...],
-                  log_std_init: float | None = None) -> dict[str, Any]:
+                  log_std_init: float | None = None, image_pool: int = 1) -> dict[str, Any]:
     """SB3 ``policy_kwargs``: the paper's CNN (:class:`AlignCNN`) and a ReLU MLP head of ``net_arch``."""
     from torch import nn
 
@@ -207,7 +213,7 @@ def policy_kwargs(algo: str, features_dim: int, net_arch: list[int] | tuple[int,
     hidden = [int(v) for v in net_arch]
     kw: dict[str, Any] = {
         "features_extractor_class": AlignCNN,
-        "features_extractor_kwargs": {"features_dim": int(features_dim)},
+        "features_extractor_kwargs": {"features_dim": int(features_dim), "image_pool": int(image_pool)},
         "activation_fn": nn.ReLU,
         "net_arch": {"pi": hidden, "vf": hidden} if algo == "ppo" else hidden,
     }
@@ -239,7 +245,8 @@ def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, s
                tensorboard_log=tensorboard_log, verbose=0)
 
 
-def _build_model(config: TrainConfig, grid: GridData, more: Sequence[GridData] = ()) -> Any:
+def build_model(config: TrainConfig, grid: GridData, more: Sequence[GridData] = ()) -> Any:
+    """The untrained SB3 model of ``config`` on ``grid`` (and the ``more`` cells' records)."""
     from stable_baselines3.common.env_util import make_vec_env
 
     tb = str(config.tensorboard) if config.tensorboard else None
@@ -251,7 +258,8 @@ def _build_model(config: TrainConfig, grid: GridData, more: Sequence[GridData] =
     ppo = config.algo == "ppo"
     params = config.ppo if ppo else config.dqn
     venv = make_vec_env(lambda: make_env(grid, config, more), n_envs=config.ppo.n_envs if ppo else 1, seed=config.seed)
-    kw = policy_kwargs(config.algo, config.features_dim, config.net_arch, config.ppo.log_std_init if ppo else None)
+    kw = policy_kwargs(config.algo, config.features_dim, config.net_arch, config.ppo.log_std_init if ppo else None,
+                       config.image_pool)
     return sb3_model(config.algo, venv, params, kw, seed=config.seed, device=config.device, tensorboard_log=tb)
 
 
@@ -290,7 +298,7 @@ def train(
         raise ConfigError(
             f"ppo.batch_size {config.ppo.batch_size} exceeds n_envs * n_steps = {config.ppo.n_envs * config.ppo.n_steps}"
         )
-    model = _build_model(config, grid, more)
+    model = build_model(config, grid, more)
     keeper = _BestKeeper(config, eval_grid, model, log or (lambda _msg: None), train_meta=grid.meta)
     cb = _eval_callback(keeper, config.eval_every)
     model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)

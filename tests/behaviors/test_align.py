@@ -12,7 +12,7 @@ import pytest
 from taskctl import config as cfg
 from taskctl.policy.weights import export_policy, load_policy
 from taskctl.training.grid import load_grid
-from taskctl.training.rl import TrainConfig, _build_model
+from taskctl.training.rl import TrainConfig, build_model
 from taskctl.training.trials import AlignTrials
 from tests.behaviors.test_align_fallback import ScriptedPolicy, run
 
@@ -41,7 +41,7 @@ def test_a_loaded_policy_drives_align(cell: AlignTrials, small_grid_file: Path, 
     """A real exported policy behind Align (untrained weights suffice for the interface)."""
     grid = load_grid(small_grid_file)
     conf = cfg.build(TrainConfig, {"algo": "dqn", "out": str(tmp_path), "dqn": {"buffer_size": 100}})
-    export_policy(_build_model(conf, grid), tmp_path)
+    export_policy(build_model(conf, grid), tmp_path)
     monkeypatch.setattr(cell, "align_overrides", {"max_steps": 1})
     res = run(cell, load_policy(tmp_path), (0.0, 12.0))  # type: ignore[arg-type]  # an AlignPolicy, not scripted
     assert res["note"] == "no drop after 1 policy steps"

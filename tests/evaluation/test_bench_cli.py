@@ -149,3 +149,23 @@ def test_bench_eval_rejects_bad_counts(capsys: pytest.CaptureFixture[str]) -> No
         assert main(["bench", "eval", *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and argv[0] in err[0]
+
+
+def test_bench_train_times_each_pool_and_thread_count_in_one_run(small_grid_file: Path, tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "train.json"
+    tiny = ["--set", f"grid={small_grid_file}", "--set", "ppo.n_envs=2", "--set", "ppo.n_steps=32",
+            "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1"]
+    assert main(["bench", "train", "--config", str(CONFIGS / "train" / "ppo.yaml"), *tiny, "--steps", "128",
+                 "--pools", "1", "2", "--threads", "1", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    rows = res["variants"]
+    assert [(r["image_pool"], r["threads"]) for r in rows] == [(1, 1), (2, 1)]
+    for r in rows:  # two rollouts of 64 steps, timed after the warm-up one
+        assert r["steps"] == 128 and r["steps_per_s"] > 0 and 0 < r["rollout_s"] < r["wall_s"]
+        assert r["rollout_s"] + r["update_s"] == pytest.approx(r["wall_s"], abs=2e-3)
+    assert rows[0]["speedup"] == 1.0 and res["algo"] == "ppo"
+    assert "image_pool 2, 1 thread(s): 128 steps" in capsys.readouterr().out
+    assert main(["bench", "train", "--config", str(CONFIGS / "train" / "ppo.yaml"), *tiny, "--pools", "3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--pools: 3 is not an image_pool" in err and "\n" not in err

@@ -38,12 +38,12 @@ def test_zip_refused_without_opt_in(tmp_path: Path, capsys: pytest.CaptureFixtur
 def test_trusted_zip_converts_to_a_data_policy(small_grid: GridData, tmp_path: Path) -> None:
     import torch
 
-    from taskctl.training.rl import _build_model
+    from taskctl.training.rl import build_model
 
     torch.set_num_threads(1)
     config = cfg.build(TrainConfig, {"algo": "dqn", "out": str(tmp_path / "x"), "net_arch": [16],
                                      "features_dim": 32, "dqn": {"buffer_size": 100}})
-    model = _build_model(config, small_grid)
+    model = build_model(config, small_grid)
     model.save(str(tmp_path / "model.zip"))
     assert main(["import-policy", str(tmp_path / "model.zip"), "--out", str(tmp_path / "pol"), "--trust-pickle"]) == 0
     policy = load_policy(tmp_path / "pol")

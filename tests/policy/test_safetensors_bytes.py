@@ -38,12 +38,12 @@ def test_same_tensors_same_bytes_and_the_library_reads_them(tmp_path: Path) -> N
 
 def test_two_exports_of_one_model_are_byte_identical(small_grid, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     from taskctl import config as cfg
-    from taskctl.training.rl import TrainConfig, _build_model
+    from taskctl.training.rl import TrainConfig, build_model
 
     torch.set_num_threads(1)
     conf = cfg.build(TrainConfig, {"algo": "ppo", "out": str(tmp_path / "a"), "net_arch": [16], "features_dim": 32,
                                    "ppo": {"n_envs": 1, "n_steps": 16, "batch_size": 16}})
-    model = _build_model(conf, small_grid)
+    model = build_model(conf, small_grid)
     export_policy(model, tmp_path / "a")
     export_policy(model, tmp_path / "b")
     wa, wb = ((tmp_path / d / "policy.safetensors").read_bytes() for d in "ab")

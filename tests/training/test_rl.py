@@ -91,7 +91,7 @@ def test_export_matches_live_sb3_model(small_grid: GridData, tmp_path: Path) -> 
     """Export a live SB3 model with a hidden head layer and compare on every cell."""
     import torch
 
-    from taskctl.training.rl import _build_model
+    from taskctl.training.rl import build_model
 
     torch.set_num_threads(1)
     imgs = all_images(small_grid)
@@ -99,7 +99,7 @@ def test_export_matches_live_sb3_model(small_grid: GridData, tmp_path: Path) -> 
         config = cfg.build(TrainConfig, {"algo": algo, "out": str(tmp_path / algo), "net_arch": [16],
                                          "features_dim": 32, "ppo": {"n_envs": 1, "n_steps": 16, "batch_size": 16},
                                          "dqn": {"buffer_size": 100}})
-        model = _build_model(config, small_grid)
+        model = build_model(config, small_grid)
         export_policy(model, tmp_path / algo)
         policy = load_policy(tmp_path / algo / "manifest.json")
         sb3_actions, _ = model.predict(imgs, deterministic=True)
@@ -417,3 +417,42 @@ def test_n_step_dict_buffer_sums_rewards_up_to_an_episode_end() -> None:
     assert s.observations["image"][:, 0, 0, 0].numpy().tolist() == [0, 1, 4, 6, 7]
     assert s.actions.numpy().ravel().tolist() == [0, 1, 0, 2, 3]
 
+
+
+def test_image_pool_trains_exports_and_loads_as_the_sb3_model(small_grid: GridData, small_grid_file: Path,
+                                                               tmp_path: Path) -> None:
+    """``image_pool: 2``: the trunk averages 2 x 2 pixels before its first convolution, in
+    training and in the exported policy alike; the tensors are the plain trunk's (the pool has
+    no parameters) and the manifest records the pool; a pool the trunk does not offer is refused
+    by name, in a config and in a manifest."""
+    import torch
+
+    torch.set_num_threads(1)
+    for algo in ("ppo", "dqn"):
+        out = tmp_path / algo
+        result = train(cfg.load(TrainConfig, REPO / "configs" / "train" / f"{algo}.yaml",
+                                [f"grid={small_grid_file}", f"out={out}", "total_timesteps=32", "eval_every=32",
+                                 "image_pool=2", *TINY]), progress=False)
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["architecture"]["image_pool"] == 2 and manifest["config"]["image_pool"] == 2
+        policy = load_policy(out)
+        imgs = all_images(small_grid)
+        sb3_actions, _ = result.model.predict(imgs, deterministic=True)
+        if algo == "dqn":
+            assert np.array_equal(policy.actions_batch(imgs), sb3_actions)
+        else:
+            np.testing.assert_allclose(policy.actions_batch(imgs), sb3_actions, atol=1e-6)
+    # the pool is the first thing the trunk does; the weights are the plain trunk's
+    pooled, plain = CnnTrunk(3, 32, image_pool=2), CnnTrunk(3, 32)
+    assert set(pooled.state_dict()) == set(plain.state_dict())
+    plain.load_state_dict(pooled.state_dict())
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(pooled(x), plain(torch.nn.functional.avg_pool2d(x, 2)))
+        assert not torch.allclose(pooled(x), plain(x))
+    with pytest.raises(cfg.ConfigError, match="image_pool"):
+        cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml", ["image_pool=3"])
+    manifest["architecture"]["image_pool"] = 3
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ModelError, match="architecture.image_pool"):
+        load_policy(out)

@@ -171,8 +171,9 @@ def test_finetune_refuses_a_bad_align_parameter_by_name(tmp_path: Path, monkeypa
 
 
 def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -> None:
-    """A feeling policy's tensors (CNN, wrench MLP, head) round-trip into SB3 for the fine-tune;
-    its sim env returns {"image", "wrench"} and steps Align by touches."""
+    """A feeling policy's tensors (CNN, wrench MLP, head) round-trip into SB3 for the fine-tune,
+    its image pool with them (the parent averages 2 x 2 pixels first); its sim env returns
+    {"image", "wrench"} and steps Align by touches."""
     import dataclasses
 
     from stable_baselines3.common.env_util import make_vec_env
@@ -187,12 +188,13 @@ def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -
 
     grid = touch_grid()
     cfg = TrainConfig(algo="ppo", grid=save_grid(tmp_path / "g.npz", grid), out=tmp_path / "p", total_timesteps=128,
-                      eval_every=128, net_arch=(16,), features_dim=32)
+                      eval_every=128, net_arch=(16,), features_dim=32, image_pool=2)
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, n_envs=2, n_steps=64, batch_size=64, n_epochs=1))
     parent = train(cfg, progress=False).out_dir
     manifest, tensors, _ = _read_parent(parent, "ppo")
     venv = make_vec_env(lambda: TouchGridEnv(grid, action_mode="continuous"), n_envs=1, seed=0)
     model = build_model(FinetuneConfig(algo="ppo"), venv, manifest, tensors)  # checks the round trip itself
+    assert manifest["architecture"]["image_pool"] == 2 and model.policy.features_extractor.trunk.image_pool == 2
     env = TouchGridEnv(grid, action_mode="continuous")
     obs = [env.reset(seed=i)[0] for i in range(4)]
     batch = {k: np.stack([o[k] for o in obs]) for k in ("image", "wrench")}
