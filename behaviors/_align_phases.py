@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from hw.interface import Wrench
 from taskctl.motion.touch import Touch
+from taskctl.policy.actions import StepSchedule
 from taskctl.policy.spiral import SpiralSearch
 
 Point = tuple[float, float]
@@ -107,16 +108,18 @@ class PolicyWalk:
     local: SpiralRun | None = None  # the local spiral, while one runs (Phase.LOCAL_SPIRAL)
     touch: Touch | None = None  # a feeling policy's step: the touch under way (lift, move, press, rest)
     reading: Wrench | None = None  # the last touch's own reading (tared, averaged), when it took one
-    gain: float = 1.0  # the step-size schedule's factor on the policy's offsets (AlignParams.step_decay)
-    last_offset: Point | None = None  # the policy's previous offset, before the factor
+    steps: StepSchedule | None = None  # the step-size schedule (AlignParams.step_decay), from the first offset
+
+    @property
+    def gain(self) -> float:
+        """The schedule's factor on the policy's offsets now."""
+        return self.steps.gain if self.steps is not None else 1.0
 
     def schedule(self, offset: Point, decay: float, floor: float) -> Point:
-        """The step-size schedule: each time the policy reverses (its offset points against
-        the previous one) the factor shrinks by ``decay``, down to ``floor``; 1 = off."""
-        prev, self.last_offset = self.last_offset, offset
-        if decay < 1.0 and prev is not None and offset[0] * prev[0] + offset[1] * prev[1] < 0.0:
-            self.gain = max(floor, self.gain * decay)
-        return offset[0] * self.gain, offset[1] * self.gain
+        """The policy's ``offset`` through the step-size schedule (:class:`StepSchedule`)."""
+        if self.steps is None:
+            self.steps = StepSchedule(decay, floor)
+        return self.steps(offset)
 
     def at_rest(self, settled: bool, now: float, settle: float) -> bool:
         """Whether the arm has been settled for ``settle`` s (a moving arm restarts the wait)."""

@@ -9,7 +9,8 @@ DQN's: from a 1 mm lattice it cannot end within the 0.15 mm play; on a 0.2 mm la
 point lies within 0.14 mm of a node.
 
 Shared by the offline grid env, the sim env and the Align behaviour, so all three move the
-gear by the same offsets.
+gear by the same offsets. :class:`StepSchedule` is Align's step-size schedule on a policy's
+offsets, shared with the offline evaluation that scores a policy as it is deployed.
 """
 
 from __future__ import annotations
@@ -63,3 +64,23 @@ def action_to_offset(action: Any, action_mode: str, max_step: float, table: str 
         return discrete_offsets(table)[int(np.asarray(action).item())]
     a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
     return float(a[0]) * max_step, float(a[1]) * max_step
+
+
+class StepSchedule:
+    """The step-size schedule on a policy's offsets: each time the policy reverses (its offset
+    points against the previous one) the factor on its offsets shrinks by ``decay``, down to
+    ``floor``; ``decay`` 1 = off. One per episode (Align's ``step_decay``, ``step_min_gain``)."""
+
+    def __init__(self, decay: float = 1.0, floor: float = 0.125) -> None:
+        if not (0.0 < decay <= 1.0 and 0.0 < floor <= 1.0):
+            raise ValueError(f"step schedule: decay and floor must lie in (0, 1] (1 = off), got {decay:g} and {floor:g}")
+        self.decay, self.floor = float(decay), float(floor)
+        self.gain = 1.0
+        self.last: tuple[float, float] | None = None  # the policy's previous offset, before the factor
+
+    def __call__(self, offset: tuple[float, float]) -> tuple[float, float]:
+        """``offset`` (m) times the factor, after this offset's reversal (if it is one) shrank it."""
+        prev, self.last = self.last, (float(offset[0]), float(offset[1]))
+        if self.decay < 1.0 and prev is not None and offset[0] * prev[0] + offset[1] * prev[1] < 0.0:
+            self.gain = max(self.floor, self.gain * self.decay)
+        return offset[0] * self.gain, offset[1] * self.gain

@@ -117,6 +117,15 @@ class EnvParams:
     progress: float = nonnegative(0.0)  # touch grids: potential-based reward per mm closed on the hole (0 = off)
     action_table: Literal["fine", "fine01"] = "fine"  # touch grids, DQN: the discrete table (taskctl.policy.actions)
     rotate: float = nonnegative(0.0)  # rad (YAML rotate_deg), touch grids: an episode's view turned within +-this
+    # touch grids: the exact evaluations move by the policy's offsets through Align's step-size
+    # schedule (AlignParams.step_decay, step_min_gain): the policy scored as it is deployed (1 = off)
+    eval_step_decay: float = positive(1.0)
+    eval_step_min_gain: float = positive(0.125)
+
+    def validate(self) -> None:
+        if self.eval_step_decay > 1.0 or self.eval_step_min_gain > 1.0:
+            raise ValueError(f"env.eval_step_decay and env.eval_step_min_gain must be <= 1 (1 = no schedule), got "
+                             f"{self.eval_step_decay:g} and {self.eval_step_min_gain:g}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -360,7 +369,8 @@ class _BestKeeper:
                                  table=config.env.action_table if self.grid.touched else "paper")
         if self.starts is not None:
             metrics = evaluate_touch(predictor, self.grid, starts=self.starts, max_steps=config.env.max_steps,
-                                     play=config.env.play)
+                                     play=config.env.play, step_decay=config.env.eval_step_decay,
+                                     step_min_gain=config.env.eval_step_min_gain)
         else:
             metrics = evaluate_offline(predictor, self.grid, max_steps=config.env.max_steps, beta=config.env.beta)
         row = {
@@ -372,6 +382,11 @@ class _BestKeeper:
             "ats": metrics["ats"],
             "train_steps_per_s": round(train_rate, 1),
         }
+        if self.starts is not None and config.env.eval_step_decay < 1.0:
+            # beside the score as deployed, the policy's own offsets (what the stop rule read before)
+            row["success_rate_plain"] = evaluate_touch(predictor, self.grid, starts=self.starts,
+                                                       max_steps=config.env.max_steps,
+                                                       play=config.env.play)["success_rate"]
         self.history.append(row)
         self.eval_time += row["eval_s"]
         improved = _better(metrics, self.best)

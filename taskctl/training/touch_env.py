@@ -50,6 +50,7 @@ from taskctl.policy.actions import (
     DEFAULT_MAX_STEP,
     FEELING_TABLES,
     ActionMode,
+    StepSchedule,
     action_to_offset,
     discrete_offsets,
 )
@@ -296,8 +297,13 @@ def touch_starts(grid: GridData, n: int, seed: int) -> np.ndarray:
 
 
 def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[float]] | np.ndarray,
-                   max_steps: int = DEFAULT_MAX_STEPS, play: float = PLAY, batch_size: int = 512) -> dict[str, Any]:
+                   max_steps: int = DEFAULT_MAX_STEPS, play: float = PLAY, batch_size: int = 512,
+                   step_decay: float = 1.0, step_min_gain: float = 0.125) -> dict[str, Any]:
     """Deterministic episodes from ``starts`` (m) in lock-step with batched inference.
+
+    ``step_decay`` < 1 moves each episode by its offsets through Align's step-size schedule
+    (:class:`~taskctl.policy.actions.StepSchedule`, down to ``step_min_gain``): the policy as it
+    is deployed; 1 = its offsets as they are.
 
     ``predictor.predict_batch({"image": (N, H, W, 3), "wrench": (N, 6)})`` -> (N, 2) offsets (m).
     Returns ``success_rate``, ``n_starts``, ``n_success``, ``n_out_of_bounds``, ``n_timeout``,
@@ -310,13 +316,14 @@ def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[
     if n == 0:
         raise ValueError("evaluate_touch: no starts")
     paths = [[tuple(p)] for p in xy]
+    schedules = [StepSchedule(step_decay, step_min_gain) for _ in range(n)]
 
     def observe(idx: np.ndarray) -> dict[str, np.ndarray]:
         obs = [rec.observe(xy[i]) for i in idx]
         return {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
 
     def advance(i: int, d: np.ndarray) -> str | None:
-        new = xy[i] + d
+        new = xy[i] + schedules[i]((float(d[0]), float(d[1])))
         if not rec.inside(new) or rec.missed(new):
             return "out"
         xy[i] = new

@@ -261,3 +261,26 @@ def test_dqn_n_steps_on_a_touch_record_train_through_the_dict_buffer(tmp_path: P
     assert isinstance(buf, NStepDictReplayBuffer) and buf.n_steps == 3 and buf.gamma == cfg.dqn.gamma
     assert res.model.n_steps == 1  # SB3's own n-step set-up (arrays only) stays off
     assert res.history and (res.out_dir / "manifest.json").is_file()
+
+
+def test_evaluate_touch_with_the_step_schedule_scores_the_policy_as_align_moves_it() -> None:
+    """A policy that always steps 1 mm against the push swings about a hole 0.5 mm away for
+    ever; through Align's schedule (each reversal halves its later steps) its second step lands."""
+    g = touch_grid()
+
+    class Overshoot:
+        def predict_batch(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
+            f = obs["wrench"][:, :2] * 10.0
+            return -f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-9) * 1e-3
+
+    starts = [(5e-4, 0.0), (0.0, -5e-4)]
+    plain = evaluate_touch(Overshoot(), g, starts=starts, max_steps=10)
+    assert plain["success_rate"] == 0.0 and plain["n_timeout"] == 2
+    deployed = evaluate_touch(Overshoot(), g, starts=starts, max_steps=10, step_decay=0.5, step_min_gain=0.3)
+    assert deployed["success_rate"] == 1.0 and deployed["mean_steps"] == 2.0
+    from taskctl import config
+    from taskctl.training.rl import TrainConfig
+
+    repo = Path(__file__).resolve().parents[2]
+    with pytest.raises(config.ConfigError, match="eval_step_decay"):
+        config.load(TrainConfig, repo / "configs" / "train" / "ppo_touch.yaml", ["env.eval_step_decay=1.5"])
