@@ -108,18 +108,18 @@ class PolicyWalk:
     local: SpiralRun | None = None  # the local spiral, while one runs (Phase.LOCAL_SPIRAL)
     touch: Touch | None = None  # a feeling policy's step: the touch under way (lift, move, press, rest)
     reading: Wrench | None = None  # the last touch's own reading (tared, averaged), when it took one
-    steps: StepSchedule | None = None  # the step-size schedule (AlignParams.step_decay), from the first offset
+    step_schedule: StepSchedule | None = None  # AlignParams.step_decay's schedule, made at the first offset
 
     @property
     def gain(self) -> float:
         """The schedule's factor on the policy's offsets now."""
-        return self.steps.gain if self.steps is not None else 1.0
+        return self.step_schedule.gain if self.step_schedule is not None else 1.0
 
     def schedule(self, offset: Point, decay: float, floor: float) -> Point:
         """The policy's ``offset`` through the step-size schedule (:class:`StepSchedule`)."""
-        if self.steps is None:
-            self.steps = StepSchedule(decay, floor)
-        return self.steps(offset)
+        if self.step_schedule is None:
+            self.step_schedule = StepSchedule(decay, floor)
+        return self.step_schedule(offset)
 
     def at_rest(self, settled: bool, now: float, settle: float) -> bool:
         """Whether the arm has been settled for ``settle`` s (a moving arm restarts the wait)."""

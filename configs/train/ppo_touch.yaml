@@ -20,7 +20,7 @@ stop_after: 3                   # consecutive solved evaluations before stopping
 features_dim: 256
 net_arch: [128]
 image_pool: 1                   # the shipped run's; 2 averages 2 x 2 pixels first: 2.4x the env steps/s with 2 threads
-                                # (`taskctl bench train`), docs/results/train_speed/
+                                # (`taskctl bench train`), its seed 1 99 % in the sim, not shipped: docs/results/train_speed/
 device: cpu
 torch_threads: 1                # one thread: the shipped run's (the weights depend on it)
 env:
