@@ -144,8 +144,14 @@ def test_a_grasp_offset_is_recovered_by_the_spiral_fallback_without_a_safety_hal
 def test_the_feeling_policy_finds_the_bore_of_an_offset_grasp_by_itself(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # The same 1.5 mm grasp offset with the task file's feeling policy: the wrench says where
-    # the bore is against the peg, whatever the image says, so no fallback is needed.
-    s = _fault_run(tmp_path, capsys, "grasp_offset")
-    assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
-    assert not any("fallback Align" in e for e in s["recovery_events"]), s["recovery_events"]
-    assert s["align"]["found_by"] == "policy" and s["peak_force_n"] < 30.0
+    # the bore is against the peg, whatever the image says, so no fallback is needed. As the
+    # task file runs it, the policy or Align's local search (let in at the policy's sixth stall)
+    # finds the bore, which one by a few steps and so by the machine's float rounding (this
+    # seed: the local search after 18 policy steps on one CPU, the policy on another); with the
+    # local search off the policy finds it by itself (22 steps here).
+    for extra in ((), ("--set", "Align.local_search=false")):
+        s = _fault_run(tmp_path, capsys, "grasp_offset", *extra)
+        assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
+        assert not any("fallback Align" in e for e in s["recovery_events"]), s["recovery_events"]
+        assert s["align"]["found_by"] in (("policy",) if extra else ("policy", "local_search"))
+        assert s["peak_force_n"] < 30.0
