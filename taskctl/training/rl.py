@@ -28,6 +28,7 @@ from typing import Any, Literal
 from taskctl.config import nonnegative, positive, to_dict
 from taskctl.errors import ConfigError
 from taskctl.io import sha256_file
+from taskctl.policy.actions import StepSchedule
 from taskctl.policy.networks import IMAGE_POOLS, AlignCNN
 from taskctl.policy.weights import export_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
@@ -123,9 +124,10 @@ class EnvParams:
     eval_step_min_gain: float = positive(0.125)
 
     def validate(self) -> None:
-        if self.eval_step_decay > 1.0 or self.eval_step_min_gain > 1.0:
-            raise ValueError(f"env.eval_step_decay and env.eval_step_min_gain must be <= 1 (1 = no schedule), got "
-                             f"{self.eval_step_decay:g} and {self.eval_step_min_gain:g}")
+        try:  # the schedule's own rule checks its range
+            StepSchedule(self.eval_step_decay, self.eval_step_min_gain)
+        except ValueError as exc:
+            raise ValueError(f"env.eval_step_decay / env.eval_step_min_gain: {exc}") from None
 
 
 @dataclass(frozen=True, kw_only=True)
