@@ -97,7 +97,8 @@ def _add_align(sub: Any) -> None:
                    help="render the wrist camera's frames at its 320x240 (default) or at the size the reader "
                         "asks for (the policy's input): backend.camera.resolution")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="Align.KEY=VALUE",
-                   help="an Align parameter, as in a task file, e.g. --set Align.micro_radius_mm=2")
+                   help="an Align parameter, as in a task file, e.g. --set Align.micro_radius_mm=2 "
+                        "(--offline: Align.step_decay and Align.step_min_gain, its step schedule)")
     p.add_argument("--perturb", default=None, metavar="NAME=VALUE",
                    help="a change to the cell, as in eval paper (e.g. platform_yaw_deg=3, camera_rot_deg=1)")
     p.add_argument("--no-progress", action="store_true")
@@ -117,10 +118,10 @@ def _align(args: argparse.Namespace) -> int:
     checks.outputs(files={"--json": args.json})
     if args.offline and args.perturb:
         raise ConfigError(f"--perturb {args.perturb}: a change to the simulated cell; --offline replays a grid file")
+    overrides = node_overrides(args.overrides)
     if args.offline:
-        res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid)
+        res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid, overrides)
     else:
-        overrides = node_overrides(args.overrides)
         if args.policy_only:
             overrides["local_search"] = False
         pert = parse_perturbation(args.perturb) if args.perturb else None

@@ -13,7 +13,9 @@ top (within ``reach`` of its axis): farther out the 20-tooth gear misses the peg
 and there is no stage 2 to evaluate (the corners of a 30 x 35 mm grid are up to 23 mm out).
 
 Offline (``--offline``): the trained policy in the offline grid env from the same number
-of uniformly drawn start cells (the paper's offline numbers).
+of uniformly drawn start cells (the paper's offline numbers); a feeling policy on a touch
+record from held-out starts off the nodes, moved through Align's step schedule when
+``--set Align.step_decay`` says so (as the trainer's ``env.eval_step_decay`` scores it).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from behaviors.align import AlignParams
 from taskctl import config
 from taskctl.errors import ConfigError
 from taskctl.evaluation.perturbations import Perturbation, for_trial
@@ -118,11 +121,23 @@ def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
     return out
 
 
-def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, grid: str) -> dict[str, Any]:
+#: The Align parameters the offline env replays (its step schedule); the others act in the sim.
+OFFLINE_ALIGN_KEYS = ("step_decay", "step_min_gain")
 
+
+def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, grid: str,
+                       align_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The policy alone in the offline env. On a touch record ``align_overrides`` may set
+    Align's step schedule (``step_decay``, ``step_min_gain``): the policy scored as Align moves it."""
     if method == "spiral":
-
         raise ConfigError("eval align --offline: the offline grid env evaluates policies (ppo, dqn), not spiral")
+    over = dict(align_overrides or {})
+    other = sorted(set(over) - set(OFFLINE_ALIGN_KEYS))
+    if other:
+        raise ConfigError(f"eval align --offline --set: {', '.join('Align.' + k for k in other)} acts in the physics "
+                          f"sim only; the offline env replays Align's step schedule alone "
+                          f"({', '.join('Align.' + k for k in OFFLINE_ALIGN_KEYS)})")
+    params = config.build(AlignParams, {"method": method, **over}, source="eval align --set")
     g = load_grid(grid)
     pol = load_policy(resolve(policy or f"models/policies/{method}"))
     if g.touched or pol.wrench_dim:
@@ -131,10 +146,14 @@ def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, 
                               f"{'has no touch record' if not g.touched else 'reads the image alone'}; a feeling "
                               "policy is evaluated on a touch record (`taskctl sample --config configs/sample_touch.yaml`)")
         starts_m = touch_starts(g, starts, seed)  # held out: drawn off the nodes
-        tres = evaluate_touch(pol, g, starts=starts_m)
+        tres = evaluate_touch(pol, g, starts=starts_m, step_decay=params.step_decay, step_min_gain=params.step_min_gain)
         return {"method": method, "mode": "offline", "starts": len(starts_m), "seed": seed, "held_out": True,
+                "step_decay": params.step_decay, "step_min_gain": params.step_min_gain,
                 "success_rate": tres["success_rate"], "mean_steps": tres["mean_steps"], "ats": tres["ats"],
                 "success_ci95": list(wilson_interval(tres["n_success"], tres["n_starts"])), "offline": tres}
+    if over:
+        raise ConfigError("eval align --offline --set: the paper's grid env moves by whole cells; Align's step "
+                          "schedule applies on a touch record (`taskctl sample --config configs/sample_touch.yaml`)")
     rng = np.random.default_rng(seed)
     cells = g.start_cells()
     pick = [cells[i] for i in rng.choice(len(cells), size=min(starts, len(cells)), replace=False)]

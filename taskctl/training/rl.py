@@ -147,6 +147,9 @@ class TrainConfig:
     eval_every: int = positive(10_000)  # environment steps between exact evaluations
     target_success: float = positive(0.99)  # success rate that counts as solved
     stop_after: int = nonnegative(3)  # stop once solved this many evals in a row (0 = never)
+    # what the stop rule exports: "best" = the best of its solved evaluations in a row (higher SR,
+    # then fewer mean steps), "last" = the last of them, the most trained policy that held
+    stop_export: Literal["best", "last"] = "best"
     tensorboard: Path | None = None  # SB3 tensorboard log dir (needs `tensorboard`)
     features_dim: int = positive(256)  # CNN output width
     net_arch: tuple[int, ...] = ()  # hidden widths of the MLP head after the CNN
@@ -252,8 +255,15 @@ def sb3_model(algo: str, venv: Any, params: Any, policy_kw: dict[str, Any], *, s
     if algo == "dqn" and dict_obs and kw.get("n_steps", 1) > 1:  # SB3 sets n-step targets up for arrays only
         kw.update(replay_buffer_class=NStepDictReplayBuffer,
                   replay_buffer_kwargs={"n_steps": kw.pop("n_steps"), "gamma": kw["gamma"]})
-    return cls(kind, venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,
-               tensorboard_log=tensorboard_log, verbose=0)
+    model = cls(kind, venv, **kw, policy_kwargs=policy_kw, seed=seed, device=device,
+                tensorboard_log=tensorboard_log, verbose=0)
+    if tensorboard_log is None:
+        # SB3's default logger makes an empty tempdir/SB3-<date> folder on every learn() even
+        # with no output: a logger of no outputs and no folder instead
+        from stable_baselines3.common.logger import Logger
+
+        model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def build_model(config: TrainConfig, grid: GridData, more: Sequence[GridData] = ()) -> Any:
@@ -412,11 +422,17 @@ class _BestKeeper:
             weights = self.best_weights if improved else copy.deepcopy(self.model.policy.state_dict())
             self.run_best = (metrics, step, weights)
         stop = bool(config.stop_after and self.solved_in_row >= config.stop_after)
-        if stop and self.run_best is not None and self.run_best[1] != self.best_step:
-            self.best, self.best_step, self.best_weights = self.run_best
-            self.say(f"export: the best of the {self.solved_in_row} solved evaluations in a row, @ {self.best_step} "
-                     "steps (a better one before them did not hold)")
-        if stop:
+        if stop and config.stop_export == "last":
+            if step != self.best_step:
+                self.best, self.best_step = metrics, step
+                self.best_weights = copy.deepcopy(self.model.policy.state_dict())
+            self.say(f"export: the last of the {self.solved_in_row} solved evaluations in a row, @ {step} steps")
+            self.chosen = f"the last of {self.solved_in_row} solved evaluations in a row (the stop rule)"
+        elif stop:
+            if self.run_best is not None and self.run_best[1] != self.best_step:
+                self.best, self.best_step, self.best_weights = self.run_best
+                self.say(f"export: the best of the {self.solved_in_row} solved evaluations in a row, @ {self.best_step} "
+                         "steps (a better one before them did not hold)")
             self.chosen = f"the best of the last {self.solved_in_row} solved evaluations in a row (the stop rule)"
         return stop
 

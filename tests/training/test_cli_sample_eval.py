@@ -58,6 +58,9 @@ def test_eval_align_offline_on_a_sampled_grid(small_grid: Path, tmp_path: Path) 
     res = json.loads(out.read_text())
     assert res["method"] == "ppo" and res["mode"] == "offline" and res["starts"] == 5
     assert 0.0 <= res["success_rate"] <= 1.0
+    # the paper's grid env moves by whole cells: Align's step schedule is refused, by name
+    assert main(["eval", "align", "--method", "ppo", "--offline", "--grid", str(small_grid), "--set",
+                 "Align.step_decay=0.5"]) == 2
 
 
 def test_eval_align_in_the_sim_writes_the_issue_schema(tmp_path: Path) -> None:

@@ -300,6 +300,25 @@ def test_dqn_n_step_returns_reach_sb3_and_train(small_grid_file: Path, tmp_path:
     assert manifest["config"]["dqn"]["n_steps"] == 3
 
 
+@pytest.mark.parametrize("algo", ["ppo", "dqn"])
+def test_training_leaves_nothing_in_the_temp_dir(algo: str, small_grid_file: Path, tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """SB3's default logger makes an empty ``SB3-<date>`` folder in the temp dir on every
+    ``learn()``; a training run here makes none (torch may keep its own caches there)."""
+    import tempfile
+
+    import torch
+
+    torch.set_num_threads(1)
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    train(_tiny_config(algo, small_grid_file, tmp_path / "policy"), progress=False)
+    assert [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")] == []
+    assert (tmp_path / "policy" / "manifest.json").is_file()
+
+
 def test_ppo_learning_rate_falls_linearly_to_its_final_value(small_grid_file: Path, tmp_path: Path) -> None:
     """``ppo.learning_rate_final``: SB3's optimiser steps at a rate that falls linearly from
     learning_rate at the start of total_timesteps to the final value at its end."""
@@ -342,18 +361,22 @@ def test_ppo_target_kl_reaches_sb3_and_cuts_an_updates_epochs(small_grid_file: P
         cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml", ["ppo.target_kl=-1"])
 
 
-@pytest.mark.parametrize("rates, steps, exported, chosen", [
+@pytest.mark.parametrize("rates, steps, rule, exported, chosen", [
     # a lucky early evaluation (fewest steps), then three solved in a row: the best of the three
-    ([1.0, 0.5, 1.0, 1.0, 1.0], [2.0, 9.0, 5.0, 4.0, 6.0], 4, "solved evaluations in a row"),
-    # never three in a row: the best evaluation, as before
-    ([1.0, 0.5, 1.0, 1.0, 0.2, 0.9], [2.0, 9.0, 5.0, 4.0, 9.0, 9.0], 1, "the best evaluation"),
+    ([1.0, 0.5, 1.0, 1.0, 1.0], [2.0, 9.0, 5.0, 4.0, 6.0], "best", 4, "the best of the last 3 solved"),
+    # the same run, stop_export last: the third of the three, though it took more steps
+    ([1.0, 0.5, 1.0, 1.0, 1.0], [2.0, 9.0, 5.0, 4.0, 6.0], "last", 5, "the last of 3 solved"),
+    # never three in a row: the best evaluation, as before, whichever rule
+    ([1.0, 0.5, 1.0, 1.0, 0.2, 0.9], [2.0, 9.0, 5.0, 4.0, 9.0, 9.0], "best", 1, "the best evaluation"),
+    ([1.0, 0.5, 1.0, 1.0, 0.2, 0.9], [2.0, 9.0, 5.0, 4.0, 9.0, 9.0], "last", 1, "the best evaluation"),
 ])
-def test_after_the_stop_rule_the_export_is_the_best_of_the_solved_run(
+def test_after_the_stop_rule_the_export_is_the_solved_runs_best_or_last(
         small_grid_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, rates: list[float],
-        steps: list[float], exported: int, chosen: str) -> None:
+        steps: list[float], rule: str, exported: int, chosen: str) -> None:
     """Scripted exact evaluations (SR, mean steps) at every 32 env steps: with stop_after 3 the
-    exported weights are those of the best of the last three solved evaluations, not of a
-    better single one before them; the manifest says which rule chose them."""
+    exported weights are those of the best (stop_export best) or the last (stop_export last) of
+    the last three solved evaluations, not of a better single one before them; the manifest
+    says which rule chose them."""
     import torch
 
     from taskctl.training import rl
@@ -371,7 +394,7 @@ def test_after_the_stop_rule_the_export_is_the_best_of_the_solved_run(
     config = cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml",
                       [f"grid={small_grid_file}", f"out={tmp_path / 'ppo'}", f"total_timesteps={32 * len(rates)}",
                        "eval_every=32", *TINY, "ppo.n_envs=1", "ppo.n_steps=32", "stop_after=3",
-                       "target_success=0.99"])
+                       "target_success=0.99", f"stop_export={rule}"])
     result = train(config, progress=False)
     assert result.best_step == 32 * exported
     manifest = json.loads((result.out_dir / "manifest.json").read_text())

@@ -284,3 +284,41 @@ def test_evaluate_touch_with_the_step_schedule_scores_the_policy_as_align_moves_
     repo = Path(__file__).resolve().parents[2]
     with pytest.raises(config.ConfigError, match="eval_step_decay"):
         config.load(TrainConfig, repo / "configs" / "train" / "ppo_touch.yaml", ["env.eval_step_decay=1.5"])
+
+
+def test_eval_align_offline_scores_a_feeling_policy_through_aligns_step_schedule(tmp_path: Path,
+                                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """`taskctl eval align --offline --set Align.step_decay=...` on a touch record: the same
+    figures as the exact evaluation through that schedule, from the same held-out starts; a
+    parameter the offline env does not replay, or a schedule on the paper's grid, one line."""
+    import json
+
+    import torch
+
+    from taskctl.cli import main
+    from taskctl.policy.weights import load_policy
+    from taskctl.training.rl import TrainConfig, train
+
+    torch.set_num_threads(1)
+    grid_path = save_grid(tmp_path / "g.npz", touch_grid())
+    res = train(TrainConfig(algo="ppo", grid=grid_path, out=tmp_path / "ppo", total_timesteps=64, eval_every=64,
+                            net_arch=(16,), features_dim=32), progress=False)
+    pol, g = load_policy(res.out_dir), load_grid(grid_path)
+    for sched in ([], ["--set", "Align.step_decay=0.5", "--set", "Align.step_min_gain=0.25"]):
+        out = tmp_path / f"off{len(sched)}.json"
+        assert main(["eval", "align", "--method", "ppo", "--policy", str(res.out_dir), "--offline", "--grid",
+                     str(grid_path), "--starts", "30", "--seed", "4", *sched, "--json", str(out)]) == 0
+        got = json.loads(out.read_text())
+        decay, floor = (0.5, 0.25) if sched else (1.0, 0.125)
+        want = evaluate_touch(pol, g, starts=touch_starts(g, 30, 4), step_decay=decay, step_min_gain=floor)
+        assert (got["step_decay"], got["step_min_gain"]) == (decay, floor)
+        assert got["success_rate"] == want["success_rate"] and got["mean_steps"] == want["mean_steps"]
+        assert got["offline"]["n_timeout"] == want["n_timeout"]
+    capsys.readouterr()
+    assert main(["eval", "align", "--method", "ppo", "--policy", str(res.out_dir), "--offline", "--grid",
+                 str(grid_path), "--set", "Align.micro_radius_mm=2"]) == 2
+    err = capsys.readouterr().err
+    assert "Align.micro_radius_mm acts in the physics sim only" in err and "Traceback" not in err
+    assert main(["eval", "align", "--method", "ppo", "--policy", str(res.out_dir), "--offline", "--grid",
+                 str(grid_path), "--set", "Align.step_decay=1.5"]) == 2
+    assert "step_decay" in capsys.readouterr().err
