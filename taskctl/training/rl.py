@@ -11,7 +11,10 @@ DQN swings between evaluations) and exported to ``out``; training stops early on
 success rate has been >= ``target_success`` for ``stop_after`` evaluations in a row, and
 then the export is the best of those: a single solved evaluation between unsolved ones (PPO
 swings too) did not carry over to the sim (the feeling PPO's seed 0: 100 % offline at 57k
-steps, 36 % of seed 31's 100 sim starts), the runs that held did.
+steps, 36 % of seed 31's 100 sim starts), the runs that held did. ``stop_export: last``
+exports the last of the solved run instead, the most trained policy that held (the
+fewest-steps pick of a run scored as deployed was less trained and did worse in the sim:
+docs/results/train_speed/).
 """
 
 from __future__ import annotations
