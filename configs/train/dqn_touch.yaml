@@ -1,22 +1,28 @@
-# Offline DQN training on the touch record (`taskctl train dqn --config configs/train/dqn_touch.yaml`):
+# Offline DQN training on the touch records (`taskctl train dqn --config configs/train/dqn_touch.yaml`):
 # image + wrench, a continuous state, success within the 0.15 mm play (the fine +-0.2/1/5 mm table).
-# Settings measured to work on this task: shared/notes/rl.md (buffer 50k, learning_starts
-# 1000, exploration_fraction 0.3, target update 1000, lr 1e-4). Greedy DQN's success
-# swings between evaluations: the best exact evaluation is the one exported.
+# Eight cells, as the PPO's (`make touch-grids view-grids`); the ninth (seed 3) held out.
+# Settings from shared/notes/rl.md (buffer 50k, learning_starts 1000, target update 1000, lr 1e-4),
+# then measured on this task (docs/results/dqn_touch/): gamma 0.9 (a step nearer the hole is
+# worth 10 % more, not 1 %), 3-step returns, half the episodes within 2 mm, the image pooled 2 x 2,
+# and the exact evaluations scored as Align moves the policy (its step schedule, 0.7 / 0.3).
+# Greedy DQN's success swings between evaluations: the best exact evaluation is the one exported.
 algo: dqn
 grid: data/touch_grid_s0.npz      # touch records: `make touch-grids` (taskctl sample --config configs/sample_touch.yaml --seed N)
-more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz]  # three cells, each its own calibration residuals
+more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz, data/touch_grid_v8.npz, data/touch_grid_v9.npz,
+             data/touch_grid_v10.npz, data/touch_grid_v12.npz, data/touch_grid_v18.npz]
 eval_grid: data/touch_grid_s3.npz  # a fourth cell, never trained on: the exact evaluations' (held-out cell, held-out starts)
 out: taskctl/models/policies/dqn_touch
-total_timesteps: 200000
+total_timesteps: 200000         # upper bound (the epsilon schedule spans it); the shipped run: its first 20 min (docs/results/dqn_touch/)
 seed: 0
 eval_every: 10000
 target_success: 0.99
 stop_after: 3
+stop_export: last
 features_dim: 256
 net_arch: [128]
 device: cpu
-torch_threads: 0
+torch_threads: 2                # two threads: the shipped run's (the weights depend on it)
+image_pool: 2
 env:
   max_steps: 30
   beta: 10.0
@@ -27,16 +33,19 @@ env:
   torque_lever_mm: 10
   play_mm: 0.15                # success: within the bore's radial play of the hole
   eval_starts: 500             # held-out starts (off the nodes) of each exact evaluation
-  near_starts: 0.3             # of the training episodes start within near_radius of the hole
+  eval_step_decay: 0.7          # score the policy through Align's step schedule (the task file's)
+  eval_step_min_gain: 0.3
+  near_starts: 0.5             # of the training episodes start within near_radius of the hole
   near_radius_mm: 2.0
 dqn:
   buffer_size: 50000            # about 1.6 GB of RAM at 64 x 64 x 3
   learning_starts: 1000
-  exploration_fraction: 0.2
+  exploration_fraction: 0.25
   exploration_final_eps: 0.05
   target_update_interval: 1000
   learning_rate: 1.0e-4
   batch_size: 32
   train_freq: 4
   gradient_steps: 1
-  gamma: 0.99
+  gamma: 0.9
+  n_steps: 3
