@@ -69,6 +69,28 @@ def test_trainer_table_and_shipped_configs() -> None:
     assert dqn.learning_rate == pytest.approx(1e-4)
 
 
+@pytest.mark.parametrize("name", ["ppo_touch", "dqn_touch"])
+def test_a_shipped_feeling_policy_is_its_configs_run(name: str) -> None:
+    """The shipped feeling policies: each manifest's config is its config file's (but ``out``,
+    where the run wrote it), its weights' checksum holds, and it loads as a feeling policy."""
+    import json
+
+    from taskctl import config as cfg
+    from taskctl.io import sha256_file
+    from taskctl.policy.weights import load_policy
+    from taskctl.training.rl import TrainConfig
+
+    folder = REPO / "taskctl" / "models" / "policies" / name
+    manifest = json.loads((folder / "manifest.json").read_text())
+    conf = cfg.load(TrainConfig, REPO / "configs" / "train" / f"{name}.yaml")
+    assert conf.out == Path(f"taskctl/models/policies/{name}")
+    ran = cfg.build(TrainConfig, {**manifest["config"], "out": str(conf.out)})
+    assert ran == conf
+    assert manifest["weights"]["sha256"] == sha256_file(folder / "policy.safetensors")
+    pol = load_policy(folder)
+    assert pol.algo == conf.algo and pol.wrench_dim == 6
+
+
 def test_unknown_trainer_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         cli.main(["train", "yolo"])
