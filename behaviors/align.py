@@ -70,6 +70,7 @@ from taskctl.errors import MotionError
 from taskctl.models import resolve
 from taskctl.motion.servo import CartesianServo
 from taskctl.motion.touch import Touch, TouchParams
+from taskctl.policy.actions import DEFAULT_STEP_FLOOR
 from taskctl.policy.observation import preprocess, wrench_features
 from taskctl.policy.spiral import SpiralSearch
 from taskctl.policy.weights import AlignPolicy, load_policy
@@ -119,7 +120,7 @@ class AlignParams:
     # by this (1 = off), down to step_min_gain; near the hole a policy that overshoots by about its
     # own step (0.3-0.8 mm around the axis for 60 steps: the realistic policy-only failures) converges
     step_decay: float = positive(1.0)
-    step_min_gain: float = positive(0.125)
+    step_min_gain: float = positive(DEFAULT_STEP_FLOOR)
     # the lift and the set-down to 0.1 mm above the resting height; the press that meets the peg
     # keeps the servo's 3 mm/s, as the record was taken. 10 mm/s: a touch 0.51 -> 0.42 s, the
     # same readings (seed 31's first 30 starts, policy only: 30 / 30 either way, 6.27 -> 5.38 s)

@@ -66,12 +66,16 @@ def action_to_offset(action: Any, action_mode: str, max_step: float, table: str 
     return float(a[0]) * max_step, float(a[1]) * max_step
 
 
+#: The step-size schedule's default floor on the factor (Align's ``step_min_gain``).
+DEFAULT_STEP_FLOOR = 0.125
+
+
 class StepSchedule:
     """The step-size schedule on a policy's offsets: each time the policy reverses (its offset
     points against the previous one) the factor on its offsets shrinks by ``decay``, down to
     ``floor``; ``decay`` 1 = off. One per episode (Align's ``step_decay``, ``step_min_gain``)."""
 
-    def __init__(self, decay: float = 1.0, floor: float = 0.125) -> None:
+    def __init__(self, decay: float = 1.0, floor: float = DEFAULT_STEP_FLOOR) -> None:
         if not (0.0 < decay <= 1.0 and 0.0 < floor <= 1.0):
             raise ValueError(f"step schedule: decay and floor must lie in (0, 1] (1 = off), got {decay:g} and {floor:g}")
         self.decay, self.floor = float(decay), float(floor)

@@ -31,7 +31,7 @@ from typing import Any, Literal
 from taskctl.config import nonnegative, positive, to_dict
 from taskctl.errors import ConfigError
 from taskctl.io import sha256_file
-from taskctl.policy.actions import StepSchedule
+from taskctl.policy.actions import DEFAULT_STEP_FLOOR, StepSchedule
 from taskctl.policy.networks import IMAGE_POOLS, AlignCNN
 from taskctl.policy.weights import export_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
@@ -124,7 +124,7 @@ class EnvParams:
     # touch grids: the exact evaluations move by the policy's offsets through Align's step-size
     # schedule (AlignParams.step_decay, step_min_gain): the policy scored as it is deployed (1 = off)
     eval_step_decay: float = positive(1.0)
-    eval_step_min_gain: float = positive(0.125)
+    eval_step_min_gain: float = positive(DEFAULT_STEP_FLOOR)
 
     def validate(self) -> None:
         try:  # the schedule's own rule checks its range

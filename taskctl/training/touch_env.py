@@ -48,6 +48,7 @@ from taskctl.errors import DatasetError
 from taskctl.metrics import ats
 from taskctl.policy.actions import (
     DEFAULT_MAX_STEP,
+    DEFAULT_STEP_FLOOR,
     FEELING_TABLES,
     ActionMode,
     StepSchedule,
@@ -298,7 +299,7 @@ def touch_starts(grid: GridData, n: int, seed: int) -> np.ndarray:
 
 def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[float]] | np.ndarray,
                    max_steps: int = DEFAULT_MAX_STEPS, play: float = PLAY, batch_size: int = 512,
-                   step_decay: float = 1.0, step_min_gain: float = 0.125) -> dict[str, Any]:
+                   step_decay: float = 1.0, step_min_gain: float = DEFAULT_STEP_FLOOR) -> dict[str, Any]:
     """Deterministic episodes from ``starts`` (m) in lock-step with batched inference.
 
     ``step_decay`` < 1 moves each episode by its offsets through Align's step-size schedule
