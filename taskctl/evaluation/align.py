@@ -36,7 +36,7 @@ from taskctl.policy.weights import load_policy
 from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
 from taskctl.training.touch_env import evaluate_touch, touch_starts
-from taskctl.training.trials import AlignTrials, draw_starts
+from taskctl.training.trials import AlignTrials, cell_seed, draw_starts
 
 
 def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -101,11 +101,6 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
         return summarise(method, trials, extra)
     finally:
         runner.close()
-
-
-def cell_seed(seed: int, index: int) -> int:
-    """The seed of trial ``index``'s re-calibrated cell (the same for every method)."""
-    return int(np.random.SeedSequence([seed, index, 0xCE11]).generate_state(1, dtype=np.uint32)[0])
 
 
 def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:

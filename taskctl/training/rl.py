@@ -38,6 +38,7 @@ from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData, load_grid
 from taskctl.training.nstep import NStepDictReplayBuffer
 from taskctl.training.offline_env import OfflineGridEnv
+from taskctl.training.screen import SCREEN_SEED_BASE, ScreenParams, SimScreen
 from taskctl.training.touch_env import PLAY, TouchGridEnv, evaluate_touch, touch_starts
 
 __all__ = [
@@ -162,6 +163,8 @@ class TrainConfig:
     device: str = "cpu"  # torch device for SB3 ("cpu", "cuda", "auto")
     torch_threads: int = nonnegative(0)  # torch intra-op threads (0 = torch default)
     env: EnvParams = field(default_factory=EnvParams)
+    # a rehearsal in the physics sim the stop rule's export must pass (taskctl.training.screen; starts 0 = none)
+    screen: ScreenParams = field(default_factory=ScreenParams)
     ppo: PPOParams = field(default_factory=PPOParams)
     dqn: DQNParams = field(default_factory=DQNParams)
 
@@ -188,10 +191,12 @@ class TrainResult:
     total_steps: int
     wall_time_s: float  # including evaluations
     eval_time_s: float
-    steps_per_s: float  # environment steps per second of training (evaluations excluded)
+    steps_per_s: float  # environment steps per second of training (evaluations and screens excluded)
     stopped_early: bool
     history: list[dict[str, Any]]
     model: Any = field(default=None, repr=False)  # the SB3 model, best weights restored
+    screen_time_s: float = 0.0  # wall time of the sim screens (in wall_time_s)
+    screens: list[dict[str, Any]] = field(default_factory=list)  # one record per sim screen
 
 
 def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ()) -> OfflineGridEnv | TouchGridEnv:
@@ -323,12 +328,25 @@ def train(
             f"ppo.batch_size {config.ppo.batch_size} exceeds n_envs * n_steps = {config.ppo.n_envs * config.ppo.n_steps}"
         )
     model = build_model(config, grid, more)
-    keeper = _BestKeeper(config, eval_grid, model, log or (lambda _msg: None), train_meta=grid.meta)
+    screen = None
+    if config.screen.starts:
+        e = config.env
+        screen = SimScreen(config.screen, method=config.algo,
+                           seed=SCREEN_SEED_BASE + config.seed if config.screen.seed is None else config.screen.seed,
+                           align={"step_decay": e.eval_step_decay, "step_min_gain": e.eval_step_min_gain})
+    keeper = _BestKeeper(config, eval_grid, model, log or (lambda _msg: None), train_meta=grid.meta, screen=screen)
     cb = _eval_callback(keeper, config.eval_every)
-    model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
-    steps = int(model.num_timesteps)
-    if cb.last_eval != steps and not cb.stopped:
-        keeper.evaluate(steps)
+    try:
+        model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
+        steps = int(model.num_timesteps)
+        if cb.last_eval != steps and not cb.stopped:
+            keeper.evaluate(steps)
+    finally:
+        if screen is not None:
+            screen.close()
+    if keeper.screens and not any(s["passed"] for s in keeper.screens):
+        keeper.say(f"no sim screen passed ({len(keeper.screens)} run): the export is the best offline evaluation")
+        keeper.chosen = f"the best evaluation (none of {len(keeper.screens)} sim screens passed)"
     wall = time.perf_counter() - keeper.t0
     # Restore the best weights and export them with the run's final provenance.
     model.policy.load_state_dict(keeper.best_weights)
@@ -342,10 +360,12 @@ def train(
         total_steps=steps,
         wall_time_s=wall,
         eval_time_s=keeper.eval_time,
-        steps_per_s=steps / (wall - keeper.eval_time) if wall > keeper.eval_time else 0.0,
+        steps_per_s=steps / (wall - keeper.off_time) if wall > keeper.off_time else 0.0,
         stopped_early=cb.stopped,
         history=keeper.history,
         model=model,
+        screen_time_s=keeper.screen_time,
+        screens=keeper.screens,
     )
 
 
@@ -353,8 +373,14 @@ class _BestKeeper:
     """Exact offline evaluations during training; keeps (and exports) the best weights."""
 
     def __init__(self, config: TrainConfig, grid: GridData, model: Any, say: Callable[[str], None],
-                 train_meta: dict[str, Any] | None = None) -> None:
+                 train_meta: dict[str, Any] | None = None,
+                 screen: Callable[[Callable[[Path], Any]], dict[str, Any]] | None = None) -> None:
         self.config, self.grid, self.model, self.say = config, grid, model, say
+        # the sim screen (taskctl.training.screen.SimScreen) the stop rule's export must pass; None = none
+        self.screen = screen
+        self.screens: list[dict[str, Any]] = []
+        self.screened: set[int] = set()
+        self.screen_time = 0.0
         self.train_meta = grid.meta if train_meta is None else train_meta
         self.records = {"more_grids": [{"path": str(p), "sha256": sha256_file(p)} for p in config.more_grids],
                         "eval_grid": None if config.eval_grid is None else
@@ -373,6 +399,11 @@ class _BestKeeper:
         self._since: tuple[int, float] = (0, self.t0)  # (step, time) at the end of the last evaluation
         # a touch grid: held-out starts off the nodes, fixed for the run (seeded apart from training)
         self.starts = touch_starts(grid, config.env.eval_starts, seed=10_000 + config.seed) if grid.touched else None
+
+    @property
+    def off_time(self) -> float:
+        """Wall time not spent training: the evaluations and the screens."""
+        return self.eval_time + self.screen_time
 
     def evaluate(self, step: int) -> bool:
         """Exact evaluation at ``step``; returns True when training should stop."""
@@ -416,7 +447,6 @@ class _BestKeeper:
             f"mean steps {steps_txt}, ATS {ats_txt}; {train_rate:.0f} env steps/s training, eval {row['eval_s']:.1f} s"
             f"{'  [best]' if improved else ''}"
         )
-        self._since = (step, time.perf_counter())
         solved = metrics["success_rate"] >= config.target_success
         self.solved_in_row = self.solved_in_row + 1 if solved else 0
         if not solved:
@@ -425,24 +455,70 @@ class _BestKeeper:
             weights = self.best_weights if improved else copy.deepcopy(self.model.policy.state_dict())
             self.run_best = (metrics, step, weights)
         stop = bool(config.stop_after and self.solved_in_row >= config.stop_after)
-        if stop and config.stop_export == "last":
-            if step != self.best_step:
-                self.best, self.best_step = metrics, step
-                self.best_weights = copy.deepcopy(self.model.policy.state_dict())
-            self.say(f"export: the last of the {self.solved_in_row} solved evaluations in a row, @ {step} steps")
-            self.chosen = f"the last of {self.solved_in_row} solved evaluations in a row (the stop rule)"
-        elif stop:
-            if self.run_best is not None and self.run_best[1] != self.best_step:
-                self.best, self.best_step, self.best_weights = self.run_best
-                self.say(f"export: the best of the {self.solved_in_row} solved evaluations in a row, @ {self.best_step} "
-                         "steps (a better one before them did not hold)")
-            self.chosen = f"the best of the last {self.solved_in_row} solved evaluations in a row (the stop rule)"
+        if stop:
+            stop = self._stop(step, metrics)
+        self._since = (step, time.perf_counter())
         return stop
 
-    def export(self, metrics: dict[str, Any] | None, best_step: int, wall: float, steps: int) -> Path:
+    def _stop(self, step: int, metrics: dict[str, Any]) -> bool:
+        """The stop rule has fired at ``step``: pick the export (``stop_export``); with a sim
+        screen, stop only when that policy passes it, else train on (the next solved evaluation
+        is screened; a candidate that failed once gives way to the newest)."""
+        config, n = self.config, self.solved_in_row
+        last = config.stop_export == "last"
+        assert self.run_best is not None
+        cand: tuple[dict[str, Any], int, Any] = (metrics, step, None) if last else self.run_best  # None: live weights
+        passed = ""
+        if self.screen is not None:
+            if cand[1] in self.screened:
+                cand, last = (metrics, step, None), True
+            record = self._screen(cand)
+            if not record["passed"]:
+                return False
+            passed = f", passed the sim screen ({record['aligned']}/{record['starts']} aligned by the policy)"
+        c_metrics, c_step, c_weights = cand
+        if c_step != self.best_step:
+            self.best, self.best_step = c_metrics, c_step
+            self.best_weights = copy.deepcopy(self.model.policy.state_dict()) if c_weights is None else c_weights
+            if not last:
+                self.say(f"export: the best of the {n} solved evaluations in a row, @ {c_step} "
+                         "steps (a better one before them did not hold)")
+        if last:
+            self.say(f"export: the last of the {n} solved evaluations in a row, @ {c_step} steps")
+        self.chosen = (f"the last of {n} solved evaluations in a row (the stop rule){passed}" if last else
+                       f"the best of the last {n} solved evaluations in a row (the stop rule){passed}")
+        return True
+
+    def _screen(self, cand: tuple[dict[str, Any], int, Any]) -> dict[str, Any]:
+        """Run the sim screen on candidate (metrics, step, weights or None = live); record it."""
+        assert self.screen is not None
+        metrics, step, weights = cand
+        live = None if weights is None else copy.deepcopy(self.model.policy.state_dict())
+
+        def export(folder: Path) -> None:
+            if weights is not None:
+                self.model.policy.load_state_dict(weights)
+            try:
+                self.export(metrics, step, time.perf_counter() - self.t0, step, out=folder)
+            finally:
+                if live is not None:
+                    self.model.policy.load_state_dict(live)
+
+        record = {"step": step, **self.screen(export)}
+        self.screened.add(step)
+        self.screens.append(record)
+        self.screen_time += record["wall_s"]
+        verdict = "passed" if record["passed"] else "failed: training on"
+        self.say(f"screen @ {step} steps: {record['aligned']}/{record['ran']} aligned by the policy in the {record['world']} sim "
+                 f"(of {record['starts']}, seed {record['seed']}; {record['confirmed_on_peg']} on the peg), "
+                 f"{record['wall_s']:.0f} s: {verdict}")
+        return record
+
+    def export(self, metrics: dict[str, Any] | None, best_step: int, wall: float, steps: int,
+               out: Path | None = None) -> Path:
         config = self.config
         return export_policy(
-            self.model, config.out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
+            self.model, config.out if out is None else out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
             grid_path=config.grid, grid_meta=self.train_meta,
             metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
             action_table=config.env.action_table if self.grid.touched else "paper",
@@ -450,7 +526,8 @@ class _BestKeeper:
             train_info={
                 "best_step": best_step, "chosen": self.chosen, "steps": steps, "wall_time_s": round(wall, 3),
                 "eval_time_s": round(self.eval_time, 3),
-                "train_steps_per_s": round(steps / (wall - self.eval_time), 2) if wall > self.eval_time else None,
+                **({"screen_time_s": round(self.screen_time, 3), "screens": list(self.screens)} if self.screens else {}),
+                "train_steps_per_s": round(steps / (wall - self.off_time), 2) if wall > self.off_time else None,
                 "history": list(self.history),
                 **self.records,
             },

@@ -41,6 +41,11 @@ def draw_start(rng: np.random.Generator, reach_mm: float = 15.0) -> tuple[float,
             return x, y
 
 
+def cell_seed(seed: int, index: int) -> int:
+    """The seed of trial ``index``'s re-calibrated cell (the same for every method)."""
+    return int(np.random.SeedSequence([seed, index, 0xCE11]).generate_state(1, dtype=np.uint32)[0])
+
+
 def draw_starts(n: int, seed: int, reach_mm: float = 15.0) -> np.ndarray:
     """``n`` start offsets (mm) uniform over the grid region, within ``reach_mm`` of the axis."""
     rng = np.random.default_rng(seed)
@@ -216,7 +221,7 @@ class AlignTrials:
         failed = self.approach(start_mm)
         if failed is not None:
             return {"start_mm": list(start_mm), "success": False, "time_s": budget_s, "path_mm": [],
-                    "note": failed, "found_by": None, "policy_steps": 0, "local_searches": 0}
+                    "note": failed, "found_by": None, "policy_steps": 0, "local_searches": 0, "reported": False}
         truth = sys.truth
         assert truth is not None
         peg = truth.peg_top()
@@ -237,7 +242,8 @@ class AlignTrials:
         path = bb.get(keys.ALIGN_PATH) if bb.exists(keys.ALIGN_PATH) else np.zeros((0, 2))
         path_mm = ((np.asarray(path) - peg[:2]) * 1e3).round(4).tolist() if len(path) else []
         ok = bool(res.success and truth.on_peg())
-        return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok,
+        # reported: Align's own word (its measured drop); success: and the simulator agrees
+        return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok, "reported": bool(res.success),
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
                 "note": align.feedback_message if watch is None or watch.reason is None else watch.reason,
                 **({"stopped": watch.reason} if watch is not None else {}), **measured_path_summary(recorder.until_drop(), peg),
