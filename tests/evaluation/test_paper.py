@@ -105,8 +105,11 @@ def test_policy_only_rows_attribution_and_kept_parent() -> None:
     args = PaperArgs(starts=4, methods=("ppo", "ppo_finetuned"), pipeline_seeds=0)
     assert args.rows() == ["ppo_policy_only", "ppo", "ppo_finetuned_policy_only", "ppo_finetuned"]
     assert args.align_overrides("ppo_policy_only") == {"local_search": False} and args.align_overrides("ppo") == {}
-    schedule = {"step_decay": 0.7, "step_min_gain": 0.3}  # the feeling PPO's rows run with its step schedule
+    schedule = {"step_decay": 0.7, "step_min_gain": 0.3}  # the feeling policies' rows run with their step schedule
     assert args.align_overrides("ppo_touch_policy_only") == {**schedule, "local_search": False}
+    # the feeling DQN was trained and chosen scored through it (configs/train/dqn_touch.yaml)
+    assert args.align_overrides("dqn_touch_policy_only") == {**schedule, "local_search": False}
+    assert args.align_overrides("dqn_touch") == schedule
     assert PaperArgs(align_set=("Align.step_decay=1.0",)).align_overrides("ppo_touch") == {**schedule, "step_decay": 1.0}
     assert "policy_only" in args.header() and "world" in args.header()
     res = aggregate(args, {record_key(r): r for r in recs}, {"ppo": "a", "ppo_finetuned": "a"}, {},
@@ -410,3 +413,14 @@ def test_ray_address_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureF
                  "--starts", "1", "--methods", "spiral", "--pipeline-seeds", "0", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "--address auto: no Ray cluster there" in err[-1] and "ray start --head" in err[-1]
+
+
+def test_the_feeling_dqn_rows_run_the_schedule_it_was_chosen_through() -> None:
+    from pathlib import Path
+
+    from taskctl import config as cfg
+    from taskctl.evaluation.paper.tasks import FEELING_SCHEDULE
+    from taskctl.training.rl import TrainConfig
+
+    conf = cfg.load(TrainConfig, Path(__file__).resolve().parents[2] / "configs/train/dqn_touch.yaml")
+    assert {"step_decay": conf.env.eval_step_decay, "step_min_gain": conf.env.eval_step_min_gain} == FEELING_SCHEDULE

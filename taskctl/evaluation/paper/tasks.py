@@ -39,10 +39,12 @@ METHODS: dict[str, tuple[str, str | None]] = {
     "dqn_touch": ("dqn", "models/policies/dqn_touch"),
     "ppo_touch": ("ppo", "models/policies/ppo_touch"),
 }
-#: Method name -> the AlignParams its rows run with (before ``--set``): the feeling PPO's step
-#: schedule (each reversal shrinks its later offsets by 0.7, down to 0.3 of them; README,
-#: "Policies that feel": the ablation without it).
-METHOD_ALIGN: dict[str, dict[str, Any]] = {"ppo_touch": {"step_decay": 0.7, "step_min_gain": 0.3}}
+#: The feeling policies' step schedule (each reversal shrinks their later offsets by 0.7, down to
+#: 0.3 of them; README, "Policies that feel": the ablation without it): both were trained and
+#: chosen scored through it (their configs' env.eval_step_decay / eval_step_min_gain).
+FEELING_SCHEDULE: dict[str, Any] = {"step_decay": 0.7, "step_min_gain": 0.3}
+#: Method name -> the AlignParams its rows run with (before ``--set``).
+METHOD_ALIGN: dict[str, dict[str, Any]] = {"ppo_touch": FEELING_SCHEDULE, "dqn_touch": FEELING_SCHEDULE}
 LABELS = {"spiral": "Spiral search", "dqn": "Offline DQN", "ppo": "Offline PPO",
           "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO",
           "dqn_touch": "Feeling DQN (image + wrench)", "ppo_touch": "Feeling PPO (image + wrench)"}
