@@ -5,6 +5,7 @@ detector training and loading tests."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import py_trees
@@ -56,3 +57,21 @@ def trained_detector(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def all_images(grid: GridData) -> np.ndarray:
     """(R*C, H, W, 3) images in row-major cell order."""
     return grid.images.reshape(-1, *grid.image_shape)
+
+
+def script_offline_evaluations(monkeypatch: pytest.MonkeyPatch, rates: list[float],
+                               steps: list[float]) -> dict[int, Any]:
+    """The trainer's exact evaluations, scripted: the i-th returns (SR, mean steps) = the i-th of
+    ``rates``, ``steps``. Returns {i: the policy's weights at evaluation i}, filled as they run."""
+    from taskctl.training import rl
+
+    script = iter(zip(rates, steps, strict=True))
+    weights_at: dict[int, Any] = {}
+
+    def scripted(predictor: Any, grid: Any, **_: Any) -> dict[str, Any]:
+        sr, n = next(script)
+        weights_at[len(weights_at) + 1] = {k: v.clone() for k, v in predictor.model.policy.state_dict().items()}
+        return {"success_rate": sr, "mean_steps": n, "ats": 1.0, "n_success": int(sr * 10), "n_starts": 10}
+
+    monkeypatch.setattr(rl, "evaluate_offline", scripted)
+    return weights_at

@@ -13,7 +13,7 @@ more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz, data/touch_grid_v8.
 eval_grid: data/touch_grid_s3.npz  # a fourth cell, never trained on: the exact evaluations' (held-out cell, held-out starts)
 out: taskctl/models/policies/dqn_touch
 total_timesteps: 200000         # upper bound (the epsilon schedule spans it); the shipped run: its first 20 min (docs/results/dqn_touch/)
-seed: 0
+seed: 1                         # the shipped models/policies/dqn_touch (the best of three in the sim: docs/results/dqn_touch/)
 eval_every: 10000
 target_success: 0.99
 stop_after: 3

@@ -20,7 +20,7 @@ from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData
 from taskctl.training.offline_env import OfflineGridEnv
 from taskctl.training.rl import TrainConfig, train
-from tests.conftest import all_images
+from tests.conftest import all_images, script_offline_evaluations
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = ["ppo.n_envs=2", "ppo.n_steps=32", "ppo.batch_size=32", "ppo.n_epochs=2",
@@ -379,18 +379,9 @@ def test_after_the_stop_rule_the_export_is_the_solved_runs_best_or_last(
     says which rule chose them."""
     import torch
 
-    from taskctl.training import rl
 
     torch.set_num_threads(1)
-    script = iter(zip(rates, steps, strict=True))
-    weights_at: dict[int, Any] = {}
-
-    def scripted(predictor: Any, grid: Any, **_: Any) -> dict[str, Any]:
-        sr, n = next(script)
-        weights_at[len(weights_at) + 1] = {k: v.clone() for k, v in predictor.model.policy.state_dict().items()}
-        return {"success_rate": sr, "mean_steps": n, "ats": 1.0, "n_success": int(sr * 10), "n_starts": 10}
-
-    monkeypatch.setattr(rl, "evaluate_offline", scripted)
+    weights_at = script_offline_evaluations(monkeypatch, rates, steps)
     config = cfg.load(TrainConfig, REPO / "configs" / "train" / "ppo.yaml",
                       [f"grid={small_grid_file}", f"out={tmp_path / 'ppo'}", f"total_timesteps={32 * len(rates)}",
                        "eval_every=32", *TINY, "ppo.n_envs=1", "ppo.n_steps=32", "stop_after=3",

@@ -16,6 +16,7 @@ from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
 from taskctl.training.rl import TrainConfig, train
 from taskctl.training.screen import ScreenParams, SimScreen
+from tests.conftest import script_offline_evaluations
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = ["ppo.n_envs=1", "ppo.n_steps=32", "ppo.batch_size=32", "ppo.n_epochs=1"]
@@ -63,15 +64,7 @@ def test_the_stop_rule_stops_only_on_a_passed_screen(
     from taskctl.training import rl
 
     torch.set_num_threads(1)
-    evals = iter(zip(rates, steps, strict=True))
-    weights_at: dict[int, Any] = {}
-
-    def scripted(predictor: Any, grid: Any, **_: Any) -> dict[str, Any]:
-        sr, n = next(evals)
-        weights_at[len(weights_at) + 1] = {k: v.clone() for k, v in predictor.model.policy.state_dict().items()}
-        return {"success_rate": sr, "mean_steps": n, "ats": 1.0, "n_success": int(sr * 10), "n_starts": 10}
-
-    monkeypatch.setattr(rl, "evaluate_offline", scripted)
+    weights_at = script_offline_evaluations(monkeypatch, rates, steps)
     monkeypatch.setattr(rl, "SimScreen", ScriptedScreen)
     monkeypatch.setattr(ScriptedScreen, "script", list(script))
     monkeypatch.setattr(ScriptedScreen, "seen", [])
