@@ -379,8 +379,6 @@ class _BestKeeper:
         # the sim screen (taskctl.training.screen.SimScreen) the stop rule's export must pass; None = none
         self.screen = screen
         self.screens: list[dict[str, Any]] = []
-        self.screened: set[int] = set()
-        self.screen_time = 0.0
         self.train_meta = grid.meta if train_meta is None else train_meta
         self.records = {"more_grids": [{"path": str(p), "sha256": sha256_file(p)} for p in config.more_grids],
                         "eval_grid": None if config.eval_grid is None else
@@ -399,6 +397,11 @@ class _BestKeeper:
         self._since: tuple[int, float] = (0, self.t0)  # (step, time) at the end of the last evaluation
         # a touch grid: held-out starts off the nodes, fixed for the run (seeded apart from training)
         self.starts = touch_starts(grid, config.env.eval_starts, seed=10_000 + config.seed) if grid.touched else None
+
+    @property
+    def screen_time(self) -> float:
+        """Wall time of the sim screens."""
+        return sum(r["wall_s"] for r in self.screens)
 
     @property
     def off_time(self) -> float:
@@ -470,7 +473,7 @@ class _BestKeeper:
         cand: tuple[dict[str, Any], int, Any] = (metrics, step, None) if last else self.run_best  # None: live weights
         passed = ""
         if self.screen is not None:
-            if cand[1] in self.screened:
+            if any(r["step"] == cand[1] for r in self.screens):  # it failed a screen before
                 cand, last = (metrics, step, None), True
             record = self._screen(cand)
             if not record["passed"]:
@@ -505,9 +508,7 @@ class _BestKeeper:
                     self.model.policy.load_state_dict(live)
 
         record = {"step": step, **self.screen(export)}
-        self.screened.add(step)
         self.screens.append(record)
-        self.screen_time += record["wall_s"]
         verdict = "passed" if record["passed"] else "failed: training on"
         self.say(f"screen @ {step} steps: {record['aligned']}/{record['ran']} aligned by the policy in the {record['world']} sim "
                  f"(of {record['starts']}, seed {record['seed']}; {record['confirmed_on_peg']} on the peg), "
