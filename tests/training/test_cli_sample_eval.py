@@ -34,7 +34,8 @@ def test_sample_records_an_image_at_every_grid_point(small_grid: Path) -> None:
     assert g.meta["wall_time_s"] > 0
     # the split: the teach-in apart from the grid, whose throughput is reported on its own
     assert 0 < g.meta["teach_wall_s"] < g.meta["wall_time_s"] and g.meta["points"] == 20
-    assert g.meta["grid_wall_s"] <= g.meta["wall_time_s"] - g.meta["teach_wall_s"] + 0.01
+    # (each of the three is rounded to 10 ms on its own: their sum may be off by 15 ms)
+    assert g.meta["grid_wall_s"] <= g.meta["wall_time_s"] - g.meta["teach_wall_s"] + 0.016
     assert g.meta["points_per_s"] == pytest.approx(20 / g.meta["grid_wall_s"], rel=0.01)
     # the teach-in found the peg by itself (detect, approach, search): within the 0.15 mm play
     # plus the probes' resolution of the true axis (truth read here for scoring only)
