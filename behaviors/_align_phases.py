@@ -32,6 +32,9 @@ class Phase(Enum):
     YIELD = "yield"  # caught on the peg's edge: the search pauses, the tool yields sideways
     PROBE = "probe"  # dropped: four sideways probes check that the peg is inside the bore
     CENTRE = "centre"  # probed: the bore moves to midway between the contacts
+    # the probes met nothing (the gear slid off the peg's edge): lift clear of the peg top, move
+    # back against the step that slid it off, set down, and the policy resumes (the safety net's)
+    RECOVER = "recover"
 
 
 #: The phases in which the search runs (and the peg's edge can catch the bore).
@@ -63,6 +66,7 @@ class Run:
     yields: int = 0  # times the bore caught the peg's edge and the tool yielded
     found_by: str | None = None  # the search phase in force at the drop (see Align.attribution)
     found_while_yielding: bool = False  # the drop came while yielding to the peg's edge
+    recoveries: int = 0  # times the gear slid off the peg's edge and was set back on it
 
     def attribution(self, spiral: bool) -> dict[str, object]:
         """Who found the hole, and what it took (for the evaluations' per-trial records).
@@ -72,7 +76,7 @@ class Run:
         """
         return {"found_by": self.found_by, "found_while_yielding": self.found_while_yielding,
                 "policy_steps": 0 if spiral else self.steps, "spiral_mm": self.steps if spiral else 0,
-                "local_searches": self.local_searches, "yields": self.yields}
+                "local_searches": self.local_searches, "yields": self.yields, "recoveries": self.recoveries}
 
     def record(self, pt: Point) -> None:
         """Append ``pt`` to the path unless it is within 10 um of the last point."""
@@ -109,6 +113,7 @@ class PolicyWalk:
     touch: Touch | None = None  # a feeling policy's step: the touch under way (lift, move, press, rest)
     reading: Wrench | None = None  # the last touch's own reading (tared, averaged), when it took one
     step_schedule: StepSchedule | None = None  # AlignParams.step_decay's schedule, made at the first offset
+    moved_from: Point | None = None  # where the latest policy step (or local spiral) began
 
     @property
     def gain(self) -> float:
@@ -168,6 +173,21 @@ def edge_force(force: NDArray[np.float64], f_lat: float, deadband: float) -> Poi
     """The part of the lateral force above friction's level (``deadband`` N), to yield to."""
     scale = max(0.0, f_lat - deadband) / f_lat if f_lat > 0 else 0.0
     return float(force[0]) * scale, float(force[1]) * scale
+
+
+def slide_back_point(dropped_at: Point, moved_from: Point | None, back: float) -> Point | None:
+    """Where to set the gear down again after it slid off the peg's edge at ``dropped_at``,
+    moving from ``moved_from``: ``back`` m against that move. The peg top bore the gear up to
+    its edge, about the held gear's tip radius plus the peg's from the axis, so a move that
+    slid off outwards left the axis about that far behind it. None when the move is too short
+    to give a direction (under 0.2 mm)."""
+    if moved_from is None:
+        return None
+    dx, dy = dropped_at[0] - moved_from[0], dropped_at[1] - moved_from[1]
+    n = math.hypot(dx, dy)
+    if n < 2e-4:
+        return None
+    return dropped_at[0] - back * dx / n, dropped_at[1] - back * dy / n
 
 
 @dataclass

@@ -28,8 +28,14 @@ lateral force for up to ``comply_time``: the edge pushes the bore towards the pe
 yielding centres it, as a laterally compliant arm would; it yields on while the gear keeps
 sinking, and if it does not drop, the search resumes where it paused.
 
+When the probes meet nothing, a policy method's safety net (``local_search``; ``recoveries``
+times a run) lifts the gear clear of the peg top and sets it down ``slide_back`` against the
+step that slid it off (the peg top bears the gear out to about its tip radius plus the peg's),
+and the policy resumes; a hole found after that is credited to the safety net, not the policy.
+
 The run is a state machine over :class:`~behaviors._align_phases.Phase` (REST, then SPIRAL
-or POLICY / LOCAL_SPIRAL, YIELD pausing either, PROBE and CENTRE after the drop); each
+or POLICY / LOCAL_SPIRAL, YIELD pausing either, PROBE and CENTRE after the drop, RECOVER
+between a slide off the peg's edge and the policy's next step); each
 phase keeps its state in a small object of :mod:`behaviors._align_phases`.
 
 Decisions from outside: built with ``agent_obs_shape``, Align loads no policy; when a policy
@@ -61,6 +67,7 @@ from behaviors._align_phases import (
     SpiralRun,
     Yielding,
     edge_force,
+    slide_back_point,
 )
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
@@ -69,7 +76,7 @@ from taskctl.config import positive
 from taskctl.errors import MotionError
 from taskctl.models import resolve
 from taskctl.motion.servo import CartesianServo
-from taskctl.motion.touch import Touch, TouchParams
+from taskctl.motion.touch import Touch, TouchParams, TouchPhase
 from taskctl.policy.actions import DEFAULT_STEP_FLOOR
 from taskctl.policy.observation import preprocess, wrench_features
 from taskctl.policy.spiral import SpiralSearch
@@ -133,10 +140,21 @@ class AlignParams:
     max_offset: float = positive(0.006)  # m, clip on one policy step
     verify_move: float = positive(0.0006)  # m: after a drop, sideways probes (both ways) the peg must stop
     verify_speed: float = positive(0.003)  # m/s: slow, the bore meets a stiff peg (~250 N/mm)
+    # the safety net (local_search only, a policy method): when the probes after a drop meet
+    # nothing, the gear slid off the peg's edge; it is lifted clear of the peg top, set down
+    # slide_back m back against the step that slid it off, and the policy resumes, up to
+    # `recoveries` times a run (0 = off: the run fails there, as policy-only runs always do).
+    # 15 mm: the peg top bears the gear until about the held gear's tip radius plus the peg's
+    # from the axis (11 + 4.85 mm; measured: it slid off 16.2 mm out), less a margin
+    slide_back: float = positive(0.015)
+    recoveries: int = 1
+    recover_lift: float = positive(0.001)  # m above the resting height for the move back
 
     def validate(self) -> None:
         if not (math.isfinite(self.touch_z_speed) and 0.0 <= self.touch_z_speed <= 0.05):
             raise ValueError(f"touch_z_speed must be within [0, 0.05] m/s (0 = the record's), got {self.touch_z_speed:g}")
+        if self.recoveries < 0:
+            raise ValueError(f"recoveries must be >= 0 (0 = off), got {self.recoveries}")
         if self.step_decay > 1.0 or self.step_min_gain > 1.0:
             raise ValueError(f"step_decay and step_min_gain must be <= 1 (1 = no schedule), got "
                              f"{self.step_decay:g} and {self.step_min_gain:g}")
@@ -150,6 +168,9 @@ def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:
 
 
 Handler = Callable[[Reading], Status | None]
+
+#: s the tool holds still between the slide off the peg's edge and the recovery's lift
+RECOVER_HOLD = 0.05
 
 
 @register("Align", params=AlignParams)
@@ -176,12 +197,16 @@ class Align(RobotLeaf):
         self._search: SpiralRun | PolicyWalk | None = None  # the method's search, for the whole run
         self._yield: Yielding | None = None  # in Phase.YIELD
         self._probe: Probing | None = None  # in Phase.PROBE and Phase.CENTRE
+        self._recover: Touch | None = None  # in Phase.RECOVER: the move back onto the peg top
+        self._recover_to: Point = (0.0, 0.0)  # where it sets the gear down
+        self._recover_at = 0.0  # s: the hold before the lift ends
+        self._free_limits: Any = None  # the servo's limits before the probes slowed it
         self._awaiting: np.ndarray | dict[str, np.ndarray] | None = None
         self._answer: Point | None = None
         self._handlers: dict[Phase, Handler] = {
             Phase.REST: self._rest, Phase.SPIRAL: self._search_tick, Phase.POLICY: self._search_tick,
             Phase.LOCAL_SPIRAL: self._search_tick, Phase.YIELD: self._yield_tick,
-            Phase.PROBE: self._probe_tick, Phase.CENTRE: self._centre_tick}
+            Phase.PROBE: self._probe_tick, Phase.CENTRE: self._centre_tick, Phase.RECOVER: self._recover_tick}
         self._plans: dict[Phase, Handler] = {
             Phase.SPIRAL: self._spiral_plan, Phase.POLICY: self._policy_plan, Phase.LOCAL_SPIRAL: self._local_plan}
 
@@ -216,12 +241,18 @@ class Align(RobotLeaf):
                                                   centre=(servo.x, servo.y)), now)
         else:
             self._search = PolicyWalk()
-        self.phase, self._yield, self._probe = Phase.REST, None, None
+        self.phase, self._yield, self._probe, self._recover = Phase.REST, None, None, None
         self._awaiting = self._answer = None
 
     def terminate(self, new_status: Status) -> None:
         super().terminate(new_status)
         self._awaiting = self._answer = None
+
+    @property
+    def recovers(self) -> bool:
+        """Whether a slide off the peg's edge is recovered from (the safety net's, see
+        ``AlignParams.recoveries``), rather than the end of the run."""
+        return self.p.local_search and self.p.method != "spiral" and self.p.recoveries > 0
 
     @property
     def feels(self) -> bool:
@@ -253,7 +284,7 @@ class Align(RobotLeaf):
         z = float(self.arm.tcp_pose()[2, 3])
         r = Reading(force, z, self.run.z_contact - z, math.hypot(float(force[0]), float(force[1])), self.now(),
                     wrench.torque)
-        if self.phase not in (Phase.PROBE, Phase.CENTRE) and r.depth > self.p.drop_depth:
+        if self.phase not in (Phase.PROBE, Phase.CENTRE) and r.depth > self.p.drop_depth and not self._lifting():
             self._credit()
             self._begin_probing()
         # a handler returns None to command the servo this tick, else the tick's status
@@ -428,6 +459,7 @@ class Align(RobotLeaf):
                 self._begin_local_spiral(here, first, r.now)
                 return None
         walk.visited.append(here)
+        walk.moved_from = here
         touch = self.touch_params
         if touch is not None:
             assert self.run.z_rest is not None
@@ -469,6 +501,7 @@ class Align(RobotLeaf):
         centre, n = walk.cycle_centre(here, first)
         radius = min(self.p.micro_radius * self.p.micro_growth ** walk.local_runs, self.p.micro_radius_max)
         walk.local = SpiralRun(SpiralSearch(self.p.micro_pitch, radius, self.p.micro_speed, centre=centre), now)
+        walk.moved_from = centre
         if self.p.refine_estimate and self.bb.exists(keys.PEG_POSITION):
             z = float(np.asarray(self.bb.get(keys.PEG_POSITION))[2])
             self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
@@ -489,7 +522,9 @@ class Align(RobotLeaf):
         if phase is Phase.YIELD and self._yield is not None:
             run.found_while_yielding, phase = True, self._yield.resume
         run.found_by = {Phase.POLICY: "policy", Phase.LOCAL_SPIRAL: "local_search",
-                        Phase.SPIRAL: "spiral"}.get(phase, phase.value)
+                        Phase.SPIRAL: "spiral", Phase.RECOVER: "local_search"}.get(phase, phase.value)
+        if run.recoveries and run.found_by == "policy":
+            run.found_by = "local_search"  # the safety net put the gear back: not the policy's alone
 
     def _begin_probing(self) -> None:
         """It dropped: into the bore, or off the peg's edge? Probe sideways, slowly."""
@@ -499,6 +534,7 @@ class Align(RobotLeaf):
         self._yield = None
         self.phase = Phase.PROBE
         servo.stop_xy()
+        self._free_limits = servo.limits
         servo.limits = dataclasses.replace(servo.limits, lin_speed=self.p.verify_speed)
         servo.offset_xy(*self._probe.probes[0])
 
@@ -515,6 +551,8 @@ class Align(RobotLeaf):
                 servo.move_xy(*centre)
                 self.phase = Phase.CENTRE
         elif servo.xy_settled:
+            if self._begin_recovery(probe.origin):
+                return None
             self.arm.hold()
             return self._finish(Status.FAILURE, "the gear dropped, but not onto the peg (a sideways probe "
                                                 "met nothing): it slid off the peg's edge")
@@ -526,4 +564,58 @@ class Align(RobotLeaf):
             self.arm.hold()
             return self._finish(Status.SUCCESS, f"the gear dropped onto the peg after {self.run.steps} steps, "
                                                 f"{r.now - self.run.t0:.2f} s (centred by probing)")
+        return None
+
+    # -- RECOVER ----------------------------------------------------------------------------------
+    def _begin_recovery(self, dropped_at: Point) -> bool:
+        """Slid off the peg's edge: lift clear of the peg top, move ``slide_back`` against the
+        step that slid it off, set down under the push (a touch); False when there is no
+        recovery to try (off, used up, or no step to turn back from)."""
+        if not self.recovers or self.run.recoveries >= self.p.recoveries or self.run.z_rest is None:
+            return False
+        back = slide_back_point(dropped_at, self._walk.moved_from, self.p.slide_back)
+        if back is None:
+            return False
+        servo = self._servo
+        servo.stop_xy()
+        servo.limits = self._free_limits if self._free_limits is not None else servo.limits
+        # stop the sink first: reversing it into the lift at once kicks the wrist sensor (34 N in
+        # one cycle, a safety stop, measured on the report's start 40)
+        servo.hold_height(float(servo.z))
+        lift = self.run.z_rest + self.p.recover_lift - float(servo.z)
+        self._recover, self._recover_to, self._recover_at = None, back, self.now() + RECOVER_HOLD
+        self._probe = None
+        self.run.recoveries += 1
+        self.run.record(self._here())
+        self.phase = Phase.RECOVER
+        self.feedback_message = (f"slid off the peg's edge: lifting {lift * 1e3:.1f} mm and setting down "
+                                 f"{self.p.slide_back * 1e3:.0f} mm back")
+        return True
+
+    def _lifting(self) -> bool:
+        """The recovery's lift and move back, in free air beside the peg: no drop to detect."""
+        return self.phase is Phase.RECOVER and (self._recover is None or self._recover.phase in (
+            TouchPhase.LIFT, TouchPhase.MOVE, TouchPhase.DESCEND))
+
+    def _recover_tick(self, r: Reading) -> Status | None:
+        """Tick the move back; once down and at rest on the peg top, the policy resumes afresh
+        (its step schedule and visited points begin again; its step count goes on)."""
+        touch = self._recover
+        if touch is None:
+            if r.now < self._recover_at:
+                return None
+            assert self.run.z_rest is not None
+            params = TouchParams(lift=self.p.recover_lift, press_force=self.p.press_force, rest_time=self.p.rest_time,
+                                 z_speed=self.p.touch_z_speed or 0.01)
+            touch = self._recover = Touch(self._servo, *self._recover_to, self.run.z_rest, params)
+        if touch.tick(float(r.force[2]), r.now) is not TouchPhase.DONE:
+            return None
+        self._recover = None
+        local_runs = self._walk.local_runs
+        self._search = PolicyWalk(local_runs=local_runs)
+        self.run.record(self._here())
+        self.phase = Phase.POLICY
+        own = self.touch_params
+        if own is not None and own.uses_sensor:  # a feeling policy's first reading, as at the start
+            self._walk.touch = self._touch(self._servo.target_x, self._servo.target_y, own)
         return None

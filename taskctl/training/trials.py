@@ -106,9 +106,10 @@ StopCondition = Callable[[GroundTruth], str | None]
 
 def slid_off(truth: GroundTruth) -> str | None:
     """The gear has left the peg top: it is more than 2 mm below the peg's top face and more than
-    1 mm from its axis, i.e. beside the peg, not in the bore. No search recovers from there (Align
-    never lifts), so a trial can end at once instead of running out its budget. Scoring only:
-    it reads the simulator's truth, which no behaviour may."""
+    1 mm from its axis, i.e. beside the peg, not in the bore. A run without Align's recovery
+    (policy only, the spiral: :attr:`Align.recovers`) cannot go on from there, so its trial can
+    end at once instead of running out its budget; :meth:`AlignTrials.trial` does not watch a
+    run that recovers. Scoring only: it reads the simulator's truth, which no behaviour may."""
     below = float(truth.peg_top()[2] - truth.gear_pose()[2, 3])
     lateral = truth.lateral_error()
     if below > 2e-3 and lateral > 1e-3:
@@ -208,8 +209,8 @@ class AlignTrials:
 
         ``cell_seed``: in a realistic cell, a re-calibrated cell for this trial (its own
         hand-eye residual and sensor-noise streams, drawn from the seed); the record says which.
-        ``stop`` (e.g. :func:`slid_off`): checked every tick; its reason ends the trial as a
-        failure at once (``stopped`` in the record says why; the time counts the full budget,
+        ``stop`` (e.g. :func:`slid_off`; not for a run that recovers from a slide off the peg's
+        edge): checked every tick; its reason ends the trial as a failure at once (``stopped`` in the record says why; the time counts the full budget,
         as every failure's does).
         """
         cell: dict[str, Any] = {}
@@ -230,7 +231,8 @@ class AlignTrials:
                        source="eval align")
         align = Align("Align", params)
         recorder = ToolPath(phase=lambda: align.phase.value)
-        watch = Watch(stop, truth) if stop is not None else None
+        # a run that lifts the gear back onto the peg top (Align.recovers) is not stopped for sliding off
+        watch = Watch(stop, truth) if stop is not None and not align.recovers else None
         both = py_trees.composites.Parallel(
             "Align+ToolPath", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([align]),
             children=[align, recorder, *([watch] if watch is not None else [])])
@@ -246,6 +248,6 @@ class AlignTrials:
         return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok, "reported": bool(res.success),
                 "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
                 "note": align.feedback_message if watch is None or watch.reason is None else watch.reason,
-                **({"stopped": watch.reason} if watch is not None else {}), **measured_path_summary(recorder.until_drop(), peg),
+                **({"stopped": watch.reason if watch is not None else None} if stop is not None else {}), **measured_path_summary(recorder.until_drop(), peg),
                 "travel_mm_by_phase": recorder.travel_by_phase(), **align.attribution(),
                 **({"cell": cell} if cell else {})}

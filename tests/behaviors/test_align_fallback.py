@@ -14,7 +14,7 @@ import py_trees
 import pytest
 
 from taskctl import keys
-from taskctl.training.trials import AlignTrials
+from taskctl.training.trials import AlignTrials, slid_off
 
 
 class ScriptedPolicy:
@@ -80,3 +80,30 @@ def test_each_further_local_spiral_is_larger(trials: AlignTrials) -> None:
     res = run(trials, policy, (1.5, 0.0))
     assert res["success"], res["note"]
     assert policy.calls == 2
+
+
+def test_a_gear_slid_off_the_peg_edge_is_set_back_on_its_top(trials: AlignTrials) -> None:
+    # 2 mm outward twice from 13 mm: the peg top bears the gear to about 16 mm, so the second
+    # step slides it off; the probes meet nothing, the safety net lifts it and sets it down 15 mm
+    # back against that step (about 0.6 mm from the axis), the policy "arrives" there and the
+    # local spiral finds the hole. The evaluations' slide-off watch does not stop such a run.
+    policy = ScriptedPolicy([(0.002, 0.0), (0.002, 0.0), (0.0, 0.0)])
+    trials.models["policy:scripted"] = policy
+    res = trials.trial((13.0, 0.0), stop=slid_off)
+    assert res["success"] and res["reported"], res["note"]
+    assert res["recoveries"] == 1 and res["found_by"] == "local_search"  # not the policy's alone
+    assert res.get("stopped") is None and policy.calls == 3
+    path = np.asarray(res["path_mm"])
+    assert path[:2] == pytest.approx(np.array([[13.0, 0.0], [15.0, 0.0]]), abs=0.02)
+    assert np.hypot(*path[2]) > 15.5  # it dropped beside the peg ...
+    assert np.hypot(*path[4]) < 2.0  # ... and was set back down near the axis
+
+
+@pytest.mark.parametrize("overrides", [{"local_search": False}, {"recoveries": 0}])
+def test_without_the_safety_net_a_slide_off_ends_the_run(trials: AlignTrials, overrides: dict,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(trials, "align_overrides", overrides)
+    policy = ScriptedPolicy([(0.002, 0.0), (0.002, 0.0), (0.0, 0.0)])
+    res = run(trials, policy, (13.0, 0.0))
+    assert not res["success"] and res["recoveries"] == 0 and policy.calls == 2
+    assert res["note"].endswith("it slid off the peg's edge")

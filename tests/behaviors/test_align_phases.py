@@ -5,7 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from behaviors._align_phases import Phase, PolicyWalk, Probing, Run, SpiralRun, Yielding, edge_force
+from behaviors._align_phases import (
+    Phase,
+    PolicyWalk,
+    Probing,
+    Run,
+    SpiralRun,
+    Yielding,
+    edge_force,
+    slide_back_point,
+)
 from taskctl.policy.spiral import SpiralSearch
 
 
@@ -85,3 +94,14 @@ def test_the_step_schedule_shrinks_the_offsets_at_each_reversal_down_to_its_floo
     assert walk.schedule((-1e-3, 0.0), 0.5, 0.3) == pytest.approx((-0.5e-3, 0.0))  # reversed
     assert walk.schedule((1e-3, 0.0), 0.5, 0.3) == pytest.approx((0.3e-3, 0.0))  # again: at the floor
     assert walk.gain == 0.3
+
+
+def test_slide_back_turns_against_the_step_that_slid_off() -> None:
+    # slid off moving +x from (15, 0) mm, dropped at 16 mm: 15 mm back along -x
+    assert slide_back_point((0.016, 0.0), (0.015, 0.0), 0.015) == pytest.approx((0.001, 0.0))
+    # a diagonal step: back along its own direction, whatever its length
+    back = slide_back_point((0.011, 0.011), (0.010, 0.010), 0.015 * np.sqrt(2))
+    assert back == pytest.approx((-0.004, -0.004))
+    # no step, or one too short to give a direction: no recovery
+    assert slide_back_point((0.016, 0.0), None, 0.015) is None
+    assert slide_back_point((0.016, 0.0), (0.01595, 0.0), 0.015) is None
