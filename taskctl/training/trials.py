@@ -82,11 +82,12 @@ class ToolPath(py_trees.behaviour.Behaviour):
         return py_trees.common.Status.RUNNING
 
     def until_drop(self) -> list[tuple[float, float]]:
-        """The points from the start to the drop (the first point tagged ``probe``: the drop is
-        detected, and probing begins, in the tick that point was taken); all without phases."""
-        if "probe" in self.phases:
-            return self.points[: self.phases.index("probe") + 1]
-        return self.points
+        """The points from the start to the last drop (the first point of the last ``probe``
+        phase: the drop is detected, and probing begins, in the tick that point was taken; a
+        drop off the peg's edge that Align recovered from, its probes and the move back are
+        travel like any other); all without phases."""
+        begins = [i for i, ph in enumerate(self.phases) if ph == "probe" and (i == 0 or self.phases[i - 1] != "probe")]
+        return self.points[: begins[-1] + 1] if begins else self.points
 
     def travel_by_phase(self) -> dict[str, float]:
         """Measured travel (mm) per phase: each segment is credited to the phase at its end."""

@@ -97,6 +97,8 @@ def test_a_gear_slid_off_the_peg_edge_is_set_back_on_its_top(trials: AlignTrials
     assert path[:2] == pytest.approx(np.array([[13.0, 0.0], [15.0, 0.0]]), abs=0.02)
     assert np.hypot(*path[2]) > 15.5  # it dropped beside the peg ...
     assert np.hypot(*path[4]) < 2.0  # ... and was set back down near the axis
+    # the traveling score is on the whole measured path to the real drop: out 3 mm, probes, 15 mm back
+    assert res["measured_length_mm"] > 18.0 and res["measured_ats"] > 1.3
 
 
 @pytest.mark.parametrize("overrides", [{"local_search": False}, {"recoveries": 0}])

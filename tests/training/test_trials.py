@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import py_trees
 
-from taskctl.training.trials import Watch, measured_path_summary, slid_off
+from taskctl.training.trials import ToolPath, Watch, measured_path_summary, slid_off
 
 
 def test_measured_path_counts_every_sample_and_thins_the_stored_path() -> None:
@@ -22,6 +22,18 @@ def test_measured_path_counts_every_sample_and_thins_the_stored_path() -> None:
     assert pts[0].tolist() == [3.0, 0.0] and np.allclose(pts[-1], [0.0, 0.0])
     assert len(pts) < 100  # thinned to 0.1 mm spacing; the length is of the full path
     assert measured_path_summary([(0.0, 0.0)], np.zeros(3))["measured_ats"] is None
+
+
+def test_the_path_runs_to_the_last_drop_a_recovered_slide_off_included() -> None:
+    path = ToolPath()
+    path.points = [(float(i), 0.0) for i in range(9)]
+    # slid off at 2 (its probes 2-3), set back (4-5), the policy again (6), the real drop at 7
+    path.phases = ["policy", "policy", "probe", "probe", "recover", "recover", "policy", "probe", "centre"]
+    assert path.until_drop() == path.points[:8]
+    path.phases = ["policy", "policy", "probe", "centre"]
+    assert path.until_drop() == path.points[:3]
+    path.phases = ["policy"] * 9  # no drop: all of it
+    assert path.until_drop() == path.points
 
 
 class _Truth:
