@@ -206,6 +206,7 @@ def test_unknown_behaviour_names_file_path_and_allowed(tmp_path: Path) -> None:
         ("{memory: true}", "tree/children[0]", "the node has no type key"),
         ("42", "tree/children[0]", "expected a node"),
         ("{include: 7}", "tree/children[0]/include", "expected a file name"),
+        ("{Align: {recoveries: -1}}", "tree/children[0]/Align", "recoveries must be >= 0 (0 = off), got -1"),
     ],
 )
 def test_bad_nodes(tmp_path: Path, node: str, path: str, fragment: str) -> None:
