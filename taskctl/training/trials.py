@@ -210,9 +210,10 @@ class AlignTrials:
 
         ``cell_seed``: in a realistic cell, a re-calibrated cell for this trial (its own
         hand-eye residual and sensor-noise streams, drawn from the seed); the record says which.
-        ``stop`` (e.g. :func:`slid_off`; not for a run that recovers from a slide off the peg's
-        edge): checked every tick; its reason ends the trial as a failure at once (``stopped`` in the record says why; the time counts the full budget,
-        as every failure's does).
+        ``stop`` (e.g. :func:`slid_off`; not applied to a run that recovers from a slide off the
+        peg's edge): checked every tick; its reason ends the trial as a failure at once
+        (``stopped`` in the record says why, None when nothing stopped it; the time counts the
+        full budget, as every failure's does).
         """
         cell: dict[str, Any] = {}
         if self.imperfect is not None and cell_seed is not None:
