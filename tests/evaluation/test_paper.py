@@ -26,8 +26,8 @@ from taskctl.evaluation.paper.aggregate import aggregate
 from taskctl.evaluation.paper.executors import _execute_pool
 from taskctl.evaluation.paper.log import append_record, open_log, record_key, run_id
 from taskctl.evaluation.paper.report import discussion, report_markdown
-from taskctl.evaluation.paper.summary import write_summary
-from taskctl.evaluation.paper.tasks import kept_parent, tensors_digest
+from taskctl.evaluation.paper.summary import summary_markdown, write_summary
+from taskctl.evaluation.paper.tasks import kept_parent, policy_id, tensors_digest
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
 from taskctl.metrics import wilson_interval
 from tests.evaluation.dying_task import die
@@ -205,6 +205,16 @@ def test_summary_puts_the_worlds_side_by_side(tmp_path: Path) -> None:
     assert table[0].startswith("| Offline PPO, policy only | 100 %")  # policy only first, the paper beside it
     assert "[realistic](realistic/report.md)" in text and "Align's local search is a small" in text
     assert "- ideal: Offline PPO: alone it succeeds 0 %" in text
+    # the runs' weights ("a") are not the shipped PPO's: every PPO cell says so; the same runs
+    # with the shipped weights' digest are not marked
+    shipped = policy_id("ppo")[0]
+    assert shipped and f"*not the shipped policy* (tensors a, shipped {shipped[:8]})" in table[0]
+    runs = [json.loads((f / "results.json").read_text()) for f in folders]
+    for r in runs:
+        for m in r["methods"].values():
+            m["policy_id"] = shipped
+    same = summary_markdown(["realistic", "ideal"], runs, ["r.md", "i.md"], shipped={"ppo": shipped})
+    assert "not the shipped policy" not in "\n".join(ln for ln in same.splitlines() if ln.startswith("| Offline PPO"))
     with pytest.raises(ConfigError, match="results.json"):
         write_summary([tmp_path / "nowhere"], tmp_path / "x.md")
 

@@ -115,7 +115,11 @@ def local_search_words(align_set: list[str] | None = None) -> str:
             f"{'first' if p.local_patience == 1 else f'{p.local_patience}th'} such stall. The first spiral has a "
             f"radius of {p.micro_radius * 1e3:.1f} mm, each further one "
             f"{p.micro_growth:g} times the last, up to {p.micro_radius_max * 1e3:.0f} mm; when one ends without a "
-            f"drop the policy takes over again{note}. Policy-only rows run without it: every policy offset is "
+            f"drop the policy takes over again{note}. When the probes after a drop meet nothing (the gear slid off "
+            f"the peg's edge), the same safety net lifts the gear clear of the peg top, sets it down "
+            f"{p.slide_back * 1e3:.0f} mm back against the step that slid it off and lets the policy go on, "
+            f"{'once' if p.recoveries == 1 else f'{p.recoveries} times'} a run; a hole found after that is counted "
+            f"as the local search's. Policy-only rows run without either: every policy offset is "
             f"executed until a drop or {p.max_steps} steps (the compliance to the peg's edge and the probes after a "
             "drop stay: they are the arm's and the check's, not a search).")
 
@@ -131,8 +135,8 @@ def _stage2(results: Mapping[str, Any]) -> list[str]:
             "motion out (the number this report used to give). Found by: which search was running at the drop, "
             "over the successes. Local-search share: the measured travel in local-search phases over all measured "
             "travel (every trial). Slid off: failures stopped at once because the gear had left the peg top (the "
-            "simulator's truth, read by the evaluation only; Align itself never lifts, so no search recovers from "
-            "there).", "", local_search_words(results["arguments"].get("align_set")), ""]
+            "simulator's truth, read by the evaluation only), in the rows whose Align does not recover from there "
+            "(policy only, the spiral); an assisted policy row is not stopped: its safety net sets the gear back.", "", local_search_words(results["arguments"].get("align_set")), ""]
 
 
 def _pipeline(pipe: Mapping[str, Any]) -> list[str]:

@@ -24,7 +24,7 @@ from taskctl.evaluation.paper.report import (
     paper_numbers,
     sr_ci,
 )
-from taskctl.evaluation.paper.tasks import LABELS, POLICY_ONLY, row_method
+from taskctl.evaluation.paper.tasks import LABELS, METHODS, POLICY_ONLY, policy_id, row_method
 from taskctl.io import atomic_write_text
 
 #: The two worlds in words (the magnitudes and their sources: hw/pybullet/world.py).
@@ -34,8 +34,10 @@ WORLDS = ("**realistic** (the default): each trial a re-calibrated cell, drawn f
           "calibration, as a real one would. **ideal**: exact calibration, noiseless sensors (the world of "
           "the earlier report). Sources of the magnitudes: `hw/pybullet/world.py`. In both, the paper's image-only "
           "policies (DQN, PPO) were trained offline on the paper's 1 mm grid sampled in the ideal cell; the feeling "
-          "PPO (image + wrench) on the touch records of three realistic cells (`configs/train/ppo_touch.yaml`), "
-          "never on the evaluation's cells.")
+          "PPO and DQN (image + wrench) on the touch records of realistic cells (`configs/train/ppo_touch.yaml`, "
+          "`configs/train/dqn_touch.yaml`), never on the evaluation's cells. A cell marked *not the shipped policy* "
+          "was run with other weights than the method's policy folder holds now: it does not describe the shipped "
+          "model.")
 
 
 def load_results(folder: Path) -> dict[str, Any]:
@@ -56,15 +58,26 @@ def _order(runs: Sequence[Mapping[str, Any]]) -> list[str]:
     return sorted(rows, key=lambda r: (not r.endswith(POLICY_ONLY), "spiral" in r, rows.index(r)))
 
 
-def _cell(s: Mapping[str, Any] | None) -> str:
+def _cell(s: Mapping[str, Any] | None, shipped: str | None = None) -> str:
+    """One world's figures for a row; ``shipped``: the digest of the method's weights now (None:
+    unknown), to mark a row run with others."""
     if not s or not s.get("n"):
         return (s or {}).get("reason", "not run") if s else "not run"
     t = s["time_s"]
+    ran = s.get("policy_id")
+    stale = (f"; *not the shipped policy* (tensors {ran[:8]}, shipped {shipped[:8]})"
+             if ran and shipped and ran != shipped else "")
     return (f"{sr_ci(s)}; {t['mean']:.1f} / {t['median']:.1f} / {t['p95']:.1f} s; **{number(s['ats_measured'])}** / "
-            f"{number(s['ats'])}")
+            f"{number(s['ats'])}{stale}")
 
 
-def _table(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]]) -> list[str]:
+def shipped_policies() -> dict[str, str | None]:
+    """Each method's digest of the weights its policy folder holds now (None where unavailable)."""
+    return {m: policy_id(m)[0] for m in METHODS}
+
+
+def _table(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]],
+           shipped: Mapping[str, str | None] | None = None) -> list[str]:
     kept = runs[0].get("kept_parent", {})
     lines = ["| row | paper: SR, time, ATS (12 starts) | " + " | ".join(
         f"{w}: SR [95 % CI]; time mean / median / p95; **ATS measured** / ATS set-points" for w in worlds) + " |",
@@ -80,7 +93,8 @@ def _table(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]]) -> list[str
             continue
         psr, pt, pa = paper_numbers(row, kept)
         paper = "—" if (psr, pt, pa) == ("—", "—", "—") else f"{psr}; {pt}; {pa}"
-        lines.append(f"| {label} | {paper} | " + " | ".join(_cell(s) for s in ss) + " |")
+        now = (shipped or {}).get(row_method(row))
+        lines.append(f"| {label} | {paper} | " + " | ".join(_cell(s, now) for s in ss) + " |")
     return lines
 
 
@@ -118,9 +132,10 @@ def _pipeline(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]]) -> list[
 
 
 def summary_markdown(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]], links: Sequence[str],
-                     command: str = "") -> str:
+                     command: str = "", shipped: Mapping[str, str | None] | None = None) -> str:
     """The side-by-side report of the worlds' results (``links``: each world's report, relative;
-    ``command``: the ``taskctl eval paper-summary`` line that wrote it)."""
+    ``command``: the ``taskctl eval paper-summary`` line that wrote it; ``shipped``: each method's
+    weights now, :func:`shipped_policies`, to mark the rows run with other weights)."""
     a = runs[0]["arguments"]
     lines = ["# The paper's experiments in the physics sim: " + " and ".join(worlds) + " worlds", "",
              f"{a['starts']} random starts per row (seed {a['seed']}), {a['budget_s']:g} s budget, "
@@ -131,7 +146,7 @@ def summary_markdown(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]], l
         if not res.get("complete", True):
             r = res.get("runs", {})
             lines += [f"**{w}: incomplete, {r.get('done')} of {r.get('total')} runs finished.**", ""]
-    lines += ["## Stage 2 from random starts (policy only first: the paper's system)", "", *_table(worlds, runs), "",
+    lines += ["## Stage 2 from random starts (policy only first: the paper's system)", "", *_table(worlds, runs, shipped), "",
               "SR with its Wilson 95 % interval; times in simulated seconds (failures count the full budget); **ATS "
               "measured**: the traveling score on the tool's measured path (everything the tool did, at the control "
               "rate), the main figure; ATS set-points: on the set-points Align records (leaves the local searches "
@@ -156,6 +171,6 @@ def write_summary(folders: Sequence[Path], out: Path) -> str:
     worlds = [str(r.get("world") or r["arguments"].get("world", "realistic")) for r in runs]
     links = [os.path.relpath(f / "report.md", out.parent) for f in folders]
     command = "taskctl eval paper-summary --runs " + " ".join(str(f) for f in folders) + f" --out {out}"
-    text = summary_markdown(worlds, runs, links, command)
+    text = summary_markdown(worlds, runs, links, command, shipped_policies())
     atomic_write_text(out, text)
     return text
