@@ -20,6 +20,8 @@ env:
   max_steps: 30                 # actions per episode
   reach_mm: 15.0                # starts within this of the peg axis
   step_time_limit: 10.0         # s of simulated time for one action
+backend: {}                     # the cell it is tuned in, as a task file's backend: (pybullet), e.g.
+                                # --set backend.scene.platform.yaw_deg=3 (a platform turned by 3 deg)
 ppo:                            # the value head is not in the export: it starts at zero
   n_steps: 128
   batch_size: 32

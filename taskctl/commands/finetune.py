@@ -56,7 +56,7 @@ def _run(args: argparse.Namespace) -> int:
     checks.outputs(folders={"--out": conf.out_dir()})
     print(f"taskctl finetune {conf.algo}: parent {conf.parent_dir()}, up to {conf.total_timesteps} steps or "
           f"{conf.max_wall_s:.0f} s wall, seed {conf.seed}, out {conf.out_dir()}")
-    r = finetune(conf, progress=not args.no_progress, log=print)
+    r = finetune(conf, progress=not args.no_progress, log=print, source=str(args.config))
 
     def sr(m: dict[str, Any]) -> str:
         steps = f"{m['mean_steps']:.2f}" if m.get("mean_steps") is not None else "-"

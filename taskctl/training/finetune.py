@@ -124,6 +124,9 @@ class FinetuneConfig:
     # Align parameters of the sim env, as a task file gives them (e.g. the feeling PPO's step
     # schedule, step_decay 0.7 / step_min_gain 0.3): the policy is tuned as it is deployed
     align: dict[str, Any] = field(default_factory=dict)
+    # the cell it is tuned in, as a task file's backend: (the pybullet backend; e.g. the
+    # deployment cell's platform turned by 3 deg: scene.platform.yaw_deg: 3); {} = the default cell
+    backend: dict[str, Any] = field(default_factory=dict)
     ppo: FinetunePPO = field(default_factory=FinetunePPO)
     dqn: FinetuneDQN = field(default_factory=FinetuneDQN)
 
@@ -135,6 +138,8 @@ class FinetuneConfig:
         if {"method", "policy", "max_steps"} & set(self.align):
             raise ValueError("align: method, policy and max_steps are the fine-tune's own (its algo, the agent, "
                              "env.max_steps)")
+        if self.backend.get("type", "pybullet") != "pybullet":
+            raise ValueError(f"backend.type: the fine-tune's cell is the pybullet backend's, got {self.backend['type']!r}")
         try:
             build(AlignParams, {"method": self.algo, **self.align}, source="align")
         except ConfigError as exc:
@@ -258,9 +263,13 @@ def _summary(m: dict[str, Any] | None) -> dict[str, Any]:
 
 
 def finetune(
-    config: FinetuneConfig, progress: bool = True, log: Callable[[str], None] | None = None
+    config: FinetuneConfig, progress: bool = True, log: Callable[[str], None] | None = None,
+    source: str = "fine-tune config",
 ) -> FinetuneResult:
-    """Fine-tune the parent policy in the sim (see the module doc); export the best to ``out``."""
+    """Fine-tune the parent policy in the sim (see the module doc); export the best to ``out``.
+
+    ``source`` names the config in errors (a bad ``backend:`` key is found as the cell is built,
+    before anything is written)."""
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import torch
     from stable_baselines3.common.env_util import make_vec_env
@@ -284,7 +293,8 @@ def finetune(
     def make_env(trials: Any = None) -> SimAlignEnv:
         return SimAlignEnv(action_mode=mode, max_steps=e.max_steps, max_step=max_step, obs_size=(h, w),
                            reach_mm=e.reach * 1e3, step_time_limit=e.step_time_limit, trials=trials,
-                           feel=feel, action_table=table, align_overrides=config.align)
+                           feel=feel, action_table=table, align_overrides=config.align,
+                           backend={**config.backend, "type": "pybullet"}, source=source)
 
     t0 = time.perf_counter()
     train_env = make_env()

@@ -88,6 +88,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         render_mode: str | None = None,
         feel: TouchParams | None = None,
         action_table: str = "paper",
+        source: str = "SimAlignEnv",
     ) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
@@ -115,7 +116,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
             self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         algo = "dqn" if action_mode == "discrete" else "ppo"
         self._owns_trials = trials is None
-        self.trials = trials if trials is not None else AlignTrials(algo, None, backend)
+        self.trials = trials if trials is not None else AlignTrials(algo, None, backend, source=source)
         self.system = self.trials.system
         params = build(AlignParams, {"method": algo, "max_steps": self.max_steps + 1, **(align_overrides or {})},
                        source="SimAlignEnv align_overrides")

@@ -161,11 +161,11 @@ class AlignTrials:
     """One simulated cell, grasped once; :meth:`trial` runs one start from the saved state."""
 
     def __init__(self, method: str, policy: str | None, backend: dict[str, Any] | None = None,
-                 align_overrides: dict[str, Any] | None = None) -> None:
+                 align_overrides: dict[str, Any] | None = None, source: str = "eval align") -> None:
 
         self.method, self.policy = method, policy
         self.align_overrides = dict(align_overrides or {})
-        system = registry.create(backend or {"type": "pybullet"}, "eval align")
+        system = registry.create(backend or {"type": "pybullet"}, source)
         if not isinstance(system, Snapshots):
             raise missing_capability(system, Snapshots, "eval align (every trial starts from the grasped state)")
         self.system: RobotSystem = system

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -125,13 +126,17 @@ def test_finetune_ppo_cli_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyP
     rc = cli.main(["finetune", "ppo", "--policy", str(PPO_DIR), "--steps", "64", "--out", str(out), "--seed", "3",
                    "--config", str(REPO / "configs/train/finetune.yaml"), "--no-progress", "--max-wall-s", "300",
                    "--set", "ppo.n_steps=64", "--set", "eval_starts=1", "--set", "eval_every=1000",
-                   "--set", "final_eval_starts=1", "--set", "align.step_decay=0.7"])
+                   "--set", "final_eval_starts=1", "--set", "align.step_decay=0.7",
+                   "--set", "backend.scene.platform.yaw_deg=0.5"])
     assert rc == 0
     # the config's Align parameters (policy only, from the file; the schedule, from --set) are
-    # the training and evaluation envs' own
+    # the training and evaluation envs' own, and so is its cell (the platform turned by 0.5 deg)
     assert len(envs) == 2 and all(not e.align.p.local_search and e.align.p.step_decay == 0.7 for e in envs)
+    assert envs[0].system is envs[1].system
+    assert envs[0].system.cfg.scene.platform.yaw == pytest.approx(math.radians(0.5))  # type: ignore[attr-defined]
     m = json.loads((out / "manifest.json").read_text())
     assert m["config"]["align"] == {"local_search": False, "step_decay": 0.7}
+    assert m["config"]["backend"]["scene"]["platform"] == {"yaw_deg": 0.5}
     parent = m["train"]["parent"]
     assert m["algo"] == "ppo" and m["train"]["kind"] == "finetune" and m["seed"] == 3
     assert parent["path"] == str(PPO_DIR)
@@ -157,7 +162,9 @@ def test_finetune_refuses_a_parent_of_the_other_algo(tmp_path: Path, monkeypatch
 
 
 @pytest.mark.parametrize("setting, words", [("align.step_dcay=0.7", ["align", "step_dcay", "did you mean 'step_decay'"]),
-                                            ("align.max_steps=5", ["align", "env.max_steps"])])
+                                            ("align.max_steps=5", ["align", "env.max_steps"]),
+                                            ("backend.scene.platfrom.yaw_deg=3", ["backend.scene", "platfrom"]),
+                                            ("backend.type=kinematic", ["backend.type", "pybullet"])])
 def test_finetune_refuses_a_bad_align_parameter_by_name(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                         capsys: pytest.CaptureFixture[str], setting: str,
                                                         words: list[str]) -> None:
