@@ -45,3 +45,4 @@ dqn:                            # low exploration: the parent already solves mos
   train_freq: 4
   gradient_steps: 1
   gamma: 0.95
+  n_steps: 1                    # n-step returns (the feeling DQN trained with 3 at gamma 0.9)

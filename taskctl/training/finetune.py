@@ -92,6 +92,9 @@ class FinetuneDQN:
     train_freq: int = positive(4)
     gradient_steps: int = positive(1)
     gamma: float = positive(0.95)
+    # n-step returns, as the offline trainer's dqn.n_steps (a feeling parent's 3 with gamma 0.9:
+    # its Q-values are those targets' fixed point; other targets re-fit them from the small buffer)
+    n_steps: int = positive(1)
 
 
 @dataclass(frozen=True, kw_only=True)

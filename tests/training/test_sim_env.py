@@ -217,3 +217,34 @@ def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -
         assert sim.align.run.path[-1][0] == pytest.approx(sim.align.run.path[0][0] - 0.001, abs=1e-4)
     finally:
         sim.close()
+
+
+def test_a_feeling_dqn_parent_fine_tunes_with_its_own_n_step_targets(tmp_path: Path) -> None:
+    """``dqn.n_steps`` reaches the fine-tune's replay buffer (the feeling DQN's dict observations
+    need the n-step dict buffer), with the parent's weights in both Q-networks."""
+    import dataclasses
+
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from taskctl.training.finetune import FinetuneConfig, FinetuneDQN, _read_parent, build_model
+    from taskctl.training.grid import save_grid
+    from taskctl.training.nstep import NStepDictReplayBuffer
+    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.touch_env import TouchGridEnv
+    from tests.training.test_touch import touch_grid
+
+    grid = touch_grid()
+    cfg = TrainConfig(algo="dqn", grid=save_grid(tmp_path / "g.npz", grid), out=tmp_path / "p", total_timesteps=64,
+                      eval_every=64, net_arch=(16,), features_dim=32)
+    cfg = dataclasses.replace(cfg, dqn=dataclasses.replace(cfg.dqn, learning_starts=16, buffer_size=256))
+    parent = train(cfg, progress=False).out_dir
+    manifest, tensors, _ = _read_parent(parent, "dqn")
+    venv = make_vec_env(lambda: TouchGridEnv(grid, action_mode="discrete", table="fine"), n_envs=1, seed=0)
+    for n in (1, 3):
+        conf = FinetuneConfig(algo="dqn", dqn=FinetuneDQN(n_steps=n, gamma=0.9))
+        model = build_model(conf, venv, manifest, tensors)
+        buf = model.replay_buffer
+        assert isinstance(buf, NStepDictReplayBuffer) == (n > 1)
+        if n > 1:
+            assert (buf.n_steps, buf.gamma) == (3, 0.9)  # type: ignore[attr-defined]
+        assert model.gamma == 0.9
