@@ -14,12 +14,14 @@ driving the real Align behaviour): reward 1 when the gear drops onto the peg, el
 - DQN: ``q_net_target`` starts as a copy of ``q_net``; exploration stays low (eps 0.05 -> 0.02).
 - Every ``eval_every`` environment steps (and at the start: the parent) the deterministic
   policy runs from ``eval_starts`` fixed starts (:func:`~taskctl.evaluation.align.draw_starts`
-  with ``eval_seed``) in a second env on the same grasped cell (the training episode's
-  state is saved and restored around it); the best evaluation (success rate, then fewer
+  with ``eval_seed``, each start in the same re-calibrated cell every time, drawn from
+  ``eval_seed``) in a second env on the same grasped cell (the training episode's state and
+  its cell are restored after it); the best evaluation (success rate, then fewer
   steps, then less simulated time) is kept and exported to ``out``. Training stops at
   ``total_timesteps`` or when ``max_wall_s`` of wall time (evaluations included) is spent.
 - Finally the parent and the best fine-tuned policy, both loaded back from their files, run
-  from the same ``final_eval_starts`` starts (``final_eval_seed``), recorded in the manifest.
+  from the same ``final_eval_starts`` starts in the same cells (``final_eval_seed``), recorded
+  in the manifest.
 """
 
 from __future__ import annotations
@@ -379,18 +381,20 @@ class _FinetuneRun:
             },
         )
 
-    def shared_eval(self, act: Callable[[Any], Any], where: Any) -> dict[str, Any]:
-        """Evaluate in the eval env; the training episode's state is saved and restored around it."""
+    def shared_eval(self, act: Callable[[Any], Any], where: Any, seed: int) -> dict[str, Any]:
+        """Evaluate in the eval env, start ``i`` in the cell drawn from ``(seed, i)``; the training
+        episode's state is saved and restored around it, and its cell redrawn."""
         snapshots = self.train_env.trials.snapshots
         snap = snapshots.save_state()
         try:
-            return evaluate_sim(self.eval_env, act, where)
+            return evaluate_sim(self.eval_env, act, where, seed=seed)
         finally:
             snapshots.restore_state(snap)
+            self.train_env.redraw_cell()
 
     def evaluate(self, step: int) -> None:
         te = time.perf_counter()
-        m = self.shared_eval(policy_actor(self.model), self.starts)
+        m = self.shared_eval(policy_actor(self.model), self.starts, self.config.eval_seed)
         dt = time.perf_counter() - te
         self.eval_time += dt
         row = {"step": step, "wall_s": round(time.perf_counter() - self.t0, 2), "eval_s": round(dt, 2),
@@ -414,7 +418,7 @@ class _FinetuneRun:
         final = draw_starts(config.final_eval_starts, config.final_eval_seed, config.env.reach * 1e3)
         comparison: dict[str, Any] = {"starts_mm": final.round(4).tolist(), "seed": config.final_eval_seed}
         for name, path in (("parent", parent), ("finetuned", out)):
-            m = self.shared_eval(policy_actor(load_policy(path)), final)
+            m = self.shared_eval(policy_actor(load_policy(path)), final, config.final_eval_seed)
             comparison[name] = m
             steps_txt = f"{m['mean_steps']:.2f}" if m["mean_steps"] is not None else "-"
             self.say(f"final {name} on {len(final)} starts: SR {m['success_rate']:.3f}, mean steps {steps_txt}, "

@@ -124,6 +124,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         setup_tree(self.align, self.system, {"robot": self.trials.robot})
         self._start_mm = (0.0, 0.0)
         self._steps = 0
+        self.cell_seed: int | None = None  # the episode's re-calibrated cell (a realistic world's)
         self._t_contact = 0.0
         self._outcome = "running"
         self._done = True
@@ -186,7 +187,8 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
 
         super().reset(seed=seed)
         if self.trials.imperfect is not None:  # each episode a re-calibrated cell (realistic world)
-            self.trials.imperfect.redraw(int(self.np_random.integers(2**31)))
+            self.cell_seed = int(self.np_random.integers(2**31))
+            self.trials.imperfect.redraw(self.cell_seed)
         self._stop_align()
         given = (options or {}).get("start_mm")
         why = ""
@@ -237,6 +239,12 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         frame = self.system.camera.capture()
         return None if frame is None else np.array(frame.rgb, copy=True)
 
+    def redraw_cell(self) -> None:
+        """This episode's cell again (its calibration residual from the episode's draw, the sensor
+        noise streams restarted), after another env sharing the cell re-calibrated it."""
+        if self.trials.imperfect is not None and self.cell_seed is not None:
+            self.trials.imperfect.redraw(self.cell_seed)
+
     def close(self) -> None:
         if getattr(self, "trials", None) is not None:
             self._stop_align()
@@ -250,8 +258,13 @@ def evaluate_sim(
     env: SimAlignEnv,
     act: Callable[[np.ndarray], Any],
     starts_mm: Sequence[Sequence[float]] | np.ndarray,
+    seed: int | None = None,
 ) -> dict[str, Any]:
     """Run ``act`` (obs -> raw env action, deterministic) from each start offset (mm); summarise.
+
+    ``seed``: start ``i`` runs in the cell drawn from ``(seed, i)`` (a realistic world's
+    re-calibration), so two policies evaluated with the same seed meet the same cells; None:
+    the env's own draws.
 
     Returns a JSON-able dict: ``success_rate``, ``n_starts``, ``n_success``, ``mean_steps``
     and ``mean_sim_time_s`` over successes (None if none), ``outcomes`` (counts) and
@@ -260,9 +273,10 @@ def evaluate_sim(
     as in ``taskctl eval align``.
     """
     trials: list[dict[str, Any]] = []
-    for s in starts_mm:
+    for i, s in enumerate(starts_mm):
+        cell = None if seed is None else int(np.random.default_rng([seed, i]).integers(2**31))
         try:
-            obs, info = env.reset(options={"start_mm": (float(s[0]), float(s[1]))})
+            obs, info = env.reset(seed=cell, options={"start_mm": (float(s[0]), float(s[1]))})
         except MotionError as exc:  # e.g. a force spike above the approach's limit: a failed trial
             trials.append({"start_mm": [round(float(s[0]), 4), round(float(s[1]), 4)], "success": False,
                            "steps": 0, "sim_time_s": None, "outcome": "approach_failed", "note": str(exc)})

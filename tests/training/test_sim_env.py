@@ -73,6 +73,28 @@ def test_the_drop_onto_the_peg_is_rewarded(env: SimAlignEnv) -> None:
         env.step(left)
 
 
+def test_a_seeded_evaluation_meets_the_same_cells_and_the_episode_gets_its_own_back(env: SimAlignEnv) -> None:
+    """evaluate_sim(seed=...) runs start i in the cell drawn from (seed, i), whatever ran before
+    (the fine-tune's parent and its child meet the same cells); a training env sharing the cell
+    redraws its episode's own calibration after such an evaluation."""
+    from taskctl.training.sim_env import evaluate_sim
+
+    cells = env.trials.imperfect
+    assert cells is not None and env.trials.world == "realistic"
+    left = DISCRETE_OFFSETS.index((-0.001, 0.0))
+    starts = [(1.0, 0.0), (1.0, 0.0)]
+    other = SimAlignEnv(action_mode="discrete", trials=env.trials)
+    other.reset(seed=5)
+    own = cells.imperfections()
+    first = evaluate_sim(env, lambda _obs: left, starts, seed=11)
+    drawn = cells.imperfections()
+    env.reset(seed=99)  # the env's own draws in between
+    again = evaluate_sim(env, lambda _obs: left, starts, seed=11)
+    assert first["trials"] == again["trials"] and cells.imperfections() == drawn != own
+    other.redraw_cell()
+    assert cells.imperfections() == own
+
+
 def test_align_waits_for_the_agent_and_commands_nothing_meanwhile(env: SimAlignEnv,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     align = env.align
