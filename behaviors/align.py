@@ -146,8 +146,8 @@ class AlignParams:
     # `recoveries` times a run (0 = off: the run fails there, as policy-only runs always do).
     # 15 mm: the peg top bears the gear until about the held gear's tip radius plus the peg's
     # from the axis (11 + 4.85 mm; measured: it slid off 16.2 mm out), less a margin
-    slide_back: float = positive(0.015)
-    recoveries: int = 1
+    slide_back: float = positive(0.015)  # m: the set-down after a slide off, back along its step
+    recoveries: int = 1  # slide-off recoveries a run (>= 0; 0 = off)
     recover_lift: float = positive(0.001)  # m above the resting height for the move back
 
     def validate(self) -> None:
