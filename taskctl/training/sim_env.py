@@ -52,7 +52,7 @@ from taskctl.policy.actions import DEFAULT_MAX_STEP, action_to_offset, discrete_
 from taskctl.policy.observation import WRENCH_DIM, preprocess, wrench_features
 from taskctl.runner import setup_tree
 from taskctl.training.offline_env import DEFAULT_MAX_STEPS
-from taskctl.training.trials import AlignTrials, draw_start
+from taskctl.training.trials import AlignTrials, cell_seed, draw_start
 
 if TYPE_CHECKING:
     from taskctl.training.trials import AlignTrials
@@ -182,12 +182,14 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         """Restore the grasped cell, approach a start (``options["start_mm"]`` or drawn), first image.
 
         A drawn start whose approach fails, or where the gear drops before the first image
-        (the bore went straight over the peg), is replaced by a fresh draw.
+        (the bore went straight over the peg), is replaced by a fresh draw. In a realistic world
+        ``options["cell_seed"]`` picks the episode's re-calibrated cell (else the env draws one).
         """
 
         super().reset(seed=seed)
         if self.trials.imperfect is not None:  # each episode a re-calibrated cell (realistic world)
-            self.cell_seed = int(self.np_random.integers(2**31))
+            chosen = (options or {}).get("cell_seed")
+            self.cell_seed = int(self.np_random.integers(2**31)) if chosen is None else int(chosen)
             self.trials.imperfect.redraw(self.cell_seed)
         self._stop_align()
         given = (options or {}).get("start_mm")
@@ -262,9 +264,9 @@ def evaluate_sim(
 ) -> dict[str, Any]:
     """Run ``act`` (obs -> raw env action, deterministic) from each start offset (mm); summarise.
 
-    ``seed``: start ``i`` runs in the cell drawn from ``(seed, i)`` (a realistic world's
-    re-calibration), so two policies evaluated with the same seed meet the same cells; None:
-    the env's own draws.
+    ``seed``: start ``i`` runs in the cell :func:`~taskctl.training.trials.cell_seed` gives
+    ``(seed, i)`` (a realistic world's re-calibration, eval align's cell for that start), so two
+    policies evaluated with the same seed meet the same cells; None: the env's own draws.
 
     Returns a JSON-able dict: ``success_rate``, ``n_starts``, ``n_success``, ``mean_steps``
     and ``mean_sim_time_s`` over successes (None if none), ``outcomes`` (counts) and
@@ -274,9 +276,9 @@ def evaluate_sim(
     """
     trials: list[dict[str, Any]] = []
     for i, s in enumerate(starts_mm):
-        cell = None if seed is None else int(np.random.default_rng([seed, i]).integers(2**31))
+        options = {"start_mm": (float(s[0]), float(s[1])), "cell_seed": None if seed is None else cell_seed(seed, i)}
         try:
-            obs, info = env.reset(seed=cell, options={"start_mm": (float(s[0]), float(s[1]))})
+            obs, info = env.reset(options=options)
         except MotionError as exc:  # e.g. a force spike above the approach's limit: a failed trial
             trials.append({"start_mm": [round(float(s[0]), 4), round(float(s[1]), 4)], "success": False,
                            "steps": 0, "sim_time_s": None, "outcome": "approach_failed", "note": str(exc)})

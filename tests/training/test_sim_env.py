@@ -78,6 +78,7 @@ def test_a_seeded_evaluation_meets_the_same_cells_and_the_episode_gets_its_own_b
     (the fine-tune's parent and its child meet the same cells); a training env sharing the cell
     redraws its episode's own calibration after such an evaluation."""
     from taskctl.training.sim_env import evaluate_sim
+    from taskctl.training.trials import cell_seed
 
     cells = env.trials.imperfect
     assert cells is not None and env.trials.world == "realistic"
@@ -91,6 +92,7 @@ def test_a_seeded_evaluation_meets_the_same_cells_and_the_episode_gets_its_own_b
     env.reset(seed=99)  # the env's own draws in between
     again = evaluate_sim(env, lambda _obs: left, starts, seed=11)
     assert first["trials"] == again["trials"] and cells.imperfections() == drawn != own
+    assert env.cell_seed == cell_seed(11, 1)  # eval align's cell for the same seed and start
     other.redraw_cell()
     assert cells.imperfections() == own
 
@@ -243,7 +245,7 @@ def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -
 
 def test_a_feeling_dqn_parent_fine_tunes_with_its_own_n_step_targets(tmp_path: Path) -> None:
     """``dqn.n_steps`` reaches the fine-tune's replay buffer (the feeling DQN's dict observations
-    need the n-step dict buffer), with the parent's weights in both Q-networks."""
+    need the n-step dict buffer), with the config's gamma."""
     import dataclasses
 
     from stable_baselines3.common.env_util import make_vec_env
