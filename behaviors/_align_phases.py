@@ -67,6 +67,7 @@ class Run:
     found_by: str | None = None  # the search phase in force at the drop (see Align.attribution)
     found_while_yielding: bool = False  # the drop came while yielding to the peg's edge
     recoveries: int = 0  # times the gear slid off the peg's edge and was set back on it
+    revisits_avoided: int = 0  # policy steps that took a DQN's next-best action (AlignParams.avoid_revisits)
 
     def attribution(self, spiral: bool) -> dict[str, object]:
         """Who found the hole, and what it took (for the evaluations' per-trial records).
@@ -76,7 +77,8 @@ class Run:
         """
         return {"found_by": self.found_by, "found_while_yielding": self.found_while_yielding,
                 "policy_steps": 0 if spiral else self.steps, "spiral_mm": self.steps if spiral else 0,
-                "local_searches": self.local_searches, "yields": self.yields, "recoveries": self.recoveries}
+                "local_searches": self.local_searches, "yields": self.yields, "recoveries": self.recoveries,
+                "revisits_avoided": self.revisits_avoided}
 
     def record(self, pt: Point) -> None:
         """Append ``pt`` to the path unless it is within 10 um of the last point."""
@@ -114,17 +116,22 @@ class PolicyWalk:
     reading: Wrench | None = None  # the last touch's own reading (tared, averaged), when it took one
     step_schedule: StepSchedule | None = None  # AlignParams.step_decay's schedule, made at the first offset
     moved_from: Point | None = None  # where the latest policy step (or local spiral) began
+    commanded: list[Point] = field(default_factory=list)  # the servo targets of the policy's steps (avoid_revisits)
 
     @property
     def gain(self) -> float:
         """The schedule's factor on the policy's offsets now."""
         return self.step_schedule.gain if self.step_schedule is not None else 1.0
 
-    def schedule(self, offset: Point, decay: float, floor: float) -> Point:
-        """The policy's ``offset`` through the step-size schedule (:class:`StepSchedule`)."""
+    def schedule_of(self, decay: float, floor: float) -> StepSchedule:
+        """The step-size schedule (:class:`StepSchedule`), made at its first use."""
         if self.step_schedule is None:
             self.step_schedule = StepSchedule(decay, floor)
-        return self.step_schedule(offset)
+        return self.step_schedule
+
+    def schedule(self, offset: Point, decay: float, floor: float) -> Point:
+        """The policy's ``offset`` through the step-size schedule."""
+        return self.schedule_of(decay, floor)(offset)
 
     def at_rest(self, settled: bool, now: float, settle: float) -> bool:
         """Whether the arm has been settled for ``settle`` s (a moving arm restarts the wait)."""

@@ -73,11 +73,11 @@ from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
 from taskctl.config import positive
-from taskctl.errors import MotionError
+from taskctl.errors import ConfigError, MotionError
 from taskctl.models import resolve
 from taskctl.motion.servo import CartesianServo
 from taskctl.motion.touch import Touch, TouchParams, TouchPhase
-from taskctl.policy.actions import DEFAULT_STEP_FLOOR
+from taskctl.policy.actions import DEFAULT_STEP_FLOOR, pick_unvisited
 from taskctl.policy.observation import preprocess, wrench_features
 from taskctl.policy.spiral import SpiralSearch
 from taskctl.policy.weights import AlignPolicy, load_policy
@@ -128,6 +128,11 @@ class AlignParams:
     # own step (0.3-0.8 mm around the axis for 60 steps: the realistic policy-only failures) converges
     step_decay: float = positive(1.0)
     step_min_gain: float = positive(DEFAULT_STEP_FLOOR)
+    # a DQN's step whose best action would return the gear to a point it was sent to before
+    # (within 0.02 mm) takes its best action that does not (taskctl.policy.actions.pick_unvisited):
+    # a greedy policy without memory that comes back sees what it saw and repeats its cycle.
+    # Its own values choose; counted per run as revisits_avoided. False = the greedy policy
+    avoid_revisits: bool = False  # a DQN sent back to a point takes its best action that goes on
     # the lift and the set-down to 0.1 mm above the resting height; the press that meets the peg
     # keeps the servo's 3 mm/s, as the record was taken. 10 mm/s: a touch 0.51 -> 0.42 s, the
     # same readings (seed 31's first 30 starts, policy only: 30 / 30 either way, 6.27 -> 5.38 s)
@@ -214,6 +219,11 @@ class Align(RobotLeaf):
         super().setup(**kwargs)
         if self.p.method != "spiral" and self.agent_obs_shape is None:
             self.policy = load_align_policy(self.p.policy or f"models/policies/{self.p.method}", self.models)
+        if self.p.avoid_revisits and (self.policy is None or self.policy.algo != "dqn"):
+            what = ("an outside agent's steps" if self.agent_obs_shape is not None else
+                    "the spiral" if self.policy is None else f"a {self.policy.algo} policy")
+            raise ConfigError(f"Align {self.name!r}: avoid_revisits ranks a DQN's actions by their values; "
+                              f"it does not apply to {what} (method: dqn, or avoid_revisits: false)")
 
     # -- decisions from outside ------------------------------------------------------------
     @property
@@ -447,6 +457,8 @@ class Align(RobotLeaf):
         offset = self._decide(frame.rgb, r)
         if offset is None:  # waiting for an outside answer: this tick commands nothing
             return Status.RUNNING
+        if self.p.avoid_revisits:
+            walk.commanded.append((servo.target_x, servo.target_y))
         dx, dy = walk.schedule(offset, self.p.step_decay, self.p.step_min_gain)
         self.run.steps += 1
         here = self._here()
@@ -482,7 +494,14 @@ class Align(RobotLeaf):
             force, torque = (r.force, r.torque) if w is None else (w.force, w.torque)
             assert torque is not None
             obs = {"image": image, "wrench": wrench_features(force, torque)}
-        if self.policy is not None:
+        if self.policy is not None and self.p.avoid_revisits:
+            ranked = np.clip(self.policy.ranked_offsets(obs), -self.p.max_offset, self.p.max_offset)
+            walk = self._walk
+            k = pick_unvisited(ranked, (self._servo.target_x, self._servo.target_y), walk.commanded,
+                               walk.schedule_of(self.p.step_decay, self.p.step_min_gain))
+            self.run.revisits_avoided += k > 0
+            raw = ranked[k]
+        elif self.policy is not None:
             raw = self.policy.predict(obs)
         elif self._answer is not None:
             raw, self._answer = np.array(self._answer, dtype=np.float64), None

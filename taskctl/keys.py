@@ -47,7 +47,9 @@ ALIGN_ATTRIBUTION = "/align/attribution"
 """dict: who found the hole (``found_by``: ``policy``, ``local_search`` or ``spiral``; ``None``
 when nothing did), ``found_while_yielding``, ``policy_steps`` (0 for the spiral method, whose
 travel is ``spiral_mm``), ``local_searches``, ``yields``, ``recoveries`` (slides off the peg's
-edge set back onto its top: a hole found after one is ``local_search``'s)."""
+edge set back onto its top: a hole found after one is ``local_search``'s), ``revisits_avoided``
+(a DQN's steps that took its next-best action, ``AlignParams.avoid_revisits``; the hole is still
+the policy's: its own values chose)."""
 
 GEAR_Z_BLOCK = "/lower/block_height"
 """float, m, frame W: tool height at which the lowered gear stopped on the mounted gear's teeth."""

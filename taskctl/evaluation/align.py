@@ -53,7 +53,9 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
         if t["success"]:
             key = str(t.get("found_by"))
             found[key] = found.get(key, 0) + 1
+    avoided = [int(t.get("revisits_avoided", 0)) for t in trials]
     return {"method": method, "starts": len(trials), "found_by": found,
+            "revisits_avoided": {"steps": sum(avoided), "trials": sum(a > 0 for a in avoided)},
             "success_rate": round(n_ok / max(len(trials), 1), 4),
             "success_ci95": [round(ci[0], 4), round(ci[1], 4)],
             "ats_measured": round(float(np.mean(measured)), 4) if measured else None,
@@ -116,8 +118,8 @@ def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
     return out
 
 
-#: The Align parameters the offline env replays (its step schedule); the others act in the sim.
-OFFLINE_ALIGN_KEYS = ("step_decay", "step_min_gain")
+#: The Align parameters the offline env replays (its step schedule, a DQN's revisit rule); the others act in the sim.
+OFFLINE_ALIGN_KEYS = ("step_decay", "step_min_gain", "avoid_revisits")
 
 
 def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, grid: str,
@@ -141,9 +143,14 @@ def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, 
                               f"{'has no touch record' if not g.touched else 'reads the image alone'}; a feeling "
                               "policy is evaluated on a touch record (`taskctl sample --config configs/sample_touch.yaml`)")
         starts_m = touch_starts(g, starts, seed)  # held out: drawn off the nodes
-        tres = evaluate_touch(pol, g, starts=starts_m, step_decay=params.step_decay, step_min_gain=params.step_min_gain)
+        if params.avoid_revisits and pol.algo != "dqn":
+            raise ConfigError(f"eval align --offline --set Align.avoid_revisits: ranks a DQN's actions; "
+                              f"this is a {pol.algo} policy")
+        tres = evaluate_touch(pol, g, starts=starts_m, step_decay=params.step_decay, step_min_gain=params.step_min_gain,
+                              avoid_revisits=params.avoid_revisits)
         return {"method": method, "mode": "offline", "starts": len(starts_m), "seed": seed, "held_out": True,
                 "step_decay": params.step_decay, "step_min_gain": params.step_min_gain,
+                "avoid_revisits": params.avoid_revisits,
                 "success_rate": tres["success_rate"], "mean_steps": tres["mean_steps"], "ats": tres["ats"],
                 "success_ci95": list(wilson_interval(tres["n_success"], tres["n_starts"])), "offline": tres}
     if over:

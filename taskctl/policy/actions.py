@@ -15,6 +15,7 @@ offsets, shared with the offline evaluation that scores a policy as it is deploy
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -82,9 +83,41 @@ class StepSchedule:
         self.gain = 1.0
         self.last: tuple[float, float] | None = None  # the policy's previous offset, before the factor
 
+    def _gain_after(self, offset: tuple[float, float]) -> float:
+        prev = self.last
+        if self.decay < 1.0 and prev is not None and offset[0] * prev[0] + offset[1] * prev[1] < 0.0:
+            return max(self.floor, self.gain * self.decay)
+        return self.gain
+
+    def peek(self, offset: tuple[float, float]) -> tuple[float, float]:
+        """What :meth:`__call__` would return for ``offset``, leaving the schedule as it is."""
+        g = self._gain_after(offset)
+        return offset[0] * g, offset[1] * g
+
     def __call__(self, offset: tuple[float, float]) -> tuple[float, float]:
         """``offset`` (m) times the factor, after this offset's reversal (if it is one) shrank it."""
-        prev, self.last = self.last, (float(offset[0]), float(offset[1]))
-        if self.decay < 1.0 and prev is not None and offset[0] * prev[0] + offset[1] * prev[1] < 0.0:
-            self.gain = max(self.floor, self.gain * self.decay)
+        self.gain = self._gain_after(offset)
+        self.last = (float(offset[0]), float(offset[1]))
         return offset[0] * self.gain, offset[1] * self.gain
+
+
+#: m: a discrete policy's scheduled move "returns" when it lands this near a point it was at
+#: (its moves are multiples of 0.06 mm at the schedule's floor: far above this)
+REVISIT_TOL = 2e-5
+
+
+def pick_unvisited(ranked: np.ndarray, here: tuple[float, float], visited: Sequence[tuple[float, float]],
+                   schedule: StepSchedule, within: float = REVISIT_TOL) -> int:
+    """Align's ``avoid_revisits`` rule: the index of the first of a discrete policy's offsets
+    ``ranked`` (K, 2) m, best value first, whose move through ``schedule`` lands farther than
+    ``within`` from every point of ``visited`` (the points the walk was at, ``here`` included);
+    0 (the policy's best) when each of them returns. A greedy policy without memory that comes
+    back to a point sees what it saw there and repeats its cycle; its next-best action goes on
+    from there instead."""
+    pts = np.asarray([*visited, here], dtype=np.float64).reshape(-1, 2)
+    for k, off in enumerate(np.asarray(ranked, dtype=np.float64).reshape(-1, 2)):
+        dx, dy = schedule.peek((float(off[0]), float(off[1])))
+        land = np.array([here[0] + dx, here[1] + dy])
+        if float(np.min(np.hypot(*(pts - land).T))) > within:
+            return k
+    return 0

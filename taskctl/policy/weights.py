@@ -295,6 +295,20 @@ class AlignPolicy:
             return np.asarray(self.offsets[np.asarray(actions, dtype=np.int64)], dtype=np.float64)
         return np.asarray(actions, dtype=np.float64).reshape(-1, 2) * self.max_step
 
+    @torch.inference_mode()
+    def ranked_offsets_batch(self, obs: Obs) -> np.ndarray:
+        """(N, K, 2) metres: a DQN's K offsets for each observation, highest Q-value first
+        (Align's ``avoid_revisits`` takes the first that does not return to a visited point)."""
+        if self.algo != "dqn":
+            raise ModelError(f"a {self.algo} policy has no ranking of its actions; only a DQN (discrete) has one")
+        q = self.net(*self._tensors(obs, batched=True)).numpy()
+        order = np.argsort(-q, axis=1, kind="stable")
+        return np.asarray(self.offsets[order], dtype=np.float64)
+
+    def ranked_offsets(self, obs: Obs) -> np.ndarray:
+        """(K, 2) metres: a DQN's offsets for one observation, highest Q-value first."""
+        return self.ranked_offsets_batch(self._one(obs))[0]
+
     def predict_batch(self, obs: Obs, deterministic: bool = True) -> np.ndarray:
         """(N, 2) offsets in metres for a batch of observations."""
         return self.offsets_of(self.actions_batch(obs, deterministic))

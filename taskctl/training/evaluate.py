@@ -69,7 +69,7 @@ def lockstep(solved: np.ndarray, predictor: Any, observe: Callable[[np.ndarray],
 
     ``solved``: episodes already successful at their start; ``observe(idx)`` gives the batch of
     observations of the active episodes ``idx``; ``advance(i, offset)`` applies episode ``i``'s
-    offset (m) and says ``"out"`` (it ended in failure), ``"success"`` or None (it goes on).
+    offset (m; a predictor that ranks its actions gives (N, K, 2) and ``advance`` its (K, 2)) and says ``"out"`` (it ended in failure), ``"success"`` or None (it goes on).
     Returns the boolean ``success`` and ``out`` arrays and the steps each episode took.
     """
     n = len(solved)
@@ -82,8 +82,8 @@ def lockstep(solved: np.ndarray, predictor: Any, observe: Callable[[np.ndarray],
             break
         for lo in range(0, active.size, batch_size):
             idx = active[lo: lo + batch_size]
-            offsets = np.asarray(predictor.predict_batch(observe(idx), deterministic=True),
-                                 dtype=np.float64).reshape(-1, 2)
+            offsets = np.asarray(predictor.predict_batch(observe(idx), deterministic=True), dtype=np.float64)
+            offsets = offsets.reshape(len(idx), -1, 2) if offsets.ndim == 3 else offsets.reshape(-1, 2)
             for i, d in zip(idx, offsets, strict=True):
                 steps[i] += 1
                 outcome = advance(int(i), d)

@@ -54,6 +54,7 @@ from taskctl.policy.actions import (
     StepSchedule,
     action_to_offset,
     discrete_offsets,
+    pick_unvisited,
 )
 from taskctl.policy.observation import WRENCH_DIM, WRENCH_SCALE, wrench_features
 from taskctl.training.evaluate import episode_counts, lockstep
@@ -299,12 +300,15 @@ def touch_starts(grid: GridData, n: int, seed: int) -> np.ndarray:
 
 def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[float]] | np.ndarray,
                    max_steps: int = DEFAULT_MAX_STEPS, play: float = PLAY, batch_size: int = 512,
-                   step_decay: float = 1.0, step_min_gain: float = DEFAULT_STEP_FLOOR) -> dict[str, Any]:
+                   step_decay: float = 1.0, step_min_gain: float = DEFAULT_STEP_FLOOR,
+                   avoid_revisits: bool = False) -> dict[str, Any]:
     """Deterministic episodes from ``starts`` (m) in lock-step with batched inference.
 
     ``step_decay`` < 1 moves each episode by its offsets through Align's step-size schedule
     (:class:`~taskctl.policy.actions.StepSchedule`, down to ``step_min_gain``): the policy as it
-    is deployed; 1 = its offsets as they are.
+    is deployed; 1 = its offsets as they are. ``avoid_revisits`` (a DQN: ``predictor`` has
+    ``ranked_offsets_batch``) takes, as Align's rule of that name does, the policy's best offset
+    that does not return to a point the episode was at (:func:`~taskctl.policy.actions.pick_unvisited`).
 
     ``predictor.predict_batch({"image": (N, H, W, 3), "wrench": (N, 6)})`` -> (N, 2) offsets (m).
     Returns ``success_rate``, ``n_starts``, ``n_success``, ``n_out_of_bounds``, ``n_timeout``,
@@ -323,7 +327,14 @@ def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[
         obs = [rec.observe(xy[i]) for i in idx]
         return {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
 
+    class Ranked:
+        def predict_batch(self, obs: Any, deterministic: bool = True) -> np.ndarray:
+            return np.asarray(predictor.ranked_offsets_batch(obs))
+
     def advance(i: int, d: np.ndarray) -> str | None:
+        if d.ndim == 2:  # ranked (avoid_revisits)
+            here = (float(xy[i][0]), float(xy[i][1]))
+            d = d[pick_unvisited(d, here, paths[i], schedules[i])]
         new = xy[i] + schedules[i]((float(d[0]), float(d[1])))
         if not rec.inside(new) or rec.missed(new):
             return "out"
@@ -332,7 +343,10 @@ def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[
         return "success" if rec.success(new) else None
 
     solved = np.array([rec.success(p) for p in xy], dtype=bool)
-    success, out, steps = lockstep(solved, predictor, observe, advance, max_steps=max_steps, batch_size=batch_size)
+    if avoid_revisits and not hasattr(predictor, "ranked_offsets_batch"):
+        raise ValueError("evaluate_touch: avoid_revisits needs a policy that ranks its actions (a DQN)")
+    pred = Ranked() if avoid_revisits else predictor
+    success, out, steps = lockstep(solved, pred, observe, advance, max_steps=max_steps, batch_size=batch_size)
     hole = (float(rec.hole[0]), float(rec.hole[1]))
     trials: list[dict[str, Any]] = [{"success": bool(success[i]), "path_xy": paths[i], "target_xy": hole}
                                     for i in range(n)]

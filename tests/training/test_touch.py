@@ -322,3 +322,7 @@ def test_eval_align_offline_scores_a_feeling_policy_through_aligns_step_schedule
     assert main(["eval", "align", "--method", "ppo", "--policy", str(res.out_dir), "--offline", "--grid",
                  str(grid_path), "--set", "Align.step_decay=1.5"]) == 2
     assert "step_decay" in capsys.readouterr().err
+    assert main(["eval", "align", "--method", "ppo", "--policy", str(res.out_dir), "--offline", "--grid",
+                 str(grid_path), "--set", "Align.avoid_revisits=true"]) == 2
+    err = capsys.readouterr().err
+    assert "avoid_revisits" in err and "ppo policy" in err and "Traceback" not in err
