@@ -107,9 +107,11 @@ def test_policy_only_rows_attribution_and_kept_parent() -> None:
     assert args.align_overrides("ppo_policy_only") == {"local_search": False} and args.align_overrides("ppo") == {}
     schedule = {"step_decay": 0.7, "step_min_gain": 0.3}  # the feeling policies' rows run with their step schedule
     assert args.align_overrides("ppo_touch_policy_only") == {**schedule, "local_search": False}
-    # the feeling DQN was trained and chosen scored through it (configs/train/dqn_touch.yaml)
-    assert args.align_overrides("dqn_touch_policy_only") == {**schedule, "local_search": False}
-    assert args.align_overrides("dqn_touch") == schedule
+    # the feeling DQN was trained and chosen scored through it (configs/train/dqn_touch.yaml),
+    # and runs with the revisit rule
+    dqn = {**schedule, "avoid_revisits": True}
+    assert args.align_overrides("dqn_touch_policy_only") == {**dqn, "local_search": False}
+    assert args.align_overrides("dqn_touch") == dqn
     assert PaperArgs(align_set=("Align.step_decay=1.0",)).align_overrides("ppo_touch") == {**schedule, "step_decay": 1.0}
     assert "policy_only" in args.header() and "world" in args.header()
     res = aggregate(args, {record_key(r): r for r in recs}, {"ppo": "a", "ppo_finetuned": "a"}, {},
@@ -348,6 +350,23 @@ def test_resume_after_interruption(serial_run: Path, tmp_path: Path) -> None:
     assert again["runs"]["this_call"] == 0
 
 
+def test_a_rows_changed_align_settings_rerun_that_row_alone(serial_run: Path, tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """A method's Align settings (METHOD_ALIGN) are part of its trials' identity: after they
+    change, a resume reruns that method's rows and keeps the others' records."""
+    from taskctl.evaluation.paper import tasks
+
+    (tmp_path / "trials.jsonl").write_text((serial_run / "trials.jsonl").read_text())
+    assert run_paper(SMALL, tmp_path, workers=1, progress=False, figures=False)["runs"]["this_call"] == 0
+    monkeypatch.setitem(tasks.METHOD_ALIGN, "ppo", {"step_decay": 0.7})
+    res = run_paper(SMALL, tmp_path, workers=1, progress=False, figures=False)
+    assert res["complete"] and res["runs"]["this_call"] == 4  # ppo policy only and assisted, 2 starts each
+    recs = [json.loads(ln) for ln in (tmp_path / "trials.jsonl").read_text().splitlines()[1:]]
+    latest = {record_key(r): r for r in recs}
+    assert all(r["align"]["step_decay"] == 0.7 for k, r in latest.items() if k[1].startswith("ppo"))
+    assert all("step_decay" not in r["align"] for k, r in latest.items() if k[1] == "spiral")
+
+
 def test_a_dead_worker_is_an_error_not_a_hang() -> None:
     tasks = [{"index": i} for i in range(4)]
     with pytest.raises(RunError, match="a worker process died.*rerun the same command to resume"):
@@ -434,3 +453,15 @@ def test_the_feeling_dqn_rows_run_the_schedule_it_was_chosen_through() -> None:
 
     conf = cfg.load(TrainConfig, Path(__file__).resolve().parents[2] / "configs/train/dqn_touch.yaml")
     assert {"step_decay": conf.env.eval_step_decay, "step_min_gain": conf.env.eval_step_min_gain} == FEELING_SCHEDULE
+
+
+def test_the_report_names_the_rows_run_with_the_revisit_rule_and_its_count() -> None:
+    from taskctl.evaluation.paper.report import revisit_words
+
+    rows = {"dqn_touch_policy_only": {"label": "Feeling DQN, policy only", "n": 100,
+                                      "align": {"avoid_revisits": True}, "revisits_avoided": {"steps": 61, "trials": 21}},
+            "ppo_touch": {"label": "Feeling PPO", "n": 100, "align": {"step_decay": 0.7},
+                          "revisits_avoided": {"steps": 0, "trials": 0}}}
+    words = revisit_words({"methods": rows})
+    assert words is not None and "Feeling DQN, policy only: 61 steps in 21 trials" in words and "PPO" not in words
+    assert revisit_words({"methods": {"ppo_touch": rows["ppo_touch"]}}) is None

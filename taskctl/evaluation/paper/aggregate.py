@@ -107,6 +107,7 @@ def _method_summary(row: str, recs: list[dict[str, Any]]) -> dict[str, Any]:
         "time_success_s": _mean([t["time_s"] for t in trials if t["success"]]),
         "wall_s_mean": round(float(np.mean([r["result"].get("wall_s", 0.0) for r in recs])), 3),
         "stopped_slid_off": sum(bool(t.get("stopped")) for t in trials),
+        "revisits_avoided": s["revisits_avoided"],
         # where the failures that ran out of policy steps ended: the last set-point's distance to the axis
         "step_limit_end_mm_median": _median([float(np.hypot(*t["path_mm"][-1])) for t in trials
                                              if not t["success"] and t["path_mm"]
@@ -228,7 +229,8 @@ def aggregate(args: PaperArgs, records: Mapping[RecordKey, dict[str, Any]], avai
                                    "reason": f"the fine-tune kept its parent (tensors identical to "
                                              f"{LABELS[kept[m]]}'s): see that row"}
         elif by.get((row, "")):
-            methods[row] = {**_method_summary(row, by[(row, "")]), "policy_id": available[m]}
+            methods[row] = {**_method_summary(row, by[(row, "")]), "policy_id": available[m],
+                            "align": args.align_overrides(row)}
         else:
             methods[row] = head | {"available": True, "n": 0, "reason": "no trial finished yet"}
     return {"paper": PAPER, "arguments": args.header(), "world": args.world, "methods": methods,

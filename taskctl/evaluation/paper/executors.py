@@ -87,8 +87,8 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
         result, setup_s = _align_trial(task)
     result["wall_s"] = round(time.perf_counter() - wall0, 3)
     result["setup_s"] = round(setup_s, 3)
-    return {k: task[k] for k in ("kind", "method", "perturb", "index", "start_mm", "seed", "policy_id")} | {
-        "result": result}
+    ident = ("kind", "method", "perturb", "index", "start_mm", "seed", "policy_id", "align")
+    return {k: task[k] for k in ident if k in task} | {"result": result}
 
 
 def _align_trial(task: Mapping[str, Any]) -> tuple[dict[str, Any], float]:

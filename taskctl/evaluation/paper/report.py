@@ -124,6 +124,18 @@ def local_search_words(align_set: list[str] | None = None) -> str:
             "drop stay: they are the arm's and the check's, not a search).")
 
 
+def revisit_words(results: Mapping[str, Any]) -> str | None:
+    """Which rows ran with Align's revisit rule (``avoid_revisits``), and how often it chose."""
+    rows = [(s["label"], s.get("revisits_avoided") or {}) for s in results["methods"].values()
+            if (s.get("align") or {}).get("avoid_revisits") and s.get("n")]
+    if not rows:
+        return None
+    each = "; ".join(f"{label}: {r.get('steps', 0)} steps in {r.get('trials', 0)} trials" for label, r in rows)
+    return ("Rows with Align's revisit rule (`avoid_revisits`): where the DQN's best action would send the gear "
+            "back to a point it was at, it takes its best action that does not (its own values choose, so a hole "
+            f"found so is the policy's; without the rule it repeats its cycle until its steps run out): {each}.")
+
+
 def _stage2(results: Mapping[str, Any]) -> list[str]:
     return ["## Stage 2 (alignment) from random starts", "", *stage2_rows(results), "",
             "SR: success rate with its Wilson 95 % interval. Times: simulated seconds of Align; failures count the "
@@ -136,7 +148,8 @@ def _stage2(results: Mapping[str, Any]) -> list[str]:
             "over the successes. Local-search share: the measured travel in local-search phases over all measured "
             "travel (every trial). Slid off: failures stopped at once because the gear had left the peg top (the "
             "simulator's truth, read by the evaluation only), in the rows whose Align does not recover from there "
-            "(policy only, the spiral); an assisted policy row is not stopped: its safety net sets the gear back.", "", local_search_words(results["arguments"].get("align_set")), ""]
+            "(policy only, the spiral); an assisted policy row is not stopped: its safety net sets the gear back.", "", local_search_words(results["arguments"].get("align_set")), "",
+            *([w, ""] if (w := revisit_words(results)) else [])]
 
 
 def _pipeline(pipe: Mapping[str, Any]) -> list[str]:

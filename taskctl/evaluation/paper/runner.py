@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,12 @@ def _availability(methods: tuple[str, ...]) -> tuple[dict[str, str], dict[str, s
     return available, unavailable
 
 
+def _same_run(rec: Mapping[str, Any], task: Mapping[str, Any]) -> bool:
+    """Whether a logged record is ``task``'s run: the same weights and, for a trial, the same
+    Align settings (its method's and ``--set``'s; a record without them predates them: rerun)."""
+    return rec.get("policy_id") == task["policy_id"] and (task["kind"] != "trial" or rec.get("align") == task["align"])
+
+
 def _run_missing(todo: list[dict[str, Any]], records: dict[RecordKey, dict[str, Any]], log_path: Path, total: int,
                  workers: int, backend: str, ray_address: str | None, progress: bool, rid: str) -> None:
     """Run ``todo``, appending each record to the log and to ``records`` as it finishes."""
@@ -94,7 +101,7 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
     done = open_log(log_path, args.header(), fresh)
     tasks = build_tasks(args, {m: pid for m, pid in available.items() if m not in kept})
     wanted = {record_key(t): t for t in tasks}
-    records = {k: r for k, r in done.items() if k in wanted and r.get("policy_id") == wanted[k]["policy_id"]}
+    records = {k: r for k, r in done.items() if k in wanted and _same_run(r, wanted[k])}
     todo = [t for t in tasks if record_key(t) not in records]
     if max_trials is not None:
         todo = todo[:max_trials]

@@ -43,8 +43,11 @@ METHODS: dict[str, tuple[str, str | None]] = {
 #: 0.3 of them; README, "Policies that feel": the ablation without it): both were trained and
 #: chosen scored through it (their configs' env.eval_step_decay / eval_step_min_gain).
 FEELING_SCHEDULE: dict[str, Any] = {"step_decay": 0.7, "step_min_gain": 0.3}
-#: Method name -> the AlignParams its rows run with (before ``--set``).
-METHOD_ALIGN: dict[str, dict[str, Any]] = {"ppo_touch": FEELING_SCHEDULE, "dqn_touch": FEELING_SCHEDULE}
+#: Method name -> the AlignParams its rows run with (before ``--set``). The feeling DQN's also
+#: take its next-best action where its best returns to a point it was at (``avoid_revisits``;
+#: docs/results/dqn_touch/: greedy, it cycles there until its steps run out).
+METHOD_ALIGN: dict[str, dict[str, Any]] = {"ppo_touch": FEELING_SCHEDULE,
+                                           "dqn_touch": {**FEELING_SCHEDULE, "avoid_revisits": True}}
 LABELS = {"spiral": "Spiral search", "dqn": "Offline DQN", "ppo": "Offline PPO",
           "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO",
           "dqn_touch": "Feeling DQN (image + wrench)", "ppo_touch": "Feeling PPO (image + wrench)"}
