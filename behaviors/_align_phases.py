@@ -117,6 +117,9 @@ class PolicyWalk:
     step_schedule: StepSchedule | None = None  # AlignParams.step_decay's schedule, made at the first offset
     moved_from: Point | None = None  # where the latest policy step (or local spiral) began
     commanded: list[Point] = field(default_factory=list)  # the servo targets of the policy's steps (avoid_revisits)
+    # where the policy's best action would have sent the gear back to, when avoid_revisits took
+    # another: for the local search that is a return (a stall), as it would have been without the rule
+    wanted_back: Point | None = None
 
     @property
     def gain(self) -> float:

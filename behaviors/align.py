@@ -131,7 +131,8 @@ class AlignParams:
     # a DQN's step whose best action would return the gear to a point it was sent to before
     # (within 0.02 mm) takes its best action that does not (taskctl.policy.actions.pick_unvisited):
     # a greedy policy without memory that comes back sees what it saw and repeats its cycle.
-    # Its own values choose; counted per run as revisits_avoided. False = the greedy policy
+    # Its own values choose; counted per run as revisits_avoided. For the local search (assisted)
+    # such a step still counts as a return to a visited point. False = the greedy policy
     avoid_revisits: bool = False  # a DQN sent back to a point takes its best action that goes on
     # the lift and the set-down to 0.1 mm above the resting height; the press that meets the peg
     # keeps the servo's 3 mm/s, as the record was taken. 10 mm/s: a touch 0.51 -> 0.42 s, the
@@ -463,9 +464,13 @@ class Align(RobotLeaf):
         self.run.steps += 1
         here = self._here()
         feels = self.feels
-        first = walk.returned_to(here, within=self.p.fine_arrive_tol if feels else 0.4e-3)
+        within = self.p.fine_arrive_tol if feels else 0.4e-3
+        first = walk.returned_to(here, within=within)
+        back, walk.wanted_back = walk.wanted_back, None
+        if first is None and back is not None:  # the rule kept the policy from returning: still a stall
+            first = walk.returned_to(back, within=max(within, 1e-4))
         arrive = self.p.fine_arrive_tol if feels else self.p.arrive_tol
-        if self.p.local_search and (math.hypot(dx, dy) < arrive or first is not None):
+        if self.p.local_search and (math.hypot(dx, dy) < arrive or first is not None or back is not None):
             walk.stalls += 1
             if walk.stalls >= self.p.local_patience:
                 self._begin_local_spiral(here, first, r.now)
@@ -500,6 +505,10 @@ class Align(RobotLeaf):
             k = pick_unvisited(ranked, (self._servo.target_x, self._servo.target_y), walk.commanded,
                                walk.schedule_of(self.p.step_decay, self.p.step_min_gain))
             self.run.revisits_avoided += k > 0
+            if k > 0:
+                gx, gy = walk.schedule_of(self.p.step_decay, self.p.step_min_gain).peek((float(ranked[0][0]),
+                                                                                         float(ranked[0][1])))
+                walk.wanted_back = (self._servo.target_x + gx, self._servo.target_y + gy)
             raw = ranked[k]
         elif self.policy is not None:
             raw = self.policy.predict(obs)

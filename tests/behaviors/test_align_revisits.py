@@ -81,6 +81,26 @@ def test_a_dqn_sent_back_takes_its_next_best_action_in_the_sim(trials: AlignTria
     assert align.attribution()["revisits_avoided"] == 2
 
 
+def test_assisted_a_step_the_rule_kept_from_returning_is_still_a_stall(trials: AlignTrials, feeling_dqn: Path) -> None:
+    """The local search begins where the policy cycles: a return the rule avoided counts as one."""
+    assert trials.approach((3.0, 0.0)) is None
+    pol = load_policy(feeling_dqn)
+    calls: list[int] = []
+
+    def ranked(obs: object) -> np.ndarray:
+        calls.append(1)
+        out = np.zeros((len(pol.offsets), 2))
+        out[0, 0], out[1, 1] = (MM if len(calls) % 2 else -MM), MM
+        return out
+
+    pol.ranked_offsets = ranked  # type: ignore[method-assign]
+    align = Align("Align", AlignParams(method="dqn", policy=str(feeling_dqn), local_search=True, local_patience=1,
+                                       max_steps=2, avoid_revisits=True))
+    setup = {"robot": trials.robot, "models": {f"policy:{feeling_dqn}": pol}}
+    run_tree(align, trials.system, max_sim_time=15, setup_kwargs=setup, settle_s=0.0)
+    assert align.run.revisits_avoided >= 1 and align.run.local_searches >= 1
+
+
 @pytest.mark.parametrize("method", ["ppo", "spiral"])
 def test_the_rule_is_refused_for_a_policy_without_a_ranking(trials: AlignTrials, method: str) -> None:
     align = Align("Align", AlignParams(method=method, avoid_revisits=True))
