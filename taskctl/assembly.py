@@ -186,7 +186,10 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
          models: dict[str, Any] | None, system_hook: Callable[[Any], None] | None,
          stop: signals.StopFlag, console: Console | None = None, timing: WallSplit | None = None) -> dict[str, Any]:
     cfg = loaded.cfg
-    py_trees.blackboard.Blackboard.unset(keys.ALIGN_ATTRIBUTION)  # no record from an earlier run in this process
+    # a run starts from an empty blackboard: nothing from an earlier run or an evaluation's cell in
+    # this process (eval paper's workers: a cell's grasp left /grasp/* keys that changed the next
+    # pipeline run's grasp, 2.9 s -> 4.5 s, and what followed)
+    py_trees.blackboard.Blackboard.clear()
     root = load_tree(loaded.task_path, loaded.tree_overrides)
     settings = backend_settings(loaded, gui)
     prov = provenance(config_path=loaded.path, task_path=loaded.task_path, config_overrides=loaded.overrides,

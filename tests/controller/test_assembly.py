@@ -107,3 +107,18 @@ def test_bad_run_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
         assert len(err.splitlines()) == 1 and needle in err, err
     assert main(["run", str(tmp_path / "missing.yaml")]) == 2
     assert "file not found" in capsys.readouterr().err
+
+
+def test_a_run_starts_from_an_empty_blackboard() -> None:
+    """Nothing an earlier run (or an evaluation's cell, in the same process) left on py_trees'
+    process-wide blackboard reaches the next run: in eval paper's workers a cell's grasp left
+    /grasp/gear_in_hand behind and changed the next pipeline run's grasp."""
+    from taskctl import keys
+    from taskctl.assembly import run_assembly
+
+    bb = py_trees.blackboard.Blackboard
+    bb.set(keys.GEAR_IN_HAND, True)
+    seen: list[bool] = []
+    summary = run_assembly(load_run_config(CONFIGS / "kinematic_smoke.yaml"),
+                           system_hook=lambda system: seen.append(bb.exists(keys.GEAR_IN_HAND)))
+    assert seen == [False] and summary["status"] == "SUCCESS"
