@@ -458,8 +458,6 @@ class Align(RobotLeaf):
         offset = self._decide(frame.rgb, r)
         if offset is None:  # waiting for an outside answer: this tick commands nothing
             return Status.RUNNING
-        if self.p.avoid_revisits:
-            walk.commanded.append((servo.target_x, servo.target_y))
         dx, dy = walk.schedule(offset, self.p.step_decay, self.p.step_min_gain)
         self.run.steps += 1
         here = self._here()
@@ -500,16 +498,7 @@ class Align(RobotLeaf):
             assert torque is not None
             obs = {"image": image, "wrench": wrench_features(force, torque)}
         if self.policy is not None and self.p.avoid_revisits:
-            ranked = np.clip(self.policy.ranked_offsets(obs), -self.p.max_offset, self.p.max_offset)
-            walk = self._walk
-            k = pick_unvisited(ranked, (self._servo.target_x, self._servo.target_y), walk.commanded,
-                               walk.schedule_of(self.p.step_decay, self.p.step_min_gain))
-            self.run.revisits_avoided += k > 0
-            if k > 0:
-                gx, gy = walk.schedule_of(self.p.step_decay, self.p.step_min_gain).peek((float(ranked[0][0]),
-                                                                                         float(ranked[0][1])))
-                walk.wanted_back = (self._servo.target_x + gx, self._servo.target_y + gy)
-            raw = ranked[k]
+            raw = self._unvisited(np.clip(self.policy.ranked_offsets(obs), -self.p.max_offset, self.p.max_offset))
         elif self.policy is not None:
             raw = self.policy.predict(obs)
         elif self._answer is not None:
@@ -519,6 +508,21 @@ class Align(RobotLeaf):
             return None
         dx, dy = (float(v) for v in np.clip(raw, -self.p.max_offset, self.p.max_offset))
         return dx, dy
+
+    def _unvisited(self, ranked: np.ndarray) -> np.ndarray:
+        """``avoid_revisits``: of the DQN's offsets ``ranked`` (best first), the first whose move
+        does not return to a point this walk was sent to; notes the step's target, and where the
+        best one would have gone back to (a stall, for the local search) when it was passed over."""
+        walk, servo = self._walk, self._servo
+        here = (servo.target_x, servo.target_y)
+        schedule = walk.schedule_of(self.p.step_decay, self.p.step_min_gain)
+        k = pick_unvisited(ranked, here, walk.commanded, schedule)
+        walk.commanded.append(here)
+        if k > 0:
+            self.run.revisits_avoided += 1
+            gx, gy = schedule.peek((float(ranked[0][0]), float(ranked[0][1])))
+            walk.wanted_back = (here[0] + gx, here[1] + gy)
+        return ranked[k]
 
     def _begin_local_spiral(self, here: Point, first: int | None, now: float) -> None:
         """The policy arrived, or came back to a point it visited: it cycles around a goal it

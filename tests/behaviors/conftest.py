@@ -6,6 +6,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from taskctl.training.trials import AlignTrials
 from tests.behaviors.cell import Cell
 
 
@@ -14,3 +15,12 @@ def cell() -> Iterator[Cell]:
     c = Cell()
     yield c
     c.close()
+
+
+@pytest.fixture(scope="package")
+def ideal_trials() -> Iterator[AlignTrials]:
+    """eval align's cell in the ideal world, the gear grasped: for Align runs from a start on the
+    peg top (``approach``) with a policy the test loads itself."""
+    t = AlignTrials("ppo", None, {"type": "pybullet", "world": "ideal"})
+    yield t
+    t.close()

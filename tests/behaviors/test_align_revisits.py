@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -33,10 +32,8 @@ def feeling_dqn(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def trials() -> Iterator[AlignTrials]:
-    t = AlignTrials("dqn", None, {"type": "pybullet", "world": "ideal"})
-    yield t
-    t.close()
+def trials(ideal_trials: AlignTrials) -> AlignTrials:
+    return ideal_trials
 
 
 def test_a_dqns_ranking_is_its_q_values_order_and_a_ppo_has_none(feeling_dqn: Path) -> None:

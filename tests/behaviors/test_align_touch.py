@@ -7,7 +7,7 @@ import dataclasses
 import json
 import math
 import shutil
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +37,8 @@ def feeling_policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def trials() -> Iterator[AlignTrials]:
-    t = AlignTrials("ppo", None, {"type": "pybullet", "world": "ideal"})
-    yield t
-    t.close()
+def trials(ideal_trials: AlignTrials) -> AlignTrials:
+    return ideal_trials
 
 
 class _Heights(py_trees.behaviour.Behaviour):
