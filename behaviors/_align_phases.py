@@ -68,6 +68,7 @@ class Run:
     found_while_yielding: bool = False  # the drop came while yielding to the peg's edge
     recoveries: int = 0  # times the gear slid off the peg's edge and was set back on it
     revisits_avoided: int = 0  # policy steps that took a DQN's next-best action (AlignParams.avoid_revisits)
+    scheduled: int = 0  # policy steps whose offset the step schedule shrank (AlignParams.step_decay)
 
     def attribution(self, spiral: bool) -> dict[str, object]:
         """Who found the hole, and what it took (for the evaluations' per-trial records).
@@ -78,7 +79,12 @@ class Run:
         return {"found_by": self.found_by, "found_while_yielding": self.found_while_yielding,
                 "policy_steps": 0 if spiral else self.steps, "spiral_mm": self.steps if spiral else 0,
                 "local_searches": self.local_searches, "yields": self.yields, "recoveries": self.recoveries,
-                "revisits_avoided": self.revisits_avoided}
+                "revisits_avoided": self.revisits_avoided, "scheduled_steps": self.scheduled,
+                "decoded_by": self.decodings_acted()}
+
+    def decodings_acted(self) -> list[str]:
+        """The hand-written decodings that changed at least one of the network's actions."""
+        return [name for name, n in (("schedule", self.scheduled), ("revisits", self.revisits_avoided)) if n > 0]
 
     def record(self, pt: Point) -> None:
         """Append ``pt`` to the path unless it is within 10 um of the last point."""

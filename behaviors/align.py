@@ -134,6 +134,10 @@ class AlignParams:
     # Its own values choose; counted per run as revisits_avoided. For the local search (assisted)
     # such a step still counts as a return to a visited point. False = the greedy policy
     avoid_revisits: bool = False  # a DQN sent back to a point takes its best action that goes on
+    # the policy's deployment decodings, as its manifest's `decoding` gives them: "schedule" (its
+    # step_decay / step_min_gain), "revisits" (avoid_revisits). Empty = the network's own actions
+    # (what the low-level keys above say); a decoding named here and set above as well is refused
+    decode: tuple[Literal["schedule", "revisits"], ...] = ()
     # the lift and the set-down to 0.1 mm above the resting height; the press that meets the peg
     # keeps the servo's 3 mm/s, as the record was taken. 10 mm/s: a touch 0.51 -> 0.42 s, the
     # same readings (seed 31's first 30 starts, policy only: 30 / 30 either way, 6.27 -> 5.38 s)
@@ -161,9 +165,39 @@ class AlignParams:
             raise ValueError(f"touch_z_speed must be within [0, 0.05] m/s (0 = the record's), got {self.touch_z_speed:g}")
         if self.recoveries < 0:
             raise ValueError(f"recoveries must be >= 0 (0 = off), got {self.recoveries}")
+        if len(set(self.decode)) != len(self.decode):
+            raise ValueError(f"decode names a decoding twice: {list(self.decode)}")
+        if "schedule" in self.decode and (self.step_decay != 1.0 or self.step_min_gain != DEFAULT_STEP_FLOOR):
+            raise ValueError("decode: [schedule] takes the step schedule from the policy's manifest; "
+                             "give either it or step_decay / step_min_gain, not both")
+        if "revisits" in self.decode and self.avoid_revisits:
+            raise ValueError("decode: [revisits] and avoid_revisits: true say the same thing; give one")
         if self.step_decay > 1.0 or self.step_min_gain > 1.0:
             raise ValueError(f"step_decay and step_min_gain must be <= 1 (1 = no schedule), got "
                              f"{self.step_decay:g} and {self.step_min_gain:g}")
+
+
+@dataclass(frozen=True)
+class Decoding:
+    """What stands between the network's action and the servo: the step schedule (a factor on
+    the offsets, shrunk at each reversal; 1 = off) and the DQN revisit rule. All off: the
+    network's own action (the PPO's mean, the DQN's argmax) is what the arm executes."""
+
+    step_decay: float = 1.0
+    step_min_gain: float = DEFAULT_STEP_FLOOR
+    avoid_revisits: bool = False
+
+    @property
+    def schedule(self) -> bool:
+        return self.step_decay < 1.0
+
+    def record(self) -> dict[str, Any]:
+        """``{"schedule": {...} | None, "revisits": bool}``: for the JSON of an evaluation and a run's provenance."""
+        return {"schedule": ({"step_decay": self.step_decay, "step_min_gain": self.step_min_gain}
+                             if self.schedule else None), "revisits": self.avoid_revisits}
+
+    def names(self) -> list[str]:
+        return [n for n, on in (("schedule", self.schedule), ("revisits", self.avoid_revisits)) if on]
 
 
 def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:
@@ -197,6 +231,7 @@ class Align(RobotLeaf):
         self.agent_obs_shape = agent_obs_shape
         self.agent_touch = agent_touch  # the outside agent feels: it steps by touches and reads the wrench
         self.policy: AlignPolicy | None = None
+        self.decoding = Decoding(params.step_decay, params.step_min_gain, params.avoid_revisits)
         self.servo: CartesianServo | None = None
         self.phase = Phase.REST
         self._run: Run | None = None
@@ -219,12 +254,38 @@ class Align(RobotLeaf):
     def setup(self, **kwargs: Any) -> None:
         super().setup(**kwargs)
         if self.p.method != "spiral" and self.agent_obs_shape is None:
-            self.policy = load_align_policy(self.p.policy or f"models/policies/{self.p.method}", self.models)
-        if self.p.avoid_revisits and (self.policy is None or self.policy.algo != "dqn"):
+            folder = self.p.policy or f"models/policies/{self.p.method}"
+            self.policy = load_align_policy(folder, self.models)
+            if self.policy.algo != self.p.method:
+                raise ConfigError(f"Align {self.name!r}: method: {self.p.method} but the policy folder {folder} "
+                                  f"holds a {self.policy.algo} policy (its manifest's algo); set method: "
+                                  f"{self.policy.algo}, or policy: a {self.p.method} folder")
+        self.decoding = self._decoding()
+        if self.decoding.avoid_revisits and (self.policy is None or self.policy.algo != "dqn"):
             what = ("an outside agent's steps" if self.agent_obs_shape is not None else
                     "the spiral" if self.policy is None else f"a {self.policy.algo} policy")
             raise ConfigError(f"Align {self.name!r}: avoid_revisits ranks a DQN's actions by their values; "
                               f"it does not apply to {what} (method: dqn, or avoid_revisits: false)")
+
+    def _decoding(self) -> Decoding:
+        """The decodings between the network and the servo: ``decode``'s, from the policy's
+        manifest, or the low-level keys as given."""
+        p = self.p
+        decay, floor, revisits = p.step_decay, p.step_min_gain, p.avoid_revisits
+        if p.decode:
+            if self.policy is None:
+                raise ConfigError(f"Align {self.name!r}: decode {list(p.decode)} reads a policy's manifest; "
+                                  f"{'the spiral has' if p.method == 'spiral' else 'an outside agent has'} none")
+            given = self.policy.manifest.get("decoding") or {}
+            missing = [d for d in p.decode if not given.get(d)]
+            if missing:
+                raise ConfigError(f"Align {self.name!r}: decode {missing}: the policy's manifest "
+                                  f"({p.policy or p.method}) has no such decoding (it has: {sorted(given) or 'none'})")
+            if "schedule" in p.decode:
+                decay = float(given["schedule"]["step_decay"])
+                floor = float(given["schedule"]["step_min_gain"])
+            revisits = revisits or "revisits" in p.decode
+        return Decoding(step_decay=decay, step_min_gain=floor, avoid_revisits=revisits)
 
     # -- decisions from outside ------------------------------------------------------------
     @property
@@ -304,7 +365,7 @@ class Align(RobotLeaf):
 
     def attribution(self) -> dict[str, object]:
         """This run's record of who found the hole (see :meth:`Run.attribution`)."""
-        return self.run.attribution(spiral=self.p.method == "spiral")
+        return {**self.run.attribution(spiral=self.p.method == "spiral"), "decoding": self.decoding.record()}
 
     # -- typed access to the run's state -----------------------------------------------------
     @property
@@ -458,7 +519,9 @@ class Align(RobotLeaf):
         offset = self._decide(frame.rgb, r)
         if offset is None:  # waiting for an outside answer: this tick commands nothing
             return Status.RUNNING
-        dx, dy = walk.schedule(offset, self.p.step_decay, self.p.step_min_gain)
+        dx, dy = walk.schedule(offset, self.decoding.step_decay, self.decoding.step_min_gain)
+        if walk.gain < 1.0 and math.hypot(*offset) > 0.0:
+            self.run.scheduled += 1
         self.run.steps += 1
         here = self._here()
         feels = self.feels
@@ -497,7 +560,7 @@ class Align(RobotLeaf):
             force, torque = (r.force, r.torque) if w is None else (w.force, w.torque)
             assert torque is not None
             obs = {"image": image, "wrench": wrench_features(force, torque)}
-        if self.policy is not None and self.p.avoid_revisits:
+        if self.policy is not None and self.decoding.avoid_revisits:
             raw = self._unvisited(np.clip(self.policy.ranked_offsets(obs), -self.p.max_offset, self.p.max_offset))
         elif self.policy is not None:
             raw = self.policy.predict(obs)
@@ -515,7 +578,7 @@ class Align(RobotLeaf):
         best one would have gone back to (a stall, for the local search) when it was passed over."""
         walk, servo = self._walk, self._servo
         here = (servo.target_x, servo.target_y)
-        schedule = walk.schedule_of(self.p.step_decay, self.p.step_min_gain)
+        schedule = walk.schedule_of(self.decoding.step_decay, self.decoding.step_min_gain)
         k = pick_unvisited(ranked, here, walk.commanded, schedule)
         walk.commanded.append(here)
         if k > 0:
@@ -557,6 +620,9 @@ class Align(RobotLeaf):
                         Phase.SPIRAL: "spiral", Phase.RECOVER: "local_search"}.get(phase, phase.value)
         if run.recoveries and run.found_by == "policy":
             run.found_by = "local_search"  # the safety net put the gear back: not the policy's alone
+        acted = run.decodings_acted()
+        if run.found_by == "policy" and acted:  # the network's own only where no decoding changed an action
+            run.found_by = "+".join(["policy", *acted])
 
     def _begin_probing(self) -> None:
         """It dropped: into the bore, or off the peg's edge? Probe sideways, slowly."""

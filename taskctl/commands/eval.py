@@ -82,8 +82,11 @@ def _add_align(sub: Any) -> None:
     p = sub.add_parser("align", help="stage 2 from many starts: success rate, time, traveling score",
                        description="Evaluate an alignment method (ppo, dqn, spiral) from random starts over the "
                                    "grid region, in the physics sim (default) or the offline grid env.")
-    p.add_argument("--method", choices=("ppo", "dqn", "spiral"), required=True)
-    p.add_argument("--policy", default=None, help="policy folder (default: the shipped one for the method)")
+    p.add_argument("--method", required=True, metavar="NAME",
+                   help="spiral, or a shipped policy's name (ppo, dqn, ppo_touch, dqn_touch, ...: the folders "
+                        "under models/policies); the same names as eval paper's --methods")
+    p.add_argument("--policy", default=None, help="another policy folder to run under the method's name "
+                                                  "(its manifest's algorithm must be the method's)")
     p.add_argument("--starts", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None)
@@ -92,7 +95,12 @@ def _add_align(sub: Any) -> None:
     p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
     p.add_argument("--policy-only", action="store_true",
-                   help="the policy's offsets alone (the paper's system): no local search when it stops")
+                   help="the network's own actions alone (the PPO's mean, the DQN's argmax; the paper's system): "
+                        "no local search and no decoding unless --decode names one")
+    p.add_argument("--decode", default=None, metavar="NAMES",
+                   help="hand-written decodings between the network and the servo, from the policy's manifest: "
+                        "schedule (its step-size schedule), revisits (a DQN's revisit rule), comma-separated, "
+                        "or 'manifest' for all it has; the record names them and counts the actions they changed")
     p.add_argument("--camera-resolution", choices=("native", "reader"), default="native",
                    help="render the wrist camera's frames at its 320x240 (default) or at the size the reader "
                         "asks for (the policy's input): backend.camera.resolution")
@@ -109,6 +117,7 @@ def _align(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
     from taskctl.errors import ConfigError
     from taskctl.evaluation.align import eval_align_offline, eval_align_sim, node_overrides
+    from taskctl.evaluation.methods import parse_decode, resolve_method
     from taskctl.evaluation.perturbations import parse_perturbation
     from taskctl.io import write_json
 
@@ -119,21 +128,27 @@ def _align(args: argparse.Namespace) -> int:
     if args.offline and args.perturb:
         raise ConfigError(f"--perturb {args.perturb}: a change to the simulated cell; --offline replays a grid file")
     overrides = node_overrides(args.overrides)
+    method = resolve_method(args.method, args.policy)
+    decode = parse_decode(args.decode, method)
+    decoding_keys = sorted(set(overrides) & {"step_decay", "step_min_gain", "avoid_revisits", "decode", "local_search"})
+    if decoding_keys and (args.policy_only or decode):
+        raise ConfigError(f"--set {', '.join('Align.' + k for k in decoding_keys)}: --policy-only and --decode say "
+                          "what stands between the network and the servo; give one or the other")
     if args.offline:
-        res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid, overrides)
+        res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid, overrides, decode)
     else:
-        if args.policy_only:
-            overrides["local_search"] = False
         pert = parse_perturbation(args.perturb) if args.perturb else None
         res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress,
-                             align_overrides=overrides, backend={"type": "pybullet", "world": args.world,
-                                                                 "camera": {"resolution": args.camera_resolution}},
+                             align_overrides=overrides, world=args.world, policy_only=args.policy_only,
+                             decode=decode, backend={"camera": {"resolution": args.camera_resolution}},
                              perturb=pert)
     t = res.get("time_s", {})
     print(f"{res['method']} ({res['mode']}{', ' + res['perturb'] if res.get('perturb') else ''}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "
           + (f"time mean {t['mean']:.2f} s median {t['median']:.2f} s p95 {t['p95']:.2f} s, " if t else "")
           + f"ATS {res['ats'] if res['ats'] is None else round(res['ats'], 3)}"
-          + (f", measured ATS {res['ats_measured']}, found by {res['found_by']}" if "found_by" in res else ""))
+          + (f", measured ATS {res['ats_measured']}, found by {res['found_by']}" if "found_by" in res else "")
+          + (f"; decoding {res['decoding']}, cells seen in training {res['cells_seen_in_training']}"
+             if "cells_seen_in_training" in res else ""))
     if args.json:
         write_json(args.json, res)
     return 0

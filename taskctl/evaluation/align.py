@@ -29,14 +29,15 @@ import numpy as np
 from behaviors.align import AlignParams
 from taskctl import config
 from taskctl.errors import ConfigError
+from taskctl.evaluation.methods import Method, cells_seen, decoding_of, resolve_method
 from taskctl.evaluation.perturbations import Perturbation, for_trial
 from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
-from taskctl.policy.weights import load_policy
+from taskctl.policy.weights import load_policy, read_manifest
 from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
 from taskctl.training.touch_env import evaluate_touch, touch_starts
-from taskctl.training.trials import AlignTrials, cell_seed, draw_starts
+from taskctl.training.trials import CellTrials, cell_seed, draw_starts, slid_off
 
 
 def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -54,8 +55,10 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
             key = str(t.get("found_by"))
             found[key] = found.get(key, 0) + 1
     avoided = [int(t.get("revisits_avoided", 0)) for t in trials]
+    scheduled = [int(t.get("scheduled_steps", 0)) for t in trials]
     return {"method": method, "starts": len(trials), "found_by": found,
             "revisits_avoided": {"steps": sum(avoided), "trials": sum(a > 0 for a in avoided)},
+            "scheduled_steps": {"steps": sum(scheduled), "trials": sum(a > 0 for a in scheduled)},
             "success_rate": round(n_ok / max(len(trials), 1), 4),
             "success_ci95": [round(ci[0], 4), round(ci[1], 4)],
             "ats_measured": round(float(np.mean(measured)), 4) if measured else None,
@@ -65,44 +68,69 @@ def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] |
 
 def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = None,
                    progress: bool = True, *, align_overrides: dict[str, Any] | None = None,
-                   backend: dict[str, Any] | None = None, perturb: Perturbation | None = None) -> dict[str, Any]:
-    """``starts`` trials of ``method`` in the physics sim from seeded starts.
+                   backend: dict[str, Any] | None = None, perturb: Perturbation | None = None,
+                   world: str = "realistic", policy_only: bool = False,
+                   decode: Sequence[str] = ()) -> dict[str, Any]:
+    """``starts`` trials of ``method`` (:mod:`taskctl.evaluation.methods`) in the physics sim,
+    each in its own held-out cell (:class:`~taskctl.training.trials.CellTrials`).
 
-    ``align_overrides``: AlignParams keys (``{"local_search": False}`` is policy-only);
-    ``backend``: the cell's backend settings (default the pybullet cell); ``perturb``: a change
-    to the cell (:mod:`taskctl.evaluation.perturbations`), its scene part in the backend and
-    its per-trial part installed before each trial from the trial's cell seed, as eval paper
-    does.
+    ``policy_only``: the network's own actions alone (no decoding, no local search); ``decode``:
+    the named decodings from the policy's manifest (a row of its own, beside the raw one);
+    ``align_overrides``: further AlignParams keys; ``backend``: changes to the pipeline's cell
+    (``configs/gear_assembly.yaml``'s backend); ``perturb``: a change to the cell
+    (:mod:`taskctl.evaluation.perturbations`), its scene part in the backend and its per-trial
+    part installed from the trial's cell seed, as eval paper does.
     """
     from tqdm import tqdm
 
-    overrides = dict(align_overrides or {})
-    settings = dict(backend or {"type": "pybullet"})
+    m = resolve_method(method, policy)
+    overrides = {**align_settings(m, policy_only=policy_only, decode=decode), **(align_overrides or {})}
+    settings = dict(backend or {})
+    label = ""
     if perturb is not None:
         scene = perturb.backend()
         clash = sorted(set(scene) & set(settings))
         if clash:
             raise ConfigError(f"--perturb {perturb.key}: it sets the backend's {', '.join(clash)} already given")
         settings.update(scene)
-    runner = AlignTrials(method, policy, backend=settings, align_overrides=overrides)
+        label = perturb.key
+    runner = CellTrials(world=world, backend=settings)
 
     def one(i: int, start: np.ndarray) -> dict[str, Any]:
-        cs = cell_seed(seed, i)
-        with for_trial(perturb, runner.system, cs):
-            return runner.trial(tuple(start), cell_seed=cs)
+        cs = cell_seed(seed, i, label)
+        return runner.trial(m.align, m.policy, overrides, (float(start[0]), float(start[1])), cs, stop=slid_off,
+                            per_trial=lambda system: for_trial(perturb, system, cs))
 
     try:
         wall0 = time.perf_counter()
         trials = [one(i, s) for i, s in enumerate(tqdm(draw_starts(starts, seed), desc=f"align {method}",
                                                         unit="trial", disable=not progress))]
-        extra = {"mode": "sim", "seed": seed, "policy": policy, "wall_time_s": round(time.perf_counter() - wall0, 2),
-                 "perturb": perturb.key if perturb else None, "backend": settings,
-                 "policy_only": method != "spiral" and overrides.get("local_search", True) is False,
+        scene_seeds = [int(t["cell"]["scene_seed"]) for t in trials]
+        extra = {"mode": "sim", "seed": seed, "policy": m.policy, "align_method": m.align,
+                 "wall_time_s": round(time.perf_counter() - wall0, 2), "cells_built_s": round(runner.built_s, 2),
+                 "perturb": perturb.key if perturb else None, "backend": runner.backend,
+                 "policy_only": policy_only, "decoding": decoding_of(trials),
+                 "cells": "held out: each trial in the cell of its own seed (scene seed = cell_seed(seed, i))",
+                 "cells_seen_in_training": cells_seen(m, scene_seeds),
+                 "stage1_failures": sum(bool(t.get("stage1_failed")) for t in trials),
                  "world": runner.world, "align_overrides": overrides,
-                 "camera_resolution": settings.get("camera", {}).get("resolution", "native")}
+                 "camera_resolution": runner.backend.get("camera", {}).get("resolution", "native")}
         return summarise(method, trials, extra)
     finally:
         runner.close()
+
+
+def align_settings(m: Method, *, policy_only: bool, decode: Sequence[str] = ()) -> dict[str, Any]:
+    """The AlignParams of a row: ``policy_only`` (the network alone: no local search, no
+    decoding) or assisted (Align's local search); ``decode`` the manifest's decodings it names."""
+    if not m.is_policy:
+        if decode:
+            raise ConfigError(f"--decode: the {m.name} method has no policy to decode")
+        return {}
+    out: dict[str, Any] = {"decode": list(decode)} if decode else {}
+    if policy_only:
+        out["local_search"] = False
+    return out
 
 
 def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
@@ -123,20 +151,28 @@ OFFLINE_ALIGN_KEYS = ("step_decay", "step_min_gain", "avoid_revisits")
 
 
 def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, grid: str,
-                       align_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The policy alone in the offline env. On a touch record ``align_overrides`` may set
-    Align's step schedule (``step_decay``, ``step_min_gain``): the policy scored as Align moves it."""
+                       align_overrides: dict[str, Any] | None = None, decode: Sequence[str] = ()) -> dict[str, Any]:
+    """The policy alone in the offline env. On a touch record ``decode`` (or ``align_overrides``)
+    may set Align's step schedule and a DQN's revisit rule: the policy scored as Align moves it."""
     if method == "spiral":
         raise ConfigError("eval align --offline: the offline grid env evaluates policies (ppo, dqn), not spiral")
+    m = resolve_method(method, policy)
     over = dict(align_overrides or {})
+    if decode:
+        _, manifest = read_manifest(resolve(m.policy or ""))
+        given = manifest.get("decoding") or {}
+        if "schedule" in decode:
+            over.update(given["schedule"])
+        if "revisits" in decode:
+            over["avoid_revisits"] = True
     other = sorted(set(over) - set(OFFLINE_ALIGN_KEYS))
     if other:
         raise ConfigError(f"eval align --offline --set: {', '.join('Align.' + k for k in other)} acts in the physics "
                           f"sim only; the offline env replays Align's step schedule alone "
                           f"({', '.join('Align.' + k for k in OFFLINE_ALIGN_KEYS)})")
-    params = config.build(AlignParams, {"method": method, **over}, source="eval align --set")
+    params = config.build(AlignParams, {"method": m.align, **over}, source="eval align --set")
     g = load_grid(grid)
-    pol = load_policy(resolve(policy or f"models/policies/{method}"))
+    pol = load_policy(resolve(m.policy or ""))
     if g.touched or pol.wrench_dim:
         if not (g.touched and pol.wrench_dim):
             raise ConfigError(f"eval align --offline: {'the grid' if not g.touched else 'the policy'} "

@@ -25,7 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -158,8 +158,14 @@ def export_policy(
     train_info: Mapping[str, Any] | None = None,
     action_table: str = "paper",
     touch: Mapping[str, Any] | None = None,
+    training_cells: Sequence[int] = (),
+    decoding: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``policy.safetensors`` and ``manifest.json`` for an SB3 model; returns the manifest path.
+
+    ``training_cells``: the scene seeds of the records it was trained and chosen on (an
+    evaluation counts its cells among them); ``decoding``: the hand-written decodings it was
+    scored through (Align's ``decode``: ``{"schedule": {...}, "revisits": bool}``).
 
     ``max_step`` (metres) scales PPO's [-1, 1] actions; DQN uses :data:`DISCRETE_OFFSETS`.
     """
@@ -205,6 +211,8 @@ def export_policy(
         "grid": grid_info,
         "metrics": dict(metrics or {}),
         "train": dict(train_info or {}),
+        "training_cells": {"scene_seeds": sorted({int(v) for v in training_cells})},
+        **({"decoding": dict(decoding)} if decoding else {}),
         "versions": {"taskctl": taskctl.__version__, "torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
     }
     path = out / MANIFEST_NAME
@@ -409,6 +417,31 @@ def _check_fields(mpath: Path, m: dict[str, Any]) -> None:
             and all(_int(v, 1, MAX_SIDE) for v in shape[:2])):
         raise bad("obs_shape", f"[H, W, 3] with H and W in [1, {MAX_SIDE}]", shape)
     _check_action(m, arch["n_outputs"], bad)
+    _check_deployment(m, bad)
+
+
+def _check_deployment(m: dict[str, Any], bad: Callable[[str, str, Any], ModelError]) -> None:
+    """``decoding`` (the hand-written decodings the policy was chosen with, Align's ``decode``)
+    and ``training_cells`` (the scene seeds of the records it was trained on), both optional."""
+    dec = m.get("decoding", {})
+    if not isinstance(dec, dict) or set(dec) - {"schedule", "revisits"}:
+        raise bad("decoding", "an object with 'schedule' and/or 'revisits'", dec)
+    sched = dec.get("schedule")
+    if sched is not None and not (isinstance(sched, dict) and all(
+            _number(sched.get(k)) and 0 < sched[k] <= 1 for k in ("step_decay", "step_min_gain"))):
+        raise bad("decoding.schedule", "{step_decay, step_min_gain} in (0, 1]", sched)
+    if not isinstance(dec.get("revisits", False), bool) or (dec.get("revisits") and m["algo"] != "dqn"):
+        raise bad("decoding.revisits", "true or false (true for a DQN only)", dec.get("revisits"))
+    cells = m.get("training_cells", {"scene_seeds": []})
+    seeds = cells.get("scene_seeds") if isinstance(cells, dict) else None
+    if not (isinstance(seeds, list) and len(seeds) <= 10_000 and all(_int(v, 0, 2**63 - 1) for v in seeds)):
+        raise bad("training_cells.scene_seeds", "a list of at most 10000 scene seeds (integers >= 0)", seeds)
+
+
+def training_scene_seeds(manifest: Mapping[str, Any]) -> frozenset[int]:
+    """The scene seeds of the cells a policy's records were taken in (its manifest's ``training_cells``)."""
+    cells = manifest.get("training_cells") or {}
+    return frozenset(int(v) for v in cells.get("scene_seeds", []))
 
 
 def _check_action(m: dict[str, Any], n_outputs: int, bad: Callable[[str, str, Any], ModelError]) -> None:

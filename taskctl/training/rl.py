@@ -335,6 +335,8 @@ def train(
                            seed=SCREEN_SEED_BASE + config.seed if config.screen.seed is None else config.screen.seed,
                            align={"step_decay": e.eval_step_decay, "step_min_gain": e.eval_step_min_gain})
     keeper = _BestKeeper(config, eval_grid, model, log or (lambda _msg: None), train_meta=grid.meta, screen=screen)
+    keeper.cells = sorted({int(g.meta["seed"]) for g in (grid, *more, eval_grid)
+                           if isinstance(g.meta.get("seed"), int) and not isinstance(g.meta.get("seed"), bool)})
     cb = _eval_callback(keeper, config.eval_every)
     try:
         model.learn(total_timesteps=config.total_timesteps, callback=cb, progress_bar=progress)
@@ -384,6 +386,7 @@ class _BestKeeper:
                         "eval_grid": None if config.eval_grid is None else
                         {"path": str(config.eval_grid), "sha256": sha256_file(config.eval_grid)}}
         self.cfg_dict = to_dict(config)
+        self.cells: list[int] = []  # the scene seeds of the records trained and chosen on (the manifest's)
         self.best: dict[str, Any] | None = None
         self.best_step = 0
         self.best_weights: Any = None
@@ -524,6 +527,10 @@ class _BestKeeper:
             metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
             action_table=config.env.action_table if self.grid.touched else "paper",
             touch=self.grid.meta.get("touch") if self.grid.touched else None,
+            training_cells=self.cells,
+            decoding={"schedule": {"step_decay": config.env.eval_step_decay,
+                                   "step_min_gain": config.env.eval_step_min_gain}}
+            if config.env.eval_step_decay < 1.0 else None,
             train_info={
                 "best_step": best_step, "chosen": self.chosen, "steps": steps, "wall_time_s": round(wall, 3),
                 "eval_time_s": round(self.eval_time, 3),

@@ -9,7 +9,11 @@ and there is no stage 2 to evaluate (the corners of a 30 x 35 mm grid are up to 
 from __future__ import annotations
 
 import math
+import time
+import zlib
 from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,16 +21,20 @@ import py_trees
 
 from behaviors.align import Align, AlignParams
 from behaviors.approach import ApproachParams, ApproachUntilForce
+from behaviors.detect import Detect
 from behaviors.grasp import Grasp, GraspParams
+from behaviors.move import Return
 from hw import registry
-from hw.capabilities import CellImperfections, Snapshots, missing_capability
+from hw.capabilities import CellImperfections, SeededNoise, Snapshots, missing_capability
 from hw.interface import GroundTruth, RobotSystem
-from taskctl import keys
+from taskctl import config, keys
 from taskctl.clock import SimTimeout
 from taskctl.config import build
 from taskctl.errors import RunError
 from taskctl.motion.robot import RobotMotion
+from taskctl.assembly import load_run_config
 from taskctl.runner import run_tree
+from taskctl.tree import load_tree
 
 BUDGET_S = 50.0
 GRID_X_MM = (-17.0, 17.0)
@@ -41,9 +49,13 @@ def draw_start(rng: np.random.Generator, reach_mm: float = 15.0) -> tuple[float,
             return x, y
 
 
-def cell_seed(seed: int, index: int) -> int:
-    """The seed of trial ``index``'s re-calibrated cell (the same for every method)."""
-    return int(np.random.SeedSequence([seed, index, 0xCE11]).generate_state(1, dtype=np.uint32)[0])
+def cell_seed(seed: int, index: int, label: str = "") -> int:
+    """The seed of trial ``index``'s cell: the scene seed its whole cell is built from (platform
+    pose, fixture and calibration errors, noise streams), the same for every method and row of
+    one evaluation (common random numbers). ``label`` (a perturbation's key, ``"pipeline"``)
+    gives another family of cells. ``eval align`` and ``eval paper`` both draw through here."""
+    words = [seed, index, 0xCE11] + ([zlib.crc32(label.encode())] if label else [])
+    return int(np.random.SeedSequence(words).generate_state(1, dtype=np.uint32)[0]) & 0x7FFFFFFF  # a scene seed's range
 
 
 def draw_starts(n: int, seed: int, reach_mm: float = 15.0) -> np.ndarray:
@@ -220,36 +232,215 @@ class AlignTrials:
             self.imperfect.redraw(cell_seed)
             cell = self.imperfect.imperfections()
 
-        sys = self.system
         failed = self.approach(start_mm)
         if failed is not None:
             return {"start_mm": list(start_mm), "success": False, "time_s": budget_s, "path_mm": [],
                     "note": failed, "found_by": None, "policy_steps": 0, "local_searches": 0, "reported": False}
-        truth = sys.truth
+        res = align_in_contact(self.system, self.robot, self.models, self.method, self.policy, self.align_overrides,
+                               budget_s, stop)
+        return {"start_mm": [round(float(v), 4) for v in start_mm], **res, **({"cell": cell} if cell else {})}
+
+
+def align_in_contact(system: RobotSystem, robot: RobotMotion, models: dict[str, Any], method: str,
+                     policy: str | None, overrides: dict[str, Any], budget_s: float,
+                     stop: StopCondition | None) -> dict[str, Any]:
+    """Align from where the approach left the gear (resting on the peg top) within ``budget_s``
+    simulated seconds: the trial's verdict (Align's word and the simulator's), time, set-point
+    and measured paths, and who found the hole. The simulator's truth scores; no behaviour reads it."""
+    truth = system.truth
+    assert truth is not None
+    peg = truth.peg_top()
+    bb = py_trees.blackboard.Blackboard
+    params = build(AlignParams, {"method": method, "policy": policy, **overrides}, source="eval align")
+    align = Align("Align", params)
+    recorder = ToolPath(phase=lambda: align.phase.value)
+    # a run that lifts the gear back onto the peg top (Align.recovers) is not stopped for sliding off
+    watch = Watch(stop, truth) if stop is not None and not align.recovers else None
+    both = py_trees.composites.Parallel(
+        "Align+ToolPath", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([align]),
+        children=[align, recorder, *([watch] if watch is not None else [])])
+    root = SimTimeout("budget", both, duration=budget_s)
+    t0 = system.now()
+    res = run_tree(root, system, max_sim_time=budget_s + 1.0,
+                   setup_kwargs={"robot": robot, "models": models}, settle_s=0.0)
+    elapsed = system.now() - t0
+    path = bb.get(keys.ALIGN_PATH) if bb.exists(keys.ALIGN_PATH) else np.zeros((0, 2))
+    path_mm = ((np.asarray(path) - peg[:2]) * 1e3).round(4).tolist() if len(path) else []
+    ok = bool(res.success and truth.on_peg())
+    # reported: Align's own word (its measured drop); success: and the simulator agrees
+    return {"success": ok, "reported": bool(res.success),
+            "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
+            "note": align.feedback_message if watch is None or watch.reason is None else watch.reason,
+            **({"stopped": watch.reason if watch is not None else None} if stop is not None else {}),
+            **measured_path_summary(recorder.until_drop(), peg),
+            "travel_mm_by_phase": recorder.travel_by_phase(), **align.attribution()}
+
+
+#: The run config whose task file and cell a held-out trial follows up to its approach.
+PIPELINE_CONFIG = "configs/gear_assembly.yaml"
+
+
+@dataclass(frozen=True)
+class Stage1:
+    """What a held-out trial takes from the pipeline: its cell (the run config's backend) and
+    the parameters of the leaves that bring the gear to the peg (the first Grasp of its task
+    tree, the Return after it, the Detect and the ApproachUntilForce after that)."""
+
+    backend: dict[str, Any]
+    grasp: Any
+    view: Any
+    detect: Any
+    approach: Any
+
+    @classmethod
+    def from_run_config(cls, path: str = PIPELINE_CONFIG) -> Stage1:
+        loaded = load_run_config(path)
+        leaves = iter(loaded_leaves(load_tree(loaded.task_path, loaded.tree_overrides)))
+        found = []
+        for kind in (Grasp, Return, Detect, ApproachUntilForce):
+            leaf = next((b for b in leaves if type(b) is kind), None)
+            if leaf is None:
+                raise RunError(f"{loaded.task_path}: the task tree has no {kind.__name__} after the "
+                               f"{found[-1].__class__.__name__ if found else 'start'}: a held-out trial follows "
+                               "the pipeline's Grasp, Return, Detect and ApproachUntilForce")
+            found.append(leaf)
+        backend = config.apply_overrides(dict(loaded.cfg.backend), [])
+        return cls(backend, *(leaf.p for leaf in found))
+
+
+def loaded_leaves(root: py_trees.behaviour.Behaviour) -> list[py_trees.behaviour.Behaviour]:
+    """The tree's leaves in pre-order (the order a sequence would run them)."""
+    return [b for b in root.iterate() if not b.children]
+
+
+def _merged(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+@dataclass
+class _Prepared:
+    """A held-out trial's cell after stage 1: the system, saved just before the approach, and
+    what stage 1 left on the blackboard (or why it failed)."""
+
+    system: RobotSystem
+    robot: RobotMotion
+    snapshot: object
+    blackboard: dict[str, Any]
+    cell: dict[str, Any]
+    failed: str | None
+
+
+class CellTrials:
+    """Held-out stage-2 trials: each in a cell of its own, built from the trial's cell seed.
+
+    A trial's cell is the pipeline's cell built with the cell seed as its scene seed (so the
+    platform's pose on the bench and its yaw within the scene's ranges, the peg's position on the
+    platform, the hand-eye residual and the sensors' noise streams are all that seed's). In it the
+    pipeline's own Grasp, Return and Detect run once, and the state is saved. Each trial in that
+    cell (one per method or row: common random numbers) restores the state, restarts the noise
+    streams from the cell seed, puts the gear over the TRUE peg axis plus the start offset at the
+    height of the cell's own depth estimate, and approaches and aligns as the pipeline does. So a
+    trial's record depends on its (cell seed, start, method, settings) alone, never on which
+    trials ran before it. Nothing else carries between cells but the loaded models.
+    """
+
+    def __init__(self, stage1: Stage1 | None = None, *, world: str = "realistic",
+                 backend: dict[str, Any] | None = None, source: str = "eval align", keep: int = 2) -> None:
+        self.stage1 = stage1 or Stage1.from_run_config()
+        self.backend = _merged(self.stage1.backend, {**(backend or {}), "world": world})
+        self.world, self.source, self.keep = world, source, keep
+        self.models: dict[str, Any] = {}
+        self._cells: dict[int, _Prepared] = {}
+        self.built_s = 0.0  # wall seconds spent building cells and running their stage 1
+
+    def settings(self, seed: int) -> dict[str, Any]:
+        """The backend settings of the cell of ``seed``."""
+        return _merged(self.backend, {"scene": {"seed": int(seed)}})
+
+    def close(self) -> None:
+        while self._cells:
+            self._cells.pop(next(iter(self._cells))).system.shutdown()
+
+    def prepared(self, seed: int) -> _Prepared:
+        """The cell of ``seed`` after its stage 1 (built now, or kept from an earlier trial)."""
+        if seed in self._cells:
+            self._cells[seed] = self._cells.pop(seed)  # most recently used last
+            return self._cells[seed]
+        while len(self._cells) >= self.keep:
+            self._cells.pop(next(iter(self._cells))).system.shutdown()
+        t0 = time.perf_counter()
+        system = registry.create(self.settings(seed), self.source)
+        try:
+            system.configure()
+            system.activate()
+            if not isinstance(system, Snapshots):
+                raise missing_capability(system, Snapshots, "a held-out trial (each row restores its cell after stage 1)")
+            robot = RobotMotion(system)
+            cell, failed = self._stage1(system, robot, seed)
+            bb = py_trees.blackboard.Blackboard
+            ready = _Prepared(system, robot, system.save_state(), dict(bb.storage), cell, failed)
+        except BaseException:
+            system.shutdown()
+            raise
+        self._cells[seed] = ready
+        self.built_s += time.perf_counter() - t0
+        return ready
+
+    def trial(self, method: str, policy: str | None, align_overrides: dict[str, Any],
+              start_mm: tuple[float, float], seed: int, budget_s: float = BUDGET_S,
+              stop: StopCondition | None = None,
+              per_trial: Callable[[RobotSystem], Any] | None = None) -> dict[str, Any]:
+        """One trial of ``method`` in the cell of ``seed``. ``per_trial(system)``: a context
+        manager installed around the approach and the alignment (a perturbation's per-trial part)."""
+        ready = self.prepared(seed)
+        head = {"start_mm": [round(float(v), 4) for v in start_mm]}
+        failure = {"success": False, "reported": False, "time_s": budget_s, "path_mm": [], "found_by": None,
+                   "policy_steps": 0, "local_searches": 0, "stage1_failed": True, "cell": ready.cell}
+        if ready.failed is not None:
+            return {**head, **failure, "note": ready.failed}
+        system = ready.system
+        assert isinstance(system, Snapshots)
+        system.restore_state(ready.snapshot)
+        for device in (system.camera, system.ft):  # the noise streams from the cell's seed, whatever ran before
+            if isinstance(device, SeededNoise):
+                device.seed_noise([int(seed), 17])
+        bb = py_trees.blackboard.Blackboard
+        bb.clear()
+        for key, value in ready.blackboard.items():
+            bb.set(key, value)
+        truth = system.truth
+        assert truth is not None
+        peg, est = truth.peg_top(), np.asarray(bb.get(keys.PEG_POSITION), dtype=float)
+        bb.set(keys.PEG_POSITION, np.array([peg[0] + start_mm[0] * 1e-3, peg[1] + start_mm[1] * 1e-3, est[2]]))
+        with per_trial(system) if per_trial is not None else nullcontext():
+            approach = ApproachUntilForce("ApproachUntilForce", self.stage1.approach)
+            res = run_tree(approach, system, max_sim_time=20, setup_kwargs={"robot": ready.robot}, settle_s=0.0)
+            if not res.success:
+                return {**head, **failure, "note": f"approach failed: {approach.feedback_message}"}
+            out = align_in_contact(system, ready.robot, self.models, method, policy, align_overrides, budget_s, stop)
+        return {**head, **out, "cell": ready.cell}
+
+    def _stage1(self, system: RobotSystem, robot: RobotMotion, seed: int) -> tuple[dict[str, Any], str | None]:
+        """Grasp, back to the viewing pose, detect (the pipeline's leaves), from an empty blackboard."""
+        bb = py_trees.blackboard.Blackboard
+        bb.clear()
+        bb.set(keys.SEED, int(seed))
+        s1 = self.stage1
+        detect = py_trees.decorators.Retry("Detect", Detect("Detect", s1.detect), num_failures=3)
+        seq = py_trees.composites.Sequence("Stage1", memory=True, children=[
+            Grasp("Grasp", s1.grasp), Return("Return", s1.view), detect])
+        res = run_tree(seq, system, max_sim_time=40.0, setup_kwargs={"robot": robot, "models": self.models})
+        truth = system.truth
         assert truth is not None
         peg = truth.peg_top()
-        bb = py_trees.blackboard.Blackboard
-        params = build(AlignParams, {"method": self.method, "policy": self.policy, **self.align_overrides},
-                       source="eval align")
-        align = Align("Align", params)
-        recorder = ToolPath(phase=lambda: align.phase.value)
-        # a run that lifts the gear back onto the peg top (Align.recovers) is not stopped for sliding off
-        watch = Watch(stop, truth) if stop is not None and not align.recovers else None
-        both = py_trees.composites.Parallel(
-            "Align+ToolPath", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([align]),
-            children=[align, recorder, *([watch] if watch is not None else [])])
-        root = SimTimeout("budget", both, duration=budget_s)
-        t0 = sys.now()
-        res = run_tree(root, sys, max_sim_time=budget_s + 1.0,
-                       setup_kwargs={"robot": self.robot, "models": self.models}, settle_s=0.0)
-        elapsed = sys.now() - t0
-        path = bb.get(keys.ALIGN_PATH) if bb.exists(keys.ALIGN_PATH) else np.zeros((0, 2))
-        path_mm = ((np.asarray(path) - peg[:2]) * 1e3).round(4).tolist() if len(path) else []
-        ok = bool(res.success and truth.on_peg())
-        # reported: Align's own word (its measured drop); success: and the simulator agrees
-        return {"start_mm": [round(float(v), 4) for v in start_mm], "success": ok, "reported": bool(res.success),
-                "time_s": round(elapsed if ok else budget_s, 4), "path_mm": path_mm,
-                "note": align.feedback_message if watch is None or watch.reason is None else watch.reason,
-                **({"stopped": watch.reason if watch is not None else None} if stop is not None else {}), **measured_path_summary(recorder.until_drop(), peg),
-                "travel_mm_by_phase": recorder.travel_by_phase(), **align.attribution(),
-                **({"cell": cell} if cell else {})}
+        cell: dict[str, Any] = {"scene_seed": int(seed), "peg_top_m": [round(float(v), 6) for v in peg]}
+        if isinstance(system, CellImperfections):
+            cell.update(system.imperfections())
+        if not res.success:
+            return cell, f"stage 1 failed before the approach: {res.reason}"
+        est = np.asarray(bb.get(keys.PEG_POSITION), dtype=float)
+        cell["peg_estimate_error_mm"] = [round(float(v), 3) for v in (est - peg) * 1e3]
+        return cell, None
