@@ -51,7 +51,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from py_trees.common import Status
@@ -80,7 +80,9 @@ from taskctl.motion.touch import Touch, TouchParams, TouchPhase
 from taskctl.policy.actions import DEFAULT_STEP_FLOOR, pick_unvisited
 from taskctl.policy.observation import preprocess, wrench_features
 from taskctl.policy.spiral import SpiralSearch
-from taskctl.policy.weights import AlignPolicy, load_policy
+
+if TYPE_CHECKING:
+    from taskctl.policy.weights import AlignPolicy
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -203,6 +205,8 @@ class Decoding:
 def load_align_policy(path: str, models: dict[str, Any]) -> AlignPolicy:
     key = f"policy:{path}"
     if key not in models:
+        from taskctl.policy.weights import load_policy  # the network (torch) when a tree loads one
+
         models[key] = load_policy(resolve(path))
     return models[key]
 

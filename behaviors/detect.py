@@ -13,7 +13,7 @@ from behaviors.registry import register
 from taskctl import keys
 from taskctl.config import positive
 from taskctl.models import resolve
-from taskctl.perception.detector import Detector, SizedDetector, YoloDetector
+from taskctl.perception.detection import Detector, SizedDetector
 from taskctl.perception.localize import LocalizationError, localize_platform_top, peg_from_platform
 
 
@@ -30,6 +30,10 @@ class DetectParams:
 def load_detector(weights: str, models: dict[str, Any]) -> Detector:
     key = f"detector:{weights}"
     if key not in models:
+        from taskctl.perception.detector import (
+            YoloDetector,  # the network (torch) when a tree loads one
+        )
+
         models[key] = YoloDetector(resolve(weights))
     return models[key]
 

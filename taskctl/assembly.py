@@ -38,7 +38,7 @@ from taskctl.config import nonnegative, positive
 from taskctl.errors import ConfigError, Interrupted
 from taskctl.faults import FaultsConfig
 from taskctl.motion.robot import MotionConfig, RobotMotion
-from taskctl.provenance import provenance
+from taskctl.provenance import built_methods, provenance
 from taskctl.runner import Console, run_tree
 from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
 from taskctl.timing import WallSplit
@@ -192,11 +192,11 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
     py_trees.blackboard.Blackboard.clear()
     root = load_tree(loaded.task_path, loaded.tree_overrides)
     settings = backend_settings(loaded, gui)
-    prov = provenance(config_path=loaded.path, task_path=loaded.task_path, config_overrides=loaded.overrides,
-                      tree_overrides=loaded.tree_overrides, root=root, backend=settings)
     if cfg.faults is not None:
         settings = faults.apply_to_backend(cfg.faults, settings, str(loaded.path))
     system = registry.create(settings, str(loaded.path))
+    prov = provenance(config_path=loaded.path, task_path=loaded.task_path, config_overrides=loaded.overrides,
+                      tree_overrides=loaded.tree_overrides, root=root, backend=settings, system=system)
     wall0 = time.perf_counter()
     try:
         with timing.part("setup") if timing is not None else nullcontext():
@@ -218,6 +218,7 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
                           events={"fault": injector.events if injector is not None else [], "recovery": counter.events},
                           stop_event=stop, seed=cfg.seed, timing=timing,
                           header={"run_config": str(loaded.path), "task": str(loaded.task_path), "provenance": prov})
+        prov["methods"] = built_methods(root)  # from the nodes as they were set up: what ran
         truth = system.truth
         outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
         if truth is not None:
@@ -234,7 +235,8 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
                         "start_s": s.start_s, "end_s": s.end_s} for s in result.stages],
             "result": outcome,
             "align": _align_record(),
-            "world": system.imperfections() if isinstance(system, CellImperfections) else {"world": "ideal"},
+            "world": system.imperfections() if isinstance(system, CellImperfections) else
+            {"world": prov["world"]["world"]},
             "recoveries": counter.count,
             "recovery_events": counter.events,
             "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,

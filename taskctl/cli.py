@@ -21,20 +21,24 @@ from typing import NoReturn
 from taskctl import signals
 from taskctl.errors import Interrupted, TaskCtlError
 
+#: Each verb: its module and its one-line help, in the order ``taskctl --help`` lists them. The
+#: top-level parser is built from this table alone; a verb's module (and what it imports: torch,
+#: the physics engine, the evaluations) is imported only when that verb runs. A test keeps each
+#: help line equal to the one its module registers.
+VERBS: dict[str, tuple[str, str]] = {
+    "bench": ("taskctl.commands.bench", "benchmarks of the cell's physics and motion"),
+    "eval": ("taskctl.commands.eval", "evaluate the detector, the alignment methods, the paper's experiments"),
+    "finetune": ("taskctl.commands.finetune", "fine-tune a policy in the physics sim (ppo, dqn)"),
+    "run": ("taskctl.commands.run", "run one whole assembly (a task tree against a backend)"),
+    "sample": ("taskctl.commands.sample", "record the 30 x 35 grid of wrist images for offline RL"),
+    "import-policy": ("taskctl.commands.import_policy", "convert a trusted stable-baselines3 .zip into a safetensors policy"),
+    "synth": ("taskctl.commands.synth", "render randomised images of the platform (YOLO dataset dir)"),
+    "train": ("taskctl.commands.train", "train a model (ppo, dqn, detector)"),
+    "tree": ("taskctl.commands.tree", "print a task tree (and write it as Graphviz DOT); list the behaviours"),
+    "view": ("taskctl.commands.view", "summarise a run's tick log; --html a page, --mcap a Foxglove recording, --follow live"),
+}
 #: The verb modules, in the order ``taskctl --help`` lists them.
-COMMAND_MODULES: tuple[str, ...] = (
-    "taskctl.commands.bench",
-    "taskctl.commands.eval",
-    "taskctl.commands.finetune",
-    "taskctl.commands.run",
-    "taskctl.commands.sample",
-    "taskctl.commands.import_policy",
-    "taskctl.commands.synth",
-    "taskctl.commands.train",
-    "taskctl.commands.tree",
-    "taskctl.commands.view",
-)
-
+COMMAND_MODULES: tuple[str, ...] = tuple(dict.fromkeys(module for module, _ in VERBS.values()))
 
 _RST = re.compile(r":(?:class|func|mod|data|meth|attr):`~?([^`]+)`|``([^`]+)``")
 
@@ -52,24 +56,38 @@ class _Parser(argparse.ArgumentParser):
         return plain(super().format_help())
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verbs: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser with the full parsers of ``verbs`` (default: every verb) and, for the others,
+    a name and a help line that import nothing."""
     parser = _Parser(prog="taskctl", description=__doc__.splitlines()[0] if __doc__ else None)
     from taskctl import __version__
 
     parser.add_argument("--version", action="version", version=f"taskctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    full = set(VERBS) if verbs is None else set(verbs)
+    for name, (module, help_line) in VERBS.items():
+        if name in full:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=help_line, add_help=False)
     return parser
+
+
+def _verb(argv: Sequence[str]) -> str | None:
+    """The verb ``argv`` names (its first word that is not an option), if it is one."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in VERBS else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     with signals.handling():
         try:
-            parser = build_parser()
-            args = parser.parse_args(argv)
+            words = list(sys.argv[1:] if argv is None else argv)
+            verb = _verb(words)
+            parser = build_parser([verb] if verb is not None else [])
+            args = parser.parse_args(words)
             signals.arm()
             return int(args.func(args))
         except TaskCtlError as exc:

@@ -18,7 +18,7 @@ from typing import Any
 
 import py_trees
 
-from behaviors.align import AlignParams
+from behaviors.align import Align, AlignParams
 from behaviors.detect import DetectParams
 from taskctl import __version__, config
 from taskctl.models import resolve
@@ -95,9 +95,37 @@ def models_and_methods(root: Behaviour) -> tuple[list[dict[str, Any]], list[dict
     return models, methods
 
 
+def built_world(system: Any, backend: Mapping[str, Any]) -> dict[str, Any]:
+    """The backend and world of the system that was built (not of a config's defaults): the
+    system's own ``world`` (a simulated cell's realistic or ideal, or whatever a backend declares,
+    e.g. a real cell's); ``ideal`` for a backend that draws no imperfections and declares none."""
+    scene = backend.get("scene")
+    world = getattr(system, "world", None) or "ideal"
+    return {"backend": backend.get("type"), "system": type(system).__name__, "world": str(world),
+            "scene_seed": scene.get("seed") if isinstance(scene, Mapping) else None}
+
+
+def built_methods(root: Behaviour) -> list[dict[str, Any]]:
+    """Each Align node as it was set up: its method, the policy it loaded (folder, the manifest's
+    algorithm and the weights' sha256 the loader checked) and the decodings between the network
+    and the servo. Read after the tree's setup, from the nodes themselves."""
+    out: list[dict[str, Any]] = []
+    for path, node in node_paths(root):
+        if not isinstance(node, Align):
+            continue
+        rec: dict[str, Any] = {"path": path, "method": node.p.method}
+        pol = node.policy
+        if pol is not None:
+            rec |= {"policy": node.p.policy or f"models/policies/{node.p.method}", "algo": pol.algo,
+                    "weights_sha256": pol.manifest.get("weights", {}).get("sha256")}
+        rec["decoding"] = node.decoding.record()
+        out.append(rec)
+    return out
+
+
 def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence[str], tree_overrides: Sequence[str],
-               root: Behaviour, backend: Mapping[str, Any]) -> dict[str, Any]:
-    """The whole record (see the module doc)."""
+               root: Behaviour, backend: Mapping[str, Any], system: Any = None) -> dict[str, Any]:
+    """The whole record (see the module doc); ``system``: the built system, whose world it names."""
     models, methods = models_and_methods(root)
     scene = backend.get("scene")
     return {
@@ -107,10 +135,12 @@ def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence
         + override_targets(root, tree_overrides),
         "methods": methods,
         "models": models,
-        "world": {"backend": backend.get("type"), "world": backend.get("world", "ideal"),
-                  "scene_seed": scene.get("seed") if isinstance(scene, Mapping) else None},
+        "world": built_world(system, backend) if system is not None else
+        {"backend": backend.get("type"), "world": backend.get("world", "realistic"),
+         "scene_seed": scene.get("seed") if isinstance(scene, Mapping) else None},
         "code": {"version": __version__, **git_state()},
     }
 
 
-__all__ = ["file_sha256", "git_state", "models_and_methods", "override_targets", "provenance"]
+__all__ = ["built_methods", "built_world", "file_sha256", "git_state", "models_and_methods", "override_targets",
+           "provenance"]

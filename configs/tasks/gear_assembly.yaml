@@ -83,17 +83,17 @@ tree:
                   ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
       - selector: Align
         children:
-          - timeout: {seconds: 25}      # the feeling policy: ~0.42 s a touch (Align.touch_z_speed), 10-15 typical, 60 at most
+          - timeout: {seconds: 25}      # the feeling policy: ~0.42 s a touch, 60 touches at most
             name: AlignPolicy
             child:
-              # local_patience 6: the local search starts at the feeling policy's 6th stall (arrived,
-              # or back at a point it touched), not its first: its touches differ enough that it often
-              # breaks a cycle by itself (20 realistic runs: found by the policy 15 / 17 / 18 with a
-              # patience of 1 / 3 / 6, Align 4.1 / 5.0 / 5.1 s on average; all 20 seated each time)
-              # step_decay 0.7 / step_min_gain 0.3: each reversal shrinks the policy's later offsets by
-              # 0.7, down to 0.3 of them (100 realistic starts, policy only: ATS 1.80 -> 1.27, 7.3 -> 5.2 s)
+              # local_patience 6: the local search (Align's safety net) starts at the policy's 6th
+              # stall (arrived, or back at a point it touched), not its first: a feeling policy's
+              # touches differ enough that it often breaks a cycle by itself.
+              # decode [schedule]: the step schedule of the policy's manifest between the network and
+              # the servo (each reversal shrinks the later offsets); the summary's align record counts
+              # the steps it changed and credits a hole found after them to policy+schedule
               Align: {method: ppo, policy: models/policies/ppo_touch, press_force: 3.0, local_patience: 6,
-                      step_decay: 0.7, step_min_gain: 0.3}
+                      decode: [schedule]}
           - sequence: SpiralFallback
             children:
               - timeout: {seconds: 8}

@@ -37,7 +37,7 @@ from taskctl.policy.weights import load_policy, read_manifest
 from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
 from taskctl.training.touch_env import evaluate_touch, touch_starts
-from taskctl.training.trials import CellTrials, cell_seed, draw_starts, slid_off
+from taskctl.training.trials import BUDGET_S, CellTrials, cell_seed, draw_starts, slid_off
 
 
 def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -70,7 +70,7 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
                    progress: bool = True, *, align_overrides: dict[str, Any] | None = None,
                    backend: dict[str, Any] | None = None, perturb: Perturbation | None = None,
                    world: str = "realistic", policy_only: bool = False,
-                   decode: Sequence[str] = ()) -> dict[str, Any]:
+                   decode: Sequence[str] = (), budget_s: float = BUDGET_S) -> dict[str, Any]:
     """``starts`` trials of ``method`` (:mod:`taskctl.evaluation.methods`) in the physics sim,
     each in its own held-out cell (:class:`~taskctl.training.trials.CellTrials`).
 
@@ -98,15 +98,15 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
 
     def one(i: int, start: np.ndarray) -> dict[str, Any]:
         cs = cell_seed(seed, i, label)
-        return runner.trial(m.align, m.policy, overrides, (float(start[0]), float(start[1])), cs, stop=slid_off,
-                            per_trial=lambda system: for_trial(perturb, system, cs))
+        return runner.trial(m.align, m.policy, overrides, (float(start[0]), float(start[1])), cs, budget_s,
+                            stop=slid_off, per_trial=lambda system: for_trial(perturb, system, cs))
 
     try:
         wall0 = time.perf_counter()
         trials = [one(i, s) for i, s in enumerate(tqdm(draw_starts(starts, seed), desc=f"align {method}",
                                                         unit="trial", disable=not progress))]
         scene_seeds = [int(t["cell"]["scene_seed"]) for t in trials]
-        extra = {"mode": "sim", "seed": seed, "policy": m.policy, "align_method": m.align,
+        extra = {"mode": "sim", "seed": seed, "policy": m.policy, "align_method": m.align, "budget_s": budget_s,
                  "wall_time_s": round(time.perf_counter() - wall0, 2), "cells_built_s": round(runner.built_s, 2),
                  "perturb": perturb.key if perturb else None, "backend": runner.backend,
                  "policy_only": policy_only, "decoding": decoding_of(trials),

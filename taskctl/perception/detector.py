@@ -23,7 +23,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from taskctl.errors import ModelError
+from taskctl.perception.detection import Detection, Detector, SizedDetector  # noqa: F401  (their home before)
 
 #: ``manifest.json`` ``format`` value this code reads and writes.
 MANIFEST_FORMAT = "taskctl-detector/1"
@@ -39,37 +40,6 @@ WEIGHTS_FILE = "weights.safetensors"
 MANIFEST_FILE = "manifest.json"
 #: Clamp of the log-size outputs, so exp() stays finite early in training.
 _LOG_SIZE_CLAMP = 4.0
-
-
-@dataclass(frozen=True)
-class Detection:
-    """A detected platform: ``box`` (x0, y0, x1, y1) in original-image pixels (pixel-edge
-    convention, float) and ``confidence`` in [0, 1]."""
-
-    box: tuple[float, float, float, float]
-    confidence: float
-
-    @property
-    def center(self) -> tuple[float, float]:
-        """Box centre (x, y) in pixel-edge coordinates (pixel i spans [i, i + 1))."""
-        x0, y0, x1, y1 = self.box
-        return ((x0 + x1) / 2.0, (y0 + y1) / 2.0)
-
-
-@runtime_checkable
-class Detector(Protocol):
-    """What the Detect behaviour needs: the platform in one RGB frame, or None."""
-
-    def predict(self, rgb: NDArray[np.uint8]) -> Detection | None: ...
-
-
-@runtime_checkable
-class SizedDetector(Detector, Protocol):
-    """A detector that says the image shape its network takes (``(height, width, 3)``): a camera
-    that renders at the reader's resolution can then render at it (``capture(size=...)``)."""
-
-    @property
-    def input_shape(self) -> tuple[int, int, int]: ...
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -41,7 +41,7 @@ from hw.interface import CameraIntrinsics, RGBDFrame
 from taskctl.errors import TaskCtlError
 
 if TYPE_CHECKING:  # the detector module imports torch; localisation does not need it
-    from taskctl.perception.detector import Detection
+    from taskctl.perception.detection import Detection
 
 #: ``pixel_center_offset`` of OpenCV-convention cameras (pixel centres on integer points).
 OPENCV_PIXEL_OFFSET: tuple[float, float] = (0.0, 0.0)

@@ -28,11 +28,11 @@ from hw import registry
 from hw.capabilities import CellImperfections, SeededNoise, Snapshots, missing_capability
 from hw.interface import GroundTruth, RobotSystem
 from taskctl import config, keys
+from taskctl.assembly import load_run_config
 from taskctl.clock import SimTimeout
 from taskctl.config import build
 from taskctl.errors import RunError
 from taskctl.motion.robot import RobotMotion
-from taskctl.assembly import load_run_config
 from taskctl.runner import run_tree
 from taskctl.tree import load_tree
 
@@ -296,7 +296,7 @@ class Stage1:
     def from_run_config(cls, path: str = PIPELINE_CONFIG) -> Stage1:
         loaded = load_run_config(path)
         leaves = iter(loaded_leaves(load_tree(loaded.task_path, loaded.tree_overrides)))
-        found = []
+        found: list[Any] = []
         for kind in (Grasp, Return, Detect, ApproachUntilForce):
             leaf = next((b for b in leaves if type(b) is kind), None)
             if leaf is None:

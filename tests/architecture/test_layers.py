@@ -38,6 +38,9 @@ BACKEND_IMPORTERS = ("hw.registry",
                      "taskctl.evaluation.bench_capture")
 BACKENDS = ("hw.pybullet", "hw.kinematic")
 LAZY_OK = ("taskctl.commands", "taskctl.cli")
+#: The network code a behaviour loads a model with (torch), imported when a tree loads a model,
+#: so that reading, drawing and checking a task tree (`taskctl tree`) needs no torch.
+LAZY_MODELS = {"behaviors.align": ("taskctl.policy.weights",), "behaviors.detect": ("taskctl.perception.detector",)}
 
 
 def _within(module: str, prefix: str) -> bool:
@@ -114,7 +117,7 @@ def test_imports_point_down(module: str) -> None:
         where = f"{MODULES[module].relative_to(ROOT)}:{line}"
         if there > here:
             bad.append(f"{where} imports {target} ({LAYERS[there][0]}) from layer {LAYERS[here][0]}")
-        if lazy and not any(_within(module, p) for p in LAZY_OK):
+        if lazy and not any(_within(module, p) for p in LAZY_OK) and target not in LAZY_MODELS.get(module, ()):
             bad.append(f"{where} imports {target} inside a function (only taskctl.commands may)")
         if any(_within(target, b) for b in BACKENDS) and not any(_within(module, b) for b in BACKENDS) \
                 and module not in BACKEND_IMPORTERS:

@@ -71,9 +71,20 @@ def test_make_run_is_compact_and_writes_the_run_folder(make_run: tuple[int, str]
     manifest = json.loads((REPO / "taskctl/models/policies/ppo_touch/manifest.json").read_text())
     ppo = next(m for m in prov["models"] if m["folder"] == "models/policies/ppo_touch")  # the task file's policy
     assert ppo["sha256"] == manifest["weights"]["sha256"]
-    assert prov["world"]["scene_seed"] == 0 and prov["code"]["version"]
+    # what ran, from the nodes as they were set up: the policy loaded, its checked weights, the decoding
+    assert prov["methods"][0] | {"path": None} == {
+        "path": None, "method": "ppo", "policy": "models/policies/ppo_touch", "algo": "ppo",
+        "weights_sha256": manifest["weights"]["sha256"],
+        "decoding": {"schedule": manifest["decoding"]["schedule"], "revisits": False}}
+    assert prov["methods"][1]["decoding"] == {"schedule": None, "revisits": False}
+    # the world of the system that was built: the default cell is the realistic one
+    assert prov["world"] == {"backend": "pybullet", "system": "PybulletSystem", "world": "realistic",
+                             "scene_seed": 0}
+    assert summary["world"]["world"] == "realistic" and prov["code"]["version"]
     head = json.loads((run / "ticks.jsonl").read_text().split("\n", 1)[0])
-    assert head["provenance"] == prov
+    # the log's start line is written before the tree's setup: the same record but the built nodes'
+    assert {k: v for k, v in head["provenance"].items() if k != "methods"} == {
+        k: v for k, v in prov.items() if k != "methods"}
     size = (run / "ticks.jsonl").stat().st_size
     assert size / summary["sim_time_s"] < 15_000, "the log stays about 10 kB per simulated second"
     page = (run / "run.html").read_text()

@@ -27,9 +27,10 @@ from taskctl.evaluation.paper.executors import _execute_pool
 from taskctl.evaluation.paper.log import append_record, open_log, record_key, run_id
 from taskctl.evaluation.paper.report import discussion, report_markdown
 from taskctl.evaluation.paper.summary import summary_markdown, write_summary
-from taskctl.evaluation.paper.tasks import kept_parent, policy_id, tensors_digest
+from taskctl.evaluation.paper.tasks import kept_parent, policy_id, row_label, tensors_digest
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
 from taskctl.metrics import wilson_interval
+from taskctl.models import resolve
 from tests.evaluation.dying_task import die
 
 SMALL = PaperArgs(starts=2, methods=("spiral", "ppo"), pipeline_seeds=0, budget_s=2.0, world="ideal")
@@ -105,14 +106,18 @@ def test_policy_only_rows_attribution_and_kept_parent() -> None:
     args = PaperArgs(starts=4, methods=("ppo", "ppo_finetuned"), pipeline_seeds=0)
     assert args.rows() == ["ppo_policy_only", "ppo", "ppo_finetuned_policy_only", "ppo_finetuned"]
     assert args.align_overrides("ppo_policy_only") == {"local_search": False} and args.align_overrides("ppo") == {}
-    schedule = {"step_decay": 0.7, "step_min_gain": 0.3}  # the feeling policies' rows run with their step schedule
-    assert args.align_overrides("ppo_touch_policy_only") == {**schedule, "local_search": False}
-    # the feeling DQN was trained and chosen scored through it (configs/train/dqn_touch.yaml),
-    # and runs with the revisit rule
-    dqn = {**schedule, "avoid_revisits": True}
-    assert args.align_overrides("dqn_touch_policy_only") == {**dqn, "local_search": False}
-    assert args.align_overrides("dqn_touch") == dqn
-    assert PaperArgs(align_set=("Align.step_decay=1.0",)).align_overrides("ppo_touch") == {**schedule, "step_decay": 1.0}
+    # the raw row is the network alone; the decoded row adds its manifest's decodings (the feeling
+    # policies' step schedule, the DQN's revisit rule), the assisted row those and the local search
+    feeling = PaperArgs(starts=4, methods=("ppo_touch", "dqn_touch"), pipeline_seeds=0)
+    assert feeling.rows() == ["dqn_touch_policy_only", "dqn_touch_decoded", "dqn_touch",
+                              "ppo_touch_policy_only", "ppo_touch_decoded", "ppo_touch"]
+    assert feeling.align_overrides("ppo_touch_policy_only") == {"local_search": False}
+    assert feeling.align_overrides("ppo_touch_decoded") == {"decode": ["schedule"], "local_search": False}
+    assert feeling.align_overrides("dqn_touch_decoded") == {"decode": ["schedule", "revisits"], "local_search": False}
+    assert feeling.align_overrides("dqn_touch") == {"decode": ["schedule", "revisits"]}
+    assert row_label("ppo_touch_decoded") == "Feeling PPO (image + wrench), policy + schedule"
+    assert row_label("dqn_touch") == "Feeling DQN (image + wrench) + schedule + revisits + local search"
+    assert PaperArgs(align_set=("Align.f_jam=5",)).align_overrides("ppo_touch") == {"decode": ["schedule"], "f_jam": 5}
     assert "policy_only" in args.header() and "world" in args.header()
     res = aggregate(args, {record_key(r): r for r in recs}, {"ppo": "a", "ppo_finetuned": "a"}, {},
                     {"ppo_finetuned": "ppo"})
@@ -352,19 +357,24 @@ def test_resume_after_interruption(serial_run: Path, tmp_path: Path) -> None:
 
 def test_a_rows_changed_align_settings_rerun_that_row_alone(serial_run: Path, tmp_path: Path,
                                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    """A method's Align settings (METHOD_ALIGN) are part of its trials' identity: after they
-    change, a resume reruns that method's rows and keeps the others' records."""
+    """A row's Align settings are part of its trials' identity: after they change, a resume
+    reruns that method's rows and keeps the others' records."""
     from taskctl.evaluation.paper import tasks
 
     (tmp_path / "trials.jsonl").write_text((serial_run / "trials.jsonl").read_text())
     assert run_paper(SMALL, tmp_path, workers=1, progress=False, figures=False)["runs"]["this_call"] == 0
-    monkeypatch.setitem(tasks.METHOD_ALIGN, "ppo", {"step_decay": 0.7})
+    before = tasks.PaperArgs.align_overrides
+
+    def changed(self: PaperArgs, row: str) -> dict[str, Any]:
+        return {**before(self, row), **({"f_jam": 5.0} if row.startswith("ppo") else {})}
+
+    monkeypatch.setattr(tasks.PaperArgs, "align_overrides", changed)
     res = run_paper(SMALL, tmp_path, workers=1, progress=False, figures=False)
     assert res["complete"] and res["runs"]["this_call"] == 4  # ppo policy only and assisted, 2 starts each
     recs = [json.loads(ln) for ln in (tmp_path / "trials.jsonl").read_text().splitlines()[1:]]
     latest = {record_key(r): r for r in recs}
-    assert all(r["align"]["step_decay"] == 0.7 for k, r in latest.items() if k[1].startswith("ppo"))
-    assert all("step_decay" not in r["align"] for k, r in latest.items() if k[1] == "spiral")
+    assert all(r["align"]["f_jam"] == 5.0 for k, r in latest.items() if k[1].startswith("ppo"))
+    assert all("f_jam" not in r["align"] for k, r in latest.items() if k[1] == "spiral")
 
 
 def test_a_dead_worker_is_an_error_not_a_hang() -> None:
@@ -373,10 +383,30 @@ def test_a_dead_worker_is_an_error_not_a_hang() -> None:
         list(_execute_pool(tasks, 2, fn=die))
 
 
+def test_eval_align_gives_eval_papers_trials_record_for_record(serial_run: Path) -> None:
+    """One cell per (seed, start, method, settings): eval align's policy-only run of the same
+    starts repeats eval paper's policy-only row, and every cell is held out (a seed of its own)."""
+    from taskctl.evaluation.align import eval_align_sim
+    from taskctl.training.trials import cell_seed
+
+    res = eval_align_sim("ppo", SMALL.starts, SMALL.seed, progress=False, world="ideal", policy_only=True,
+                         budget_s=SMALL.budget_s)
+    paper = _results(serial_run)
+    for i, t in enumerate(res["trials"]):
+        rec = paper[("trial", "ppo_policy_only", "", i)]
+        assert rec["seed"] == cell_seed(SMALL.seed, i) == t["cell"]["scene_seed"]
+        assert {k: v for k, v in t.items() if k != "start_mm"} == rec["result"]
+    assert res["decoding"] == {"schedule": None, "revisits": False} and res["policy_only"]
+    assert res["cells_seen_in_training"] == 0 and res["world"] == "ideal"
+    assert len({t["cell"]["scene_seed"] for t in res["trials"]}) == SMALL.starts
+
+
 def test_cells_are_built_once_per_worker(serial_run: Path) -> None:
     recs = [json.loads(ln)["result"] for ln in (serial_run / "trials.jsonl").read_text().splitlines()[1:]]
     built = [r for r in recs if r["setup_s"] > 0]
-    assert len(recs) == 6 and len(built) == 1  # spiral and PPO share the one cell, grasped once
+    # each start has a held-out cell of its own, built (and its stage 1 run) once for all three rows
+    assert len(recs) == 6 and len(built) == 2
+    assert len({json.dumps(r["cell"], sort_keys=True) for r in recs}) == 2
     assert all(0 <= r["setup_s"] < r["wall_s"] for r in recs)
 
 
@@ -444,23 +474,28 @@ def test_ray_address_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureF
     assert "--address auto: no Ray cluster there" in err[-1] and "ray start --head" in err[-1]
 
 
-def test_the_feeling_dqn_rows_run_the_schedule_it_was_chosen_through() -> None:
+def test_the_feeling_dqn_manifest_names_the_schedule_it_was_chosen_through() -> None:
+    """The decoded rows read the schedule from the policy's manifest: the one its training config
+    scored it through (configs/train/dqn_touch.yaml)."""
     from pathlib import Path
 
     from taskctl import config as cfg
-    from taskctl.evaluation.paper.tasks import FEELING_SCHEDULE
+    from taskctl.policy.weights import read_manifest
     from taskctl.training.rl import TrainConfig
 
     conf = cfg.load(TrainConfig, Path(__file__).resolve().parents[2] / "configs/train/dqn_touch.yaml")
-    assert {"step_decay": conf.env.eval_step_decay, "step_min_gain": conf.env.eval_step_min_gain} == FEELING_SCHEDULE
+    _, manifest = read_manifest(resolve("models/policies/dqn_touch"))
+    assert manifest["decoding"]["schedule"] == {"step_decay": conf.env.eval_step_decay,
+                                                "step_min_gain": conf.env.eval_step_min_gain}
 
 
 def test_the_report_names_the_rows_run_with_the_revisit_rule_and_its_count() -> None:
     from taskctl.evaluation.paper.report import revisit_words
 
     rows = {"dqn_touch_policy_only": {"label": "Feeling DQN, policy only", "n": 100,
-                                      "align": {"avoid_revisits": True}, "revisits_avoided": {"steps": 61, "trials": 21}},
-            "ppo_touch": {"label": "Feeling PPO", "n": 100, "align": {"step_decay": 0.7},
+                                      "align": {"decode": ["schedule", "revisits"]},
+                                      "revisits_avoided": {"steps": 61, "trials": 21}},
+            "ppo_touch": {"label": "Feeling PPO", "n": 100, "align": {"decode": ["schedule"]},
                           "revisits_avoided": {"steps": 0, "trials": 0}}}
     words = revisit_words({"methods": rows})
     assert words is not None and "Feeling DQN, policy only: 61 steps in 21 trials" in words and "PPO" not in words

@@ -15,47 +15,32 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
-from hw.capabilities import SeededNoise
-from taskctl import keys
 from taskctl.assembly import load_run_config, run_assembly
 from taskctl.errors import ConfigError, RunError
 from taskctl.evaluation.paper.published import STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import METHODS, row_method
 from taskctl.evaluation.perturbations import Perturbation, for_trial, parse_perturbation
-from taskctl.training.trials import AlignTrials, slid_off
+from taskctl.training.trials import CellTrials, slid_off
 
 #: Blackboard keys a trial reads or writes: cleared before each trial so none leaks from the last.
 _TRIAL_KEYS = ("ALIGN_PATH", "ALIGN_TIME", "ALIGN_STEPS", "CONTACT_HEIGHT", "PEG_TOP_Z")
 
-_CELLS: dict[str, Any] = {}  # per worker process: backend key (world, scene perturbation) -> AlignTrials
-_MAX_CELLS = 6
+_CELLS: dict[str, CellTrials] = {}  # per worker process: backend key (world, scene perturbation) -> its cells
+_MAX_CELLS = 4
 
 
-def _cell(method: str, pert: Perturbation | None, world: str = "realistic") -> tuple[Any, float]:
-    """This process's cell for the world and scene perturbation, set up for ``method``; and the
-    seconds spent building it now (0 when it was there).
-
-    One cell per backend, built (and grasped) once and shared by every method and row: a trial
-    restores the grasped snapshot first, and the method, policy and Align overrides are set per
-    trial, so it does not matter which trials the cell ran before (the policy weights stay
-    loaded in the cell's ``models``).
-    """
-
-    backend = {**(pert.backend() if pert is not None else {}), "world": world}
-    key = json.dumps(backend, sort_keys=True)
-    align_method, folder = METHODS[method]
-    built = 0.0
+def _cells(pert: Perturbation | None, world: str = "realistic") -> CellTrials:
+    """This process's held-out cells for the world and scene perturbation (each trial's cell is
+    built from the trial's seed; a few stay prepared, so the rows of one start share theirs)."""
+    backend = pert.backend() if pert is not None else {}
+    key = json.dumps({**backend, "world": world}, sort_keys=True)
     if key in _CELLS:
         _CELLS[key] = _CELLS.pop(key)  # most recently used last
     else:
         while len(_CELLS) >= _MAX_CELLS:
             _CELLS.pop(next(iter(_CELLS))).close()
-        t0 = time.perf_counter()
-        _CELLS[key] = AlignTrials(align_method, folder, backend={"type": "pybullet", **backend})
-        built = time.perf_counter() - t0
-    cell = _CELLS[key]
-    cell.method, cell.policy = align_method, folder
-    return cell, built
+        _CELLS[key] = CellTrials(world=world, backend=backend, source="eval paper")
+    return _CELLS[key]
 
 
 def close_cells() -> None:
@@ -92,27 +77,18 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _align_trial(task: Mapping[str, Any]) -> tuple[dict[str, Any], float]:
-    """The trial's result, and the seconds spent building this worker's cell for it (0: reused)."""
-    import py_trees
-
+    """The trial's result, and the seconds spent building its cell for it (0: prepared already)."""
     pert = parse_perturbation(task["perturb"]) if task["perturb"] else None
-    cell, setup_s = _cell(row_method(task["method"]), pert, str(task.get("world", "realistic")))
-    cell.align_overrides = dict(task.get("align", {}))
-    bb = py_trees.blackboard.Blackboard
-    for name in _TRIAL_KEYS:
-        k = getattr(keys, name)
-        if bb.exists(k):
-            bb.unset(k)
+    cells = _cells(pert, str(task.get("world", "realistic")))
+    method = METHODS[row_method(task["method"])]
     seed = int(task["seed"])
-    cam = cell.system.camera
-    if isinstance(cam, SeededNoise):  # image noise (when configured) from the trial's seed, not the trial order
-        cam.seed_noise([seed, 17])
-    with for_trial(pert, cell.system, seed):
-        res = cell.trial(tuple(task["start_mm"]), float(task["budget_s"]), cell_seed=seed, stop=slid_off)
+    built0 = cells.built_s
+    res = cells.trial(method[0], method[1], dict(task.get("align", {})), tuple(task["start_mm"]), seed,
+                      float(task["budget_s"]), stop=slid_off, per_trial=lambda system: for_trial(pert, system, seed))
     res.pop("start_mm", None)
     if int(task["index"]) >= TRAJ_STARTS:  # the figures draw the first starts' paths; the log stays small
         res.pop("measured_path_mm", None)
-    return dict(res), setup_s
+    return dict(res), cells.built_s - built0
 
 
 def _pipeline_run(task: Mapping[str, Any]) -> dict[str, Any]:
@@ -131,21 +107,33 @@ def _pipeline_run(task: Mapping[str, Any]) -> dict[str, Any]:
 
 def execute(tasks: Sequence[dict[str, Any]], workers: int, backend: str,
             ray_address: str | None = None) -> Iterator[dict[str, Any]]:
-    """The records of ``tasks``, in the order they finish: Ray, or ``workers`` local processes."""
+    """The records of ``tasks``, in the order they finish: Ray, or ``workers`` local processes.
+    Locally, the trials of one cell (the rows of one start) go to one worker together, so the cell
+    is built and its stage 1 run once for them all."""
     if backend == "ray":
         return _execute_ray(tasks, workers, ray_address)
+    groups = cell_groups(tasks)
     if workers == 1:
-        return _execute_serial(tasks)
-    return _execute_pool(tasks, workers)
+        return (rec for g in groups for rec in run_group(g))
+    return (rec for recs in _execute_pool(groups, workers, fn=run_group) for rec in recs)
 
 
-def _execute_serial(tasks: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
-    for t in tasks:
-        yield run_task(t)
+def cell_groups(tasks: Sequence[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    """``tasks`` grouped by cell (a trial's world, perturbation and seed; a pipeline run alone),
+    each group where its first task stood."""
+    groups: dict[Any, list[dict[str, Any]]] = {}
+    for i, t in enumerate(tasks):
+        key = (t.get("world"), t["perturb"], t["seed"]) if t["kind"] == "trial" else ("pipeline", i)
+        groups.setdefault(key, []).append(t)
+    return list(groups.values())
 
 
-def _execute_pool(tasks: Sequence[dict[str, Any]], workers: int,
-                  fn: Callable[[Mapping[str, Any]], dict[str, Any]] = run_task) -> Iterator[dict[str, Any]]:
+def run_group(tasks: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """:func:`run_task` of each task, in order (one worker: the tasks of one cell)."""
+    return [run_task(t) for t in tasks]
+
+
+def _execute_pool(tasks: Sequence[Any], workers: int, fn: Callable[[Any], Any] = run_task) -> Iterator[Any]:
     """``fn`` of each task in ``workers`` spawned processes, each taking the next task as it
     finishes one. A worker that dies (a crash, the OOM killer) ends the evaluation with an error
     instead of a hang; the runs finished by then are in the log, and a rerun resumes."""

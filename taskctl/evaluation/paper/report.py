@@ -14,7 +14,14 @@ from typing import Any
 from behaviors.align import AlignParams
 from taskctl.evaluation.paper.aggregate import STEP_LIMIT
 from taskctl.evaluation.paper.published import PAPER, TRAJ_STARTS
-from taskctl.evaluation.paper.tasks import LABELS, METHODS, POLICY_ONLY, row_label, row_method
+from taskctl.evaluation.paper.tasks import (
+    LABELS,
+    METHODS,
+    POLICY_ONLY,
+    is_policy_only,
+    row_label,
+    row_method,
+)
 
 
 def percent(x: float | None) -> str:
@@ -41,7 +48,7 @@ def paper_numbers(row: str, kept: Mapping[str, str]) -> tuple[str, str, str]:
     row, marked. Assisted rows have no counterpart in the paper.
     """
     m = row_method(row)
-    if METHODS[m][1] is not None and not row.endswith(POLICY_ONLY):
+    if METHODS[m][1] is not None and not is_policy_only(row):
         return "—", "—", "—"
     twins = [m, *(f for f, parent in kept.items() if parent == m)]
     out = []
@@ -86,7 +93,7 @@ def stage2_rows(results: Mapping[str, Any]) -> list[str]:
     lines = [STAGE2_HEAD, "| " + " | ".join("---" for _ in range(STAGE2_HEAD.count("|") - 1)) + " |"]
     for row, s in results["methods"].items():
         if s.get("kept_parent"):  # one line per fine-tune, not one per row
-            if not row.endswith(POLICY_ONLY):
+            if not is_policy_only(row):
                 lines.append(f"| {LABELS[row_method(row)]} | {s['reason']} | | | | | | | | | | |")
             continue
         psr, pt, pa = paper_numbers(row, kept)
@@ -119,21 +126,26 @@ def local_search_words(align_set: list[str] | None = None) -> str:
             f"the peg's edge), the same safety net lifts the gear clear of the peg top, sets it down "
             f"{p.slide_back * 1e3:.0f} mm back against the step that slid it off and lets the policy go on, "
             f"{'once' if p.recoveries == 1 else f'{p.recoveries} times'} a run; a hole found after that is counted "
-            f"as the local search's. Policy-only rows run without either: every policy offset is "
-            f"executed until a drop or {p.max_steps} steps (the compliance to the peg's edge and the probes after a "
-            "drop stay: they are the arm's and the check's, not a search).")
+            f"as the local search's. Policy-only rows run without either and without any decoding: the network's "
+            f"own action (the PPO's mean, the DQN's argmax) is executed until a drop or {p.max_steps} steps (the "
+            "compliance to the peg's edge and the probes after a drop stay: they are the arm's and the check's, not "
+            "a search). A row that names a decoding (the step schedule: each reversal shrinks the later offsets; "
+            "the revisit rule: a DQN sent back to a point takes its best action that goes on) runs the policy's "
+            "manifest's decoding between the network and the servo; where it changed an action, a hole found is "
+            "credited to the policy and the decoding together (found_by policy+schedule, ...).")
 
 
 def revisit_words(results: Mapping[str, Any]) -> str | None:
-    """Which rows ran with Align's revisit rule (``avoid_revisits``), and how often it chose."""
+    """Which rows ran with Align's revisit rule (``decode: [revisits]``), and how often it chose."""
     rows = [(s["label"], s.get("revisits_avoided") or {}) for s in results["methods"].values()
-            if (s.get("align") or {}).get("avoid_revisits") and s.get("n")]
+            if "revisits" in ((s.get("align") or {}).get("decode") or []) and s.get("n")]
     if not rows:
         return None
     each = "; ".join(f"{label}: {r.get('steps', 0)} steps in {r.get('trials', 0)} trials" for label, r in rows)
-    return ("Rows with Align's revisit rule (`avoid_revisits`): where the DQN's best action would send the gear "
-            "back to a point it was at, it takes its best action that does not (its own values choose, so a hole "
-            f"found so is the policy's; without the rule it repeats its cycle until its steps run out): {each}.")
+    return ("Rows with the revisit rule (`decode: [revisits]`), a hand-written memory the network does not have: "
+            "where the DQN's best action would send the gear back to a point it was at, it takes its best action "
+            f"that does not; the steps it changed: {each}. A hole found after such a step is credited to "
+            "policy+revisits, not to the policy alone.")
 
 
 def _stage2(results: Mapping[str, Any]) -> list[str]:
@@ -273,7 +285,7 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
     out = [c for c in (contribution(results, m) for m in ("ppo_touch", "dqn_touch", "ppo", "dqn", "ppo_finetuned", "dqn_finetuned")) if c]
     for row, s in ms.items():
         m = row_method(row)
-        if not s.get("n") or (METHODS[m][1] is not None and not row.endswith(POLICY_ONLY)) or m not in PAPER["success_rate"]:
+        if not s.get("n") or (METHODS[m][1] is not None and not is_policy_only(row)) or m not in PAPER["success_rate"]:
             continue
         p = PAPER["success_rate"][m]
         lo, hi = s["success_ci95"]

@@ -24,7 +24,13 @@ from taskctl.evaluation.paper.report import (
     paper_numbers,
     sr_ci,
 )
-from taskctl.evaluation.paper.tasks import LABELS, METHODS, POLICY_ONLY, policy_id, row_method
+from taskctl.evaluation.paper.tasks import (
+    LABELS,
+    METHODS,
+    is_policy_only,
+    policy_id,
+    row_method,
+)
 from taskctl.io import atomic_write_text
 
 #: The two worlds in words (the magnitudes and their sources: hw/pybullet/world.py).
@@ -55,7 +61,7 @@ def load_results(folder: Path) -> dict[str, Any]:
 def _order(runs: Sequence[Mapping[str, Any]]) -> list[str]:
     """Rows in the order of the first run, policy-only rows first, then assisted, then the rest."""
     rows = list(dict.fromkeys(r for res in runs for r in res["methods"]))
-    return sorted(rows, key=lambda r: (not r.endswith(POLICY_ONLY), "spiral" in r, rows.index(r)))
+    return sorted(rows, key=lambda r: (not is_policy_only(r), "spiral" in r, rows.index(r)))
 
 
 def _cell(s: Mapping[str, Any] | None, shipped: str | None = None) -> str:
@@ -86,7 +92,7 @@ def _table(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]],
         ss = [res["methods"].get(row) for res in runs]
         label = next((s["label"] for s in ss if s), row)
         if any(s and s.get("kept_parent") for s in ss):  # one line per fine-tune
-            if not row.endswith(POLICY_ONLY):
+            if not is_policy_only(row):
                 parent = next(s["kept_parent"] for s in ss if s and s.get("kept_parent"))
                 lines.append(f"| {LABELS[row_method(row)]} | | " + " | ".join(
                     f"kept its parent (tensors identical to {LABELS[parent]}'s)" for _ in worlds) + " |")
@@ -104,7 +110,7 @@ def _attribution(worlds: Sequence[str], runs: Sequence[Mapping[str, Any]]) -> li
              "| --- | " + " | ".join("---" for _ in worlds) + " |"]
     for row in _order(runs):
         ss = [res["methods"].get(row) or {} for res in runs]
-        if row.endswith(POLICY_ONLY) or not any(s.get("attribution") for s in ss) or any(s.get("policy_only") for s in ss):
+        if is_policy_only(row) or not any(s.get("attribution") for s in ss) or any(s.get("policy_only") for s in ss):
             continue
         label = next(s["label"] for s in ss if s.get("label"))
         lines.append(f"| {label} | " + " | ".join("; ".join(attribution_cells(s)) if s.get("n") else "not run"

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import shlex
-import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,63 +21,83 @@ from safetensors import safe_open
 from behaviors.align import Align
 from taskctl.assembly import load_run_config
 from taskctl.errors import ConfigError
+from taskctl.evaluation import methods
 from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
 from taskctl.models import resolve
-from taskctl.training.trials import draw_starts
+from taskctl.training.trials import cell_seed, draw_starts
 from taskctl.tree import load_tree
 
+
+def _methods() -> dict[str, tuple[str, str | None]]:
+    """Method name -> (Align method, policy folder or None): the spiral and every shipped policy
+    (:mod:`taskctl.evaluation.methods`: the same names as eval align's)."""
+    out: dict[str, tuple[str, str | None]] = {}
+    for name in methods.names():
+        m = methods.resolve_method(name)
+        out[name] = (m.align, m.policy)
+    return out
+
+
 #: Method name -> (Align method, policy folder or None).
-METHODS: dict[str, tuple[str, str | None]] = {
-    "spiral": ("spiral", None),
-    "dqn": ("dqn", "models/policies/dqn"),
-    "ppo": ("ppo", "models/policies/ppo"),
-    "dqn_finetuned": ("dqn", "models/policies/dqn_finetuned"),
-    "ppo_finetuned": ("ppo", "models/policies/ppo_finetuned"),
-    # beyond the paper: policies that read the wrench and step by touches (the touch record)
-    "dqn_touch": ("dqn", "models/policies/dqn_touch"),
-    "ppo_touch": ("ppo", "models/policies/ppo_touch"),
-}
-#: The feeling policies' step schedule (each reversal shrinks their later offsets by 0.7, down to
-#: 0.3 of them; README, "Policies that feel": the ablation without it): both were trained and
-#: chosen scored through it (their configs' env.eval_step_decay / eval_step_min_gain).
-FEELING_SCHEDULE: dict[str, Any] = {"step_decay": 0.7, "step_min_gain": 0.3}
-#: Method name -> the AlignParams its rows run with (before ``--set``). The feeling DQN's also
-#: take its next-best action where its best returns to a point it was at (``avoid_revisits``;
-#: docs/results/dqn_touch/: greedy, it cycles there until its steps run out).
-METHOD_ALIGN: dict[str, dict[str, Any]] = {"ppo_touch": FEELING_SCHEDULE,
-                                           "dqn_touch": {**FEELING_SCHEDULE, "avoid_revisits": True}}
+METHODS: dict[str, tuple[str, str | None]] = _methods()
 LABELS = {"spiral": "Spiral search", "dqn": "Offline DQN", "ppo": "Offline PPO",
           "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO",
           "dqn_touch": "Feeling DQN (image + wrench)", "ppo_touch": "Feeling PPO (image + wrench)"}
 #: A fine-tuned method -> the method whose weights it started from.
 PARENT = {"dqn_finetuned": "dqn", "ppo_finetuned": "ppo"}
-#: The suffix of a policy's policy-only row: its offsets alone (AlignParams.local_search false),
-#: the paper's system; the row without it is the policy assisted by Align's local search.
+#: The suffix of a policy's policy-only row: the network's own actions alone (no decoding, no
+#: local search), the paper's system; the row without a suffix is the policy with its manifest's
+#: decodings and Align's local search (the deployed stage 2).
 POLICY_ONLY = "_policy_only"
+#: The suffix of a policy's decoded row: its network with its manifest's decodings (step
+#: schedule, revisit rule), no local search: what the decodings add, beside the raw row.
+DECODED = "_decoded"
+
+
+def manifest_decodings(method: str) -> tuple[str, ...]:
+    """The decodings a method's policy manifest offers (none for the spiral)."""
+    return methods.resolve_method(method).manifest_decoding if METHODS[method][1] is not None else ()
 
 
 def row_method(row: str) -> str:
-    """The method of a report row (``ppo_policy_only`` -> ``ppo``)."""
-    return row.removesuffix(POLICY_ONLY)
+    """The method of a report row (``ppo_policy_only``, ``ppo_decoded`` -> ``ppo``)."""
+    return row.removesuffix(POLICY_ONLY).removesuffix(DECODED)
 
 
 def is_policy_only(row: str) -> bool:
+    """Whether a row runs without Align's local search (the raw and the decoded rows)."""
+    return row.endswith(POLICY_ONLY) or row.endswith(DECODED)
+
+
+def is_raw(row: str) -> bool:
+    """Whether a row is the network alone (no decoding, no local search)."""
     return row.endswith(POLICY_ONLY)
 
 
 def row_label(row: str) -> str:
-    """``Offline PPO, policy only`` / ``Offline PPO + local search`` / ``Spiral search``."""
+    """``Offline PPO, policy only`` / ``..., policy + schedule`` / ``... + schedule + local search`` /
+    ``Spiral search``."""
     m = row_method(row)
     if METHODS[m][1] is None:
         return LABELS[m]
-    return LABELS[m] + (", policy only" if is_policy_only(row) else " + local search")
+    dec = "".join(f" + {d}" for d in manifest_decodings(m))
+    if is_raw(row):
+        return LABELS[m] + ", policy only"
+    if row.endswith(DECODED):
+        return LABELS[m] + ", policy" + dec
+    return LABELS[m] + dec + " + local search"
 
 
 def trial_seed(seed: int, index: int, perturb: str = "") -> int:
-    """The seed of trial ``index`` (shared by all methods: common random numbers)."""
-    ss = np.random.SeedSequence([seed, index, zlib.crc32(perturb.encode())])
-    return int(ss.generate_state(1, dtype=np.uint32)[0])
+    """The seed of trial ``index``'s held-out cell (shared by all rows: common random numbers):
+    eval align's :func:`~taskctl.training.trials.cell_seed`, so both give the same trial."""
+    return cell_seed(seed, index, perturb)
+
+
+def pipeline_seed(seed: int, index: int) -> int:
+    """The run seed (and so the scene seed) of whole run ``index``: cells never trained on."""
+    return cell_seed(seed, index, "pipeline")
 
 
 def tensors_digest(path: Path) -> str:
@@ -147,16 +166,22 @@ class PaperArgs:
         for m in sorted(self.methods, key=lambda m: (METHODS[m][1] is None, list(METHODS).index(m))):
             if self.policy_only and METHODS[m][1] is not None:
                 out.append(m + POLICY_ONLY)
+                if manifest_decodings(m):
+                    out.append(m + DECODED)
             out.append(m)
         return out
 
     def align_overrides(self, row: str) -> dict[str, Any]:
-        """The AlignParams overrides of a row's trials: its method's (:data:`METHOD_ALIGN`), then
-        ``--set``, and policy-only's local_search false."""
-        out = {**METHOD_ALIGN.get(row_method(row), {}), **node_overrides(self.align_set)}
+        """The AlignParams overrides of a row's trials: the raw row none, the decoded and the
+        assisted rows the manifest's decodings (``decode``), the raw and decoded rows no local
+        search; then ``--set``."""
+        out: dict[str, Any] = {}
+        decode = manifest_decodings(row_method(row))
+        if decode and not is_raw(row):
+            out["decode"] = list(decode)
         if is_policy_only(row):
             out["local_search"] = False
-        return out
+        return {**out, **node_overrides(self.align_set)}
 
     def command(self, out: str | Path, workers: int, backend: str) -> str:
         """The ``taskctl eval paper`` command line that reproduces (or resumes) this evaluation."""
@@ -224,6 +249,6 @@ def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str,
         for i in range(args.pipeline_seeds):
             tasks.insert(min(len(tasks), i * 4), {  # spread among the long trials
                 "kind": "pipeline", "method": "pipeline", "perturb": "", "index": i, "start_mm": None,
-                "seed": args.seed + i, "config": args.pipeline_config, "policy": pol, "policy_id": pol,
+                "seed": pipeline_seed(args.seed, i), "config": args.pipeline_config, "policy": pol, "policy_id": pol,
                 "world": args.world, "align_set": list(args.align_set)})
     return tasks
