@@ -19,7 +19,7 @@ import numpy as np
 import pybullet as p
 from numpy.typing import NDArray
 
-from hw.pybullet import assets
+from hw.cell import assets
 from taskctl.errors import ConfigError
 
 SEGMENTS = 96  # around the peg: the hull's flats are 0.32 mm wide on a 4.85 mm radius

@@ -16,8 +16,8 @@ import pybullet as p
 from numpy.typing import NDArray
 
 from hw.capabilities import Light
+from hw.cell import assets, gears
 from hw.interface import CameraIntrinsics
-from hw.pybullet import assets, gears
 from hw.pybullet.scene import Cell, SceneConfig, pose_matrix, quat_from_matrix
 from taskctl.errors import HardwareError
 

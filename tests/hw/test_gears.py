@@ -1,4 +1,4 @@
-"""Geometry of the simulated gears (hw/pybullet/gears.py): radii, tooth thickness, outline,
+"""Geometry of the simulated gears (hw/cell/gears.py): radii, tooth thickness, outline,
 convex collision pieces, the bore, and the mesh of the 20- and 40-tooth gears at 30 mm."""
 
 from __future__ import annotations
@@ -10,8 +10,9 @@ import pytest
 from matplotlib.path import Path
 from numpy.typing import NDArray
 
-from hw.pybullet import gears
-from hw.pybullet.scene import PartsConfig, PhysicsConfig, held_gear_spec, mounted_gear_spec
+from hw.cell import gears
+from hw.cell.scene import PartsConfig, held_gear_spec, mounted_gear_spec
+from hw.pybullet.scene import PhysicsConfig
 
 PARTS = PartsConfig()
 HELD = held_gear_spec(PARTS)  # 20 teeth

@@ -1,4 +1,4 @@
-"""The realistic world's draws and sensor models (hw/pybullet/world.py)."""
+"""The realistic world's draws and sensor models (hw/cell/world.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from hw.pybullet.world import FtNoise, RealismConfig, depth_sigma, draw_cell, noisy_depth, noisy_rgb
+from hw.cell.world import FtNoise, RealismConfig, depth_sigma, draw_cell, noisy_depth, noisy_rgb
 
 CFG = RealismConfig()
 

@@ -1,7 +1,7 @@
 """Procedural assets for the simulated cell, generated once per process into a cache dir.
 
 Nothing is downloaded: the platform's printed pattern and the gear meshes are made here,
-deterministically from their parameters, and written as PNG / OBJ files that pybullet loads.
+deterministically from their parameters, and written as PNG / OBJ files that the backends load.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hw.pybullet import gears
+from hw.cell import gears
 
 #: The gear meshes depend on the geometry code as well as on the spec: key the cache on both.
 _GEARS_CODE = hashlib.sha1(Path(gears.__file__).read_bytes()).hexdigest()[:12]
