@@ -36,7 +36,7 @@ BACKEND_IMPORTERS = ("hw.registry",
                      # points and geometry, as its tests do
                      "taskctl.evaluation.bench_insertion", "taskctl.evaluation.insertion_trials",
                      "taskctl.evaluation.bench_capture")
-BACKENDS = ("hw.pybullet", "hw.kinematic")
+BACKENDS = ("hw.pybullet", "hw.kinematic", "hw.mujoco")
 LAZY_OK = ("taskctl.commands", "taskctl.cli")
 
 
