@@ -24,6 +24,7 @@ from taskctl.errors import Interrupted, TaskCtlError
 #: The verb modules, in the order ``taskctl --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "taskctl.commands.bench",
+    "taskctl.commands.check_adapter",
     "taskctl.commands.eval",
     "taskctl.commands.finetune",
     "taskctl.commands.run",
