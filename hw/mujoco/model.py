@@ -4,7 +4,7 @@
   :mod:`hw.panda`) converted here link by link: bodies at the joints' origins, the URDF's
   inertials, hinge and slide joints with the mechanical ranges, the collision meshes (MuJoCo
   collides each as its convex hull, as pybullet does). Only the hand and the fingers collide
-  (with the cell); the arm's links carry no contacts. The arm's and the hand's weight is
+  (with the cell); the arm's links carry no contacts. The robot's weight (arm, hand, fingers) is
   compensated (``gravcomp``) so that the position servos track as pybullet's motors do.
 - The cell from the shared geometry (:mod:`hw.cell`): bench, tray, the platform (one body in
   frame P, so that moving it moves everything on it) with its printed pattern, the peg and the
@@ -71,7 +71,7 @@ def yaw_quat(yaw: float) -> list[float]:
 class ContactConfig:
     """MuJoCo's contact model on the cell's geoms (measured settings: docs/mujoco.md)."""
 
-    solref: tuple[float, float] = (0.002, 1.0)  # time constant (s, >= 2 time steps), damping ratio
+    solref: tuple[float, float] = (0.0005, 1.0)  # time constant (s, >= 2 time steps), damping ratio
     solimp: tuple[float, float, float, float, float] = (0.99, 0.999, 1e-4, 0.5, 2.0)
     margin: float = 0.0  # m, contact detection distance (contacts act from -margin + gap)
     gap: float = 0.0  # m
@@ -81,7 +81,7 @@ class ContactConfig:
 class MjPhysicsConfig:
     """The MuJoCo solver (see docs/mujoco.md for the measured choice)."""
 
-    time_step: float = 0.0005  # s
+    time_step: float = 0.00025  # s (docs/mujoco.md: 0.5 ms let a 0.16 mm offset seat)
     solver: str = "Newton"
     iterations: int = 100
     cone: str = "elliptic"  # pyramidal or elliptic friction cones
@@ -213,7 +213,7 @@ def add_panda(spec: mujoco.MjSpec, render_robot: bool, finger_friction: float, c
             cname = str(child.get("link"))
             xyz, R = _origin(j.find("origin"))
             cb = body.add_body(name=cname, pos=xyz, quat=quat_wxyz(R))
-            cb.gravcomp = 0.0 if "finger" in cname else 1.0
+            cb.gravcomp = 1.0
             if jtype in ("revolute", "prismatic"):
                 axis = [float(v) for v in (j.find("axis").get("xyz") or "0 0 1").split()]  # type: ignore[union-attr]
                 lim = j.find("limit")

@@ -116,8 +116,8 @@ class MjCameraConfig:
 @dataclass(frozen=True, kw_only=True)
 class MjPandaConfig:
     q_start: tuple[float, ...] = panda.Q_READY  # rad
-    kp: float = positive(40000.0)  # N m / rad, the joint servos' stiffness
-    kv: float = positive(400.0)  # N m s / rad, their damping
+    kp: float = positive(100000.0)  # N m / rad, the joint servos' stiffness (40000 left a 40 um lag at the gear)
+    kv: float = positive(1000.0)  # N m s / rad, their damping
     finger_kp: float = positive(5000.0)  # N / m
     finger_kv: float = positive(50.0)  # N s / m
     finger_force: float = positive(20.0)  # N per finger
@@ -565,6 +565,17 @@ class MujocoSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, 
             f = c.frame.reshape(3, 3).T @ f6[:3]
             total += f if b else -f
         return total
+
+    def gear_penetration(self) -> float:
+        """The deepest contact (m, >= 0) between the held gear and the platform's parts now."""
+        d, cell = self.data, self.cell
+        deepest = 0.0
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (g1 in cell.gear_geoms and g2 in cell.platform_geoms) or (g2 in cell.gear_geoms and g1 in cell.platform_geoms):
+                deepest = max(deepest, -float(c.dist))
+        return deepest
 
     def _watch_force(self, limit: float) -> None:
         f = float(np.linalg.norm(self.external_contact_force()))

@@ -22,6 +22,10 @@ def register(sub: Any) -> None:
     ins = bs.add_parser("insertion", help="guarded descents at lateral offsets; mesh checks")
     ins.add_argument("--json", type=Path, default=None, help="write the results here")
     ins.add_argument("--seed", type=int, default=0, help="directions of the offsets")
+    ins.add_argument("--backend", choices=("pybullet", "mujoco"), default="pybullet",
+                     help="the physics engine of the cell (the ideal world: exact sensors)")
+    ins.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                     help="with --backend mujoco: a backend setting, e.g. scene.physics.time_step_ms=0.25")
     ins.set_defaults(func=_insertion)
     mo = bs.add_parser("motion", help="FK vs pybullet, IK, Ruckig timing; real-time factor and where the time goes",
                        description="The motion library's accuracy and timing, then the real-time factor of grasp + "
@@ -174,7 +178,21 @@ def _insertion(args: argparse.Namespace) -> int:
 
     checks.ints(seed=(args.seed, 0))
     checks.outputs(files={"--json": args.json})
-    res = bench_insertion(seed=args.seed)
+    make = None
+    if args.backend == "mujoco":
+        from hw import registry
+        from taskctl import config
+
+        settings = config.apply_overrides({"type": "mujoco", "world": "ideal"}, args.overrides)
+        registry.create(settings, "--set")  # a bad setting: one line, exit 2, before the grasp
+
+        def make() -> Any:
+            return registry.create(settings, "--set")
+    elif args.overrides:
+        from taskctl.errors import ConfigError
+
+        raise ConfigError("bench insertion --set: only with --backend mujoco (pybullet's cell: its scene config)")
+    res = bench_insertion(seed=args.seed, make=make)
     t = Table(title="guarded descent onto the peg (clearance 0.15 mm radial)")
     for col in ("offset mm", "direction deg", "outcome", "peak Fz N", "final height mm", "penetration mm"):
         t.add_column(col, justify="right")
@@ -193,7 +211,8 @@ def _insertion(args: argparse.Namespace) -> int:
         f"{e['direction_deg']:g} deg {e['effective_mm']:.4f} / {e['geometric_mm']:.4f}" for e in res["clearance"])
         + f"; peak penetration {k['peak_penetration_mm']:.4f} mm")
     cap = res["capture"]
-    c.print(f"capture, C{cap['peg_chamfer_mm']:g} peg chamfer ({'shipped' if cap['shipped'] else 'candidate'}): "
+    c.print(f"capture: not run ({cap['not_run']})" if "not_run" in cap else
+            f"capture, C{cap['peg_chamfer_mm']:g} peg chamfer ({'shipped' if cap['shipped'] else 'candidate'}): "
             + ", ".join(f"{n} {v}" for n, v in cap["outcomes"].items()))
     return 0 if k["ok"] else 1
 

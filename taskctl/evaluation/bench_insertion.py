@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 import py_trees
@@ -139,12 +140,15 @@ def contract(trials: list[dict[str, Any]], mesh: dict[str, Any], clearance: list
 
 
 def bench_insertion(offsets_mm: tuple[float, ...] | None = None, seed: int = 0, f_z: float = 5.0,
-                    backend: BackendConfig | None = None) -> dict[str, Any]:
+                    backend: BackendConfig | None = None, make: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Every offset (default :data:`OFFSETS_MM`) in four directions (offset 0 once), the
     bisected onset of blocking in each, the mesh checks, the capture sweep (see
-    :mod:`taskctl.evaluation.bench_capture`) and the contract."""
+    :mod:`taskctl.evaluation.bench_capture`) and the contract.
+
+    ``make``: another engine's cell (``hw.mujoco``), whose sharp peg has no capture sweep
+    (the chamfer is pybullet's candidate geometry): the sweep is reported as not run."""
     dirs = directions(seed)
-    system, robot = grasped(backend)
+    system, robot = grasped(backend, make)
     try:
         snapshot = system.save_state()
         trials = [offset_trial(system, robot, snapshot, off, d, f_z)
@@ -155,6 +159,8 @@ def bench_insertion(offsets_mm: tuple[float, ...] | None = None, seed: int = 0, 
         physics = dataclasses.asdict(system.cfg.scene.physics)
     finally:
         system.shutdown()
-    capture = bench_capture(seed=seed, f_z=f_z, backend=backend)
+    capture = bench_capture(seed=seed, f_z=f_z, backend=backend) if make is None else {
+        "peg_chamfer_mm": 0.0, "shipped": False, "ok": True, "trials": [], "outcomes": {},
+        "not_run": "this engine's cell builds the sharp peg only"}
     return {"physics": physics, "trials": trials, "clearance": clearance, "mesh": mesh, "capture": capture,
             "contract": contract(trials, mesh, clearance, capture)}

@@ -10,6 +10,7 @@ not perception) with its teeth in phase with the mounted gear, and runs the real
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -48,9 +49,12 @@ class Monitor(py_trees.behaviour.Behaviour):
     def update(self) -> py_trees.common.Status:
         sys, cell = self.system, self.system.cell
         self.peak = max(self.peak, float(sys.ft.read().force[2]))
-        for body in cell.platform_bodies:
-            for c in p.getContactPoints(cell.gear, body, physicsClientId=sys.cid):
-                self.penetration = max(self.penetration, -float(c[8]))
+        if isinstance(sys, PybulletSystem):
+            for body in cell.platform_bodies:
+                for c in p.getContactPoints(cell.gear, body, physicsClientId=sys.cid):
+                    self.penetration = max(self.penetration, -float(c[8]))
+        else:  # another engine's cell (hw.mujoco) reports its own deepest gear-platform contact
+            self.penetration = max(self.penetration, float(sys.gear_penetration()))
         X = sys.cell_truth.gear_pose()
         if X[2, 3] > cell.peg_top_z + ENTRY_HEIGHT:
             self.entry = X[:2, 3] - cell.peg_axis_xy
@@ -109,9 +113,14 @@ def outcome(system: PybulletSystem) -> str:
     return "blocked" if abs(z - cell.peg_top_z) <= HEIGHT_TOLERANCE else "stopped"
 
 
-def grasped(backend: BackendConfig | None = None) -> tuple[PybulletSystem, RobotMotion]:
-    """An active cell whose gear the real Grasp behaviour holds; shut the system down after use."""
-    system = PybulletSystem(backend or BackendConfig(world="ideal"))  # the contact model alone, exact sensors
+def grasped(backend: BackendConfig | None = None,
+            make: Callable[[], Any] | None = None) -> tuple[PybulletSystem, RobotMotion]:
+    """An active cell whose gear the real Grasp behaviour holds; shut the system down after use.
+
+    ``make``: a factory of another engine's cell (``hw.mujoco``'s, built by the command line,
+    which alone imports the optional engines); default the pybullet cell of ``backend``."""
+    # the contact model alone, exact sensors
+    system = make() if make is not None else PybulletSystem(backend or BackendConfig(world="ideal"))
     system.configure()
     system.activate()
     robot = RobotMotion(system)
