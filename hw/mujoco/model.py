@@ -248,6 +248,19 @@ def _rgba(rgb: tuple[int, int, int]) -> list[float]:
     return [c / 255 for c in rgb] + [1.0]
 
 
+#: The part of the pattern texture pybullet's box shows on the platform's top face (its cube's
+#: texture atlas; found by matching a pybullet render against the texture: 128 x 96 of 512 px,
+#: columns 383-511 along P's +x, rows 393-489 from the top along P's +y), so that both engines
+#: print the same pattern at the same place.
+PATTERN_UV = ((383 / 512, 511 / 512), (393 / 512, 489 / 512))
+
+
+def _pattern_uv() -> list[float]:
+    """Texture coordinates of the top face's corners (-x-y, +x-y, +x+y, -x+y)."""
+    (u0, u1), (r0, r1) = PATTERN_UV
+    return [u0, r0, u1, r0, u1, r1, u0, r1]
+
+
 def _add_gear_meshes(spec: mujoco.MjSpec, prefix: str, gear: gears.GearSpec) -> tuple[list[str], str]:
     """Convex pieces (one mesh each; MuJoCo hulls them) and the visual mesh of a gear."""
     names = []
@@ -303,7 +316,7 @@ def build_cell(spec: mujoco.MjSpec, cfg: MjSceneConfig) -> dict[str, object]:
     # the printed pattern on the top face: a thin visual plate with the texture mapped once over it
     spec.add_mesh(name="platform_top", uservert=[-sx / 2, -sy / 2, 0, sx / 2, -sy / 2, 0, sx / 2, sy / 2, 0,
                                                  -sx / 2, sy / 2, 0],
-                  usertexcoord=[0, 1, 1, 1, 1, 0, 0, 0], userface=[0, 1, 2, 0, 2, 3],
+                  usertexcoord=_pattern_uv(), userface=[0, 1, 2, 0, 2, 3],
                   inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
     face = pb.add_geom(name="platform_top", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="platform_top",
                        pos=[0, 0, 1e-5], material="pattern_mat")

@@ -89,6 +89,8 @@ from taskctl.config import nonnegative, positive
 from taskctl.errors import ConfigError, HardwareError
 
 Resolution = Literal["native", "reader"]
+#: the grasp weld's rotational residual scale (docs/mujoco.md: tilt 0.0007 deg on the peg's top)
+WELD_TORQUESCALE = 30.0
 #: Where a platform out of view is put.
 PARKED = (3.0, 3.0, -2.0)
 
@@ -200,6 +202,9 @@ def build_model(cfg: MjBackendConfig, scene: MjSceneConfig) -> tuple[mujoco.MjMo
     weld = spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
                              name1=panda.HAND_LINK, name2="gear")
     weld.active = False
+    # the weld: MuJoCo's default impedance in translation (it cushions an impact as a grip does: a
+    # rigid one gave 100-235 N contact peaks at 8 mm/s), stiff in rotation (WELD_TORQUESCALE): with
+    # torquescale 1 the gear tilted 0.11-0.16 deg in the hand on the peg's top (26 um of the play)
     weld.solref = [2 * ph.time_step, 1.0]
     look = scene.look
     light = spec.worldbody.add_light(name="sun", pos=[0.4, 0.0, 2.0])
@@ -411,6 +416,8 @@ class MujocoSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, 
         if ph.contact.solref[0] > 0 and ph.contact.solref[0] < 2 * ph.time_step - 1e-12:
             raise ConfigError(f"backend.scene.physics.contact.solref: the time constant {ph.contact.solref[0]} s must "
                               f"be at least two time steps ({2 * ph.time_step} s)")
+        for key in _ENUMS:  # a misspelt solver name: one line now, not at configure
+            _enum(key, getattr(ph, key))
         self._substeps = int(round(n))
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
 
@@ -613,7 +620,7 @@ class MujocoSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, 
         eq[0:3] = 0.0  # anchor: the gear's frame origin
         eq[3:6] = X_HG[:3, 3]
         eq[6:10] = quat_wxyz(X_HG[:3, :3])
-        eq[10] = 1.0  # torquescale
+        eq[10] = WELD_TORQUESCALE
 
     def _attach(self) -> None:
         mujoco.mj_kinematics(self.model, self.data)

@@ -91,6 +91,8 @@ def _add_align(sub: Any) -> None:
     p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
     p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
+    p.add_argument("--backend", choices=("pybullet", "mujoco"), default="pybullet",
+                   help="the physics engine of the cell (the same cell and realistic draw in both)")
     p.add_argument("--policy-only", action="store_true",
                    help="the policy's offsets alone (the paper's system): no local search when it stops")
     p.add_argument("--camera-resolution", choices=("native", "reader"), default="native",
@@ -126,7 +128,7 @@ def _align(args: argparse.Namespace) -> int:
             overrides["local_search"] = False
         pert = parse_perturbation(args.perturb) if args.perturb else None
         res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress,
-                             align_overrides=overrides, backend={"type": "pybullet", "world": args.world,
+                             align_overrides=overrides, backend={"type": args.backend, "world": args.world,
                                                                  "camera": {"resolution": args.camera_resolution}},
                              perturb=pert)
     t = res.get("time_s", {})

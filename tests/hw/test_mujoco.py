@@ -109,3 +109,35 @@ def test_the_wrist_wrench_reads_the_hands_weight_and_a_known_push() -> None:
         assert s.ft.read().force == pytest.approx((0.0, 0.0, 5.0), abs=0.02)
     finally:
         s.shutdown()
+
+
+def test_the_contact_contract_on_each_side_of_the_play() -> None:
+    """The real Grasp and guarded descent on the MuJoCo cell: 0.14 mm off the peg's axis seats at
+    the geometric seat height, 0.16 mm stops on the peg's top, contacts sink at most 0.03 mm
+    (the full sweep: `taskctl bench insertion --backend mujoco`)."""
+    from taskctl.evaluation.bench_insertion import PENETRATION_MAX_MM
+    from taskctl.evaluation.insertion_trials import HEIGHT_TOLERANCE, grasped, offset_trial
+
+    system, robot = grasped(make=lambda: MujocoSystem(MjBackendConfig(world="ideal")))
+    try:
+        snap = system.save_state()
+        seat = offset_trial(system, robot, snap, 0.14, 180.0)
+        blocked = offset_trial(system, robot, snap, 0.16, 180.0)
+    finally:
+        system.shutdown()
+    assert seat["entry_offset_mm"] == pytest.approx(0.14, abs=6e-3)  # the gear where the bench put it
+    assert seat["outcome"] == "seated" and abs(seat["seat_height_error_mm"]) <= HEIGHT_TOLERANCE * 1e3, seat
+    assert blocked["outcome"] == "blocked", blocked
+    assert max(seat["peak_penetration_mm"], blocked["peak_penetration_mm"]) <= PENETRATION_MAX_MM
+
+
+def test_bad_solver_settings_are_one_line_config_errors(capsys: pytest.CaptureFixture[str]) -> None:
+    from taskctl.cli import main
+
+    assert main(["bench", "insertion", "--backend", "mujoco", "--set", "scene.physics.cone=round"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "backend.scene.physics.cone: 'round' is not one of pyramidal, elliptic" in err and "\n" not in err
+    assert main(["bench", "insertion", "--backend", "mujoco", "--set", "scene.physics.contact.solref=[0.0001,1]"]) == 2
+    assert "at least two time steps" in capsys.readouterr().err
+    assert main(["bench", "insertion", "--set", "scene.seed=1"]) == 2  # --set is the mujoco cell's
+    assert "only with --backend mujoco" in capsys.readouterr().err
