@@ -27,6 +27,7 @@ from taskctl.errors import Interrupted, TaskCtlError
 #: help line equal to the one its module registers.
 VERBS: dict[str, tuple[str, str]] = {
     "bench": ("taskctl.commands.bench", "benchmarks of the cell's physics and motion"),
+    "check-adapter": ("taskctl.commands.check_adapter", "check that a run config's backend keeps the hardware contract"),
     "eval": ("taskctl.commands.eval", "evaluate the detector, the alignment methods, the paper's experiments"),
     "finetune": ("taskctl.commands.finetune", "fine-tune a policy in the physics sim (ppo, dqn)"),
     "run": ("taskctl.commands.run", "run one whole assembly (a task tree against a backend)"),

@@ -94,6 +94,9 @@ def _add_align(sub: Any) -> None:
     p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
     p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
+    p.add_argument("--backend", choices=("pybullet", "mujoco"), default="pybullet",
+                   help="the physics engine of the cell (the same cell and realistic draw in both): the trials "
+                        "follow configs/gear_assembly.yaml or configs/gear_assembly_mujoco.yaml")
     p.add_argument("--policy-only", action="store_true",
                    help="the network's own actions alone (the PPO's mean, the DQN's argmax; the paper's system): "
                         "no local search and no decoding unless --decode names one")
@@ -120,6 +123,7 @@ def _align(args: argparse.Namespace) -> int:
     from taskctl.evaluation.methods import parse_decode, resolve_method
     from taskctl.evaluation.perturbations import parse_perturbation
     from taskctl.io import write_json
+    from taskctl.training.trials import PIPELINE_CONFIGS
 
     if args.starts < 1:
         raise ConfigError(f"--starts must be >= 1, got {args.starts}")
@@ -141,6 +145,7 @@ def _align(args: argparse.Namespace) -> int:
         res = eval_align_sim(args.method, args.starts, args.seed, args.policy, progress=not args.no_progress,
                              align_overrides=overrides, world=args.world, policy_only=args.policy_only,
                              decode=decode, backend={"camera": {"resolution": args.camera_resolution}},
+                             run_config=PIPELINE_CONFIGS[args.backend],
                              perturb=pert)
     t = res.get("time_s", {})
     print(f"{res['method']} ({res['mode']}{', ' + res['perturb'] if res.get('perturb') else ''}): success {res['success_rate'] * 100:.1f} % of {res['starts']}, "

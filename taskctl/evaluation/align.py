@@ -37,7 +37,15 @@ from taskctl.policy.weights import load_policy, read_manifest
 from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
 from taskctl.training.touch_env import evaluate_touch, touch_starts
-from taskctl.training.trials import BUDGET_S, CellTrials, cell_seed, draw_starts, slid_off
+from taskctl.training.trials import (
+    BUDGET_S,
+    PIPELINE_CONFIG,
+    CellTrials,
+    Stage1,
+    cell_seed,
+    draw_starts,
+    slid_off,
+)
 
 
 def summarise(method: str, trials: list[dict[str, Any]], extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -70,14 +78,15 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
                    progress: bool = True, *, align_overrides: dict[str, Any] | None = None,
                    backend: dict[str, Any] | None = None, perturb: Perturbation | None = None,
                    world: str = "realistic", policy_only: bool = False,
-                   decode: Sequence[str] = (), budget_s: float = BUDGET_S) -> dict[str, Any]:
+                   decode: Sequence[str] = (), budget_s: float = BUDGET_S,
+                   run_config: str = PIPELINE_CONFIG) -> dict[str, Any]:
     """``starts`` trials of ``method`` (:mod:`taskctl.evaluation.methods`) in the physics sim,
     each in its own held-out cell (:class:`~taskctl.training.trials.CellTrials`).
 
     ``policy_only``: the network's own actions alone (no decoding, no local search); ``decode``:
     the named decodings from the policy's manifest (a row of its own, beside the raw one);
     ``align_overrides``: further AlignParams keys; ``backend``: changes to the pipeline's cell
-    (``configs/gear_assembly.yaml``'s backend); ``perturb``: a change to the cell
+    (``run_config``'s backend: ``configs/gear_assembly.yaml``, or another engine's); ``perturb``: a change to the cell
     (:mod:`taskctl.evaluation.perturbations`), its scene part in the backend and its per-trial
     part installed from the trial's cell seed, as eval paper does.
     """
@@ -94,7 +103,7 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
             raise ConfigError(f"--perturb {perturb.key}: it sets the backend's {', '.join(clash)} already given")
         settings.update(scene)
         label = perturb.key
-    runner = CellTrials(world=world, backend=settings)
+    runner = CellTrials(Stage1.from_run_config(run_config), world=world, backend=settings)
 
     def one(i: int, start: np.ndarray) -> dict[str, Any]:
         cs = cell_seed(seed, i, label)

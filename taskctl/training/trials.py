@@ -278,6 +278,8 @@ def align_in_contact(system: RobotSystem, robot: RobotMotion, models: dict[str, 
 
 #: The run config whose task file and cell a held-out trial follows up to its approach.
 PIPELINE_CONFIG = "configs/gear_assembly.yaml"
+#: The same pipeline in each physics engine (``eval align --backend``).
+PIPELINE_CONFIGS = {"pybullet": PIPELINE_CONFIG, "mujoco": "configs/gear_assembly_mujoco.yaml"}
 
 
 @dataclass(frozen=True)
