@@ -72,7 +72,7 @@ from behaviors._align_phases import (
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
-from taskctl.config import positive
+from taskctl.config import MAX_GUARDED_SPEED, positive
 from taskctl.errors import ConfigError, MotionError
 from taskctl.models import resolve
 from taskctl.motion.servo import CartesianServo
@@ -139,13 +139,13 @@ class AlignParams:
     # same readings (seed 31's first 30 starts, policy only: 30 / 30 either way, 6.27 -> 5.38 s)
     touch_z_speed: float = 0.01  # m/s: a feeling policy's touches in free air (0 = the record's 3 mm/s)
     micro_pitch: float = positive(0.0002)  # m
-    micro_speed: float = positive(0.006)  # m/s
+    micro_speed: float = positive(0.006, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s
     spiral_pitch: float = positive(0.00025)  # m, the baseline's spiral
     spiral_radius: float = positive(0.018)  # m
-    spiral_speed: float = positive(0.012)  # m/s
+    spiral_speed: float = positive(0.012, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s
     max_offset: float = positive(0.006)  # m, clip on one policy step
     verify_move: float = positive(0.0006)  # m: after a drop, sideways probes (both ways) the peg must stop
-    verify_speed: float = positive(0.003)  # m/s: slow, the bore meets a stiff peg (~250 N/mm)
+    verify_speed: float = positive(0.003, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s: slow, the bore meets a stiff peg (~250 N/mm)
     # the safety net (local_search only, a policy method): when the probes after a drop meet
     # nothing, the gear slid off the peg's edge; it is lifted clear of the peg top, set down
     # slide_back m back against the step that slid it off, and the policy resumes, up to

@@ -16,7 +16,7 @@ from py_trees.common import Status
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
-from taskctl.config import positive
+from taskctl.config import MAX_GUARDED_SPEED, positive
 from taskctl.motion.guarded import GuardedMove, MotionStatus, force_exceeds
 from taskctl.motion.robot import tool_down
 
@@ -29,7 +29,7 @@ class ApproachParams:
     slow_zone: float = positive(0.003)  # m above the estimate where the slow guarded descent starts
     fast_speed: float = positive(0.05)  # m/s down to the slow zone
     travel: float = positive(0.025)  # m of descent below the start before giving up (no contact)
-    speed: float = positive(0.008)  # m/s, descent speed (contact here is stiff: ~75 N/mm)
+    speed: float = positive(0.008, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s, descent speed (contact here is stiff: ~75 N/mm)
     on_peg_depth: float = positive(0.0015)  # m: contact this far below the estimated peg top = the bore went over the peg
     lift_radius: float = positive(0.04)  # m: starting below the clearance height this close to the peg, lift first
     lift_speed: float = positive(0.02)  # m/s

@@ -26,7 +26,7 @@ class GraspParams:
     yaw: float = 0.0  # rad, tool yaw for the grasp, kept through the assembly (fingers across the gear centre line)
     approach_height: float = positive(0.04)  # m above the gear before descending
     lift_height: float = positive(0.06)  # m to lift the gear off the tray
-    force: float = positive(20.0)  # N, finger force
+    force: float = positive(20.0, le=70.0, why="the Franka Hand's continuous force")  # N, finger force
     width: float = positive(0.022)  # m, expected finger width on the gear (its tip diameter)
     pre_width: float = positive(0.035)  # m, open this far before descending (short close)
     width_tolerance: float = positive(0.003)  # m

@@ -16,7 +16,7 @@ from py_trees.common import Status
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
-from taskctl.config import positive
+from taskctl.config import MAX_GUARDED_SPEED, positive
 from taskctl.errors import MotionError
 from taskctl.motion.servo import CartesianServo
 
@@ -48,7 +48,7 @@ class _ServoLeaf(RobotLeaf):
 @dataclass(frozen=True, kw_only=True)
 class LowerParams:
     h_t: float = positive(0.0036)  # m below the peg top (the contact height)
-    speed: float = positive(0.01)  # m/s
+    speed: float = positive(0.01, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s
     f_block: float = positive(4.0)  # N: stopped on the mounted gear's teeth before h_t (fine: rotate next)
     f_max: float = positive(25.0)  # N
     timeout: float = positive(3.0)  # s
@@ -96,7 +96,7 @@ class RotateParams:
     sweep: float = positive(math.radians(10.0))  # rad each way (a tooth pitch is 18 deg: +-half covers every phase)
     yaw_speed: float = positive(0.25)  # rad/s
     mesh_depth: float = positive(0.0025)  # m below the teeth's top: the gear went into mesh
-    seat_speed: float = positive(0.006)  # m/s, then down the rest of the face width onto the shoulder
+    seat_speed: float = positive(0.006, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s, then down the rest of the face width onto the shoulder
     seat_depth: float = positive(0.0095)  # m below the teeth's top: fully down (face width 10 mm)
     seat_timeout: float = positive(2.0)  # s
     sink_depth: float = positive(0.0002)  # m: the teeth started to enter: stop turning, yield, let it drop

@@ -32,11 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import inspect
-import io
 import pkgutil
-import re
-import tokenize
 import types
 import typing
 from collections.abc import Callable
@@ -45,6 +41,8 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import py_trees
+
+from taskctl import config
 
 B = TypeVar("B", bound=type[py_trees.behaviour.Behaviour])
 
@@ -111,9 +109,8 @@ def load_all() -> dict[str, LeafSpec]:
 
 
 #: Units a field comment may start with; the YAML suffix that states a value in a handier unit.
-UNITS = ("m/(N s)", "m/s^2", "m/s", "rad/s", "N m", "N", "m", "s", "rad", "px", "Hz", "DN")
-YAML_UNIT = {"m": ("_mm", 1e3, "mm"), "rad": ("_deg", 180.0 / 3.141592653589793, "deg"),
-             "m/s": ("_mm", 1e3, "mm/s")}
+UNITS = config.UNITS
+YAML_UNIT = config.YAML_UNIT
 
 
 @dataclass(frozen=True)
@@ -146,27 +143,6 @@ class ParamDoc:
         return self.name + suffix[0], conv(self.default)
 
 
-def _comments(cls: type[Any]) -> dict[str, str]:
-    """Field name -> its trailing comment, read from the class source."""
-    try:
-        src = inspect.getsource(cls)
-    except (OSError, TypeError):
-        return {}
-    by_line: dict[int, str] = {}
-    try:
-        for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-            if tok.type == tokenize.COMMENT:
-                by_line[tok.start[0]] = tok.string.lstrip("#").strip()
-    except (tokenize.TokenError, IndentationError):
-        return {}
-    out: dict[str, str] = {}
-    for i, line in enumerate(src.splitlines(), start=1):
-        m = re.match(r"\s+(\w+)\s*:", line)
-        if m and i in by_line:
-            out.setdefault(m.group(1), by_line[i])
-    return out
-
-
 def _type_text(tp: Any) -> str:
     origin = get_origin(tp)
     if origin is Literal:
@@ -182,13 +158,13 @@ def _type_text(tp: Any) -> str:
 def param_docs(cls: type[Any]) -> list[ParamDoc]:
     """The parameters of a parameter dataclass, for the reference (see the module doc)."""
     hints = typing.get_type_hints(cls)
-    notes = _comments(cls)
+    notes = config.field_notes(cls)
     out = []
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
         note = notes.get(f.name, "")
-        unit = next((u for u in UNITS if note == u or re.match(re.escape(u) + r"(?=[ ,;:]|$)", note)), "")
+        unit = config.note_unit(note)
         doc = note[len(unit):].lstrip(" ,;:") if unit else note
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         default: Any = None
@@ -199,6 +175,11 @@ def param_docs(cls: type[Any]) -> list[ParamDoc]:
         tp = hints.get(f.name, Any)
         check = f.metadata.get("check")
         rng = {"positive": "> 0", "nonnegative": ">= 0"}.get(str(check), "")
+        bound = config.field_bound(cls, f)
+        if bound is not None:
+            scale, shown = YAML_UNIT[unit][1:] if unit in YAML_UNIT else (1.0, unit)
+            hi = f"{bound[0] * scale:.6g}" + (f" {shown}" if shown else "")
+            rng = (f"{rng}, <= {hi}" if rng else f"|x| <= {hi}") + f" ({bound[1]})"
         type_text = _type_text(tp)
         if get_origin(tp) is Literal:
             rng, type_text = "one of " + ", ".join(repr(a) for a in get_args(tp)), "str"

@@ -20,8 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import inspect
+import io
 import math
 import re
+import tokenize
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -111,14 +114,113 @@ def did_you_mean(word: str, candidates: Any) -> str:
     return f"; did you mean {names[best[0]]!r}?" if best and names[best[0]] != word else ""
 
 
-def positive(default: Any = dataclasses.MISSING, **kw: Any) -> Any:
-    """A dataclass field that must be > 0."""
-    return dataclasses.field(default=default, metadata={"check": "positive"}, **kw)
+def _meta(check: str | None, le: float | None, why: str | None) -> dict[str, Any]:
+    meta: dict[str, Any] = {"check": check} if check else {}
+    if le is not None:
+        meta["max"] = float(le)
+        meta["why"] = why or "the bound"
+    return meta
 
 
-def nonnegative(default: Any = dataclasses.MISSING, **kw: Any) -> Any:
-    """A dataclass field that must be >= 0."""
-    return dataclasses.field(default=default, metadata={"check": "nonnegative"}, **kw)
+def positive(default: Any = dataclasses.MISSING, *, le: float | None = None, why: str | None = None,
+             **kw: Any) -> Any:
+    """A dataclass field that must be > 0 (and, with ``le``, at most ``le`` in SI; ``why`` names the bound)."""
+    return dataclasses.field(default=default, metadata=_meta("positive", le, why), **kw)
+
+
+def nonnegative(default: Any = dataclasses.MISSING, *, le: float | None = None, why: str | None = None,
+                **kw: Any) -> Any:
+    """A dataclass field that must be >= 0 (and, with ``le``, at most ``le`` in SI)."""
+    return dataclasses.field(default=default, metadata=_meta("nonnegative", le, why), **kw)
+
+
+def bounded(default: Any = dataclasses.MISSING, *, le: float, why: str, **kw: Any) -> Any:
+    """A dataclass field of either sign whose magnitude is at most ``le`` (SI)."""
+    return dataclasses.field(default=default, metadata=_meta(None, le, why), **kw)
+
+
+# -- physical units of fields --------------------------------------------------------------
+#
+# A field's unit is the first word of its trailing comment (``speed: float = positive(0.008)
+# # m/s, descent speed``): the task-file reference prints it, and the loader uses it to refuse
+# a bare key where a suffixed spelling exists and to bound the value.
+
+#: Units a field comment may start with (longest first where one is a prefix of another).
+UNITS = ("m/(N s)", "m/s^2", "m/s", "rad/s", "N m", "N", "m", "s", "rad", "px", "Hz", "DN")
+#: SI unit -> (YAML key suffix, SI-to-YAML factor, unit name as YAML states it).
+YAML_UNIT: dict[str, tuple[str, float, str]] = {
+    "m": ("_mm", 1e3, "mm"), "rad": ("_deg", 180.0 / math.pi, "deg"), "m/s": ("_mm", 1e3, "mm/s")}
+
+#: m: the largest length or position magnitude (the Panda reaches 0.855 m from its base).
+MAX_LENGTH = 1.0
+#: m/s: the fastest Cartesian speed a parameter may ask for in free space (Franka's
+#: published Cartesian limit is 1.7 m/s; the shipped straight-line moves use 0.25 m/s).
+MAX_SPEED = 0.5
+#: m/s: the fastest guarded (until-contact or in-contact) speed: at the ~75 N/mm of a
+#: stiff contact, 20 mm/s moves 0.08 mm (6 N) in one 4 ms control period.
+MAX_GUARDED_SPEED = 0.02
+#: N: a commanded or threshold force stays below the run's safety limit (SafetyConfig's
+#: default ``force_limit``, Franka's default collision thresholds are 20-30 N).
+MAX_FORCE = 30.0
+#: rad: an angle's magnitude (one full turn).
+MAX_ANGLE = 2 * math.pi
+#: rad/s: the Panda's fastest joint (joints 5-7: 2.61 rad/s).
+MAX_ANGULAR_SPEED = 2.61
+
+#: The bound a field of that unit gets when it states none: (SI value, what it is).
+UNIT_BOUNDS: dict[str, tuple[float, str]] = {
+    "m": (MAX_LENGTH, "the Panda's reach"),
+    "m/s": (MAX_SPEED, "the free-space speed limit"),
+    "N": (MAX_FORCE, "the safety limit"),
+    "rad": (MAX_ANGLE, "a full turn"),
+    "rad/s": (MAX_ANGULAR_SPEED, "the Panda's joint speed limit"),
+}
+
+
+def field_notes(cls: type[Any]) -> dict[str, str]:
+    """Field name -> its trailing comment, read from the class source (cached per class)."""
+    cached = _NOTES.get(cls)
+    if cached is not None:
+        return cached
+    out: dict[str, str] = {}
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        _NOTES[cls] = out
+        return out
+    by_line: dict[int, str] = {}
+    try:
+        for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+            if tok.type == tokenize.COMMENT:
+                by_line[tok.start[0]] = tok.string.lstrip("#").strip()
+    except (tokenize.TokenError, IndentationError):
+        by_line = {}
+    for i, line in enumerate(src.splitlines(), start=1):
+        m = re.match(r"\s+(\w+)\s*:", line)
+        if m and i in by_line:
+            out.setdefault(m.group(1), by_line[i])
+    _NOTES[cls] = out
+    return out
+
+
+_NOTES: dict[type[Any], dict[str, str]] = {}
+
+
+def note_unit(note: str) -> str:
+    """The unit a field comment starts with (``"m/s"`` for ``"m/s, descent speed"``), or ``""``."""
+    return next((u for u in UNITS if note == u or re.match(re.escape(u) + r"(?=[ ,;:]|$)", note)), "")
+
+
+def field_unit(cls: type[Any], name: str) -> str:
+    """The unit of field ``name`` of dataclass ``cls`` (from its comment), or ``""``."""
+    return note_unit(field_notes(cls).get(name, ""))
+
+
+def field_bound(cls: type[Any], fld: dataclasses.Field[Any]) -> tuple[float, str] | None:
+    """(largest magnitude in SI, what the bound is) of a field: its own ``le`` or its unit's."""
+    if "max" in fld.metadata:
+        return float(fld.metadata["max"]), str(fld.metadata.get("why", "the bound"))
+    return UNIT_BOUNDS.get(field_unit(cls, fld.name))
 
 
 def load_yaml(path: str | Path) -> Any:
@@ -326,6 +428,44 @@ def _check_range(v: float, where: str, check: str | None) -> None:
         raise ConfigError(f"{where}: must be >= 0, got {v!r}")
 
 
+def _bare_key_message(sub: str, key: str, value: Any, unit: str) -> str:
+    suffix, _, name = YAML_UNIT[unit]
+    return (f"{sub}: a {'length' if unit == 'm' else 'speed' if unit == 'm/s' else 'angle'} needs its unit in the "
+            f"key: did you mean `{key}{suffix}: {_yaml_text(value)}`? ({key}{suffix} is in {name}; "
+            f"a bare `{key}` would be {_yaml_text(value)} {unit})")
+
+
+def _yaml_text(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_yaml_text(v) for v in value) + "]"
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value)) if abs(value) >= 1 else repr(value)
+    return str(value)
+
+
+def _numbers(value: Any) -> list[float]:
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, int | float):
+        return [float(value)]
+    if isinstance(value, list | tuple):
+        return [x for v in value for x in _numbers(v)]
+    return []
+
+
+def _check_bound(value: Any, bound: tuple[float, str], sub: str, unit: str, factor: float) -> None:
+    """Refuse a magnitude above the field's bound, both stated in the unit the key was written in."""
+    hi, why = bound
+    worst = max((abs(x) for x in _numbers(value)), default=0.0)
+    if worst <= hi * (1 + 1e-12):
+        return
+    shown = YAML_UNIT[unit][1:] if factor != 1.0 and unit in YAML_UNIT else (1.0, unit)
+    scale, name = shown
+    def fmt(x: float) -> str:
+        return f"{x * scale:.6g}" + (f" {name}" if name else "")
+    raise ConfigError(f"{sub}: {fmt(worst)} is above {fmt(hi)}, {why}; give at most {fmt(hi)}")
+
+
 def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
@@ -344,17 +484,27 @@ def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
                 f"{sub}: unknown key; allowed keys: {', '.join(sorted(fields))}{did_you_mean(str(raw_key), spellings)} "
                 "(SI; a _mm, _deg or _ms suffix states mm, degrees or ms)"
             )
-        if key in kwargs:
-            raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")
-        fld = fields[key]
-        scaled_value = _scale(raw_value, factor)
         try:
-            kwargs[key] = _convert(hints[key], scaled_value, sub, fld.metadata.get("check"))
+            if key in kwargs:
+                raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")
+            fld = fields[key]
+            unit = field_unit(cls, key)
+            if factor == 1.0 and unit in YAML_UNIT:
+                raise ConfigError(_bare_key_message(sub, key, raw_value, unit))
+            scaled_value = _scale(raw_value, factor)
+            try:
+                kwargs[key] = _convert(hints[key], scaled_value, sub, fld.metadata.get("check"))
+            except ConfigError as exc:
+                if factor == 1.0:
+                    raise
+                # say the value as the user wrote it, in the unit of the key's suffix
+                raise ConfigError(str(exc).replace(f"got {scaled_value!r}", f"got {raw_value!r}")) from None
+            bound = field_bound(cls, fld)
+            if bound is not None:
+                _check_bound(kwargs[key], bound, sub, unit, factor)
         except ConfigError as exc:
-            if factor == 1.0:
-                raise
-            # say the value as the user wrote it, in the unit of the key's suffix
-            raise ConfigError(str(exc).replace(f"got {scaled_value!r}", f"got {raw_value!r}")) from None
+            exc.path = (raw_key, *getattr(exc, "path", ()))  # type: ignore[attr-defined]
+            raise
     missing = [
         n for n, f in fields.items()
         if n not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING

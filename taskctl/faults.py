@@ -44,7 +44,7 @@ from behaviors.detect import load_detector
 from hw import interface
 from hw.capabilities import HeldPart, TrueMount
 from hw.interface import RGBDFrame, RobotSystem, Wrench
-from taskctl.config import nonnegative, positive
+from taskctl.config import bounded, nonnegative, positive
 from taskctl.errors import ConfigError
 from taskctl.tree import node_info
 
@@ -57,7 +57,7 @@ class WrenchFault:
     at: str = "ApproachUntilForce"  # node whose first RUNNING starts the clock
     delay: float = nonnegative(0.2)  # s after that
     duration: float = nonnegative(0.02)  # s the readings stay bad
-    spike: float = 28.0  # N added to force z (mode spike): above the leaves' f_max, below the safety limit
+    spike: float = bounded(28.0, le=200.0, why="an injected reading within the F/T range")  # N added to force z (mode spike): above the leaves' f_max, below the safety limit
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from hw import panda
 from hw.interface import ReturnType, RobotSystem
-from taskctl.config import positive
+from taskctl.config import MAX_GUARDED_SPEED, positive
 from taskctl.errors import HardwareError, MotionError
 from taskctl.motion.kinematics import PandaKinematics
 from taskctl.motion.limits import scaled
@@ -37,8 +37,8 @@ class MotionConfig:
     tcp_offset: float = positive(0.1159)  # m, flange to the held gear's bottom face along the hand z axis
     line_speed: float = positive(0.25)  # m/s, straight-line moves in free space
     line_acc: float = positive(1.5)  # m/s^2
-    contact_speed: float = positive(0.02)  # m/s, x/y servoing in contact
-    z_speed: float = positive(0.003)  # m/s, force-regulated z in free air
+    contact_speed: float = positive(0.02, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s, x/y servoing in contact
+    z_speed: float = positive(0.003, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s, force-regulated z in free air
     force_gain: float = positive(2.5e-4)  # m/(N s), in contact
 
     def validate(self) -> None:
