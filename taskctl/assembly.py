@@ -80,37 +80,15 @@ class Loaded:
     tree_overrides: tuple[str, ...]
     raw: dict[str, Any]
     overrides: tuple[str, ...] = ()  # the run-config side of --set (and --seed), for the provenance
-
-
-def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in top.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def _load_raw(p: Path, stack: tuple[Path, ...] = ()) -> tuple[dict[str, Any], Path]:
-    """The run config at ``p`` with its ``base:`` chain merged; the folder its ``task`` is relative to."""
-    raw = config.load_yaml(p)
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(raw).__name__}")
-    if "base" not in raw:
-        return raw, p.parent
-    base = raw.pop("base")
-    if not isinstance(base, str) or not base.strip():
-        raise ConfigError(f"{p}: base: expected a run config file name relative to {p.name}, got {base!r}")
-    bp = p.parent / base
-    if not bp.is_file():
-        raise ConfigError(f"{p}: base: {base!r} not found (looked for {bp})")
-    if bp.resolve() in (*stack, p.resolve()):
-        raise ConfigError(f"{p}: base: {base!r} includes itself; remove the cycle")
-    braw, task_dir = _load_raw(bp, (*stack, p.resolve()))
-    return _merge(braw, raw), p.parent if "task" in raw else task_dir
+    marks: config.Marks = field(default_factory=dict)  # each key's file:line:col (base files included)
 
 
 def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int | None = None) -> Loaded:
     p = Path(path)
-    raw, task_dir = _load_raw(p)
+    raw, task_dir, marks = config.load_layered(p)
+    if "tree" in raw and "task" not in raw:
+        raise ConfigError(f"{p}: this is a task file (key `tree:`); `taskctl run` takes a run config that names one "
+                          "with `task:`, such as configs/gear_assembly.yaml (`taskctl tree` prints a task file)")
     run_keys = {f.name for f in dataclasses.fields(RunConfig)}
     mine: list[str] = []
     tree_side: list[str] = []
@@ -124,13 +102,13 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     if seed is not None:
         mine.append(f"seed={seed}")
     data = config.apply_overrides(raw, mine)
-    cfg = config.build(RunConfig, data, source=p)
+    cfg = config.build_located(RunConfig, data, marks=marks, file=p)
     task = task_dir / cfg.task
     if not task.is_file():
-        raise ConfigError(f"{p}: task: {cfg.task!r} not found (looked for {task})")
+        raise ConfigError(f"{config.locate(marks, ('task',), p)}: task: {cfg.task!r} not found (looked for {task})")
     if cfg.faults is not None:  # a fault's trigger must name a node of this tree: checked now, not at install
         faults.validate(cfg.faults, {n.name for n in load_tree(task, tuple(tree_side)).iterate()}, str(p))
-    return Loaded(cfg, p, task, tuple(tree_side), data, tuple(mine))
+    return Loaded(cfg, p, task, tuple(tree_side), data, tuple(mine), marks)
 
 
 def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
@@ -196,7 +174,14 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
                       tree_overrides=loaded.tree_overrides, root=root, backend=settings)
     if cfg.faults is not None:
         settings = faults.apply_to_backend(cfg.faults, settings, str(loaded.path))
-    system = registry.create(settings, str(loaded.path))
+    try:
+        system = registry.create(settings, str(loaded.path))
+    except ConfigError as exc:  # a backend's own key: say where the run config (or its base) wrote it
+        text, head = str(exc), f"{loaded.path}: "
+        if not text.startswith(head) or not config.error_path(exc):
+            raise
+        place = config.locate(loaded.marks, ("backend", *config.error_path(exc)), loaded.path)
+        raise ConfigError(place + ": " + text[len(head):]) from None
     wall0 = time.perf_counter()
     try:
         with timing.part("setup") if timing is not None else nullcontext():

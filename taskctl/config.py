@@ -28,6 +28,7 @@ import tokenize
 import types
 import typing
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
@@ -226,6 +227,71 @@ def field_bound(cls: type[Any], fld: dataclasses.Field[Any]) -> tuple[float, str
 def load_yaml(path: str | Path) -> Any:
     """Read a YAML file; missing, oversized and malformed files become one-line ConfigErrors."""
     p = Path(path)
+    return _parse_file(p, _read_text(p))
+
+
+# -- where a value was written ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Mark:
+    """A place in a YAML file (1-based line and column), printed ``file:line:col``."""
+
+    file: str
+    line: int
+    col: int
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}:{self.col}"
+
+
+#: A value's path in a file's data (mapping keys as strings, list indices as ints) -> its place.
+Marks = dict[tuple[Any, ...], Mark]
+
+
+def yaml_marks(text: str, file: str | Path) -> Marks:
+    """The place of every mapping key and list item in ``text`` (already parsed once with the
+    bounds of :func:`parse_yaml`, so its aliases expand to a bounded size)."""
+    try:
+        root = yaml.compose(text, Loader=_BaseLoader)  # noqa: S506 (composes nodes, constructs nothing)
+    except (yaml.YAMLError, RecursionError):
+        return {}
+    out: Marks = {}
+    name = str(file)
+    stack: list[tuple[Any, tuple[Any, ...]]] = [(root, ())]
+    while stack and len(out) <= MAX_VALUES:
+        node, path = stack.pop()
+        if isinstance(node, yaml.MappingNode):
+            for key_node, value_node in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                sub = (*path, str(key_node.value))
+                out.setdefault(sub, Mark(name, key_node.start_mark.line + 1, key_node.start_mark.column + 1))
+                stack.append((value_node, sub))
+        elif isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                sub = (*path, i)
+                out.setdefault(sub, Mark(name, item.start_mark.line + 1, item.start_mark.column + 1))
+                stack.append((item, sub))
+    return out
+
+
+def locate(marks: Marks, path: Sequence[Any], default: str | Path) -> str:
+    """``file:line:col`` of the deepest part of ``path`` that ``marks`` knows, else ``default``."""
+    key = tuple(p if isinstance(p, int) and not isinstance(p, bool) else str(p) for p in path)
+    for n in range(len(key), 0, -1):
+        mark = marks.get(key[:n])
+        if mark is not None:
+            return str(mark)
+    return str(default)
+
+
+def error_path(exc: ConfigError) -> tuple[Any, ...]:
+    """The keys below the built mapping at which :func:`build` found ``exc`` (may be empty)."""
+    return tuple(getattr(exc, "path", ()))
+
+
+def _read_text(p: Path) -> str:
     if not p.is_file():
         raise ConfigError(f"{p}: {'not a regular file' if p.exists() else 'file not found'}")
     try:
@@ -233,9 +299,19 @@ def load_yaml(path: str | Path) -> Any:
             raw = fh.read(MAX_FILE_BYTES + 1)
         if len(raw) > MAX_FILE_BYTES:
             raise ConfigError(f"{p}: larger than {MAX_FILE_BYTES // 1024} KiB; a config file is a few kB")
-        text = raw.decode("utf-8")
+        return raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read file ({exc.__class__.__name__})") from None
+
+
+def load_yaml_marked(path: str | Path) -> tuple[Any, Marks]:
+    """:func:`load_yaml` and the place of every key and list item (for errors that name a line)."""
+    p = Path(path)
+    text = _read_text(p)
+    return _parse_file(p, text), yaml_marks(text, p)
+
+
+def _parse_file(p: Path, text: str) -> Any:
     try:
         data = parse_yaml(text)
     except yaml.YAMLError as exc:
@@ -248,6 +324,71 @@ def load_yaml(path: str | Path) -> Any:
     if data is None:
         raise ConfigError(f"{p}: file is empty; expected a mapping of settings")
     return data
+
+
+def _base_name(key: str) -> str:
+    return next((key[: -len(s)] for s in UNIT_SUFFIXES if key.endswith(s)), key)
+
+
+def _merge_layer(base: dict[str, Any], top: dict[str, Any], marks: Marks, top_marks: Marks,
+                 path: tuple[Any, ...], top_file: Path) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        key = str(k)
+        other = next((b for b in base if str(b) != key and _base_name(str(b)) == _base_name(key)), None)
+        if other is not None:
+            raise ConfigError(
+                f"{locate(top_marks, (*path, key), top_file)}: {'.'.join(map(str, (*path, key)))} overrides "
+                f"{'.'.join(map(str, (*path, other)))} of {locate(marks, (*path, other), 'the base')} in another "
+                f"unit; spell it {other} to override it")
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge_layer(out[k], v, marks, top_marks, (*path, key), top_file)
+        else:
+            out[k] = v
+            for m in [m for m in marks if m[: len(path) + 1] == (*path, key)]:
+                del marks[m]  # the base's places under a replaced value are gone
+        marks.update({m: mk for m, mk in top_marks.items() if m[: len(path) + 1] == (*path, key)})
+    return out
+
+
+def load_layered(path: str | Path, stack: tuple[Path, ...] = ()) -> tuple[dict[str, Any], Path, Marks]:
+    """The run config at ``path`` with its ``base:`` chain merged mapping by mapping (this file's
+    keys over its base's), the folder its ``task`` is relative to, and every key's place (in
+    the file that set it). A key that overrides the base's in another unit is refused, naming both."""
+    p = Path(path)
+    raw, marks = load_yaml_marked(p)
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(raw).__name__}")
+    if "base" not in raw:
+        return raw, p.parent, marks
+    base = raw.pop("base")
+    where = locate(marks, ("base",), p)
+    if not isinstance(base, str) or not base.strip():
+        raise ConfigError(f"{where}: base: expected a run config file name relative to {p.name}, got {base!r}")
+    bp = p.parent / base
+    if not bp.is_file():
+        raise ConfigError(f"{where}: base: {base!r} not found (looked for {bp})")
+    if bp.resolve() in (*stack, p.resolve()):
+        raise ConfigError(f"{where}: base: {base!r} includes itself; remove the cycle")
+    braw, task_dir, bmarks = load_layered(bp, (*stack, p.resolve()))
+    merged = _merge_layer(braw, raw, bmarks, marks, (), p)
+    return merged, p.parent if "task" in raw else task_dir, bmarks
+
+
+def build_located(cls: type[T], data: Any, *, marks: Marks, file: str | Path, at: Sequence[Any] = (),
+                  label: str = "") -> T:
+    """:func:`build`, its error led by the ``file:line:col`` of the key at fault (``data`` sits at
+    ``at`` in the file) and ``label`` (a node's name path)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{locate(marks, at, file)}: {label + ': ' if label else ''}expected a mapping, "
+                          f"got {type(data).__name__}")
+    try:
+        return typing.cast(T, _build(cls, data, ""))
+    except ConfigError as exc:
+        place = locate(marks, (*at, *error_path(exc)), file)
+        err = ConfigError(f"{place}: {label + ': ' if label else ''}{exc}")
+        err.path = error_path(exc)  # type: ignore[attr-defined]
+        raise err from None
 
 
 def parse_override(item: str) -> tuple[list[str], Any]:
@@ -478,13 +619,13 @@ def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
                     key, factor = key[: -len(suffix)], f
                     break
         sub = f"{where}.{raw_key}" if where else str(raw_key)
-        if key not in fields:
-            spellings = set(fields) | {f + s for f in fields for s in UNIT_SUFFIXES}
-            raise ConfigError(
-                f"{sub}: unknown key; allowed keys: {', '.join(sorted(fields))}{did_you_mean(str(raw_key), spellings)} "
-                "(SI; a _mm, _deg or _ms suffix states mm, degrees or ms)"
-            )
         try:
+            if key not in fields:
+                spellings = set(fields) | {f + s for f in fields for s in UNIT_SUFFIXES}
+                raise ConfigError(
+                    f"{sub}: unknown key; allowed keys: {', '.join(sorted(fields))}"
+                    f"{did_you_mean(str(raw_key), spellings)} (SI; a _mm, _deg or _ms suffix states mm, degrees or ms)"
+                )
             if key in kwargs:
                 raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")
             fld = fields[key]
@@ -531,7 +672,9 @@ def build(cls: type[T], data: Any, *, source: str | Path = "config", prefix: str
     try:
         return typing.cast(T, _build(cls, data, prefix))
     except ConfigError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
+        err = ConfigError(f"{source}: {exc}")
+        err.path = error_path(exc)  # type: ignore[attr-defined]
+        raise err from None
 
 
 def load(cls: type[T], path: str | Path, overrides: Sequence[str] = ()) -> T:

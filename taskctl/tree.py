@@ -29,6 +29,7 @@ multiply a few hundred bytes into millions).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -188,14 +189,39 @@ class _Context:
     names: set[str]
     keys: dict[str, set[str]] = field(default_factory=dict)  # node name -> its parameter names
     nodes: int = 0  # built so far, against MAX_NODES
+    marks: dict[str, config.Marks] = field(default_factory=dict)  # file -> the place of each key in it
+    stack: list[str] = field(default_factory=list)  # names of the nodes being built, root first
+
+    def label(self) -> str:
+        """The name path of the node being built (``Regrasp/GearAssembly/Detect``)."""
+        return "/".join(self.stack) or "tree"
+
+    def place(self, file: Path, where: str) -> str:
+        """``file:line:col`` of the tree path ``where`` (``tree/children[2]/retry``)."""
+        return config.locate(self.marks.get(str(file), {}), _where_path(where), file)
 
 
 def _one_line(msg: str) -> str:
     return " ".join(msg.split("\n"))
 
 
-def _err(file: Path, where: str, msg: str) -> TreeError:
-    return TreeError(_one_line(f"{file}: {where}: {msg}"))
+def _where_path(where: str) -> tuple[Any, ...]:
+    """``tree/children[2]/retry`` -> ("tree", "children", 2, "retry")."""
+    out: list[Any] = []
+    for seg in where.split("/"):
+        m = re.fullmatch(r"(.*?)((?:\[\d+\])*)", seg)
+        head, idx = (m.group(1), m.group(2)) if m else (seg, "")
+        if head == "child" and out and out[-1] in DECORATORS:
+            out.pop()  # the loader's `retry/child` is the YAML's sibling keys `retry:` and `child:`
+        if head:
+            out.append(head)
+        out += [int(i) for i in re.findall(r"\[(\d+)\]", idx)]
+    return tuple(out)
+
+
+def _err(ctx: _Context, file: Path, where: str, msg: str) -> TreeError:
+    """One line: ``file:line:col: name/path/of/Node: what``."""
+    return TreeError(_one_line(f"{ctx.place(file, where)}: {ctx.label()}: {msg}"))
 
 
 def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
@@ -233,29 +259,31 @@ def _parse_overrides(overrides: Sequence[str]) -> dict[str, list[str]]:
 
 def _load_file(path: Path, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
     try:
-        data = config.load_yaml(path)
+        data, ctx.marks[str(path)] = config.load_yaml_marked(path)
     except ConfigError as exc:
         raise TreeError(_one_line(str(exc))) from None
     if not isinstance(data, Mapping) or "tree" not in data:
+        hint = ("; this is a run config (key `task:`): `taskctl tree` reads it, an include needs a task file"
+                if isinstance(data, Mapping) and "task" in data else "")
         raise TreeError(
             f"{path}: a task file needs the key 'tree' holding the root node, "
-            "e.g. tree: {sequence: Name, children: [...]}"
+            "e.g. tree: {sequence: Name, children: [...]}" + hint
         )
     extra = sorted(str(k) for k in data if k not in ("tree", "description"))
     if extra:
-        raise TreeError(f"{path}: {extra[0]}: unknown key; allowed keys: description, tree")
+        raise TreeError(f"{ctx.place(path, extra[0])}: {extra[0]}: unknown key; allowed keys: description, tree")
     return _build(data["tree"], path, "tree", ctx, (*stack, path.resolve()))
 
 
 def _build(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
     ctx.nodes += 1
     if ctx.nodes > MAX_NODES:
-        raise _err(file, where, f"the tree has more than {MAX_NODES} nodes; split the task or remove repeated includes")
+        raise _err(ctx, file, where, f"the tree has more than {MAX_NODES} nodes; split the task or remove repeated includes")
     if isinstance(node, str):
         node = {node: None}
     if not isinstance(node, Mapping) or not node:
-        raise _err(file, where, f"expected a node (a mapping such as {{Grasp: {{}}}}), got {node!r}")
-    kind_key = _type_key(node, file, where)
+        raise _err(ctx, file, where, f"expected a node (a mapping such as {{Grasp: {{}}}}), got {node!r}")
+    kind_key = _type_key(node, file, where, ctx)
     if kind_key == INCLUDE:
         return _build_include(node, file, where, ctx, stack)
     if kind_key in COMPOSITES:
@@ -265,36 +293,37 @@ def _build(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, 
     return _build_leaf(kind_key, node, file, where, ctx)
 
 
-def _type_key(node: Mapping[str, Any], file: Path, where: str) -> str:
+def _type_key(node: Mapping[str, Any], file: Path, where: str, ctx: _Context) -> str:
     found = [str(k) for k in node if str(k) in NODE_TYPES or str(k) in REGISTRY]
     if len(found) > 1:
-        raise _err(file, where, f"one node has one type, found {found[0]!r} and {found[1]!r}; "
+        raise _err(ctx, file, where, f"one node has one type, found {found[0]!r} and {found[1]!r}; "
                    "give each its own list item")
     if found:
         return found[0]
     structural = {"name", "children", "child"} | {f.name for t in COMPOSITES.values() for f in fields(t.params)}
     unknown = [str(k) for k in node if str(k) not in structural]
     if not unknown:
-        raise _err(file, where, f"the node has no type key; allowed: {', '.join(NODE_TYPES)} "
+        raise _err(ctx, file, where, f"the node has no type key; allowed: {', '.join(NODE_TYPES)} "
                    f"or a behaviour ({', '.join(sorted(REGISTRY))})")
     key = unknown[0]
     if key[:1].isupper():
-        raise _err(file, where, f"unknown behaviour {key!r}; allowed: {', '.join(sorted(REGISTRY))}"
+        raise _err(ctx, file, where, f"unknown behaviour {key!r}; allowed: {', '.join(sorted(REGISTRY))}"
                    f"{config.did_you_mean(key, REGISTRY)}")
-    raise _err(file, where, f"unknown node type {key!r}; allowed: {', '.join(NODE_TYPES)} "
+    raise _err(ctx, file, where, f"unknown node type {key!r}; allowed: {', '.join(NODE_TYPES)} "
                f"or a behaviour ({', '.join(sorted(REGISTRY))}){config.did_you_mean(key, NODE_TYPES)}")
 
 
-def _check_keys(node: Mapping[str, Any], allowed: set[str], file: Path, where: str, what: str) -> None:
+def _check_keys(node: Mapping[str, Any], allowed: set[str], file: Path, where: str, what: str,
+                ctx: _Context) -> None:
     for k in node:
         if str(k) not in allowed:
-            raise _err(file, f"{where}/{k}", f"unknown key for {what}; allowed keys: {', '.join(sorted(allowed))}")
+            raise _err(ctx, file, f"{where}/{k}", f"unknown key for {what}; allowed keys: {', '.join(sorted(allowed))}")
 
 
 def _node_name(node: Mapping[str, Any], default: str, file: Path, where: str, ctx: _Context) -> str:
     name = node.get("name", default)
     if not isinstance(name, str) or not name.strip() or "/" in name or "\n" in name:
-        raise _err(file, f"{where}/name", f"a name is a non-empty one-line string without '/', got {name!r}")
+        raise _err(ctx, file, f"{where}/name", f"a name is a non-empty one-line string without '/', got {name!r}")
     ctx.names.add(name)
     return name
 
@@ -303,7 +332,7 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
-        raise _err(file, where, f"parameters must be a mapping such as {{key: value}}, got {raw!r}")
+        raise _err(ctx, file, where, f"parameters must be a mapping such as {{key: value}}, got {raw!r}")
     raw = dict(raw)
     if name in ctx.overrides:
         # an override goes to the nodes of that name that have the parameter (a decorator
@@ -320,9 +349,10 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
         try:
             raw = config.apply_overrides(raw, mine)
         except ConfigError as exc:
-            raise _err(file, where, str(exc)) from None
+            raise _err(ctx, file, where, str(exc)) from None
     try:
-        return config.build(cls, raw, source=f"{file}: {where}")
+        return config.build_located(cls, raw, marks=ctx.marks.get(str(file), {}), file=file,
+                                    at=_where_path(where), label=ctx.label())
     except ConfigError as exc:
         raise TreeError(_one_line(str(exc))) from None
 
@@ -335,13 +365,15 @@ def _tag(node: Behaviour, type_key: str, params: Any, file: Path, where: str) ->
 def _build_leaf(type_key: str, node: Mapping[str, Any], file: Path, where: str, ctx: _Context) -> Behaviour:
     spec = REGISTRY[type_key]
     here = f"{where}/{type_key}"
-    _check_keys(node, {type_key, "name"}, file, where, f"behaviour {type_key!r}")
+    _check_keys(node, {type_key, "name"}, file, where, f"behaviour {type_key!r}", ctx)
     name = _node_name(node, type_key, file, where, ctx)
+    ctx.stack.append(name)
     params = _params(spec.params, node[type_key], name, file, here, ctx)
     try:
         leaf = spec.create(name, params)
     except (ValueError, TypeError, ConfigError) as exc:  # a behaviour's own config check
-        raise _err(file, here, f"{type(exc).__name__}: {exc}") from None
+        raise _err(ctx, file, here, f"{type(exc).__name__}: {exc}") from None
+    ctx.stack.pop()
     return _tag(leaf, type_key, params, file, here)
 
 
@@ -350,18 +382,20 @@ def _build_composite(type_key: str, node: Mapping[str, Any], file: Path, where: 
     ctype = COMPOSITES[type_key]
     here = f"{where}/{type_key}"
     param_keys = {f.name for f in fields(ctype.params)}
-    _check_keys(node, {type_key, "name", "children"} | param_keys, file, where, f"a {type_key}")
+    _check_keys(node, {type_key, "name", "children"} | param_keys, file, where, f"a {type_key}", ctx)
     label = node[type_key]
     if label is not None and not isinstance(label, str):
-        raise _err(file, here, f"the value of {type_key!r} is the node's name (a string), got {label!r}")
+        raise _err(ctx, file, here, f"the value of {type_key!r} is the node's name (a string), got {label!r}")
     if label is not None and "name" in node:
-        raise _err(file, where, f"the name is given twice ({type_key}: {label!r} and name: {node['name']!r})")
+        raise _err(ctx, file, where, f"the name is given twice ({type_key}: {label!r} and name: {node['name']!r})")
     name = _node_name({"name": label} if label is not None else node, type_key.capitalize(), file, where, ctx)
+    ctx.stack.append(name)
     params = _params(ctype.params, {k: v for k, v in node.items() if k in param_keys}, name, file, where, ctx)
     children = node.get("children")
     if not isinstance(children, list) or not children:
-        raise _err(file, f"{where}/children", f"a {type_key} needs a non-empty list of children, got {children!r}")
+        raise _err(ctx, file, f"{where}/children", f"a {type_key} needs a non-empty list of children, got {children!r}")
     built = [_build(c, file, f"{where}/children[{i}]", ctx, stack) for i, c in enumerate(children)]
+    ctx.stack.pop()
     return _tag(ctype.make(name, params, built), type_key, params, file, where)
 
 
@@ -369,31 +403,33 @@ def _build_decorator(type_key: str, node: Mapping[str, Any], file: Path, where: 
                      ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
     dtype = DECORATORS[type_key]
     here = f"{where}/{type_key}"
-    _check_keys(node, {type_key, "name", "child"}, file, where, f"decorator {type_key!r}")
+    _check_keys(node, {type_key, "name", "child"}, file, where, f"decorator {type_key!r}", ctx)
     name = _node_name(node, dtype.default_name, file, where, ctx)
+    ctx.stack.append(name)
     params = _params(dtype.params, node[type_key], name, file, here, ctx)
     if "child" not in node or node["child"] is None:
-        raise _err(file, here, f"decorator {type_key!r} needs exactly one child: add `child:` with one node")
+        raise _err(ctx, file, here, f"decorator {type_key!r} needs exactly one child: add `child:` with one node")
     child = node["child"]
     if isinstance(child, list):
-        raise _err(file, f"{here}/child", "a decorator wraps exactly one node, got a list; "
+        raise _err(ctx, file, f"{here}/child", "a decorator wraps exactly one node, got a list; "
                    "wrap several in a sequence")
     built = _build(child, file, f"{here}/child", ctx, stack)
+    ctx.stack.pop()
     return _tag(dtype.make(name, params, built), type_key, params, file, where)
 
 
 def _build_include(node: Mapping[str, Any], file: Path, where: str, ctx: _Context,
                    stack: tuple[Path, ...]) -> Behaviour:
-    _check_keys(node, {INCLUDE, "name"}, file, where, "an include")
+    _check_keys(node, {INCLUDE, "name"}, file, where, "an include", ctx)
     rel = node[INCLUDE]
     if not isinstance(rel, str) or not rel.strip():
-        raise _err(file, f"{where}/include", f"expected a file name relative to {file.name}, got {rel!r}")
+        raise _err(ctx, file, f"{where}/include", f"expected a file name relative to {file.name}, got {rel!r}")
     target = file.parent / rel
     if not target.is_file():
-        raise _err(file, f"{where}/include", f"include {rel!r} not found (looked for {target})")
+        raise _err(ctx, file, f"{where}/include", f"include {rel!r} not found (looked for {target})")
     if target.resolve() in stack:
         chain = [p.name for p in stack[stack.index(target.resolve()):]] + [target.name]
-        raise _err(file, f"{where}/include", f"include cycle {' -> '.join(chain)}; remove one include")
+        raise _err(ctx, file, f"{where}/include", f"include cycle {' -> '.join(chain)}; remove one include")
     root = _load_file(target, ctx, stack)
     if "name" in node:
         root.name = _node_name(node, root.name, file, where, ctx)
@@ -410,21 +446,27 @@ __all__ = [
 def task_file(path: str | Path) -> Path:
     """The task file behind ``path``: itself if it has ``tree:``, else its ``task:`` entry.
 
-    A run config names its task file with ``task: <file>`` relative to the config's folder.
+    A run config names its task file with ``task: <file>`` relative to the config's folder, or
+    inherits it from its ``base:`` run config (relative to the file that states it).
     """
     p = Path(path)
     try:
         data = config.load_yaml(p)
+        if isinstance(data, Mapping) and "tree" in data:
+            return p
+        if not (isinstance(data, Mapping) and ("task" in data or "base" in data)):
+            raise TreeError(f"{p}: expected a task file (key 'tree') or a run config (key 'task' naming one, "
+                            "or 'base' naming a run config that does)")
+        data, task_dir, marks = config.load_layered(p)
+    except TreeError:
+        raise
     except ConfigError as exc:
         raise TreeError(_one_line(str(exc))) from None
-    if isinstance(data, Mapping) and "tree" in data:
-        return p
-    if isinstance(data, Mapping) and "task" in data:
-        task = data["task"]
-        if not isinstance(task, str) or not task.strip():
-            raise TreeError(f"{p}: task: expected a task file name relative to {p.name}, got {task!r}")
-        target = p.parent / task
-        if not target.is_file():
-            raise TreeError(f"{p}: task: {task!r} not found (looked for {target})")
-        return target
-    raise TreeError(f"{p}: expected a task file (key 'tree') or a run config (key 'task' naming one)")
+    task = data.get("task")
+    where = config.locate(marks, ("task",), p)
+    if not isinstance(task, str) or not task.strip():
+        raise TreeError(f"{where}: task: expected a task file name relative to {p.name}, got {task!r}")
+    target = task_dir / task
+    if not target.is_file():
+        raise TreeError(f"{where}: task: {task!r} not found (looked for {target})")
+    return target

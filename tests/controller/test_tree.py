@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import textwrap
 from pathlib import Path
 
@@ -152,7 +153,7 @@ def test_include_cycle(tmp_path: Path) -> None:
     write(tmp_path, "a.yaml", "tree: {sequence: A, children: [{include: b.yaml}]}\n")
     write(tmp_path, "b.yaml", "tree: {sequence: B, children: [Succeed, {include: a.yaml}]}\n")
     msg = tree_error(tmp_path / "a.yaml")
-    assert msg == f"{tmp_path / 'b.yaml'}: tree/children[1]/include: include cycle a.yaml -> b.yaml -> a.yaml; remove one include"
+    assert msg == f"{tmp_path / 'b.yaml'}:1:42: A/B: include cycle a.yaml -> b.yaml -> a.yaml; remove one include"
 
 
 def test_include_self_and_missing(tmp_path: Path) -> None:
@@ -160,7 +161,7 @@ def test_include_self_and_missing(tmp_path: Path) -> None:
     assert "include cycle self.yaml -> self.yaml" in tree_error(p)
     q = write(tmp_path, "m.yaml", "tree: {sequence: S, children: [Succeed, {include: nope.yaml}]}\n")
     msg = tree_error(q)
-    assert msg.startswith(f"{q}: tree/children[1]/include: include 'nope.yaml' not found")
+    assert msg.startswith(f"{q}:1:42: S: include 'nope.yaml' not found")
 
 
 def test_unknown_behaviour_names_file_path_and_allowed(tmp_path: Path) -> None:
@@ -176,43 +177,43 @@ def test_unknown_behaviour_names_file_path_and_allowed(tmp_path: Path) -> None:
         """)
     msg = tree_error(p)
     allowed = ", ".join(sorted(load_all()))
-    assert msg == (f"{p}: tree/children[2]/retry/child: unknown behaviour 'Grsp'; allowed: {allowed}"
+    assert msg == (f"{p}:8:7: GearAssembly/Retry: unknown behaviour 'Grsp'; allowed: {allowed}"
                    "; did you mean 'Grasp'?")  # issue 15: the closest name
     assert "Wait" in allowed and "SetBlackboard" in allowed
 
 
 @pytest.mark.parametrize(
-    ("node", "path", "fragment"),
+    ("node", "label", "fragment"),
     [
-        ("{sequense: X, children: [Succeed]}", "tree/children[0]", "unknown node type 'sequense'; allowed: sequence, selector, parallel, fallback, timeout, retry"),
-        ("{Wait: {secnds: 1}}", "tree/children[0]/Wait", "secnds: unknown key; allowed keys: seconds"),
-        ("{Wait: {seconds: -1}}", "tree/children[0]/Wait", "seconds: must be >= 0"),
-        ("{Wait: {seconds: fast}}", "tree/children[0]/Wait", "seconds: expected a number"),
-        ("{Wait: {}}", "tree/children[0]/Wait", "missing required key(s): seconds"),
-        ("{Wait: 3}", "tree/children[0]/Wait", "parameters must be a mapping"),
-        ("{Wait: {seconds: 1}, chlid: Succeed}", "tree/children[0]/chlid", "unknown key for behaviour 'Wait'; allowed keys: Wait, name"),
-        ("{retry: {attempts: 2}}", "tree/children[0]/retry", "decorator 'retry' needs exactly one child"),
-        ("{retry: {attempts: 0}, child: Succeed}", "tree/children[0]/retry", "attempts: must be > 0"),
-        ("{timeout: {}, child: Succeed}", "tree/children[0]/timeout", "missing required key(s): seconds"),
-        ("{inverter: {}, child: [Succeed, Fail]}", "tree/children[0]/inverter/child", "exactly one node, got a list"),
-        ("{repeat: {num_success: 0}, child: Succeed}", "tree/children[0]/repeat", "num_success must be >= 1 or -1"),
-        ("{selector: X, children: []}", "tree/children[0]/children", "a selector needs a non-empty list of children"),
-        ("{sequence: X}", "tree/children[0]/children", "a sequence needs a non-empty list of children"),
-        ("{parallel: P, policy: any, children: [Succeed]}", "tree/children[0]", "policy: 'any' is not allowed; allowed values: 'success_on_all', 'success_on_one'"),
-        ("{parallel: P, policy: success_on_one, synchronise: true, children: [Succeed]}", "tree/children[0]", "synchronise applies to policy success_on_all only"),
-        ("{sequence: X, name: Y, children: [Succeed]}", "tree/children[0]", "the name is given twice"),
-        ("{Succeed: {}, name: a/b}", "tree/children[0]/name", "without '/'"),
-        ("{Succeed: {}, Fail: {}}", "tree/children[0]", "one node has one type, found 'Succeed' and 'Fail'"),
-        ("{memory: true}", "tree/children[0]", "the node has no type key"),
-        ("42", "tree/children[0]", "expected a node"),
-        ("{include: 7}", "tree/children[0]/include", "expected a file name"),
-        ("{Align: {recoveries: -1}}", "tree/children[0]/Align", "recoveries must be >= 0 (0 = off), got -1"),
+        ("{sequense: X, children: [Succeed]}", "Root", "unknown node type 'sequense'; allowed: sequence, selector, parallel, fallback, timeout, retry"),
+        ("{Wait: {secnds: 1}}", "Root/Wait", "secnds: unknown key; allowed keys: seconds"),
+        ("{Wait: {seconds: -1}}", "Root/Wait", "seconds: must be >= 0"),
+        ("{Wait: {seconds: fast}}", "Root/Wait", "seconds: expected a number"),
+        ("{Wait: {}}", "Root/Wait", "missing required key(s): seconds"),
+        ("{Wait: 3}", "Root/Wait", "parameters must be a mapping"),
+        ("{Wait: {seconds: 1}, chlid: Succeed}", "Root", "unknown key for behaviour 'Wait'; allowed keys: Wait, name"),
+        ("{retry: {attempts: 2}}", "Root/Retry", "decorator 'retry' needs exactly one child"),
+        ("{retry: {attempts: 0}, child: Succeed}", "Root/Retry", "attempts: must be > 0"),
+        ("{timeout: {}, child: Succeed}", "Root/Timeout", "missing required key(s): seconds"),
+        ("{inverter: {}, child: [Succeed, Fail]}", "Root/Inverter", "exactly one node, got a list"),
+        ("{repeat: {num_success: 0}, child: Succeed}", "Root/Repeat", "num_success must be >= 1 or -1"),
+        ("{selector: X, children: []}", "Root/X", "a selector needs a non-empty list of children"),
+        ("{sequence: X}", "Root/X", "a sequence needs a non-empty list of children"),
+        ("{parallel: P, policy: any, children: [Succeed]}", "Root/P", "policy: 'any' is not allowed; allowed values: 'success_on_all', 'success_on_one'"),
+        ("{parallel: P, policy: success_on_one, synchronise: true, children: [Succeed]}", "Root/P", "synchronise applies to policy success_on_all only"),
+        ("{sequence: X, name: Y, children: [Succeed]}", "Root", "the name is given twice"),
+        ("{Succeed: {}, name: a/b}", "Root", "without '/'"),
+        ("{Succeed: {}, Fail: {}}", "Root", "one node has one type, found 'Succeed' and 'Fail'"),
+        ("{memory: true}", "Root", "the node has no type key"),
+        ("42", "Root", "expected a node"),
+        ("{include: 7}", "Root", "expected a file name"),
+        ("{Align: {recoveries: -1}}", "Root/Align", "recoveries must be >= 0 (0 = off), got -1"),
     ],
 )
-def test_bad_nodes(tmp_path: Path, node: str, path: str, fragment: str) -> None:
+def test_bad_nodes(tmp_path: Path, node: str, label: str, fragment: str) -> None:
     p = write(tmp_path, "t.yaml", f"tree:\n  sequence: Root\n  children:\n    - {node}\n")
     msg = tree_error(p)
-    assert msg.startswith(f"{p}: {path}: "), msg
+    assert re.match(rf"{re.escape(str(p))}:4:\d+: {re.escape(label)}: ", msg), msg  # the node's line, its name path
     assert fragment in msg, msg
 
 
@@ -223,13 +224,13 @@ def test_bad_files(tmp_path: Path) -> None:
     q = write(tmp_path, "notree.yaml", "task: x.yaml\n")
     assert "needs the key 'tree'" in tree_error(q)
     r = write(tmp_path, "extra.yaml", "tree: Succeed\ntrees: 1\n")
-    assert tree_error(r) == f"{r}: trees: unknown key; allowed keys: description, tree"
+    assert tree_error(r) == f"{r}:2:1: trees: unknown key; allowed keys: description, tree"
 
 
 def test_included_file_errors_name_that_file(tmp_path: Path) -> None:
     inc = write(tmp_path, "inc.yaml", "tree: {sequence: I, children: [{Wait: {seconds: x}}]}\n")
     p = write(tmp_path, "main.yaml", "tree: {timeout: {seconds: 1}, child: {include: inc.yaml}}\n")
-    assert tree_error(p).startswith(f"{inc}: tree/children[0]/Wait: seconds: expected a number")
+    assert tree_error(p).startswith(f"{inc}:1:40: Timeout/I/Wait: seconds: expected a number")
 
 
 def test_overrides_by_node_name(tmp_path: Path) -> None:

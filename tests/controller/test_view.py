@@ -92,7 +92,7 @@ def test_tree_verb_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     bad = write(tmp_path / "bad.yaml", "tree: {sequence: S, children: [{retry: {attempts: 2}, child: Grsp}]}\n")
     assert main(["tree", str(bad)]) == 2
     err = one_error_line(capsys)
-    assert f"{bad}: tree/children[0]/retry/child: unknown behaviour 'Grsp'; allowed: " in err
+    assert f"{bad}:1:55: S/Retry: unknown behaviour 'Grsp'; allowed: " in err
     assert main(["tree", str(tmp_path / "none.yaml")]) == 2
     assert "file not found" in one_error_line(capsys)
     assert main(["tree", str(write(tmp_path / "run.yaml", "task: missing.yaml\n"))]) == 2
