@@ -171,7 +171,8 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
     root = load_tree(loaded.task_path, loaded.tree_overrides)
     settings = backend_settings(loaded, gui)
     prov = provenance(config_path=loaded.path, task_path=loaded.task_path, config_overrides=loaded.overrides,
-                      tree_overrides=loaded.tree_overrides, root=root, backend=settings)
+                      tree_overrides=loaded.tree_overrides, root=root, backend=settings,
+                      faults=config.to_dict(cfg.faults) if cfg.faults is not None else None)
     if cfg.faults is not None:
         settings = faults.apply_to_backend(cfg.faults, settings, str(loaded.path))
     try:

@@ -76,7 +76,9 @@ class SimTimeout(py_trees.decorators.Decorator):
             self.decorated.stop(Status.INVALID)
             return Status.FAILURE
         if running:
-            self.feedback_message = f"{self.finish_time - now:.3f} s left"
+            self.feedback_message = f"{self.finish_time - now:.1f} s of {self.duration:g} s left"
         else:
-            self.feedback_message = "child finished before the timeout"
+            took = self.duration - (self.finish_time - now)
+            word = "succeeded" if self.decorated.status == Status.SUCCESS else "failed"
+            self.feedback_message = f"{word} after {took:.2f} s of {self.duration:g} s"
         return self.decorated.status

@@ -157,6 +157,11 @@ class Console:
             fb = f"  {c.node.feedback_message}" if c.node.feedback_message else ""
             self.write(f"t={t:.3f} {c.node.name} {old}-> {paint(new, new, self.colour)}{fb}")
 
+    def event(self, t: float, kind: str, message: str) -> None:
+        """A fault that fired, a recovery, a safety stop: one line, always shown."""
+        self.write(f"t={t:.3f} {paint(kind.upper(), 'FAILURE' if kind == 'safety' else 'RUNNING', self.colour)} "
+                   f"{message}")
+
     def write(self, line: str) -> None:
         print(printable(line), file=self.stream, flush=True)
         self.lines += 1

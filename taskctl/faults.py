@@ -160,7 +160,7 @@ class _Trigger:
         if not self.nodes:
             names = sorted({n.name for n in root.iterate()})
             raise ConfigError(f"{source}: at: no tree node is named {at!r}; names: {', '.join(names)}")
-        self.delay, self.duration = delay, duration
+        self.at, self.delay, self.duration = at, delay, duration
         self.t0: float | None = None
 
     def update(self, now: float) -> None:
@@ -189,8 +189,10 @@ class _Trigger:
 class BiasedDetector:
     """A detector whose boxes come out shifted by ``shift_px`` (the first ``count``, 0 = all)."""
 
-    def __init__(self, inner: Any, shift_px: tuple[float, float], count: int) -> None:
+    def __init__(self, inner: Any, shift_px: tuple[float, float], count: int,
+                 events: list[str] | None = None) -> None:
         self.inner, self.shift, self.count, self.calls = inner, shift_px, count, 0
+        self.events = events if events is not None else []
 
     def predict(self, rgb: NDArray[np.uint8]) -> Any:
         det = self.inner.predict(rgb)
@@ -198,6 +200,7 @@ class BiasedDetector:
             return det
         self.calls += 1
         dx, dy = self.shift
+        self.events.append(f"detection bias fault: box {self.calls} shifted by ({dx:g}, {dy:g}) px")
         x0, y0, x1, y1 = det.box
         return dataclasses.replace(det, box=(x0 + dx, y0 + dy, x1 + dx, y1 + dy))
 
@@ -254,11 +257,19 @@ class _Context:
 class _BadWrench(interface.WrenchFault):
     """NaN readings, or a force spike along +z, while the trigger's window is open."""
 
-    def __init__(self, cfg: WrenchFault, trigger: _Trigger, system: RobotSystem) -> None:
-        self.cfg, self.trigger, self.system = cfg, trigger, system
+    def __init__(self, cfg: WrenchFault, trigger: _Trigger, system: RobotSystem, events: list[str]) -> None:
+        self.cfg, self.trigger, self.system, self.events = cfg, trigger, system, events
+        self.firing = False
 
     def corrupt(self, w: Wrench) -> Wrench:
-        if not self.trigger.active(self.system.now()):
+        now = self.system.now()
+        active = self.trigger.active(now)
+        if active and not self.firing:  # the first corrupted reading of this window: say so once
+            what = "NaN" if self.cfg.mode == "nan" else f"a +{self.cfg.spike:g} N spike along z"
+            self.events.append(f"wrench fault: the F/T sensor reads {what} for {self.cfg.duration * 1e3:.0f} ms "
+                               f"from {now:.3f} s ({self.trigger.at} + {self.cfg.delay:g} s)")
+        self.firing = active
+        if not active:
             return w
         if self.cfg.mode == "nan":
             return Wrench(np.full(3, np.nan), np.full(3, np.nan), w.frame, w.stamp)
@@ -332,7 +343,7 @@ class _GraspFaults:
 
 def _install_wrench(ctx: _Context, wf: WrenchFault) -> None:
     trigger = ctx.trigger("wrench", wf.at, wf.delay, wf.duration)
-    ctx.system.ft.faults.install(_BadWrench(wf, trigger, ctx.system))
+    ctx.system.ft.faults.install(_BadWrench(wf, trigger, ctx.system, ctx.inj.events))
 
 
 def _install_camera_drop(ctx: _Context, cf: CameraDropFault) -> None:
@@ -350,8 +361,11 @@ def _install_detection_bias(ctx: _Context, db: DetectionBiasFault) -> None:
         info = node_info(node)
         if info is not None and info.type == "Detect":
             inner = load_detector(info.params.weights, ctx.models)
-            if not isinstance(inner, BiasedDetector):
-                ctx.models[f"detector:{info.params.weights}"] = BiasedDetector(inner, db.shift_px, db.detections)
+            if isinstance(inner, BiasedDetector):  # preloaded by an earlier run: this run's events
+                inner.events = ctx.inj.events
+            else:
+                ctx.models[f"detector:{info.params.weights}"] = BiasedDetector(inner, db.shift_px, db.detections,
+                                                                                ctx.inj.events)
 
 
 def _install_calibration(ctx: _Context, cf: CalibrationFault) -> None:
@@ -365,6 +379,8 @@ def _install_calibration(ctx: _Context, cf: CalibrationFault) -> None:
     E[:3, 3] = cf.translation
     cam.set_true_mount(cam.render_mount() @ E)  # on top of the cell's own mount; the controller keeps the nominal X_HC
     cam.faults.install(_UnknownPose())
+    ctx.inj.events.append(f"calibration fault: the camera sits {np.round(np.asarray(cf.translation) * 1e3, 2).tolist()} mm, "
+                          f"{np.round(np.degrees(cf.rotation), 2).tolist()} deg off its nominal mount (from the start)")
 
 
 def _install_grasp(ctx: _Context, gf: GraspFault) -> None:
@@ -378,7 +394,11 @@ def _install_grasp(ctx: _Context, gf: GraspFault) -> None:
 
 
 def _applied_to_backend(ctx: _Context, pf: PlatformFault) -> None:
-    """The platform fault changes the scene before the system is built (:func:`apply_to_backend`)."""
+    """The platform fault changed the scene before the system was built (:func:`apply_to_backend`):
+    here it is only recorded."""
+    ctx.inj.events.append(f"platform fault: the platform is turned {np.degrees(pf.yaw_error):+.2f} deg and the peg "
+                          f"{np.round(np.asarray(pf.peg_offset_error) * 1e3, 2).tolist()} mm from where the task "
+                          "believes (from the start)")
 
 
 #: ``faults:`` key -> its installer (run in the config's field order).

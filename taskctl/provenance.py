@@ -96,8 +96,9 @@ def models_and_methods(root: Behaviour) -> tuple[list[dict[str, Any]], list[dict
 
 
 def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence[str], tree_overrides: Sequence[str],
-               root: Behaviour, backend: Mapping[str, Any]) -> dict[str, Any]:
-    """The whole record (see the module doc)."""
+               root: Behaviour, backend: Mapping[str, Any],
+               faults: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The whole record (see the module doc); ``faults``: the run's ``faults:`` section (SI), if any."""
     models, methods = models_and_methods(root)
     scene = backend.get("scene")
     return {
@@ -109,6 +110,7 @@ def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence
         "models": models,
         "world": {"backend": backend.get("type"), "world": backend.get("world", "ideal"),
                   "scene_seed": scene.get("seed") if isinstance(scene, Mapping) else None},
+        "faults": dict(faults) if faults is not None else None,
         "code": {"version": __version__, **git_state()},
     }
 

@@ -53,6 +53,7 @@ from taskctl.channels import (
 from taskctl.display import describe_tree
 from taskctl.errors import ConfigError, HardwareError, LifecycleError, SafetyError
 from taskctl.timing import TimedModel, WallSplit
+from taskctl.tree import failure_reason
 from taskctl.treelog import StageRecord, StatusChange, TickLog, TreeObserver, unique_names
 
 Behaviour = py_trees.behaviour.Behaviour
@@ -73,7 +74,8 @@ class RunResult:
     """The outcome of one run.
 
     ``status``: SUCCESS or FAILURE; ``reason``: empty on success, else what ended the run
-    (``"failure"``: the tree failed; ``"timeout"``: ``max_sim_time`` passed; ``"stopped"``;
+    (``"<Leaf> failed[ k/n]: <its feedback>"``: the tree failed, in the words of its deepest failed leaf
+    (:func:`taskctl.tree.failure_reason`); ``"timeout"``: ``max_sim_time`` passed; ``"stopped"``;
     ``"safety: <message>"``; ``"interrupted"``; ``"error: <message>"``). ``sim_time`` and
     ``wall_time`` in s (sim time includes the settling after a halt); ``ticks``: tree ticks.
     """
@@ -220,7 +222,7 @@ def run_tree(
     if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
         raise ConfigError(f"sample_rate_hz must be a positive number, got {sample_rate_hz!r}")
     run = _TreeRun(root, system, _periods_per_tick(system, rate_hz), tick_log, display, seed, timing)
-    run.console = console
+    run.console, run.events = console, events or {}
     if tick_log is not None:
         run.record = _Recording(system, run.observer.nodes, tick_log,
                                 list(channels) if channels is not None else default_sources(system, setup_kwargs or {}),
@@ -274,6 +276,8 @@ class _TreeRun:
         self.observer = TreeObserver(root)
         self.stages = _Stages(root)
         self.console: Console | None = None
+        self.events: Mapping[str, Sequence[Any]] = {}
+        self.console_seen: dict[str, int] = {}
         self.record: _Recording | None = None
         self.ticks = 0
         self.status, self.reason = Status.FAILURE, ""
@@ -297,6 +301,12 @@ class _TreeRun:
             self.record.after_tick(t, changed, force=sample)
         if self.console is not None and changed:
             self.console(t, changed)
+        event = getattr(self.console, "event", None)
+        for kind, items in self.events.items():  # a fault that fired, a recovery: one console line each
+            for item in items[self.console_seen.get(kind, 0):]:
+                if event is not None:
+                    event(t, kind, str(item))
+            self.console_seen[kind] = len(items)
         if self.display is not None and changed:
             self.display(describe_tree(self.root))
 
@@ -317,7 +327,7 @@ class _TreeRun:
                 self.emit(t)
             if root.status in (Status.SUCCESS, Status.FAILURE):
                 self.status = root.status
-                self.reason = "" if root.status == Status.SUCCESS else "failure"
+                self.reason = "" if root.status == Status.SUCCESS else failure_reason(root)
                 return
             for _ in range(self.n_steps):
                 if system.step() is ReturnType.ERROR:

@@ -109,7 +109,9 @@ class SafetyMonitor:
             self.invalid = 0
             self.peak_force = max(self.peak_force, f)
             if f > c.force_limit:
-                why = f"contact force {f:.1f} N above the limit {c.force_limit:g} N"
+                why = f"wrist force reading {f:.1f} N above the limit {c.force_limit:g} N"
+                if self.reflex is not None:  # the sensor's reading and the physics' contact force, told apart
+                    why += f" (physical contact force {self.reflex.force_reflex().run_peak:.1f} N at most)"
         if self.reflex is not None and self.reflex.force_reflex().tripped:
             r = self.reflex.force_reflex()
             why = (f"contact force {r.period_peak:.1f} N above the limit {c.force_limit:g} N (held within one "

@@ -111,6 +111,66 @@ class DecoratorType:
     make: Callable[[str, Any, Behaviour], Behaviour]
 
 
+class Retry(py_trees.decorators.Retry):
+    """py_trees' Retry with taskctl's words: ``attempt 2/3`` while it runs (and why the last one
+    failed), ``failed 3/3: <the failed leaf's words>``, ``succeeded at attempt 2/3``."""
+
+    def __init__(self, name: str, child: Behaviour, num_failures: int) -> None:
+        super().__init__(name, child, num_failures=num_failures)
+        self.last_why = ""
+
+    def initialise(self) -> None:
+        super().initialise()
+        self.last_why = ""
+
+    def update(self) -> py_trees.common.Status:
+        if self.decorated.status == py_trees.common.Status.FAILURE:
+            self.last_why = failure_words(self.decorated)
+        status = super().update()
+        n, k = self.num_failures, self.failures
+        why = f": {self.last_why}" if self.last_why else ""
+        if status == py_trees.common.Status.FAILURE:
+            self.feedback_message = f"failed {k}/{n}{why}"
+        elif status == py_trees.common.Status.SUCCESS:
+            self.feedback_message = f"succeeded at attempt {k + 1}/{n}"
+        else:
+            self.feedback_message = f"attempt {k + 1}/{n}" + (f" (attempt {k} failed{why})" if k else "")
+        return status
+
+
+def failure_words(node: Behaviour) -> str:
+    """The deepest feedback message along the chain of FAILED nodes from ``node`` down (the
+    leaf's own words, not a wrapper's), or ``""``."""
+    why = node.feedback_message if node.status == py_trees.common.Status.FAILURE else ""
+    while node.children:
+        failed = [c for c in node.children if c.status == py_trees.common.Status.FAILURE]
+        if not failed:
+            break
+        node = failed[-1]
+        why = node.feedback_message or why
+    return str(why)
+
+
+def failure_reason(root: Behaviour) -> str:
+    """Why a FAILED tree failed, in its deepest failed leaf's words: ``Detect failed 3/3: no
+    platform in the frame`` (the count of the Retry right above it), ``Grasp failed: ...``."""
+    node, retry = root, None
+    while node.children:
+        failed = [c for c in node.children if c.status == py_trees.common.Status.FAILURE]
+        if not failed:
+            break
+        if isinstance(node, py_trees.decorators.Retry):
+            retry = node
+        elif not isinstance(node, py_trees.decorators.Decorator):
+            retry = None  # a composite between: that retry was not this leaf's
+        node = failed[-1]
+    words, who = node.feedback_message, node
+    while isinstance(who, py_trees.decorators.Decorator):  # a timeout that stopped its child: name the child
+        who = who.decorated
+    count = f" {retry.failures}/{retry.num_failures}" if retry is not None else ""
+    return f"{who.name} failed{count}" + (f": {words}" if words else "")
+
+
 def _plain(cls: type[py_trees.decorators.Decorator]) -> Callable[[str, Any, Behaviour], Behaviour]:
     return lambda name, _p, child: cls(name=name, child=child)
 
@@ -129,7 +189,7 @@ COMPOSITES["fallback"] = COMPOSITES["selector"]
 _D = py_trees.decorators
 DECORATORS: dict[str, DecoratorType] = {
     "timeout": DecoratorType(TimeoutParams, "Timeout", lambda n, p, c: SimTimeout(n, c, p.seconds)),
-    "retry": DecoratorType(RetryParams, "Retry", lambda n, p, c: _D.Retry(n, c, num_failures=p.attempts)),
+    "retry": DecoratorType(RetryParams, "Retry", lambda n, p, c: Retry(n, c, num_failures=p.attempts)),
     "repeat": DecoratorType(RepeatParams, "Repeat", lambda n, p, c: _D.Repeat(n, c, num_success=p.num_success)),
     "oneshot": DecoratorType(
         OneShotParams, "OneShot",
@@ -438,8 +498,8 @@ def _build_include(node: Mapping[str, Any], file: Path, where: str, ctx: _Contex
 
 
 __all__ = [
-    "COMPOSITES", "DECORATORS", "NODE_TYPES", "NodeInfo", "load_tree", "node_info", "node_kind",
-    "task_file",
+    "COMPOSITES", "DECORATORS", "NODE_TYPES", "NodeInfo", "Retry", "failure_reason", "failure_words", "load_tree",
+    "node_info", "node_kind", "task_file",
 ]
 
 

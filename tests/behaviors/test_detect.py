@@ -45,6 +45,6 @@ def test_detect_with_no_platform_in_view_fails_and_writes_no_estimate(cell: Cell
     assert platform_pixels(cell) == 0
     detect = Detect("Detect", DetectParams())
     res = cell.run(detect)
-    assert not res.success and res.reason == "failure"
+    assert not res.success and res.reason.startswith("Detect failed: "), res.reason
     assert detect.feedback_message == "no platform detected in the camera frame"
     assert not Blackboard.exists(keys.PEG_POSITION) and not Blackboard.exists(keys.PLATFORM_POSITION)

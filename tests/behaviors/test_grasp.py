@@ -33,7 +33,7 @@ def test_grasp_with_no_gear_between_the_fingers_fails_and_leaves_the_gear(cell: 
     on_tray = cell.truth.gear_pose()
     grasp = Grasp("Grasp", GraspParams(gear=(0.40, -0.20, 0.06)))  # 10 cm beside the gear, in free air
     res = cell.run(grasp)
-    assert not res.success and res.reason == "failure"
+    assert not res.success and res.reason.startswith("Grasp failed: "), res.reason
     assert grasp.feedback_message.startswith("grasp check failed: finger width 0.0 mm"), grasp.feedback_message
     assert cell.system.gripper.width() < 1e-3 and not cell.holding()
     assert Blackboard.get(keys.GEAR_IN_HAND) is False and not Blackboard.exists(keys.TOOL_YAW)

@@ -52,7 +52,7 @@ def test_lower_to_fails_and_holds_when_blocked_beyond_its_force_limit(cell: Cell
     # the teeth do not count as done (f_block above f_max): it presses on until the safety limit
     lower = LowerTo("LowerTo", LowerParams(h_t=0.008, f_block=30.0, f_max=25.0))
     res = cell.run(lower)
-    assert not res.success and res.reason == "failure"
+    assert not res.success and res.reason.startswith("LowerTo failed: "), res.reason
     assert lower.feedback_message.startswith("force ") and "unsafe" in lower.feedback_message
     assert not Blackboard.exists(keys.GEAR_Z_BLOCK)
     assert cell.truth.gear_pose()[2, 3] > cell.truth.cell.mounted_top_z - 0.5e-3  # not forced into the teeth
@@ -78,7 +78,7 @@ def test_rotate_to_mesh_with_too_narrow_a_sweep_fails_on_the_teeth(cell: Cell) -
     cell.start("lowered")
     rotate = RotateToMesh("RotateToMesh", RotateParams(sweep=math.radians(3)))  # +-3 deg; it is 6 deg out
     res = cell.run(rotate, max_sim_time=8.0)
-    assert not res.success and res.reason == "failure"
+    assert not res.success and res.reason.startswith("RotateToMesh failed: "), res.reason
     assert rotate.feedback_message == "swept a tooth pitch without meshing"
     assert Blackboard.get(keys.MESHED) is False and not cell.truth.meshed()
     assert cell.truth.gear_pose()[2, 3] == pytest.approx(cell.truth.cell.mounted_top_z, abs=3e-4)  # on the teeth

@@ -74,7 +74,7 @@ def test_sim_timeout_passes_the_child_result_through() -> None:
     setup(timeout, clock=lambda: 0.0)
     timeout.tick_once()
     timeout.tick_once()
-    assert timeout.status == S and timeout.feedback_message == "child finished before the timeout"
+    assert timeout.status == S and timeout.feedback_message == "succeeded after 0.00 s of 1 s"
 
 
 def test_sim_timeout_clock_sources() -> None:
@@ -115,6 +115,7 @@ def test_retry_gives_attempts_tries() -> None:
         retry.tick_once()
         statuses.append(retry.status)
     assert statuses == [R, R, S]
+    assert retry.feedback_message == "succeeded at attempt 3/3"
 
     retry = make_retry(2, StatusQueue("Insert", queue=[F, F, S], eventually=None))
     statuses = []
@@ -122,7 +123,7 @@ def test_retry_gives_attempts_tries() -> None:
         retry.tick_once()
         statuses.append(retry.status)
     assert statuses == [R, F]
-    assert "final failure" in retry.feedback_message
+    assert retry.feedback_message == "failed 2/2"  # taskctl's words, not py_trees' "final failure [status: ...]"
 
 
 def test_retry_around_sim_timeout_retries_timed_out_attempts() -> None:
@@ -137,3 +138,7 @@ def test_retry_around_sim_timeout_retries_timed_out_attempts() -> None:
         out.append(retry.status)
     # attempt 1 times out at t=0.2 (retry keeps RUNNING), attempt 2 starts at 0.3 and times out at 0.5
     assert out == [R, R, R, R, R, F, R]
+    clock.t = 0.1
+    retry.tick_once()
+    retry.tick_once()  # attempt 1 of the new entry
+    assert retry.feedback_message == "attempt 1/2"

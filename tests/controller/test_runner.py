@@ -156,7 +156,7 @@ def test_failure_keeps_statuses_and_holds_the_arm() -> None:
         py_trees.behaviours.Success("Never")])
     system = active_system()
     result = run_tree(root, system, max_sim_time=5.0)
-    assert result.status == F and result.reason == "failure"
+    assert result.status == F and result.reason == "Check failed", result.reason
     assert [s.status for s in result.stages] == ["SUCCESS", "FAILURE", "INVALID"]
     assert result.stages[2].start_s is None and result.stages[2].end_s is None
     assert_at_rest(system.arm)  # type: ignore[arg-type]
@@ -301,7 +301,7 @@ def test_loaded_task_fails_after_its_retries_and_is_deterministic(tmp_path: Path
                           tick_log=TickLog(log_path, seed=3))
         runs.append((result, read_jsonl(log_path)))
     (result, lines), (_, lines2) = runs
-    assert result.status == F and result.reason == "failure"
+    assert result.status == F and result.reason == "Stuck failed 2/2: timed out after 0.05 s", result.reason
     stages = {s.name: s for s in result.stages}
     assert stages["Grasp"].status == "SUCCESS" and stages["Grasp"].sim_time_s == pytest.approx(0.1)
     # two attempts of 0.05 s each: timeout fires at 0.15 (retry re-enters at 0.16) and at 0.21

@@ -34,7 +34,7 @@ def test_force_above_the_limit_halts_and_latches() -> None:
     q = robot.solve(tool_down((0.528, 0.10, 0.034), 0.0))
     assert robot.system.arm.command(q).name == "OK"
     s.step()
-    with pytest.raises(SafetyError, match=r"contact force 40\.0 N above the limit 30 N"):
+    with pytest.raises(SafetyError, match=r"wrist force reading 40\.0 N above the limit 30 N"):
         mon.check()
     assert np.all(s.arm.read().velocity == 0)  # held
     mon.check()  # latched: the halt's settling steps do not raise again
@@ -75,7 +75,9 @@ def test_wrench_spike_halts_the_whole_run_at_rest(tmp_path: Path, capsys: pytest
     capsys.readouterr()
     assert code == 1
     s = json.loads(summary.read_text())
-    assert s["status"] == "FAILURE" and s["reason"].startswith("safety: contact force"), s["reason"]
+    assert s["status"] == "FAILURE" and s["reason"].startswith("safety: wrist force reading "), s["reason"]
+    assert "(physical contact force " in s["reason"]  # the sensor's spike and the physical contact, told apart
+    assert s["fault_events"] and s["fault_events"][0].startswith("wrench fault: the F/T sensor reads a +45 N spike")
     assert s["at_rest"] and s["final_joint_speed"] < 0.02
     assert s["peak_force_n"] > 30.0
     stages = {st["name"]: st["status"] for st in s["stages"]}

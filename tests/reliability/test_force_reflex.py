@@ -45,11 +45,13 @@ def test_the_monitor_arms_the_reflex_and_trips_on_it() -> None:
 def test_a_real_contact_over_the_limit_is_held_at_the_physics_rate(tmp_path: Path,
                                                                    capsys: pytest.CaptureFixture[str]) -> None:
     """The detection bias puts the gear's face on the peg top; with f_z above the safety limit the
-    approach pushes on until the reflex holds it."""
+    approach pushes on until the reflex holds it (the limit lowered to 15 N: a task's forces stay
+    below the 30 N default by the loader's bound)."""
     summary = tmp_path / "s.json"
     code = main(["run", str(CONFIGS / "faults" / "detection_bias.yaml"), "--quiet", "--summary", str(summary),
-                 "--set", "ApproachUntilForce.f_z=60", "--set", "ApproachUntilForce.f_max=80"])
+                 "--set", "ApproachUntilForce.f_z=20", "--set", "ApproachUntilForce.f_max=25",
+                 "--set", "safety.force_limit=15"])
     capsys.readouterr()
     s = json.loads(summary.read_text())
     assert code == 1 and "held within one physics step" in s["reason"], s["reason"]
-    assert 30.0 < s["peak_contact_force_n"] <= 33.0 and s["at_rest"]
+    assert 15.0 < s["peak_contact_force_n"] <= 18.0 and s["at_rest"]
