@@ -43,7 +43,7 @@ from taskctl.runner import Console, run_tree
 from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
 from taskctl.timing import WallSplit
 from taskctl.tree import load_tree
-from taskctl.treelog import TickLog
+from taskctl.treelog import TickLog, stage_status
 
 log = logging.getLogger("taskctl.assembly")
 
@@ -199,36 +199,50 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
         hooks += [(monitor.check, "safety")] if monitor is not None else []
         wrap_step(system, [timing.timed(h, part) if timing is not None else h for h, part in hooks])
         tick_log = TickLog(log_path, seed=cfg.seed, config=config.to_dict(cfg)) if log_path else None
+        ended: dict[str, Any] = {}
+
+        def outcome() -> dict[str, Any]:
+            """What the run achieved, taken once as it ends (after a halt has settled): the
+            summary and the log's end line (the page's outcome card) say the same."""
+            truth = system.truth
+            res: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
+            if truth is not None:
+                res = {"lateral_error_mm": round(truth.lateral_error() * 1e3, 4), "seated": bool(truth.seated()),
+                       "meshed": bool(truth.meshed())}
+            speed = float(np.max(np.abs(system.arm.read().velocity))) if system.state is State.ACTIVE else 0.0
+            ended.update({
+                "result": res,
+                "wall_time_s": round(time.perf_counter() - wall0, 3),
+                "recoveries": counter.count,
+                "recovery_events": list(counter.events),
+                "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
+                "peak_contact_force_n": _round(monitor.peak_contact_force if monitor is not None else None),
+                "faults": cfg.faults.active() if cfg.faults is not None else [],
+                "fault_events": list(injector.events) if injector is not None else [],
+                "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended
+                "at_rest": speed < AT_REST_SPEED,
+            })
+            return ended
+
         result = run_tree(root, system, rate_hz=cfg.rate_hz, max_sim_time=cfg.max_sim_time, tick_log=tick_log,
                           display=display, setup_kwargs={"robot": robot, "models": models}, console=console,
                           events={"fault": injector.events if injector is not None else [], "recovery": counter.events},
-                          stop_event=stop, seed=cfg.seed, timing=timing,
+                          stop_event=stop, seed=cfg.seed, timing=timing, outcome=outcome,
                           header={"run_config": str(loaded.path), "task": str(loaded.task_path), "provenance": prov})
-        truth = system.truth
-        outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
-        if truth is not None:
-            outcome = {"lateral_error_mm": round(truth.lateral_error() * 1e3, 4), "seated": bool(truth.seated()),
-                       "meshed": bool(truth.meshed())}
-        speed = float(np.max(np.abs(system.arm.read().velocity))) if system.state is State.ACTIVE else 0.0
+        got = ended or outcome()
         return {
             "status": result.status.name,
             "reason": result.reason,
             "seed": cfg.seed,
             "sim_time_s": round(result.sim_time, 4),
-            "wall_time_s": round(time.perf_counter() - wall0, 3),
-            "stages": [{"name": s.name, "status": s.status, "sim_time_s": round(s.sim_time_s, 4),
+            "wall_time_s": got["wall_time_s"],
+            "stages": [{"name": s.name, "status": stage_status(s.status), "sim_time_s": round(s.sim_time_s, 4),
                         "start_s": s.start_s, "end_s": s.end_s} for s in result.stages],
-            "result": outcome,
+            "result": got["result"],
             "align": _align_record(),
             "world": system.imperfections() if isinstance(system, CellImperfections) else {"world": "ideal"},
-            "recoveries": counter.count,
-            "recovery_events": counter.events,
-            "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
-            "peak_contact_force_n": _round(monitor.peak_contact_force if monitor is not None else None),
-            "faults": cfg.faults.active() if cfg.faults is not None else [],
-            "fault_events": injector.events if injector is not None else [],
-            "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended
-            "at_rest": speed < AT_REST_SPEED,
+            **{k: got[k] for k in ("recoveries", "recovery_events", "peak_force_n", "peak_contact_force_n", "faults",
+                                   "fault_events", "final_joint_speed", "at_rest")},
             "provenance": prov,
         }
     finally:

@@ -188,6 +188,7 @@ def run_tree(
     stop_event: StopEvent | None = None,
     setup_kwargs: Mapping[str, Any] | None = None,
     settle_s: float = 0.1,
+    outcome: Callable[[], Mapping[str, Any]] | None = None,
     header: Mapping[str, Any] | None = None,
     seed: int | None = None,
     console: Console | None = None,
@@ -209,6 +210,8 @@ def run_tree(
     :func:`taskctl.channels.default_sources`); ``events``: lists that grow during the run
     (``{"fault": injector.events, "recovery": counter.events}``), each new item logged as an
     event of that kind. ``sample_rate_hz``: channel samples per simulated second.
+    ``outcome``: called once as the run ends (after a halt), its mapping written into the log's
+    end line as ``outcome`` (what the run achieved: the page's outcome card).
     ``timing``: charge the wall time of the run's parts to it (:mod:`taskctl.timing`): ``setup``
     (the nodes' setup, model loading), ``tree`` (the ticks), ``inference`` (each Detect's
     detector and each Align's policy), ``log`` (the tick log) and ``sampler`` (its channels).
@@ -250,6 +253,7 @@ def run_tree(
         run.reason, pending = "interrupted", exc
     except Exception as exc:  # halt the robot, then let the caller see the error
         run.reason, pending = f"error: {exc}", exc
+    run.outcome = outcome
     result = run.finish(settle_s)
     if pending is not None:
         raise pending
@@ -278,6 +282,7 @@ class _TreeRun:
         self.console: Console | None = None
         self.events: Mapping[str, Sequence[Any]] = {}
         self.console_seen: dict[str, int] = {}
+        self.outcome: Callable[[], Mapping[str, Any]] | None = None
         self.record: _Recording | None = None
         self.ticks = 0
         self.status, self.reason = Status.FAILURE, ""
@@ -355,7 +360,8 @@ class _TreeRun:
             log = self.tick_log
             if log is not None and not log.closed:
                 log.end(status=result.status, reason=result.reason, sim_time=result.sim_time,
-                        wall_time=result.wall_time, ticks=result.ticks, stages=result.stages)
+                        wall_time=result.wall_time, ticks=result.ticks, stages=result.stages,
+                        outcome=self.outcome() if self.outcome is not None else None)
                 log.close()
             self.bb.unregister(clear=False)
         return result

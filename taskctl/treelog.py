@@ -274,12 +274,13 @@ class TickLog:
             self._file.flush()
 
     def end(self, *, status: Status, reason: str, sim_time: float, wall_time: float, ticks: int,
-            stages: Sequence[StageRecord]) -> None:
-        """The end line: outcome, times and stages."""
+            stages: Sequence[StageRecord], outcome: Mapping[str, Any] | None = None) -> None:
+        """The end line: status, times and stages, and ``outcome`` (what the run achieved) if given."""
         bb, self._pending_blackboard = self._pending_blackboard, {}
         self.write({"event": "end", "status": status.value, "reason": reason,
                     "sim_time": round(sim_time, 9), "wall_time": round(wall_time, 6), "ticks": ticks,
-                    "stages": [dataclasses.asdict(s) for s in stages], "blackboard": bb})
+                    "stages": [dataclasses.asdict(s) for s in stages], "blackboard": bb,
+                    **({"outcome": dict(outcome)} if outcome is not None else {})})
 
     def close(self) -> None:
         """Flush, fsync and move ``<path>.tmp`` to ``<path>``. Idempotent."""

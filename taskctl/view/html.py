@@ -1,7 +1,9 @@
 """A tick log as one self-contained HTML page (inline CSS and SVG, images as data URIs).
 
 No external URL, no script: it opens from a file on a machine without network. Top to
-bottom: the outcome and the run's provenance; the tree, drawn once, with each node's final
+bottom: the outcome card (status, why, seated/meshed, lateral error, peak contact force and
+peak wrist reading, recoveries, faults, simulated and wall time); the stage table; the run's
+provenance; the tree, drawn once, with each node's final
 status; the status timeline with markers for faults, recoveries and a safety trip; under
 it, on the same time axis, F_z and the lateral force with the f_z, f_catch and safety
 thresholds, and the tool height with the contact height and h_t; the x/y path about the peg
@@ -61,6 +63,11 @@ svg text { font: 12px system-ui, sans-serif; fill: #202124; } svg .axis { fill: 
 svg g.row:hover rect.bg { fill: #f1f3f4; } svg.chart { display: block; margin-top: 6px; }
 .legend span { margin-right: 14px; } .legend i { display: inline-block; width: 12px; height: 12px;
   margin-right: 4px; vertical-align: -1px; }
+.card { border: 2px solid; border-radius: 8px; margin: 0 0 12px 0; padding: 0 16px 10px 16px; max-width: 1100px; }
+.card .band { height: 10px; margin: 0 -16px 8px -16px; border-radius: 6px 6px 0 0; }
+.card .status { font-size: 24px; font-weight: 700; } .card .reason { font-size: 15px; margin: 2px 0 6px 0; }
+.card dl.facts { display: flex; flex-wrap: wrap; margin: 4px 0 0 0; } .card dl.facts div { margin: 0 22px 4px 0; }
+.card dt { color: #5f6368; font-size: 12px; } .card dd { margin: 0; font-weight: 600; font-variant-numeric: tabular-nums; }
 .frames figure { display: inline-block; margin: 0 16px 8px 0; } figcaption { color: #5f6368; font-size: 12px; }
 """
 
@@ -225,30 +232,100 @@ def _path_chart(log: RunLog, near: float = 0.003) -> str:
                     circles=[(0.15, "0.15 mm: the bore's radial play")])
 
 
+def outcome_card(log: RunLog) -> str:
+    """The outcome at a glance, first on the page: status, why, what was achieved (seated,
+    meshed, lateral error), the forces (physical contact and the wrist's reading, told apart),
+    recoveries, faults, simulated and wall time (the summary's figures, from the log's end line)."""
+    end = log.end
+    status = str(end["status"]) if end is not None else "INCOMPLETE"
+    colour = COLOURS.get(status, "#9aa0a6")
+    facts = outcome_facts(log)
+    rows = "".join(f"<div><dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd></div>" for k, v in facts)
+    why = html.escape(outcome_reason(log))
+    return (f'<section id="outcome" class="card" style="border-color:{colour}">'
+            f'<div class="band" style="background:{colour}"></div>'
+            f'<div class="status" style="color:{colour}">{STATUS_SYMBOL.get(status, "")} {html.escape(status)}</div>'
+            + (f'<div class="reason">{why}</div>' if why else "")
+            + f'<dl class="facts">{rows}</dl></section>')
+
+
+def _yes(v: Any) -> str:
+    return "-" if v is None else "yes" if v else "no"
+
+
+def outcome_reason(log: RunLog) -> str:
+    """Why the run ended as it did ("" on success), or what is known of an incomplete log."""
+    end = log.end
+    if end is None:
+        return "the log has no end line (the run did not finish writing it)" + (
+            f"; its last line was cut off ({log.torn} bytes)" if log.torn else "")
+    return str(end.get("reason") or "")
+
+
+def outcome_facts(log: RunLog) -> list[tuple[str, str]]:
+    """(label, value) pairs of the outcome card, shared by the page and ``taskctl view``."""
+    end = log.end or {}
+    got = end.get("outcome") or {}
+    res = got.get("result") or {}
+    out: list[tuple[str, str]] = []
+    if got:
+        lat = res.get("lateral_error_mm")
+        out += [("seated", _yes(res.get("seated"))), ("meshed", _yes(res.get("meshed"))),
+                ("lateral error", "-" if lat is None else f"{float(lat):.3f} mm")]
+        contact, wrist = got.get("peak_contact_force_n"), got.get("peak_force_n")
+        out += [("peak contact force", "-" if contact is None else f"{float(contact):.1f} N"),
+                ("peak wrist reading", "-" if wrist is None else f"{float(wrist):.1f} N")]
+        out.append(("recoveries", str(int(got.get("recoveries", 0)))))
+        faults, fired = list(got.get("faults") or []), len(got.get("fault_events") or [])
+        out.append(("faults", (", ".join(map(str, faults)) + f" ({fired} event{'s' if fired != 1 else ''})")
+                    if faults else "none"))
+    if end:
+        out.append(("simulated", f"{float(end['sim_time']):.2f} s"))
+        wall = got.get("wall_time_s", end.get("wall_time"))
+        if wall is not None:
+            out.append(("wall", f"{float(wall):.1f} s"))
+    seed = log.header.get("seed")
+    if seed is not None:
+        out.append(("seed", str(seed)))
+    return out
+
+
+def outcome_title(log: RunLog) -> str:
+    """The page title: the outcome, not the root node's name."""
+    end = log.end
+    if end is None:
+        return "INCOMPLETE run"
+    res = (end.get("outcome") or {}).get("result") or {}
+    bits = [str(end["status"])]
+    if res.get("seated") is not None:
+        bits.append(("seated" if res.get("seated") else "not seated")
+                    + (", meshed" if res.get("meshed") else ", not meshed"))
+        if res.get("lateral_error_mm") is not None:
+            bits.append(f"lateral error {float(res['lateral_error_mm']):.3f} mm")
+    if end.get("reason"):
+        bits.append(str(end["reason"]))
+    return " · ".join(bits)
+
+
 def render_html(log: RunLog) -> str:
     """The whole page as one string (inline CSS and SVG, no external resources)."""
     name = log.tree["name"]
     end = log.end
+    meta = f"tree {html.escape(name)}"
     if end is not None:
-        outcome = badge(str(end["status"])) + (f" {html.escape(str(end['reason']))}" if end.get("reason") else "")
-        meta = (f"{float(end['sim_time']):.3f} s simulated · {float(end.get('wall_time', 0.0)):.2f} s wall · "
-                f"{int(end.get('ticks', 0))} ticks")
-    else:
-        outcome = badge("INCOMPLETE")
-        meta = "the log has no end line (the run did not finish writing it)" + (
-            f"; its last line was cut off ({log.torn} bytes)" if log.torn else "")
-    seed = log.header.get("seed")
-    meta += f" · seed {html.escape(str(seed))}" if seed is not None else ""
+        meta += f" · {int(end.get('ticks', 0))} ticks"
     swatches = "".join(f'<span><i style="background:{COLOURS[s]}"></i>{s.lower()}</span>'
                        for s in ("RUNNING", "SUCCESS", "FAILURE"))
     swatches += "".join(f'<span><i style="background:{c}"></i>{k}</span>' for k, c in EVENT_COLOURS.items())
     return printable(f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
-<title>taskctl run: {html.escape(name)}</title>
+<title>{html.escape(outcome_title(log))} · taskctl run</title>
 <style>{_CSS}</style></head>
 <body>
-<h1>{html.escape(name)} {outcome}</h1>
+{outcome_card(log)}
 <div class="meta">{meta} · {html.escape(log.path.name)}</div>
+<h2>Stages</h2>
+{stages_html(log)}
 {provenance_html(log)}
 <h2>Tree (final status)</h2>
 <div class="meta">{html.escape(legend())}</div>
@@ -263,7 +340,5 @@ def render_html(log: RunLog) -> str:
 {events_html(log)}
 <h2>Blackboard</h2>
 {blackboard_html(log)}
-<h2>Stages</h2>
-{stages_html(log)}
 </body></html>
 """)

@@ -51,6 +51,9 @@ def provenance_html(log: RunLog) -> str:
     world = prov.get("world")
     if world:
         rows.append(("world", json.dumps(world, ensure_ascii=False)))
+    for name, fault in (prov.get("faults") or {}).items():
+        if isinstance(fault, dict):  # the fault config as the run applied it (SI)
+            rows.append(("fault", f"{name}: {json.dumps(fault, ensure_ascii=False)}"))
     code = prov.get("code") or {}
     rows.append(("code", f"taskctl {code.get('version')}" + (f", commit {code['commit'][:12]}" if code.get("commit")
                                                              else "") + (" (modified)" if code.get("dirty") else "")))

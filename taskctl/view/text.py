@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from taskctl.display import TreeRow, legend, printable, tree_lines
+from taskctl.display import STATUS_SYMBOL, TreeRow, legend, printable, tree_lines
 from taskctl.treelog import stage_table
+from taskctl.view.html import outcome_facts, outcome_reason
 from taskctl.view.log import RunLog
 
 
@@ -27,12 +28,24 @@ def tree_rows(log: RunLog) -> list[TreeRow]:
     return rows
 
 
+def outcome_lines(log: RunLog) -> list[str]:
+    """The outcome card as text: status and why, then what was achieved, forces, recoveries,
+    faults and times (the figures of the page's card)."""
+    status = str(log.end["status"]) if log.end is not None else "INCOMPLETE"
+    why = outcome_reason(log)
+    facts = outcome_facts(log)
+    width = max((len(k) for k, _ in facts), default=0)
+    return ([f"{STATUS_SYMBOL.get(status, '')} {status}" + (f": {why}" if why else "")]
+            + [f"  {k.ljust(width)}  {v}" for k, v in facts])
+
+
 def summary_text(log: RunLog) -> str:
-    """The outcome, the tree with final statuses, the events and the stage table, as plain text."""
-    lines = [headline(log), *tree_lines(tree_rows(log)), legend()]
+    """The outcome card, the stage table, the tree with final statuses and the events, as plain text."""
+    lines = [*outcome_lines(log)]
+    if log.end is not None and log.end["stages"]:
+        lines += ["", stage_table(log.end["stages"])]
+    lines += ["", headline(log), *tree_lines(tree_rows(log)), legend()]
     events = [e for e in log.events if e["event"] in ("fault", "recovery", "safety")]
     if events:
         lines += ["", "events:"] + [f"  t={float(e['t']):.3f} {e['event']}: {e.get('message', '')}" for e in events]
-    if log.end is not None and log.end["stages"]:
-        lines += ["", stage_table(log.end["stages"])]
     return printable("\n".join(lines))

@@ -59,7 +59,7 @@ def test_any_name_and_feedback_round_trip(tmp_path: Path, capsys: pytest.Capture
     assert all(finals[n] == f"{n} wrote {SURROGATE_PATH}" for n in ODD)
     assert log.end is not None and log.end["status"] == "SUCCESS"
     assert main(["view", str(path), "--html", str(tmp_path / "odd.html")]) == 0
-    assert capsys.readouterr().out.splitlines()[0].startswith("Root")
+    assert any(line.startswith("Root") for line in capsys.readouterr().out.splitlines())
 
 
 def test_a_torn_last_line_reads_as_incomplete(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

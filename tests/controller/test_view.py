@@ -106,7 +106,8 @@ def test_view_verb_writes_a_self_contained_page(run_log: Path, tmp_path: Path,
     html_path = tmp_path / "view" / "run.html"
     assert main(["view", str(run_log), "--html", str(html_path)]) == 0
     out = capsys.readouterr().out
-    assert out.splitlines()[0] == "GearAssembly: SUCCESS after 6.400 s simulated, 641 ticks"
+    assert out.splitlines()[0] == "✓ SUCCESS"  # the outcome card first
+    assert "GearAssembly: SUCCESS after 6.400 s simulated, 641 ticks" in out.splitlines()
     assert "        ◇ Timeout [FAILURE]" in out and "            • PPO [STOPPED]" in out
     assert re.search(r"^Align +SUCCESS +3\.500 +1\.800 +5\.300$", out, re.M)
     page = html_path.read_text(encoding="utf-8")

@@ -91,7 +91,7 @@ def test_page_shows_the_trip_force_the_recovery_and_the_detection(tmp_path: Path
     assert "retry RetryApproach: ApproachOnce failed" in page
     assert 'href="data:image/jpeg;base64,' in page and "detection confidence 0.90" in page
     assert page.count('class="marker"') == 3 * 3  # three events on the timeline, the force and the height charts
-    assert "NOT RUN" in page and "STOPPED" not in page.split("<h2>Stages</h2>")[1]
+    assert "NOT RUN" in page and "STOPPED" not in page.split("<h2>Stages</h2>")[1].split("<h2>")[0]
     assert "/perception/peg_position" in page and "x/y path over the peg" in page
 
 
