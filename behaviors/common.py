@@ -117,6 +117,9 @@ class CheckBlackboardParams:
 class CheckBlackboard(py_trees.behaviour.Behaviour):
     """SUCCESS if blackboard `key` equals `expected` (within `tolerance`), else FAILURE."""
 
+    #: a guard condition: its FAILURE is an answer ("no"), not a fault; views show it neutrally
+    condition = True
+
     def __init__(self, name: str, params: CheckBlackboardParams) -> None:
         super().__init__(name)
         self.params = params

@@ -124,6 +124,11 @@ def live_rows(root: Behaviour, outcome: dict[str, str] | None = None) -> list[Tr
     return rows
 
 
+def is_condition(node: Behaviour) -> bool:
+    """A guard condition (``CheckBlackboard``): its FAILURE means "no", shown neutrally."""
+    return bool(getattr(type(node), "condition", False))
+
+
 class Console:
     """The compact console of ``taskctl run``: one line per status change that tells something.
 
@@ -140,7 +145,9 @@ class Console:
         self.root: Behaviour | None = None
 
     def __call__(self, t: float, changes: Sequence[StatusChange]) -> None:
-        for c in changes:
+        # cause before effect: within a tick the deepest node's change first (a leaf, then the
+        # decorator and the composite its result moved), siblings in tree order
+        for c in sorted(changes, key=lambda c: -c.path.count("/")):
             if self.root is None:
                 node = c.node
                 while node.parent is not None:
@@ -152,6 +159,10 @@ class Console:
                 self.outcome[c.path] = new
             show = self.verbose or (leaf and new != "NOT RUN") or new == "FAILURE"
             if not show:
+                continue
+            if is_condition(c.node) and new in ("SUCCESS", "FAILURE"):  # a guard's answer, not a fault
+                fb = f"  {c.node.feedback_message}" if c.node.feedback_message else ""
+                self.write(f"t={t:.3f} {c.node.name} ? {'yes' if new == 'SUCCESS' else 'no'}{fb}")
                 continue
             old = "" if c.old == Status.INVALID else paint(word(c.old), word(c.old), self.colour) + " "
             fb = f"  {c.node.feedback_message}" if c.node.feedback_message else ""

@@ -3,18 +3,21 @@
 The runner writes ``<log>.tmp`` until the run ends and then renames it to ``<log>``; this
 follows whichever exists (the open file survives the rename) and stops at the end line, or
 when no end line came within ``timeout`` seconds. On a terminal each refresh redraws the
-screen; elsewhere (a pipe, a test) a frame is printed at each status change only.
+screen, cut to the terminal's size, and a running timeout counts down; elsewhere (a pipe, a
+test) a frame is printed at each status change only.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-from taskctl.display import printable, tree_lines
+from taskctl.display import TreeRow, printable, tree_lines
 from taskctl.errors import DatasetError
 from taskctl.view.log import LogReader, RunLog
 from taskctl.view.text import headline, tree_rows
@@ -43,12 +46,46 @@ def channels_text(log: RunLog) -> str:
     return "channels: " + " · ".join(parts)
 
 
-def frame_text(log: RunLog, events: int = 5) -> str:
-    """One screen: the headline, the tree with current statuses, the channels, the last events."""
+def live_rows(log: RunLog) -> list[TreeRow]:
+    """The tree rows with a moving countdown: a RUNNING timeout says how much of its budget is
+    left at the log's latest time (its logged feedback is from the tick it started)."""
+    rows = tree_rows(log)
+    if log.end is not None:
+        return rows
+    now = log.sim_time
+    out = []
+    for row, (_, d) in zip(rows, log.nodes(), strict=True):
+        params = d.get("params") or {}
+        if row.status == "RUNNING" and d.get("node_type") == "timeout" and isinstance(params.get("seconds"), int | float):
+            hist = log.history(d["path"])
+            started = next((float(c["t"]) for c in reversed(hist) if c.get("status") == "RUNNING"), now)
+            left = max(0.0, float(params["seconds"]) - (now - started))
+            row = dataclasses.replace(row, feedback=f"{left:.1f} s of {float(params['seconds']):g} s left")
+        out.append(row)
+    return out
+
+
+def fit(lines: list[str], columns: int, rows: int) -> list[str]:
+    """``lines`` cut to a terminal of ``columns`` x ``rows``: each line at most ``columns - 1``
+    characters, and at most ``rows - 1`` lines (the last says how many were left out)."""
+    width = max(columns - 1, 10)
+    cut = [ln if len(ln) <= width else ln[: width - 1] + "…" for ln in lines]
+    height = max(rows - 1, 3)
+    if len(cut) <= height:
+        return cut
+    more = f"… {len(cut) - height + 1} more lines (a taller terminal shows them)"
+    return [*cut[: height - 1], more if len(more) <= width else more[: width - 1] + "…"]
+
+
+def frame_text(log: RunLog, events: int = 5, size: tuple[int, int] | None = None) -> str:
+    """One screen: the headline, the tree with current statuses (collapsed to what ran), the
+    channels, the last events; cut to ``size`` (columns, rows) when given."""
     lines = [headline(log) if log.end is not None else f"{log.tree['name']}: running, t={log.sim_time:.3f} s",
-             *tree_lines(tree_rows(log)), channels_text(log)]
+             *tree_lines(live_rows(log), collapse=size is not None), channels_text(log)]
     recent = [e for e in log.events if e["event"] in ("fault", "recovery", "safety")][-events:]
     lines += [f"  t={float(e['t']):.3f} {e['event']}: {e.get('message', '')}" for e in recent]
+    if size is not None:
+        lines = fit(lines, *size)
     return printable("\n".join(lines))
 
 
@@ -81,7 +118,8 @@ def follow(path: str | Path, out: TextIO, *, interval: float = 0.5, timeout: flo
                 state = (len(log.changes), len(log.events)) if not tty else (len(log.samples), len(log.changes))
                 if state != shown or log.end is not None:
                     shown = state
-                    out.write((CLEAR if tty else "\n") + frame_text(log) + "\n")
+                    size = tuple(shutil.get_terminal_size((100, 40))) if tty else None
+                    out.write((CLEAR if tty else "\n") + frame_text(log, size=size) + "\n")  # type: ignore[arg-type]
                     out.flush()
                 if log.end is not None:
                     return log
