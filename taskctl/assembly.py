@@ -43,7 +43,7 @@ from taskctl.runner import Console, run_tree
 from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
 from taskctl.timing import WallSplit
 from taskctl.tree import load_tree
-from taskctl.treelog import TickLog
+from taskctl.treelog import TickLog, stage_status
 
 log = logging.getLogger("taskctl.assembly")
 
@@ -80,37 +80,15 @@ class Loaded:
     tree_overrides: tuple[str, ...]
     raw: dict[str, Any]
     overrides: tuple[str, ...] = ()  # the run-config side of --set (and --seed), for the provenance
-
-
-def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in top.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def _load_raw(p: Path, stack: tuple[Path, ...] = ()) -> tuple[dict[str, Any], Path]:
-    """The run config at ``p`` with its ``base:`` chain merged; the folder its ``task`` is relative to."""
-    raw = config.load_yaml(p)
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(raw).__name__}")
-    if "base" not in raw:
-        return raw, p.parent
-    base = raw.pop("base")
-    if not isinstance(base, str) or not base.strip():
-        raise ConfigError(f"{p}: base: expected a run config file name relative to {p.name}, got {base!r}")
-    bp = p.parent / base
-    if not bp.is_file():
-        raise ConfigError(f"{p}: base: {base!r} not found (looked for {bp})")
-    if bp.resolve() in (*stack, p.resolve()):
-        raise ConfigError(f"{p}: base: {base!r} includes itself; remove the cycle")
-    braw, task_dir = _load_raw(bp, (*stack, p.resolve()))
-    return _merge(braw, raw), p.parent if "task" in raw else task_dir
+    marks: config.Marks = field(default_factory=dict)  # each key's file:line:col (base files included)
 
 
 def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int | None = None) -> Loaded:
     p = Path(path)
-    raw, task_dir = _load_raw(p)
+    raw, task_dir, marks = config.load_layered(p)
+    if "tree" in raw and "task" not in raw:
+        raise ConfigError(f"{p}: this is a task file (key `tree:`); `taskctl run` takes a run config that names one "
+                          "with `task:`, such as configs/gear_assembly.yaml (`taskctl tree` prints a task file)")
     run_keys = {f.name for f in dataclasses.fields(RunConfig)}
     mine: list[str] = []
     tree_side: list[str] = []
@@ -124,13 +102,13 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     if seed is not None:
         mine.append(f"seed={seed}")
     data = config.apply_overrides(raw, mine)
-    cfg = config.build(RunConfig, data, source=p)
+    cfg = config.build_located(RunConfig, data, marks=marks, file=p)
     task = task_dir / cfg.task
     if not task.is_file():
-        raise ConfigError(f"{p}: task: {cfg.task!r} not found (looked for {task})")
+        raise ConfigError(f"{config.locate(marks, ('task',), p)}: task: {cfg.task!r} not found (looked for {task})")
     if cfg.faults is not None:  # a fault's trigger must name a node of this tree: checked now, not at install
         faults.validate(cfg.faults, {n.name for n in load_tree(task, tuple(tree_side)).iterate()}, str(p))
-    return Loaded(cfg, p, task, tuple(tree_side), data, tuple(mine))
+    return Loaded(cfg, p, task, tuple(tree_side), data, tuple(mine), marks)
 
 
 def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
@@ -194,9 +172,17 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
     settings = backend_settings(loaded, gui)
     if cfg.faults is not None:
         settings = faults.apply_to_backend(cfg.faults, settings, str(loaded.path))
-    system = registry.create(settings, str(loaded.path))
+    try:
+        system = registry.create(settings, str(loaded.path))
+    except ConfigError as exc:  # a backend's own key: say where the run config (or its base) wrote it
+        text, head = str(exc), f"{loaded.path}: "
+        if not text.startswith(head) or not config.error_path(exc):
+            raise
+        place = config.locate(loaded.marks, ("backend", *config.error_path(exc)), loaded.path)
+        raise ConfigError(place + ": " + text[len(head):]) from None
     prov = provenance(config_path=loaded.path, task_path=loaded.task_path, config_overrides=loaded.overrides,
-                      tree_overrides=loaded.tree_overrides, root=root, backend=settings, system=system)
+                      tree_overrides=loaded.tree_overrides, root=root, backend=settings, system=system,
+                      faults=config.to_dict(cfg.faults) if cfg.faults is not None else None)
     wall0 = time.perf_counter()
     try:
         with timing.part("setup") if timing is not None else nullcontext():
@@ -213,38 +199,52 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
         hooks += [(monitor.check, "safety")] if monitor is not None else []
         wrap_step(system, [timing.timed(h, part) if timing is not None else h for h, part in hooks])
         tick_log = TickLog(log_path, seed=cfg.seed, config=config.to_dict(cfg)) if log_path else None
+        ended: dict[str, Any] = {}
+
+        def outcome() -> dict[str, Any]:
+            """What the run achieved, taken once as it ends (after a halt has settled): the
+            summary and the log's end line (the page's outcome card) say the same."""
+            truth = system.truth
+            res: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
+            if truth is not None:
+                res = {"lateral_error_mm": round(truth.lateral_error() * 1e3, 4), "seated": bool(truth.seated()),
+                       "meshed": bool(truth.meshed())}
+            speed = float(np.max(np.abs(system.arm.read().velocity))) if system.state is State.ACTIVE else 0.0
+            ended.update({
+                "result": res,
+                "wall_time_s": round(time.perf_counter() - wall0, 3),
+                "recoveries": counter.count,
+                "recovery_events": list(counter.events),
+                "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
+                "peak_contact_force_n": _round(monitor.peak_contact_force if monitor is not None else None),
+                "faults": cfg.faults.active() if cfg.faults is not None else [],
+                "fault_events": list(injector.events) if injector is not None else [],
+                "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended
+                "at_rest": speed < AT_REST_SPEED,
+            })
+            return ended
+
         result = run_tree(root, system, rate_hz=cfg.rate_hz, max_sim_time=cfg.max_sim_time, tick_log=tick_log,
                           display=display, setup_kwargs={"robot": robot, "models": models}, console=console,
                           events={"fault": injector.events if injector is not None else [], "recovery": counter.events},
-                          stop_event=stop, seed=cfg.seed, timing=timing,
+                          stop_event=stop, seed=cfg.seed, timing=timing, outcome=outcome,
                           header={"run_config": str(loaded.path), "task": str(loaded.task_path), "provenance": prov})
         prov["methods"] = built_methods(root)  # from the nodes as they were set up: what ran
-        truth = system.truth
-        outcome: dict[str, Any] = {"lateral_error_mm": None, "seated": None, "meshed": None}
-        if truth is not None:
-            outcome = {"lateral_error_mm": round(truth.lateral_error() * 1e3, 4), "seated": bool(truth.seated()),
-                       "meshed": bool(truth.meshed())}
-        speed = float(np.max(np.abs(system.arm.read().velocity))) if system.state is State.ACTIVE else 0.0
+        got = ended or outcome()
         return {
             "status": result.status.name,
             "reason": result.reason,
             "seed": cfg.seed,
             "sim_time_s": round(result.sim_time, 4),
-            "wall_time_s": round(time.perf_counter() - wall0, 3),
-            "stages": [{"name": s.name, "status": s.status, "sim_time_s": round(s.sim_time_s, 4),
+            "wall_time_s": got["wall_time_s"],
+            "stages": [{"name": s.name, "status": stage_status(s.status), "sim_time_s": round(s.sim_time_s, 4),
                         "start_s": s.start_s, "end_s": s.end_s} for s in result.stages],
-            "result": outcome,
+            "result": got["result"],
             "align": _align_record(),
             "world": system.imperfections() if isinstance(system, CellImperfections) else
             {"world": prov["world"]["world"]},
-            "recoveries": counter.count,
-            "recovery_events": counter.events,
-            "peak_force_n": round(monitor.peak_force, 3) if monitor is not None else None,
-            "peak_contact_force_n": _round(monitor.peak_contact_force if monitor is not None else None),
-            "faults": cfg.faults.active() if cfg.faults is not None else [],
-            "fault_events": injector.events if injector is not None else [],
-            "final_joint_speed": round(speed, 5),  # rad/s, the fastest joint when the run ended
-            "at_rest": speed < AT_REST_SPEED,
+            **{k: got[k] for k in ("recoveries", "recovery_events", "peak_force_n", "peak_contact_force_n", "faults",
+                                   "fault_events", "final_joint_speed", "at_rest")},
             "provenance": prov,
         }
     finally:

@@ -124,8 +124,10 @@ def built_methods(root: Behaviour) -> list[dict[str, Any]]:
 
 
 def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence[str], tree_overrides: Sequence[str],
-               root: Behaviour, backend: Mapping[str, Any], system: Any = None) -> dict[str, Any]:
-    """The whole record (see the module doc); ``system``: the built system, whose world it names."""
+               root: Behaviour, backend: Mapping[str, Any], system: Any = None,
+               faults: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The whole record (see the module doc); ``system``: the built system, whose world it names;
+    ``faults``: the run's ``faults:`` section (SI), if any."""
     models, methods = models_and_methods(root)
     scene = backend.get("scene")
     return {
@@ -138,6 +140,7 @@ def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence
         "world": built_world(system, backend) if system is not None else
         {"backend": backend.get("type"), "world": backend.get("world", "realistic"),
          "scene_seed": scene.get("seed") if isinstance(scene, Mapping) else None},
+        "faults": dict(faults) if faults is not None else None,
         "code": {"version": __version__, **git_state()},
     }
 

@@ -92,7 +92,7 @@ def test_tree_verb_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     bad = write(tmp_path / "bad.yaml", "tree: {sequence: S, children: [{retry: {attempts: 2}, child: Grsp}]}\n")
     assert main(["tree", str(bad)]) == 2
     err = one_error_line(capsys)
-    assert f"{bad}: tree/children[0]/retry/child: unknown behaviour 'Grsp'; allowed: " in err
+    assert f"{bad}:1:55: S/Retry: unknown behaviour 'Grsp'; allowed: " in err
     assert main(["tree", str(tmp_path / "none.yaml")]) == 2
     assert "file not found" in one_error_line(capsys)
     assert main(["tree", str(write(tmp_path / "run.yaml", "task: missing.yaml\n"))]) == 2
@@ -106,7 +106,8 @@ def test_view_verb_writes_a_self_contained_page(run_log: Path, tmp_path: Path,
     html_path = tmp_path / "view" / "run.html"
     assert main(["view", str(run_log), "--html", str(html_path)]) == 0
     out = capsys.readouterr().out
-    assert out.splitlines()[0] == "GearAssembly: SUCCESS after 6.400 s simulated, 641 ticks"
+    assert out.splitlines()[0] == "✓ SUCCESS"  # the outcome card first
+    assert "GearAssembly: SUCCESS after 6.400 s simulated, 641 ticks" in out.splitlines()
     assert "        ◇ Timeout [FAILURE]" in out and "            • PPO [STOPPED]" in out
     assert re.search(r"^Align +SUCCESS +3\.500 +1\.800 +5\.300$", out, re.M)
     page = html_path.read_text(encoding="utf-8")
