@@ -96,10 +96,10 @@ def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
         with os.fdopen(fd, "wb") as fh:
+            os.fchmod(fh.fileno(), FILE_MODE)  # on the descriptor: a name could be swapped for a link
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, FILE_MODE)
         os.replace(tmp, target)
         tmp = None
         _fsync_dir(target.parent)
@@ -220,6 +220,79 @@ def regular_target(path: str | Path, flag: str) -> Path:
     return target
 
 
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+
+
+def _remove_planted(path: Path, what: str) -> None:
+    """Remove what is at ``path`` if it is a symlink (never followed: the link goes, its target
+    stays) or a file of ours with other hard links; refuse anything else but a plain file."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if stat.S_ISLNK(st.st_mode) or (stat.S_ISREG(st.st_mode) and st.st_nlink > 1):
+        os.unlink(path)
+    elif not stat.S_ISREG(st.st_mode):
+        raise ConfigError(f"{path}: the {what} is in the way and is not a regular file; remove it")
+
+
+def create_exclusive(path: str | Path, what: str = "temporary file") -> int:
+    """A write-only descriptor of a new regular file at ``path``, created with ``O_EXCL`` and
+    ``O_NOFOLLOW`` (a stale file or a planted symlink is removed first, never written through);
+    for the writers whose temporary name others rely on (the tick log's ``<log>.tmp``)."""
+    p = Path(path)
+    for _ in range(3):
+        _remove_planted(p, what)
+        try:
+            os.unlink(p)
+        except FileNotFoundError:
+            pass
+        try:
+            return os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, FILE_MODE)
+        except FileExistsError:
+            continue  # planted again between the unlink and the open: try once more
+    raise ConfigError(f"{p}: something keeps replacing the {what}; is another process writing this folder?")
+
+
+def open_append(path: str | Path, what: str) -> int:
+    """An append descriptor of the regular file ``path`` (created if missing), never through
+    a symlink: a link (or a FIFO, a device) there is a one-line :class:`ConfigError`."""
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_APPEND | os.O_CREAT | _NOFOLLOW | _CLOEXEC | os.O_NONBLOCK, FILE_MODE)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ConfigError(f"{p}: the {what} is a symlink; it is never written through (remove it)") from None
+        raise OutputError(f"{p}: cannot write: {_why(exc)}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_nlink > 1:
+        os.close(fd)
+        raise ConfigError(f"{p}: the {what} is not a plain file (a FIFO, a device or a hard link); remove it")
+    os.set_blocking(fd, True)
+    return fd
+
+
+def _open_lock(lock: Path, flag: str) -> int:
+    """The lock file's descriptor: opened with ``O_NOFOLLOW``, never a symlink's target, a
+    hard-linked file or anything but a regular file (those are removed and a new one made)."""
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC | os.O_NONBLOCK, FILE_MODE)
+        except OSError as exc:
+            if exc.errno != errno.ELOOP:
+                raise ConfigError(f"{flag}: cannot create the lock {lock} ({_why(exc)})") from None
+            _remove_planted(lock, "lock file")
+            continue
+        st = os.fstat(fd)
+        if stat.S_ISREG(st.st_mode) and st.st_nlink == 1:
+            os.set_blocking(fd, True)
+            return fd
+        os.close(fd)
+        _remove_planted(lock, "lock file")
+    raise ConfigError(f"{flag}: something keeps replacing the lock {lock}; is another process writing this folder?")
+
+
 @contextmanager
 def output_lock(path: str | Path, flag: str) -> Iterator[None]:
     """Hold an exclusive lock on output ``path`` for the block, so that two processes never
@@ -234,16 +307,18 @@ def output_lock(path: str | Path, flag: str) -> Iterator[None]:
     lock = p.with_name(f".{p.name}.lock")
     lock.parent.mkdir(parents=True, exist_ok=True)
     while True:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, FILE_MODE)
+        fd = _open_lock(lock, flag)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.read(fd, 32).decode("ascii", "replace").strip()
             os.close(fd)
+            holder = holder if holder.isdigit() else ""
             raise ConfigError(f"{flag} {p}: another taskctl process{' (pid ' + holder + ')' if holder else ''} "
                               "is writing this file; wait for it or choose another path") from None
         try:
-            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+            now = os.lstat(lock)
+            same = now.st_ino == os.fstat(fd).st_ino and stat.S_ISREG(now.st_mode)
         except FileNotFoundError:
             same = False
         if same:

@@ -47,6 +47,7 @@ import py_trees
 from py_trees.common import Status
 
 from taskctl import config, keys
+from taskctl.io import create_exclusive
 from taskctl.tree import node_info, node_kind
 
 Behaviour = py_trees.behaviour.Behaviour
@@ -231,7 +232,9 @@ class TickLog:
         self.flush_every = max(1, int(flush_every))
         self.lines = 0
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: Any = open(self.tmp_path, "w", encoding="utf-8")  # noqa: SIM115 (closed in close())
+        # O_EXCL | O_NOFOLLOW: a link planted at <path>.tmp is removed, never written through
+        self._file: Any = open(create_exclusive(self.tmp_path, "tick log's temporary file"),  # noqa: SIM115
+                               "w", encoding="utf-8")
         self._pending_blackboard: dict[str, Any] = {}
 
     @property

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -16,21 +17,38 @@ import cv2
 import numpy as np
 
 from hw.pybullet import gears
+from taskctl.errors import ConfigError
 
 #: The gear meshes depend on the geometry code as well as on the spec: key the cache on both.
 _GEARS_CODE = hashlib.sha1(Path(gears.__file__).read_bytes()).hexdigest()[:12]
 
 
 def cache_dir() -> Path:
-    d = Path(os.environ.get("TASKCTL_ASSET_CACHE", Path(tempfile.gettempdir()) / "taskctl-assets"))
-    d.mkdir(parents=True, exist_ok=True)
+    """The mesh and texture cache: ``$TASKCTL_ASSET_CACHE``, else ``<tmp>/taskctl-assets-<uid>``.
+
+    The folder must belong to this user and be writable by no one else (it is made 0700),
+    or anyone could plant a link or a forged mesh in it; otherwise a one-line ConfigError.
+    """
+    d = Path(os.environ.get("TASKCTL_ASSET_CACHE") or Path(tempfile.gettempdir()) / f"taskctl-assets-{os.geteuid()}")
+    d.mkdir(mode=0o700, parents=True, exist_ok=True)
+    st = os.lstat(d)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o022:
+        raise ConfigError(f"asset cache {d}: not a folder of this user's that only it can write "
+                          "(owner, mode or a symlink); remove it or set TASKCTL_ASSET_CACHE")
     return d
 
 
 def _atomic_write(path: Path, write: Callable[[str], object]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp{path.suffix}")
-    write(str(tmp))
-    os.replace(tmp, path)
+    """``write(name)`` into a new, uniquely named file beside ``path`` (mkstemp: O_EXCL), then renamed."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
 
 
 def pattern_texture(seed: int, size: int = 512) -> Path:

@@ -25,7 +25,7 @@ from taskctl.evaluation.paper.tasks import (
     row_method,
 )
 from taskctl.evaluation.perturbations import parse_perturbation
-from taskctl.io import atomic_write_text, write_json
+from taskctl.io import atomic_write_text, open_append, write_json
 
 
 def check(args: PaperArgs, workers: int, backend: str) -> None:
@@ -78,7 +78,7 @@ def _run_missing(todo: list[dict[str, Any]], records: dict[RecordKey, dict[str, 
     """Run ``todo``, appending each record to the log and to ``records`` as it finishes."""
     from tqdm import tqdm
 
-    with open(log_path, "a", encoding="utf-8") as log, tqdm(
+    with open(open_append(log_path, "trial log"), "a", encoding="utf-8") as log, tqdm(
             total=total, initial=len(records), desc="eval paper", unit="run", disable=not progress,
             dynamic_ncols=True) as bar:
         for rec in execute(todo, workers, backend, ray_address):
