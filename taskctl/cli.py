@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from taskctl import signals
-from taskctl.errors import Interrupted, TaskCtlError
+from taskctl.errors import Interrupted, TaskCtlError, shown
 
 #: The verb modules, in the order ``taskctl --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -73,16 +73,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             signals.arm()
             return int(args.func(args))
         except TaskCtlError as exc:
-            print(f"taskctl: error: {exc}", file=sys.stderr)
+            print(f"taskctl: error: {shown(exc)}", file=sys.stderr)
             return exc.exit_code
         except Interrupted as exc:
-            print(f"taskctl: {exc}", file=sys.stderr)
+            print(f"taskctl: {shown(exc)}", file=sys.stderr)
             return exc.exit_code
         except KeyboardInterrupt:
             print("taskctl: interrupted", file=sys.stderr)
             return 130
         except OSError as exc:  # an output the product did not foresee (a log on a full disk)
-            print(f"taskctl: error: {exc.filename or ''}{': ' if exc.filename else ''}"
+            print(f"taskctl: error: {shown(exc.filename or '')}{': ' if exc.filename else ''}"
                   f"{exc.strerror or type(exc).__name__}", file=sys.stderr)
             return 1
 

@@ -17,12 +17,14 @@ import py_trees
 from py_trees.common import Status
 
 from taskctl import config
+from taskctl.errors import shown
 from taskctl.tree import node_info, node_kind
 from taskctl.treelog import StatusChange, node_paths
 
 Behaviour = py_trees.behaviour.Behaviour
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_UNSAFE = re.compile(r"\x1b\[[0-9;]*m|[\x00-\x08\x0b-\x1f\x7f-\x9f\u2028\u2029]")
 
 #: Outcome words and their symbols (py_trees' ✓ ✕ * -, and ■ for a node halted while running).
 STATUS_SYMBOL = {"SUCCESS": "✓", "FAILURE": "✕", "RUNNING": "*", "STOPPED": "■", "NOT RUN": "-"}
@@ -31,9 +33,11 @@ _ANSI_COLOUR = {"SUCCESS": "32", "FAILURE": "31", "RUNNING": "34", "STOPPED": "3
 
 
 def printable(text: str) -> str:
-    """``text`` with lone surrogates (from a surrogate-escaped file name) as ``\\udcXX`` escapes,
-    so it can be printed or written as UTF-8."""
-    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+    """``text`` safe to print: control characters but newline, tab and the colour codes this
+    module adds escaped (a node name or message cannot clear the screen, plant a link or
+    overwrite a line), lone surrogates (from a surrogate-escaped file name) as ``\\udcXX``."""
+    return _UNSAFE.sub(lambda m: m.group() if m.group().startswith("\x1b[") else shown(m.group()),
+                       text).encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 def legend() -> str:
@@ -154,8 +158,8 @@ class Console:
             if not show:
                 continue
             old = "" if c.old == Status.INVALID else paint(word(c.old), word(c.old), self.colour) + " "
-            fb = f"  {c.node.feedback_message}" if c.node.feedback_message else ""
-            self.write(f"t={t:.3f} {c.node.name} {old}-> {paint(new, new, self.colour)}{fb}")
+            fb = f"  {shown(c.node.feedback_message)}" if c.node.feedback_message else ""
+            self.write(f"t={t:.3f} {shown(c.node.name)} {old}-> {paint(new, new, self.colour)}{fb}")
 
     def write(self, line: str) -> None:
         print(printable(line), file=self.stream, flush=True)
@@ -194,6 +198,7 @@ _STATUS_PEN = {Status.SUCCESS: "green4", Status.FAILURE: "red", Status.RUNNING: 
 
 
 def _dot_str(s: str) -> str:
+    s = "\n".join(shown(part) for part in s.split("\n"))  # a label's own line breaks stay
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
 
 

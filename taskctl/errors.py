@@ -6,7 +6,33 @@ line and exits with ``exit_code``.
 
 from __future__ import annotations
 
-from typing import Any
+import os
+import re
+from typing import Any, TextIO
+
+#: What a terminal acts on: C0 controls (tab kept), DEL, C1 controls, the Unicode line separators.
+CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def _escape(m: re.Match[str]) -> str:
+    c = m.group()
+    return {"\n": "\\n", "\r": "\\r"}.get(c) or (f"\\x{ord(c):02x}" if ord(c) < 0x100 else f"\\u{ord(c):04x}")
+
+
+def shown(text: object) -> str:
+    """``text`` as one printable line: control characters (ESC, CR, NUL, newline, C1...) as
+    ``\\xNN`` / ``\\n`` escapes (tab kept), lone surrogates of an undecodable file name as
+    ``\\udcNN``: for echoing user text (file names, ``--set`` values, node names) to a terminal."""
+    return CONTROL.sub(_escape, str(text)).encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def colour_ok(stream: TextIO) -> bool:
+    """Whether ``stream`` gets terminal colour: a TTY, ``NO_COLOR`` unset or empty, ``TERM`` not ``dumb``."""
+    try:
+        tty = stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+    return tty and not os.environ.get("NO_COLOR") and os.environ.get("TERM", "") != "dumb"
 
 
 class TaskCtlError(Exception):

@@ -40,7 +40,7 @@ from behaviors.registry import REGISTRY, NoParams, load_all
 from taskctl import config
 from taskctl.clock import SimTimeout
 from taskctl.config import positive
-from taskctl.errors import ConfigError, TreeError
+from taskctl.errors import CONTROL, ConfigError, TreeError, shown
 
 Behaviour = py_trees.behaviour.Behaviour
 
@@ -293,8 +293,9 @@ def _check_keys(node: Mapping[str, Any], allowed: set[str], file: Path, where: s
 
 def _node_name(node: Mapping[str, Any], default: str, file: Path, where: str, ctx: _Context) -> str:
     name = node.get("name", default)
-    if not isinstance(name, str) or not name.strip() or "/" in name or "\n" in name:
-        raise _err(file, f"{where}/name", f"a name is a non-empty one-line string without '/', got {name!r}")
+    if not isinstance(name, str) or not name.strip() or "/" in name or CONTROL.search(name):
+        raise _err(file, f"{where}/name", "a name is a non-empty one-line string without '/' or control "
+                                          f"characters (ESC, CR, NUL...), got {shown(repr(name))}")
     ctx.names.add(name)
     return name
 

@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("eval", help="evaluate the detector, the alignment methods, the paper's experiments",
@@ -71,7 +73,7 @@ def _detector(args: argparse.Namespace) -> int:
           f"max {e['max']:.2f} (paper recipe: p95 {b['p95']:.2f}, max {b['max']:.2f}; box centre on the plane: "
           f"p95 {c['p95']:.2f}, max {c['max']:.2f}); box IoU mean "
           f"{res['box_iou']['mean']:.3f}; median ms: detector {res['detector_ms_median']:.2f}, "
-          f"localise {res['localize_ms_median']:.2f} (capture excluded); wrote {args.json}")
+          f"localise {res['localize_ms_median']:.2f} (capture excluded); wrote {shown(args.json)}")
     return 0
 
 
@@ -177,7 +179,7 @@ def _faults(args: argparse.Namespace) -> int:
                           log=lambda s: print(s, file=sys.stderr, flush=True))
     write_json(args.json, res)
     print(table(res))
-    print(f"wrote {args.json}")
+    print(f"wrote {shown(args.json)}")
     return 0
 
 
@@ -284,7 +286,7 @@ def _paper_summary(args: argparse.Namespace) -> int:
     from taskctl.evaluation.paper.summary import write_summary
 
     write_summary(args.runs, args.out)
-    print(f"wrote {args.out}")
+    print(f"wrote {shown(args.out)}")
     return 0
 
 

@@ -11,6 +11,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 
 def _add_rl_finetuner(sub: Any, name: str) -> None:
     """``taskctl finetune ppo|dqn``: the sparse-reward sim fine-tune of an offline policy."""
@@ -68,7 +70,7 @@ def _run(args: argparse.Namespace) -> int:
     if r.comparison is not None:
         c = r.comparison
         print(f"same {len(c['starts_mm'])} starts: parent {sr(c['parent'])} -> fine-tuned {sr(c['finetuned'])}")
-    print(f"wrote {r.manifest} and {r.manifest.parent / 'policy.safetensors'}")
+    print(f"wrote {shown(r.manifest)} and {shown(r.manifest.parent / 'policy.safetensors')}")
     return 0
 
 

@@ -10,6 +10,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("import-policy", help="convert a trusted stable-baselines3 .zip into a safetensors policy",
@@ -28,5 +30,5 @@ def run(args: argparse.Namespace) -> int:
 
     checks.outputs(folders={"--out": args.out})
     manifest = convert_sb3_zip(args.model, args.out, allow_pickle=args.trust_pickle)
-    print(f"wrote {manifest} (loads as data from now on)")
+    print(f"wrote {shown(manifest)} (loads as data from now on)")
     return 0

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
 
     from taskctl.assembly import load_run_config, run_assembly
     from taskctl.display import Console, legend
-    from taskctl.errors import ConfigError, Interrupted
+    from taskctl.errors import ConfigError, Interrupted, colour_ok, shown
     from taskctl.io import check_output, output_lock, regular_target, write_json
     from taskctl.treelog import stage_table
     from taskctl.view import write_html
@@ -78,8 +78,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--gui needs a display, and DISPLAY is not set; run without --gui "
                           "(then `taskctl view LOG --html F`), or under xvfb-run")
     loaded = load_run_config(args.config, args.overrides, args.seed)
-    colour = sys.stderr.isatty() and not os.environ.get("NO_COLOR")
-    console = None if args.quiet else Console(sys.stderr, colour=colour, verbose=args.verbose)
+    console = None if args.quiet else Console(sys.stderr, colour=colour_ok(sys.stderr), verbose=args.verbose)
 
     def show(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
@@ -112,5 +111,5 @@ def run(args: argparse.Namespace) -> int:
     if html_path is not None and log_path is not None:
         written.append(write_html(log_path, html_path))
     if written:
-        print("wrote " + ", ".join(str(p) for p in written))
+        print("wrote " + ", ".join(shown(p) for p in written))
     return 0 if summary["status"] == "SUCCESS" else 1

@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("sample", help="record the 30 x 35 grid of wrist images for offline RL",
@@ -33,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
                        teach_task=args.config.parent / cfg.teach_task)
     m = data.meta
     touch = f" + a {data.fine.dropped.shape[0]} x {data.fine.dropped.shape[1]} fine grid, touched" if data.fine is not None else ""
-    print(f"wrote {args.out}: {data.n_rows} x {data.n_cols} images of {data.image_shape[1]}x{data.image_shape[0]}{touch}, "
+    print(f"wrote {shown(args.out)}: {data.n_rows} x {data.n_cols} images of {data.image_shape[1]}x{data.image_shape[0]}{touch}, "
           f"{m['sim_time_s']:.1f} s simulated, {m['wall_time_s']:.1f} s wall (teach-in {m['teach_wall_s']:.1f} s, "
           f"grid {m['grid_wall_s']:.1f} s: {m['points_per_s']:.1f} points/s; the paper: about 30 min on the robot)")
     return 0

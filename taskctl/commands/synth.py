@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser(
@@ -48,6 +50,6 @@ def _run(args: argparse.Namespace) -> int:
     res = synthesize(cfg, args.out, progress=not args.no_progress and sys.stderr.isatty())
     print(f"taskctl synth: {cfg.count} images {cfg.width}x{cfg.height} (train {res.count['train']}, "
           f"val {res.count['val']}, {res.empty} without the platform) in {res.seconds:.1f} s "
-          f"({res.per_image_s * 1e3:.0f} ms/image, {res.attempts} draws); wrote {args.out}/dataset.json and "
+          f"({res.per_image_s * 1e3:.0f} ms/image, {res.attempts} draws); wrote {shown(args.out)}/dataset.json and "
           f"{res.contact_sheet}")
     return 0

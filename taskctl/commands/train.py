@@ -12,6 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 
 def _add_rl_trainer(sub: Any, name: str) -> None:
     """``taskctl train ppo|dqn``: offline grid training of an alignment policy."""
@@ -62,7 +64,7 @@ def _run_rl(args: argparse.Namespace) -> int:
         f"({result.steps_per_s:.0f} steps/s training, {result.eval_time_s:.1f} s evaluating)"
         f"{', stopped early' if result.stopped_early else ''}"
     )
-    print(f"wrote {result.manifest} and {result.manifest.parent / 'policy.safetensors'}")
+    print(f"wrote {shown(result.manifest)} and {shown(result.manifest.parent / 'policy.safetensors')}")
     return 0
 
 
@@ -99,7 +101,7 @@ def _add_detector_trainer(sub: Any, name: str) -> None:
               f"centre error px mean {c['mean']:.2f} / p95 {c['p95']:.2f} / max {c['max']:.2f}, "
               f"size error px p95 {s['p95']:.2f}, false positives {fp_text}")
         print(f"trained in {m['train_wall_time_s']:.1f} s (CPU {m['train_cpu_time_s']:.1f} s); "
-              f"wrote {Path(conf.out) / 'weights.safetensors'} and {Path(conf.out) / 'manifest.json'}")
+              f"wrote {shown(Path(conf.out) / 'weights.safetensors')} and {shown(Path(conf.out) / 'manifest.json')}")
         return 0
 
     p.set_defaults(func=run)

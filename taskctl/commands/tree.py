@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 EPILOG = """examples:
   taskctl tree configs/gear_assembly.yaml
   taskctl tree configs/tasks/gear_assembly.yaml --set Grasp.force=30 --dot tree.dot
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         print("\n".join(rows))
     if args.dot is not None:
         atomic_write_text(args.dot, to_dot(root))
-        print(f"wrote {args.dot}")
+        print(f"wrote {shown(args.dot)}")
     return 0
 
 

@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 EPILOG = """examples:
   taskctl view runs/last/ticks.jsonl --html runs/last/run.html
   taskctl view runs/last/ticks.jsonl --mcap runs/last/run.mcap
@@ -47,8 +49,8 @@ def run(args: argparse.Namespace) -> int:
         print(summary_text(log))
     if args.html is not None:
         write_html(log, args.html)
-        print(f"wrote {args.html}")
+        print(f"wrote {shown(args.html)}")
     if args.mcap is not None:
         write_mcap(log, args.mcap)
-        print(f"wrote {args.mcap}")
+        print(f"wrote {shown(args.mcap)}")
     return 0
