@@ -31,6 +31,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 import yaml
 
 from taskctl.errors import ConfigError
+from taskctl.io import open_regular
 
 T = TypeVar("T")
 
@@ -127,7 +128,7 @@ def load_yaml(path: str | Path) -> Any:
     if not p.is_file():
         raise ConfigError(f"{p}: {'not a regular file' if p.exists() else 'file not found'}")
     try:
-        with open(p, "rb") as fh:
+        with open_regular(p, None, "file") as fh:  # a FIFO swapped in after the check: refused, never waited on
             raw = fh.read(MAX_FILE_BYTES + 1)
         if len(raw) > MAX_FILE_BYTES:
             raise ConfigError(f"{p}: larger than {MAX_FILE_BYTES // 1024} KiB; a config file is a few kB")

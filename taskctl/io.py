@@ -335,12 +335,85 @@ def output_lock(path: str | Path, flag: str) -> Iterator[None]:
             os.close(fd)
 
 
-def sha256_file(path: str | Path) -> str:
-    """Hex sha256 of a file's bytes (model manifests record it)."""
+#: Caps on what taskctl reads (docs/limits.md): a model manifest, a model's weights file
+#: (a policy manifest's ``weights.bytes`` is checked too), a tick log read whole by ``view``.
+MAX_MANIFEST_BYTES = 1 << 20
+MAX_WEIGHTS_BYTES = 256 << 20
+MAX_LOG_BYTES = 1 << 30
+#: JSON nesting taskctl reads (manifests, a grid's meta, tick-log lines): deeper is refused.
+MAX_JSON_DEPTH = 64
+
+
+def open_regular(path: str | Path, cap: int | None, what: str, error: type[Exception] = ConfigError) -> BinaryIO:
+    """``path`` opened for reading once known to be a regular file of at most ``cap`` bytes:
+    opened non-blocking (a FIFO's open does not wait for a writer), then checked on the
+    descriptor (``fstat``), so a FIFO, a device such as ``/dev/zero`` behind a link or a huge
+    sparse file is one line of ``error`` before a byte is read."""
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | _CLOEXEC)
+    except FileNotFoundError:
+        raise error(f"{p}: the {what} is missing") from None
+    except OSError as exc:
+        raise error(f"{p}: cannot read the {what} ({_why(exc)})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise error(f"{p}: the {what} is not a regular file (a folder, FIFO, socket or device); give a file")
+    if cap is not None and st.st_size > cap:
+        os.close(fd)
+        raise error(f"{p}: the {what} is {st.st_size} bytes, more than the {cap} allowed")
+    os.set_blocking(fd, True)
+    return os.fdopen(fd, "rb")
+
+
+def read_bounded(path: str | Path, cap: int, what: str, error: type[Exception] = ConfigError) -> bytes:
+    """The bytes of regular file ``path``, at most ``cap`` (see :func:`open_regular`; a file that
+    grows past ``cap`` while read is refused too)."""
+    with open_regular(path, cap, what, error) as fh:
+        try:
+            data = fh.read(cap + 1)
+        except OSError as exc:
+            raise error(f"{path}: cannot read the {what} ({_why(exc)})") from None
+    if len(data) > cap:
+        raise error(f"{path}: the {what} is more than the {cap} bytes allowed")
+    return data
+
+
+def json_depth(value: Any) -> int:
+    """How deeply ``value``'s lists and objects nest (iteratively: no recursion limit)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict):
+            v = list(v.values())
+        if isinstance(v, list):
+            deepest = max(deepest, d)
+            stack.extend((c, d + 1) for c in v if isinstance(c, dict | list))
+    return deepest
+
+
+def load_json(text: str | bytes, max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """``json.loads`` that refuses nesting deeper than ``max_depth`` with a
+    :class:`json.JSONDecodeError` (what callers already catch), never a RecursionError."""
+    if isinstance(text, bytes):
+        text = text.decode("utf-8")
+    try:
+        value = json.loads(text)
+    except RecursionError:
+        raise json.JSONDecodeError(f"nested deeper than {max_depth} levels", text, 0) from None
+    if isinstance(value, dict | list) and json_depth(value) > max_depth:
+        raise json.JSONDecodeError(f"nested deeper than {max_depth} levels", text, 0)
+    return value
+
+
+def sha256_file(path: str | Path, cap: int | None = None, what: str = "file") -> str:
+    """Hex sha256 of a regular file's bytes (model manifests record it); a FIFO, a device or a
+    file over ``cap`` bytes is a one-line :class:`ConfigError` (see :func:`open_regular`)."""
     import hashlib
 
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
+    with open_regular(path, cap, what) as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()

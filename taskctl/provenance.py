@@ -21,6 +21,8 @@ import py_trees
 from behaviors.align import AlignParams
 from behaviors.detect import DetectParams
 from taskctl import __version__, config
+from taskctl.errors import TaskCtlError
+from taskctl.io import MAX_WEIGHTS_BYTES, open_regular
 from taskctl.models import resolve
 from taskctl.tree import node_info
 from taskctl.treelog import node_paths
@@ -29,14 +31,16 @@ Behaviour = py_trees.behaviour.Behaviour
 CODE_ROOT = Path(__file__).resolve().parents[1]
 
 
-def file_sha256(path: str | Path) -> str | None:
-    """Hex sha256 of a file's bytes; None when it cannot be read."""
+def file_sha256(path: str | Path, cap: int = MAX_WEIGHTS_BYTES) -> str | None:
+    """Hex sha256 of a regular file of at most ``cap`` bytes; None when it cannot be read or is
+    no such file (a FIFO, a device, a huge sparse file: nothing here blocks or reads without
+    bound; the loader then refuses the file with its own line)."""
     h = hashlib.sha256()
     try:
-        with open(path, "rb") as f:
+        with open_regular(path, cap, "file") as f:
             for block in iter(lambda: f.read(1 << 20), b""):
                 h.update(block)
-    except OSError:
+    except (OSError, TaskCtlError):
         return None
     return h.hexdigest()
 

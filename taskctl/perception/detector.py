@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from taskctl.errors import ModelError
+from taskctl.io import MAX_MANIFEST_BYTES, MAX_WEIGHTS_BYTES, load_json, read_bounded
 
 #: ``manifest.json`` ``format`` value this code reads and writes.
 MANIFEST_FORMAT = "taskctl-detector/1"
@@ -329,7 +330,7 @@ def read_manifest(weights_dir: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ModelError(f"{path}: detector manifest missing; train one with `taskctl train detector`")
     try:
-        m = json.loads(path.read_text(encoding="utf-8"))
+        m = load_json(read_bounded(path, MAX_MANIFEST_BYTES, "detector manifest", ModelError))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{path}: corrupt manifest, not valid JSON ({exc.__class__.__name__})") from None
     if not isinstance(m, dict) or m.get("format") != MANIFEST_FORMAT:
@@ -354,7 +355,7 @@ def load_model(weights_dir: str | Path, manifest: dict[str, Any], spec: ArchSpec
     path = Path(weights_dir) / WEIGHTS_FILE
     if not path.is_file():
         raise ModelError(f"{path}: detector weights missing; train one with `taskctl train detector`")
-    data = path.read_bytes()
+    data = read_bounded(path, MAX_WEIGHTS_BYTES, "detector weights file", ModelError)
     digest = hashlib.sha256(data).hexdigest()
     if digest != manifest["sha256"]:
         raise ModelError(

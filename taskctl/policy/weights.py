@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,16 @@ from torch import nn
 
 import taskctl
 from taskctl.errors import ModelError
-from taskctl.io import atomic_write_bytes, safetensors_bytes, sha256_file
+from taskctl.io import (
+    MAX_MANIFEST_BYTES,
+    MAX_WEIGHTS_BYTES,
+    atomic_write_bytes,
+    load_json,
+    open_regular,
+    read_bounded,
+    safetensors_bytes,
+    sha256_file,
+)
 from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS, discrete_offsets
 from taskctl.policy.networks import (
     ARCHITECTURE,
@@ -337,7 +347,7 @@ def read_manifest(path: str | Path) -> tuple[Path, dict[str, Any]]:
     if not mpath.is_file():
         raise ModelError(f"{mpath}: policy manifest not found; train one with `taskctl train ppo|dqn`")
     try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+        manifest = load_json(read_bounded(mpath, MAX_MANIFEST_BYTES, "policy manifest", ModelError))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{mpath}: unreadable manifest ({exc.__class__.__name__}: {exc})".replace("\n", " ")) from None
     if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
@@ -430,6 +440,22 @@ def _check_action(m: dict[str, Any], n_outputs: int, bad: Callable[[str, str, An
                   f"{MAX_STEP_LIMIT})", offsets)
 
 
+def read_weights(wfile: Path, wspec: Mapping[str, Any]) -> bytes:
+    """The weights file's bytes, once known to be a regular file of the manifest's
+    ``weights.bytes`` (when it states them) and at most :data:`~taskctl.io.MAX_WEIGHTS_BYTES`."""
+    declared = wspec.get("bytes")
+    if declared is not None and not (isinstance(declared, int) and not isinstance(declared, bool)
+                                     and 0 < declared <= MAX_WEIGHTS_BYTES):
+        raise ModelError(f"{wfile}: the manifest's weights.bytes {json.dumps(declared)[:40]} is not a size in "
+                         f"[1, {MAX_WEIGHTS_BYTES}]")
+    with open_regular(wfile, MAX_WEIGHTS_BYTES, "policy weights file", ModelError) as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if declared is not None and size != declared:
+            raise ModelError(f"{wfile}: {size} bytes, but the manifest says {declared}; the file is corrupt "
+                             "or belongs to another policy -- re-export it")
+        return fh.read((declared or MAX_WEIGHTS_BYTES) + 1)
+
+
 def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
     """Load a policy from its directory (or its manifest / weights file); never unpickles.
 
@@ -444,9 +470,9 @@ def load_policy(path: str | Path, *, seed: int = 0) -> AlignPolicy:
     wfile = mpath.parent / str(wspec.get("file", WEIGHTS_NAME))
     if wfile.suffix != ".safetensors":
         raise ModelError(f"{mpath}: weights file {wfile.name!r} is not a .safetensors file; refusing to load it")
-    if not wfile.is_file():
+    if not wfile.exists():
         raise ModelError(f"{wfile}: weights file not found (listed in {mpath.name})")
-    payload = wfile.read_bytes()
+    payload = read_weights(wfile, wspec)
     digest = hashlib.sha256(payload).hexdigest()
     if digest != wspec.get("sha256"):
         raise ModelError(

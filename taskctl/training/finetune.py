@@ -46,6 +46,7 @@ from taskctl.policy.weights import (
     inference_state,
     load_policy,
     read_manifest,
+    read_weights,
 )
 from taskctl.training.rl import policy_kwargs, sb3_model
 from taskctl.training.sim_env import SimAlignEnv, evaluate_sim, policy_actor
@@ -246,7 +247,7 @@ def _read_parent(parent: Path, algo: str) -> tuple[dict[str, Any], dict[str, Any
     if manifest["algo"] != algo:
         raise ConfigError(f"{mpath}: the parent policy is {manifest['algo']!r} but the command fine-tunes {algo!r}; "
                           f"pass --policy taskctl/models/policies/{algo}")
-    payload = (mpath.parent / str(manifest["weights"].get("file", WEIGHTS_NAME))).read_bytes()
+    payload = read_weights(mpath.parent / str(manifest["weights"].get("file", WEIGHTS_NAME)), manifest["weights"])
     return manifest, st_load(payload), hashlib.sha256(payload).hexdigest()
 
 

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from taskctl.errors import DatasetError
-from taskctl.io import atomic_open
+from taskctl.io import atomic_open, load_json
 
 #: Current version of the grid file format (2 adds the optional touch record; 1 still loads).
 GRID_FORMAT_VERSION = 2
@@ -65,8 +65,14 @@ DEFAULT_PITCH = 0.001
 DEFAULT_TARGET_RC = (15, 17)
 
 _REQUIRED_KEYS = ("version", "images", "pitch", "target_rc", "meta")
-#: Bytes one array of a grid file may claim (the paper's grid at 320 x 240 is about 0.25 GB).
-MAX_ARRAY_BYTES = 4 << 30
+#: Bytes one array of a grid file may claim, and all its arrays together once decompressed
+#: (the paper's grid at 320 x 240 is about 0.25 GB): checked from the zip directory before
+#: anything is inflated, so a zip bomb is refused at no cost.
+MAX_ARRAY_BYTES = 1 << 30
+MAX_GRID_BYTES = 1 << 30
+#: A member above this size that inflates more than :data:`MAX_RATIO` times is a zip bomb
+#: (camera images compress a few times, not hundreds).
+RATIO_FROM_BYTES, MAX_RATIO = 64 << 20, 200
 #: px: the alignment CNN's three strided convolutions need an image at least this wide and high.
 MIN_IMAGE_SIDE = 8
 
@@ -274,6 +280,7 @@ def load_grid(path: str | Path) -> GridData:
     if not isinstance(npz, np.lib.npyio.NpzFile):
         raise DatasetError(f"{p}: expected an .npz archive with keys {', '.join(_REQUIRED_KEYS)}, got a single array")
     with npz:
+        _check_sizes(npz.zip, p)
         missing = [k for k in _REQUIRED_KEYS if k not in npz.files]
         if missing:
             raise DatasetError(
@@ -309,7 +316,7 @@ def load_grid(path: str | Path) -> GridData:
     if meta_arr.shape != () or meta_arr.dtype.kind != "U":
         raise DatasetError(f"{p}: key 'meta': expected a JSON string, got {meta_arr.dtype} {meta_arr.shape}")
     try:
-        meta = json.loads(str(meta_arr))
+        meta = load_json(str(meta_arr))
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{p}: key 'meta': malformed JSON ({exc})") from None
     if not isinstance(meta, dict):
@@ -329,6 +336,22 @@ def load_grid(path: str | Path) -> GridData:
                              dropped=arrays["fine_dropped"], pitch=float(fp))
     _validate(data, str(p))
     return data
+
+
+def _check_sizes(archive: zipfile.ZipFile | None, p: Path) -> None:
+    """Refuse a grid whose members would inflate past :data:`MAX_GRID_BYTES` in all, or one of
+    them by more than :data:`MAX_RATIO` times (the zip directory's sizes: zipfile reads no more
+    than a member's stated size)."""
+    assert archive is not None
+    infos = archive.infolist()
+    total = sum(i.file_size for i in infos)
+    if total > MAX_GRID_BYTES:
+        raise DatasetError(f"{p}: would inflate to {total} bytes, more than the {MAX_GRID_BYTES} a grid file may "
+                           "hold; the file is corrupt or a zip bomb")
+    for i in infos:
+        if i.file_size > RATIO_FROM_BYTES and i.file_size > MAX_RATIO * max(1, i.compress_size):
+            raise DatasetError(f"{p}: member {i.filename!r} inflates {i.file_size // max(1, i.compress_size)} "
+                               f"times (more than {MAX_RATIO}); the file is a zip bomb")
 
 
 def _check_header(archive: zipfile.ZipFile, key: str, p: Path) -> None:

@@ -9,17 +9,21 @@ screen; elsewhere (a pipe, a test) a frame is printed at each status change only
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
 from taskctl.display import printable, tree_lines
-from taskctl.errors import DatasetError
+from taskctl.errors import ConfigError, DatasetError
+from taskctl.io import open_regular
 from taskctl.view.log import LogReader, RunLog
 from taskctl.view.text import headline, tree_rows
 
 CLEAR = "\x1b[H\x1b[2J"
+#: The longest --timeout: 30 days.
+MAX_TIMEOUT_S = 30 * 86400.0
 
 
 def channels_text(log: RunLog) -> str:
@@ -57,18 +61,33 @@ def _open(path: Path, deadline: float, sleep: Callable[[float], None], interval:
     while True:
         for p in (path, tmp):
             try:
-                return open(p, "rb")  # noqa: SIM115 (closed by follow)
-            except FileNotFoundError:
+                return open_regular(p, None, "tick log", DatasetError)  # never a FIFO's blocking open
+            except DatasetError:
+                if p.exists() or p.is_symlink():
+                    raise
                 continue
         if time.monotonic() >= deadline:
             raise DatasetError(f"{path}: no tick log (nor {tmp.name}) appeared; start `taskctl run --log {path}`")
         sleep(interval)
 
 
+def _still_there(f: Any, path: Path) -> None:
+    """Refuse to wait on a log that was deleted (no link left: nothing will ever append) or
+    truncated under the reader (the lines read so far are no longer the file's)."""
+    st = os.fstat(f.fileno())
+    if st.st_nlink == 0:
+        raise DatasetError(f"{path}: the tick log was deleted (or replaced) while followed; nothing more will come")
+    if st.st_size < f.tell():
+        raise DatasetError(f"{path}: the tick log was truncated while followed (now {st.st_size} bytes, "
+                           f"{f.tell()} read); follow it again from the start")
+
+
 def follow(path: str | Path, out: TextIO, *, interval: float = 0.5, timeout: float = 3600.0,
            tty: bool = False, sleep: Callable[[float], None] = time.sleep) -> RunLog:
     """Show the log at ``path`` as it grows until its end line (or ``timeout`` s without one)."""
     p = Path(path)
+    if not (math.isfinite(timeout) and 0 < timeout <= MAX_TIMEOUT_S):
+        raise ConfigError(f"--timeout {timeout}: must be a number of seconds in (0, {MAX_TIMEOUT_S:g}]")
     deadline = time.monotonic() + timeout
     reader = LogReader(p)
     shown = (-1, -1)
@@ -89,4 +108,5 @@ def follow(path: str | Path, out: TextIO, *, interval: float = 0.5, timeout: flo
                 reader.feed("", final=True)
                 return reader.result()
             if not chunk:
+                _still_there(f, p)
                 sleep(interval)

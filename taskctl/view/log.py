@@ -19,6 +19,7 @@ from typing import Any
 
 from taskctl.display import word
 from taskctl.errors import DatasetError
+from taskctl.io import MAX_LOG_BYTES, load_json, read_bounded
 
 STATUSES = ("INVALID", "RUNNING", "SUCCESS", "FAILURE")
 #: Event lines a log may hold besides start and end; anything else is refused.
@@ -141,7 +142,7 @@ class LogReader:
             return
         n = self.line_no
         try:
-            rec = json.loads(line)
+            rec = load_json(line)
         except json.JSONDecodeError as exc:
             if torn_ok and self.log is not None:
                 self.log.torn = len(line.encode("utf-8", "surrogateescape"))
@@ -196,9 +197,10 @@ class LogReader:
 
 def _read_text(p: Path) -> str:
     if not p.is_file():
-        raise DatasetError(f"{p}: file not found; pass a tick log written by `taskctl run --log FILE`")
+        raise DatasetError(f"{p}: {'not a regular file' if p.exists() else 'file not found'}; "
+                           "pass a tick log written by `taskctl run --log FILE`")
     try:
-        return p.read_bytes().decode("utf-8")
+        return read_bounded(p, MAX_LOG_BYTES, "tick log", DatasetError).decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{p}: cannot read ({type(exc).__name__})") from None
 

@@ -73,7 +73,8 @@ def test_policy_refuses_pickled_weights(name: str, tmp_path: Path) -> None:
     d.mkdir()
     (d / name).write_bytes(data)
     manifest = json.loads((MODELS / "policies" / "ppo" / "manifest.json").read_text())
-    manifest["weights"] = {**manifest["weights"], "file": name, "sha256": hashlib.sha256(data).hexdigest()}
+    manifest["weights"] = {**manifest["weights"], "file": name, "sha256": hashlib.sha256(data).hexdigest(),
+                           "bytes": len(data)}  # an attacker can match the size as well
     (d / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ModelError, match="corrupt safetensors|not a .safetensors file"):
         load_policy(d)

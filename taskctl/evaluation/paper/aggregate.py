@@ -9,26 +9,27 @@ search, how many local searches a trial took and what share of the measured trav
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from taskctl.errors import ConfigError
 from taskctl.evaluation.align import summarise
 from taskctl.evaluation.paper.log import RecordKey
 from taskctl.evaluation.paper.published import PAPER, STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import (
-           LABELS,
-           METHODS,
-           PaperArgs,
-           is_policy_only,
-           pipeline_policy,
-           row_label,
-           row_method,
+    LABELS,
+    METHODS,
+    PaperArgs,
+    is_policy_only,
+    pipeline_policy,
+    row_label,
+    row_method,
 )
 from taskctl.evaluation.perturbations import PERTURBATIONS, parse_perturbation
+from taskctl.io import MAX_MANIFEST_BYTES, load_json, read_bounded
 from taskctl.metrics import ats, time_stats, wilson_interval
 from taskctl.models import resolve
 
@@ -199,7 +200,12 @@ def offline_metrics(methods: tuple[str, ...]) -> dict[str, Any]:
             continue
         path = resolve(folder) / "manifest.json"
         if path.is_file():
-            manifest = json.loads(path.read_text(encoding="utf-8"))
+            try:
+                manifest = load_json(read_bounded(path, MAX_MANIFEST_BYTES, "policy manifest"))
+            except (ConfigError, ValueError):
+                continue
+            if not isinstance(manifest, dict):
+                continue
             metrics = manifest.get("metrics") or {}
             # a feeling policy's exact evaluations ran on a cell it never trained on (config.eval_grid),
             # from starts drawn off the record's nodes; an image-only one's on its training grid's cells

@@ -24,6 +24,7 @@ from taskctl.assembly import load_run_config
 from taskctl.errors import ConfigError
 from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
+from taskctl.io import MAX_WEIGHTS_BYTES, open_regular
 from taskctl.models import resolve
 from taskctl.training.trials import draw_starts
 from taskctl.tree import load_tree
@@ -106,6 +107,11 @@ def policy_id(method: str) -> tuple[str | None, str | None]:
     weights = sorted(path.glob("*.safetensors"))
     if not (path / "manifest.json").is_file() or not weights:
         return None, f"policy folder {path} has no manifest.json and *.safetensors weights"
+    for w in weights:  # a FIFO or a device as weights would block or never end in safe_open
+        try:
+            open_regular(w, MAX_WEIGHTS_BYTES, "policy weights file").close()
+        except ConfigError as exc:
+            return None, str(exc)
     return "+".join(tensors_digest(w) for w in weights), None
 
 
