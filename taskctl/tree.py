@@ -145,6 +145,9 @@ DECORATORS: dict[str, DecoratorType] = {
 INCLUDE = "include"
 #: Nodes a task tree may have (the shipped ones have a few dozen).
 MAX_NODES = 10_000
+#: Levels from the root to the deepest leaf (the shipped trees have under 10); deeper trees
+#: would exhaust Python's recursion in the code that walks them.
+MAX_DEPTH = 64
 NODE_TYPES: tuple[str, ...] = (*COMPOSITES, *DECORATORS, INCLUDE)
 
 
@@ -188,6 +191,7 @@ class _Context:
     names: set[str]
     keys: dict[str, set[str]] = field(default_factory=dict)  # node name -> its parameter names
     nodes: int = 0  # built so far, against MAX_NODES
+    depth: int = 0  # of the node being built, against MAX_DEPTH
 
 
 def _one_line(msg: str) -> str:
@@ -251,6 +255,17 @@ def _build(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, 
     ctx.nodes += 1
     if ctx.nodes > MAX_NODES:
         raise _err(file, where, f"the tree has more than {MAX_NODES} nodes; split the task or remove repeated includes")
+    if ctx.depth >= MAX_DEPTH:
+        raise _err(file, where.split("/")[0] + "/...", f"the tree is more than {MAX_DEPTH} levels deep; "
+                   "flatten it (a sequence takes any number of children)")
+    ctx.depth += 1
+    try:
+        return _build_node(node, file, where, ctx, stack)
+    finally:
+        ctx.depth -= 1
+
+
+def _build_node(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
     if isinstance(node, str):
         node = {node: None}
     if not isinstance(node, Mapping) or not node:

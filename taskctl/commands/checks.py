@@ -13,18 +13,28 @@ from taskctl.config import MAX_INT
 from taskctl.errors import ConfigError
 from taskctl.io import check_output
 
+#: The largest value each count flag takes (the keyword as in :func:`ints`); a flag not named
+#: here is bounded by MAX_INT only (seeds). Large enough for any study, small enough that a
+#: typo (``--starts 1000000000``) is one line, not gigabytes of start points.
+LIMITS: dict[str, int] = {
+    "starts": 100_000, "perturb_starts": 100_000, "pipeline_seeds": 10_000, "max_trials": 10_000_000,
+    "scenes": 100_000, "seeds": 10_000, "workers": 256, "threads": 256, "n": 10_000_000, "count": 1_000_000,
+    "width": 4096, "height": 4096, "train": 1_000_000, "val": 1_000_000, "steps": 1_000_000_000,
+}
+
 
 def ints(**flags: tuple[int | None, int]) -> None:
-    """``flag=(value, minimum)``: each value that is given lies in [minimum, MAX_INT].
+    """``flag=(value, minimum)``: each value that is given lies in [minimum, LIMITS.get(flag, MAX_INT)].
 
     The flag's name is the keyword with ``_`` as ``-`` (``max_trials`` -> ``--max-trials``).
     """
     for key, (value, low) in flags.items():
         if value is None:
             continue
-        if not low <= value <= MAX_INT:
+        high = LIMITS.get(key, MAX_INT)
+        if not low <= value <= high:
             flag = "--" + key.replace("_", "-")
-            raise ConfigError(f"{flag} {value}: must be {'>= ' + str(low) if value < low else '<= ' + str(MAX_INT)}")
+            raise ConfigError(f"{flag} {value}: must be {'>= ' + str(low) if value < low else '<= ' + str(high)}")
 
 
 def outputs(*, files: dict[str, Path | None] | None = None, folders: dict[str, Path | None] | None = None) -> None:
@@ -52,4 +62,4 @@ def empty_folder(path: Path, flag: str, *, allow: bool, allow_flag: str) -> None
                           f"give a new or empty folder, or pass {allow_flag} to add to it")
 
 
-__all__ = ["empty_folder", "ints", "outputs"]
+__all__ = ["LIMITS", "empty_folder", "ints", "outputs"]

@@ -53,7 +53,7 @@ def _run(args: argparse.Namespace) -> int:
     overrides.append(f"algo={args.algo}")
     if any(o.split("=", 1)[0].strip() == "algo" for o in args.overrides):
         raise ConfigError(f"--set algo=...: the algorithm is the command's (`taskctl finetune {args.algo}`)")
-    checks.ints(seed=(args.seed, 0))
+    checks.ints(seed=(args.seed, 0), steps=(args.steps if args.steps is not None and args.steps > 0 else None, 1))
     conf = cfg.load(FinetuneConfig, args.config, overrides)
     checks.outputs(folders={"--out": conf.out_dir()})
     print(f"taskctl finetune {conf.algo}: parent {conf.parent_dir()}, up to {conf.total_timesteps} steps or "

@@ -41,6 +41,8 @@ def _run_rl(args: argparse.Namespace) -> int:
     from taskctl.training.rl import TrainConfig, train
 
     overrides = list(args.overrides)
+    if args.steps is not None and args.steps > 0:  # <= 0: the config's own check names the key
+        checks.ints(steps=(args.steps, 1))
     if args.steps is not None:
         overrides.append(f"total_timesteps={int(args.steps)}")
     if args.out is not None:

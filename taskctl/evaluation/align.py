@@ -20,6 +20,7 @@ record from held-out starts off the nodes, moved through Align's step schedule w
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -28,7 +29,7 @@ import numpy as np
 
 from behaviors.align import AlignParams
 from taskctl import config
-from taskctl.errors import ConfigError
+from taskctl.errors import ConfigError, shown
 from taskctl.evaluation.perturbations import Perturbation, for_trial
 from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
@@ -114,6 +115,11 @@ def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
         if len(parts) != 2 or parts[0] != node:
             raise ConfigError(f"--set {item!r}: eval align takes {node}.KEY=VALUE (a parameter of the "
                               f"{node} behaviour, e.g. --set {node}.micro_radius_mm=2)")
+        known = {f.name for f in dataclasses.fields(AlignParams)}
+        spelled = {f + u for f in known for u in config.UNIT_SUFFIXES}
+        if parts[1] not in known | spelled:
+            raise ConfigError(f"--set {shown(item)}: {node} has no parameter {shown(parts[1])!r}; its parameters: "
+                              f"{', '.join(sorted(known))}{config.did_you_mean(parts[1], sorted(known))}")
         out[parts[1]] = value
     return out
 

@@ -38,6 +38,7 @@ class Perturbation:
     value: float | str
     name: ClassVar[str]
     description: ClassVar[str]  # what it changes (the value's unit is in the name)
+    limit: ClassVar[float] = math.inf  # the largest value that is still a change to the same cell
 
     @classmethod
     def parse(cls, raw: str, text: str) -> Perturbation:
@@ -46,8 +47,8 @@ class Perturbation:
             value = float(raw)
         except ValueError:
             raise ConfigError(f"--perturb {text!r}: {cls.name} needs a number, got {raw!r}") from None
-        if not math.isfinite(value) or value < 0:
-            raise ConfigError(f"--perturb {text!r}: {cls.name} must be a finite number >= 0")
+        if not math.isfinite(value) or not 0 <= value <= cls.limit:
+            raise ConfigError(f"--perturb {text!r}: {cls.name} must be a finite number in [0, {cls.limit:g}]")
         return cls(value)
 
     @property
@@ -98,6 +99,7 @@ class _CameraMount(Perturbation, ABC):
 
 class CameraRotation(_CameraMount):
     name = "camera_rot_deg"
+    limit = 45.0
     description = ("camera mount rotated by this angle about a random axis (per trial) for rendering; "
                    "the controller keeps the nominal mount (an extrinsic calibration error)")
 
@@ -109,6 +111,7 @@ class CameraRotation(_CameraMount):
 
 class CameraTranslation(_CameraMount):
     name = "camera_trans_mm"
+    limit = 100.0
     description = "camera mount shifted by this distance in a random direction (per trial) for rendering"
 
     def offset(self, axis: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -119,6 +122,7 @@ class CameraTranslation(_CameraMount):
 
 class PlatformYaw(Perturbation):
     name = "platform_yaw_deg"
+    limit = 180.0
     description = "the platform (peg, pattern, mounted gear) turned by this yaw in the scene"
 
     def backend(self) -> dict[str, Any]:
@@ -165,6 +169,7 @@ class _Drift(WrenchFault):
 
 class ForceNoise(Perturbation):
     name = "ft_noise_n"
+    limit = 100.0
     description = "Gaussian noise of this std (N) on each force axis (torque: std x 0.05 m), seeded per trial"
 
     def install(self, system: RobotSystem, rng: np.random.Generator) -> Callable[[], None]:
@@ -173,6 +178,7 @@ class ForceNoise(Perturbation):
 
 class ForceBias(Perturbation):
     name = "ft_bias_n"
+    limit = 100.0
     description = ("a force offset of this size (N, random direction per trial) that appears right after the "
                    "sensor is tared (drift between the tare in free air and the contact)")
 

@@ -451,8 +451,8 @@ def read_weights(wfile: Path, wspec: Mapping[str, Any]) -> bytes:
     with open_regular(wfile, MAX_WEIGHTS_BYTES, "policy weights file", ModelError) as fh:
         size = os.fstat(fh.fileno()).st_size
         if declared is not None and size != declared:
-            raise ModelError(f"{wfile}: {size} bytes, but the manifest says {declared}; the file is corrupt "
-                             "or belongs to another policy -- re-export it")
+            raise ModelError(f"{wfile}: {size} bytes does not match the manifest's {declared}; the file is "
+                             "corrupt or belongs to another policy -- re-export it")
         return fh.read((declared or MAX_WEIGHTS_BYTES) + 1)
 
 
