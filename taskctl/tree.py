@@ -41,7 +41,7 @@ from behaviors.registry import REGISTRY, NoParams, load_all
 from taskctl import config
 from taskctl.clock import SimTimeout
 from taskctl.config import positive
-from taskctl.errors import ConfigError, TreeError
+from taskctl.errors import CONTROL, ConfigError, TreeError, shown
 
 Behaviour = py_trees.behaviour.Behaviour
 
@@ -206,6 +206,9 @@ DECORATORS: dict[str, DecoratorType] = {
 INCLUDE = "include"
 #: Nodes a task tree may have (the shipped ones have a few dozen).
 MAX_NODES = 10_000
+#: Levels from the root to the deepest leaf (the shipped trees have under 10); deeper trees
+#: would exhaust Python's recursion in the code that walks them.
+MAX_DEPTH = 64
 NODE_TYPES: tuple[str, ...] = (*COMPOSITES, *DECORATORS, INCLUDE)
 
 
@@ -251,6 +254,7 @@ class _Context:
     nodes: int = 0  # built so far, against MAX_NODES
     marks: dict[str, config.Marks] = field(default_factory=dict)  # file -> the place of each key in it
     stack: list[str] = field(default_factory=list)  # names of the nodes being built, root first
+    depth: int = 0  # of the node being built, against MAX_DEPTH
 
     def label(self) -> str:
         """The name path of the node being built (``Regrasp/GearAssembly/Detect``)."""
@@ -339,6 +343,17 @@ def _build(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, 
     ctx.nodes += 1
     if ctx.nodes > MAX_NODES:
         raise _err(ctx, file, where, f"the tree has more than {MAX_NODES} nodes; split the task or remove repeated includes")
+    if ctx.depth >= MAX_DEPTH:
+        raise _err(ctx, file, where.split("/")[0], f"the tree is more than {MAX_DEPTH} levels deep; "
+                   "flatten it (a sequence takes any number of children)")
+    ctx.depth += 1
+    try:
+        return _build_node(node, file, where, ctx, stack)
+    finally:
+        ctx.depth -= 1
+
+
+def _build_node(node: Any, file: Path, where: str, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
     if isinstance(node, str):
         node = {node: None}
     if not isinstance(node, Mapping) or not node:
@@ -382,8 +397,9 @@ def _check_keys(node: Mapping[str, Any], allowed: set[str], file: Path, where: s
 
 def _node_name(node: Mapping[str, Any], default: str, file: Path, where: str, ctx: _Context) -> str:
     name = node.get("name", default)
-    if not isinstance(name, str) or not name.strip() or "/" in name or "\n" in name:
-        raise _err(ctx, file, f"{where}/name", f"a name is a non-empty one-line string without '/', got {name!r}")
+    if not isinstance(name, str) or not name.strip() or "/" in name or CONTROL.search(name):
+        raise _err(ctx, file, f"{where}/name", "a name is a non-empty one-line string without '/' or control "
+                                               f"characters (ESC, CR, NUL...), got {shown(repr(name))}")
     ctx.names.add(name)
     return name
 

@@ -11,6 +11,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from taskctl.errors import shown
+
 
 def _add_rl_finetuner(sub: Any, name: str) -> None:
     """``taskctl finetune ppo|dqn``: the sparse-reward sim fine-tune of an offline policy."""
@@ -51,7 +53,7 @@ def _run(args: argparse.Namespace) -> int:
     overrides.append(f"algo={args.algo}")
     if any(o.split("=", 1)[0].strip() == "algo" for o in args.overrides):
         raise ConfigError(f"--set algo=...: the algorithm is the command's (`taskctl finetune {args.algo}`)")
-    checks.ints(seed=(args.seed, 0))
+    checks.ints(seed=(args.seed, 0), steps=(args.steps if args.steps is not None and args.steps > 0 else None, 1))
     conf = cfg.load(FinetuneConfig, args.config, overrides)
     checks.outputs(folders={"--out": conf.out_dir()})
     print(f"taskctl finetune {conf.algo}: parent {conf.parent_dir()}, up to {conf.total_timesteps} steps or "
@@ -68,7 +70,7 @@ def _run(args: argparse.Namespace) -> int:
     if r.comparison is not None:
         c = r.comparison
         print(f"same {len(c['starts_mm'])} starts: parent {sr(c['parent'])} -> fine-tuned {sr(c['finetuned'])}")
-    print(f"wrote {r.manifest} and {r.manifest.parent / 'policy.safetensors'}")
+    print(f"wrote {shown(r.manifest)} and {shown(r.manifest.parent / 'policy.safetensors')}")
     return 0
 
 
