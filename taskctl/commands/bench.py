@@ -38,6 +38,8 @@ def register(sub: Any) -> None:
                     help="the grasp + return run config")
     mo.add_argument("--runs", choices=("grasp_return", "assembly", "both"), default="both",
                     help="which real-time runs (default both)")
+    mo.add_argument("--no-profile", action="store_true",
+                    help="leave out the profile of one control tick (the whole assembly once more, under cProfile)")
     mo.set_defaults(func=_motion)
     _add_detector(bs)
     _add_eval(bs)
@@ -205,7 +207,13 @@ def _motion(args: argparse.Namespace) -> int:
     from taskctl.assembly import load_run_config
     from taskctl.commands import checks
     from taskctl.evaluation.bench_motion import bench_kinematics
-    from taskctl.evaluation.bench_realtime import PARTS, RUNS, bench_realtime, markdown
+    from taskctl.evaluation.bench_realtime import (
+        PARTS,
+        RUNS,
+        bench_realtime,
+        markdown,
+        tick_profile,
+    )
     from taskctl.io import atomic_write_text, write_json
 
     checks.ints(seed=(args.seed, 0), n=(args.n, 1))
@@ -221,13 +229,20 @@ def _motion(args: argparse.Namespace) -> int:
     res["realtime"] = rt
     for r in rt["runs"]:
         split = ", ".join(f"{k} {r['wall_s_per_sim_s'][k]:.3f}" for k in PARTS)
+        load = ", ".join("n/a" if x is None else f"{x:.2f}" for x in r["load_avg_1min"])
         c.print(f"{r['name']}: {r['status']}, {r['realtime_factor']:.2f}x real time ({r['sim_time_s']:.2f} s simulated "
-                f"in {r['wall_time_s']:.2f} s; camera {r['camera']}, {r['frames']} frames); wall s per simulated s: "
-                f"{split}")
+                f"in {r['wall_time_s']:.2f} s; load {load}; camera {r['camera']}, {r['frames']} frames); physics "
+                f"alone {r['physics_floor_factor']:.2f}x, this run {r['of_physics_floor']:.2f} of it; Python "
+                f"{r['python_s_per_sim_s']:.3f} s per simulated s; wall s per simulated s: {split}")
+    prof = None
+    if not args.no_profile:
+        prof = res["tick_profile"] = tick_profile(args.config)
+        c.print(f"one control tick of {prof['config']} under cProfile ({prof['ticks']} ticks): " + "; ".join(
+            f"{r['seam'].strip()} {r['calls_per_tick']:.2f} calls {r['us_per_tick']:.0f} us" for r in prof["seams"]))
     if args.json:
         write_json(args.json, res)
     if args.markdown:
-        atomic_write_text(args.markdown, markdown(rt))
+        atomic_write_text(args.markdown, markdown(rt, prof))
     return 0
 
 

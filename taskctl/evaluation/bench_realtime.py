@@ -50,6 +50,17 @@ STREAM: dict[str, Any] = {"mode": "stream", "rate_hz": 10.0}
 PARTS = ("physics", "force_reflex", "rendering", "controller", "inference", "safety", "faults", "logging",
          "channel_sampler", "setup", "other")
 RUNS = ("grasp_return", "assembly")
+#: The parts that are not this project's Python (the simulator's C++ and its renderer).
+NOT_PYTHON = ("physics", "rendering")
+
+
+def _load() -> float | None:
+    """The 1-minute load average (None where the OS has none)."""
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+
+
+def _round(x: float | None, digits: int) -> float | None:
+    return None if x is None else round(x, digits)
 
 
 class _SystemSeams:
@@ -92,10 +103,12 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
     loaded = load_run_config(config, overrides)
     split = WallSplit()
     seams = _SystemSeams(split)
+    load0 = _load()
     with tempfile.TemporaryDirectory(prefix="taskctl-bench-") as tmp:
         cpu0 = time.process_time()
         summary = run_assembly(loaded, log_path=Path(tmp) / "ticks.jsonl", system_hook=seams, timing=split)
         cpu = time.process_time() - cpu0
+    load1 = _load()
     wall, sim = float(summary["wall_time_s"]), float(summary["sim_time_s"])
     own, w = split.seconds, seams.backend()
     render_in_step = w["render_s"] - seams.render_in_capture
@@ -112,6 +125,7 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
         "setup": own.get("setup", 0.0),
     }
     parts["other"] = wall - sum(parts.values())
+    python = sum(v for k, v in parts.items() if k not in NOT_PYTHON)
     cam = loaded.cfg.backend.get("camera", {})
     size = f"{cam.get('width', 320)}x{cam.get('height', 240)}"
     mode = cam.get("mode", "on_demand")
@@ -125,6 +139,18 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
         "sim_time_s": round(sim, 3),
         "wall_time_s": round(wall, 3),
         "realtime_factor": round(sim / wall, 3),
+        # the 1-minute load average of the machine when the run started and ended (2 cores: above
+        # about 0.5 other jobs share them, and every wall figure of the run is inflated)
+        "load_avg_1min": [_round(load0, 2), _round(load1, 2)],
+        # physics alone (pybullet's steps, this run's own): the factor if all else were free, and
+        # the share of it this run reached (realtime_factor / physics_floor_factor); both parts of
+        # the same run share its load, so the ratio moves far less than either factor
+        "physics_floor_factor": round(sim / max(parts["physics"], 1e-9), 3),
+        "of_physics_floor": round(parts["physics"] / wall, 3),
+        # what this project's Python costs per simulated second: every part but physics and
+        # rendering (setup included), and without setup (a longer run's figure)
+        "python_s_per_sim_s": round(python / sim, 4),
+        "python_s_per_sim_s_running": round((python - parts["setup"]) / sim, 4),
         # without configuring the cell and loading the models: the factor of a longer run
         "realtime_factor_running": round(sim / (wall - parts["setup"]), 3),
         # the process's CPU time (all threads, the run's preparation too): on a machine shared with
@@ -161,9 +187,10 @@ def bench_realtime(assembly: Path = DEFAULT_ASSEMBLY, grasp_return: Path = DEFAU
     return out
 
 
-def markdown(res: Mapping[str, Any]) -> str:
-    """The runs as a short markdown table: the real-time factors, and wall seconds per simulated
-    second by part; a line says how loaded the machine was."""
+def markdown(res: Mapping[str, Any], profile: Mapping[str, Any] | None = None) -> str:
+    """The runs as a short markdown table: the real-time factors with the load beside each, the
+    physics floor and the Python per simulated second, and wall seconds per simulated second by
+    part; then, with ``profile`` (:func:`tick_profile`), the seams of one control tick."""
     m = res["machine"]
     load = m.get("load_avg_1min_at_start")
     shared = load is not None and m.get("cpus") and load > 0.5
@@ -171,11 +198,87 @@ def markdown(res: Mapping[str, Any]) -> str:
             + (" (shared with other jobs: the times are inflated; x real time (CPU) divides by the "
                "process's own CPU time, which leaves out waiting for a core but not a core slowed by its "
                "neighbours)" if shared else "") if load is not None else f"{m.get('cpus')} CPUs")
-    head = ["run", "camera", "sim s", "wall s", "x real time", "x real time (CPU)", *PARTS]
+    head = ["run", "camera", "load (start, end)", "sim s", "wall s", "x real time", "x real time (CPU)",
+            "physics floor x", "of floor", "Python s / sim s", *PARTS]
     lines = [f"`taskctl bench motion`: {note}.", "", "Wall seconds per simulated second, by part:", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in res["runs"]:
         split = [f"{r['wall_s_per_sim_s'][k]:.3f}" for k in PARTS]
-        lines.append(f"| {r['name']} | {r['camera']} | {r['sim_time_s']:.2f} | {r['wall_time_s']:.2f} "
-                     f"| {r['realtime_factor']:.2f} | {r['realtime_factor_cpu']:.2f} | " + " | ".join(split) + " |")
+        loads = ", ".join("-" if x is None else f"{x:.2f}" for x in r.get("load_avg_1min", [None, None]))
+        lines.append(f"| {r['name']} | {r['camera']} | {loads} | {r['sim_time_s']:.2f} | {r['wall_time_s']:.2f} "
+                     f"| {r['realtime_factor']:.2f} | {r['realtime_factor_cpu']:.2f} | {r['physics_floor_factor']:.2f} "
+                     f"| {r['of_physics_floor']:.2f} | {r['python_s_per_sim_s']:.3f} | " + " | ".join(split) + " |")
+    if profile:
+        loads = ", ".join("-" if x is None else f"{x:.2f}" for x in profile["load_avg_1min"])
+        lines += ["", f"One control tick of `{profile['config']}` under cProfile ({profile['ticks']} ticks, load "
+                      f"{loads}; times include the profiler's cost, calls are exact):", "",
+                  "| seam | calls per tick | us per tick | us per call |", "|---|---|---|---|"]
+        lines += [f"| {r['seam'].strip()}{' (in the above)' if r['seam'].startswith(' ') else ''} "
+                  f"| {r['calls_per_tick']:.3f} | {r['us_per_tick']:.1f} | {r['us_per_call']:.2f} |"
+                  for r in profile["seams"]]
     return "\n".join(lines) + "\n"
+
+
+#: The seams of one control tick in :func:`tick_profile`: (label, file suffix, function name);
+#: a built-in's name is matched as a substring of cProfile's ``<built-in method ...>``.
+TICK_SEAMS: tuple[tuple[str, str, str], ...] = (
+    ("tree tick (all leaves)", "py_trees/behaviour.py", "tick_once"),
+    ("  IK solve", "taskctl/motion/kinematics.py", "ik"),
+    ("  FK", "taskctl/motion/kinematics.py", "fk"),
+    ("  Cartesian servo update", "taskctl/motion/servo.py", "update"),
+    ("  trajectory planning", "taskctl/motion/trajectory.py", "plan"),
+    ("safety check", "taskctl/safety.py", "check"),
+    ("  contact force (F/T read)", "taskctl/safety.py", "contact_force"),
+    ("  joint and workspace checks", "taskctl/safety.py", "_arm_violation"),
+    ("tick log (emit)", "taskctl/runner.py", "emit"),
+    ("  status changes", "taskctl/treelog.py", "status_changes"),
+    ("  blackboard changes", "taskctl/treelog.py", "blackboard_changes"),
+    ("  JSON line writes", "taskctl/treelog.py", "write"),
+    ("  channel sampler", "taskctl/channels.py", "sample"),
+    ("system step (control period)", "hw/pybullet/system.py", "_step"),
+    ("  physics step", "~", "pybullet.stepSimulation"),
+    ("  force reflex contact query", "hw/pybullet/system.py", "_watch_force"),
+    ("  motor commands", "hw/pybullet/system.py", "_apply_motors"),
+    ("wrist F/T read (any reader)", "hw/pybullet/sensors.py", "_read_raw"),
+    ("joint state read (any reader)", "hw/pybullet/system.py", "_joint_state"),
+    ("fault injector", "taskctl/faults.py", "observe"),
+)
+
+
+def tick_profile(config: Path = DEFAULT_ASSEMBLY) -> dict[str, Any]:
+    """One run of ``config`` (camera on demand) under cProfile: per control tick, the calls and the
+    profiled microseconds (own and callees) of each seam in :data:`TICK_SEAMS`.
+
+    The call counts are deterministic (the run repeats), so they compare across machines and
+    loads; the times are inflated by the profiler's own cost per call and by the machine's load
+    (recorded beside them): compare them with each other, not with the unprofiled parts."""
+    import cProfile
+    import pstats
+
+    loaded = load_run_config(config)
+    prof = cProfile.Profile()
+    load0 = _load()
+    with tempfile.TemporaryDirectory(prefix="taskctl-bench-") as tmp:
+        prof.enable()
+        try:
+            summary = run_assembly(loaded, log_path=Path(tmp) / "ticks.jsonl")
+        finally:
+            prof.disable()
+    stats: dict[tuple[str, int, str], tuple[int, int, float, float, Any]] = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+    sim = float(summary["sim_time_s"])
+    seams = []
+    for label, suffix, name in TICK_SEAMS:
+        calls, cum = 0, 0.0
+        for (file, _, func), (_, nc, _, ct, _) in stats.items():
+            builtin = file == "~"
+            hit = (builtin and name in func) if suffix == "~" else (
+                not builtin and file.replace("\\", "/").endswith(suffix) and func == name)
+            if hit:
+                calls, cum = calls + nc, cum + ct
+        seams.append((label, calls, cum))
+    ticks = max(1, seams[0][1])  # the root's tick_once: one per tree tick
+    rows = [{"seam": label, "calls_per_tick": round(calls / ticks, 3), "us_per_tick": round(cum / ticks * 1e6, 1),
+             "us_per_call": round(cum / max(calls, 1) * 1e6, 2)} for label, calls, cum in seams]
+    return {"config": str(config), "status": summary["status"], "sim_time_s": round(sim, 3),
+            "ticks": ticks,
+            "load_avg_1min": [_round(load0, 2), _round(_load(), 2)], "seams": rows}

@@ -45,8 +45,9 @@ def test_bench_insertion_meets_the_clearance_contract(tmp_path: Path, monkeypatc
 
 def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path: Path) -> None:
     out, md = tmp_path / "motion.json", tmp_path / "motion.md"
+    # --config: the tick profile runs this config (the short one here; the assembly by default)
     assert main(["bench", "motion", "--n", "30", "--runs", "grasp_return", "--json", str(out),
-                 "--markdown", str(md)]) == 0
+                 "--markdown", str(md), "--config", "configs/bench_grasp_return.yaml"]) == 0
     res = json.loads(out.read_text())
     assert res["fk_max_error_m"] < 1e-6
     assert res["ik_success_rate"] == 1.0
@@ -66,15 +67,32 @@ def test_bench_motion_reports_the_contract_and_where_the_wall_time_goes(tmp_path
         assert split["other"] > -1e-3 and split["inference"] == 0.0  # grasp + return runs no model
         assert r["realtime_factor_running"] > r["realtime_factor"]
         assert r["realtime_factor_cpu"] == pytest.approx(r["sim_time_s"] / r["cpu_time_s"], rel=1e-2)
+        # the load beside each figure; the physics floor and the Python share from the same run
+        assert len(r["load_avg_1min"]) == 2 and all(x >= 0 for x in r["load_avg_1min"])
+        assert r["physics_floor_factor"] == pytest.approx(1 / split["physics"], rel=0.02)
+        assert r["of_physics_floor"] == pytest.approx(r["realtime_factor"] / r["physics_floor_factor"], rel=0.02)
+        python = sum(v for k, v in split.items() if k not in ("physics", "rendering"))
+        assert r["python_s_per_sim_s"] == pytest.approx(python, rel=0.02, abs=1e-3)
     # the stream renders at 10 Hz whoever reads; grasp + return reads no frame, so on demand renders none
     assert stream["frames"] == pytest.approx(stream["sim_time_s"] * 10, abs=1.5) and stream["render_ms_per_frame"] > 0
     assert demand["frames"] == 0 and demand["wall_s"]["rendering"] == 0.0
     assert demand["outcome"] == stream["outcome"] and demand["sim_time_s"] == stream["sim_time_s"]  # same motion
     assert rt["on_demand_speedup"]["grasp_return"] == pytest.approx(
         demand["realtime_factor"] / stream["realtime_factor"], abs=1e-3)
+    # the profile of one control tick: exact call counts per tick at each seam
+    prof = res["tick_profile"]
+    assert prof["config"] == "configs/bench_grasp_return.yaml" and prof["status"] == "SUCCESS"
+    seams = {r["seam"].strip(): r for r in prof["seams"]}
+    assert prof["ticks"] == round(prof["sim_time_s"] / 0.004) + 1  # a tick per control period, and the last
+    assert seams["tree tick (all leaves)"]["calls_per_tick"] == 1.0
+    assert seams["safety check"]["calls_per_tick"] == pytest.approx(1.0, abs=2e-3)
+    # four 1 ms physics steps per 4 ms control period, a reflex query after each (the cell's settling steps too)
+    assert seams["force reflex contact query"]["calls_per_tick"] == pytest.approx(4.0, abs=0.01)
+    assert seams["physics step"]["calls_per_tick"] >= 4.0
+    assert all(r["us_per_tick"] > 0 for r in prof["seams"] if r["calls_per_tick"] > 0)
     table = md.read_text().splitlines()
-    assert table[0].startswith("`taskctl bench motion`: ") and table[4].startswith("| run | camera |")
-    assert len(table) == 8 and "grasp_return, on demand" in table[7]
+    assert table[0].startswith("`taskctl bench motion`: ") and table[4].startswith("| run | camera | load (start, end)")
+    assert "grasp_return, on demand" in table[7] and "| seam | calls per tick | us per tick | us per call |" in table
 
 
 def test_bench_insertion_without_a_grasp_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch,
