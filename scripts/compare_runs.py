@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 WALL_SUMMARY = {"wall_time_s", "provenance"}
-WALL_LOG = {"wall_time"}
+WALL_LOG = {"wall_time", "provenance"}  # provenance names the checkout (commit, dirty)
 
 
 def _strip(d: Any, drop: set[str]) -> Any:

@@ -97,8 +97,10 @@ class WristFT(ForceTorqueSensor, SeededNoise):
         s = self._sys
         react = p.getJointState(s.robot, s.hand_link, physicsClientId=s.cid)[2]
         # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);
-        # rotate it into world axes and flip it into "environment on the tool".
-        R = s.hand_pose()[:3, :3]
+        # rotate it into world axes and flip it into "environment on the tool". R is
+        # hand_pose()'s rotation, without building the 4x4 (this runs twice a control period).
+        quat = p.getLinkState(s.robot, s.hand_link, computeForwardKinematics=True, physicsClientId=s.cid)[5]
+        R = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
         f = -(R @ np.array(react[:3]))
         t = -(R @ np.array(react[3:]))
         if self._noise is not None:

@@ -64,6 +64,7 @@ class PandaKinematics:
         self.upper: NDArray[np.float64] = limits.upper.copy()
         self.data: pin.Data = self.model.createData()
         self._frame_ids: dict[str, int] = {}  # frames are only ever added, so a name keeps its id
+        self._fk_cache: dict[int, tuple[bytes, NDArray[np.float64]]] = {}  # frame id -> (q's bytes, X_WF)
         X = np.eye(4) if X_WB is None else np.asarray(X_WB, dtype=float)
         if X.shape != (4, 4) or not np.all(np.isfinite(X)):
             raise MotionError(f"X_WB must be a finite 4x4 pose, got shape {X.shape}")
@@ -94,6 +95,7 @@ class PandaKinematics:
         placement = P.placement * pin.SE3(X[:3, :3], X[:3, 3])
         fid = self.model.addFrame(pin.Frame(name, P.parentJoint, pid, placement, pin.FrameType.OP_FRAME))
         self.data = self.model.createData()
+        self._fk_cache.clear()
         return int(fid)
 
     # -- kinematics -----------------------------------------------------------------------
@@ -104,11 +106,23 @@ class PandaKinematics:
         return arr
 
     def fk(self, q: ArrayLike, frame: str = "panda_hand") -> NDArray[np.float64]:
-        """X_WF: pose of ``frame`` in the world (4x4)."""
+        """X_WF: pose of ``frame`` in the world (4x4), a new array each call.
+
+        The last pose of each frame is kept with the joint angles it was computed for: the
+        same angles (bit for bit) give a copy of it, not a new Pinocchio call. In a control
+        loop the safety monitor, the tick log's channels and the behaviours all ask for the
+        tool pose of the same measured joints between two steps."""
         fid = self.frame_id(frame)
-        pin.forwardKinematics(self.model, self.data, self._q(q))
+        arr = np.asarray(q, dtype=float)
+        key = arr.tobytes()
+        hit = self._fk_cache.get(fid)
+        if hit is not None and hit[0] == key and arr.shape == (self.dof,):
+            return hit[1].copy()
+        pin.forwardKinematics(self.model, self.data, self._q(arr))
         pin.updateFramePlacement(self.model, self.data, fid)
-        return self.X_WB @ self.data.oMf[fid].homogeneous
+        X = self.X_WB @ self.data.oMf[fid].homogeneous
+        self._fk_cache[fid] = (key, X.copy())
+        return X
 
     def jacobian(self, q: ArrayLike, frame: str = "panda_hand", reference: Reference = "world_aligned") -> NDArray[np.float64]:
         """(6, 7) frame Jacobian, rows [linear; angular].

@@ -192,3 +192,28 @@ def test_fk_returns_the_callers_copy_and_follows_q_and_the_frame() -> None:
     kin.add_frame("tcp_test", "panda_hand", make_pose([0, 0, 0.1]))
     tcp = kin.fk(q2, "tcp_test")
     assert tcp[:3, 3] == pytest.approx(kin.fk(q2)[:3, 3] + kin.fk(q2)[:3, 2] * 0.1)
+
+
+def test_fk_cache_gives_the_computed_pose_and_never_a_stale_or_shared_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    kin = PandaKinematics()
+    q = np.array(Q_READY)
+    first = kin.fk(q, "panda_hand")
+    calls: list[int] = []
+    real = pin.forwardKinematics
+    monkeypatch.setattr(pin, "forwardKinematics", lambda *a: (calls.append(1), real(*a))[1])
+    again = kin.fk(q.copy(), "panda_hand")  # the same angles: no new Pinocchio call, an equal new array
+    assert not calls and np.array_equal(again, first) and again is not first
+    again[0, 3] += 1.0  # a caller writing into its pose does not reach the cache
+    assert np.array_equal(kin.fk(q, "panda_hand"), first)
+    q2 = q.copy()
+    q2[3] += 1e-12  # any change of the angles is computed anew
+    assert not np.array_equal(kin.fk(q2, "panda_hand"), first) and len(calls) == 1
+    kin.fk(q2, "panda_link8")  # each frame keeps its own
+    assert len(calls) == 2
+    kin.add_frame("cached_tool", "panda_hand", np.eye(4))  # a new frame clears the cache
+    kin.fk(q2, "panda_hand")
+    assert len(calls) == 3
+    with pytest.raises(MotionError):  # a bad q is refused, also after a good one was cached
+        kin.fk(np.full(7, np.nan))
+    with pytest.raises(MotionError):
+        kin.fk(q.reshape(7, 1))
