@@ -184,8 +184,20 @@ def _faults(args: argparse.Namespace) -> int:
 # -- taskctl eval paper -----------------------------------------------------------------------------
 
 
+def sized(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill the sizes not given on the command line: the paper's (PaperArgs), or with --quick
+    :data:`~taskctl.evaluation.paper.tasks.QUICK`'s."""
+    from taskctl.evaluation.paper.tasks import QUICK, PaperArgs
+
+    base = QUICK if args.quick else {k: getattr(PaperArgs, k) for k in QUICK}
+    for k, v in base.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    return args
+
+
 def _add_paper(sub: Any) -> None:
-    from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
+    from taskctl.evaluation.paper.tasks import METHODS, QUICK, QUICK_WORKERS, PaperArgs
     from taskctl.evaluation.perturbations import PERTURBATIONS
 
     p = sub.add_parser("paper", help="the paper's experiments: all methods from the same starts, the whole pipeline",
@@ -197,7 +209,13 @@ def _add_paper(sub: Any) -> None:
                                    "stage, and optionally the same under perturbations. Resumable "
                                    "(DIR/trials.jsonl); writes DIR/results.json, DIR/report.md and PNG figures.")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--starts", type=int, default=100, help="random starts per method (default 100, the paper's)")
+    p.add_argument("--starts", type=int, default=None,
+                   help=f"random starts per method (default 100, the paper's; --quick: {QUICK['starts']})")
+    p.add_argument("--quick", action="store_true",
+                   help=f"the same rows on fewer starts and whole runs, for a check of a change: {QUICK['starts']} "
+                        f"starts per row, {QUICK['pipeline_seeds']} pipeline runs, {QUICK['perturb_starts']} starts "
+                        f"per perturbation (about 4 min with --workers {QUICK_WORKERS} on an idle 2-core machine); "
+                        "--starts, --pipeline-seeds and --perturb-starts still win")
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, the trial seeds and the pipeline seeds")
     p.add_argument("--workers", type=int, default=1,
                    help="worker processes (local) or CPUs of a local Ray instance (not used with --address)")
@@ -207,7 +225,7 @@ def _add_paper(sub: Any) -> None:
                    help="with --backend ray: the cluster (HOST:PORT, or auto: $RAY_ADDRESS or the one `ray start` "
                         "started here); default: start a local instance of --workers CPUs")
     p.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(METHODS))
-    p.add_argument("--pipeline-seeds", type=int, default=20, help="whole-pipeline runs (0: none)")
+    p.add_argument("--pipeline-seeds", type=int, default=None, help="whole-pipeline runs (0: none; default 20)")
     p.add_argument("--pipeline-config", default=PaperArgs.pipeline_config)
     p.add_argument("--pipeline-policy", default=None,
                    help="Align policy for the pipeline (default: the one the task file's Align node names)")
@@ -216,7 +234,8 @@ def _add_paper(sub: Any) -> None:
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
     p.add_argument("--perturb", action="append", default=[], metavar="NAME=VALUE",
                    help="repeatable; one of: " + "; ".join(f"{k}: {v}" for k, v in PERTURBATIONS.items()))
-    p.add_argument("--perturb-starts", type=int, default=30, help="starts per method under each perturbation")
+    p.add_argument("--perturb-starts", type=int, default=None,
+                   help="starts per method under each perturbation (default 30)")
     p.add_argument("--no-policy-only", dest="policy_only", action="store_false",
                    help="leave out the policy-only rows (each policy's offsets alone, the paper's system)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="Align.KEY=VALUE",
@@ -237,6 +256,7 @@ def _paper(args: argparse.Namespace) -> int:
     from taskctl.evaluation.perturbations import parse_perturbation
     from taskctl.io import output_lock
 
+    sized(args)
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0), workers=(args.workers, 1),
                 pipeline_seeds=(args.pipeline_seeds, 0), perturb_starts=(args.perturb_starts, 1),
                 max_trials=(args.max_trials, 0))

@@ -465,3 +465,50 @@ def test_the_report_names_the_rows_run_with_the_revisit_rule_and_its_count() -> 
     words = revisit_words({"methods": rows})
     assert words is not None and "Feeling DQN, policy only: 61 steps in 21 trials" in words and "PPO" not in words
     assert revisit_words({"methods": {"ppo_touch": rows["ppo_touch"]}}) is None
+
+
+def test_quick_is_every_row_on_fewer_starts_and_fits_its_budget(tmp_path: Path) -> None:
+    """`eval paper --quick`'s sizes, its rows against the default's, and its wall time projected
+    from the committed full run's per-run wall times (nothing is run)."""
+    from taskctl.cli import build_parser
+    from taskctl.commands.eval import sized
+    from taskctl.evaluation.paper.runner import planned_tasks
+    from taskctl.evaluation.paper.tasks import PARENT, QUICK, QUICK_BUDGET_S, QUICK_WORKERS
+
+    parse = build_parser().parse_args
+    quick = sized(parse(["eval", "paper", "--quick", "--out", str(tmp_path)]))
+    full = sized(parse(["eval", "paper", "--out", str(tmp_path)]))
+    assert (quick.starts, quick.pipeline_seeds, quick.perturb_starts) == (15, 4, 6) == tuple(QUICK.values())
+    assert (full.starts, full.pipeline_seeds, full.perturb_starts) == (100, 20, 30)  # the paper's default stays
+    given = sized(parse(["eval", "paper", "--quick", "--starts", "3", "--out", str(tmp_path)]))
+    assert (given.starts, given.pipeline_seeds) == (3, 4)  # a size on the command line wins
+    assert quick.methods == full.methods
+
+    def args(ns: Any) -> PaperArgs:
+        return PaperArgs(starts=ns.starts, pipeline_seeds=ns.pipeline_seeds, perturb_starts=ns.perturb_starts)
+
+    q_tasks, f_tasks = planned_tasks(args(quick)), planned_tasks(args(full))
+    rows = {t["method"] for t in f_tasks}
+    assert {t["method"] for t in q_tasks} == rows and "pipeline" in rows and "spiral" in rows
+    per_row: dict[str, int] = {}
+    for t in q_tasks:
+        per_row[t["method"]] = per_row.get(t["method"], 0) + 1
+    assert per_row.pop("pipeline") == 4 and set(per_row.values()) == {15}
+    # the same starts as the full run's first ones: a quick row is the full row's beginning
+    first = {(t["method"], t["index"]): t["start_mm"] for t in f_tasks if t["kind"] == "trial"}
+    assert all(first[(t["method"], t["index"])] == t["start_mm"] for t in q_tasks if t["kind"] == "trial")
+    # projected wall time: each run's measured wall time in the committed 100-start run (a
+    # fine-tune's row priced as its parent's), shared by the workers, plus their start-up
+    log = Path("docs/results/realistic/trials.jsonl")
+    wall = {(r["method"], r["index"]): float(r["result"]["wall_s"])
+            for r in (json.loads(line) for line in log.read_text().splitlines()[1:] if line.strip())}
+
+    def priced(t: dict[str, Any]) -> float:
+        row = t["method"]
+        for ft, parent in PARENT.items():
+            row = row.replace(ft, parent)
+        return wall[(row, t["index"])]
+
+    startup_s = 30.0  # an allowance per worker: spawn, imports, the models and the cell
+    projected = sum(priced(t) for t in q_tasks) / QUICK_WORKERS + startup_s
+    assert projected <= QUICK_BUDGET_S * 0.9, projected  # a margin for the longest run at the end

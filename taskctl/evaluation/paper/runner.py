@@ -88,6 +88,15 @@ def _run_missing(todo: list[dict[str, Any]], records: dict[RecordKey, dict[str, 
             bar.update(1)
 
 
+def planned_tasks(args: PaperArgs, available: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    """Every run ``args`` asks for, as :func:`run_paper` runs them: the rows of the methods whose
+    weights exist (``available``, default: looked up), but a fine-tune equal to its parent."""
+    if available is None:
+        available = _availability(args.methods)[0]
+    kept = kept_parent(available)
+    return build_tasks(args, {m: pid for m, pid in available.items() if m not in kept})
+
+
 def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: str = "local",
               ray_address: str | None = None, fresh: bool = False, max_trials: int | None = None,
               progress: bool = True, figures: bool = True) -> dict[str, Any]:
@@ -99,7 +108,7 @@ def run_paper(args: PaperArgs, out: str | Path, *, workers: int = 1, backend: st
     available, unavailable = _availability(args.methods)
     kept = kept_parent(available)  # a fine-tune equal to its parent: no rows of its own
     done = open_log(log_path, args.header(), fresh)
-    tasks = build_tasks(args, {m: pid for m, pid in available.items() if m not in kept})
+    tasks = planned_tasks(args, available)
     wanted = {record_key(t): t for t in tasks}
     records = {k: r for k, r in done.items() if k in wanted and _same_run(r, wanted[k])}
     todo = [t for t in tasks if record_key(t) not in records]
