@@ -88,12 +88,27 @@ class WristFT(ForceTorqueSensor, SeededNoise):
         self._sys = system
         self._noise = FtNoise(system.cfg.realism, np.random.default_rng([system.cfg.scene.seed, 29])) \
             if system.world == "realistic" else None
+        # the last reading and the (state generation, noise draw) it was taken at: the monitor, the
+        # behaviours and the log's channels read the sensor between the same two physics steps
+        self._last: tuple[tuple[int, int], Wrench] | None = None
+        self._noise_epoch = 0
 
     def _seed_noise(self, seed: int | Sequence[int]) -> None:
         if self._noise is not None:
             self._noise = FtNoise(self._noise.cfg, np.random.default_rng(seed))
+            self._noise_epoch += 1
 
     def _read_raw(self) -> Wrench:
+        key = (self._sys._gen, self._noise_epoch)
+        last = self._last
+        if last is None or last[0] != key:
+            last = self._last = (key, self._read_physics())
+        w = last[1]
+        return Wrench(force=w.force.copy(), torque=w.torque.copy(), frame=w.frame, stamp=w.stamp)
+
+    def _read_physics(self) -> Wrench:
+        """The joint reaction at the hand in world axes, with the sensor's noise at this time stamp
+        (one draw per time stamp: :class:`~hw.pybullet.world.FtNoise`)."""
         s = self._sys
         react = p.getJointState(s.robot, s.hand_link, physicsClientId=s.cid)[2]
         # The reaction is expressed in the hand joint frame (= link8 frame, hand-aligned);

@@ -138,6 +138,11 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         self.cfg = cfg
         self.cid = -1
         self._time = 0.0
+        #: bumped whenever pybullet's state may have changed (a physics step, a joint reset, a
+        #: restored snapshot): readings taken at the same generation are the same, so the joint
+        #: state and the wrist F/T reading are read from pybullet once per generation
+        self._gen = 0
+        self._js_cache: tuple[int, JointState] | None = None
         #: wall seconds spent in pybullet's physics steps, the force reflex's contact queries and
         #: the renderer, and their counts: where a run's wall time goes (``taskctl bench motion``)
         self.wall: dict[str, float] = {"physics_s": 0.0, "steps": 0, "reflex_s": 0.0, "render_s": 0.0, "frames": 0}
@@ -211,6 +216,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             p.stepSimulation(physicsClientId=cid)
         p.changeDynamics(self.cell.gear, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=cid)
         self._time = 0.0
+        self._gen += 1
         self._stage = Stage(cid, self.cell, self.scene, self.gear_spec)
 
     def _on_deactivate(self) -> None:
@@ -244,6 +250,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             self._apply_motors()
             p.stepSimulation(physicsClientId=self.cid)
             self._time += dt
+            self._gen += 1
             self._update_grasp()
             if self._reflex is not None:
                 r0 = time.perf_counter()
@@ -390,6 +397,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
         if (snap["_grasp_cid"] is None) != (self._grasp_cid is None):
             raise HardwareError("restore_state: the grasp constraint differs from the snapshot's")
         p.restoreState(snap["_bullet"], physicsClientId=self.cid)
+        self._gen += 1
         for k in self._SNAPSHOT_FIELDS:
             v = snap[k]
             setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
@@ -398,8 +406,14 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
 
     # -- sensing -------------------------------------------------------------------------
     def _joint_state(self) -> JointState:
-        s = p.getJointStates(self.robot, self.arm_joints, physicsClientId=self.cid)
-        return JointState(np.array([x[0] for x in s]), np.array([x[1] for x in s]), self._time)
+        """The arm's joints, read from pybullet once per state generation (each caller gets its own arrays)."""
+        c = self._js_cache
+        if c is None or c[0] != self._gen:
+            s = p.getJointStates(self.robot, self.arm_joints, physicsClientId=self.cid)
+            c = self._js_cache = (self._gen, JointState(np.array([x[0] for x in s]), np.array([x[1] for x in s]),
+                                                        self._time))
+        js = c[1]
+        return JointState(js.position.copy(), js.velocity.copy(), js.stamp)
 
     def hand_pose(self) -> NDArray[np.float64]:
         ls = p.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True, physicsClientId=self.cid)
@@ -418,6 +432,7 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
             raise HardwareError(f"set_arm: expected {len(self.arm_joints)} joint angles, got shape {q.shape}")
         for j, v in zip(self.arm_joints, q, strict=True):
             p.resetJointState(self.robot, j, float(v), physicsClientId=self.cid)
+        self._gen += 1
 
     def _place_held_part(self, X_WT: NDArray[np.float64]) -> None:
         self._stage.place_held_part(X_WT)

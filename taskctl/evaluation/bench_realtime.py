@@ -242,6 +242,10 @@ TICK_SEAMS: tuple[tuple[str, str, str], ...] = (
     ("wrist F/T read (any reader)", "hw/pybullet/sensors.py", "_read_raw"),
     ("joint state read (any reader)", "hw/pybullet/system.py", "_joint_state"),
     ("fault injector", "taskctl/faults.py", "observe"),
+    ("pybullet joint state queries", "~", "pybullet.getJointStates"),
+    ("pybullet single joint queries", "~", "pybullet.getJointState>"),
+    ("pybullet link state queries", "~", "pybullet.getLinkState"),
+    ("pybullet contact queries", "~", "pybullet.getContactPoints"),
 )
 
 

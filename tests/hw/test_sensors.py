@@ -213,3 +213,37 @@ def test_readings_are_the_callers_copies_and_follow_every_step_and_jump(system: 
     system.set_arm(q0)
     system.step()
     assert system.arm.read().position == pytest.approx(q0, abs=1e-3)
+
+
+def test_readings_between_two_steps_are_read_once_and_never_stale() -> None:
+    """The joint state and the wrist reading are taken from pybullet once per state generation
+    (the monitor, the behaviours and the log read them between the same two steps): the same
+    values, each caller its own arrays; a step, a joint reset, a restored snapshot or a re-seeded
+    noise gives a fresh reading."""
+    s = PybulletSystem(BackendConfig(scene=SceneConfig(seed=4)))  # realistic: noisy F/T
+    s.configure()
+    s.activate()
+    try:
+        s.arm.hold()
+        s.step()
+        a, b = s.ft.read_raw(), s.ft.read_raw()
+        assert np.array_equal(a.force, b.force) and a.force is not b.force and a.stamp == b.stamp
+        a.force[0] += 5.0  # a reader's copy
+        assert np.array_equal(s.ft.read_raw().force, b.force)
+        snap = s.save_state()
+        q_snap = s.arm.read().position
+        s.arm.hold()
+        s.step()
+        c = s.ft.read_raw()
+        assert c.stamp > b.stamp and not np.array_equal(c.force, b.force)  # a new step, a new noise draw
+        q = q_snap.copy()
+        q[0] += 0.05
+        s.set_arm(q)
+        assert s.arm.read().position == pytest.approx(q)
+        s.restore_state(snap)
+        assert np.array_equal(s.arm.read().position, q_snap) and s.ft.read_raw().stamp == b.stamp
+        before = s.ft.read_raw()
+        s.redraw(11)  # another noise seed at the same time stamp: another draw
+        assert not np.array_equal(s.ft.read_raw().force, before.force)
+    finally:
+        s.shutdown()
