@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml Makefile
 	python3 -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q torch==2.13.0
-	$(VENV)/bin/pip install -q -e '.[dev,ray]'  # ray: the Ray backend's test runs on a local 2-node cluster
+	$(VENV)/bin/pip install -q -e '.[dev,ray,franka]'  # ray: the Ray backend's test runs on a local 2-node cluster; franka: hw/franka against franky-sim
 	touch $(STAMP)
 
 run: $(STAMP)

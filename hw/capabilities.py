@@ -17,6 +17,7 @@ capability            on       what it gives
 :class:`DomainRandomisation` system  random looks and clutter (synthetic training images)
 :class:`SimTiming`    system   wall time spent in physics and rendering
 :class:`ForceReflex`  system   hold the arm within one physics step when the wrist force passes a limit
+:class:`CollisionLimits` system  the robot's own collision thresholds from the run's safety limits (libfranka)
 :class:`TrueMount`    camera   render from a mount other than the nominal ``X_HC`` (calibration error)
 :class:`SeededNoise`  camera   re-seed the image noise (per trial)
 ===================== ======== ===========================================================
@@ -248,6 +249,24 @@ class ForceReflex(Capability):
 
     @abstractmethod
     def _force_reflex(self) -> ReflexReading: ...
+
+
+class CollisionLimits(Capability):
+    """The robot's own collision reflex thresholds, set from the run's safety limits (a real Franka's).
+
+    The run calls :meth:`set_collision_limits` once, configured and before activation; the
+    robot then stops itself (a reflex) when the estimated contact force passes ``force``.
+    """
+
+    @requires(*READ)
+    def set_collision_limits(self, force: float) -> None:
+        """Cartesian force threshold ``force`` (N); the joint and Cartesian torque ones are the backend's."""
+        if not (np.isfinite(force) and force > 0):
+            raise HardwareError(f"set_collision_limits: the force must be > 0 N, got {force!r}")
+        self._set_collision_limits(float(force))
+
+    @abstractmethod
+    def _set_collision_limits(self, force: float) -> None: ...
 
 
 class TrueMount(Capability):

@@ -225,6 +225,8 @@ class Arm(Device):
 
     joint_names: tuple[str, ...]
     limits: JointLimits
+    #: which arm this is, a name of :data:`hw.robots.ROBOTS` (the motion layer's kinematics follow it)
+    robot: str = "panda"
 
     @property
     def dof(self) -> int:

@@ -21,7 +21,7 @@ from taskctl.errors import ConfigError
 Factory = Callable[[Mapping[str, Any], str], RobotSystem]
 _FACTORIES: dict[str, Factory] = {}
 #: Built-in backends, imported on first use so that importing hw stays light.
-_BUILTIN = {"pybullet": "hw.pybullet", "kinematic": "hw.kinematic"}
+_BUILTIN = {"pybullet": "hw.pybullet", "kinematic": "hw.kinematic", "franka": "hw.franka"}
 
 
 def register(name: str) -> Callable[[Factory], Factory]:

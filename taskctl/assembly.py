@@ -31,7 +31,7 @@ import numpy as np
 import py_trees
 
 from hw import registry
-from hw.capabilities import CellImperfections
+from hw.capabilities import CellImperfections, CollisionLimits
 from hw.interface import State
 from taskctl import config, faults, keys, signals
 from taskctl.config import nonnegative, positive
@@ -201,6 +201,8 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
     try:
         with timing.part("setup") if timing is not None else nullcontext():
             system.configure()
+            if isinstance(system, CollisionLimits):  # the robot's own reflex at the run's force limit
+                system.set_collision_limits(cfg.safety.force_limit)
             system.activate()
         if system_hook is not None:
             system_hook(system)

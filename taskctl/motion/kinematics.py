@@ -1,14 +1,16 @@
-"""Franka Panda kinematics with Pinocchio: FK, frame Jacobians, tool frames and IK.
+"""Franka arm kinematics with Pinocchio: FK, frame Jacobians, tool frames and IK.
 
-The Pinocchio model is built once from the URDF and reduced to the 7 arm joints (the
-fingers are locked at zero); it holds the Panda's published joint limits
-(:func:`hw.panda.limits`). Every pose in and out is in the world frame W:
+The Pinocchio model is built once from the robot description's URDF (:mod:`hw.robots`: the
+Panda by default, or the FR3) and reduced to the 7 arm joints (the fingers are locked at
+zero); it holds that robot's published joint limits. Frame names default to the
+description's hand link (``panda_hand``, ``fr3_hand``). Every pose in and out is in the world frame W:
 ``X_WF = X_WB @ X_BF`` with ``X_WB`` the robot base (``panda_link0``) in the world. ``q`` is
 the 7-vector of arm joint angles (rad).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -17,7 +19,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from hw import panda
+from hw import robots
 from taskctl.errors import MotionError
 from taskctl.motion.se3 import inverse
 
@@ -49,15 +51,19 @@ class PandaKinematics:
     #: damping = 1e-4 + DAMPING_GAIN * |e|^2 (see :meth:`ik`)
     DAMPING_GAIN = 0.3
 
-    def __init__(self, X_WB: ArrayLike | None = None, urdf_path: str | None = None) -> None:
-        path = urdf_path or panda.urdf_path()
+    def __init__(self, X_WB: ArrayLike | None = None, urdf_path: str | None = None,
+                 robot: robots.RobotDescription = robots.PANDA) -> None:
+        path = urdf_path or robot.urdf_path()
         full = pin.buildModelFromUrdf(path)
-        locked = [full.getJointId(name) for name in panda.FINGER_JOINTS]
+        locked = [full.getJointId(name) for name in robot.finger_joints]
         self.model: pin.Model = pin.buildReducedModel(full, locked, pin.neutral(full))
         names = tuple(self.model.names[1:])
-        if names != panda.ARM_JOINTS:
-            raise MotionError(f"{path}: expected arm joints {panda.ARM_JOINTS}, the reduced model has {names}")
-        limits = panda.limits(path)
+        if names != robot.arm_joints:
+            raise MotionError(f"{path}: expected arm joints {robot.arm_joints}, the reduced model has {names}")
+        self.robot = robot
+        #: the hand flange frame (the description's hand link): the default frame of every call
+        self.hand = robot.hand_link
+        limits = robot.limits() if urdf_path is None else dataclasses.replace(robot, _urdf=lambda: path).limits()
         self.model.lowerPositionLimit = limits.lower.copy()
         self.model.upperPositionLimit = limits.upper.copy()
         self.lower: NDArray[np.float64] = limits.lower.copy()
@@ -72,7 +78,9 @@ class PandaKinematics:
         self._R_WB = X[:3, :3].copy()
 
     # -- frames ---------------------------------------------------------------------------
-    def frame_id(self, frame: str) -> int:
+    def frame_id(self, frame: str | None) -> int:
+        """The id of ``frame`` (None: the hand flange, :attr:`hand`)."""
+        frame = self.hand if frame is None else frame
         fid = self._frame_ids.get(frame)  # every FK, Jacobian and IK call asks: looked up once per name
         if fid is None:
             if not self.model.existFrame(frame):
@@ -82,7 +90,7 @@ class PandaKinematics:
             fid = self._frame_ids[frame] = int(self.model.getFrameId(frame))
         return fid
 
-    def add_frame(self, name: str, parent: str = "panda_hand", X_PF: ArrayLike | None = None) -> int:
+    def add_frame(self, name: str, parent: str | None = None, X_PF: ArrayLike | None = None) -> int:
         """Add a tool frame F rigidly attached to frame ``parent`` at ``X_PF`` (e.g. a held gear's centre)."""
         if self.model.existFrame(name):
             raise MotionError(f"frame {name!r} already exists; pick another name")
@@ -103,14 +111,14 @@ class PandaKinematics:
             raise MotionError(f"q must be a finite {self.dof}-vector (rad), got {np.asarray(q).shape}")
         return arr
 
-    def fk(self, q: ArrayLike, frame: str = "panda_hand") -> NDArray[np.float64]:
+    def fk(self, q: ArrayLike, frame: str | None = None) -> NDArray[np.float64]:
         """X_WF: pose of ``frame`` in the world (4x4)."""
         fid = self.frame_id(frame)
         pin.forwardKinematics(self.model, self.data, self._q(q))
         pin.updateFramePlacement(self.model, self.data, fid)
         return self.X_WB @ self.data.oMf[fid].homogeneous
 
-    def jacobian(self, q: ArrayLike, frame: str = "panda_hand", reference: Reference = "world_aligned") -> NDArray[np.float64]:
+    def jacobian(self, q: ArrayLike, frame: str | None = None, reference: Reference = "world_aligned") -> NDArray[np.float64]:
         """(6, 7) frame Jacobian, rows [linear; angular].
 
         ``world_aligned``: Pinocchio's ``LOCAL_WORLD_ALIGNED`` (velocity of the frame origin,
@@ -132,7 +140,7 @@ class PandaKinematics:
         self,
         X_WT: ArrayLike,
         q_seed: ArrayLike,
-        frame: str = "panda_hand",
+        frame: str | None = None,
         *,
         tol_pos: float = 1e-5,
         tol_rot: float = 1e-4,

@@ -1,8 +1,9 @@
 """The arm as the behaviours see it: a RobotSystem plus shared kinematics and limits.
 
 One :class:`RobotMotion` is built per run and handed to every behaviour's ``setup`` as
-``robot=``. It owns the Pinocchio model (with the tool frame ``tcp``: the held gear's
-bottom-face centre at the nominal grasp), the Panda's limits scaled by ``speed_scale``, and
+``robot=``. It owns the Pinocchio model of the robot the adapter drives (``system.arm.robot``, a
+description of :mod:`hw.robots`: the Panda or the FR3), with the tool frame ``tcp`` (the held
+gear's bottom-face centre at the nominal grasp), the arm's limits scaled by ``speed_scale``, and
 plans joint and straight-line moves from the measured joint state. Behaviours then follow
 the references one control cycle per tick.
 """
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hw import panda
+from hw import panda, robots
 from hw.interface import ReturnType, RobotSystem
 from taskctl.config import positive
 from taskctl.errors import HardwareError, MotionError
@@ -27,7 +28,7 @@ from taskctl.motion.trajectory import CartesianLine, JointTrajectory
 
 Vec = NDArray[np.float64]
 TCP = "tcp"
-#: Ready pose, gripper down (rad); the IK posture.
+#: The Panda's ready pose, gripper down (rad); a run's IK posture is its robot's (RobotMotion.q_ready).
 Q_READY = np.array(panda.Q_READY)
 
 
@@ -59,10 +60,13 @@ class RobotMotion:
     def __init__(self, system: RobotSystem, cfg: MotionConfig | None = None) -> None:
         self.system = system
         self.cfg = cfg or MotionConfig()
-        self.kin = PandaKinematics()
+        self.description = robots.get(system.arm.robot)
+        self.kin = PandaKinematics(robot=self.description)
+        #: the IK posture (rad): the robot's ready pose
+        self.q_ready = np.array(self.description.q_ready)
         X_HT = np.eye(4)
         X_HT[2, 3] = self.cfg.tcp_offset
-        self.kin.add_frame(TCP, "panda_hand", X_HT)
+        self.kin.add_frame(TCP, self.kin.hand, X_HT)
         self.limits = scaled(system.arm.limits, self.cfg.speed_scale)
         self.dt = system.control_period
 
@@ -74,14 +78,14 @@ class RobotMotion:
         return self.kin.fk(self.q() if q is None else q, TCP)
 
     def hand_pose(self, q: Vec | None = None) -> Vec:
-        return self.kin.fk(self.q() if q is None else q, "panda_hand")
+        return self.kin.fk(self.q() if q is None else q, self.kin.hand)
 
     # -- planning -------------------------------------------------------------------------
     def solve(self, X_WT: Vec, seed: Vec | None = None, frame: str = TCP) -> Vec:
         seed = self.q() if seed is None else seed
-        res = self.kin.ik(X_WT, seed, frame, q_posture=Q_READY)
+        res = self.kin.ik(X_WT, seed, frame, q_posture=self.q_ready)
         if not res.success:
-            res = self.kin.ik(X_WT, Q_READY, frame)
+            res = self.kin.ik(X_WT, self.q_ready, frame)
         if not res.success:
             raise MotionError(
                 f"unreachable pose: tool at {np.round(X_WT[:3, 3], 4).tolist()} m "

@@ -241,7 +241,7 @@ class CartesianLine:
         X_WT_goal: ArrayLike,
         limits: JointLimits,
         *,
-        frame: str = "panda_hand",
+        frame: str | None = None,
         max_lin_speed: float = 0.1,
         max_lin_acc: float = 0.5,
         max_lin_jerk: float = 5.0,
@@ -250,7 +250,8 @@ class CartesianLine:
         max_ang_jerk: float = 25.0,
         dt: float = 0.004,
     ) -> CartesianLine:
-        """Plan the straight move of ``frame`` from its pose at q0 to ``X_WT_goal`` (world)."""
+        """Plan the straight move of ``frame`` (default the hand) from its pose at q0 to ``X_WT_goal`` (world)."""
+        frame = kin.hand if frame is None else frame
         n = _check_limits(limits)
         q_start = _vector("q0", q0, n)
         _check_position("q0", q_start, limits)

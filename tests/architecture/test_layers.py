@@ -36,7 +36,9 @@ BACKEND_IMPORTERS = ("hw.registry",
                      # points and geometry, as its tests do
                      "taskctl.evaluation.bench_insertion", "taskctl.evaluation.insertion_trials",
                      "taskctl.evaluation.bench_capture")
-BACKENDS = ("hw.pybullet", "hw.kinematic")
+BACKENDS = ("hw.pybullet", "hw.kinematic", "hw.franka")
+#: Third-party driver stacks only their backend package imports (an optional extra).
+DRIVER_IMPORTS = {"franky": "hw.franka", "franky_sim": "hw.franka"}
 LAZY_OK = ("taskctl.commands", "taskctl.cli")
 
 
@@ -119,6 +121,26 @@ def test_imports_point_down(module: str) -> None:
         if any(_within(target, b) for b in BACKENDS) and not any(_within(module, b) for b in BACKENDS) \
                 and module not in BACKEND_IMPORTERS:
             bad.append(f"{where} imports the backend {target} (only hw.registry may)")
+    assert not bad, "\n".join(bad)
+
+
+def _third_party(path: Path) -> list[tuple[str, int]]:
+    tree = ast.parse(path.read_text(), str(path))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(a.name.split(".")[0], node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            found.append((node.module.split(".")[0], node.lineno))
+    return found
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_driver_stacks_stay_in_their_backend(module: str) -> None:
+    """franky / franky_sim (the ``franka`` extra) are imported by hw.franka alone."""
+    bad = [f"{MODULES[module].relative_to(ROOT)}:{line} imports {name} (only {owner} may)"
+           for name, line in _third_party(MODULES[module])
+           for owner in [DRIVER_IMPORTS.get(name)] if owner is not None and not _within(module, owner)]
     assert not bad, "\n".join(bad)
 
 

@@ -1,0 +1,194 @@
+"""franky-sim in this process: the MuJoCo FR3 and the gear cell behind the libfranka protocol.
+
+The server binds 127.0.0.1 only: its TCP command ports (1337 robot, 1338 gripper) are bound
+there by franky-sim, and its UDP state sockets, which franky-sim 1.0.4 binds on 0.0.0.0, are
+bound on 127.0.0.1 here (:class:`_LoopbackUDP`). Its 1 kHz loop runs in one daemon thread of
+this process (so a crash or a signal that ends the process leaves nothing behind), paced to
+the wall clock times ``realtime_factor`` (a tick every 1 ms / factor at most; on a loaded
+machine it runs slower, and the adapter's clock is the robot's, so nothing depends on the
+pace). The physics step, the command processing and the state broadcast of one tick hold
+:attr:`SimServer.lock`; the simulated sensors read the MuJoCo data under it.
+
+Per tick it records what a real robot's controller would count: the wall time of the tick,
+and whether a command packet of the running motion arrived for it (a real Franka counts a
+missing packet against ``control_command_success_rate`` and stops with
+``communication_constraints_violation`` when too many are missed; franky-sim reports a
+success rate of 1 and never stops, so the counts here are the measurement).
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hw.franka import scene as cell
+from taskctl.errors import HardwareError
+
+LOOPBACK = "127.0.0.1"
+ROBOT_PORT, GRIPPER_PORT = 1337, 1338
+
+
+@dataclass
+class TickStats:
+    """The server loop's record (wall s; ticks of 1 ms of simulated time)."""
+
+    ticks: int = 0
+    motion_ticks: int = 0  # ticks with a motion running
+    missed: int = 0  # of those, ticks without a new command packet
+    longest_miss_run: int = 0  # the most consecutive such ticks
+    tick_wall_max: float = 0.0  # s, the longest tick
+    tick_wall_sum: float = 0.0
+    _run: int = field(default=0, repr=False)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"ticks": self.ticks, "motion_ticks": self.motion_ticks, "missed_commands": self.missed,
+                "longest_miss_run": self.longest_miss_run,
+                "command_success_rate": round(1 - self.missed / self.motion_ticks, 5) if self.motion_ticks else None,
+                "tick_wall_mean_ms": round(self.tick_wall_sum / self.ticks * 1e3, 4) if self.ticks else None,
+                "tick_wall_max_ms": round(self.tick_wall_max * 1e3, 3)}
+
+
+def _loopback_classes() -> tuple[type, type]:
+    """franky-sim's robot and gripper servers with their UDP sockets on 127.0.0.1."""
+    from franky_sim.franka_gripper_server import FrankaGripperServer
+    from franky_sim.franka_robot_server import FrankaRobotServer
+    from franky_sim.franka_server import NonBlockingReceiver
+
+    def setup_udp(self: Any, network_udp_port: int) -> None:
+        # franky-sim 1.0.4's FrankaServer._setup_udp_connection, bound on the loopback address
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind((LOOPBACK, 0))
+        sock.setblocking(False)
+        self._FrankaServer__client_udp_port = network_udp_port
+        self._FrankaServer__udp_socket = sock
+        self._FrankaServer__udp_receiver = NonBlockingReceiver(sock)
+        self._FrankaServer__message_id = 0
+
+    class LoopbackGripperServer(FrankaGripperServer):  # type: ignore[misc]
+        _setup_udp_connection = setup_udp
+
+    class LoopbackRobotServer(FrankaRobotServer):  # type: ignore[misc]
+        _setup_udp_connection = setup_udp
+
+        def _bind_children(self, hostname: str) -> None:
+            if self.robot.has_gripper:
+                gripper = LoopbackGripperServer(self.robot, hostname)
+                gripper.init()
+                self._FrankaRobotServer__gripper_server = gripper
+
+        @property
+        def got_command(self) -> bool:
+            return bool(self._FrankaRobotServer__has_new_command)
+
+    return LoopbackRobotServer, LoopbackGripperServer
+
+
+class SimServer:
+    """One franky-sim MuJoCo FR3 with the gear cell, served on 127.0.0.1 from a thread of this process."""
+
+    def __init__(self, cell_cfg: cell.CellConfig, q_start: tuple[float, ...], X_HC: np.ndarray, fovy_deg: float,
+                 realtime_factor: float = 1.0, gripper_width: float = 0.04) -> None:
+        from franky_sim.mujoco_simulator import MujocoSimulator
+
+        self.lock = threading.Lock()
+        self.stats = TickStats()
+        self.realtime_factor = realtime_factor
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self.sim = MujocoSimulator()
+        self.sim.init()
+        self.built = cell.add_cell(self.sim.worldbody, cell_cfg)
+        self.robot = self.sim.add_robot(initial_q=tuple(q_start), initial_hand_width=gripper_width)
+        hand = self.sim.worldbody.find(".//body[@name='robot0_hand']")
+        if hand is None:
+            raise HardwareError("franky-sim's FR3 has no body robot0_hand: not the franky-sim 1.0.4 scene")
+        cell.add_wrist_devices(self.sim.scene, hand, X_HC, fovy_deg)
+        robot_server_cls, _ = _loopback_classes()
+        self.server = robot_server_cls(self.robot, [LOOPBACK])
+        self._started = False
+        try:
+            self.server.init()
+            self.sim.start()
+            self._started = True
+        except OSError as exc:
+            self.close()
+            raise HardwareError(f"franky-sim could not bind {LOOPBACK}:{ROBOT_PORT}/{GRIPPER_PORT} ({exc}); "
+                                "is another simulated or real robot server running on this machine?") from None
+
+    @property
+    def model(self) -> Any:
+        return self.sim.model
+
+    @property
+    def data(self) -> Any:
+        return self.sim.data
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="franky-sim", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        period = 1e-3 / self.realtime_factor
+        next_t = time.perf_counter()
+        s = self.stats
+        try:
+            while not self._stop.is_set():
+                t0 = time.perf_counter()
+                with self.lock:
+                    self.server.process_commands()
+                    moving = self.server.current_motion_id > 0
+                    got = self.server.got_command
+                    self.sim.step()
+                    self.server.send_state()
+                dt = time.perf_counter() - t0
+                s.ticks += 1
+                s.tick_wall_sum += dt
+                s.tick_wall_max = max(s.tick_wall_max, dt)
+                if moving:
+                    s.motion_ticks += 1
+                    s._run = 0 if got else s._run + 1
+                    s.missed += 0 if got else 1
+                    s.longest_miss_run = max(s.longest_miss_run, s._run)
+                next_t = max(next_t + period, time.perf_counter() - period)
+                wait = next_t - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+        except BaseException as exc:  # the client sees the robot stop answering; the adapter reports it
+            self._error = exc
+
+    @property
+    def error(self) -> BaseException | None:
+        return self._error
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def close(self) -> None:
+        """Stop the loop, join the thread, close every socket. Idempotent."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self._thread = None
+        try:
+            self.server.reset_state()  # the client's TCP and UDP sockets
+            gripper = self.server.gripper_server
+            if gripper is not None:
+                gripper.reset_state()
+            self.server.cleanup()  # the listening sockets (the gripper's too)
+        except AttributeError:
+            pass
+        if self.sim.is_initialized and not self.sim.is_cleaned_up:
+            self.sim.cleanup()
+
+
+def scene_xml(server: SimServer) -> str:
+    """The MJCF the server compiled (for records and for checking the cell)."""
+    return ET.tostring(server.sim.scene, encoding="unicode")

@@ -1,0 +1,350 @@
+"""A real Franka (FR3 or original Panda) through franky-control / libfranka, or franky-sim's FR3.
+
+- **Arm**: the product's joint servo targets ``(q, v)`` (one per control period) become one
+  asynchronous franky ``JointVelocityMotion`` per period: the feed-forward ``v`` plus
+  ``servo_gain * (q - q_measured)``, lasting ``command_timeout`` (a watchdog: when no new
+  target comes the motion ends and libfranka brings the arm to rest). Each new motion
+  preempts the last inside libfranka's 1 kHz loop; Ruckig there keeps the velocity signal
+  within the robot's limits. (A ``JointMotion`` re-targeted every 4 ms was tried and does not
+  track: each preemption restarts its time-optimal profile and the arm ran away by 1 rad.)
+  ``hold()`` commands zero velocity; ``deactivate()`` stops the motion.
+- **Clock**: the robot's. ``step()`` sends the period's motion and waits until the robot
+  state's ``time`` has advanced by one control period; ``now()`` counts control periods. A
+  period the controller spent longer than the robot did is recorded (``late_periods``).
+- **Errors**: a libfranka control, network or command exception (a reflex: a collision
+  threshold passed, a joint limit, a communication constraint violation) becomes a
+  :class:`~taskctl.errors.SafetyError` from ``step()`` or ``command()``, which the runner
+  turns into a safety stop; from then on the arm takes no commands (``hold()`` and ``step()``
+  only wait: the robot has stopped itself) until the system is shut down.
+- **Collision thresholds** (:meth:`set_collision_limits`, from the run's ``safety:``): the
+  Cartesian force threshold is the run's force limit; joint torque thresholds from the config.
+- **Gripper**: ``franky.Gripper`` (Franka Hand), asynchronous moves and grasps.
+- **F/T, camera**: :mod:`hw.franka.devices` (MuJoCo sensor and renderer in the simulated
+  cell; the robot's wrench estimate or a RealSense on a real one).
+- **Simulated cell** (``sim: true``): franky-sim's FR3 with the gear cell in its MuJoCo scene,
+  served on 127.0.0.1 from a thread of this process (:mod:`hw.franka.simserver`), started in
+  ``configure()`` and stopped in ``shutdown()``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from hw import robots
+from hw.capabilities import CollisionLimits
+from hw.franka import devices
+from hw.franka.scene import CellConfig
+from hw.franka.simserver import SimServer
+from hw.interface import Arm, Gripper, JointState, ReturnType, RobotSystem
+from taskctl.config import positive
+from taskctl.errors import ConfigError, HardwareError, SafetyError
+
+INSTALL = "pip install -e '.[franka]'"
+Realtime = Literal["enforce", "ignore"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """franky-sim (``backend.sim``): the simulated cell on 127.0.0.1."""
+
+    enabled: bool = False
+    realtime_factor: float = positive(1.0)  # the server's pace: at most this x real time
+    connect_timeout: float = positive(10.0)  # s to wait for the server to answer
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrankaConfig:
+    robot: str = "fr3"  # which arm (hw.robots): fr3 or panda (franky-sim simulates an fr3)
+    host: str = "127.0.0.1"  # the robot's FCI address (the simulated cell: 127.0.0.1 only)
+    realtime: Realtime = "enforce"  # libfranka's RealtimeConfig: "ignore" without a real-time kernel
+    control_period: float = positive(0.004)  # s
+    q_start: tuple[float, ...] = robots.FR3.q_ready  # rad: the simulated robot's start (a real one is where it is)
+    servo_gain: float = positive(20.0)  # 1/s: velocity per rad of position error
+    command_timeout: float = positive(0.04)  # s each velocity command lasts when no new one comes
+    dynamics_factor: float = positive(1.0)  # franky's relative dynamics factor (the product scales its own limits)
+    collision_torque: tuple[float, ...] = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)  # N m per joint
+    collision_cartesian_torque: float = positive(25.0)  # N m
+    grasp_epsilon: float = positive(0.08)  # m: any width counts as grasped for franky (the behaviour checks the width)
+    ft: devices.FtSource = "robot"
+    camera: devices.CameraConfig = field(default_factory=devices.CameraConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    scene: CellConfig = field(default_factory=CellConfig)
+
+    def validate(self) -> None:
+        if self.robot not in robots.ROBOTS:
+            raise ValueError(f"robot: {self.robot!r} is not one of {', '.join(sorted(robots.ROBOTS))}")
+        if len(self.q_start) != 7 or len(self.collision_torque) != 7:
+            raise ValueError("q_start and collision_torque: expected 7 values (one per joint)")
+        if self.sim.enabled:
+            if self.host != "127.0.0.1":
+                raise ValueError(f"host: the simulated cell serves on 127.0.0.1 only, got {self.host!r}")
+            if self.robot != "fr3":
+                raise ValueError(f"robot: franky-sim simulates an fr3, got {self.robot!r}")
+
+
+def require_franky(source: str, sim: bool) -> None:
+    """ConfigError with the install line when the ``franka`` extra (or the simulator) is missing."""
+    need = ("franky", "franky_sim", "mujoco") if sim else ("franky",)
+    missing = [m for m in need if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ConfigError(f"{source}: backend.type: franka needs {', '.join(missing)} (the franka extra): {INSTALL}")
+
+
+def _franky_errors() -> tuple[type[BaseException], ...]:
+    import franky
+
+    return (franky.ControlException, franky.NetworkException, franky.CommandException, franky.ProtocolException,
+            franky.InvalidOperationException, franky.RealtimeException)
+
+
+class FrankaArm(Arm):
+    def __init__(self, system: FrankaSystem, robot: robots.RobotDescription) -> None:
+        super().__init__(system)
+        self.robot = robot.name
+        self.joint_names = robot.arm_joints
+        self.limits = robot.limits()
+        self._sys = system
+
+    def _read(self) -> JointState:
+        return self._sys._joint_state()
+
+    def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType:
+        self._sys._target = (q.copy(), v.copy())
+        return ReturnType.OK
+
+
+class FrankaHand(Gripper):
+    """The Franka Hand through ``franky.Gripper``: moves and grasps run asynchronously."""
+
+    max_width = 0.08
+
+    def __init__(self, system: FrankaSystem, gripper: Any, epsilon: float) -> None:
+        super().__init__(system)
+        self._g, self._eps = gripper, epsilon
+        self._future: Any = None
+
+    def _width(self) -> float:
+        return float(self._g.width)
+
+    def _move(self, width: float, speed: float) -> ReturnType:
+        self._future = self._g.move_async(width, min(speed, 0.1))
+        return ReturnType.OK
+
+    def _grasp(self, width: float, force: float, speed: float) -> ReturnType:
+        self._future = self._g.grasp_async(width, min(speed, 0.1), force, self._eps, self._eps)
+        return ReturnType.OK
+
+    def _is_moving(self) -> bool:
+        return self._future is not None and not self._future.wait(0.0)
+
+
+class FrankaSystem(RobotSystem, CollisionLimits):
+    """A Franka cell through franky; build with :func:`hw.registry.create` (``type: franka``)."""
+
+    def __init__(self, cfg: FrankaConfig | None = None, source: str = "config") -> None:
+        cfg = cfg or FrankaConfig()
+        require_franky(source, cfg.sim.enabled)
+        super().__init__(control_period=cfg.control_period)
+        self.cfg = cfg
+        self.description = robots.get(cfg.robot)
+        self.server: Any = None
+        self._robot: Any = None
+        self._ticks = 0
+        self._target: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._fault: str | None = None
+        self._t_robot = 0.0
+        #: the controller's own record: periods it overran, the tracking error of the position
+        #: targets one period later (rad, the largest joint), reflexes
+        self.record: dict[str, Any] = {"late_periods": 0, "max_late_s": 0.0, "tracking_max_rad": 0.0,
+                                       "tracking_sum_rad": 0.0, "tracking_n": 0, "faults": []}
+        full = pin.buildModelFromUrdf(self.description.urdf_path())
+        locked = [full.getJointId(n) for n in self.description.finger_joints]
+        self._fk_model = pin.buildReducedModel(full, locked, pin.neutral(full))
+        self._fk_data = self._fk_model.createData()
+        self._fk_frame = self._fk_model.getFrameId(self.description.hand_link)
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def _on_configure(self) -> None:
+        import franky
+
+        cfg = self.cfg
+        try:
+            if cfg.sim.enabled:
+                self.server = SimServer(cfg.scene, cfg.q_start, devices.mount(cfg.camera), cfg.camera.fovy_deg,
+                                        cfg.sim.realtime_factor)
+                self.server.start()
+            rt = franky.RealtimeConfig.Enforce if cfg.realtime == "enforce" else franky.RealtimeConfig.Ignore
+            self._robot = self._connect(lambda: franky.Robot(cfg.host, realtime_config=rt))
+            self._robot.relative_dynamics_factor = cfg.dynamics_factor
+            self._robot.recover_from_errors()
+            gripper = self._connect(lambda: franky.Gripper(cfg.host))
+        except _franky_errors() as exc:
+            self._close()
+            raise HardwareError(f"backend.host {cfg.host}: libfranka could not connect ({exc})") from None
+        except BaseException:
+            self._close()
+            raise
+        self._t_robot = self._robot_time()
+        self._ticks = 0
+        self.arm = FrankaArm(self, self.description)
+        self.gripper = FrankaHand(self, gripper, cfg.grasp_epsilon)
+        clock = self._now
+        if cfg.ft == "mujoco":
+            if self.server is None:
+                raise HardwareError("backend.ft: mujoco reads the simulated cell's sensor; set sim.enabled or ft: robot")
+            self.ft = devices.SimFT(self, self.server, clock)
+        else:
+            self.ft = devices.RobotEstimateFT(self, lambda: np.asarray(self._robot.state.O_F_ext_hat_K), clock)
+        if cfg.camera.source == "mujoco":
+            if self.server is None:
+                raise HardwareError("backend.camera.source: mujoco renders the simulated cell; set sim.enabled "
+                                    "or source: realsense")
+            self.camera = devices.SimCamera(self, self.server, cfg.camera, clock, self.hand_pose)
+        else:
+            self.camera = devices.RealSenseCamera(self, cfg.camera, clock, self.hand_pose)
+        self.truth = None
+        q = self._joint_state().position
+        lim = self.arm.limits
+        if np.any(q < lim.lower - 1e-6) or np.any(q > lim.upper + 1e-6):
+            raise HardwareError(f"the {self.description.name} is at {np.round(q, 3).tolist()} rad, outside its "
+                                "joint limits: move it inside by hand (guiding mode) before a run")
+
+    def _connect(self, make: Any) -> Any:
+        """Retry until the (simulated) robot answers, up to ``sim.connect_timeout`` s."""
+        deadline = time.monotonic() + (self.cfg.sim.connect_timeout if self.cfg.sim.enabled else 0.0)
+        while True:
+            try:
+                return make()
+            except _franky_errors():
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.1)
+
+    def _on_activate(self) -> None:
+        self._target = None
+        self._fault = None
+
+    def _on_deactivate(self) -> None:
+        self._target = None
+        self._stop_motion()
+
+    def _on_cleanup(self) -> None:
+        self._close()
+
+    def _on_shutdown(self) -> None:
+        self._close()
+
+    def _stop_motion(self) -> None:
+        if self._robot is None:
+            return
+        try:
+            self._robot.stop()
+            self._robot.join_motion(1.0)
+        except _franky_errors():
+            pass  # "Move command preempted": the stop itself
+
+    def _close(self) -> None:
+        self._stop_motion()
+        cam = getattr(self, "camera", None)
+        if cam is not None and hasattr(cam, "close"):
+            try:
+                cam.close()
+            except Exception:
+                pass
+        self._robot = None
+        if self.server is not None:
+            self.server.close()
+            self.server = None
+
+    # -- collision thresholds ----------------------------------------------------------------
+    def _set_collision_limits(self, force: float) -> None:
+        c = self.cfg
+        torque = list(c.collision_torque)
+        cart = [force] * 3 + [c.collision_cartesian_torque] * 3
+        try:
+            self._robot.set_collision_behavior(torque, torque, cart, cart)
+        except _franky_errors() as exc:
+            raise HardwareError(f"libfranka refused the collision thresholds ({exc})") from None
+        self.record["collision"] = {"joint_torque_nm": torque, "cartesian": cart}
+
+    # -- state ----------------------------------------------------------------------------
+    def _robot_time(self) -> float:
+        return float(self._robot.state.time.to_sec())
+
+    def _joint_state(self) -> JointState:
+        js = self._robot.current_joint_state
+        return JointState(np.array(js.position, dtype=float), np.array(js.velocity, dtype=float), self._now())
+
+    def hand_pose(self, q: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """X_WH from the arm's measured joints (the robot base at the world origin)."""
+        q = self._joint_state().position if q is None else q
+        pin.framesForwardKinematics(self._fk_model, self._fk_data, q)
+        return np.asarray(self._fk_data.oMf[self._fk_frame].homogeneous, dtype=np.float64)
+
+    def _now(self) -> float:
+        return self._ticks * self.control_period
+
+    # -- control cycle ---------------------------------------------------------------------
+    def _fail(self, exc: BaseException) -> SafetyError:
+        self._fault = f"libfranka: {exc}"
+        self.record["faults"].append({"t": round(self._now(), 4), "error": str(exc)})
+        self._target = None
+        return SafetyError(f"{self._fault}; the robot stopped itself (reflex or communication error)")
+
+    def _step(self) -> ReturnType:
+        import franky
+
+        if self.server is not None and self.server.error is not None:
+            raise HardwareError(f"franky-sim's server loop stopped: {self.server.error!r}")
+        if self._fault is None and self._target is not None:
+            q_t, v_t = self._target
+            q = self._joint_state().position
+            dq = v_t + self.cfg.servo_gain * (q_t - q)
+            dq = np.clip(dq, -self.arm.limits.velocity, self.arm.limits.velocity)
+            ms = max(1, int(round(self.cfg.command_timeout * 1e3)))
+            try:
+                self._robot.move(franky.JointVelocityMotion(dq, duration=franky.Duration(ms)), asynchronous=True)
+            except _franky_errors() as exc:
+                raise self._fail(exc) from None
+        self._wait_period()
+        if self._fault is None and self._robot.has_errors:
+            raise self._fail(RuntimeError(str(self._robot.state.current_errors)))
+        if self._fault is None and self._target is not None:
+            err = float(np.max(np.abs(self._joint_state().position - self._target[0])))
+            r = self.record
+            r["tracking_max_rad"] = max(r["tracking_max_rad"], err)
+            r["tracking_sum_rad"] += err
+            r["tracking_n"] += 1
+        self._ticks += 1
+        return ReturnType.OK
+
+    def _wait_period(self) -> None:
+        """Until the robot's clock has passed this period's end (its state's ``time``)."""
+        target = self._t_robot + self.control_period - 5e-4  # state times are whole ms
+        t = self._robot_time()
+        late = t - target
+        if late > self.control_period:
+            self.record["late_periods"] += 1
+            self.record["max_late_s"] = max(self.record["max_late_s"], late)
+        deadline = time.monotonic() + 1.0
+        while t < target:
+            if time.monotonic() > deadline:
+                raise self._fail(RuntimeError("the robot's clock did not advance for 1 s (no state from the robot)"))
+            time.sleep(2e-4)
+            t = self._robot_time()
+        self._t_robot = max(self._t_robot + self.control_period, t)
+
+    def timing(self) -> dict[str, Any]:
+        """The run's timing record: the controller's and (simulated cell) the server's."""
+        r = dict(self.record)
+        n = r.pop("tracking_n")
+        r["tracking_mean_rad"] = r.pop("tracking_sum_rad") / n if n else None
+        r["server"] = self.server.stats.as_dict() if self.server is not None else None
+        return r
