@@ -5,8 +5,9 @@ layout at its nominal pose (``hw/pybullet/scene.py``'s defaults; the kinematic b
 :class:`~hw.kinematic.system.CellConfig` numbers) built from MuJoCo primitives:
 
 - the placement tray: a box whose top is at ``tray[2]`` (0.06 m), the held gear (a free
-  20-tooth gear's envelope: a cylinder of its tip radius, 11 mm, and face width, 10 mm) lying
-  on it with its bottom-face centre at ``tray``;
+  20-tooth gear's envelope: a cylinder of its tip radius, 11 mm, and face width, 10 mm, with a
+  12 mm grip collar on top: the hand holds it by friction here, not by a weld) lying on it
+  with its bottom-face centre at ``tray``;
 - the platform plate (0.12 x 0.09 x 0.02 m) at a seeded position (``xy_range`` about
   ``platform_centre``), the peg (r 4.85 mm, 16 mm above the plate) at ``peg_offset`` and the
   mounted gear's envelope (r 21 mm, top 32 mm above the bench) at ``mounted_offset``.
@@ -45,6 +46,9 @@ class CellConfig:
     gear_radius: float = positive(0.011)  # m, the held gear's tip radius
     gear_width: float = positive(0.010)  # m, its face width
     gear_mass: float = positive(0.02)  # kg
+    # m: a grip collar on top of the gear, so that the Franka Hand's finger pads (centred 103 mm
+    # below the flange, the gear's face spans 106-116 mm) close on it and hold it by friction
+    collar_height: float = positive(0.012)
     friction: float = positive(1.0)
 
 
@@ -76,8 +80,11 @@ def add_cell(worldbody: ET.Element, cfg: CellConfig) -> BuiltCell:
     gear = ET.SubElement(worldbody, "body", name="cell_gear", pos=_v(tx, ty, tz + cfg.gear_width / 2 + 1e-4))
     ET.SubElement(gear, "freejoint", name="cell_gear_free")
     ET.SubElement(gear, "geom", name="cell_gear_body", type="cylinder", size=_v(cfg.gear_radius, cfg.gear_width / 2),
-                  mass=f"{cfg.gear_mass:.6g}", rgba="0.75 0.75 0.78 1", friction=_v(cfg.friction, 0.01, 0.001),
+                  mass=f"{cfg.gear_mass:.6g}", rgba="0.75 0.75 0.78 1", friction=_v(cfg.friction, 0.05, 0.001),
                   condim="4")
+    ET.SubElement(gear, "geom", name="cell_gear_collar", type="cylinder",
+                  size=_v(cfg.gear_radius, cfg.collar_height / 2), pos=_v(0, 0, (cfg.gear_width + cfg.collar_height) / 2),
+                  mass="0.005", rgba="0.75 0.75 0.78 1", friction=_v(cfg.friction, 0.05, 0.001), condim="4")
     cx, cy = platform_centre(cfg)
     sx, sy, sz = cfg.platform_size
     plate = ET.SubElement(worldbody, "body", name="cell_platform", pos=_v(cx, cy, sz / 2))

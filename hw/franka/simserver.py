@@ -18,6 +18,7 @@ success rate of 1 and never stops, so the counts here are the measurement).
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 import time
@@ -96,6 +97,7 @@ class SimServer:
                  realtime_factor: float = 1.0, gripper_width: float = 0.04) -> None:
         from franky_sim.mujoco_simulator import MujocoSimulator
 
+        logging.getLogger("franky_sim").setLevel(logging.WARNING)  # it logs every protocol message at INFO
         self.lock = threading.Lock()
         self.stats = TickStats()
         self.realtime_factor = realtime_factor

@@ -279,7 +279,10 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         return float(self._robot.state.time.to_sec())
 
     def _joint_state(self) -> JointState:
-        js = self._robot.current_joint_state
+        try:
+            js = self._robot.current_joint_state
+        except _franky_errors() as exc:  # the robot stopped answering
+            raise self._fail(exc) from None
         return JointState(np.array(js.position, dtype=float), np.array(js.velocity, dtype=float), self._now())
 
     def hand_pose(self, q: NDArray[np.float64] | None = None) -> NDArray[np.float64]:

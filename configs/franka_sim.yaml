@@ -1,0 +1,26 @@
+# The gear cell through the real driver stack: franky-control / libfranka against franky-sim's
+# MuJoCo FR3 (served on 127.0.0.1 from this process, started and stopped by the backend).
+# `taskctl run configs/franka_sim.yaml --seed S`; needs `pip install -e '.[franka]'`.
+# MUJOCO_GL=egl for the wrist camera's offscreen renders.
+task: tasks/franka_grasp_approach.yaml
+seed: 0
+max_sim_time: 40.0
+motion:
+  speed_scale: 0.6             # of the FR3's published joint limits
+  tcp_offset_mm: 115.9         # flange to the held gear's bottom face
+safety:
+  force_limit: 30.0            # N: also libfranka's Cartesian collision threshold
+backend:
+  type: franka
+  robot: fr3
+  host: 127.0.0.1
+  realtime: ignore             # no real-time kernel here (RealtimeConfig.Ignore)
+  control_period_ms: 4
+  ft: mujoco                   # the MuJoCo force/torque sensor at the flange (franky-sim's wrench estimate reads 0)
+  camera: {source: mujoco}
+  sim:
+    enabled: true
+    realtime_factor: 1.0
+  scene:
+    platform_centre_mm: [550, 100]
+    xy_range_mm: [0, 0]

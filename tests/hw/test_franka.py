@@ -1,0 +1,129 @@
+"""The Franka adapter (hw/franka) through franky-control / libfranka against franky-sim.
+
+Each test starts franky-sim in this process on 127.0.0.1 (the backend does) and must leave
+no server behind: no franky-sim thread, no socket of this process, the ports free again.
+Skipped without the ``franka`` extra (``pip install -e '.[franka]'``), which CI installs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("franky")
+pytest.importorskip("franky_sim")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from hw import registry, robots  # noqa: E402
+from hw.check import check_adapter  # noqa: E402
+from hw.franka.simserver import GRIPPER_PORT, LOOPBACK, ROBOT_PORT  # noqa: E402
+from hw.interface import State  # noqa: E402
+from taskctl.errors import ConfigError  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+SIM = {"type": "franka", "robot": "fr3", "realtime": "ignore", "ft": "mujoco", "camera": {"source": "mujoco"},
+       "sim": {"enabled": True}}
+
+
+def _own_sockets() -> list[tuple[str, str]]:
+    """(protocol, local address) of every inet socket this process holds (from /proc)."""
+    inodes = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            link = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    out = []
+    for proto in ("tcp", "udp"):
+        for line in Path(f"/proc/net/{proto}").read_text().splitlines()[1:]:
+            f = line.split()
+            if f[9] in inodes:
+                ip_hex, port_hex = f[1].split(":")
+                ip = socket.inet_ntoa(bytes.fromhex(ip_hex)[::-1])
+                out.append((proto, f"{ip}:{int(port_hex, 16)}"))
+    return out
+
+
+def _no_server_left() -> None:
+    assert not [t for t in threading.enumerate() if t.name == "franky-sim"], "a franky-sim thread is still running"
+    assert not [s for s in _own_sockets() if s[1].endswith((f":{ROBOT_PORT}", f":{GRIPPER_PORT}"))], _own_sockets()
+    for port in (ROBOT_PORT, GRIPPER_PORT):  # free to bind again
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((LOOPBACK, port))
+
+
+def test_the_fr3_description_and_its_kinematics() -> None:
+    fr3 = robots.get("fr3")
+    lim = fr3.limits()
+    assert lim.lower[5] == pytest.approx(0.4398) and lim.upper[3] == pytest.approx(-0.1169)
+    assert robots.get("panda").limits().lower[5] == pytest.approx(-0.0175)
+    from taskctl.motion.kinematics import PandaKinematics
+
+    kin = PandaKinematics(robot=fr3)
+    assert kin.hand == "fr3_hand"
+    X = kin.fk(fr3.q_ready)
+    res = kin.ik(X, [0.1, -0.6, 0.1, -2.2, 0.1, 1.7, 0.7])
+    assert res.success and abs(X[2, 2] + 1) < 1e-3  # the ready pose points the hand down
+    with pytest.raises(Exception, match="known robots"):
+        robots.get("ur5")
+
+
+def test_check_adapter_against_franky_sim_and_nothing_left() -> None:
+    passed = check_adapter(lambda: registry.create(dict(SIM), "test"))
+    assert "arm tracks a small joint target" in passed and "zero() removes the bias" in passed
+    _no_server_left()
+
+
+def test_a_crash_mid_run_leaves_no_server_and_binds_loopback_only() -> None:
+    system = registry.create(dict(SIM), "test")
+    system.configure()
+    system.activate()
+    try:
+        held = _own_sockets()
+        assert held and all(addr.startswith(f"{LOOPBACK}:") for _, addr in held), held
+        assert system.arm.robot == "fr3"
+        raise RuntimeError("a behaviour crashed")
+    except RuntimeError:
+        pass
+    finally:
+        system.shutdown()
+    assert system.state is State.FINALIZED
+    _no_server_left()
+
+
+def test_bad_franka_settings_are_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(ConfigError, match="127.0.0.1 only"):
+        registry.create({**SIM, "host": "10.0.0.2"}, "cfg.yaml")
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "franky" else real(n, *a))
+    with pytest.raises(ConfigError, match=r"pip install -e '\.\[franka\]'") as err:
+        registry.create(dict(SIM), "cfg.yaml")
+    assert err.value.exit_code == 2 and "\n" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_grasp_return_approach_through_franky_sim(tmp_path: Path) -> None:
+    """The short tree through libfranka: the gear is held, the arm returns, the face lands on the peg top."""
+    import subprocess
+
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "taskctl.cli", "run", str(ROOT / "configs/franka_sim.yaml"),
+                           "--seed", "5", "--out", str(out)], capture_output=True, text=True, timeout=400,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    stages = {s["name"]: s["status"] for s in summary["stages"]}
+    assert stages["Grasp"] == stages["Return"] == stages["ApproachUntilForce"] == "SUCCESS", stages
+    assert summary["provenance"]["world"]["backend"] == "franka"
+    assert summary["peak_force_n"] > 4.0  # the approach felt the peg top
