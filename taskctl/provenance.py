@@ -95,6 +95,29 @@ def models_and_methods(root: Behaviour) -> tuple[list[dict[str, Any]], list[dict
     return models, methods
 
 
+def driver_versions(backend: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The robot driver stack a backend runs on (the ``franka`` backend: franky-control, the
+    libfranka it bundles, franky-sim when simulated), from the installed packages' metadata."""
+    if backend.get("type") != "franka":
+        return None
+    from importlib import metadata
+
+    out: dict[str, Any] = {"robot": backend.get("robot", "fr3")}
+    for dist in ("franky-control", "franky-sim"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    try:  # libfranka ships inside franky-control's wheel as libfranka-<hash>.so.<version>
+        libs = [str(f) for f in metadata.files("franky-control") or [] if "libfranka" in str(f)]
+        out["libfranka"] = libs[0].split(".so.")[-1] if libs else None
+    except metadata.PackageNotFoundError:
+        out["libfranka"] = None
+    sim = backend.get("sim")
+    out["simulated"] = bool(sim.get("enabled")) if isinstance(sim, Mapping) else False
+    return out
+
+
 def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence[str], tree_overrides: Sequence[str],
                root: Behaviour, backend: Mapping[str, Any]) -> dict[str, Any]:
     """The whole record (see the module doc)."""
@@ -109,8 +132,9 @@ def provenance(*, config_path: Path, task_path: Path, config_overrides: Sequence
         "models": models,
         "world": {"backend": backend.get("type"), "world": backend.get("world", "ideal"),
                   "scene_seed": scene.get("seed") if isinstance(scene, Mapping) else None},
+        "driver": driver_versions(backend),
         "code": {"version": __version__, **git_state()},
     }
 
 
-__all__ = ["file_sha256", "git_state", "models_and_methods", "override_targets", "provenance"]
+__all__ = ["driver_versions", "file_sha256", "git_state", "models_and_methods", "override_targets", "provenance"]
