@@ -36,7 +36,7 @@ BACKEND_IMPORTERS = ("hw.registry",
                      # points and geometry, as its tests do
                      "taskctl.evaluation.bench_insertion", "taskctl.evaluation.insertion_trials",
                      "taskctl.evaluation.bench_capture")
-BACKENDS = ("hw.pybullet", "hw.kinematic", "hw.franka")
+BACKENDS = ("hw.pybullet", "hw.kinematic", "hw.mujoco", "hw.franka")
 #: Third-party driver stacks only their backend package imports (an optional extra).
 DRIVER_IMPORTS = {"franky": "hw.franka", "franky_sim": "hw.franka"}
 LAZY_OK = ("taskctl.commands", "taskctl.cli")
