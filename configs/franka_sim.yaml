@@ -21,6 +21,7 @@ backend:
   sim:
     enabled: true
     realtime_factor: 1.0
-  scene:
-    platform_centre_mm: [550, 100]
-    xy_range_mm: [0, 0]
+  scene:                       # the shared cell (hw/cell), as configs/gear_assembly_mujoco.yaml builds it
+    platform:
+      centre_mm: [550, 100]
+      xy_range_mm: [0, 0]      # at its nominal place: the short tree takes the peg estimate as given

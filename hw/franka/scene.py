@@ -1,122 +1,181 @@
-"""The gear cell as MJCF, added to franky-sim's MuJoCo scene (the simulated Franka cell).
+"""The gear cell in franky-sim's MuJoCo scene: one MJCF source with the MuJoCo backend.
 
-Interim geometry until the MuJoCo backend's shared cell builder exists: the pybullet cell's
-layout at its nominal pose (``hw/pybullet/scene.py``'s defaults; the kinematic backend's
-:class:`~hw.kinematic.system.CellConfig` numbers) built from MuJoCo primitives:
+The cell (bench, tray, the seeded platform with the peg, the shoulders and the mounted 40-tooth
+gear, the held 20-tooth gear free on the tray) is built by the MuJoCo backend's
+:func:`hw.mujoco.model.build_cell` from the shared geometry (:mod:`hw.cell`) into an
+``MjSpec``; its MJCF (``<asset>`` and ``<worldbody>`` children) is grafted into franky-sim's
+scene before that compiles. franky-sim's own ground plane lies on the bench top (z = 0); the
+robot base is the world origin, as in every backend.
 
-- the placement tray: a box whose top is at ``tray[2]`` (0.06 m), the held gear (a free
-  20-tooth gear's envelope: a cylinder of its tip radius, 11 mm, and face width, 10 mm, with a
-  12 mm grip collar on top: the hand holds it by friction here, not by a weld) lying on it
-  with its bottom-face centre at ``tray``;
-- the platform plate (0.12 x 0.09 x 0.02 m) at a seeded position (``xy_range`` about
-  ``platform_centre``), the peg (r 4.85 mm, 16 mm above the plate) at ``peg_offset`` and the
-  mounted gear's envelope (r 21 mm, top 32 mm above the bench) at ``mounted_offset``.
+The simulated cell's grasp, as the MuJoCo and pybullet backends hold the gear: once a closing
+hand has both fingers on the gear, a weld holds the gear at the pose it
+was gripped in and the fingers stop colliding with it; opening the hand releases it
+(:class:`GraspWeld`, run by the server every physics tick). A real hand holds by friction.
 
-The held gear here is solid (no bore, no teeth): grasp, return and approach-until-force run
-on it; seating and meshing need the bored, toothed gear of the shared cell.
-Frames: W is franky-sim's world (the robot base at the origin, the ground plane z = 0 = the
-bench top). Units: m.
+Frames: W, m.
 """
 
 from __future__ import annotations
 
+import threading
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Any
 
+import mujoco
 import numpy as np
+from numpy.typing import NDArray
 
-from taskctl.config import nonnegative, positive
+from hw.cell.scene import held_gear_spec
+from hw.mujoco.model import MjCell, MjSceneConfig, build_cell, quat_wxyz
+from hw.mujoco.system import MjTruth
 
-
-@dataclass(frozen=True, kw_only=True)
-class CellConfig:
-    """The simulated cell (``backend.scene``; m, W)."""
-
-    seed: int = 0  # the run's seed (the run sets it): draws the platform's position
-    platform_centre: tuple[float, float] = (0.55, 0.10)
-    xy_range: tuple[float, float] = nonnegative((0.0, 0.0))  # m, +- uniform randomisation of the centre
-    platform_size: tuple[float, float, float] = (0.12, 0.09, 0.02)
-    peg_offset: tuple[float, float] = (-0.025, 0.0)  # m, peg axis from the platform centre
-    peg_height: float = positive(0.016)  # m above the platform top
-    peg_radius: float = positive(4.85e-3)
-    mounted_offset: tuple[float, float] = (0.005, 0.0)
-    mounted_radius: float = positive(0.021)
-    mounted_height: float = positive(0.012)  # m above the platform top (tooth top 32 mm above the bench)
-    tray: tuple[float, float, float] = (0.40, -0.30, 0.06)  # m, the gear's bottom-face centre on the tray
-    gear_radius: float = positive(0.011)  # m, the held gear's tip radius
-    gear_width: float = positive(0.010)  # m, its face width
-    gear_mass: float = positive(0.02)  # kg
-    # m: a grip collar on top of the gear, so that the Franka Hand's finger pads (centred 103 mm
-    # below the flange, the gear's face spans 106-116 mm) close on it and hold it by friction
-    collar_height: float = positive(0.012)
-    friction: float = positive(1.0)
-
-
-@dataclass(frozen=True)
-class BuiltCell:
-    """Where the cell's parts ended up (W, m): for the scene's own records, never the controller's."""
-
-    platform_centre: tuple[float, float]
-    peg_top: tuple[float, float, float]
-
-
-def platform_centre(cfg: CellConfig) -> tuple[float, float]:
-    rng = np.random.default_rng(cfg.seed)
-    dx, dy = (rng.uniform(-r, r) if r > 0 else 0.0 for r in cfg.xy_range)
-    return cfg.platform_centre[0] + dx, cfg.platform_centre[1] + dy
+#: Names the adapter's simulated devices look up in the compiled model.
+FT_SITE, FT_FORCE, FT_TORQUE, CAMERA, WELD = "ft_site", "ft_force", "ft_torque", "wrist_camera", "grasp"
+HAND, FINGERS, GEAR = "robot0_hand", ("robot0_left_finger", "robot0_right_finger"), "gear"
 
 
 def _v(*xs: float) -> str:
-    return " ".join(f"{x:.6g}" for x in xs)
+    return " ".join(f"{x:.9g}" for x in xs)
 
 
-def add_cell(worldbody: ET.Element, cfg: CellConfig) -> BuiltCell:
-    """Append the cell's bodies to an MJCF ``<worldbody>`` (before the model is compiled)."""
-    mu = _v(cfg.friction, 0.005, 0.0001)
-    tx, ty, tz = cfg.tray
-    tray = ET.SubElement(worldbody, "body", name="cell_tray", pos=_v(tx, ty, tz / 2))
-    ET.SubElement(tray, "geom", name="cell_tray_top", type="box", size=_v(0.04, 0.04, tz / 2),
-                  rgba="0.16 0.31 0.78 1", friction=mu)
-    gear = ET.SubElement(worldbody, "body", name="cell_gear", pos=_v(tx, ty, tz + cfg.gear_width / 2 + 1e-4))
-    ET.SubElement(gear, "freejoint", name="cell_gear_free")
-    ET.SubElement(gear, "geom", name="cell_gear_body", type="cylinder", size=_v(cfg.gear_radius, cfg.gear_width / 2),
-                  mass=f"{cfg.gear_mass:.6g}", rgba="0.75 0.75 0.78 1", friction=_v(cfg.friction, 0.05, 0.001),
-                  condim="4")
-    ET.SubElement(gear, "geom", name="cell_gear_collar", type="cylinder",
-                  size=_v(cfg.gear_radius, cfg.collar_height / 2), pos=_v(0, 0, (cfg.gear_width + cfg.collar_height) / 2),
-                  mass="0.005", rgba="0.75 0.75 0.78 1", friction=_v(cfg.friction, 0.05, 0.001), condim="4")
-    cx, cy = platform_centre(cfg)
-    sx, sy, sz = cfg.platform_size
-    plate = ET.SubElement(worldbody, "body", name="cell_platform", pos=_v(cx, cy, sz / 2))
-    ET.SubElement(plate, "geom", name="cell_platform_plate", type="box", size=_v(sx / 2, sy / 2, sz / 2),
-                  rgba="0.85 0.55 0.15 1", friction=mu)
-    px, py = cx + cfg.peg_offset[0], cy + cfg.peg_offset[1]
-    ET.SubElement(plate, "geom", name="cell_peg", type="cylinder", size=_v(cfg.peg_radius, cfg.peg_height / 2),
-                  pos=_v(cfg.peg_offset[0], cfg.peg_offset[1], sz / 2 + cfg.peg_height / 2), rgba="0.6 0.6 0.65 1",
-                  friction=mu)
-    ET.SubElement(plate, "geom", name="cell_mounted_gear", type="cylinder",
-                  size=_v(cfg.mounted_radius, cfg.mounted_height / 2),
-                  pos=_v(cfg.mounted_offset[0], cfg.mounted_offset[1], sz / 2 + cfg.mounted_height / 2),
-                  rgba="0.7 0.7 0.72 1", friction=mu)
-    return BuiltCell((cx, cy), (px, py, sz + cfg.peg_height))
+def add_cell(scene: ET.Element, cfg: MjSceneConfig) -> dict[str, Any]:
+    """Graft the shared cell into franky-sim's MJCF ``scene``; returns build_cell's geometry."""
+    spec = mujoco.MjSpec()
+    info = build_cell(spec, cfg)
+    cell = ET.fromstring(spec.to_xml())
+    asset, worldbody = scene.find("asset"), scene.find("worldbody")
+    if asset is None or worldbody is None:
+        raise ValueError("franky-sim's scene has no <asset> or <worldbody>")
+    for part, into in (("asset", asset), ("worldbody", worldbody)):
+        src = cell.find(part)
+        for child in list(src) if src is not None else []:
+            into.append(child)
+    return info
 
 
-#: Names the adapter's simulated devices look up in the compiled model.
-FT_SITE, FT_FORCE, FT_TORQUE, CAMERA = "ft_site", "ft_force", "ft_torque", "wrist_camera"
-
-
-def add_wrist_devices(scene: ET.Element, hand: ET.Element, X_HC: np.ndarray, fovy_deg: float) -> None:
-    """A force/torque sensor between the flange and the hand, and the wrist camera at ``X_HC``.
+def add_wrist_devices(scene: ET.Element, hand: ET.Element, X_HC: NDArray[np.float64], fovy_deg: float) -> None:
+    """A force/torque sensor between the flange and the hand, the wrist camera at ``X_HC`` and
+    the grasp weld (inactive) between the hand and the held gear.
 
     ``hand``: the robot's hand body (its frame is the hand flange H). MuJoCo's camera looks
     along its -z with +y up: the optical frame (z forward, y down) turned by pi about x.
     """
     ET.SubElement(hand, "site", name=FT_SITE, pos="0 0 0", size="0.005")
     R = X_HC[:3, :3] @ np.diag([1.0, -1.0, -1.0])
-    xyaxes = _v(*R[:, 0], *R[:, 1])
-    ET.SubElement(hand, "camera", name=CAMERA, pos=_v(*X_HC[:3, 3]), xyaxes=xyaxes, fovy=f"{fovy_deg:.6g}")
+    ET.SubElement(hand, "camera", name=CAMERA, pos=_v(*X_HC[:3, 3]), xyaxes=_v(*R[:, 0], *R[:, 1]),
+                  fovy=f"{fovy_deg:.9g}")
     sensor = scene.find("sensor")
     if sensor is None:
         sensor = ET.SubElement(scene, "sensor")
     ET.SubElement(sensor, "force", name=FT_FORCE, site=FT_SITE)
     ET.SubElement(sensor, "torque", name=FT_TORQUE, site=FT_SITE)
+    equality = scene.find("equality")
+    if equality is None:
+        equality = ET.SubElement(scene, "equality")
+    ET.SubElement(equality, "weld", name=WELD, body1=HAND, body2=GEAR, active="false", solref="0.002 1")
+
+
+def cell_record(info: dict[str, Any]) -> MjCell:
+    return MjCell(X_WP=np.asarray(info["X_WP"]), peg_axis_xy=np.asarray(info["peg_axis_xy"]),
+                  peg_top_z=float(info["peg_top_z"]), shoulder_top_z=float(info["shoulder_top_z"]),
+                  mounted_axis_xy=np.asarray(info["mounted_axis_xy"]), mounted_top_z=float(info["mounted_top_z"]),
+                  mesh_phase=float(info["mesh_phase"]), gear_start=np.asarray(info["gear_start"]))
+
+
+class GraspWeld:
+    """The simulated grasp (see the module doc); :meth:`update` runs before each physics step."""
+
+    def __init__(self, model: Any, data: Any, robot: Any) -> None:
+        self.m, self.d, self.robot = model, data, robot
+        body = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in (HAND, GEAR, *FINGERS)}
+        self.hand, self.gear = body[HAND], body[GEAR]
+        fingers = {body[n] for n in FINGERS}
+        self.finger_geoms = {g: int(model.geom_contype[g]) for g in range(model.ngeom)
+                             if model.geom_bodyid[g] in fingers}
+        self.gear_geoms = {g for g in range(model.ngeom) if model.geom_bodyid[g] == self.gear}
+        self.weld = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, WELD)
+        self.attached = False
+        self.X_HG: NDArray[np.float64] | None = None
+
+    def _pose(self, body: int) -> NDArray[np.float64]:
+        X = np.eye(4)
+        X[:3, :3] = self.d.xmat[body].reshape(3, 3)
+        X[:3, 3] = self.d.xpos[body]
+        return X
+
+    def _touching(self) -> bool:
+        bodies = set()
+        for i in range(self.d.ncon):
+            c = self.d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g1 in self.gear_geoms and g2 in self.finger_geoms:
+                bodies.add(int(self.m.geom_bodyid[g2]))
+            elif g2 in self.gear_geoms and g1 in self.finger_geoms:
+                bodies.add(int(self.m.geom_bodyid[g1]))
+        return len(bodies) == 2
+
+    def update(self) -> None:
+        # franky-sim 1.0.4's hand goal (FrankaMujocoRobot._hand_goal_width) against the fingers' width
+        goal, width = float(self.robot._hand_goal_width), float(self.robot._get_hand_width())
+        if self.attached:
+            if goal > width + 1e-3:  # opening
+                self.d.eq_active[self.weld] = 0
+                for g, contype in self.finger_geoms.items():
+                    self.m.geom_contype[g] = contype
+                self.attached, self.X_HG = False, None
+            return
+        # at the first touch of both fingers: MuJoCo's contacts are soft and mass-scaled, so the
+        # hand's 20 N on a 25 g gear would push the pads millimetres into its teeth
+        if goal < width - 1e-3 and self._touching():
+            X_HG = np.linalg.inv(self._pose(self.hand)) @ self._pose(self.gear)
+            eq = self.m.eq_data[self.weld]
+            eq[0:3] = 0.0
+            eq[3:6] = X_HG[:3, 3]
+            eq[6:10] = quat_wxyz(X_HG[:3, :3])
+            eq[10] = 1.0
+            self.d.eq_active[self.weld] = 1
+            for g in self.finger_geoms:
+                self.m.geom_contype[g] = 0  # the weld carries the gear; finger contacts would fight it
+            self.robot._hand_goal_width = width  # the fingers stop where they touched (franky-sim 1.0.4's goal)
+            self.attached, self.X_HG = True, X_HG
+
+
+class _LockedData:
+    """What :class:`hw.mujoco.system.MjTruth` reads of a system, from the server's data under its lock."""
+
+    def __init__(self, data: Any, lock: threading.Lock, gear_qpos: int, cell: MjCell, pitch: float) -> None:
+        self._data, self._lock, self._gear_qpos, self.cell = data, lock, gear_qpos, cell
+        self.gear_spec = _Pitch(pitch)
+
+    @property
+    def data(self) -> Any:
+        with self._lock:
+            return _Qpos(np.array(self._data.qpos))
+
+
+@dataclass(frozen=True)
+class _Pitch:
+    pitch_angle: float
+
+
+@dataclass(frozen=True)
+class _Qpos:
+    qpos: NDArray[np.float64]
+
+
+def cell_truth(model: Any, data: Any, lock: threading.Lock, info: dict[str, Any], cfg: MjSceneConfig) -> MjTruth:
+    """The simulator's ground truth of the assembly (scoring only), as the MuJoCo backend scores it."""
+    jnt = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "gear_free")
+    view = _LockedData(data, lock, int(model.jnt_qposadr[jnt]), cell_record(info),
+                       held_gear_spec(cfg.parts).pitch_angle)
+    return MjTruth(view)  # type: ignore[arg-type]
+
+
+def platform_xy(info: dict[str, Any]) -> tuple[float, float]:
+    X = np.asarray(info["X_WP"])
+    return float(X[0, 3]), float(X[1, 3])
+
+
+__all__ = ["CAMERA", "FT_FORCE", "FT_SITE", "FT_TORQUE", "GraspWeld", "MjSceneConfig", "add_cell",
+           "add_wrist_devices", "cell_truth", "platform_xy"]

@@ -93,7 +93,7 @@ def _loopback_classes() -> tuple[type, type]:
 class SimServer:
     """One franky-sim MuJoCo FR3 with the gear cell, served on 127.0.0.1 from a thread of this process."""
 
-    def __init__(self, cell_cfg: cell.CellConfig, q_start: tuple[float, ...], X_HC: np.ndarray, fovy_deg: float,
+    def __init__(self, cell_cfg: cell.MjSceneConfig, q_start: tuple[float, ...], X_HC: np.ndarray, fovy_deg: float,
                  realtime_factor: float = 1.0, gripper_width: float = 0.04) -> None:
         from franky_sim.mujoco_simulator import MujocoSimulator
 
@@ -106,7 +106,8 @@ class SimServer:
         self._error: BaseException | None = None
         self.sim = MujocoSimulator()
         self.sim.init()
-        self.built = cell.add_cell(self.sim.worldbody, cell_cfg)
+        self.cell_cfg = cell_cfg
+        self.built = cell.add_cell(self.sim.scene, cell_cfg)
         self.robot = self.sim.add_robot(initial_q=tuple(q_start), initial_hand_width=gripper_width)
         hand = self.sim.worldbody.find(".//body[@name='robot0_hand']")
         if hand is None:
@@ -119,6 +120,7 @@ class SimServer:
             self.server.init()
             self.sim.start()
             self._started = True
+            self.grasp = cell.GraspWeld(self.sim.model, self.sim.data, self.robot)
         except OSError as exc:
             self.close()
             raise HardwareError(f"franky-sim could not bind {LOOPBACK}:{ROBOT_PORT}/{GRIPPER_PORT} ({exc}); "
@@ -147,6 +149,7 @@ class SimServer:
                     self.server.process_commands()
                     moving = self.server.current_motion_id > 0
                     got = self.server.got_command
+                    self.grasp.update()
                     self.sim.step()
                     self.server.send_state()
                 dt = time.perf_counter() - t0

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from hw import robots
 from hw.capabilities import CollisionLimits
 from hw.franka import devices
-from hw.franka.scene import CellConfig
+from hw.franka.scene import MjSceneConfig, cell_truth
 from hw.franka.simserver import SimServer
 from hw.interface import Arm, Gripper, JointState, ReturnType, RobotSystem
 from taskctl.config import positive
@@ -75,7 +75,7 @@ class FrankaConfig:
     ft: devices.FtSource = "robot"
     camera: devices.CameraConfig = field(default_factory=devices.CameraConfig)
     sim: SimConfig = field(default_factory=SimConfig)
-    scene: CellConfig = field(default_factory=CellConfig)
+    scene: MjSceneConfig = field(default_factory=MjSceneConfig)  # the shared cell (hw.cell), as backend mujoco's
 
     def validate(self) -> None:
         if self.robot not in robots.ROBOTS:
@@ -209,7 +209,8 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             self.camera = devices.SimCamera(self, self.server, cfg.camera, clock, self.hand_pose)
         else:
             self.camera = devices.RealSenseCamera(self, cfg.camera, clock, self.hand_pose)
-        self.truth = None
+        self.truth = None if self.server is None else cell_truth(self.server.model, self.server.data,
+                                                                   self.server.lock, self.server.built, cfg.scene)
         q = self._joint_state().position
         lim = self.arm.limits
         if np.any(q < lim.lower - 1e-6) or np.any(q > lim.upper + 1e-6):
