@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from hw.capabilities import TrueMount
 from hw.franka import scene as cell
+from hw.mujoco.model import quat_wxyz
 from hw.interface import (
     CameraIntrinsics,
     ForceTorqueSensor,
@@ -68,32 +69,18 @@ def mount(cfg: CameraConfig) -> NDArray[np.float64]:
 
 
 class SimFT(ForceTorqueSensor):
-    """The MuJoCo force/torque sensor between franky-sim's flange and hand."""
+    """The MuJoCo force/torque sensor between franky-sim's flange and hand (mean over the control period)."""
 
     frame = "hand_world_aligned"
 
     def __init__(self, system: RobotSystem, server: SimServer, stamp: Callable[[], float]) -> None:
         super().__init__(system)
-        import mujoco
-
-        m = server.model
         self._server, self._stamp = server, stamp
-        sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, cell.FT_FORCE)
-        tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, cell.FT_TORQUE)
-        site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, cell.FT_SITE)
-        if min(sid, tid, site) < 0:
-            raise HardwareError("the simulated cell has no wrist force/torque sensor (ft_force, ft_torque at ft_site)")
-        self._f = int(m.sensor_adr[sid])
-        self._t = int(m.sensor_adr[tid])
-        self._site = site
 
     def _read_raw(self) -> Wrench:
-        d = self._server.data
         with self._server.lock:
-            f = np.array(d.sensordata[self._f:self._f + 3])
-            t = np.array(d.sensordata[self._t:self._t + 3])
-            R = np.array(d.site_xmat[self._site]).reshape(3, 3)
-        return Wrench(-(R @ f), -(R @ t), self.frame, self._stamp())
+            w = self._server.ft.mean()
+        return Wrench(-w[:3], -w[3:], self.frame, self._stamp())
 
 
 class RobotEstimateFT(ForceTorqueSensor):
@@ -139,6 +126,9 @@ class SimCamera(RGBDCamera, TrueMount):
         import mujoco
 
         srv, m, d = self._server, self._server.model, self._scratch
+        X = self.render_mount()  # the true mount (a calibration error) or the nominal X_HC
+        m.cam_pos[self._cam] = X[:3, 3]  # cameras do not take part in the physics: safe beside the server
+        m.cam_quat[self._cam] = quat_wxyz(X[:3, :3] @ np.diag([1.0, -1.0, -1.0]))
         with srv.lock:
             d.qpos[:] = srv.data.qpos
             d.qvel[:] = 0.0

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from hw.franka import scene as cell
 from taskctl.errors import HardwareError
@@ -90,11 +91,41 @@ def _loopback_classes() -> tuple[type, type]:
     return LoopbackRobotServer, LoopbackGripperServer
 
 
+class _FlangeSensor:
+    """The flange force/torque sensor's last ``window`` physics-tick readings (world axes; what the
+    flange exerts on the hand), averaged when read, as a sensor driver's low-pass over the control
+    period: the simulated arm's velocity loop shakes the hand at the 1 kHz tick (about 1 N)."""
+
+    def __init__(self, model: Any, data: Any, window: int) -> None:
+        import mujoco
+
+        self.d = data
+        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, cell.FT_FORCE)
+        tid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, cell.FT_TORQUE)
+        self.site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, cell.FT_SITE)
+        if min(sid, tid, self.site) < 0:
+            raise HardwareError("the simulated cell has no wrist force/torque sensor (ft_force, ft_torque at ft_site)")
+        self.f, self.t = int(model.sensor_adr[sid]), int(model.sensor_adr[tid])
+        self.buf = np.zeros((max(1, window), 6))
+        self.n = 0
+
+    def sample(self) -> None:
+        R = self.d.site_xmat[self.site].reshape(3, 3)
+        row = self.buf[self.n % len(self.buf)]
+        row[:3] = R @ self.d.sensordata[self.f:self.f + 3]
+        row[3:] = R @ self.d.sensordata[self.t:self.t + 3]
+        self.n += 1
+
+    def mean(self) -> NDArray[np.float64]:
+        k = min(self.n, len(self.buf))
+        return self.buf[:k].mean(axis=0) if k else np.zeros(6)
+
+
 class SimServer:
     """One franky-sim MuJoCo FR3 with the gear cell, served on 127.0.0.1 from a thread of this process."""
 
     def __init__(self, cell_cfg: cell.MjSceneConfig, q_start: tuple[float, ...], X_HC: np.ndarray, fovy_deg: float,
-                 realtime_factor: float = 1.0, gripper_width: float = 0.04) -> None:
+                 realtime_factor: float = 1.0, gripper_width: float = 0.04, ft_window: int = 4) -> None:
         from franky_sim.mujoco_simulator import MujocoSimulator
 
         logging.getLogger("franky_sim").setLevel(logging.WARNING)  # it logs every protocol message at INFO
@@ -121,6 +152,7 @@ class SimServer:
             self.sim.start()
             self._started = True
             self.grasp = cell.GraspWeld(self.sim.model, self.sim.data, self.robot)
+            self.ft = _FlangeSensor(self.sim.model, self.sim.data, ft_window)
         except OSError as exc:
             self.close()
             raise HardwareError(f"franky-sim could not bind {LOOPBACK}:{ROBOT_PORT}/{GRIPPER_PORT} ({exc}); "
@@ -151,6 +183,7 @@ class SimServer:
                     got = self.server.got_command
                     self.grasp.update()
                     self.sim.step()
+                    self.ft.sample()
                     self.server.send_state()
                 dt = time.perf_counter() - t0
                 s.ticks += 1

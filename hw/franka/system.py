@@ -144,6 +144,24 @@ class FrankaHand(Gripper):
     def _is_moving(self) -> bool:
         return self._future is not None and not self._future.wait(0.0)
 
+    def close(self, timeout: float = 3.0) -> None:
+        """Stop a running move and let its asynchronous call finish before franky's Gripper is freed
+        (freeing it under a running call crashes the process)."""
+        if self._g is None:
+            return
+        pending = [f for f in (self._future,) if f is not None and not f.wait(0.0)]
+        if pending:
+            try:
+                pending.append(self._g.stop_async())
+            except _franky_errors():
+                pass
+        deadline = time.monotonic() + timeout
+        while any(not f.wait(0.0) for f in pending) and time.monotonic() < deadline:
+            time.sleep(0.01)  # the simulated server runs in this process: let it answer
+        if all(f.wait(0.0) for f in pending):
+            self._g = self._future = None
+        # else: keep the references (a leaked connection, never a freed object under a running call)
+
 
 class FrankaSystem(RobotSystem, CollisionLimits):
     """A Franka cell through franky; build with :func:`hw.registry.create` (``type: franka``)."""
@@ -178,7 +196,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         try:
             if cfg.sim.enabled:
                 self.server = SimServer(cfg.scene, cfg.q_start, devices.mount(cfg.camera), cfg.camera.fovy_deg,
-                                        cfg.sim.realtime_factor)
+                                        cfg.sim.realtime_factor, ft_window=max(1, round(cfg.control_period / 1e-3)))
                 self.server.start()
             rt = franky.RealtimeConfig.Enforce if cfg.realtime == "enforce" else franky.RealtimeConfig.Ignore
             self._robot = self._connect(lambda: franky.Robot(cfg.host, realtime_config=rt))
@@ -259,7 +277,12 @@ class FrankaSystem(RobotSystem, CollisionLimits):
                 cam.close()
             except Exception:
                 pass
+        # franky's Robot and Gripper close their libfranka connections when freed: drop every reference
+        # now (the devices and the system reference each other, so the garbage collector would be late)
         self._robot = None
+        gripper = getattr(self, "gripper", None)
+        if isinstance(gripper, FrankaHand):
+            gripper.close()
         if self.server is not None:
             self.server.close()
             self.server = None

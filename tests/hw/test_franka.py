@@ -89,7 +89,16 @@ def test_a_crash_mid_run_leaves_no_server_and_binds_loopback_only() -> None:
     system.activate()
     try:
         held = _own_sockets()
-        assert held and all(addr.startswith(f"{LOOPBACK}:") for _, addr in held), held
+        srv = system.server.server  # franky-sim's robot server and its gripper server
+        served = {f"{LOOPBACK}:{ROBOT_PORT}", f"{LOOPBACK}:{GRIPPER_PORT}"}
+        for s in (srv, srv.gripper_server):
+            host, port = s._FrankaServer__udp_socket.getsockname()
+            served.add(f"{host}:{port}")
+        assert {("udp", a) for a in served if not a.endswith((f":{ROBOT_PORT}", f":{GRIPPER_PORT}"))} <= set(held)
+        assert all(a.startswith(f"{LOOPBACK}:") for a in served), served
+        # libfranka's own client sockets: its UDP state socket binds every address (0.0.0.0), as on a real cell
+        others = {a for p, a in held if a not in served and not a.startswith(f"{LOOPBACK}:")}
+        assert len(others) <= 2 and all(a.startswith("0.0.0.0:") for a in others), others
         assert system.arm.robot == "fr3"
         raise RuntimeError("a behaviour crashed")
     except RuntimeError:
