@@ -1,10 +1,12 @@
 # The gear cell through the real driver stack: franky-control / libfranka against franky-sim's
 # MuJoCo FR3 (served on 127.0.0.1 from this process, started and stopped by the backend).
-# `taskctl run configs/franka_sim.yaml --seed S`; needs `pip install -e '.[franka]'`.
-# MUJOCO_GL=egl for the wrist camera's offscreen renders.
-task: tasks/franka_grasp_approach.yaml
+# The whole assembly (tasks/gear_assembly.yaml, as configs/gear_assembly_mujoco.yaml runs it):
+# `taskctl run configs/franka_sim.yaml --seed S`; needs `pip install -e '.[franka]'`;
+# MUJOCO_GL=egl for the wrist camera's offscreen renders. configs/franka_sim_short.yaml: grasp,
+# return and approach until force alone (CI).
+task: tasks/gear_assembly.yaml
 seed: 0
-max_sim_time: 40.0
+max_sim_time: 90.0
 motion:
   speed_scale: 0.6             # of the FR3's published joint limits
   tcp_offset_mm: 115.9         # flange to the held gear's bottom face
@@ -24,4 +26,4 @@ backend:
   scene:                       # the shared cell (hw/cell), as configs/gear_assembly_mujoco.yaml builds it
     platform:
       centre_mm: [550, 100]
-      xy_range_mm: [0, 0]      # at its nominal place: the short tree takes the peg estimate as given
+      xy_range_mm: [40, 40]    # the platform's random placement on the bench (seeded)

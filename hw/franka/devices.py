@@ -30,7 +30,6 @@ from numpy.typing import NDArray
 
 from hw.capabilities import TrueMount
 from hw.franka import scene as cell
-from hw.mujoco.model import quat_wxyz
 from hw.interface import (
     CameraIntrinsics,
     ForceTorqueSensor,
@@ -39,6 +38,7 @@ from hw.interface import (
     RobotSystem,
     Wrench,
 )
+from hw.mujoco.model import quat_wxyz
 from taskctl.config import positive
 from taskctl.errors import ConfigError, HardwareError
 
@@ -54,7 +54,7 @@ class CameraConfig:
     source: CameraSource = "mujoco"
     width: int = positive(320)
     height: int = positive(240)
-    fovy_deg: float = positive(42.0)  # vertical field of view (the D415's colour camera: 42 deg)
+    fovy_deg: float = positive(42.64)  # vertical field of view: the D415 colour camera (fy 615 px at 480 px)
     mount_xyz: tuple[float, float, float] = (0.065, 0.0, 0.03)  # m, optical centre in the hand frame
     near: float = positive(0.05)
     far: float = positive(2.0)

@@ -177,6 +177,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         self._ticks = 0
         self._target: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._fault: str | None = None
+        self._last_js: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._t_robot = 0.0
         #: the controller's own record: periods it overran, the tracking error of the position
         #: targets one period later (rad, the largest joint), reflexes
@@ -300,14 +301,21 @@ class FrankaSystem(RobotSystem, CollisionLimits):
 
     # -- state ----------------------------------------------------------------------------
     def _robot_time(self) -> float:
-        return float(self._robot.state.time.to_sec())
-
-    def _joint_state(self) -> JointState:
         try:
-            js = self._robot.current_joint_state
+            return float(self._robot.state.time.to_sec())
         except _franky_errors() as exc:  # the robot stopped answering
             raise self._fail(exc) from None
-        return JointState(np.array(js.position, dtype=float), np.array(js.velocity, dtype=float), self._now())
+
+    def _joint_state(self) -> JointState:
+        """The measured joints; after a fault, the last reading (the robot has stopped itself)."""
+        if self._fault is None or self._last_js is None:
+            try:
+                js = self._robot.current_joint_state
+            except _franky_errors() as exc:  # the robot stopped answering
+                raise self._fail(exc) from None
+            self._last_js = (np.array(js.position, dtype=float), np.array(js.velocity, dtype=float))
+        q, v = self._last_js
+        return JointState(q.copy(), v.copy() if self._fault is None else np.zeros_like(v), self._now())
 
     def hand_pose(self, q: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """X_WH from the arm's measured joints (the robot base at the world origin)."""
@@ -328,9 +336,13 @@ class FrankaSystem(RobotSystem, CollisionLimits):
     def _step(self) -> ReturnType:
         import franky
 
+        if self._fault is not None:  # stopped by a reflex or a lost connection: only the clock goes on
+            time.sleep(self.control_period)
+            self._ticks += 1
+            return ReturnType.OK
         if self.server is not None and self.server.error is not None:
-            raise HardwareError(f"franky-sim's server loop stopped: {self.server.error!r}")
-        if self._fault is None and self._target is not None:
+            raise self._fail(RuntimeError(f"franky-sim's server loop stopped: {self.server.error!r}"))
+        if self._target is not None:
             q_t, v_t = self._target
             q = self._joint_state().position
             dq = v_t + self.cfg.servo_gain * (q_t - q)
@@ -341,9 +353,9 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             except _franky_errors() as exc:
                 raise self._fail(exc) from None
         self._wait_period()
-        if self._fault is None and self._robot.has_errors:
+        if self._robot.has_errors:
             raise self._fail(RuntimeError(str(self._robot.state.current_errors)))
-        if self._fault is None and self._target is not None:
+        if self._target is not None:
             err = float(np.max(np.abs(self._joint_state().position - self._target[0])))
             r = self.record
             r["tracking_max_rad"] = max(r["tracking_max_rad"], err)

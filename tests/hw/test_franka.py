@@ -109,6 +109,30 @@ def test_a_crash_mid_run_leaves_no_server_and_binds_loopback_only() -> None:
     _no_server_left()
 
 
+def test_a_lost_robot_is_a_safety_stop_not_a_traceback() -> None:
+    """The robot stops answering mid-motion (the server's loop ends): step() raises SafetyError, which the
+    runner turns into a safety stop; the halt that follows (hold, step) then works without the robot."""
+    from taskctl.errors import SafetyError
+
+    system = registry.create(dict(SIM), "test")
+    system.configure()
+    system.activate()
+    try:
+        q = system.arm.read().position
+        system.arm.command(q)
+        system.step()
+        system.server._stop.set()  # the simulated robot goes silent
+        with pytest.raises(SafetyError, match="libfranka|stopped"):
+            for _ in range(600):  # its clock stops within one period; the 1 s watchdog or libfranka then reports it
+                system.arm.command(q)
+                system.step()
+        assert system.arm.hold().name == "OK" and system.step().name == "OK"
+        assert system.record["faults"]
+    finally:
+        system.shutdown()
+    _no_server_left()
+
+
 def test_bad_franka_settings_are_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(ConfigError, match="127.0.0.1 only"):
         registry.create({**SIM, "host": "10.0.0.2"}, "cfg.yaml")
@@ -127,7 +151,7 @@ def test_grasp_return_approach_through_franky_sim(tmp_path: Path) -> None:
     import subprocess
 
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "taskctl.cli", "run", str(ROOT / "configs/franka_sim.yaml"),
+    proc = subprocess.run([sys.executable, "-m", "taskctl.cli", "run", str(ROOT / "configs/franka_sim_short.yaml"),
                            "--seed", "5", "--out", str(out)], capture_output=True, text=True, timeout=400,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
