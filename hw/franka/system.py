@@ -68,6 +68,7 @@ class FrankaConfig:
     q_start: tuple[float, ...] = robots.FR3.q_ready  # rad: the simulated robot's start (a real one is where it is)
     servo_gain: float = positive(20.0)  # 1/s: velocity per rad of position error
     command_timeout: float = positive(0.04)  # s each velocity command lasts when no new one comes
+    clock_timeout: float = positive(5.0)  # s without a state from the robot before the run stops (safety)
     dynamics_factor: float = positive(1.0)  # franky's relative dynamics factor (the product scales its own limits)
     collision_torque: tuple[float, ...] = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)  # N m per joint
     collision_cartesian_torque: float = positive(25.0)  # N m
@@ -177,6 +178,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         self._ticks = 0
         self._target: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._fault: str | None = None
+        self._server_stats: dict[str, Any] | None = None
         self._last_js: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._t_robot = 0.0
         #: the controller's own record: periods it overran, the tracking error of the position
@@ -286,6 +288,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             gripper.close()
         if self.server is not None:
             self.server.close()
+            self._server_stats = self.server.stats.as_dict()
             self.server = None
 
     # -- collision thresholds ----------------------------------------------------------------
@@ -372,10 +375,11 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         if late > self.control_period:
             self.record["late_periods"] += 1
             self.record["max_late_s"] = max(self.record["max_late_s"], late)
-        deadline = time.monotonic() + 1.0
+        deadline = time.monotonic() + self.cfg.clock_timeout
         while t < target:
             if time.monotonic() > deadline:
-                raise self._fail(RuntimeError("the robot's clock did not advance for 1 s (no state from the robot)"))
+                raise self._fail(RuntimeError(f"the robot's clock did not advance for {self.cfg.clock_timeout:g} s "
+                                              "(no state from the robot)"))
             time.sleep(2e-4)
             t = self._robot_time()
         self._t_robot = max(self._t_robot + self.control_period, t)
@@ -385,5 +389,5 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         r = dict(self.record)
         n = r.pop("tracking_n")
         r["tracking_mean_rad"] = r.pop("tracking_sum_rad") / n if n else None
-        r["server"] = self.server.stats.as_dict() if self.server is not None else None
+        r["server"] = self.server.stats.as_dict() if self.server is not None else self._server_stats
         return r

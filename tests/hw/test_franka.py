@@ -114,7 +114,7 @@ def test_a_lost_robot_is_a_safety_stop_not_a_traceback() -> None:
     runner turns into a safety stop; the halt that follows (hold, step) then works without the robot."""
     from taskctl.errors import SafetyError
 
-    system = registry.create(dict(SIM), "test")
+    system = registry.create({**SIM, "clock_timeout": 1.0}, "test")
     system.configure()
     system.activate()
     try:
@@ -143,6 +143,41 @@ def test_bad_franka_settings_are_one_line(monkeypatch: pytest.MonkeyPatch) -> No
     with pytest.raises(ConfigError, match=r"pip install -e '\.\[franka\]'") as err:
         registry.create(dict(SIM), "cfg.yaml")
     assert err.value.exit_code == 2 and "\n" not in str(err.value)
+
+
+def _port_bound(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError:
+            return True
+    return False
+
+
+def test_sigterm_mid_run_leaves_no_server(tmp_path: Path) -> None:
+    """taskctl run as its own process, SIGTERM once its simulated robot serves: exit 143, the ports free."""
+    import signal
+    import subprocess
+    import time
+
+    assert not _port_bound(ROBOT_PORT), "another franky-sim already serves on 127.0.0.1:1337"
+    proc = subprocess.Popen([sys.executable, "-m", "taskctl.cli", "run", str(ROOT / "configs/franka_sim_short.yaml"),
+                             "--out", str(tmp_path / "run")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        deadline = time.monotonic() + 120
+        while not _port_bound(ROBOT_PORT) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:] if proc.stderr else ""
+        time.sleep(1.0)  # into the run
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert rc == 143
+    assert not _port_bound(ROBOT_PORT) and not _port_bound(GRIPPER_PORT)
 
 
 @pytest.mark.slow
