@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q torch==2.13.0
-	$(VENV)/bin/pip install -q -e '.[dev,ray,mujoco]'  # ray: the Ray backend's test runs on a local 2-node cluster
+	$(VENV)/bin/pip install -q -e '.[dev,ray,mujoco,franka]'  # ray: the Ray backend's test runs on a local 2-node cluster; franka: hw/franka against franky-sim
 	touch $(STAMP)
 
 run: $(STAMP)
