@@ -10,12 +10,12 @@ export RAY_USAGE_STATS_ENABLED ?= 0
 # A Python 3.11 (pyproject.toml's requires-python): python3.11 if there is one, else python3 if it is 3.11
 PYTHON  ?= $(shell for p in python3.11 python3; do command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' && { echo $$p; break; }; done)
 
-$(STAMP): pyproject.toml Makefile
+$(STAMP): pyproject.toml requirements.lock Makefile
 	@test -n "$(PYTHON)" || { echo "make: no Python 3.11 found (python3.11 or python3); install it (e.g. apt-get install python3.11, or pyenv install 3.11) or give PYTHON=/path/to/python3.11" >&2; exit 2; }
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q torch==2.13.0
-	$(VENV)/bin/pip install -q -e '.[dev,ray,mujoco,franka]'  # ray: the Ray backend's test runs on a local 2-node cluster; franka: hw/franka against franky-sim
+	$(VENV)/bin/pip install -q -c requirements.lock -e '.[dev,ray,mujoco,franka]'  # ray: the Ray backend's test runs on a local 2-node cluster; franka: hw/franka against franky-sim
 	touch $(STAMP)
 
 run: $(STAMP)
