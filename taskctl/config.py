@@ -18,6 +18,7 @@ without bound), a recursive alias, a duplicate key, or an integer outside
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import difflib
 import inspect
@@ -631,7 +632,7 @@ def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
                 raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")
             fld = fields[key]
             unit = field_unit(cls, key)
-            if factor == 1.0 and unit in YAML_UNIT:
+            if factor == 1.0 and unit in YAML_UNIT and not _SI_INPUT.get():
                 raise ConfigError(_bare_key_message(sub, key, raw_value, unit))
             scaled_value = _scale(raw_value, factor)
             try:
@@ -666,16 +667,33 @@ def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
     return obj
 
 
+#: True while building from a mapping the code made in SI (a manifest's config, a sampler's
+#: backend settings, a test's parameters): a bare length, speed or angle key is SI there. What a
+#: person wrote (a YAML file, a --set) must say its unit (:func:`_bare_key_message`).
+_SI_INPUT: contextvars.ContextVar[bool] = contextvars.ContextVar("si_input", default=False)
+
+
+def user_written(source: str | Path) -> bool:
+    """Whether ``source`` names input a person wrote: a YAML file or a command line's ``--set``."""
+    text = str(source)
+    return isinstance(source, Path) or text.endswith((".yaml", ".yml")) or ".yaml:" in text or "--set" in text
+
+
 def build(cls: type[T], data: Any, *, source: str | Path = "config", prefix: str = "") -> T:
-    """Build dataclass ``cls`` from a raw mapping; errors name ``source`` and the key."""
+    """Build dataclass ``cls`` from a raw mapping; errors name ``source`` and the key. Bare
+    length, speed and angle keys are refused when ``source`` is user-written (:func:`user_written`),
+    and read as SI when the code made the mapping."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+    token = _SI_INPUT.set(not user_written(source))
     try:
         return typing.cast(T, _build(cls, data, prefix))
     except ConfigError as exc:
         err = ConfigError(f"{source}: {exc}")
         err.path = error_path(exc)  # type: ignore[attr-defined]
         raise err from None
+    finally:
+        _SI_INPUT.reset(token)
 
 
 def load(cls: type[T], path: str | Path, overrides: Sequence[str] = ()) -> T:

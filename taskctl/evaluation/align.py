@@ -157,6 +157,8 @@ def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
         if parts[1] not in known | spelled:
             raise ConfigError(f"--set {shown(item)}: {node} has no parameter {shown(parts[1])!r}; its parameters: "
                               f"{', '.join(sorted(known))}{config.did_you_mean(parts[1], sorted(known))}")
+        if parts[1] in known and config.field_unit(AlignParams, parts[1]) in config.YAML_UNIT:
+            raise ConfigError(f"--set {shown(item)}: {config._bare_key_message(node + '.' + parts[1], parts[1], value, config.field_unit(AlignParams, parts[1]))}")
         out[parts[1]] = value
     return out
 

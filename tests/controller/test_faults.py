@@ -134,6 +134,7 @@ def test_a_grasp_offset_is_recovered_by_the_spiral_fallback_without_a_safety_hal
     # over the peg and dragged the half-engaged gear sideways (another seed did so in the
     # re-approach, which now lifts clear first: tests/behaviors/test_approach_retry.py).
     s = _fault_run(tmp_path, capsys, "grasp_offset", "--set", "Align.policy=models/policies/ppo",
+                   "--set", "Align.decode=[]",  # the image-only policy's manifest has no decoding
                    "--set", "Align.local_patience=1",
                    "--set", "AlignPolicy.seconds=8")  # the image-only policy's budget before the fallback
     assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
@@ -148,10 +149,10 @@ def test_the_feeling_policy_finds_the_bore_of_an_offset_grasp_by_itself(
     # task file runs it, the policy or Align's local search (let in at the policy's sixth stall)
     # finds the bore, which one by a few steps and so by the machine's float rounding (this
     # seed: the local search after 18 policy steps on one CPU, the policy on another); with the
-    # local search off the policy finds it by itself (22 steps here).
-    for extra in ((), ("--set", "Align.local_search=false")):
+    # local search and the step schedule off the network finds it by itself.
+    for extra in ((), ("--set", "Align.local_search=false", "--set", "Align.decode=[]")):
         s = _fault_run(tmp_path, capsys, "grasp_offset", *extra)
         assert s["status"] == "SUCCESS" and s["result"]["seated"] and s["result"]["meshed"] and s["at_rest"]
         assert not any("fallback Align" in e for e in s["recovery_events"]), s["recovery_events"]
-        assert s["align"]["found_by"] in (("policy",) if extra else ("policy", "local_search"))
+        assert s["align"]["found_by"] in (("policy",) if extra else ("policy", "policy+schedule", "local_search"))
         assert s["peak_force_n"] < 30.0

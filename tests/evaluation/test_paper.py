@@ -539,11 +539,16 @@ def test_quick_is_every_row_on_fewer_starts_and_fits_its_budget(tmp_path: Path) 
             for r in (json.loads(line) for line in log.read_text().splitlines()[1:] if line.strip())}
 
     def priced(t: dict[str, Any]) -> float:
-        row = t["method"]
+        row = t["method"].replace("_decoded", "_policy_only")  # the same run without the local search
         for ft, parent in PARENT.items():
             row = row.replace(ft, parent)
         return wall[(row, t["index"])]
 
-    startup_s = 30.0  # an allowance per worker: spawn, imports, the models and the cell
-    projected = sum(priced(t) for t in q_tasks) / QUICK_WORKERS + startup_s
+    # each held-out cell is built and its stage 1 (grasp, return, detect) run once for all its
+    # rows: its wall time measured in the committed held-out run (on a loaded machine, so an upper bound)
+    heldout = json.loads(Path("docs/results/heldout_7301/ppo_touch_raw.json").read_text())
+    per_cell = heldout["cells_built_s"] / heldout["starts"]
+    cells = {(t["perturb"], t["index"]) for t in q_tasks if t["kind"] == "trial"}
+    startup_s = 30.0  # an allowance per worker: spawn, imports, the models
+    projected = (sum(priced(t) for t in q_tasks) + per_cell * len(cells)) / QUICK_WORKERS + startup_s
     assert projected <= QUICK_BUDGET_S * 0.9, projected  # a margin for the longest run at the end

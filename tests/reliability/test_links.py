@@ -100,7 +100,7 @@ def test_paper_evaluation_never_follows_its_lock_or_log_links(tmp_path: Path,
 
 
 def test_asset_cache_refuses_a_folder_others_can_write(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from hw.pybullet import assets
+    from hw.cell import assets
 
     shared = tmp_path / "cache"
     shared.mkdir(mode=0o777)
