@@ -22,7 +22,7 @@ class ScriptedPolicy:
 
     obs_shape = (64, 64, 3)
     wrench_dim = 0  # reads the image alone, as the paper's policies do
-    algo = "ppo"  # what its manifest would say: the trials run it as method ppo
+    algo = "dqn"  # what its manifest would say: the trials run it as method dqn
     manifest: dict[str, object] = {}  # no decoding offered
 
     def __init__(self, offsets: list[tuple[float, float]]) -> None:

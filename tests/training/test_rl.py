@@ -232,6 +232,7 @@ def test_mismatched_architecture(policy_dir: Path) -> None:
 def _set_sha(policy_dir: Path, payload: bytes) -> None:
     manifest = json.loads((policy_dir / "manifest.json").read_text())
     manifest["weights"]["sha256"] = hashlib.sha256(payload).hexdigest()
+    manifest["weights"]["bytes"] = len(payload)  # the size the loader checks before it reads
     (policy_dir / "manifest.json").write_text(json.dumps(manifest))
 
 
