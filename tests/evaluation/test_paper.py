@@ -395,7 +395,12 @@ def test_eval_align_gives_eval_papers_trials_record_for_record(serial_run: Path)
     for i, t in enumerate(res["trials"]):
         rec = paper[("trial", "ppo_policy_only", "", i)]
         assert rec["seed"] == cell_seed(SMALL.seed, i) == t["cell"]["scene_seed"]
-        assert {k: v for k, v in t.items() if k != "start_mm"} == rec["result"]
+        # the same trial: every field equal; the measured tool path (FK of the measured joints,
+        # rounded to 0.1 um) within one rounding step, as a float's last bits may differ with what
+        # the process computed before (this cell ran three rows in eval paper, one here)
+        mine = {k: v for k, v in t.items() if k not in ("start_mm", "measured_path_mm")}
+        assert mine == {k: v for k, v in rec["result"].items() if k != "measured_path_mm"}
+        assert np.allclose(t["measured_path_mm"], rec["result"]["measured_path_mm"], atol=1.01e-4, rtol=0)
     assert res["decoding"] == {"schedule": None, "revisits": False} and res["policy_only"]
     assert res["cells_seen_in_training"] == 0 and res["world"] == "ideal"
     assert len({t["cell"]["scene_seed"] for t in res["trials"]}) == SMALL.starts
@@ -513,7 +518,7 @@ def test_quick_is_every_row_on_fewer_starts_and_fits_its_budget(tmp_path: Path) 
     parse = build_parser().parse_args
     quick = sized(parse(["eval", "paper", "--quick", "--out", str(tmp_path)]))
     full = sized(parse(["eval", "paper", "--out", str(tmp_path)]))
-    assert (quick.starts, quick.pipeline_seeds, quick.perturb_starts) == (15, 4, 6) == tuple(QUICK.values())
+    assert (quick.starts, quick.pipeline_seeds, quick.perturb_starts) == (12, 4, 6) == tuple(QUICK.values())
     assert (full.starts, full.pipeline_seeds, full.perturb_starts) == (100, 20, 30)  # the paper's default stays
     given = sized(parse(["eval", "paper", "--quick", "--starts", "3", "--out", str(tmp_path)]))
     assert (given.starts, given.pipeline_seeds) == (3, 4)  # a size on the command line wins
@@ -528,7 +533,7 @@ def test_quick_is_every_row_on_fewer_starts_and_fits_its_budget(tmp_path: Path) 
     per_row: dict[str, int] = {}
     for t in q_tasks:
         per_row[t["method"]] = per_row.get(t["method"], 0) + 1
-    assert per_row.pop("pipeline") == 4 and set(per_row.values()) == {15}
+    assert per_row.pop("pipeline") == 4 and set(per_row.values()) == {12}
     # the same starts as the full run's first ones: a quick row is the full row's beginning
     first = {(t["method"], t["index"]): t["start_mm"] for t in f_tasks if t["kind"] == "trial"}
     assert all(first[(t["method"], t["index"])] == t["start_mm"] for t in q_tasks if t["kind"] == "trial")

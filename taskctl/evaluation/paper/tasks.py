@@ -142,10 +142,11 @@ def kept_parent(available: Mapping[str, str]) -> dict[str, str]:
 
 
 #: ``taskctl eval paper --quick``: every row of the default evaluation on fewer starts, and fewer
-#: whole-pipeline runs, for a check of a change: about 4 minutes with 2 workers on an idle 2-core
-#: machine (projected from the committed full run's per-run wall times, docs/results/realistic;
-#: the test that checks the sizes repeats the projection). The default stays the paper's 100 starts.
-QUICK: dict[str, int] = {"starts": 15, "pipeline_seeds": 4, "perturb_starts": 6}
+#: whole-pipeline runs, for a check of a change: under 5 minutes with 2 workers on an idle 2-core
+#: machine (projected from the committed full run's per-run wall times, docs/results/realistic, and
+#: the held-out cells' build and stage-1 time measured in docs/results/heldout_7301; the test that
+#: checks the sizes repeats the projection). The default stays the paper's 100 starts.
+QUICK: dict[str, int] = {"starts": 12, "pipeline_seeds": 4, "perturb_starts": 6}
 #: The wall-time budget the quick sizes are chosen for (s, 2 workers, idle machine).
 QUICK_BUDGET_S = 300.0
 QUICK_WORKERS = 2
