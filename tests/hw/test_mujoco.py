@@ -111,6 +111,7 @@ def test_the_wrist_wrench_reads_the_hands_weight_and_a_known_push() -> None:
         s.shutdown()
 
 
+@pytest.mark.slow
 def test_the_contact_contract_on_each_side_of_the_play() -> None:
     """The real Grasp and guarded descent on the MuJoCo cell: 0.14 mm off the peg's axis seats at
     the geometric seat height, 0.16 mm stops on the peg's top, contacts sink at most 0.03 mm
