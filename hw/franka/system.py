@@ -101,8 +101,9 @@ def require_franky(source: str, sim: bool) -> None:
 def _franky_errors() -> tuple[type[BaseException], ...]:
     import franky
 
+    # RuntimeError: franky also raises plain "Net Exception"s from its network layer
     return (franky.ControlException, franky.NetworkException, franky.CommandException, franky.ProtocolException,
-            franky.InvalidOperationException, franky.RealtimeException)
+            franky.InvalidOperationException, franky.RealtimeException, RuntimeError)
 
 
 class FrankaArm(Arm):
@@ -304,6 +305,11 @@ class FrankaSystem(RobotSystem, CollisionLimits):
 
     # -- state ----------------------------------------------------------------------------
     def _robot_time(self) -> float:
+        """s on the robot's clock: the simulated robot's tick count in the simulated cell (read in this
+        process: a libfranka state read concurrent with a starting motion was seen to hang), else the
+        robot state's ``time``."""
+        if self.server is not None:
+            return self.server.stats.ticks * 1e-3
         try:
             return float(self._robot.state.time.to_sec())
         except _franky_errors() as exc:  # the robot stopped answering

@@ -146,7 +146,9 @@ def test_bad_franka_settings_are_one_line(monkeypatch: pytest.MonkeyPatch) -> No
 
 
 def _port_bound(port: int) -> bool:
+    """Whether a server listens on 127.0.0.1:``port`` (closed connections in TIME_WAIT do not count)."""
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((LOOPBACK, port))
         except OSError:
