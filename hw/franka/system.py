@@ -9,7 +9,7 @@
   track: each preemption restarts its time-optimal profile and the arm ran away by 1 rad.)
   ``hold()`` commands zero velocity; ``deactivate()`` stops the motion.
 - **Clock**: the robot's. ``step()`` sends the period's motion and waits until the robot
-  state's ``time`` has advanced by one control period; ``now()`` counts control periods. A
+  state's ``time`` (the simulated cell: its server's ticks) has advanced by one control period; ``now()`` counts control periods. A
   period the controller spent longer than the robot did is recorded (``late_periods``).
 - **Errors**: a libfranka control, network or command exception (a reflex: a collision
   threshold passed, a joint limit, a communication constraint violation) becomes a
