@@ -3,7 +3,8 @@ wall-time fields left out.
 
     python scripts/compare_records.py BEFORE.json AFTER.json
 
-Exits 1 and prints the first differences if any record differs, else 0.
+Exits 1 and prints the first differences if any record differs, else 0. A result on fewer
+starts is compared with the other's first trials.
 """
 
 from __future__ import annotations
@@ -37,11 +38,17 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 2
     a, b = (_strip(json.loads(Path(p).read_text())) for p in argv)
-    found = diffs(a, b)
+    na, nb = (len(x.get("trials", [])) if isinstance(x, dict) else 0 for x in (a, b))
+    if na != nb:  # a run on fewer starts: its trials against the other's first ones (the starts and
+        # trial seeds are drawn in order, each trial from the same snapshot); the aggregates differ
+        n = min(na, nb)
+        found = diffs(a["trials"][:n], b["trials"][:n], "/trials")
+        what = f"the first {n} trials of {max(na, nb)}; aggregates not compared"
+    else:
+        found, what = diffs(a, b), f"{na} trials"
     for d in found[:10]:
         print(d)
-    n = len(a.get("trials", [])) if isinstance(a, dict) else 0
-    print(f"identical ({n} trials; wall-time fields left out)" if not found else f"{len(found)} difference(s)")
+    print(f"identical ({what}; wall-time fields left out)" if not found else f"{len(found)} difference(s) ({what})")
     return 1 if found else 0
 
 

@@ -211,7 +211,7 @@ def markdown(res: Mapping[str, Any], profile: Mapping[str, Any] | None = None) -
     if profile:
         loads = ", ".join("-" if x is None else f"{x:.2f}" for x in profile["load_avg_1min"])
         lines += ["", f"One control tick of `{profile['config']}` under cProfile ({profile['ticks']} ticks, load "
-                      f"{loads}; times include the profiler's cost, calls are exact):", "",
+                      f"{loads}; CPU times, with the profiler's cost; calls are exact):", "",
                   "| seam | calls per tick | us per tick | us per call |", "|---|---|---|---|"]
         lines += [f"| {r['seam'].strip()}{' (in the above)' if r['seam'].startswith(' ') else ''} "
                   f"| {r['calls_per_tick']:.3f} | {r['us_per_tick']:.1f} | {r['us_per_call']:.2f} |"
@@ -251,7 +251,7 @@ TICK_SEAMS: tuple[tuple[str, str, str], ...] = (
 
 def tick_profile(config: Path = DEFAULT_ASSEMBLY) -> dict[str, Any]:
     """One run of ``config`` (camera on demand) under cProfile: per control tick, the calls and the
-    profiled microseconds (own and callees) of each seam in :data:`TICK_SEAMS`.
+    profiled CPU microseconds (own and callees) of each seam in :data:`TICK_SEAMS`.
 
     The call counts are deterministic (the run repeats), so they compare across machines and
     loads; the times are inflated by the profiler's own cost per call and by the machine's load
@@ -260,7 +260,9 @@ def tick_profile(config: Path = DEFAULT_ASSEMBLY) -> dict[str, Any]:
     import pstats
 
     loaded = load_run_config(config)
-    prof = cProfile.Profile()
+    # timed in the thread's CPU time: on a shared machine, wall time would charge every seam for
+    # the waits for a core (each call then costs a clock read more: the times stay relative)
+    prof = cProfile.Profile(time.thread_time)
     load0 = _load()
     with tempfile.TemporaryDirectory(prefix="taskctl-bench-") as tmp:
         prof.enable()
