@@ -12,6 +12,7 @@ $(STAMP): pyproject.toml Makefile
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q torch==2.13.0
 	$(VENV)/bin/pip install -q -e '.[dev,ray]'  # ray: the Ray backend's test runs on a local 2-node cluster
+	$(VENV)/bin/pip install -q -e examples/taskctl-example-cell  # an out-of-tree backend (entry point taskctl.backends)
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -14,6 +14,7 @@ listing every one that failed. Run it on a new adapter before running a task tre
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -87,12 +88,41 @@ def check_adapter(make: Callable[[], RobotSystem], steps: int = 25) -> list[str]
                 system.shutdown()
         if r.failed:
             break
+    if not r.failed:
+        _every_state(r, make)
     if r.failed:
         raise AdapterCheckError(f"{type(system).__name__} failed {len(r.failed)} check(s): " + "; ".join(r.failed))
     return r.passed
 
 
 # -- the lifecycle walk ------------------------------------------------------------------------
+
+
+def _every_state(r: _Report, make: Callable[[], RobotSystem]) -> None:
+    """``now()`` and ``shutdown()`` from every state a fresh system can be in: the base class
+    allows ``now()`` from UNCONFIGURED on and ``shutdown()`` always, so an adapter's ``_now``
+    and ``_on_shutdown`` must not assume that ``configure()`` ran (a driver not yet connected)."""
+    for state in (State.UNCONFIGURED, State.INACTIVE, State.ACTIVE):
+        system = make()
+        try:
+            if state is not State.UNCONFIGURED:
+                system.configure()
+            if state is State.ACTIVE:
+                system.activate()
+            t = system.now()
+            r.check(f"now() in {state.name} is a finite time", isinstance(t, float | int) and math.isfinite(t),
+                    repr(t))
+            system.shutdown()
+            r.check(f"shutdown() from {state.name} -> FINALIZED", system.state is State.FINALIZED)
+            r.check(f"now() refused after shutdown() from {state.name}", _refuses(system.now))
+        except Exception as exc:  # a crash is a failed check, reported with the rest
+            r.failed.append(f"in {state.name}: adapter raised {type(exc).__name__}: {exc}")
+        finally:
+            if system.state is not State.FINALIZED:
+                try:
+                    system.shutdown()
+                except Exception as exc:  # noqa: BLE001 (reported: the adapter's own shutdown failed)
+                    r.failed.append(f"shutdown() from {state.name} raised {type(exc).__name__}: {exc}")
 
 
 def _lifecycle(r: _Report, system: RobotSystem, steps: int) -> None:

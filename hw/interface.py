@@ -221,7 +221,11 @@ class Device(ABC):
 
 
 class Arm(Device):
-    """Joint state in; joint position targets (with velocity feed-forward) out."""
+    """Joint state in; joint position targets (with velocity feed-forward) out.
+
+    Required attributes (the backend sets them in ``__init__``): ``joint_names`` (one per
+    joint), ``limits`` (:class:`JointLimits`, arrays of that length).
+    """
 
     joint_names: tuple[str, ...]
     limits: JointLimits
@@ -265,7 +269,11 @@ class Arm(Device):
 
 
 class Gripper(Device):
-    """A parallel gripper. Widths are the distance between the fingers (m)."""
+    """A parallel gripper. Widths are the distance between the fingers (m).
+
+    Required attribute (set in ``__init__``): ``max_width`` (m, fully open); ``move`` and
+    ``grasp`` refuse widths outside ``[0, max_width]``.
+    """
 
     max_width: float
 
@@ -315,6 +323,9 @@ class ForceTorqueSensor(Device):
     stores the mean of raw readings the caller took (one per control period, to average the
     sensor's noise out of the bias). Every raw reading (``read``, ``read_raw``, ``zero``)
     passes through the installed ``faults``.
+
+    Required attribute (set in ``__init__``): ``frame``, the axes the wrench is given in
+    (``"hand_world_aligned"``: world-aligned axes at the hand).
     """
 
     frame: str
@@ -374,6 +385,9 @@ class RGBDCamera(Device):
     honour it) renders at that size with its intrinsics scaled (:meth:`CameraIntrinsics.scaled`);
     any other camera returns its own frame. Readers therefore use the frame's own
     ``intrinsics`` and image shape, never ``camera.intrinsics``.
+
+    Required attributes (set in ``__init__``): ``intrinsics`` (of the full frame) and
+    ``X_HC`` (4x4, rigid).
     """
 
     intrinsics: CameraIntrinsics

@@ -571,7 +571,7 @@ def _check_range(v: float, where: str, check: str | None) -> None:
 
 def _bare_key_message(sub: str, key: str, value: Any, unit: str) -> str:
     suffix, _, name = YAML_UNIT[unit]
-    return (f"{sub}: a {'length' if unit == 'm' else 'speed' if unit == 'm/s' else 'angle'} needs its unit in the "
+    return (f"{sub}: {'a length' if unit == 'm' else 'a speed' if unit == 'm/s' else 'an angle'} needs its unit in the "
             f"key: did you mean `{key}{suffix}: {_yaml_text(value)}`? ({key}{suffix} is in {name}; "
             f"a bare `{key}` would be {_yaml_text(value)} {unit})")
 
@@ -630,8 +630,8 @@ def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
                 raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")
             fld = fields[key]
             unit = field_unit(cls, key)
-            if factor == 1.0 and unit in YAML_UNIT:
-                raise ConfigError(_bare_key_message(sub, key, raw_value, unit))
+            if factor == 1.0 and unit in YAML_UNIT and _numbers(raw_value) and not isinstance(raw_value, bool):
+                raise ConfigError(_bare_key_message(sub, key, raw_value, unit))  # a number: say which unit
             scaled_value = _scale(raw_value, factor)
             try:
                 kwargs[key] = _convert(hints[key], scaled_value, sub, fld.metadata.get("check"))

@@ -36,6 +36,9 @@ FAULT_CHECKS = [
     "fault hooks: capture() drops and changes frames as installed FrameFaults say, then is clean",
 ]
 #: The capabilities the pybullet backend advertises, and its ground truth.
+#: now() and shutdown() from every state, on fresh systems (after the capability checks)
+STATE_CHECKS = [line.format(state) for state in ("UNCONFIGURED", "INACTIVE", "ACTIVE") for line in (
+    "now() in {} is a finite time", "shutdown() from {} -> FINALIZED", "now() refused after shutdown() from {}")]
 PYBULLET_CHECKS = [
     "Snapshots: restore_state() returns the clock and the joints to the snapshot",
     "HeldPart: grasp_pose() is None with nothing held, and shift_grasp() leaves it so",
@@ -56,18 +59,18 @@ def test_pybullet_backend_passes_every_check() -> None:
         made.append(PybulletSystem(BackendConfig()))
         return made[-1]
 
-    assert check_adapter(make) == ALL_CHECKS + FAULT_CHECKS + PYBULLET_CHECKS
+    assert check_adapter(make) == ALL_CHECKS + FAULT_CHECKS + PYBULLET_CHECKS + STATE_CHECKS
     assert made[0].cid == -1 and made[1].cid == -1  # the check shut both down and disconnected
 
 
 @pytest.mark.parametrize("camera", [{"mode": "stream"}, {"resolution": "reader"}], ids=["stream", "reader"])
 def test_pybullet_backend_passes_every_check_in_the_other_camera_modes(camera: dict[str, str]) -> None:
     assert check_adapter(lambda: PybulletSystem(BackendConfig(camera=CameraConfig(**camera)))) == (
-        ALL_CHECKS + FAULT_CHECKS + PYBULLET_CHECKS)
+        ALL_CHECKS + FAULT_CHECKS + PYBULLET_CHECKS + STATE_CHECKS)
 
 
 def test_tiny_backend_passes_every_check() -> None:
-    assert check_adapter(TinySystem) == ALL_CHECKS + FAULT_CHECKS
+    assert check_adapter(TinySystem) == ALL_CHECKS + FAULT_CHECKS + STATE_CHECKS
 
 
 # -- a backend that advertises a capability it does not keep -------------------------------------

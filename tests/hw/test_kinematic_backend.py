@@ -11,7 +11,7 @@ from hw import registry
 from hw.check import check_adapter
 from hw.kinematic import KinematicSystem
 from taskctl.cli import main
-from tests.hw.test_check_adapter import ALL_CHECKS, FAULT_CHECKS, PYBULLET_CHECKS
+from tests.hw.test_check_adapter import ALL_CHECKS, FAULT_CHECKS, PYBULLET_CHECKS, STATE_CHECKS
 from tests.paths import CONFIGS
 
 
@@ -19,7 +19,7 @@ def test_registered_and_conformant() -> None:
     assert "kinematic" in registry.names()
     assert isinstance(registry.create({"type": "kinematic"}, "test"), KinematicSystem)
     passed = check_adapter(lambda: registry.create({"type": "kinematic"}, "test"))
-    assert passed == ALL_CHECKS + FAULT_CHECKS + [PYBULLET_CHECKS[0], PYBULLET_CHECKS[6]]  # Snapshots, TrueMount
+    assert passed == ALL_CHECKS + FAULT_CHECKS + [PYBULLET_CHECKS[0], PYBULLET_CHECKS[6]] + STATE_CHECKS  # Snapshots, TrueMount
 
 
 def test_contact_model_feels_the_peg_top_not_through_the_bore() -> None:

@@ -47,7 +47,7 @@ def test_unknown_backend_names_the_key_and_the_allowed_names(name: Any) -> None:
     msg = str(info.value)
     assert msg.startswith("cell.yaml: backend.type: unknown backend ")
     assert repr(name) in msg
-    assert msg.endswith("allowed: " + ", ".join(registry.names()))
+    assert ("allowed: " + ", ".join(registry.names()) + " (a pip-installed backend") in msg
     assert "pybullet" in msg and "\n" not in msg
 
 
@@ -55,14 +55,15 @@ def test_unknown_backend_names_the_key_and_the_allowed_names(name: Any) -> None:
     ("settings", "key", "what"),
     [
         ({"scene": {"bogus": 1}}, "backend.scene.bogus", "unknown key; allowed keys: look, parts, physics, platform, seed, tray"),
-        ({"scene": {"parts": {"peg_radius": 1, "peg_radius_mm": 4}}}, "backend.scene.parts", "given twice"),
+        ({"scene": {"parts": {"peg_radius": 1, "peg_radius_mm": 4}}}, "backend.scene.parts.peg_radius",
+         "did you mean `peg_radius_mm: 1`?"),
         ({"scene": {"physics": {"time_step": -0.001}}}, "backend.scene.physics.time_step", "must be > 0"),
         ({"scene": {"parts": {"backlash_mm": -0.1}}}, "backend.scene.parts.backlash_mm", "must be >= 0"),
         ({"scene": {"physics": {"solver_iterations": 0}}}, "backend.scene.physics.solver_iterations", "must be > 0"),
         ({"scene": {"seed": "abc"}}, "backend.scene.seed", "expected an integer"),
         ({"scene": {"parts": {"gear_mass": "heavy"}}}, "backend.scene.parts.gear_mass", "expected a number"),
         ({"scene": {"parts": {"friction": float("nan")}}}, "backend.scene.parts.friction", "expected a finite number"),
-        ({"scene": {"tray": {"position": [0.4]}}}, "backend.scene.tray.position", "expected a list of 2 values"),
+        ({"scene": {"tray": {"position_mm": [400]}}}, "backend.scene.tray.position_mm", "expected a list of 2 values"),
         ({"scene": {"platform": "centre"}}, "backend.scene.platform", "expected a mapping"),
         ({"gui": "yes"}, "backend.gui", "expected true or false"),
         ({"camera": {"width": 0}}, "backend.camera.width", "must be > 0"),
