@@ -8,6 +8,8 @@ kinds have their own symbols (:data:`KIND_SYMBOL`). :func:`legend` says both in 
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,8 +38,11 @@ def printable(text: str) -> str:
     return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
-def legend() -> str:
-    """One line naming the status symbols and the node-kind symbols."""
+def legend(statuses: bool = True) -> str:
+    """One line naming the status symbols and the node-kind symbols :func:`tree_lines` prints
+    (``statuses=False``: the kinds only, for a tree that has not run)."""
+    if not statuses:
+        return "nodes: → sequence  ? selector  ⇉ parallel  ◇ decorator  • leaf"
     words = {"STOPPED": "STOPPED (halted while running)"}
     return ("status: " + "  ".join(f"{sym} {words.get(w, w)}" for w, sym in STATUS_SYMBOL.items())
             + " · nodes: → sequence  ? selector  ⇉ parallel  ◇ decorator  • leaf")
@@ -71,7 +76,9 @@ class TreeRow:
 
 
 def tree_lines(rows: Sequence[TreeRow], *, colour: bool = False, collapse: bool = False) -> list[str]:
-    """The tree as indented lines ``→ Name [SUCCESS]  feedback``. With ``collapse`` the subtrees
+    """The tree as indented lines ``→ Name [✓ SUCCESS]  feedback``: the one notation of ``taskctl
+    run``, ``view`` and ``tree`` (a row without a status, as ``tree`` prints, has no brackets; its
+    feedback is then the node's parameters). With ``collapse`` the subtrees
     that never ran are left out (their parent says ``(1 branch not run)``) and a decorator
     whose one child ended as it did is folded into the child's line (``◇ Retry › • Grasp``)."""
     out: list[str] = []
@@ -94,8 +101,9 @@ def tree_lines(rows: Sequence[TreeRow], *, colour: bool = False, collapse: bool 
         if fold:
             folded += f"{KIND_SYMBOL['decorator']} {r.name} › "
             continue
-        line = (f"{'    ' * depth}{folded}{KIND_SYMBOL.get(r.kind, '•')} {r.name} "
-                f"{paint(f'[{r.status}]', r.status, colour)}")
+        mark = f"[{STATUS_SYMBOL.get(r.status, '')} {r.status}]".replace("[ ", "[") if r.status else ""
+        line = f"{'    ' * depth}{folded}{KIND_SYMBOL.get(r.kind, '•')} {r.name}" + (
+            f" {paint(mark, r.status, colour)}" if mark else "")
         folded = ""
         if collapse:
             idle = [c for c in kids if c.status == "NOT RUN"]
@@ -188,6 +196,28 @@ class Console:
             self.write(line)
 
 
+def param_text(node: Behaviour) -> str:
+    """A decorator's or composite's parameters as a task file states them (``seconds=8``,
+    ``attempts=3``, ``memory=false``), for :func:`tree_lines`; ``""`` for a node built by hand."""
+    info = node_info(node)
+    if info is None or not dataclasses.is_dataclass(info.params):
+        return ""
+    bits = []
+    for f in dataclasses.fields(info.params):
+        v = getattr(info.params, f.name)
+        bits.append(f"{f.name}={json.dumps(v) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else v}")
+    if not node.children:  # a leaf's parameters are many: its type when the name hides it (`taskctl tree` lists them)
+        return info.type if info.type != node.name else ""
+    return info.type + (" " + ", ".join(bits) if bits else "")
+
+
+def static_rows(root: Behaviour) -> list[TreeRow]:
+    """Rows of a tree that has not run: no status; a decorator's or composite's feedback column
+    holds its type and parameters (``retry attempts=3``: a changed timeout shows)."""
+    return [TreeRow(path.count("/"), node_kind(node), node.name, "", param_text(node), not node.children)
+            for path, node in node_paths(root)]
+
+
 def describe_tree(root: Behaviour, *, show_status: bool = True, colour: bool = False) -> str:
     """The tree as unicode art (py_trees' ``unicode_tree``), with statuses and feedback.
 
@@ -244,3 +274,33 @@ def to_dot(root: Behaviour, *, show_status: bool = False, graph_name: str = "tre
     visit(root)
     lines.append("}")
     return "\n".join(lines) + "\n"
+
+
+_SVG_FILL = {"sequence": "#fde7c8", "selector": "#d4f1f4", "parallel": "#fbf3c2", "composite": "#fde7c8",
+             "decorator": "#eceff1", "leaf": "#e8eaed"}
+
+
+def tree_svg(rows: Sequence[TreeRow]) -> str:
+    """The rows of :func:`tree_lines` as a self-contained SVG picture (one box per node, indented
+    by depth, kind glyph, name and parameters); no Graphviz or other system package needed."""
+    from xml.sax.saxutils import escape
+
+    row_h, indent, char_w = 26, 28, 7.4
+    texts = [f"{KIND_SYMBOL.get(r.kind, '•')} {r.name}" for r in rows]
+    width = int(max((r.depth * indent + len(t) * 8.2 + len(r.feedback) * char_w + 40
+                     for r, t in zip(rows, texts, strict=True)), default=200)) + 20
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{row_h * len(rows) + 36}" '
+             'font-family="DejaVu Sans, sans-serif" font-size="13">',
+             f'<text x="10" y="{row_h * len(rows) + 28}" fill="#5f6368" font-size="11">{escape(legend(False))}</text>']
+    for i, (r, t) in enumerate(zip(rows, texts, strict=True)):
+        x, y = 10 + r.depth * indent, 6 + i * row_h
+        box_w = len(t) * 8.2 + 14
+        parts.append(f'<rect x="{x}" y="{y}" width="{box_w:.0f}" height="{row_h - 6}" rx="4" '
+                     f'fill="{_SVG_FILL.get(r.kind, "#e8eaed")}" stroke="#9aa0a6"/>')
+        parts.append(f'<text x="{x + 7}" y="{y + 15}">{escape(t)}</text>')
+        if r.depth:
+            parts.append(f'<path d="M{x - indent + 8} {y - 6 + 2}V{y + 10}H{x}" fill="none" stroke="#bdc1c6"/>')
+        if r.feedback:
+            parts.append(f'<text x="{x + box_w + 8:.0f}" y="{y + 15}" fill="#5f6368">{escape(r.feedback)}</text>')
+    parts.append("</svg>")
+    return "\n".join(parts) + "\n"

@@ -50,7 +50,7 @@ from taskctl.channels import (
     detection_dict,
     thumbnail,
 )
-from taskctl.display import describe_tree
+from taskctl.display import live_rows, tree_lines
 from taskctl.errors import ConfigError, HardwareError, LifecycleError, SafetyError
 from taskctl.timing import TimedModel, WallSplit
 from taskctl.tree import failure_reason
@@ -313,7 +313,7 @@ class _TreeRun:
                     event(t, kind, str(item))
             self.console_seen[kind] = len(items)
         if self.display is not None and changed:
-            self.display(describe_tree(self.root))
+            self.display("\n".join(tree_lines(live_rows(self.root))))
 
     def loop(self, max_sim_time: float, stop_event: StopEvent | None) -> None:
         """Tick, then step the system ``n_steps`` control periods, until the tree ends."""

@@ -6,6 +6,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from hw.interface import RobotSystem
+from hw.pybullet import _quiet  # noqa: F401 (first: pybullet imported without its build banner)
 from hw.pybullet.scene import SceneConfig
 from hw.pybullet.system import BackendConfig, PybulletSystem
 from hw.registry import register

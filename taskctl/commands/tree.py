@@ -10,7 +10,7 @@ from typing import Any
 
 EPILOG = """examples:
   taskctl tree configs/gear_assembly.yaml
-  taskctl tree configs/tasks/gear_assembly.yaml --set Grasp.force=30 --dot tree.dot
+  taskctl tree configs/tasks/gear_assembly.yaml --set Grasp.force=30 --svg tree.svg
   taskctl tree --behaviours
 """
 
@@ -27,6 +27,8 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("config", type=Path, nargs="?", help="task file or run config (YAML)")
     p.add_argument("--dot", type=Path, metavar="FILE", help="also write the tree as Graphviz DOT to FILE")
+    p.add_argument("--svg", type=Path, metavar="FILE",
+                   help="also write the tree as an SVG picture to FILE (needs no Graphviz: opens in a browser)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME.KEY=VALUE",
                    help="set a parameter on every node called NAME, e.g. --set Grasp.force=30 (repeatable)")
     p.add_argument("--behaviours", action="store_true", help="list the registered behaviours and exit")
@@ -37,7 +39,7 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from behaviors.registry import param_docs
-    from taskctl.display import describe_tree, to_dot
+    from taskctl.display import legend, static_rows, to_dot, tree_lines, tree_svg
     from taskctl.errors import ConfigError
     from taskctl.grammar import behaviours_text, reference_markdown
     from taskctl.io import atomic_write_text, check_output
@@ -51,9 +53,12 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("taskctl tree: give a task file or run config (or --behaviours)")
     if args.dot is not None:
         check_output(args.dot, "--dot")
+    if args.svg is not None:
+        check_output(args.svg, "--svg")
     path = task_file(args.config)
     root = load_tree(path, args.overrides)
-    print(describe_tree(root, show_status=False), end="")
+    print("\n".join(tree_lines(static_rows(root))))
+    print(legend(statuses=False))
     rows = []
     for node_path, node in node_paths(root):
         info = node_info(node)
@@ -69,6 +74,9 @@ def run(args: argparse.Namespace) -> int:
     if args.dot is not None:
         atomic_write_text(args.dot, to_dot(root))
         print(f"wrote {args.dot}")
+    if args.svg is not None:
+        atomic_write_text(args.svg, tree_svg(static_rows(root)))
+        print(f"wrote {args.svg}")
     return 0
 
 

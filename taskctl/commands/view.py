@@ -44,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
         log = follow(args.log, sys.stdout, timeout=args.timeout, tty=sys.stdout.isatty())
     else:
         log = load_log(args.log)
-        print(summary_text(log))
+        if args.mcap is None or args.html is not None:  # --mcap alone: a file for Foxglove, one line
+            print(summary_text(log))
     if args.html is not None:
         write_html(log, args.html)
         print(f"wrote {args.html}")

@@ -91,9 +91,9 @@ def screenshot(html: Path, png: Path) -> str:
 @pytest.mark.slow
 def test_pages_of_a_safety_stop_and_of_a_recovery(make_run: tuple[int, str], workdir: Path) -> None:
     rc, out = cli(["run", "configs/faults/wrench_spike_unsafe.yaml", "--out", "runs/unsafe", "--quiet"])
-    assert rc == 1 and "FAILURE (safety: contact force" in out
+    assert rc == 1 and "FAILURE (safety: wrist force reading" in out
     page = (workdir / "runs/unsafe/run.html").read_text()
-    trip = re.search(r"contact force (\d+\.\d) N above the limit 30 N", page)
+    trip = re.search(r"wrist force reading (\d+\.\d) N above the limit 30 N", page)
     assert trip and float(trip.group(1)) > 30.0, "the force that tripped the stop"
     assert "safety 30 N" in page and ">safety<" in page  # the limit on the force chart, the event row
     assert "wrench spike" in page or ">fault<" in page

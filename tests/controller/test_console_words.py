@@ -73,7 +73,7 @@ def test_follow_counts_down_and_fits_the_terminal(tmp_path: Path) -> None:
     log.event("sample", t=2.5)
     log.flush()
     live = load_log(log_path.with_name(log_path.name + ".tmp"))
-    assert "Budget [RUNNING]  5.5 s of 8 s left" in frame_text(live)
+    assert "Budget [* RUNNING]  5.5 s of 8 s left" in frame_text(live)
     log.event("sample", t=6.0)
     log.flush()
     live = load_log(log_path.with_name(log_path.name + ".tmp"))

@@ -41,3 +41,18 @@ def test_a_nan_wrench_fault_shows_everywhere(tmp_path: Path, capsys: pytest.Capt
     with open(mcap, "rb") as f:
         events = [json.loads(m.data) for _s, c, m in make_reader(f).iter_messages() if c.topic == "/events"]
     assert [e["kind"] for e in events] == ["fault"] and "NaN" in events[0]["message"]
+
+
+def test_mcap_alone_prints_one_line_and_pybullet_no_banner(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text(f"base: {CONFIGS / 'kinematic_smoke.yaml'}\n")
+    assert main(["run", str(cfg), "--log", str(tmp_path / "t.jsonl"), "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["view", str(tmp_path / "t.jsonl"), "--mcap", str(tmp_path / "r.mcap")]) == 0
+    assert capsys.readouterr().out.splitlines() == [f"wrote {tmp_path / 'r.mcap'}"]
+    err = subprocess.run([sys.executable, "-c", "import hw.pybullet"], capture_output=True, text=True,
+                         cwd=CONFIGS.parent, check=True).stderr
+    assert "pybullet build time" not in err

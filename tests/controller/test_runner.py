@@ -147,7 +147,7 @@ def test_success_stages_log_and_display(tmp_path: Path) -> None:
     assert [s["name"] for s in end["stages"]] == list(stages)
     # one display per tick that changed some status, the last showing the finished tree
     assert len(shown) == len({c["tick"] for c in changes})
-    assert shown[-1].splitlines()[0] == "{-} Task [✓]" and "Move [✓] -- q = " in shown[-1]
+    assert shown[-1].splitlines()[0] == "→ Task [✓ SUCCESS]" and "Move [✓ SUCCESS]  q = " in shown[-1]
 
 
 def test_failure_keeps_statuses_and_holds_the_arm() -> None:

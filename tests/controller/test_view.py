@@ -71,10 +71,14 @@ def run_log(tmp_path: Path) -> Path:
 def test_tree_verb_prints_and_writes_dot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     task = write(tmp_path / "tasks" / "gear.yaml", TASK)
     dot = tmp_path / "out" / "tree.dot"
-    assert main(["tree", str(task), "--dot", str(dot)]) == 0
+    svg = tmp_path / "out" / "tree.svg"
+    assert main(["tree", str(task), "--dot", str(dot), "--svg", str(svg)]) == 0
     out = capsys.readouterr().out
-    assert out.splitlines()[0] == "{-} GearAssembly"
-    assert "            --> PPO" in out
+    assert out.splitlines()[0] == "→ GearAssembly  sequence memory=true"  # the notation of run and view
+    assert "            • PPO  Wait" in out and "◇ Timeout  timeout seconds=" in out  # decorator parameters shown
+    assert "nodes: → sequence  ? selector  ⇉ parallel  ◇ decorator  • leaf" in out.splitlines()
+    picture = svg.read_text(encoding="utf-8")
+    assert picture.startswith("<svg ") and picture.count("<rect ") == len(out.split("leaf parameters")[0].splitlines()) - 1
     assert "GearAssembly/Align/Timeout/PPO: Wait seconds=5.0" in out
     text = dot.read_text(encoding="utf-8")
     assert text.startswith('digraph "tree" {') and text.count("->") == 9
@@ -108,7 +112,7 @@ def test_view_verb_writes_a_self_contained_page(run_log: Path, tmp_path: Path,
     out = capsys.readouterr().out
     assert out.splitlines()[0] == "✓ SUCCESS"  # the outcome card first
     assert "GearAssembly: SUCCESS after 6.400 s simulated, 641 ticks" in out.splitlines()
-    assert "        ◇ Timeout [FAILURE]" in out and "            • PPO [STOPPED]" in out
+    assert "        ◇ Timeout [✕ FAILURE]" in out and "            • PPO [■ STOPPED]" in out
     assert re.search(r"^Align +SUCCESS +3\.500 +1\.800 +5\.300$", out, re.M)
     page = html_path.read_text(encoding="utf-8")
     assert page.startswith("<!DOCTYPE html>") and page.rstrip().endswith("</html>")
