@@ -43,7 +43,7 @@ from taskctl.runner import Console, run_tree
 from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
 from taskctl.timing import WallSplit
 from taskctl.tree import load_tree
-from taskctl.treelog import TickLog, stage_status
+from taskctl.treelog import TickLog
 
 log = logging.getLogger("taskctl.assembly")
 
@@ -236,7 +236,7 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
             "seed": cfg.seed,
             "sim_time_s": round(result.sim_time, 4),
             "wall_time_s": got["wall_time_s"],
-            "stages": [{"name": s.name, "status": stage_status(s.status), "sim_time_s": round(s.sim_time_s, 4),
+            "stages": [{"name": s.name, "status": s.status, "sim_time_s": round(s.sim_time_s, 4),
                         "start_s": s.start_s, "end_s": s.end_s} for s in result.stages],
             "result": got["result"],
             "align": _align_record(),
