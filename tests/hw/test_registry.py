@@ -47,7 +47,7 @@ def test_unknown_backend_names_the_key_and_the_allowed_names(name: Any) -> None:
     msg = str(info.value)
     assert msg.startswith("cell.yaml: backend.type: unknown backend ")
     assert repr(name) in msg
-    assert msg.endswith("allowed: " + ", ".join(registry.names()))
+    assert ("allowed: " + ", ".join(registry.names()) + " (a pip-installed backend") in msg
     assert "pybullet" in msg and "\n" not in msg
 
 
@@ -56,7 +56,7 @@ def test_unknown_backend_names_the_key_and_the_allowed_names(name: Any) -> None:
     [
         ({"scene": {"bogus": 1}}, "backend.scene.bogus", "unknown key; allowed keys: look, parts, physics, platform, seed, tray"),
         ({"scene": {"parts": {"peg_radius": 1, "peg_radius_mm": 4}}}, "backend.scene.parts.peg_radius",
-         "needs its unit in the key"),
+         "did you mean `peg_radius_mm: 1`?"),
         ({"scene": {"physics": {"time_step": -0.001}}}, "backend.scene.physics.time_step", "must be > 0"),
         ({"scene": {"parts": {"backlash_mm": -0.1}}}, "backend.scene.parts.backlash_mm", "must be >= 0"),
         ({"scene": {"physics": {"solver_iterations": 0}}}, "backend.scene.physics.solver_iterations", "must be > 0"),
