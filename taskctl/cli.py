@@ -16,7 +16,7 @@ import os
 import re
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from taskctl import signals
 from taskctl.errors import Interrupted, TaskCtlError, shown
@@ -64,14 +64,100 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Forgiving:
+    """stdout or stderr that a reader going away cannot break, nor an encoding that lacks a
+    character: the first EPIPE (``run --out D | true``, ``| head``) points the descriptor at
+    /dev/null and later writes vanish, so the command finishes, writes its files and exits
+    with its own status (never "Exception ignored ... BrokenPipeError"); text an ASCII-only
+    stream (``LANG=C``, ``PYTHONIOENCODING=ascii``) cannot encode is written backslash-escaped."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return int(self._stream.write(text))
+        except UnicodeEncodeError:
+            enc = getattr(self._stream, "encoding", None) or "ascii"
+            return self.write(text.encode(enc, "backslashreplace").decode(enc))
+        except BrokenPipeError:
+            self._gone()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._gone()
+            try:
+                self._stream.flush()
+            except OSError:
+                pass
+
+    def _gone(self) -> None:
+        try:
+            fd = self._stream.fileno()
+        except (AttributeError, OSError, ValueError):
+            return
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, fd)
+        os.close(null)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _reopen_closed_streams() -> None:
+    """A descriptor 0, 1 or 2 the caller closed (``taskctl run ... >&-``) is opened on /dev/null,
+    so imports that read ``sys.stdout`` work and no file the command opens later becomes fd 1
+    (where a print would land in it)."""
+    for fd, name in ((0, "stdin"), (1, "stdout"), (2, "stderr")):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
+            if getattr(sys, name) is None:
+                setattr(sys, name, open(fd, "r" if fd == 0 else "w", closefd=False))  # noqa: SIM115
+
+
+def _json_lock(args: argparse.Namespace) -> Any:
+    """For a verb with ``--json FILE``: that file checked and locked for the command, so a second
+    writer of the same file is refused instead of one result silently replacing the other."""
+    from contextlib import nullcontext
+
+    path = getattr(args, "json", None)
+    if not isinstance(path, str | os.PathLike):
+        return nullcontext()
+    from taskctl.io import check_output, output_lock
+
+    check_output(path, "--json")
+    return output_lock(path, "--json")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    _reopen_closed_streams()
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _Forgiving(sys.stdout), _Forgiving(sys.stderr)  # type: ignore[assignment]
+    try:
+        return _main(argv)
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        sys.stdout, sys.stderr = saved
+
+
+def _main(argv: Sequence[str] | None) -> int:
     with signals.handling():
         try:
             parser = build_parser()
             args = parser.parse_args(argv)
             signals.arm()
-            return int(args.func(args))
+            with _json_lock(args):
+                return int(args.func(args))
         except TaskCtlError as exc:
             print(f"taskctl: error: {shown(exc)}", file=sys.stderr)
             return exc.exit_code

@@ -254,6 +254,7 @@ class TickLog:
         """The header: tree structure, seed, config, the blackboard at start, and ``extra``."""
         self.write({"event": "start", "tree": tree_dict(root), "seed": self.seed,
                     "config": self.config, "blackboard": blackboard_snapshot(), **extra})
+        self.flush()  # on disk at once: a run that dies in its first ticks still has its start line
 
     def blackboard(self, changes: Mapping[str, Any]) -> None:
         """Blackboard changes to attach to the next line written by :meth:`change` or :meth:`end`."""

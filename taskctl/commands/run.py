@@ -84,15 +84,25 @@ def run(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr, flush=True)
 
     with output_lock(log_path, "--log") if log_path is not None else nullcontext():
+        if args.out is not None:  # under the log's lock: never another live run's files
+            _forget_older_run(args.out, (summary_path, log_path, html_path))
         try:
             summary = run_assembly(loaded, gui=args.gui, log_path=log_path, console=console,
                                    display=show if args.verbose and not args.quiet else None)
         except Interrupted as exc:
             if exc.summary is not None:
-                print(stage_table(exc.summary["stages"]))
                 if summary_path is not None:
                     write_json(summary_path, exc.summary)
+                print(stage_table(exc.summary["stages"]))
             raise
+    written = []  # the files first: a closed stdout (`| true`) must not cost the run its outputs
+    if summary_path is not None:
+        write_json(summary_path, summary)
+        written.append(summary_path)
+    if log_path is not None:
+        written.append(log_path)
+    if html_path is not None and log_path is not None:
+        written.append(write_html(log_path, html_path))
     if console is not None and not args.verbose:
         console.final_tree()
         console.write(legend())
@@ -102,14 +112,23 @@ def run(args: argparse.Namespace) -> int:
           f"seed {summary['seed']}, {summary['sim_time_s']:.2f} s simulated, {summary['wall_time_s']:.1f} s wall"
           + (f"; seated={r['seated']} meshed={r['meshed']} lateral error {r['lateral_error_mm']:.3f} mm"
              if r["seated"] is not None else ""))
-    written = []
-    if summary_path is not None:
-        write_json(summary_path, summary)
-        written.append(summary_path)
-    if log_path is not None:
-        written.append(log_path)
-    if html_path is not None and log_path is not None:
-        written.append(write_html(log_path, html_path))
     if written:
         print("wrote " + ", ".join(shown(p) for p in written))
     return 0 if summary["status"] == "SUCCESS" else 1
+
+
+def _forget_older_run(out: Path, paths: tuple[Path | None, ...]) -> None:
+    """Remove an earlier run's files from the ``--out`` folder before this run starts, so that
+    an interrupted or failed run never leaves the older SUCCESS summary or page beside its own
+    log. Only plain files are removed (a symlink there keeps its documented meaning: its
+    target is replaced when this run writes the file)."""
+    import stat
+
+    for p in paths:
+        if p is None or Path(p).parent != Path(out):
+            continue
+        try:
+            if stat.S_ISREG(os.lstat(p).st_mode):
+                os.unlink(p)
+        except FileNotFoundError:
+            pass
