@@ -47,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         log = load_log(args.log)
         print(summary_text(log))
+    if log.skipped:
+        print(f"taskctl: warning: {shown(log.skipped_text())}", file=sys.stderr)
     if args.html is not None:
         write_html(log, args.html)
         print(f"wrote {shown(args.html)}")

@@ -3,8 +3,11 @@
 Lines are split on ``\\n`` only (a message may hold U+2028 or other characters that
 ``str.splitlines`` would split on). A last line without its ``\\n`` that is not JSON is a
 torn write (the run was killed while writing it, or is writing it now): the log reads as
-incomplete, never as an error. Anything else malformed is one-line :class:`DatasetError`
-naming the file and the line.
+incomplete, never as an error. A malformed first line (the start line, which holds the
+tree) is one-line :class:`DatasetError` naming the file; any later line that is not a
+record of the expected form (not JSON, not an object, an unknown event, a value of the
+wrong type) is skipped and counted (:attr:`RunLog.skipped`), so ``view``, ``--html`` and
+``--mcap`` show what the rest of the log holds.
 """
 
 from __future__ import annotations
@@ -40,6 +43,18 @@ class RunLog:
     events: list[dict[str, Any]] = field(default_factory=list)  # fault, recovery, safety, image, action
     end: dict[str, Any] | None = None
     torn: int = 0
+    skipped: list[tuple[int, str]] = field(default_factory=list)  # (line number, why) of lines not read
+
+    def skipped_text(self) -> str:
+        """One line naming the lines that were skipped ("" if none)."""
+        if not self.skipped:
+            return ""
+        whys: dict[str, list[int]] = {}
+        for n, why in self.skipped:
+            whys.setdefault(why, []).append(n)
+        parts = [f"{why} (line{'s' if len(ns) > 1 else ''} {', '.join(map(str, ns[:5]))}{', ...' if len(ns) > 5 else ''})"
+                 for why, ns in whys.items()]
+        return f"{self.path}: {len(self.skipped)} line(s) could not be read and were skipped: " + "; ".join(parts)
 
     @property
     def tree(self) -> dict[str, Any]:
@@ -147,6 +162,9 @@ class LogReader:
             if torn_ok and self.log is not None:
                 self.log.torn = len(line.encode("utf-8", "surrogateescape"))
                 return
+            if self.log is not None:
+                self.log.skipped.append((n, f"not JSON ({exc.msg})"))
+                return
             raise _fail(self.path, f"line {n}", f"not JSON ({exc.msg} at column {exc.colno})") from None
         if self.log is None:
             if not (isinstance(rec, dict) and rec.get("event") == "start" and isinstance(rec.get("tree"), dict)):
@@ -158,41 +176,83 @@ class LogReader:
         self._record(self.log, n, rec)
 
     def _record(self, log: RunLog, n: int, rec: Any) -> None:
-        p = self.path
-        if not isinstance(rec, dict):
-            raise _fail(p, f"line {n}", f"expected a JSON object, got {type(rec).__name__}")
+        why = _problem(rec)
+        if why:
+            log.skipped.append((n, why))
+            return
         event = rec.get("event")
         if event == "end":
-            for k in ("status", "sim_time", "stages"):
-                if k not in rec:
-                    raise _fail(p, f"line {n}", f"the end line lacks {k!r}")
-            if not isinstance(rec["stages"], list):
-                raise _fail(p, f"line {n}", "'stages' must be a list")
             log.end = rec
-            return
-        t = rec.get("t")
-        if not _number(t):
-            raise _fail(p, f"line {n}", f"'t' must be a number of seconds, got {t!r}")
-        if event is None:
-            status, node_path = rec.get("status"), rec.get("path")
-            if status not in STATUSES:
-                raise _fail(p, f"line {n}", f"'status' must be one of {', '.join(STATUSES)}, got {status!r}")
-            if not isinstance(node_path, str):
-                raise _fail(p, f"line {n}", f"'path' must be a string, got {node_path!r}")
+        elif event is None:
             log.changes.append(rec)
             log.__dict__.pop("_by_path", None)
         elif event == "sample":
             log.samples.append(rec)
-        elif event in EVENTS:
-            log.events.append(rec)
         else:
-            raise _fail(p, f"line {n}", f"unknown event {event!r}; allowed: start (first line), end, "
-                        f"{', '.join(EVENTS)}, or none (a status line)")
+            log.events.append(rec)
 
     def result(self) -> RunLog:
         if self.log is None:
             raise _fail(self.path, "line 1", "the file is empty")
         return self.log
+
+
+def _str(v: Any, optional: bool = True) -> bool:
+    return isinstance(v, str) or (optional and v is None)
+
+
+def _numbers(v: Any) -> bool:
+    """A channel's value: null, or a list of numbers (a NaN logged as null)."""
+    return v is None or (isinstance(v, list) and all(x is None or _number(x) for x in v))
+
+
+def _opt_number(v: Any) -> bool:
+    return v is None or _number(v)
+
+
+def _problem(rec: Any) -> str:
+    """Why a line after the start line is no record a reader can use ("" if it is one)."""
+    if not isinstance(rec, dict):
+        return f"not a JSON object ({type(rec).__name__})"
+    event = rec.get("event")
+    if event == "end":
+        if not (_str(rec.get("status"), False) and _number(rec.get("sim_time")) and isinstance(rec.get("stages"), list)):
+            return "an end line without status, sim_time and stages of the right types"
+        for st in rec["stages"]:
+            if not (isinstance(st, dict) and _str(st.get("name"), False) and _str(st.get("status"), False)
+                    and _number(st.get("sim_time_s")) and _opt_number(st.get("start_s"))
+                    and _opt_number(st.get("end_s"))):
+                return "an end line whose stages are not {name, status, sim_time_s, start_s, end_s}"
+        if not (_str(rec.get("reason")) and _opt_number(rec.get("wall_time"))
+                and _opt_number(rec.get("ticks")) and isinstance(rec.get("blackboard") or {}, dict)):
+            return "an end line with a reason, wall_time, ticks or blackboard of the wrong type"
+        return ""
+    if not _number(rec.get("t")):
+        return "no number of seconds 't'"
+    if event is None:
+        if rec.get("status") not in STATUSES:
+            return f"a status line whose status is not one of {', '.join(STATUSES)}"
+        if not (_str(rec.get("path"), False) and _str(rec.get("node")) and _str(rec.get("type"))
+                and _str(rec.get("feedback")) and isinstance(rec.get("blackboard") or {}, dict)
+                and _opt_number(rec.get("tick"))):
+            return "a status line with a path, node, type, feedback, tick or blackboard of the wrong type"
+        return ""
+    if event == "sample":
+        ok = all(_numbers(v) for k, v in rec.items() if k not in ("event", "t"))
+        return "" if ok else "a sample whose channels are not lists of numbers"
+    if event == "image":
+        ok = (_str(rec.get("jpeg"), False) and _str(rec.get("node")) and _str(rec.get("path"))
+              and all(_opt_number(rec.get(k)) for k in ("width", "height", "scale"))
+              and (rec.get("detection") is None or (isinstance(rec["detection"], dict)
+                                                    and _numbers(rec["detection"].get("box"))
+                                                    and _opt_number(rec["detection"].get("confidence")))))
+        return "" if ok else "an image line with fields of the wrong type"
+    if event == "action":
+        ok = _numbers(rec.get("value")) and _str(rec.get("node")) and _str(rec.get("path"))
+        return "" if ok else "an action line whose value is not a list of numbers"
+    if event in EVENTS:
+        return "" if _str(rec.get("message")) else f"a {event} line whose message is not text"
+    return f"an unknown event {str(event)[:40]!r}"
 
 
 def _read_text(p: Path) -> str:

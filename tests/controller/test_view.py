@@ -136,11 +136,6 @@ def test_view_of_an_incomplete_log(run_log: Path, tmp_path: Path, capsys: pytest
         ("", "line 1: the file is empty"),
         ("{not json\n", "line 1: not JSON"),
         ('{"t": 0, "status": "RUNNING", "path": "A"}\n', "line 1: the first line must be the start line"),
-        ('{"event": "start", "tree": {"name": "A", "path": "A", "children": []}}\n{"t": 0, "status": "DONE", "path": "A"}\n',
-         "line 2: 'status' must be one of INVALID, RUNNING, SUCCESS, FAILURE"),
-        ('{"event": "start", "tree": {"name": "A", "path": "A", "children": []}}\n[1, 2]\n', "line 2: expected a JSON object"),
-        ('{"event": "start", "tree": {"name": "A", "path": "A", "children": []}}\n{"event": "end", "status": "SUCCESS"}\n',
-         "line 2: the end line lacks 'sim_time'"),
         ('{"event": "start", "tree": 3}\n', "line 1: the first line must be the start line"),
     ],
 )
@@ -152,6 +147,29 @@ def test_view_rejects_malformed_logs(tmp_path: Path, capsys: pytest.CaptureFixtu
     err = one_error_line(capsys)
     assert f"{log}: {fragment}" in err
     assert not (tmp_path / "x.html").exists()
+
+
+START = '{"event": "start", "tree": {"name": "A", "path": "A", "children": []}}\n'
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        (START + '{"t": 0, "status": "DONE", "path": "A"}\n', "a status line whose status is not one of"),
+        (START + "[1, 2]\n", "not a JSON object (list)"),
+        (START + '{"event": "end", "status": "SUCCESS"}\n', "an end line without status, sim_time and stages"),
+        (START + "{not json\n" + '{"t": 0, "status": "RUNNING", "path": "A"}\n', "not JSON"),
+    ],
+)
+def test_view_skips_and_counts_the_lines_it_cannot_read(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                        content: str, fragment: str) -> None:
+    log = tmp_path / "bad.jsonl"
+    log.write_text(content, encoding="utf-8")
+    assert main(["view", str(log), "--html", str(tmp_path / "x.html")]) == 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("taskctl: warning: "), err
+    assert "1 line(s) could not be read and were skipped" in err and fragment in err and "(line 2)" in err
+    assert (tmp_path / "x.html").exists()
 
 
 def test_view_of_a_missing_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -148,6 +148,11 @@ def _retype(key: str, value: object, event: str | None = None) -> Callable[[list
     return edit
 
 
+def _insert(record: dict) -> Callable[[list[dict]], list[str]]:
+    """The log with ``record`` added after its third line."""
+    return lambda recs: [json.dumps(r) for r in recs[:3]] + [json.dumps(record)] + [json.dumps(r) for r in recs[3:]]
+
+
 def view_all(t: Path, log: Path) -> list[str]:
     return ["view", str(log), "--html", str(t / "page.html"), "--mcap", str(t / "rec.mcap")]
 
@@ -166,6 +171,12 @@ CASES3: list[Case] = [
     Case("link-at-trials-lock", "links", lambda t: (planted(t, "paper/.trials.jsonl.lock"), [
         "eval", "paper", "--out", str(t / "paper"), "--starts", "1", "--methods", "spiral", "--pipeline-seeds", "0",
         "--budget-s", "1", "--max-trials", "0", "--no-progress"])[1], "", code=0, after=victims_untouched),
+    Case("link-at-json-lock", "links", lambda t: (planted(t, ".a.json.lock"), [
+        "eval", "align", "--method", "ppo", "--offline", "--grid", str(grid_npz(t)), "--starts", "1",
+        "--json", str(t / "a.json")])[1], "policy input must be", after=victims_untouched),
+    Case("json-another-writer", "outputs3", lambda t: ["eval", "align", "--method", "ppo", "--offline", "--grid",
+                                                       str(grid_npz(t)), "--starts", "1", "--json", str(t / "a.json")],
+         "another taskctl process", hold_lock="a.json", old_code_ok=False),
     # -- 2. control characters --------------------------------------------------------------------------
     Case("esc-in-a-node-name", "controls", lambda t: kin(t, task="tree:\n  sequence: T\n  children:\n"
                                                              "    - Succeed: {}\n      name: \"a\\e[2Jb\"\n"),
@@ -216,7 +227,7 @@ CASES3: list[Case] = [
     Case("deep-json-grid-meta", "bounds3", lambda t: train_on(t, _deep_meta_grid(t)), "meta"),
     Case("deep-json-log-line", "bounds3", lambda t: ["view", str(log_lines(
         t, lambda rs: [json.dumps(r) for r in rs[:3]] + [deep_json()] + [json.dumps(r) for r in rs[3:]]))],
-         "", code=0),
+         "were skipped", code=0),
     Case("tree-400-levels", "bounds3", lambda t: kin(t, task=deep_tree_flow(400)), "levels deep"),
     Case("tree-400-levels-block", "bounds3", lambda t: kin(t, task=deep_tree(400)), "levels deep"),
     Case("set-dunder-class", "bounds3", lambda t: ["eval", "align", "--method", "spiral", "--starts", "1",
@@ -224,7 +235,7 @@ CASES3: list[Case] = [
          "__class__"),
     Case("set-dunder-class-run", "bounds3", lambda t: [*kin(t), "--set", "Return.__class__=1"], "__class__"),
     # -- 6. view and the exports survive any log line ---------------------------------------------------
-    *[Case(f"log-{name}", "logs", (lambda e: lambda t: view_all(t, log_lines(t, e)))(edit), "", code=0,
+    *[Case(f"log-{name}", "logs", (lambda e: lambda t: view_all(t, log_lines(t, e)))(edit), "were skipped", code=0,
            after=_written("page.html", "rec.mcap"))
       for name, edit in [
           ("t-a-string", _retype("t", "soon")),
@@ -233,8 +244,10 @@ CASES3: list[Case] = [
           ("blackboard-a-list", _retype("blackboard", [1, 2])),
           ("wrench-strings", _retype("wrench", ["a", "b", "c", "d", "e", "f"], "sample")),
           ("tcp-an-object", _retype("tcp", {"x": 1}, "sample")),
-          ("jpeg-a-number", _retype("jpeg", 5, "image")),
-          ("message-an-object", _retype("message", {"m": 1}, "fault")),
+          ("jpeg-a-number", _insert({"event": "image", "t": 0.5, "node": "Return", "path": "KinematicSmoke/Return",
+                                     "jpeg": 5, "width": "w", "detection": [1]})),
+          ("message-an-object", _insert({"event": "fault", "t": 0.5, "message": {"m": 1}})),
+          ("an-unknown-event", _insert({"event": "explode", "t": 0.5})),
           ("stages-wrong", _retype("stages", [{"name": 3, "status": None, "sim_time_s": "x"}], "end")),
           ("sim-time-a-string", _retype("sim_time", "long", "end")),
           ("a-line-not-an-object", lambda rs: [json.dumps(rs[0]), "[1, 2]", "42", *map(json.dumps, rs[1:])]),
