@@ -16,6 +16,7 @@ import os
 import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from taskctl import signals
@@ -129,7 +130,7 @@ def _json_lock(args: argparse.Namespace) -> Any:
     from contextlib import nullcontext
 
     path = getattr(args, "json", None)
-    if not isinstance(path, str | os.PathLike):
+    if not isinstance(path, str | Path):
         return nullcontext()
     from taskctl.io import check_output, output_lock
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -139,6 +140,19 @@ def execute(tasks: Sequence[dict[str, Any]], workers: int, backend: str,
     return _execute_pool(tasks, workers)
 
 
+def die_with_parent(parent: int) -> None:
+    """A worker's initializer: the kernel sends it SIGKILL when its parent dies (Linux
+    ``prctl(PR_SET_PDEATHSIG)``), so a SIGKILLed ``eval paper`` leaves no worker computing on,
+    holding hundreds of MB; a parent already gone before the call is caught by the pid check."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+    if os.getppid() != parent:
+        os._exit(1)
+
+
 def _execute_serial(tasks: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
     for t in tasks:
         yield run_task(t)
@@ -155,7 +169,8 @@ def _execute_pool(tasks: Sequence[dict[str, Any]], workers: int,
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the spawned workers
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent,
+                               initargs=(os.getpid(),))
     finished = False
     try:
         pending = {pool.submit(fn, t) for t in tasks}
@@ -190,7 +205,7 @@ def startup_seconds(workers: int) -> float:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     t0 = time.perf_counter()
-    pool = mp.get_context("spawn").Pool(workers)
+    pool = mp.get_context("spawn").Pool(workers, initializer=die_with_parent, initargs=(os.getpid(),))
     try:
         pool.map(_ready, range(workers), chunksize=1)
         return max(0.0, time.perf_counter() - t0 - 0.5)
