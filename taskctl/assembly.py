@@ -39,7 +39,7 @@ from taskctl.errors import ConfigError, Interrupted
 from taskctl.faults import FaultsConfig
 from taskctl.motion.robot import MotionConfig, RobotMotion
 from taskctl.provenance import provenance
-from taskctl.runner import Console, run_tree
+from taskctl.runner import AT_REST_SPEED, Console, run_tree
 from taskctl.safety import SafetyConfig, SafetyMonitor, wrap_step
 from taskctl.timing import WallSplit
 from taskctl.tree import load_tree
@@ -47,8 +47,6 @@ from taskctl.treelog import TickLog
 
 log = logging.getLogger("taskctl.assembly")
 
-#: rad/s: every joint slower than this when the run ends = the robot is at rest.
-AT_REST_SPEED = 0.02
 #: s: the longest simulated time a run may ask for (an assembly takes some 10-30 s).
 MAX_SIM_TIME = 3600.0
 

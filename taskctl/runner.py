@@ -35,6 +35,7 @@ from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numpy as np
 import py_trees
 from py_trees.common import Status
 
@@ -401,6 +402,11 @@ class _Recording:
             self.log.flush()
 
 
+#: rad/s: the fastest joint below this is at rest; a halt holds the arm until then, at most
+#: MAX_SETTLE_S seconds of simulated time.
+AT_REST_SPEED = 0.02
+MAX_SETTLE_S = 1.0
+
 _UNTIMED = nullcontext()
 
 
@@ -443,8 +449,14 @@ def _halt(root: Behaviour, system: RobotSystem, settle_s: float, stages: _Stages
         return
     try:
         system.arm.hold()
-        for _ in range(max(1, round(settle_s / system.control_period))):
+        steps = 0
+        # at least settle_s, then until the fastest joint is below AT_REST_SPEED (bounded: a
+        # brake that does not stop the arm must not hold the run forever)
+        while steps < max(1, round(settle_s / system.control_period)) or (
+                steps * system.control_period < MAX_SETTLE_S
+                and float(np.max(np.abs(system.arm.read().velocity))) >= AT_REST_SPEED):
             system.arm.hold()
             system.step()
+            steps += 1
     except Exception as exc:
         log.error("holding the arm after a halt: %s: %s", type(exc).__name__, exc)

@@ -87,3 +87,40 @@ def test_signals_to_real_processes(tmp_path: Path) -> None:
     outcomes = [finish_signal(s, tmp_path / s.id, p) for s, p in started]
     bad = [(o.id, o.problems, o.lines) for o in outcomes if not o.handled]
     assert not bad, bad
+
+
+def test_sigterm_as_the_approach_begins_ends_at_rest(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """A SIGTERM while ApproachUntilForce's move speeds up: exit 143, INTERRUPTED, the arm held
+    until at rest (not a fixed settle time that leaves it moving)."""
+    from behaviors.approach import ApproachUntilForce
+    from tests.reliability.cases import kin
+
+    init, inner = ApproachUntilForce.initialise, KinematicSystem._step
+    state = {"since": -1, "speed": 0.0}
+
+    def initialise(self: ApproachUntilForce) -> None:
+        init(self)
+        state["since"] = 0
+
+    def step(self: KinematicSystem) -> object:
+        if state["since"] >= 0:
+            state["since"] += 1
+            if state["since"] == 40:  # 0.16 s into the move
+                state["speed"] = float(np.max(np.abs(self.arm.read().velocity)))
+                os.kill(os.getpid(), signal.SIGTERM)
+        return inner(self)
+
+    monkeypatch.setattr(ApproachUntilForce, "initialise", initialise)
+    monkeypatch.setattr(KinematicSystem, "_step", step)
+    inherited = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        code = main([*kin(tmp_path), "--quiet", "--summary", str(tmp_path / "s.json")])
+    finally:
+        signal.signal(signal.SIGTERM, inherited)
+    capsys.readouterr()
+    assert code == 143
+    assert state["speed"] > 0.05, "the arm was not moving when the signal came"
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["status"] == "INTERRUPTED" and summary["at_rest"] is True
+    assert summary["final_joint_speed"] < 0.02
