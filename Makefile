@@ -20,7 +20,7 @@ run: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/pytest
 
-redteam: $(STAMP)  # every bad input of issue 14 as a real process: handled/total
+redteam: $(STAMP)  # every bad input of issues 14 and 34 as a real process: handled/total
 	$(PY) scripts/redteam.py
 
 # The feeling policies' data and training, one command each (about 7 min a cell, 15-25 min a policy on 2 cores)
