@@ -101,14 +101,16 @@ def main() -> int:
         jobs: list[object] = [*cases, *scenarios, *streams]
         with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
             outcomes = list(pool.map(one, range(len(jobs)), jobs))
+    out = sys.__stdout__  # cases that build a log run taskctl in a thread, which redirects sys.stdout
     for o in outcomes:
         tail = o.lines[-1] if o.lines else ""
-        print(f"{'handled' if o.handled else 'BAD    '}  {o.part:10}  {o.id:32}  exit {o.code}"
-              + (f"  {'; '.join(o.problems)}" if o.problems else f"  {tail[:110]}"))
+        line = (f"{'handled' if o.handled else 'BAD    '}  {o.part:10}  {o.id:32}  exit {o.code}"
+                + (f"  {'; '.join(o.problems)}" if o.problems else f"  {tail[:110]}"))
+        print(line, file=out)
     handled = sum(o.handled for o in outcomes)
     print(f"handled {handled}/{len(outcomes)} in {time.monotonic() - t0:.0f} s"
           + (f" (code of {args.code})" if other else "")
-          + (f"; not run: {', '.join(skipped)}" if skipped else ""))
+          + (f"; not run: {', '.join(skipped)}" if skipped else ""), file=out, flush=True)
     return 0 if handled == len(outcomes) else 1
 
 
