@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import os
+import threading
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +22,7 @@ import numpy as np
 from tests.reliability.cases import Case, align, grid_npz, kin, policy_dir, train_on
 
 SECRET = "precious: do not touch\n"
+_IN_PROCESS = threading.Lock()
 
 
 # -- helpers ------------------------------------------------------------------------------------------
@@ -128,7 +130,8 @@ def log_lines(folder: Path, edit: Callable[[list[dict]], list[str]]) -> Path:
 
     base = folder / "base"
     base.mkdir(exist_ok=True)
-    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+    # one at a time: the red-team script builds cases in threads, and py_trees' blackboard is global
+    with _IN_PROCESS, contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
         main([*kin(base), "--log", str(base / "ticks.jsonl")])
     recs = [json.loads(ln) for ln in (base / "ticks.jsonl").read_text().splitlines()]
     p = folder / "ticks.jsonl"
