@@ -48,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
         log = load_log(args.log)
         if args.mcap is None or args.html is not None:  # --mcap alone: a file for Foxglove, one line
             print(summary_text(log))
+    if log.skipped:
+        print(f"taskctl: warning: {shown(log.skipped_text())}", file=sys.stderr)
     if args.html is not None:
         write_html(log, args.html)
         print(f"wrote {shown(args.html)}")

@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import os
+import threading
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +22,7 @@ import numpy as np
 from tests.reliability.cases import Case, align, grid_npz, kin, policy_dir, train_on
 
 SECRET = "precious: do not touch\n"
+_IN_PROCESS = threading.Lock()
 
 
 # -- helpers ------------------------------------------------------------------------------------------
@@ -128,7 +130,8 @@ def log_lines(folder: Path, edit: Callable[[list[dict]], list[str]]) -> Path:
 
     base = folder / "base"
     base.mkdir(exist_ok=True)
-    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+    # one at a time: the red-team script builds cases in threads, and py_trees' blackboard is global
+    with _IN_PROCESS, contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
         main([*kin(base), "--log", str(base / "ticks.jsonl")])
     recs = [json.loads(ln) for ln in (base / "ticks.jsonl").read_text().splitlines()]
     p = folder / "ticks.jsonl"
@@ -146,6 +149,11 @@ def _retype(key: str, value: object, event: str | None = None) -> Callable[[list
             out.append(json.dumps(r))
         return out
     return edit
+
+
+def _insert(record: dict) -> Callable[[list[dict]], list[str]]:
+    """The log with ``record`` added after its third line."""
+    return lambda recs: [json.dumps(r) for r in recs[:3]] + [json.dumps(record)] + [json.dumps(r) for r in recs[3:]]
 
 
 def view_all(t: Path, log: Path) -> list[str]:
@@ -166,6 +174,12 @@ CASES3: list[Case] = [
     Case("link-at-trials-lock", "links", lambda t: (planted(t, "paper/.trials.jsonl.lock"), [
         "eval", "paper", "--out", str(t / "paper"), "--starts", "1", "--methods", "spiral", "--pipeline-seeds", "0",
         "--budget-s", "1", "--max-trials", "0", "--no-progress"])[1], "", code=0, after=victims_untouched),
+    Case("link-at-json-lock", "links", lambda t: (planted(t, ".a.json.lock"), [
+        "eval", "align", "--method", "ppo", "--offline", "--grid", str(grid_npz(t)), "--starts", "1",
+        "--json", str(t / "a.json")])[1], "policy input must be", after=victims_untouched),
+    Case("json-another-writer", "outputs3", lambda t: ["eval", "align", "--method", "ppo", "--offline", "--grid",
+                                                       str(grid_npz(t)), "--starts", "1", "--json", str(t / "a.json")],
+         "another taskctl process", hold_lock="a.json", old_code_ok=False),
     # -- 2. control characters --------------------------------------------------------------------------
     Case("esc-in-a-node-name", "controls", lambda t: kin(t, task="tree:\n  sequence: T\n  children:\n"
                                                              "    - Succeed: {}\n      name: \"a\\e[2Jb\"\n"),
@@ -216,7 +230,7 @@ CASES3: list[Case] = [
     Case("deep-json-grid-meta", "bounds3", lambda t: train_on(t, _deep_meta_grid(t)), "meta"),
     Case("deep-json-log-line", "bounds3", lambda t: ["view", str(log_lines(
         t, lambda rs: [json.dumps(r) for r in rs[:3]] + [deep_json()] + [json.dumps(r) for r in rs[3:]]))],
-         "", code=0),
+         "were skipped", code=0),
     Case("tree-400-levels", "bounds3", lambda t: kin(t, task=deep_tree_flow(400)), "levels deep"),
     Case("tree-400-levels-block", "bounds3", lambda t: kin(t, task=deep_tree(400)), "levels deep"),
     Case("set-dunder-class", "bounds3", lambda t: ["eval", "align", "--method", "spiral", "--starts", "1",
@@ -224,7 +238,7 @@ CASES3: list[Case] = [
          "__class__"),
     Case("set-dunder-class-run", "bounds3", lambda t: [*kin(t), "--set", "Return.__class__=1"], "__class__"),
     # -- 6. view and the exports survive any log line ---------------------------------------------------
-    *[Case(f"log-{name}", "logs", (lambda e: lambda t: view_all(t, log_lines(t, e)))(edit), "", code=0,
+    *[Case(f"log-{name}", "logs", (lambda e: lambda t: view_all(t, log_lines(t, e)))(edit), "were skipped", code=0,
            after=_written("page.html", "rec.mcap"))
       for name, edit in [
           ("t-a-string", _retype("t", "soon")),
@@ -233,8 +247,10 @@ CASES3: list[Case] = [
           ("blackboard-a-list", _retype("blackboard", [1, 2])),
           ("wrench-strings", _retype("wrench", ["a", "b", "c", "d", "e", "f"], "sample")),
           ("tcp-an-object", _retype("tcp", {"x": 1}, "sample")),
-          ("jpeg-a-number", _retype("jpeg", 5, "image")),
-          ("message-an-object", _retype("message", {"m": 1}, "fault")),
+          ("jpeg-a-number", _insert({"event": "image", "t": 0.5, "node": "Return", "path": "KinematicSmoke/Return",
+                                     "jpeg": 5, "width": "w", "detection": [1]})),
+          ("message-an-object", _insert({"event": "fault", "t": 0.5, "message": {"m": 1}})),
+          ("an-unknown-event", _insert({"event": "explode", "t": 0.5})),
           ("stages-wrong", _retype("stages", [{"name": 3, "status": None, "sim_time_s": "x"}], "end")),
           ("sim-time-a-string", _retype("sim_time", "long", "end")),
           ("a-line-not-an-object", lambda rs: [json.dumps(rs[0]), "[1, 2]", "42", *map(json.dumps, rs[1:])]),
