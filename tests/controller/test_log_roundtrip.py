@@ -72,8 +72,10 @@ def test_a_torn_last_line_reads_as_incomplete(tmp_path: Path, capsys: pytest.Cap
     out = capsys.readouterr().out
     assert "incomplete log (no end line)" in out and "cut off mid-write (40 bytes)" in out
     assert "INCOMPLETE" in (tmp_path / "torn.html").read_text(encoding="utf-8")
-    # a broken line that is not the last one is still refused, with its number
+    # a broken line that is not the last one is skipped and counted, with its number (view
+    # survives any log line: the rest of the run is still shown)
     bad = tmp_path / "bad.jsonl"
     bad.write_bytes(last + body[len(last): len(last) + 40] + b"\n" + body[len(last):])
-    assert main(["view", str(bad)]) == 2
-    assert "not JSON" in capsys.readouterr().err
+    assert main(["view", str(bad)]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "skipped" in err

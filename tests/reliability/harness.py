@@ -196,8 +196,13 @@ def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
                             stderr=subprocess.PIPE, text=True, cwd=cwd, env=env, preexec_fn=pre)
 
 
+#: Native libraries a run maps while it starts (the CLI imports a verb's modules only when that
+#: verb runs, and a kinematic run loads no torch: Pinocchio is the first of them it maps).
+NATIVE = ("libtorch", "libpinocchio")
+
+
 def _wait_for_native_modules(pid: int, timeout: float = 60.0) -> None:
-    """Until the process has begun to map torch's shared libraries (Linux), or 1 s elsewhere."""
+    """Until the process has begun to map a native library of :data:`NATIVE` (Linux), or 1 s elsewhere."""
     maps = Path(f"/proc/{pid}/maps")
     if not maps.exists():
         time.sleep(1.0)
@@ -205,7 +210,8 @@ def _wait_for_native_modules(pid: int, timeout: float = 60.0) -> None:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         try:
-            if "libtorch" in maps.read_text():
+            text = maps.read_text()
+            if any(lib in text for lib in NATIVE):
                 return
         except OSError:
             return
