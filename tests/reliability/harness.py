@@ -178,7 +178,7 @@ class SignalScenario:
 
 
 SIGNALS: list[SignalScenario] = [
-    SignalScenario("sigterm-during-start-up", signal.SIGTERM, "start-up", 143, "during start-up"),
+    SignalScenario("sigterm-during-start-up", signal.SIGTERM, "start-up", 143, "interrupted by SIGTERM"),
     SignalScenario("sigint-during-start-up", signal.SIGINT, "start-up", 130, "interrupted"),
     SignalScenario("sigterm-while-moving", signal.SIGTERM, "Return", 143, "interrupted by SIGTERM"),
     SignalScenario("sighup-while-moving", signal.SIGHUP, "Return", 129, "interrupted by SIGHUP"),
