@@ -50,6 +50,11 @@ INSTALL = "pip install -e '.[franka]'"
 Realtime = Literal["enforce", "ignore"]
 
 
+#: rad/s: the joint speeds franky's motion generator accepts (it refuses a velocity motion above
+#: them: "Waypoint velocity ... exceeds maximum velocity"), below the FR3 datasheet's for joints
+#: 1-4; each period's command stays under the smaller of the two (5 % margin)
+MOTION_MAX_VELOCITY = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+
 @dataclass(frozen=True, kw_only=True)
 class SimConfig:
     """franky-sim (``backend.sim``): the simulated cell on 127.0.0.1."""
@@ -355,7 +360,8 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             q_t, v_t = self._target
             q = self._joint_state().position
             dq = v_t + self.cfg.servo_gain * (q_t - q)
-            dq = np.clip(dq, -self.arm.limits.velocity, self.arm.limits.velocity)
+            limit = 0.95 * np.minimum(self.arm.limits.velocity, MOTION_MAX_VELOCITY)
+            dq = np.clip(dq, -limit, limit)
             ms = max(1, int(round(self.cfg.command_timeout * 1e3)))
             try:
                 self._robot.move(franky.JointVelocityMotion(dq, duration=franky.Duration(ms)), asynchronous=True)
