@@ -39,6 +39,9 @@ VERBS: dict[str, tuple[str, str]] = {
     "tree": ("taskctl.commands.tree", "print a task tree (and write it as Graphviz DOT); list the behaviours"),
     "view": ("taskctl.commands.view", "summarise a run's tick log; --html a page, --mcap a Foxglove recording, --follow live"),
 }
+#: What a verb imports before its start-up is over (:func:`taskctl.signals.arm`): a signal that
+#: comes while these load is start-up's (one line, nothing run), never lost inside an import.
+PRELOAD: dict[str, tuple[str, ...]] = {"run": ("taskctl.assembly",)}
 #: The verb modules, in the order ``taskctl --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = tuple(dict.fromkeys(module for module, _ in VERBS.values()))
 
@@ -175,6 +178,8 @@ def _main(argv: Sequence[str] | None) -> int:
             verb = _verb(words)
             parser = build_parser([verb] if verb is not None else [])
             args = parser.parse_args(words)
+            for module in PRELOAD.get(verb or "", ()):
+                importlib.import_module(module)
             signals.arm()
             with _json_lock(args):
                 return int(args.func(args))
