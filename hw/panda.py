@@ -50,12 +50,14 @@ def urdf_path() -> str:
     return path
 
 
-@functools.lru_cache(maxsize=4)
-def _position_limits(path: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+@functools.lru_cache(maxsize=8)
+def soft_position_limits(path: str, arm_joints: tuple[str, ...] = tuple(ARM_JOINTS)
+                         ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The ``<safety_controller>`` soft limits of ``arm_joints`` in the URDF at ``path`` (any robot's)."""
     root = ET.parse(path).getroot()
     joints = {j.get("name"): j for j in root.iter("joint")}
     lower, upper = [], []
-    for name in ARM_JOINTS:
+    for name in arm_joints:
         joint = joints.get(name)
         sc = None if joint is None else joint.find("safety_controller")
         if sc is None:
@@ -69,7 +71,7 @@ def _position_limits(path: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 def limits(path: str | None = None) -> JointLimits:
     """The 7 arm joints' limits (fresh arrays: callers may keep or modify them)."""
-    lower, upper = _position_limits(path or urdf_path())
+    lower, upper = soft_position_limits(path or urdf_path())
     return JointLimits(
         lower=np.array(lower), upper=np.array(upper), velocity=np.array(VELOCITY),
         acceleration=np.array(ACCELERATION), jerk=np.array(JERK), effort=np.array(EFFORT),

@@ -18,8 +18,6 @@ Units: rad, rad/s, rad/s^2, rad/s^3, N m.
 
 from __future__ import annotations
 
-import functools
-import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,27 +51,10 @@ class RobotDescription:
 
     def limits(self) -> JointLimits:
         """The 7 arm joints' limits (fresh arrays: callers may keep or modify them)."""
-        lower, upper = _soft_limits(self.urdf_path(), self.arm_joints)
+        lower, upper = panda.soft_position_limits(self.urdf_path(), self.arm_joints)
         return JointLimits(lower=np.array(lower), upper=np.array(upper), velocity=np.array(self.velocity),
                            acceleration=np.array(self.acceleration), jerk=np.array(self.jerk),
                            effort=np.array(self.effort))
-
-
-@functools.lru_cache(maxsize=8)
-def _soft_limits(path: str, joints: tuple[str, ...]) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    root = ET.parse(path).getroot()
-    by_name = {j.get("name"): j for j in root.iter("joint")}
-    lower, upper = [], []
-    for name in joints:
-        joint = by_name.get(name)
-        sc = None if joint is None else joint.find("safety_controller")
-        if sc is None:
-            raise HardwareError(f"{path}: joint {name} or its <safety_controller> limits are missing")
-        lower.append(float(sc.get("soft_lower_limit", "nan")))
-        upper.append(float(sc.get("soft_upper_limit", "nan")))
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        raise HardwareError(f"{path}: an arm joint lacks soft_lower_limit/soft_upper_limit")
-    return tuple(lower), tuple(upper)
 
 
 def _fr3_urdf() -> str:
