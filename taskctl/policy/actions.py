@@ -2,7 +2,10 @@
 
 - ``discrete`` (DQN): 8 actions, -1, +1, -5, +5 mm along x, then along y
   (:data:`DISCRETE_OFFSETS`);
-- ``continuous`` (PPO): ``Box([-1, 1]^2)`` scaled to +-``max_step`` (5 mm).
+- ``continuous`` (PPO): ``Box([-1, 1]^2)`` scaled to +-``max_step`` (5 mm), each axis either
+  in proportion (``linear``) or as ``sign(a) a^2`` (``quadratic``: the same reach, with the
+  network's resolution concentrated on the short steps the play needs; the action's ``curve``
+  in the policy's manifest, part of what the network's output means, not a decoding).
 
 The ``fine`` discrete table (12 actions: +-0.2, +-1, +-5 mm along x, then y) is the feeling
 DQN's: from a 1 mm lattice it cannot end within the 0.15 mm play; on a 0.2 mm lattice every
@@ -21,6 +24,9 @@ from typing import Any, Literal
 import numpy as np
 
 ActionMode = Literal["discrete", "continuous"]
+ActionCurve = Literal["linear", "quadratic"]
+#: The continuous action's curves (see the module doc).
+CURVES: tuple[str, ...] = ("linear", "quadratic")
 
 #: Discrete action table: index -> (dx, dy) in metres (the paper's {-1, +1, -5, +5} mm on x, y).
 DISCRETE_OFFSETS: tuple[tuple[float, float], ...] = (
@@ -58,13 +64,25 @@ def discrete_offsets(table: str) -> tuple[tuple[float, float], ...]:
 DEFAULT_MAX_STEP = 0.005
 
 
-def action_to_offset(action: Any, action_mode: str, max_step: float, table: str = "paper") -> tuple[float, float]:
+def continuous_offsets(actions: Any, max_step: float, curve: str = "linear") -> np.ndarray:
+    """(N, 2) metres for continuous ``actions`` (N, 2), clipped to [-1, 1], through ``curve``
+    and scaled by ``max_step``."""
+    a = np.clip(np.asarray(actions, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
+    if curve == "quadratic":
+        a = np.sign(a) * a * a
+    elif curve != "linear":
+        raise ValueError(f"unknown action curve {curve!r}; expected one of {', '.join(CURVES)}")
+    return a * max_step
+
+
+def action_to_offset(action: Any, action_mode: str, max_step: float, table: str = "paper",
+                     curve: str = "linear") -> tuple[float, float]:
     """(dx, dy) metres commanded by ``action``: an index into the discrete ``table``, or a
-    continuous action clipped to [-1, 1] and scaled by ``max_step``."""
+    continuous action clipped to [-1, 1], through ``curve`` and scaled by ``max_step``."""
     if action_mode == "discrete":
         return discrete_offsets(table)[int(np.asarray(action).item())]
-    a = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
-    return float(a[0]) * max_step, float(a[1]) * max_step
+    dx, dy = continuous_offsets(action, max_step, curve)[0]
+    return float(dx), float(dy)
 
 
 #: The step-size schedule's default floor on the factor (Align's ``step_min_gain``).

@@ -47,7 +47,13 @@ from taskctl.io import (
     safetensors_bytes,
     sha256_file,
 )
-from taskctl.policy.actions import DEFAULT_MAX_STEP, DISCRETE_OFFSETS, discrete_offsets
+from taskctl.policy.actions import (
+    CURVES,
+    DEFAULT_MAX_STEP,
+    DISCRETE_OFFSETS,
+    continuous_offsets,
+    discrete_offsets,
+)
 from taskctl.policy.networks import (
     ARCHITECTURE,
     ARCHITECTURE_WRENCH,
@@ -160,6 +166,7 @@ def export_policy(
     out_dir: str | Path,
     *,
     max_step: float = DEFAULT_MAX_STEP,
+    curve: str = "linear",
     config: Mapping[str, Any] | None = None,
     seed: int | None = None,
     grid_path: str | Path | None = None,
@@ -177,7 +184,8 @@ def export_policy(
     evaluation counts its cells among them); ``decoding``: the hand-written decodings it was
     scored through (Align's ``decode``: ``{"schedule": {...}, "revisits": bool}``).
 
-    ``max_step`` (metres) scales PPO's [-1, 1] actions; DQN uses :data:`DISCRETE_OFFSETS`.
+    ``max_step`` (metres) scales PPO's [-1, 1] actions through ``curve``
+    (:func:`~taskctl.policy.actions.continuous_offsets`); DQN uses :data:`DISCRETE_OFFSETS`.
     """
     algo, tensors, arch = inference_state(model)
     space = model.observation_space
@@ -197,7 +205,8 @@ def export_policy(
                              f"{len(table)}")
         action: dict[str, Any] = {"mode": "discrete", "table": action_table, "offsets_m": [list(o) for o in table]}
     else:
-        action = {"mode": "continuous", "max_step_m": float(max_step), "low": -1.0, "high": 1.0}
+        action = {"mode": "continuous", "max_step_m": float(max_step), "low": -1.0, "high": 1.0,
+                  **({"curve": curve} if curve != "linear" else {})}
     grid_info: dict[str, Any] | None = None
     if grid_path is not None:
         grid_info = {"path": str(grid_path), "sha256": sha256_file(grid_path), "meta": dict(grid_meta or {})}
@@ -257,6 +266,7 @@ class AlignPolicy:
             if self.wrench_dim and isinstance(ow, dict) else None)
         action = manifest["action"]
         self.max_step = float(action.get("max_step_m", DEFAULT_MAX_STEP))
+        self.curve = str(action.get("curve", "linear"))
         self.offsets = np.asarray(action.get("offsets_m", DISCRETE_OFFSETS), dtype=np.float64)
         self._rng = np.random.default_rng(seed)
 
@@ -311,7 +321,7 @@ class AlignPolicy:
         """(N, 2) metres commanded by raw ``actions``."""
         if self.algo == "dqn":
             return np.asarray(self.offsets[np.asarray(actions, dtype=np.int64)], dtype=np.float64)
-        return np.asarray(actions, dtype=np.float64).reshape(-1, 2) * self.max_step
+        return continuous_offsets(actions, self.max_step, self.curve)
 
     @torch.inference_mode()
     def ranked_offsets_batch(self, obs: Obs) -> np.ndarray:
@@ -462,6 +472,8 @@ def _check_action(m: dict[str, Any], n_outputs: int, bad: Callable[[str, str, An
         step = action.get("max_step_m", DEFAULT_MAX_STEP)
         if not (_number(step) and 0 < step <= MAX_STEP_LIMIT):
             raise bad("action.max_step_m", f"a step in metres in (0, {MAX_STEP_LIMIT}]", step)
+        if action.get("curve", "linear") not in CURVES:
+            raise bad("action.curve", f"one of {', '.join(CURVES)}", action.get("curve"))
         if n_outputs != 2:
             raise bad("architecture.n_outputs", "2 (dx, dy) for PPO", n_outputs)
         return

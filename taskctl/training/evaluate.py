@@ -13,7 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from taskctl.metrics import ats, path_length
-from taskctl.policy.actions import DEFAULT_MAX_STEP, discrete_offsets
+from taskctl.policy.actions import DEFAULT_MAX_STEP, continuous_offsets, discrete_offsets
 from taskctl.training.grid import GridData
 from taskctl.training.offline_env import DEFAULT_BETA, DEFAULT_MAX_STEPS, transition
 
@@ -28,19 +28,20 @@ class OffsetPredictor(Protocol):
 class SB3Predictor:
     """:class:`OffsetPredictor` over an SB3 PPO/DQN model (its own deterministic ``predict``)."""
 
-    def __init__(self, model: Any, max_step: float = DEFAULT_MAX_STEP, table: str = "paper") -> None:
+    def __init__(self, model: Any, max_step: float = DEFAULT_MAX_STEP, table: str = "paper",
+                 curve: str = "linear") -> None:
         import gymnasium as gym
 
         self.model = model
         self.discrete = isinstance(model.action_space, gym.spaces.Discrete)
-        self.max_step = float(max_step)
+        self.max_step, self.curve = float(max_step), curve
         self._offsets = np.asarray(discrete_offsets(table), dtype=np.float64)
 
     def predict_batch(self, obs: Any, deterministic: bool = True) -> np.ndarray:
         actions, _ = self.model.predict(obs, deterministic=deterministic)
         if self.discrete:
             return self._offsets[np.asarray(actions, dtype=np.int64).reshape(-1)]
-        return np.clip(np.asarray(actions, dtype=np.float64).reshape(-1, 2), -1.0, 1.0) * self.max_step
+        return continuous_offsets(actions, self.max_step, self.curve)
 
 
 class _CallablePredictor:

@@ -299,7 +299,8 @@ def finetune(
     def make_env(trials: Any = None) -> SimAlignEnv:
         return SimAlignEnv(action_mode=mode, max_steps=e.max_steps, max_step=max_step, obs_size=(h, w),
                            reach_mm=e.reach * 1e3, step_time_limit=e.step_time_limit, trials=trials,
-                           feel=feel, action_table=table, align_overrides=config.align,
+                           feel=feel, action_table=table, curve=str(manifest["action"].get("curve", "linear")),
+                           align_overrides=config.align,
                            backend={**config.backend, "type": "pybullet"}, source=source)
 
     t0 = time.perf_counter()
@@ -350,6 +351,7 @@ class _FinetuneRun:
         self.cfg_dict = to_dict(config)
         self.cfg_dict.update(policy=str(parent), out=str(out))
         self.action_table = str(manifest["action"].get("table", "paper"))
+        self.curve = str(manifest["action"].get("curve", "linear"))
         ow = manifest.get("obs_wrench")
         self.touch = dict(ow["touch"]) if isinstance(ow, dict) else None
         self.parent_info = {
@@ -371,8 +373,8 @@ class _FinetuneRun:
         wall = time.perf_counter() - self.t0
         config = self.config
         return export_policy(
-            self.model, config.out_dir(), max_step=self.max_step, config=self.cfg_dict, seed=config.seed,
-            metrics={"sim": _summary(metrics)}, action_table=self.action_table, touch=self.touch,
+            self.model, config.out_dir(), max_step=self.max_step, curve=self.curve, config=self.cfg_dict,
+            seed=config.seed, metrics={"sim": _summary(metrics)}, action_table=self.action_table, touch=self.touch,
             train_info={
                 "kind": "finetune", "env": "SimAlignEnv (pybullet, real Align behaviour, sparse reward)",
                 "parent": self.parent_info, "note": self.value_note, "best_step": self.best_step, "steps": steps,

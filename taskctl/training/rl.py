@@ -120,6 +120,8 @@ class EnvParams:
     near_radius: float = positive(0.002)  # m (YAML near_radius_mm)
     torque_lever: float = positive(0.1)  # m (YAML torque_lever_mm): the wrench noise's torque = its force x this
     progress: float = nonnegative(0.0)  # touch grids: potential-based reward per mm closed on the hole (0 = off)
+    travel: float = nonnegative(0.0)  # touch grids: reward paid per mm the gear moved (0 = off)
+    action_curve: Literal["linear", "quadratic"] = "linear"  # PPO: the action's per-axis curve (taskctl.policy.actions)
     action_table: Literal["fine", "fine01"] = "fine"  # touch grids, DQN: the discrete table (taskctl.policy.actions)
     rotate: float = nonnegative(0.0)  # rad (YAML rotate_deg), touch grids: an episode's view turned within +-this
     # touch grids: the exact evaluations move by the policy's offsets through Align's step-size
@@ -210,7 +212,7 @@ def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ())
                             wrench_noise=e.wrench_noise, play=e.play, near_starts=e.near_starts,
                             near_radius=e.near_radius, torque_lever=e.torque_lever, progress=e.progress,
                             gamma=config.dqn.gamma if config.algo == "dqn" else config.ppo.gamma,
-                            table=e.action_table, rotate=e.rotate)
+                            table=e.action_table, rotate=e.rotate, travel=e.travel, curve=e.action_curve)
     return OfflineGridEnv(
         grid,
         action_mode="discrete" if config.algo == "dqn" else "continuous",
@@ -418,7 +420,8 @@ class _BestKeeper:
         # training throughput since the last evaluation (its own time left out)
         train_rate = (step - self._since[0]) / (te - self._since[1]) if te > self._since[1] else 0.0
         predictor = SB3Predictor(self.model, config.env.max_step,
-                                 table=config.env.action_table if self.grid.touched else "paper")
+                                 table=config.env.action_table if self.grid.touched else "paper",
+                                 curve=config.env.action_curve)
         if self.starts is not None:
             metrics = evaluate_touch(predictor, self.grid, starts=self.starts, max_steps=config.env.max_steps,
                                      play=config.env.play, step_decay=config.env.eval_step_decay,
@@ -523,6 +526,7 @@ class _BestKeeper:
         config = self.config
         return export_policy(
             self.model, config.out if out is None else out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
+            curve=config.env.action_curve,
             grid_path=config.grid, grid_meta=self.train_meta,
             metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
             action_table=config.env.action_table if self.grid.touched else "paper",

@@ -88,6 +88,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         render_mode: str | None = None,
         feel: TouchParams | None = None,
         action_table: str = "paper",
+        curve: str = "linear",
         source: str = "SimAlignEnv",
     ) -> None:
         if action_mode not in ("discrete", "continuous"):
@@ -98,6 +99,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
 
         self.action_mode: ActionMode = action_mode
+        self.curve = curve
         self.max_steps = int(max_steps)
         self.max_step = float(max_step)
         self.obs_size = (int(obs_size[0]), int(obs_size[1]))
@@ -131,7 +133,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
 
     # -- helpers -----------------------------------------------------------------------
     def action_to_offset(self, action: Any) -> tuple[float, float]:
-        return action_to_offset(action, self.action_mode, self.max_step, table=self.action_table)
+        return action_to_offset(action, self.action_mode, self.max_step, table=self.action_table, curve=self.curve)
 
     def _capture(self) -> Any:
         frame = self.system.camera.capture()

@@ -24,7 +24,9 @@ earns ``progress`` per millimetre it closed on the hole (``gamma * phi(s') - phi
 ``phi = -progress * distance / 1 mm``, potential-based on every move that stays on the grid;
 the step that leaves it keeps the paper's penalty alone):
 the paper's term moves by about 0.003 over a 0.2 mm step, too little for a discrete policy's
-value estimates to tell the fine moves apart.
+value estimates to tell the fine moves apart. With ``travel`` > 0 each step also pays
+``travel`` per millimetre it moved the gear (the path a traveling score divides by the straight
+distance): a walk that overshoots and comes back, or creeps, costs more than a straight one.
 
 Starts are drawn uniformly over the grid's region where the gear rests on the peg top, at
 least ``min_start`` from the hole (off the nodes: every start is a held-out position); with
@@ -47,6 +49,7 @@ import numpy as np
 from taskctl.errors import DatasetError
 from taskctl.metrics import ats
 from taskctl.policy.actions import (
+    CURVES,
     DEFAULT_MAX_STEP,
     DEFAULT_STEP_FLOOR,
     FEELING_TABLES,
@@ -152,7 +155,7 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
                  noise_std: float = 0.0, wrench_noise: float = 0.0, jitter_px: int = 0, play: float = PLAY,
                  near_starts: float = 0.0, near_radius: float = 0.002, torque_lever: float = TORQUE_LEVER,
                  progress: float = 0.0, gamma: float = 0.99, table: str = "fine", rotate: float = 0.0,
-                 render_mode: str | None = None) -> None:
+                 travel: float = 0.0, curve: str = "linear", render_mode: str | None = None) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
         if max_steps < 1 or max_step <= 0 or beta < 0 or noise_std < 0 or wrench_noise < 0 or play <= 0:
@@ -165,6 +168,11 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         if progress < 0 or not 0.0 < gamma <= 1.0:
             raise ValueError("progress >= 0 and gamma in (0, 1] required")
         self.progress, self.gamma = float(progress), float(gamma)
+        if travel < 0:
+            raise ValueError("travel >= 0 required")
+        if curve not in CURVES:
+            raise ValueError(f"curve must be one of {', '.join(CURVES)}, got {curve!r}")
+        self.travel, self.curve = float(travel), curve
         if table not in FEELING_TABLES:
             raise ValueError(f"table must be one of {', '.join(FEELING_TABLES)}, got {table!r}")
         self.table = table
@@ -199,7 +207,7 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         self._steps = 0
 
     def action_to_offset(self, action: Any) -> tuple[float, float]:
-        return action_to_offset(action, self.action_mode, self.max_step, table=self.table)
+        return action_to_offset(action, self.action_mode, self.max_step, table=self.table, curve=self.curve)
 
     def _obs(self) -> dict[str, np.ndarray]:
         img, w = self.record.observe(self._xy)
@@ -252,7 +260,7 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         rec = self.record
         if not rec.inside(new) or rec.missed(new):  # off the grid, or beside the peg: the episode fails
             return self._obs(), rec.distance_term(new) - self.beta, True, False, self._info(True)
-        shaping = self._shaping(self._xy, new)
+        shaping = self._shaping(self._xy, new) - self.travel * math.hypot(dx, dy) / 1e-3
         self._xy = new
         self._path.append((float(new[0]), float(new[1])))
         if rec.success(new):

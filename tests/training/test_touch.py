@@ -158,6 +158,65 @@ def test_the_progress_term_pays_per_millimetre_closed_and_leaves_the_paper_rewar
         TouchGridEnv(g, progress=-1.0)
 
 
+def test_the_travel_term_pays_per_millimetre_moved_whichever_way() -> None:
+    g = touch_grid()
+    plain = TouchGridEnv(g, action_mode="continuous")
+    paying = TouchGridEnv(g, action_mode="continuous", travel=0.1)
+    steps = [(-0.4, 0.0), (0.2, 0.2)]  # 2 mm towards the hole, then 1.41 mm diagonally away
+    got = []
+    for env in (plain, paying):
+        env.reset(seed=0, options={"start": (3.0e-3, 0.5e-3)})
+        got.append([env.step(np.array(a, np.float32))[1] for a in steps])
+    assert got[0][0] - got[1][0] == pytest.approx(0.1 * 2.0)
+    assert got[0][1] - got[1][1] == pytest.approx(0.1 * math.hypot(1.0, 1.0))
+    with pytest.raises(ValueError, match="travel"):
+        TouchGridEnv(g, travel=-0.1)
+
+
+def test_the_quadratic_curve_keeps_the_reach_and_refines_the_short_steps() -> None:
+    from taskctl.policy.actions import action_to_offset, continuous_offsets
+
+    a = np.array([[1.0, -1.0], [0.5, -0.1], [2.0, 0.0]])
+    lin, quad = continuous_offsets(a, 5e-3), continuous_offsets(a, 5e-3, "quadratic")
+    assert np.allclose(lin, [[5e-3, -5e-3], [2.5e-3, -0.5e-3], [5e-3, 0.0]])
+    assert np.allclose(quad, [[5e-3, -5e-3], [1.25e-3, -0.05e-3], [5e-3, 0.0]])  # same reach, signs kept
+    env = TouchGridEnv(touch_grid(), action_mode="continuous", curve="quadratic")
+    assert env.action_to_offset(np.array([0.2, -0.2])) == pytest.approx((0.2e-3, -0.2e-3))
+    assert action_to_offset([0.2, -0.2], "continuous", 5e-3) == pytest.approx((1e-3, -1e-3))
+    with pytest.raises(ValueError, match="curve"):
+        continuous_offsets(a, 5e-3, "cubic")
+    with pytest.raises(ValueError, match="curve"):
+        TouchGridEnv(touch_grid(), curve="cubic")
+
+
+def test_a_quadratic_policy_moves_the_same_in_training_and_when_loaded(tmp_path: Path) -> None:
+    import dataclasses
+    import json
+
+    from taskctl.policy.weights import load_policy
+    from taskctl.training.evaluate import SB3Predictor
+    from taskctl.training.rl import EnvParams, TrainConfig, train
+
+    grid_path = save_grid(tmp_path / "g.npz", touch_grid())
+    cfg = TrainConfig(algo="ppo", grid=grid_path, out=tmp_path / "ppo", total_timesteps=128, eval_every=128,
+                      net_arch=(16,), features_dim=32, env=EnvParams(action_curve="quadratic", travel=0.05))
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, n_envs=2, n_steps=64, batch_size=64, n_epochs=1))
+    res = train(cfg, progress=False)
+    manifest = json.loads((res.out_dir / "manifest.json").read_text())
+    assert manifest["action"]["curve"] == "quadratic" and manifest["config"]["env"]["travel"] == 0.05
+    pol = load_policy(res.out_dir)
+    rec = TouchRecord(touch_grid())
+    obs = [rec.observe(np.array([x, 0.0])) for x in (-2e-3, 3e-4, 2e-3)]
+    batch = {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
+    trained = SB3Predictor(res.model, cfg.env.max_step, curve="quadratic").predict_batch(batch)
+    assert np.allclose(pol.predict_batch(batch), trained, atol=1e-7)
+    assert np.allclose(pol.predict_batch(batch), pol.max_step * np.sign(a := pol.actions_batch(batch)) * a * a)
+    manifest["action"]["curve"] = "cubic"
+    (res.out_dir / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ModelError, match="action.curve"):
+        load_policy(res.out_dir)
+
+
 def test_the_fine01_table_puts_several_lattice_points_within_the_play() -> None:
     t = discrete_offsets("fine01")
     assert len(t) == 16 and min(abs(dx) + abs(dy) for dx, dy in t) == pytest.approx(1e-4)
