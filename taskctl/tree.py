@@ -251,6 +251,7 @@ class _Context:
     used: set[tuple[str, str]]  # (node name, "key=value") applied to some node
     names: set[str]
     keys: dict[str, set[str]] = field(default_factory=dict)  # node name -> its parameter names
+    hits: dict[tuple[str, str], list[tuple[str, str]]] = field(default_factory=dict)  # (name, item) -> [(path, type)]
     nodes: int = 0  # built so far, against MAX_NODES
     marks: dict[str, config.Marks] = field(default_factory=dict)  # file -> the place of each key in it
     stack: list[str] = field(default_factory=list)  # names of the nodes being built, root first
@@ -293,6 +294,11 @@ def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
     load_all()
     ctx = _Context(overrides=_parse_overrides(overrides), used=set(), names=set())
     root = _load_file(Path(path), ctx, stack=())
+    for (name, item), hit in ctx.hits.items():
+        if len({kind for _, kind in hit}) > 1:  # a wrapper and its leaf (or two kinds of node) share the name
+            both = ", ".join(f"{p} ({kind})" for p, kind in hit)
+            raise TreeError(f"{path}: --set {name}.{item}: ambiguous, {len(hit)} nodes named {name!r} of different "
+                            f"types have that parameter: {both}; give one of them another name (name: ...)")
     for name, items in ctx.overrides.items():
         for item in items:
             if (name, item) in ctx.used:
@@ -404,15 +410,15 @@ def _node_name(node: Mapping[str, Any], default: str, file: Path, where: str, ct
     return name
 
 
-def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _Context) -> Any:
+def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _Context, kind: str) -> Any:
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
         raise _err(ctx, file, where, f"parameters must be a mapping such as {{key: value}}, got {raw!r}")
     raw = dict(raw)
     if name in ctx.overrides:
-        # an override goes to the nodes of that name that have the parameter (a decorator
-        # and its leaf may share a name: `Align.method=...` is meant for the leaf)
+        # an override goes to the nodes of that name that have the parameter; nodes of two
+        # types that share the name and the parameter are refused in load_tree (ambiguous)
         fields_of = {f.name for f in fields(cls)}
         ctx.keys.setdefault(name, set()).update(fields_of)
         mine = []
@@ -422,6 +428,7 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
             if head in fields_of or base in fields_of:
                 mine.append(item)
                 ctx.used.add((name, item))
+                ctx.hits.setdefault((name, item), []).append((ctx.label(), kind))
         try:
             raw = config.apply_overrides(raw, mine)
         except ConfigError as exc:
@@ -444,7 +451,7 @@ def _build_leaf(type_key: str, node: Mapping[str, Any], file: Path, where: str, 
     _check_keys(node, {type_key, "name"}, file, where, f"behaviour {type_key!r}", ctx)
     name = _node_name(node, type_key, file, where, ctx)
     ctx.stack.append(name)
-    params = _params(spec.params, node[type_key], name, file, here, ctx)
+    params = _params(spec.params, node[type_key], name, file, here, ctx, type_key)
     try:
         leaf = spec.create(name, params)
     except (ValueError, TypeError, ConfigError) as exc:  # a behaviour's own config check
@@ -466,7 +473,8 @@ def _build_composite(type_key: str, node: Mapping[str, Any], file: Path, where: 
         raise _err(ctx, file, where, f"the name is given twice ({type_key}: {label!r} and name: {node['name']!r})")
     name = _node_name({"name": label} if label is not None else node, type_key.capitalize(), file, where, ctx)
     ctx.stack.append(name)
-    params = _params(ctype.params, {k: v for k, v in node.items() if k in param_keys}, name, file, where, ctx)
+    params = _params(ctype.params, {k: v for k, v in node.items() if k in param_keys}, name, file, where, ctx,
+                     type_key)
     children = node.get("children")
     if not isinstance(children, list) or not children:
         raise _err(ctx, file, f"{where}/children", f"a {type_key} needs a non-empty list of children, got {children!r}")
@@ -482,7 +490,7 @@ def _build_decorator(type_key: str, node: Mapping[str, Any], file: Path, where: 
     _check_keys(node, {type_key, "name", "child"}, file, where, f"decorator {type_key!r}", ctx)
     name = _node_name(node, dtype.default_name, file, where, ctx)
     ctx.stack.append(name)
-    params = _params(dtype.params, node[type_key], name, file, here, ctx)
+    params = _params(dtype.params, node[type_key], name, file, here, ctx, type_key)
     if "child" not in node or node["child"] is None:
         raise _err(ctx, file, here, f"decorator {type_key!r} needs exactly one child: add `child:` with one node")
     child = node["child"]

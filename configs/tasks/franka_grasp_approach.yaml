@@ -7,7 +7,7 @@ tree:
   sequence: FrankaGraspApproach
   children:
     - timeout: {seconds: 20}
-      name: Grasp
+      name: GraspGear
       child:
         # franky-sim's hand reads 19 mm on the gear's 22 mm tips (its pads sit inside the joints' width)
         Grasp: {gear_mm: [400, -300, 60], yaw_deg: 0, force: 20, width_mm: 19}
@@ -15,7 +15,7 @@ tree:
     - SetBlackboard: {key: /perception/peg_position, value: [0.528, 0.100, 0.036]}
       name: PegEstimate
     - timeout: {seconds: 10}
-      name: ApproachUntilForce
+      name: ApproachTimeout
       child:
         ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
     - Retreat: {height_mm: 50}

@@ -3,12 +3,12 @@
 # Parameters are SI; `_mm` / `_deg` / `_ms` suffixes are converted on load.
 #
 # Recovery, where a person would recover (a fault-free run takes none of these branches):
-# - Grasp: a gear still in hand from a failed attempt goes back to the tray (PutBack), and
+# - GraspGear: a gear still in hand from a failed attempt goes back to the tray (PutBack), and
 #   a grasp whose finger check fails is tried again (the gripper opens, returns above the tray).
-# - Detect: another picture when the camera dropped the frame or the detection was weak.
-# - ApproachUntilForce: retract above the estimate and approach again (NaN or spiking force,
+# - DetectPlatform: another picture when the camera dropped the frame or the detection was weak.
+# - ApproachOrRedetect: retract above the estimate and approach again (NaN or spiking force,
 #   no contact); then re-detect from the viewing pose and approach once more.
-# - Align: the policy first; when it fails, re-approach where the policy stopped and fall
+# - AlignOrSearch: the policy first; when it fails, re-approach where the policy stopped and fall
 #   back to a slow spiral search about that point.
 # - Regrasp: when a later stage fails, the whole task once more (PutBack + a fresh grasp);
 #   when that fails too the run gives up and the runner holds the arm at rest.
@@ -19,7 +19,7 @@ tree:
     sequence: GearAssembly
     children:
       - timeout: {seconds: 20}
-        name: Grasp
+        name: GraspGear
         child:
           sequence: GraspStage
           children:
@@ -49,10 +49,10 @@ tree:
           view_mm: [550, 100, 360]
           xy_range_mm: [50, 50]       # the paper's "any position of the x/y plane": seeded per run
       - retry: {attempts: 3}
-        name: Detect
+        name: DetectPlatform
         child:
           Detect: {peg_offset_mm: [-25, 0], peg_height_mm: 16, min_confidence: 0.5}
-      - selector: ApproachUntilForce
+      - selector: ApproachOrRedetect
         children:
           - retry: {attempts: 2}
             name: RetryApproach
@@ -81,7 +81,7 @@ tree:
                 name: ApproachAgain
                 child:
                   ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
-      - selector: Align
+      - selector: AlignOrSearch
         children:
           - timeout: {seconds: 25}      # the feeling policy: ~0.42 s a touch, 60 touches at most
             name: AlignPolicy
@@ -110,7 +110,7 @@ tree:
                   name: SpiralSearch
       - LowerTo: {h_t_mm: 3.6}
       - timeout: {seconds: 8}
-        name: RotateToMesh
+        name: MeshGear
         child:
           RotateToMesh: {press_force: 2.0, sweep_deg: 10}
       - Release: {}

@@ -5,7 +5,7 @@ tree:
   sequence: GraspReturn
   children:
     - timeout: {seconds: 20}
-      name: Grasp
+      name: GraspGear
       child:
         Grasp: {gear_mm: [400, -300, 60], yaw_deg: 0, force: 20}
     - Return:

@@ -9,7 +9,7 @@ tree:
     - SetBlackboard: {key: /perception/peg_position, value: [0.528, 0.100, 0.036]}
       name: PegEstimate
     - timeout: {seconds: 8}
-      name: ApproachUntilForce
+      name: ApproachTimeout
       child:
         ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}
     - Retreat: {height_mm: 50}

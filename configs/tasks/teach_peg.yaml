@@ -12,7 +12,7 @@ tree:
         Grasp: {gear_mm: [400, -300, 60], yaw_deg: 0, force: 20}
     - Return: {view_mm: [550, 100, 360]}
     - retry: {attempts: 3}
-      name: Detect
+      name: DetectPlatform
       child:
         Detect: {peg_offset_mm: [-25, 0], peg_height_mm: 16, min_confidence: 0.5}
     - timeout: {seconds: 8}

@@ -122,8 +122,8 @@ def test_nan_wrench_in_the_approach_is_recovered(tmp_path: Path, capsys: pytest.
     assert s["status"] == "SUCCESS" and s["result"]["meshed"] and s["at_rest"]
     assert s["recoveries"] >= 1
     assert any("the force sensor reads NaN" in e for e in s["recovery_events"]), s["recovery_events"]
-    assert [st["name"] for st in s["stages"]] == ["Grasp", "Return", "Detect", "ApproachUntilForce", "Align",
-                                                   "LowerTo", "RotateToMesh", "Release", "Retreat"]
+    assert [st["name"] for st in s["stages"]] == ["GraspGear", "Return", "DetectPlatform", "ApproachOrRedetect",
+                                                   "AlignOrSearch", "LowerTo", "MeshGear", "Release", "Retreat"]
 
 
 def test_a_grasp_offset_is_recovered_by_the_spiral_fallback_without_a_safety_halt(

@@ -81,6 +81,6 @@ def test_wrench_spike_halts_the_whole_run_at_rest(tmp_path: Path, capsys: pytest
     assert s["at_rest"] and s["final_joint_speed"] < 0.02
     assert s["peak_force_n"] > 30.0
     stages = {st["name"]: st["status"] for st in s["stages"]}
-    assert stages["Detect"] == "SUCCESS" and stages["Align"] == "INVALID"  # stopped in the approach
+    assert stages["DetectPlatform"] == "SUCCESS" and stages["AlignOrSearch"] == "INVALID"  # stopped in the approach
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     assert lines[-1]["event"] == "end" and lines[-1]["reason"].startswith("safety:")

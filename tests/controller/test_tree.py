@@ -254,6 +254,45 @@ def test_overrides_by_node_name(tmp_path: Path) -> None:
         load_tree(p, ["seconds=1"])
 
 
+def test_an_override_that_two_kinds_of_node_share_is_refused_naming_both(tmp_path: Path) -> None:
+    p = write(tmp_path, "t.yaml", """
+        tree:
+          sequence: Root
+          children:
+            - timeout: {seconds: 2}
+              name: Settle
+              child: {Wait: {seconds: 1}, name: Settle}
+            - {Wait: {seconds: 1}, name: Settle}
+        """)
+    msg = tree_error(p, ("Settle.seconds=3",))
+    assert msg == (f"{p}: --set Settle.seconds=3: ambiguous, 3 nodes named 'Settle' of different types have that "
+                   "parameter: Root/Settle (timeout), Root/Settle/Settle (Wait), Root/Settle (Wait); "
+                   "give one of them another name (name: ...)")
+    q = write(tmp_path, "q.yaml", """
+        tree:
+          sequence: Root
+          children:
+            - timeout: {seconds: 2}
+              name: Slow
+              child: {Wait: {seconds: 1}, name: Settle}
+            - {Wait: {seconds: 1}, name: Settle}
+        """)
+    first, second = load_tree(q, ["Settle.seconds=3"]).children  # one type: every node of the name
+    assert first.decorated.params.seconds == second.params.seconds == 3.0
+
+
+SHIPPED_TASKS = sorted((Path(__file__).parents[2] / "configs" / "tasks").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED_TASKS, ids=lambda p: p.name)
+def test_a_shipped_tree_names_no_two_kinds_of_node_alike(path: Path) -> None:
+    """A wrapper never shares its leaf's name, so `--set Align.x` reaches the leaf alone."""
+    kinds: dict[str, set[str]] = {}
+    for node in load_tree(path).iterate():
+        kinds.setdefault(node.name, set()).add(node_info(node).type)
+    assert {n: k for n, k in kinds.items() if len(k) > 1} == {}
+
+
 def test_task_file_from_run_config(tmp_path: Path) -> None:
     task = write(tmp_path, "tasks/t.yaml", "tree: Succeed\n")
     run = write(tmp_path, "run.yaml", "task: tasks/t.yaml\nmax_sim_time: 3\n")

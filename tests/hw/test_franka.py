@@ -194,6 +194,6 @@ def test_grasp_return_approach_through_franky_sim(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
     stages = {s["name"]: s["status"] for s in summary["stages"]}
-    assert stages["Grasp"] == stages["Return"] == stages["ApproachUntilForce"] == "SUCCESS", stages
+    assert stages["GraspGear"] == stages["Return"] == stages["ApproachTimeout"] == "SUCCESS", stages
     assert summary["provenance"]["world"]["backend"] == "franka"
     assert summary["peak_force_n"] > 4.0  # the approach felt the peg top

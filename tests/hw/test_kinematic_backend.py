@@ -39,7 +39,7 @@ def test_smoke_tree_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert code == 0, capsys.readouterr().out
     s = json.loads(summary.read_text())
     assert s["status"] == "SUCCESS" and s["at_rest"]
-    assert [st["name"] for st in s["stages"]] == ["Return", "PegEstimate", "ApproachUntilForce", "Retreat"]
+    assert [st["name"] for st in s["stages"]] == ["Return", "PegEstimate", "ApproachTimeout", "Retreat"]
     heights = [json.loads(x).get("blackboard", {}).get("/approach/contact_height") for x in log.read_text().splitlines()]
     contact = [h for h in heights if h is not None]
     assert contact and contact[-1] == pytest.approx(0.036, abs=0.5e-3)  # the peg top, felt by the F/T

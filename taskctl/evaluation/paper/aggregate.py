@@ -18,7 +18,7 @@ import numpy as np
 from taskctl.errors import ConfigError
 from taskctl.evaluation.align import summarise
 from taskctl.evaluation.paper.log import RecordKey
-from taskctl.evaluation.paper.published import PAPER, STAGE1, STAGE2, TRAJ_STARTS
+from taskctl.evaluation.paper.published import GRASP, PAPER, STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import (
     LABELS,
     METHODS,
@@ -179,7 +179,7 @@ def _pipeline(args: PaperArgs, records: Mapping[RecordKey, dict[str, Any]]) -> d
     for name in ("assembly_s", "stage1_s", "stage2_s", "sim_time_s", "sim_wall_s"):
         vals = [r[name] for r in (good or pipe)]
         pipeline[name] = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in time_stats(vals).items()}
-    order = ("Grasp", *STAGE1, *STAGE2, "Release", "Retreat")
+    order = (*GRASP, *STAGE1, *STAGE2, "Release", "Retreat")
     stage_names = sorted(dict.fromkeys(n for r in pipe for n in r["stages"]),
                          key=lambda n: (order.index(n) if n in order else len(order), n))
     pipeline["stages_mean_s"] = {n: round(float(np.mean([r["stages"].get(n, 0.0) for r in (good or pipe)])), 4)

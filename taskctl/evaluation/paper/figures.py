@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from taskctl.evaluation.paper.log import RecordKey
-from taskctl.evaluation.paper.published import PAPER, STAGE1, STAGE2, TRAJ_STARTS
+from taskctl.evaluation.paper.published import GRASP, PAPER, STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import row_label, row_method
 from taskctl.io import atomic_write_bytes
 from taskctl.training.trials import GRID_X_MM, GRID_Y_MM
@@ -135,7 +135,7 @@ def pipeline_stages(pipe: Mapping[str, Any], outdir: Path) -> str:
     fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(runs) + 2), 4.5))
     groups = [("stage 1: Return, Detect, Approach", STAGE1, "tab:blue"),
               ("stage 2: Align, LowerTo, RotateToMesh", STAGE2, "tab:orange"),
-              ("Grasp (before stage 1)", ("Grasp",), "0.75"),
+              ("Grasp (before stage 1)", GRASP, "0.75"),
               ("Release + Retreat", ("Release", "Retreat"), "0.55")]
     x = np.arange(len(runs))
     bottom = np.zeros(len(runs))

@@ -15,8 +15,12 @@ PAPER: dict[str, Any] = {
     "budget_s": 50.0,
 }
 
-#: The behaviours of stage 1 (find the peg, reach it) and of stage 2 (align, insert, mesh).
-STAGE1 = ("Return", "Detect", "ApproachUntilForce")
-STAGE2 = ("Align", "LowerTo", "RotateToMesh")
+#: The stages (the shipped tree's top-level nodes) of stage 1 (find the peg, reach it) and of
+#: stage 2 (align, insert, mesh). A record from before the wrappers had names of their own
+#: (``Detect``, ``ApproachUntilForce``, ``Align``, ``RotateToMesh``) counts the same: one run
+#: has one spelling or the other, never both.
+STAGE1 = ("Return", "DetectPlatform", "ApproachOrRedetect", "Detect", "ApproachUntilForce")
+STAGE2 = ("AlignOrSearch", "LowerTo", "MeshGear", "Align", "RotateToMesh")
+GRASP = ("GraspGear", "Grasp")
 #: The paper's traveling score and trajectory plot use the first 12 starts.
 TRAJ_STARTS = 12
