@@ -164,7 +164,8 @@ class AlignParams:
 
     def validate(self) -> None:
         if not (math.isfinite(self.touch_z_speed) and 0.0 <= self.touch_z_speed <= 0.05):
-            raise ValueError(f"touch_z_speed must be within [0, 0.05] m/s (0 = the record's), got {self.touch_z_speed:g}")
+            raise ValueError(f"touch_z_speed_mm must be within [0, 50] mm/s (0 = the record's), "
+                             f"got {self.touch_z_speed * 1e3:g} mm/s")
         if self.recoveries < 0:
             raise ValueError(f"recoveries must be >= 0 (0 = off), got {self.recoveries}")
         if len(set(self.decode)) != len(self.decode):

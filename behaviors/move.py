@@ -37,7 +37,7 @@ class Return(RobotLeaf):
         off = rng.uniform(-1, 1, 2) * np.asarray(self.p.xy_range)
         yaw = self.p.yaw if self.p.yaw is not None else (float(self.bb.get(keys.TOOL_YAW)) if self.bb.exists(keys.TOOL_YAW) else 0.0)
         target = np.asarray(self.p.view) + (off[0], off[1], 0.0)
-        self.feedback_message = f"to the viewing pose {np.round(target, 3).tolist()}"
+        self.feedback_message = f"to the viewing pose {np.round(target * 1e3, 1).tolist()} mm"
         self.follow(self.arm.plan_joint(tool_down(target, yaw)))
 
     def update(self) -> Status:

@@ -55,8 +55,8 @@ class SafetyConfig:
 
     def validate(self) -> None:
         if any(lo >= hi for lo, hi in zip(self.workspace_min, self.workspace_max, strict=True)):
-            raise ValueError(f"workspace_min {self.workspace_min} must be below workspace_max "
-                             f"{self.workspace_max} on every axis")
+            raise ValueError(f"workspace_min_mm {[round(v * 1e3, 1) for v in self.workspace_min]} must be below "
+                             f"workspace_max_mm {[round(v * 1e3, 1) for v in self.workspace_max]} on every axis")
 
 
 class SafetyMonitor:
@@ -150,10 +150,12 @@ class SafetyMonitor:
         out = np.flatnonzero(~inside)
         if out.size:
             j = int(out[0])
-            return (f"joint {j + 1} at {q[j]:.3f} rad outside its limits [{lim.lower[j]:.3f}, {lim.upper[j]:.3f}]")
+            return (f"joint {j + 1} at {math.degrees(q[j]):.1f} deg outside its limits "
+                    f"[{math.degrees(lim.lower[j]):.1f}, {math.degrees(lim.upper[j]):.1f}] deg")
         fast = np.flatnonzero(~(np.abs(v) <= c.velocity_factor * lim.velocity))
         j = int(fast[0])
-        return f"joint {j + 1} at {v[j]:.2f} rad/s above {c.velocity_factor * lim.velocity[j]:.2f} rad/s"
+        return (f"joint {j + 1} at {math.degrees(v[j]):.1f} deg/s above "
+                f"{math.degrees(c.velocity_factor * lim.velocity[j]):.1f} deg/s")
 
 
 def wrap_step(system: RobotSystem, hooks: list[Callable[[], None]]) -> None:

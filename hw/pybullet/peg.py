@@ -28,8 +28,8 @@ SEGMENTS = 96  # around the peg: the hull's flats are 0.32 mm wide on a 4.85 mm 
 def chamfered_peg_vertices(radius: float, height: float, chamfer: float, shrink: float = 0.0) -> NDArray[np.float64]:
     """The hull's vertices (3 * SEGMENTS, 3): foot ring, chamfer-foot ring, top ring."""
     if not 0 < chamfer < min(radius, height):
-        raise ConfigError(f"scene.parts.peg_chamfer: {chamfer} m must be above 0 and below the peg's radius "
-                          f"({radius} m) and height ({height} m)")
+        raise ConfigError(f"scene.parts.peg_chamfer_mm: {chamfer * 1e3:g} mm must be above 0 and below the peg's "
+                          f"radius ({radius * 1e3:g} mm) and height ({height * 1e3:g} mm)")
     k = 1.0 / math.cos(math.pi / SEGMENTS)
     t = np.linspace(0.0, 2 * math.pi, SEGMENTS, endpoint=False)
     ring = np.column_stack([np.cos(t), np.sin(t)])

@@ -88,7 +88,7 @@ class RobotMotion:
             res = self.kin.ik(X_WT, self.q_ready, frame)
         if not res.success:
             raise MotionError(
-                f"unreachable pose: tool at {np.round(X_WT[:3, 3], 4).tolist()} m "
+                f"unreachable pose: tool at {np.round(X_WT[:3, 3] * 1e3, 1).tolist()} mm "
                 f"(IK error {res.pos_error * 1e3:.2f} mm, {math.degrees(res.rot_error):.2f} deg)"
             )
         return res.q

@@ -163,7 +163,7 @@ class CartesianServo:
         res = self.kin.ik(self.pose(), self.q, self.frame, tol_pos=1e-7, tol_rot=1e-6, max_iter=20, retry_wrist=False)
         if not res.success:
             raise MotionError(
-                f"CartesianServo: no IK solution at {np.round(self.pose()[:3, 3], 4).tolist()} "
+                f"CartesianServo: no IK solution at {np.round(self.pose()[:3, 3] * 1e3, 1).tolist()} mm "
                 f"(error {res.pos_error * 1e3:.3f} mm); the target is outside the reachable workspace"
             )
         v = (res.q - self.q) / dt

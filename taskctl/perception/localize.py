@@ -328,7 +328,7 @@ def localize_platform_top(
         raise LocalizationError("the ray through the box centre is parallel to the platform's top face")
     s = (h_top - T[2, 3]) / ray_W[2]
     if not s > 0:
-        raise LocalizationError(f"the platform's top face (z = {h_top:.4f} m) is behind the camera")
+        raise LocalizationError(f"the platform's top face (z = {h_top * 1e3:.1f} mm) is behind the camera")
     p_C = s * ray_C
     p_W = camera_to_world(p_C, T)
     return PlatformEstimate(p_W, p_C, float(p_C[2]), (u, v), box, conf, top_box, h_top)

@@ -52,7 +52,7 @@ def test_workspace_and_velocity_limits() -> None:
     v[0] = 0.8 * s.arm.limits.velocity[0]
     s.arm.command(q, v)
     s.step()
-    with pytest.raises(SafetyError, match="joint 1 at 1.74 rad/s above 1.09 rad/s"):
+    with pytest.raises(SafetyError, match="joint 1 at 99.7 deg/s above 62.3 deg/s"):
         mon.check()
     s.shutdown()
 
