@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 import py_trees
-import pybullet as p
 from py_trees.common import Status
 
 from behaviors.base import RobotLeaf
 from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet._quiet import pybullet as p
 from taskctl.evaluation.insertion_trials import (
     HEIGHT_TOLERANCE,
     Monitor,

@@ -15,12 +15,12 @@ from typing import Any
 
 import numpy as np
 import py_trees
-import pybullet as p
 from numpy.typing import NDArray
 
 from behaviors.approach import ApproachParams, ApproachUntilForce
 from behaviors.grasp import Grasp, GraspParams
 from hw.pybullet import BackendConfig, PybulletSystem
+from hw.pybullet._quiet import pybullet as p
 from taskctl import keys
 from taskctl.errors import RunError
 from taskctl.motion.robot import RobotMotion, tool_down

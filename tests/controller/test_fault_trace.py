@@ -53,6 +53,7 @@ def test_mcap_alone_prints_one_line_and_pybullet_no_banner(tmp_path: Path, capsy
     capsys.readouterr()
     assert main(["view", str(tmp_path / "t.jsonl"), "--mcap", str(tmp_path / "r.mcap")]) == 0
     assert capsys.readouterr().out.splitlines() == [f"wrote {tmp_path / 'r.mcap'}"]
-    err = subprocess.run([sys.executable, "-c", "import hw.pybullet"], capture_output=True, text=True,
-                         cwd=CONFIGS.parent, check=True).stderr
-    assert "pybullet build time" not in err
+    for module in ("hw.pybullet", "taskctl.evaluation.insertion_trials", "taskctl.evaluation.bench_capture"):
+        err = subprocess.run([sys.executable, "-c", f"import {module}, os; os.write(2, b'after the import')"],
+                             capture_output=True, text=True, cwd=CONFIGS.parent, check=True).stderr
+        assert "pybullet build time" not in err and err.endswith("after the import"), (module, err)  # fd 2 back
