@@ -37,6 +37,7 @@ from hw.interface import RGBDFrame, RobotSystem
 from taskctl import keys
 from taskctl.errors import HardwareError
 from taskctl.motion.robot import RobotMotion
+from taskctl.motion.se3 import matrix_to_quat
 
 Behaviour = py_trees.behaviour.Behaviour
 
@@ -66,6 +67,11 @@ class ChannelSource(Protocol):
     channels: tuple[Channel, ...]
 
     def sample(self) -> dict[str, list[float] | None]: ...
+
+    def mounts(self) -> dict[str, dict[str, Any]]:
+        """Frames rigidly fixed to the robot, for viewers: ``{child: {"parent", "translation"
+        (m), "rotation" (quaternion x, y, z, w)}}``, read once as the run starts."""
+        ...
 
 
 WRENCH = Channel("wrench", ("fx", "fy", "fz", "tx", "ty", "tz"), "N, N m",
@@ -110,6 +116,21 @@ class RobotChannels:
                 est = np.asarray(peg, dtype=float).ravel()
                 out["peg_offset"] = _r(est[:2] - p[:2], 6) if est.size >= 2 else None
         return out
+
+    def mounts(self) -> dict[str, dict[str, Any]]:
+        """The camera's optical frame in the tool frame (``X_TC = X_TW X_WH X_HC``, the nominal
+        mount ``X_HC`` the behaviours use; the tool frame is the ``tcp`` channel's)."""
+        camera = getattr(self.system, "camera", None)
+        if self.robot is None or camera is None:
+            return {}
+        try:
+            X_TC = np.linalg.inv(self.robot.tcp_pose()) @ self.robot.hand_pose() @ np.asarray(camera.X_HC, dtype=float)
+        except (HardwareError, AttributeError, ValueError, np.linalg.LinAlgError):
+            return {}
+        move, turn = _r(X_TC[:3, 3], 6), _r(matrix_to_quat(X_TC[:3, :3]), 6)
+        if move is None or turn is None:
+            return {}
+        return {"camera": {"parent": "tool", "translation": move, "rotation": turn}}
 
 
 def default_sources(system: RobotSystem, setup_kwargs: Mapping[str, Any]) -> list[ChannelSource]:

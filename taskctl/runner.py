@@ -238,6 +238,8 @@ def run_tree(
                 tick_log.start(root, t0=run.t0, control_period=system.control_period,
                                periods_per_tick=run.n_steps, max_sim_time=max_sim_time, sample_rate_hz=sample_rate_hz,
                                channels={c.name: c.header() for src in run.record.sources for c in src.channels}
+                               if run.record is not None else {},
+                               mounts={k: v for src in run.record.sources for k, v in src.mounts().items()}
                                if run.record is not None else {}, **(header or {}))
         with run.part("setup"):
             setup_tree(root, system, setup_kwargs)
@@ -379,7 +381,6 @@ class _Recording:
         self.recorder = Recorder(system, nodes[0][1])
         self.seen = {k: 0 for k in events}
         self.next_t = 0.0
-        self.started: set[int] = set()  # ids of the leaves whose first frame of this activation is logged
 
     def _ticked(self, changed: Sequence[StatusChange]) -> tuple[str, Behaviour] | None:
         """The first leaf (tree order) that ran this tick: RUNNING, or finished just now."""
@@ -391,18 +392,14 @@ class _Recording:
         if got.frames or got.actions:
             path, leaf = self._ticked(changed) or ("", None)
             name = leaf.name if leaf is not None else ""
-            if got.frames and leaf is not None and id(leaf) not in self.started:
-                self.started.add(id(leaf))
-                jpeg, scale = thumbnail(got.frames[0].rgb)
-                h, w = got.frames[0].rgb.shape[:2]
-                det = detection_dict(got.detections[0]) if got.detections else None
+            for i, frame in enumerate(got.frames if leaf is not None else ()):  # every frame a leaf read
+                jpeg, scale = thumbnail(frame.rgb)
+                h, w = frame.rgb.shape[:2]
+                det = detection_dict(got.detections[i]) if i < len(got.detections) else None
                 self.log.event("image", t=t, node=name, path=path, width=w, height=h, scale=round(scale, 6),
                                jpeg=jpeg, detection=det)
             for a in got.actions:
                 self.log.event("action", t=t, node=name, path=path, value=a)
-        for c in changed:
-            if c.new != Status.RUNNING:
-                self.started.discard(id(c.node))
         for kind, items in self.events.items():
             for item in items[self.seen[kind]:]:
                 self.log.event(kind, t=t, message=str(item))

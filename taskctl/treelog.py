@@ -15,9 +15,11 @@ A log file (JSON Lines, UTF-8) holds::
 
 Status lines are written on change only, so a 15 s run at 250 Hz is some dozens of them, not
 3750 x nodes. ``sample`` lines hold the sensor channels (:mod:`taskctl.channels`; the start
-line's ``channels`` names their fields and units) at a fixed rate and at every status change;
-an ``image`` line holds the first frame a leaf obtained after it started, as a small JPEG, with
-the detection made on it. The gear assembly's log is about 10 kB per simulated second.
+line's ``channels`` names their fields and units, its ``mounts`` the frames fixed to the robot,
+such as the camera's in the tool frame) at a fixed rate and at every status change;
+an ``image`` line holds a frame a leaf obtained (every one: Detect's and each policy step's), as
+a small JPEG, with the detection made on it. The gear assembly's log is about 10 kB per
+simulated second and 3 kB per frame.
 ``t`` is simulated seconds since the run started; the status holds from ``t`` until the
 node's next line. ``blackboard`` carries the keys whose value changed since the previous line
 (values as JSON: numpy arrays become lists, large ones a summary). ``path`` is the node's

@@ -6,7 +6,13 @@ run started). Topics:
 ===================  =========================  ==============================================
 topic                schema                     from the tick log
 ===================  =========================  ==============================================
+/tree/structure      taskctl.TreeStructure      the start line's tree (names, types, parameters), once
 /tree/status         taskctl.NodeStatus         each status line (node, path, status, feedback)
+/tf                  foxglove.FrameTransform    ``world`` -> ``tool`` (each ``sample.tcp``), ``tool`` ->
+                                                ``camera`` (the start line's mount, once), ``world`` ->
+                                                ``gear`` (the tool while ``/grasp/gear_in_hand``, then
+                                                where it was let go), ``world`` -> ``platform`` and
+                                                ``peg`` (each estimate written to the blackboard)
 /wrench              taskctl.Wrench             ``sample.wrench`` (N, N m, world-aligned axes)
 /tcp_pose            foxglove.PoseInFrame       ``sample.tcp`` (m; tool pointing down, yaw)
 /gripper             taskctl.Scalar             ``sample.gripper`` (m)
@@ -14,12 +20,15 @@ topic                schema                     from the tick log
 /policy/action       taskctl.Action             ``action`` lines (m, the policy's dx, dy)
 /events              taskctl.Event              ``fault``, ``recovery`` and ``safety`` lines
 /blackboard          taskctl.BlackboardWrite    each logged blackboard change
-/camera/<node>       foxglove.CompressedImage   ``image`` lines (JPEG), one topic per node
+/camera/<node>       foxglove.CompressedImage   ``image`` lines (JPEG, every frame a leaf read), one
+                                                topic per node, in the ``camera`` frame
 /detection           taskctl.Detection          the detection made on an image (px)
 ===================  =========================  ==============================================
 
 The ``foxglove.*`` schemas follow Foxglove's published message schemas (their JSON encoding:
-``bytes`` as base64), so the 3D, Image and Plot panels read them without a converter.
+``bytes`` as base64), so the 3D, Image and Plot panels read them without a converter. The
+part frames are what the robot measured and estimated (the tool's forward kinematics, the
+detector's estimate), never the simulator's truth.
 """
 
 from __future__ import annotations
@@ -29,10 +38,11 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from mcap.writer import Writer
 
+from taskctl import keys
 from taskctl.io import atomic_write_bytes
 from taskctl.view.log import RunLog
 
@@ -45,7 +55,15 @@ def _obj(**props: Any) -> dict[str, Any]:
     return {"type": "object", "properties": {"timestamp": _TIME, **props}}
 
 
+_TREE_NODE = {"type": "object", "properties": {
+    "name": {"type": "string"}, "path": {"type": "string"}, "type": {"type": "string"}, "kind": {"type": "string"},
+    "node_type": {"type": "string"}, "params": {"type": "object"},
+    "children": {"type": "array", "items": {"$ref": "#/$defs/node"}}}}
+
 SCHEMAS: dict[str, dict[str, Any]] = {
+    "taskctl.TreeStructure": {**_obj(root={"$ref": "#/$defs/node"}), "$defs": {"node": _TREE_NODE}},
+    "foxglove.FrameTransform": _obj(parent_frame_id={"type": "string"}, child_frame_id={"type": "string"},
+                                    translation=_VEC, rotation=_QUAT),
     "taskctl.NodeStatus": _obj(node={"type": "string"}, path={"type": "string"}, type={"type": "string"},
                                status={"type": "string"}, feedback={"type": "string"}),
     "taskctl.Wrench": _obj(force=_VEC, torque=_VEC),
@@ -63,7 +81,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                               confidence={"type": "number"}),
 }
 TOPICS: dict[str, str] = {
-    "/tree/status": "taskctl.NodeStatus", "/wrench": "taskctl.Wrench", "/tcp_pose": "foxglove.PoseInFrame",
+    "/tree/structure": "taskctl.TreeStructure", "/tf": "foxglove.FrameTransform", "/tree/status": "taskctl.NodeStatus", "/wrench": "taskctl.Wrench", "/tcp_pose": "foxglove.PoseInFrame",
     "/gripper": "taskctl.Scalar", "/peg_offset": "taskctl.Offset", "/policy/action": "taskctl.Action",
     "/events": "taskctl.Event", "/blackboard": "taskctl.BlackboardWrite", "/detection": "taskctl.Detection",
 }
@@ -78,6 +96,54 @@ def _tool_down(x: float, y: float, z: float, yaw: float) -> dict[str, Any]:
     """The tcp pose as position + quaternion of rotz(yaw) @ rotx(pi) (the tool pointing down)."""
     return {"position": {"x": x, "y": y, "z": z},
             "orientation": {"x": math.cos(yaw / 2), "y": math.sin(yaw / 2), "z": 0.0, "w": 0.0}}
+
+
+def _transform(t: float, parent: str, child: str, pose: dict[str, Any]) -> dict[str, Any]:
+    return {"timestamp": _stamp(t), "parent_frame_id": parent, "child_frame_id": child,
+            "translation": pose["position"], "rotation": pose["orientation"]}
+
+
+def _numbers(v: Any, n: int) -> TypeGuard[list[float]]:
+    return (isinstance(v, list) and len(v) == n
+            and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v))
+
+
+def _point(p: Any) -> dict[str, Any] | None:
+    """A blackboard position (m, W) as a pose with no rotation, or None if it is not one."""
+    if not _numbers(p, 3):
+        return None
+    return {"position": dict(zip("xyz", map(float, p), strict=True)),
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def _transforms(log: RunLog) -> list[tuple[float, str, dict[str, Any]]]:
+    """The ``/tf`` messages: the tool, its camera, the held gear, the platform and peg estimates."""
+    out: list[tuple[float, str, dict[str, Any]]] = []
+    mounts = log.header.get("mounts")
+    for child, m in (mounts.items() if isinstance(mounts, dict) else ()):
+        move, turn = (m.get("translation"), m.get("rotation")) if isinstance(m, dict) else (None, None)
+        if _numbers(move, 3) and _numbers(turn, 4):
+            mount = {"position": dict(zip("xyz", move, strict=True)), "orientation": dict(zip("xyzw", turn, strict=True))}
+            out.append((0.0, "/tf", _transform(0.0, str(m.get("parent", "tool")), str(child), mount)))
+    writes = log.blackboard_writes()
+    held = sorted((t, bool(v)) for t, k, v in writes if k == keys.GEAR_IN_HAND)
+    for t, key, value in writes:
+        frame = {keys.PLATFORM_POSITION: "platform", keys.PEG_POSITION: "peg"}.get(key)
+        pose = _point(value) if frame else None
+        if frame and pose:
+            out.append((t, "/tf", _transform(t, "world", frame, pose)))
+    start = log.header.get("blackboard")
+    i, in_hand = 0, bool(start.get(keys.GEAR_IN_HAND, False)) if isinstance(start, dict) else False
+    for s in log.samples:
+        p, t = s.get("tcp"), float(s["t"])
+        while i < len(held) and held[i][0] <= t:
+            in_hand, i = held[i][1], i + 1
+        if isinstance(p, list) and len(p) == 4:
+            tool = _tool_down(*p)
+            out.append((t, "/tf", _transform(t, "world", "tool", tool)))
+            if in_hand:  # the tool frame is the held gear's bottom face; let go, it stays where it was
+                out.append((t, "/tf", _transform(t, "world", "gear", tool)))
+    return out
 
 
 def _sample_messages(s: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:
@@ -115,7 +181,9 @@ def _event_messages(e: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:
 
 def messages(log: RunLog) -> list[tuple[float, str, dict[str, Any]]]:
     """(t, topic, message) for the whole log, in time order."""
-    out: list[tuple[float, str, dict[str, Any]]] = []
+    out: list[tuple[float, str, dict[str, Any]]] = [
+        (0.0, "/tree/structure", {"timestamp": _stamp(0.0), "root": log.tree})]
+    out += _transforms(log)
     for c in log.changes:
         out.append((float(c["t"]), "/tree/status", {
             "timestamp": _stamp(float(c["t"])), "node": c.get("node", ""), "path": c["path"],

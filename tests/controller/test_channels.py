@@ -48,7 +48,7 @@ class Driver(py_trees.behaviour.Behaviour):
         arm.command(arm.read().position + 0.002, np.full(1, 0.2))
         if self.n == 3:
             self.system.camera.capture()
-            self.system.camera.capture()  # a second frame of the same activation: not logged again
+            self.system.camera.capture()  # a second frame of the same tick: logged too
         if self.n == 5 and self.events is not None:
             self.events.append("wrench spike injected")
             self.system.ft.faults.install(MapWrench(lambda w: Wrench(w.force + (0.0, 0.0, 45.0), w.torque,
@@ -85,7 +85,7 @@ def test_samples_at_the_rate_and_at_status_changes_and_the_run_is_unchanged(tmp_
     assert {0.0, 0.02, 0.04} <= set(times) and times == sorted(times)
     assert samples[0]["wrench"] == [0.0, 0.0, -2.0, 0.01, 0.0, 0.0] and len(samples[0]["gripper"]) == 1
     images = [r for r in recs if r.get("event") == "image"]
-    assert [i["node"] for i in images] == ["A", "B"], "the first frame of each activation, once"
+    assert [i["node"] for i in images] == ["A", "A", "B", "B"], "every frame a leaf read"
     img = images[0]
     assert img["node"] == "A" and img["path"] == "Task/A" and img["t"] == pytest.approx(0.008)
     assert (img["width"], img["height"], img["scale"]) == (16, 12, 1.0) and img["detection"] is None
