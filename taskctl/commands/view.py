@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,9 @@ def run(args: argparse.Namespace) -> int:
     if args.html is not None:
         check_output(args.html, "--html")
     if args.follow:
-        log = follow(args.log, sys.stdout, timeout=args.timeout, tty=sys.stdout.isatty())
+        # redrawn in place on a terminal that can clear its screen (not TERM=dumb), else appended
+        screen = sys.stdout.isatty() and os.environ.get("TERM", "") != "dumb"
+        log = follow(args.log, sys.stdout, timeout=args.timeout, tty=screen)
     else:
         log = load_log(args.log)
         if args.mcap is None or args.html is not None:  # --mcap alone: a file for Foxglove, one line
