@@ -155,16 +155,19 @@ class Console:
         self.outcome: dict[str, str] = {}
         self.lines = 0
         self.root: Behaviour | None = None
+        self._order: dict[int, int] = {}  # id(node) -> its place in the tree's post-order
 
     def __call__(self, t: float, changes: Sequence[StatusChange]) -> None:
-        # cause before effect: within a tick the deepest node's change first (a leaf, then the
-        # decorator and the composite its result moved), siblings in tree order
-        for c in sorted(changes, key=lambda c: -c.path.count("/")):
-            if self.root is None:
-                node = c.node
-                while node.parent is not None:
-                    node = node.parent
-                self.root = node
+        # cause before effect: within a tick, the order the tick set the statuses in (py_trees'
+        # post-order: a leaf, then the decorator and the composite its result moved; a stage
+        # that finished before the next stage's nodes started)
+        if self.root is None and changes:
+            node = changes[0].node
+            while node.parent is not None:
+                node = node.parent
+            self.root = node
+            self._order = {id(n): i for i, n in enumerate(node.iterate())}
+        for c in sorted(changes, key=lambda c: self._order.get(id(c.node), -1)):
             leaf = not c.node.children
             new = word(c.new, was_running=c.old == Status.RUNNING)
             if new != "NOT RUN":

@@ -30,6 +30,13 @@ def test_changes_leaf_first_guards_neutral_and_retry_words(tmp_path: Path) -> No
               name: HandEmpty
               child:
                 CheckBlackboard: {key: /grasp/gear_in_hand, expected: true}
+            - Wait: {seconds: 0.1}
+              name: Settle
+            - timeout: {seconds: 1}
+              name: Budget
+              child:
+                Wait: {seconds: 0.1}
+                name: Pause
             - retry: {attempts: 2}
               name: TryTwice
               child:
@@ -45,6 +52,9 @@ def test_changes_leaf_first_guards_neutral_and_retry_words(tmp_path: Path) -> No
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("t=0.000 CheckBlackboard ? no")  # a guard's answer, no "FAILURE"
     assert not any("CheckBlackboard" in ln and "FAILURE" in ln for ln in lines)
+    settled = next(i for i, ln in enumerate(lines) if "Settle RUNNING -> SUCCESS" in ln)
+    paused = next(i for i, ln in enumerate(lines) if "Pause -> RUNNING" in ln)
+    assert lines[settled].split()[0] == lines[paused].split()[0] and settled < paused  # one tick: the end, then the next
     first_never = next(i for i, ln in enumerate(lines) if " Never " in ln)
     try_twice = next(i for i, ln in enumerate(lines) if " TryTwice " in ln)
     assert first_never < try_twice  # the leaf's failure before the retry's
