@@ -15,8 +15,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-#: The tree's top-level stages that make up the paper's stages 1 and 2 (grasp .. align).
-STAGES_1_2 = ("Grasp", "Return", "Detect", "ApproachUntilForce", "Align")
+#: The tree's top-level stages that make up the paper's stages 1 and 2 (grasp .. align), as the
+#: shipped tree names them and as it did before its wrappers had names of their own.
+STAGES_1_2 = ("GraspGear", "Return", "DetectPlatform", "ApproachOrRedetect", "AlignOrSearch",
+              "Grasp", "Detect", "ApproachUntilForce", "Align")
 
 
 def one(summary: dict[str, Any]) -> dict[str, Any]:
