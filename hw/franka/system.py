@@ -241,7 +241,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         q = self._joint_state().position
         lim = self.arm.limits
         if np.any(q < lim.lower - 1e-6) or np.any(q > lim.upper + 1e-6):
-            raise HardwareError(f"the {self.description.name} is at {np.round(q, 3).tolist()} rad, outside its "
+            raise HardwareError(f"the {self.description.name} is at {np.round(np.degrees(q), 1).tolist()} deg, outside its "
                                 "joint limits: move it inside by hand (guiding mode) before a run")
 
     def _connect(self, make: Any) -> Any:

@@ -220,7 +220,7 @@ class KinematicSystem(RobotSystem, Snapshots):
         self._fk = _HandFK()
         limits = panda.limits()
         if np.any(q0 < limits.lower) or np.any(q0 > limits.upper):
-            raise HardwareError(f"backend.q_start {q0.round(3).tolist()} is outside the joint limits")
+            raise HardwareError(f"backend.q_start_deg {np.degrees(q0).round(1).tolist()} is outside the joint limits")
         self._q, self._v = q0.copy(), np.zeros(7)
         self._q_cmd, self._v_cmd = q0.copy(), np.zeros(7)
         self._width = self._grip_goal = 0.04

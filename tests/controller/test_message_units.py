@@ -58,6 +58,16 @@ def test_config_and_motion_errors_give_lengths_in_mm_and_angles_in_deg() -> None
     s.shutdown()
 
 
+def test_a_start_outside_the_joint_limits_is_stated_in_deg() -> None:
+    from hw.kinematic.system import KinematicConfig
+    from taskctl.errors import HardwareError
+
+    q = (0.0, 0.0, 0.0, 0.5, 0.0, 1.5, 0.0)  # joint 4 must stay below -4 deg
+    with pytest.raises(HardwareError, match=re.escape("backend.q_start_deg [0.0, 0.0, 0.0, 28.6, 0.0, 85.9, 0.0] is "
+                                                      "outside the joint limits")):
+        KinematicSystem(KinematicConfig(q_start=q)).configure()
+
+
 def test_a_bad_chamfer_is_stated_in_mm() -> None:
     from taskctl.errors import ConfigError
 
