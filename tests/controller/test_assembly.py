@@ -72,7 +72,7 @@ def test_run_whole_assembly(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     # (the paper's ~15 s is a mean: a realistic cell's run that needs the fallback spiral takes ~21 s)
     assert s["sim_time_s"] <= 60.0
     names = [st["name"] for st in s["stages"]]
-    assert names[:5] == ["Grasp", "Return", "Detect", "ApproachUntilForce", "Align"]
+    assert names[:5] == ["GraspGear", "Return", "DetectPlatform", "ApproachOrRedetect", "AlignOrSearch"]
     assert all(st["status"] == "SUCCESS" for st in s["stages"])
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     assert lines[0]["event"] == "start" and lines[-1]["event"] == "end"
