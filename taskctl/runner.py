@@ -307,16 +307,24 @@ class _TreeRun:
                 self.tick_log.change(t=t, tick=self.ticks, path=c.path, node=c.node)
         if self.record is not None:
             self.record.after_tick(t, changed, force=sample)
+        # a fault that fired, a recovery: one console line each; a fault is a cause, printed before
+        # the status changes it brought about in the same tick, a recovery after them
+        self._console_events(t, faults=True)
         if self.console is not None and changed:
             self.console(t, changed)
+        self._console_events(t, faults=False)
+        if self.display is not None and changed:
+            self.display("\n".join(tree_lines(live_rows(self.root))))
+
+    def _console_events(self, t: float, *, faults: bool) -> None:
         event = getattr(self.console, "event", None)
-        for kind, items in self.events.items():  # a fault that fired, a recovery: one console line each
+        for kind, items in self.events.items():
+            if (kind == "fault") != faults:
+                continue
             for item in items[self.console_seen.get(kind, 0):]:
                 if event is not None:
                     event(t, kind, str(item))
             self.console_seen[kind] = len(items)
-        if self.display is not None and changed:
-            self.display("\n".join(tree_lines(live_rows(self.root))))
 
     def loop(self, max_sim_time: float, stop_event: StopEvent | None) -> None:
         """Tick, then step the system ``n_steps`` control periods, until the tree ends."""

@@ -27,6 +27,9 @@ def test_a_nan_wrench_fault_shows_everywhere(tmp_path: Path, capsys: pytest.Capt
     err = capsys.readouterr().err
     fault_lines = [ln for ln in err.splitlines() if " FAULT wrench fault: the F/T sensor reads NaN for 20 ms" in ln]
     assert len(fault_lines) == 1, err
+    lines_out = err.splitlines()
+    failed = next(i for i, ln in enumerate(lines_out) if "ApproachUntilForce RUNNING -> FAILURE" in ln)
+    assert lines_out.index(fault_lines[0]) < failed, err  # the cause before the failure it brought about
     summary = json.loads((out / "summary.json").read_text())
     assert [e.split(" from ")[0] for e in summary["fault_events"]] == ["wrench fault: the F/T sensor reads NaN for 20 ms"]
     assert summary["provenance"]["faults"]["wrench"] == {"mode": "nan", "at": "ApproachUntilForce", "delay": 0.3,
