@@ -77,6 +77,12 @@ class TreeRow:
     status: str
     feedback: str = ""
     leaf: bool = True
+    guard: bool = False  # a guard condition: SUCCESS / FAILURE read "yes" / "no", uncoloured
+
+
+def guard_answer(status: str) -> str | None:
+    """A guard's outcome as its answer (``yes`` / ``no``), or None for any other status."""
+    return {"SUCCESS": "yes", "FAILURE": "no"}.get(status)
 
 
 def tree_lines(rows: Sequence[TreeRow], *, colour: bool = False, collapse: bool = False) -> list[str]:
@@ -105,9 +111,11 @@ def tree_lines(rows: Sequence[TreeRow], *, colour: bool = False, collapse: bool 
         if fold:
             folded += f"{KIND_SYMBOL['decorator']} {r.name} › "
             continue
-        mark = f"[{STATUS_SYMBOL.get(r.status, '')} {r.status}]".replace("[ ", "[") if r.status else ""
+        answer = guard_answer(r.status) if r.guard else None
+        mark = (f"[{answer}]" if answer else f"[{STATUS_SYMBOL.get(r.status, '')} {r.status}]".replace("[ ", "[")
+                if r.status else "")
         line = f"{'    ' * depth}{folded}{KIND_SYMBOL.get(r.kind, '•')} {r.name}" + (
-            f" {paint(mark, r.status, colour)}" if mark else "")
+            f" {mark if answer else paint(mark, r.status, colour)}" if mark else "")
         folded = ""
         if collapse:
             idle = [c for c in kids if c.status == "NOT RUN"]
@@ -132,7 +140,8 @@ def live_rows(root: Behaviour, outcome: dict[str, str] | None = None) -> list[Tr
     for path, node in node_paths(root):
         depth = path.count("/")
         status = (outcome or {}).get(path) or word(node.status)
-        rows.append(TreeRow(depth, node_kind(node), node.name, status, node.feedback_message, not node.children))
+        rows.append(TreeRow(depth, node_kind(node), node.name, status, node.feedback_message, not node.children,
+                            is_condition(node)))
     return rows
 
 
@@ -197,7 +206,7 @@ class Console:
         if self.root is None:
             return
         rows = live_rows(self.root, self.outcome)
-        rows = [r if r.status != "NOT RUN" else TreeRow(r.depth, r.kind, r.name, r.status, "", r.leaf)
+        rows = [r if r.status != "NOT RUN" else TreeRow(r.depth, r.kind, r.name, r.status, "", r.leaf, r.guard)
                 for r in rows]
         for line in tree_lines(rows, colour=self.colour, collapse=True):
             self.write(line)

@@ -151,6 +151,22 @@ def failure_words(node: Behaviour) -> str:
     return str(why)
 
 
+class Inverter(py_trees.decorators.Inverter):
+    """py_trees' Inverter with taskctl's words: ``inverted: CheckBlackboard answered no`` (a
+    guard's answer) or ``inverted: Detect failed`` instead of ``failure -> success``."""
+
+    def update(self) -> py_trees.common.Status:
+        status = super().update()
+        child, s = self.decorated, self.decorated.status
+        if s in (py_trees.common.Status.SUCCESS, py_trees.common.Status.FAILURE):
+            if getattr(type(child), "condition", False):
+                said = f"answered {'yes' if s == py_trees.common.Status.SUCCESS else 'no'}"
+            else:
+                said = "succeeded" if s == py_trees.common.Status.SUCCESS else "failed"
+            self.feedback_message = f"inverted: {child.name} {said}"
+        return status
+
+
 def failure_reason(root: Behaviour) -> str:
     """Why a FAILED tree failed, in its deepest failed leaf's words: ``Detect failed 3/3: no
     platform in the frame`` (the count of the Retry right above it), ``Grasp failed: ...``."""
@@ -195,7 +211,7 @@ DECORATORS: dict[str, DecoratorType] = {
         OneShotParams, "OneShot",
         lambda n, p, c: _D.OneShot(n, c, policy=py_trees.common.OneShotPolicy[p.policy.upper()]),
     ),
-    "inverter": DecoratorType(NoParams, "Inverter", _plain(_D.Inverter)),
+    "inverter": DecoratorType(NoParams, "Inverter", _plain(Inverter)),
     "success_is_failure": DecoratorType(NoParams, "SuccessIsFailure", _plain(_D.SuccessIsFailure)),
     "failure_is_success": DecoratorType(NoParams, "FailureIsSuccess", _plain(_D.FailureIsSuccess)),
     "failure_is_running": DecoratorType(NoParams, "FailureIsRunning", _plain(_D.FailureIsRunning)),
@@ -522,7 +538,7 @@ def _build_include(node: Mapping[str, Any], file: Path, where: str, ctx: _Contex
 
 
 __all__ = [
-    "COMPOSITES", "DECORATORS", "NODE_TYPES", "NodeInfo", "Retry", "failure_reason", "failure_words", "load_tree",
+    "COMPOSITES", "DECORATORS", "NODE_TYPES", "Inverter", "NodeInfo", "Retry", "failure_reason", "failure_words", "load_tree",
     "node_info", "node_kind", "task_file",
 ]
 

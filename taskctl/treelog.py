@@ -152,6 +152,8 @@ def tree_dict(root: Behaviour) -> dict[str, Any]:
         if info is not None:
             d["node_type"] = info.type
             d["params"] = jsonable(info.params)
+        if getattr(type(node), "condition", False):
+            d["guard"] = True  # a guard condition: its FAILURE is an answer ("no"), shown neutrally
         d["children"] = [walk(c, f"{path}/{n}")
                          for n, c in zip(unique_names(node.children), node.children, strict=True)]
         return d

@@ -18,7 +18,7 @@ import json
 import math
 from typing import Any
 
-from taskctl.display import STATUS_SYMBOL, legend, printable
+from taskctl.display import STATUS_SYMBOL, guard_answer, legend, printable
 from taskctl.view.log import RunLog
 from taskctl.view.plots import (
     CHART_W,
@@ -72,7 +72,11 @@ svg g.row:hover rect.bg { fill: #f1f3f4; } svg.chart { display: block; margin-to
 """
 
 
-def badge(status: str) -> str:
+def badge(status: str, *, guard: bool = False) -> str:
+    """A status badge; a guard's SUCCESS / FAILURE is its answer, ``yes`` / ``no``, in grey."""
+    answer = guard_answer(status) if guard else None
+    if answer:
+        return f'<span class="badge" style="background:#9aa0a6">{answer}</span>'
     return (f'<span class="badge" style="background:{COLOURS.get(status, "#9aa0a6")}">'
             f'{STATUS_SYMBOL.get(status, "")} {html.escape(status)}</span>')
 
@@ -86,7 +90,7 @@ def _tree_html(log: RunLog, d: dict[str, Any]) -> str:
     s = (f'<li title="{html.escape(title)}"><span class="sym">{KIND_SYMBOL.get(d.get("kind", "leaf"), "•")}</span>'
          f'{html.escape(d["name"])} ' + (f'<span class="ntype">{html.escape(str(node_type))}</span> '
                                          if node_type and node_type != d["name"] else "")
-         + badge(log.final_status(d["path"]))
+         + badge(log.final_status(d["path"]), guard=d.get("guard") is True)
          + (f'<span class="fb">{html.escape(str(fb))}</span>' if fb else ""))
     children = d.get("children", [])
     if children:
@@ -148,9 +152,11 @@ def _timeline_row(log: RunLog, d: dict[str, Any], depth: int, y: float, row_h: i
         x0, x1 = x(t0), max(x(t1), x(t0) + 3.0)
         h = row_h - 6 if status == "RUNNING" else (row_h - 6) / 2
         yy = y + (row_h - h) / 2
-        tip = f"{d['name']}: {status} {t0:.3f}–{t1:.3f} s" + (f" — {c['feedback']}" if c.get("feedback") else "")
+        answer = guard_answer(status) if d.get("guard") is True else None  # a guard's answer, in grey
+        tip = f"{d['name']}: {answer or status} {t0:.3f}–{t1:.3f} s" + (
+            f" — {c['feedback']}" if c.get("feedback") else "")
         out.append(f'<rect x="{x0:.1f}" y="{yy:.1f}" width="{x1 - x0:.1f}" height="{h:.1f}" rx="2" '
-                   f'fill="{COLOURS[status]}"><title>{html.escape(tip)}</title></rect>')
+                   f'fill="{"#9aa0a6" if answer else COLOURS[status]}"><title>{html.escape(tip)}</title></rect>')
     out.append("</g>")
     return out
 

@@ -24,7 +24,7 @@ def tree_rows(log: RunLog) -> list[TreeRow]:
         hist = log.history(d["path"])
         fb = next((str(c.get("feedback")) for c in reversed(hist) if c.get("feedback")), "")
         rows.append(TreeRow(depth, d.get("kind", "leaf"), d["name"], log.final_status(d["path"]), fb,
-                            not d.get("children")))
+                            not d.get("children"), d.get("guard") is True))
     return rows
 
 

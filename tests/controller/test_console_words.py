@@ -92,3 +92,38 @@ def test_follow_counts_down_and_fits_the_terminal(tmp_path: Path) -> None:
     assert len(small) <= 3 and all(len(ln) <= 29 for ln in small) and small[-1].startswith("… ")
     assert fit(["a" * 50], 20, 10) == ["a" * 18 + "…"]
     log.close()
+
+
+def test_a_guard_answers_no_in_the_final_tree_in_view_and_on_the_page(tmp_path: Path) -> None:
+    from taskctl.treelog import TickLog
+    from taskctl.view import load_log, render_html, summary_text
+
+    p = tmp_path / "t.yaml"
+    p.write_text(textwrap.dedent("""
+        tree:
+          sequence: Task
+          children:
+            - inverter: {}
+              name: HandEmpty
+              child:
+                CheckBlackboard: {key: /grasp/gear_in_hand, expected: true}
+            - Wait: {seconds: 0.05}
+        """))
+    system = KinematicSystem()
+    system.configure()
+    system.activate()
+    out, log_path = io.StringIO(), tmp_path / "t.jsonl"
+    console = Console(out)
+    result = run_tree(load_tree(p), system, max_sim_time=1.0, console=console, tick_log=TickLog(log_path))
+    system.shutdown()
+    assert result.success
+    console.final_tree()
+    guard = [ln for ln in out.getvalue().splitlines() if "• CheckBlackboard" in ln]
+    assert guard == ["        • CheckBlackboard [no]  /grasp/gear_in_hand is not set"]
+    assert "    ◇ HandEmpty [✓ SUCCESS]  inverted: CheckBlackboard answered no" in out.getvalue().splitlines()
+    log = load_log(log_path)
+    assert any(ln.endswith("• CheckBlackboard [no]  /grasp/gear_in_hand is not set")
+               for ln in summary_text(log).splitlines())
+    page = render_html(log)
+    assert "CheckBlackboard: no 0.000" in page and "CheckBlackboard: FAILURE" not in page
+    assert '<span class="badge" style="background:#9aa0a6">no</span>' in page

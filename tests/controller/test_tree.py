@@ -14,7 +14,7 @@ from behaviors.registry import REGISTRY, load_all
 from taskctl.clock import SimTimeout
 from taskctl.display import describe_tree, to_dot
 from taskctl.errors import ConfigError, TreeError
-from taskctl.tree import Retry, load_tree, node_info, task_file
+from taskctl.tree import Inverter, Retry, load_tree, node_info, task_file
 
 
 @pytest.fixture(autouse=True)
@@ -101,7 +101,7 @@ def test_every_decorator(tmp_path: Path) -> None:
         """)
     d = py_trees.decorators
     kids = load_tree(p).children
-    expected = [SimTimeout, Retry, d.Repeat, d.OneShot, d.Inverter, d.SuccessIsFailure,
+    expected = [SimTimeout, Retry, d.Repeat, d.OneShot, Inverter, d.SuccessIsFailure,
                 d.FailureIsSuccess, d.FailureIsRunning, d.RunningIsFailure, d.RunningIsSuccess]
     assert [type(k) for k in kids] == expected
     assert math.isclose(kids[0].duration, 1.5)
