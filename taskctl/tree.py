@@ -432,12 +432,12 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
     if not isinstance(raw, Mapping):
         raise _err(ctx, file, where, f"parameters must be a mapping such as {{key: value}}, got {raw!r}")
     raw = dict(raw)
+    mine: list[str] = []  # the overrides applied to this node
     if name in ctx.overrides:
         # an override goes to the nodes of that name that have the parameter; nodes of two
         # types that share the name and the parameter are refused in load_tree (ambiguous)
         fields_of = {f.name for f in fields(cls)}
         ctx.keys.setdefault(name, set()).update(fields_of)
-        mine = []
         for item in ctx.overrides[name]:
             head = item.partition("=")[0].split(".")[0].strip()
             base = next((head[: -len(sfx)] for sfx in config.UNIT_SUFFIXES if head.endswith(sfx)), head)
@@ -453,7 +453,18 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
         return config.build_located(cls, raw, marks=ctx.marks.get(str(file), {}), file=file,
                                     at=_where_path(where), label=ctx.label())
     except ConfigError as exc:
-        raise TreeError(_one_line(str(exc))) from None
+        msg = _one_line(str(exc))
+        key = _bare(str(next(iter(config.error_path(exc)), "")))
+        hit = next((i for i in mine if _bare(i.partition("=")[0].split(".")[0].strip()) == key), None)
+        if hit is not None:  # the value came from the command line: name it, not the file's line
+            raise TreeError(f"{file}: --set {name}.{hit}: {ctx.label()}: "
+                            f"{msg.split(f'{ctx.label()}: ', 1)[-1]}") from None
+        raise TreeError(msg) from None
+
+
+def _bare(key: str) -> str:
+    """``speed_mm`` -> ``speed``: a key without its unit suffix."""
+    return next((key[: -len(sfx)] for sfx in config.UNIT_SUFFIXES if key.endswith(sfx)), key)
 
 
 def _tag(node: Behaviour, type_key: str, params: Any, file: Path, where: str) -> Behaviour:

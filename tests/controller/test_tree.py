@@ -281,6 +281,20 @@ def test_an_override_that_two_kinds_of_node_share_is_refused_naming_both(tmp_pat
     assert first.decorated.params.seconds == second.params.seconds == 3.0
 
 
+def test_a_bad_override_value_names_the_set_not_the_files_line(tmp_path: Path) -> None:
+    p = write(tmp_path, "t.yaml", """
+        tree:
+          sequence: Root
+          children:
+            - {Wait: {seconds: 1}, name: Settle}
+            - {Wait: {seconds: x}, name: Broken}
+        """)
+    assert tree_error(p, ("Settle.seconds=-1",)) == (f"{p}: --set Settle.seconds=-1: Root/Settle: seconds: "
+                                                      "must be >= 0, got -1.0")
+    assert load_tree(p, ["Broken.seconds_ms=5"]).children[1].params.seconds == 0.005  # the --set replaced it
+    assert tree_error(p).startswith(f"{p}:6:15: Root/Broken: seconds: expected a number")  # the file's own value
+
+
 SHIPPED_TASKS = sorted((Path(__file__).parents[2] / "configs" / "tasks").glob("*.yaml"))
 
 
