@@ -238,6 +238,8 @@ def run_tree(
                 tick_log.start(root, t0=run.t0, control_period=system.control_period,
                                periods_per_tick=run.n_steps, max_sim_time=max_sim_time, sample_rate_hz=sample_rate_hz,
                                channels={c.name: c.header() for src in run.record.sources for c in src.channels}
+                               if run.record is not None else {},
+                               mounts={k: v for src in run.record.sources for k, v in src.mounts().items()}
                                if run.record is not None else {}, **(header or {}))
         with run.part("setup"):
             setup_tree(root, system, setup_kwargs)
@@ -305,16 +307,24 @@ class _TreeRun:
                 self.tick_log.change(t=t, tick=self.ticks, path=c.path, node=c.node)
         if self.record is not None:
             self.record.after_tick(t, changed, force=sample)
+        # a fault that fired, a recovery: one console line each; a fault is a cause, printed before
+        # the status changes it brought about in the same tick, a recovery after them
+        self._console_events(t, faults=True)
         if self.console is not None and changed:
             self.console(t, changed)
+        self._console_events(t, faults=False)
+        if self.display is not None and changed:
+            self.display("\n".join(tree_lines(live_rows(self.root))))
+
+    def _console_events(self, t: float, *, faults: bool) -> None:
         event = getattr(self.console, "event", None)
-        for kind, items in self.events.items():  # a fault that fired, a recovery: one console line each
+        for kind, items in self.events.items():
+            if (kind == "fault") != faults:
+                continue
             for item in items[self.console_seen.get(kind, 0):]:
                 if event is not None:
                     event(t, kind, str(item))
             self.console_seen[kind] = len(items)
-        if self.display is not None and changed:
-            self.display("\n".join(tree_lines(live_rows(self.root))))
 
     def loop(self, max_sim_time: float, stop_event: StopEvent | None) -> None:
         """Tick, then step the system ``n_steps`` control periods, until the tree ends."""
@@ -379,7 +389,6 @@ class _Recording:
         self.recorder = Recorder(system, nodes[0][1])
         self.seen = {k: 0 for k in events}
         self.next_t = 0.0
-        self.started: set[int] = set()  # ids of the leaves whose first frame of this activation is logged
 
     def _ticked(self, changed: Sequence[StatusChange]) -> tuple[str, Behaviour] | None:
         """The first leaf (tree order) that ran this tick: RUNNING, or finished just now."""
@@ -391,18 +400,14 @@ class _Recording:
         if got.frames or got.actions:
             path, leaf = self._ticked(changed) or ("", None)
             name = leaf.name if leaf is not None else ""
-            if got.frames and leaf is not None and id(leaf) not in self.started:
-                self.started.add(id(leaf))
-                jpeg, scale = thumbnail(got.frames[0].rgb)
-                h, w = got.frames[0].rgb.shape[:2]
-                det = detection_dict(got.detections[0]) if got.detections else None
+            for i, frame in enumerate(got.frames if leaf is not None else ()):  # every frame a leaf read
+                jpeg, scale = thumbnail(frame.rgb)
+                h, w = frame.rgb.shape[:2]
+                det = detection_dict(got.detections[i]) if i < len(got.detections) else None
                 self.log.event("image", t=t, node=name, path=path, width=w, height=h, scale=round(scale, 6),
                                jpeg=jpeg, detection=det)
             for a in got.actions:
                 self.log.event("action", t=t, node=name, path=path, value=a)
-        for c in changed:
-            if c.new != Status.RUNNING:
-                self.started.discard(id(c.node))
         for kind, items in self.events.items():
             for item in items[self.seen[kind]:]:
                 self.log.event(kind, t=t, message=str(item))

@@ -151,6 +151,22 @@ def failure_words(node: Behaviour) -> str:
     return str(why)
 
 
+class Inverter(py_trees.decorators.Inverter):
+    """py_trees' Inverter with taskctl's words: ``inverted: CheckBlackboard answered no`` (a
+    guard's answer) or ``inverted: Detect failed`` instead of ``failure -> success``."""
+
+    def update(self) -> py_trees.common.Status:
+        status = super().update()
+        child, s = self.decorated, self.decorated.status
+        if s in (py_trees.common.Status.SUCCESS, py_trees.common.Status.FAILURE):
+            if getattr(type(child), "condition", False):
+                said = f"answered {'yes' if s == py_trees.common.Status.SUCCESS else 'no'}"
+            else:
+                said = "succeeded" if s == py_trees.common.Status.SUCCESS else "failed"
+            self.feedback_message = f"inverted: {child.name} {said}"
+        return status
+
+
 def failure_reason(root: Behaviour) -> str:
     """Why a FAILED tree failed, in its deepest failed leaf's words: ``Detect failed 3/3: no
     platform in the frame`` (the count of the Retry right above it), ``Grasp failed: ...``."""
@@ -195,7 +211,7 @@ DECORATORS: dict[str, DecoratorType] = {
         OneShotParams, "OneShot",
         lambda n, p, c: _D.OneShot(n, c, policy=py_trees.common.OneShotPolicy[p.policy.upper()]),
     ),
-    "inverter": DecoratorType(NoParams, "Inverter", _plain(_D.Inverter)),
+    "inverter": DecoratorType(NoParams, "Inverter", _plain(Inverter)),
     "success_is_failure": DecoratorType(NoParams, "SuccessIsFailure", _plain(_D.SuccessIsFailure)),
     "failure_is_success": DecoratorType(NoParams, "FailureIsSuccess", _plain(_D.FailureIsSuccess)),
     "failure_is_running": DecoratorType(NoParams, "FailureIsRunning", _plain(_D.FailureIsRunning)),
@@ -251,6 +267,7 @@ class _Context:
     used: set[tuple[str, str]]  # (node name, "key=value") applied to some node
     names: set[str]
     keys: dict[str, set[str]] = field(default_factory=dict)  # node name -> its parameter names
+    hits: dict[tuple[str, str], list[tuple[str, str]]] = field(default_factory=dict)  # (name, item) -> [(path, type)]
     nodes: int = 0  # built so far, against MAX_NODES
     marks: dict[str, config.Marks] = field(default_factory=dict)  # file -> the place of each key in it
     stack: list[str] = field(default_factory=list)  # names of the nodes being built, root first
@@ -293,6 +310,11 @@ def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
     load_all()
     ctx = _Context(overrides=_parse_overrides(overrides), used=set(), names=set())
     root = _load_file(Path(path), ctx, stack=())
+    for (name, item), hit in ctx.hits.items():
+        if len({kind for _, kind in hit}) > 1:  # a wrapper and its leaf (or two kinds of node) share the name
+            both = ", ".join(f"{p} ({kind})" for p, kind in hit)
+            raise TreeError(f"{path}: --set {name}.{item}: ambiguous, {len(hit)} nodes named {name!r} of different "
+                            f"types have that parameter: {both}; give one of them another name (name: ...)")
     for name, items in ctx.overrides.items():
         for item in items:
             if (name, item) in ctx.used:
@@ -404,24 +426,25 @@ def _node_name(node: Mapping[str, Any], default: str, file: Path, where: str, ct
     return name
 
 
-def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _Context) -> Any:
+def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _Context, kind: str) -> Any:
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
         raise _err(ctx, file, where, f"parameters must be a mapping such as {{key: value}}, got {raw!r}")
     raw = dict(raw)
+    mine: list[str] = []  # the overrides applied to this node
     if name in ctx.overrides:
-        # an override goes to the nodes of that name that have the parameter (a decorator
-        # and its leaf may share a name: `Align.method=...` is meant for the leaf)
+        # an override goes to the nodes of that name that have the parameter; nodes of two
+        # types that share the name and the parameter are refused in load_tree (ambiguous)
         fields_of = {f.name for f in fields(cls)}
         ctx.keys.setdefault(name, set()).update(fields_of)
-        mine = []
         for item in ctx.overrides[name]:
             head = item.partition("=")[0].split(".")[0].strip()
             base = next((head[: -len(sfx)] for sfx in config.UNIT_SUFFIXES if head.endswith(sfx)), head)
             if head in fields_of or base in fields_of:
                 mine.append(item)
                 ctx.used.add((name, item))
+                ctx.hits.setdefault((name, item), []).append((ctx.label(), kind))
         try:
             raw = config.apply_overrides(raw, mine)
         except ConfigError as exc:
@@ -430,7 +453,18 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
         return config.build_located(cls, raw, marks=ctx.marks.get(str(file), {}), file=file,
                                     at=_where_path(where), label=ctx.label())
     except ConfigError as exc:
-        raise TreeError(_one_line(str(exc))) from None
+        msg = _one_line(str(exc))
+        key = _bare(str(next(iter(config.error_path(exc)), "")))
+        hit = next((i for i in mine if _bare(i.partition("=")[0].split(".")[0].strip()) == key), None)
+        if hit is not None:  # the value came from the command line: name it, not the file's line
+            raise TreeError(f"{file}: --set {name}.{hit}: {ctx.label()}: "
+                            f"{msg.split(f'{ctx.label()}: ', 1)[-1]}") from None
+        raise TreeError(msg) from None
+
+
+def _bare(key: str) -> str:
+    """``speed_mm`` -> ``speed``: a key without its unit suffix."""
+    return next((key[: -len(sfx)] for sfx in config.UNIT_SUFFIXES if key.endswith(sfx)), key)
 
 
 def _tag(node: Behaviour, type_key: str, params: Any, file: Path, where: str) -> Behaviour:
@@ -444,7 +478,7 @@ def _build_leaf(type_key: str, node: Mapping[str, Any], file: Path, where: str, 
     _check_keys(node, {type_key, "name"}, file, where, f"behaviour {type_key!r}", ctx)
     name = _node_name(node, type_key, file, where, ctx)
     ctx.stack.append(name)
-    params = _params(spec.params, node[type_key], name, file, here, ctx)
+    params = _params(spec.params, node[type_key], name, file, here, ctx, type_key)
     try:
         leaf = spec.create(name, params)
     except (ValueError, TypeError, ConfigError) as exc:  # a behaviour's own config check
@@ -466,7 +500,8 @@ def _build_composite(type_key: str, node: Mapping[str, Any], file: Path, where: 
         raise _err(ctx, file, where, f"the name is given twice ({type_key}: {label!r} and name: {node['name']!r})")
     name = _node_name({"name": label} if label is not None else node, type_key.capitalize(), file, where, ctx)
     ctx.stack.append(name)
-    params = _params(ctype.params, {k: v for k, v in node.items() if k in param_keys}, name, file, where, ctx)
+    params = _params(ctype.params, {k: v for k, v in node.items() if k in param_keys}, name, file, where, ctx,
+                     type_key)
     children = node.get("children")
     if not isinstance(children, list) or not children:
         raise _err(ctx, file, f"{where}/children", f"a {type_key} needs a non-empty list of children, got {children!r}")
@@ -482,7 +517,7 @@ def _build_decorator(type_key: str, node: Mapping[str, Any], file: Path, where: 
     _check_keys(node, {type_key, "name", "child"}, file, where, f"decorator {type_key!r}", ctx)
     name = _node_name(node, dtype.default_name, file, where, ctx)
     ctx.stack.append(name)
-    params = _params(dtype.params, node[type_key], name, file, here, ctx)
+    params = _params(dtype.params, node[type_key], name, file, here, ctx, type_key)
     if "child" not in node or node["child"] is None:
         raise _err(ctx, file, here, f"decorator {type_key!r} needs exactly one child: add `child:` with one node")
     child = node["child"]
@@ -514,7 +549,7 @@ def _build_include(node: Mapping[str, Any], file: Path, where: str, ctx: _Contex
 
 
 __all__ = [
-    "COMPOSITES", "DECORATORS", "NODE_TYPES", "NodeInfo", "Retry", "failure_reason", "failure_words", "load_tree",
+    "COMPOSITES", "DECORATORS", "NODE_TYPES", "Inverter", "NodeInfo", "Retry", "failure_reason", "failure_words", "load_tree",
     "node_info", "node_kind", "task_file",
 ]
 

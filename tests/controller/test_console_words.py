@@ -30,6 +30,13 @@ def test_changes_leaf_first_guards_neutral_and_retry_words(tmp_path: Path) -> No
               name: HandEmpty
               child:
                 CheckBlackboard: {key: /grasp/gear_in_hand, expected: true}
+            - Wait: {seconds: 0.1}
+              name: Settle
+            - timeout: {seconds: 1}
+              name: Budget
+              child:
+                Wait: {seconds: 0.1}
+                name: Pause
             - retry: {attempts: 2}
               name: TryTwice
               child:
@@ -45,6 +52,9 @@ def test_changes_leaf_first_guards_neutral_and_retry_words(tmp_path: Path) -> No
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("t=0.000 CheckBlackboard ? no")  # a guard's answer, no "FAILURE"
     assert not any("CheckBlackboard" in ln and "FAILURE" in ln for ln in lines)
+    settled = next(i for i, ln in enumerate(lines) if "Settle RUNNING -> SUCCESS" in ln)
+    paused = next(i for i, ln in enumerate(lines) if "Pause -> RUNNING" in ln)
+    assert lines[settled].split()[0] == lines[paused].split()[0] and settled < paused  # one tick: the end, then the next
     first_never = next(i for i, ln in enumerate(lines) if " Never " in ln)
     try_twice = next(i for i, ln in enumerate(lines) if " TryTwice " in ln)
     assert first_never < try_twice  # the leaf's failure before the retry's
@@ -82,3 +92,38 @@ def test_follow_counts_down_and_fits_the_terminal(tmp_path: Path) -> None:
     assert len(small) <= 3 and all(len(ln) <= 29 for ln in small) and small[-1].startswith("… ")
     assert fit(["a" * 50], 20, 10) == ["a" * 18 + "…"]
     log.close()
+
+
+def test_a_guard_answers_no_in_the_final_tree_in_view_and_on_the_page(tmp_path: Path) -> None:
+    from taskctl.treelog import TickLog
+    from taskctl.view import load_log, render_html, summary_text
+
+    p = tmp_path / "t.yaml"
+    p.write_text(textwrap.dedent("""
+        tree:
+          sequence: Task
+          children:
+            - inverter: {}
+              name: HandEmpty
+              child:
+                CheckBlackboard: {key: /grasp/gear_in_hand, expected: true}
+            - Wait: {seconds: 0.05}
+        """))
+    system = KinematicSystem()
+    system.configure()
+    system.activate()
+    out, log_path = io.StringIO(), tmp_path / "t.jsonl"
+    console = Console(out)
+    result = run_tree(load_tree(p), system, max_sim_time=1.0, console=console, tick_log=TickLog(log_path))
+    system.shutdown()
+    assert result.success
+    console.final_tree()
+    guard = [ln for ln in out.getvalue().splitlines() if "• CheckBlackboard" in ln]
+    assert guard == ["        • CheckBlackboard [no]  /grasp/gear_in_hand is not set"]
+    assert "    ◇ HandEmpty [✓ SUCCESS]  inverted: CheckBlackboard answered no" in out.getvalue().splitlines()
+    log = load_log(log_path)
+    assert any(ln.endswith("• CheckBlackboard [no]  /grasp/gear_in_hand is not set")
+               for ln in summary_text(log).splitlines())
+    page = render_html(log)
+    assert "CheckBlackboard: no 0.000" in page and "CheckBlackboard: FAILURE" not in page
+    assert '<span class="badge" style="background:#9aa0a6">no</span>' in page

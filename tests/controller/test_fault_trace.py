@@ -27,6 +27,9 @@ def test_a_nan_wrench_fault_shows_everywhere(tmp_path: Path, capsys: pytest.Capt
     err = capsys.readouterr().err
     fault_lines = [ln for ln in err.splitlines() if " FAULT wrench fault: the F/T sensor reads NaN for 20 ms" in ln]
     assert len(fault_lines) == 1, err
+    lines_out = err.splitlines()
+    failed = next(i for i, ln in enumerate(lines_out) if "ApproachUntilForce RUNNING -> FAILURE" in ln)
+    assert lines_out.index(fault_lines[0]) < failed, err  # the cause before the failure it brought about
     summary = json.loads((out / "summary.json").read_text())
     assert [e.split(" from ")[0] for e in summary["fault_events"]] == ["wrench fault: the F/T sensor reads NaN for 20 ms"]
     assert summary["provenance"]["faults"]["wrench"] == {"mode": "nan", "at": "ApproachUntilForce", "delay": 0.3,
@@ -53,6 +56,7 @@ def test_mcap_alone_prints_one_line_and_pybullet_no_banner(tmp_path: Path, capsy
     capsys.readouterr()
     assert main(["view", str(tmp_path / "t.jsonl"), "--mcap", str(tmp_path / "r.mcap")]) == 0
     assert capsys.readouterr().out.splitlines() == [f"wrote {tmp_path / 'r.mcap'}"]
-    err = subprocess.run([sys.executable, "-c", "import hw.pybullet"], capture_output=True, text=True,
-                         cwd=CONFIGS.parent, check=True).stderr
-    assert "pybullet build time" not in err
+    for module in ("hw.pybullet", "taskctl.evaluation.insertion_trials", "taskctl.evaluation.bench_capture"):
+        err = subprocess.run([sys.executable, "-c", f"import {module}, os; os.write(2, b'after the import')"],
+                             capture_output=True, text=True, cwd=CONFIGS.parent, check=True).stderr
+        assert "pybullet build time" not in err and err.endswith("after the import"), (module, err)  # fd 2 back

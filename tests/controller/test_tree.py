@@ -14,7 +14,7 @@ from behaviors.registry import REGISTRY, load_all
 from taskctl.clock import SimTimeout
 from taskctl.display import describe_tree, to_dot
 from taskctl.errors import ConfigError, TreeError
-from taskctl.tree import Retry, load_tree, node_info, task_file
+from taskctl.tree import Inverter, Retry, load_tree, node_info, task_file
 
 
 @pytest.fixture(autouse=True)
@@ -101,7 +101,7 @@ def test_every_decorator(tmp_path: Path) -> None:
         """)
     d = py_trees.decorators
     kids = load_tree(p).children
-    expected = [SimTimeout, Retry, d.Repeat, d.OneShot, d.Inverter, d.SuccessIsFailure,
+    expected = [SimTimeout, Retry, d.Repeat, d.OneShot, Inverter, d.SuccessIsFailure,
                 d.FailureIsSuccess, d.FailureIsRunning, d.RunningIsFailure, d.RunningIsSuccess]
     assert [type(k) for k in kids] == expected
     assert math.isclose(kids[0].duration, 1.5)
@@ -252,6 +252,59 @@ def test_overrides_by_node_name(tmp_path: Path) -> None:
     assert "no node named 'Settle' has that parameter; allowed: seconds" in tree_error(p, ("Settle.secs=1",))
     with pytest.raises(ConfigError, match="NODE_NAME.key=value"):
         load_tree(p, ["seconds=1"])
+
+
+def test_an_override_that_two_kinds_of_node_share_is_refused_naming_both(tmp_path: Path) -> None:
+    p = write(tmp_path, "t.yaml", """
+        tree:
+          sequence: Root
+          children:
+            - timeout: {seconds: 2}
+              name: Settle
+              child: {Wait: {seconds: 1}, name: Settle}
+            - {Wait: {seconds: 1}, name: Settle}
+        """)
+    msg = tree_error(p, ("Settle.seconds=3",))
+    assert msg == (f"{p}: --set Settle.seconds=3: ambiguous, 3 nodes named 'Settle' of different types have that "
+                   "parameter: Root/Settle (timeout), Root/Settle/Settle (Wait), Root/Settle (Wait); "
+                   "give one of them another name (name: ...)")
+    q = write(tmp_path, "q.yaml", """
+        tree:
+          sequence: Root
+          children:
+            - timeout: {seconds: 2}
+              name: Slow
+              child: {Wait: {seconds: 1}, name: Settle}
+            - {Wait: {seconds: 1}, name: Settle}
+        """)
+    first, second = load_tree(q, ["Settle.seconds=3"]).children  # one type: every node of the name
+    assert first.decorated.params.seconds == second.params.seconds == 3.0
+
+
+def test_a_bad_override_value_names_the_set_not_the_files_line(tmp_path: Path) -> None:
+    p = write(tmp_path, "t.yaml", """
+        tree:
+          sequence: Root
+          children:
+            - {Wait: {seconds: 1}, name: Settle}
+            - {Wait: {seconds: x}, name: Broken}
+        """)
+    assert tree_error(p, ("Settle.seconds=-1",)) == (f"{p}: --set Settle.seconds=-1: Root/Settle: seconds: "
+                                                      "must be >= 0, got -1.0")
+    assert load_tree(p, ["Broken.seconds_ms=5"]).children[1].params.seconds == 0.005  # the --set replaced it
+    assert tree_error(p).startswith(f"{p}:6:15: Root/Broken: seconds: expected a number")  # the file's own value
+
+
+SHIPPED_TASKS = sorted((Path(__file__).parents[2] / "configs" / "tasks").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED_TASKS, ids=lambda p: p.name)
+def test_a_shipped_tree_names_no_two_kinds_of_node_alike(path: Path) -> None:
+    """A wrapper never shares its leaf's name, so `--set Align.x` reaches the leaf alone."""
+    kinds: dict[str, set[str]] = {}
+    for node in load_tree(path).iterate():
+        kinds.setdefault(node.name, set()).add(node_info(node).type)
+    assert {n: k for n, k in kinds.items() if len(k) > 1} == {}
 
 
 def test_task_file_from_run_config(tmp_path: Path) -> None:
