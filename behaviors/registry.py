@@ -4,7 +4,7 @@ A behaviour module registers its leaves with a decorator::
 
     @dataclass(frozen=True, kw_only=True)
     class GraspParams:
-        force: float = positive(40.0)  # N
+        force: float = positive(40.0, unit="N", doc="finger force")
 
     @register("Grasp", params=GraspParams)
     class Grasp(py_trees.behaviour.Behaviour):
@@ -18,8 +18,10 @@ The tree loader (:mod:`taskctl.tree`) builds ``params`` from the YAML mapping wi
 hardware arrives later in ``setup(**kwargs)`` (see :mod:`taskctl.runner` for the kwargs).
 
 The reference of every leaf comes from this code, once: :func:`param_docs` reads each
-parameter's type, default and range from the dataclass and its unit and meaning from the
-field's comment (``force: float = positive(20.0)  # N, finger force``); :func:`ports` builds
+parameter's type and default from the dataclass and its unit, range and meaning from what the
+field declares (:func:`taskctl.config.param`, ``positive(20.0, unit="N", doc="finger force")``);
+a parameter dataclass built from group dataclasses (its bases) lists each field under its
+group, the first line of the base's docstring; :func:`ports` builds
 the leaf with its defaults and reads the blackboard keys its ``__init__`` registered
 (py_trees clients, READ or WRITE). ``taskctl tree --behaviours`` and ``docs/task-files.md``
 print both.
@@ -108,14 +110,15 @@ def load_all() -> dict[str, LeafSpec]:
     return REGISTRY
 
 
-#: Units a field comment may start with; the YAML suffix that states a value in a handier unit.
+#: SI units a field may declare; the YAML suffix that states a value in a handier unit.
 UNITS = config.UNITS
 YAML_UNIT = config.YAML_UNIT
 
 
 @dataclass(frozen=True)
 class ParamDoc:
-    """One parameter: name, type, default (SI, None if required), unit, range and meaning."""
+    """One parameter: name, type, default (SI, None if required), unit, range, meaning and
+    group (``""`` where the parameter dataclass has no groups)."""
 
     name: str
     type: str
@@ -124,6 +127,7 @@ class ParamDoc:
     unit: str
     range: str
     doc: str
+    group: str = ""
 
     @property
     def yaml(self) -> tuple[str, Any]:
@@ -155,17 +159,23 @@ def _type_text(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp)).replace("NoneType", "None")
 
 
+def param_group(cls: type[Any], name: str) -> str:
+    """The group of field ``name``: the first docstring line of the base dataclass of ``cls``
+    that declares it; ``""`` when ``cls`` declares it itself."""
+    owner = next((k for k in cls.__mro__ if name in k.__dict__.get("__annotations__", {})), cls)
+    return "" if owner is cls else next(iter((owner.__doc__ or owner.__name__).strip().splitlines()), "")
+
+
 def param_docs(cls: type[Any]) -> list[ParamDoc]:
-    """The parameters of a parameter dataclass, for the reference (see the module doc)."""
+    """The parameters of a parameter dataclass, for the reference (see the module doc), group
+    by group in the order the groups first appear."""
     hints = typing.get_type_hints(cls)
-    notes = config.field_notes(cls)
     out = []
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
-        note = notes.get(f.name, "")
-        unit = config.note_unit(note)
-        doc = note[len(unit):].lstrip(" ,;:") if unit else note
+        unit = str(f.metadata.get("unit", ""))
+        doc = str(f.metadata.get("doc", ""))
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         default: Any = None
         if f.default is not dataclasses.MISSING:
@@ -183,8 +193,9 @@ def param_docs(cls: type[Any]) -> list[ParamDoc]:
         type_text = _type_text(tp)
         if get_origin(tp) is Literal:
             rng, type_text = "one of " + ", ".join(repr(a) for a in get_args(tp)), "str"
-        out.append(ParamDoc(f.name, type_text, default, required, unit, rng, doc))
-    return out
+        out.append(ParamDoc(f.name, type_text, default, required, unit, rng, doc, param_group(cls, f.name)))
+    groups = list(dict.fromkeys(d.group for d in out))
+    return sorted(out, key=lambda d: groups.index(d.group))
 
 
 def _placeholder(tp: Any) -> Any:

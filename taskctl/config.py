@@ -117,39 +117,60 @@ def did_you_mean(word: str, candidates: Any) -> str:
     return f"; did you mean {names[best[0]]!r}?" if best and names[best[0]] != word else ""
 
 
-def _meta(check: str | None, le: float | None, why: str | None) -> dict[str, Any]:
+def _meta(check: str | None, le: float | None, why: str | None, unit: str | None = None,
+          doc: str | None = None) -> dict[str, Any]:
     meta: dict[str, Any] = {"check": check} if check else {}
     if le is not None:
         meta["max"] = float(le)
         meta["why"] = why or "the bound"
+    if unit is not None:
+        if unit not in UNITS and unit not in NON_UNITS:
+            raise ValueError(f"unit {unit!r} is none of {', '.join(UNITS + NON_UNITS)}")
+        meta["unit"] = unit
+    if doc is not None:
+        meta["doc"] = doc
     return meta
 
 
+def param(default: Any = dataclasses.MISSING, *, unit: str, doc: str, le: float | None = None,
+          why: str | None = None, **kw: Any) -> Any:
+    """A declared parameter: its ``unit`` (SI, one of :data:`UNITS`, or a kind from
+    :data:`NON_UNITS`) and one-line meaning ``doc``, for the loader and the task-file reference
+    (BT.CPP's ``InputPort<double>("speed", 0.004, "approach speed [m/s]")``); no sign check."""
+    return dataclasses.field(default=default, metadata=_meta(None, le, why, unit, doc), **kw)
+
+
 def positive(default: Any = dataclasses.MISSING, *, le: float | None = None, why: str | None = None,
-             **kw: Any) -> Any:
-    """A dataclass field that must be > 0 (and, with ``le``, at most ``le`` in SI; ``why`` names the bound)."""
-    return dataclasses.field(default=default, metadata=_meta("positive", le, why), **kw)
+             unit: str | None = None, doc: str | None = None, **kw: Any) -> Any:
+    """A dataclass field that must be > 0 (and, with ``le``, at most ``le`` in SI; ``why`` names
+    the bound); ``unit`` and ``doc`` declare it as :func:`param` does."""
+    return dataclasses.field(default=default, metadata=_meta("positive", le, why, unit, doc), **kw)
 
 
 def nonnegative(default: Any = dataclasses.MISSING, *, le: float | None = None, why: str | None = None,
-                **kw: Any) -> Any:
+                unit: str | None = None, doc: str | None = None, **kw: Any) -> Any:
     """A dataclass field that must be >= 0 (and, with ``le``, at most ``le`` in SI)."""
-    return dataclasses.field(default=default, metadata=_meta("nonnegative", le, why), **kw)
+    return dataclasses.field(default=default, metadata=_meta("nonnegative", le, why, unit, doc), **kw)
 
 
-def bounded(default: Any = dataclasses.MISSING, *, le: float, why: str, **kw: Any) -> Any:
+def bounded(default: Any = dataclasses.MISSING, *, le: float, why: str, unit: str | None = None,
+            doc: str | None = None, **kw: Any) -> Any:
     """A dataclass field of either sign whose magnitude is at most ``le`` (SI)."""
-    return dataclasses.field(default=default, metadata=_meta(None, le, why), **kw)
+    return dataclasses.field(default=default, metadata=_meta(None, le, why, unit, doc), **kw)
 
 
 # -- physical units of fields --------------------------------------------------------------
 #
-# A field's unit is the first word of its trailing comment (``speed: float = positive(0.008)
-# # m/s, descent speed``): the task-file reference prints it, and the loader uses it to refuse
-# a bare key where a suffixed spelling exists and to bound the value.
+# A field declares its unit (``speed: float = positive(0.008, unit="m/s", doc="descent speed")``):
+# the task-file reference prints it, and the loader uses it to refuse a bare key where a
+# suffixed spelling exists and to bound the value. A field that declares none (the run
+# configuration's dataclasses) has the first word of its trailing comment read instead.
 
-#: Units a field comment may start with (longest first where one is a prefix of another).
-UNITS = ("m/(N s)", "m/s^2", "m/s", "rad/s", "N m", "N", "m", "s", "rad", "px", "Hz", "DN")
+#: SI units (longest first where one is a prefix of another, for reading a comment).
+UNITS = ("m/(N s)", "m/s^2", "m/s", "rad/(N m s)", "rad/s", "N m", "N", "m", "s", "rad", "px", "Hz", "DN")
+#: What a parameter that is no physical quantity declares as its unit: a dimensionless factor,
+#: a count, a switch, one of named choices, a blackboard key, a file or folder, any value.
+NON_UNITS = ("1", "count", "flag", "choice", "key", "path", "value")
 #: SI unit -> (YAML key suffix, SI-to-YAML factor, unit name as YAML states it).
 YAML_UNIT: dict[str, tuple[str, float, str]] = {
     "m": ("_mm", 1e3, "mm"), "rad": ("_deg", 180.0 / math.pi, "deg"), "m/s": ("_mm", 1e3, "mm/s")}
@@ -215,7 +236,11 @@ def note_unit(note: str) -> str:
 
 
 def field_unit(cls: type[Any], name: str) -> str:
-    """The unit of field ``name`` of dataclass ``cls`` (from its comment), or ``""``."""
+    """The unit field ``name`` of dataclass ``cls`` declares (its trailing comment's where it
+    declares none), or ``""``."""
+    declared = getattr(cls, "__dataclass_fields__", {}).get(name)
+    if declared is not None and "unit" in declared.metadata:
+        return str(declared.metadata["unit"])
     return note_unit(field_notes(cls).get(name, ""))
 
 

@@ -3,8 +3,8 @@
 ``taskctl tree --behaviours`` prints :func:`behaviours_text`; ``docs/task-files.md`` holds
 :func:`reference_markdown` between its generated-block markers (a test keeps them equal), so
 the page and the command line say the same, from one source: the parameter dataclasses
-(type, default, range), their field comments (unit, meaning) and the keys each leaf
-registers (:mod:`behaviors.registry`).
+(type, default), what each field declares (unit, range, meaning, group: see
+:func:`taskctl.config.param`) and the keys each leaf registers (:mod:`behaviors.registry`).
 """
 
 from __future__ import annotations
@@ -44,7 +44,12 @@ def param_line(d: ParamDoc) -> str:
 
 def _leaf_lines(spec: LeafSpec) -> list[str]:
     read, write = ports(spec)
-    lines = [f"    {param_line(d)}" for d in param_docs(spec.params)]
+    lines, group = [], ""
+    for d in param_docs(spec.params):
+        if d.group != group:
+            group = d.group
+            lines.append(f"  {group}:")
+        lines.append(f"    {param_line(d)}")
     lines.append(f"    reads: {', '.join(read) or '-'}; writes: {', '.join(write) or '-'}")
     return lines
 
@@ -68,9 +73,12 @@ def _md_params(params: type[Any]) -> list[str]:
     docs = param_docs(params)
     if not docs:
         return ["No parameters.", ""]
-    rows = ["| parameter | YAML key | type | unit | range | default | meaning |", "|---|---|---|---|---|---|---|"]
-    for d in docs:
+    head = ["| parameter | YAML key | type | unit | range | default | meaning |", "|---|---|---|---|---|---|---|"]
+    rows: list[str] = []
+    for i, d in enumerate(docs):
         key, _ = d.yaml
+        if i == 0 or d.group != docs[i - 1].group:
+            rows += ([""] if rows else []) + ([f"**{d.group}**", ""] if d.group else []) + head
         rows.append(f"| `{d.name}` | `{key}` | {d.type.replace('|', '&#124;')} | {d.unit or '-'} | "
                     f"{(d.range or '-').replace('|', '&#124;')} | `{_default(d)}` | {d.doc or '-'} |")
     return [*rows, ""]

@@ -42,7 +42,7 @@ DRIVER_IMPORTS = {"franky": "hw.franka", "franky_sim": "hw.franka"}
 LAZY_OK = ("taskctl.commands", "taskctl.cli")
 #: The network code a behaviour loads a model with (torch), imported when a tree loads a model,
 #: so that reading, drawing and checking a task tree (`taskctl tree`) needs no torch.
-LAZY_MODELS = {"behaviors.align": ("taskctl.policy.weights",), "behaviors.detect": ("taskctl.perception.detector",)}
+LAZY_MODELS = {"behaviors.align.decoding": ("taskctl.policy.weights",), "behaviors.detect": ("taskctl.perception.detector",)}
 
 
 def _within(module: str, prefix: str) -> bool:

@@ -88,7 +88,7 @@ def test_a_hole_found_after_the_schedule_acted_is_not_the_policys_alone(ideal_tr
 
 
 def test_attribution_names_each_decoding_that_acted() -> None:
-    from behaviors._align_phases import Run
+    from behaviors.align.state import Run
 
     run = Run(t0=0.0, z_contact=0.0, path=[(0.0, 0.0)])
     assert run.decodings_acted() == []

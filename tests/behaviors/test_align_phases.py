@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from behaviors._align_phases import (
+from behaviors.align import TRANSITIONS, AlignParams, Stall, StallRule
+from behaviors.align.state import (
     Phase,
     PolicyWalk,
     Probing,
@@ -71,8 +72,9 @@ def test_policy_walk_waits_at_rest_and_finds_its_cycles() -> None:
     assert not walk.at_rest(True, 1.03, settle=0.02)
     assert walk.at_rest(True, 1.05, settle=0.02)
     walk.visited += [(0.0, 0.0), (0.001, 0.0), (0.001, 0.001)]
-    assert walk.returned_to((0.0011, 0.0003)) == 1
-    assert walk.returned_to((0.0005, 0.0005)) is None
+    rule = StallRule.of(AlignParams(), feels=False)
+    assert rule.judge((0.002, 0.0), (0.0011, 0.0003), walk.visited, None) == Stall(first=1)
+    assert rule.judge((0.002, 0.0), (0.0005, 0.0005), walk.visited, None) is None
     assert walk.cycle_centre((0.001, 0.0), 1) == ((0.001, 0.0005), 2)
     assert walk.cycle_centre((0.002, 0.0), None) == ((0.002, 0.0), 1)
 
@@ -105,3 +107,28 @@ def test_slide_back_turns_against_the_step_that_slid_off() -> None:
     # no step, or one too short to give a direction: no recovery
     assert slide_back_point((0.016, 0.0), None, 0.015) is None
     assert slide_back_point((0.016, 0.0), (0.01595, 0.0), 0.015) is None
+
+
+def test_the_stall_rule_judges_arrivals_returns_and_passed_over_targets() -> None:
+    """One rule, its tolerances from the parameters: an image-only policy arrives under
+    arrive_tol and cycles within revisit_tol; a feeling one does either only within
+    fine_arrive_tol; a target the revisit rule passed over is a return, a cycle where it
+    lies near a visited point."""
+    p = AlignParams(arrive_tol=0.0006, revisit_tol=0.0004, fine_arrive_tol=0.00005)
+    visited = [(0.0, 0.0), (0.003, 0.0)]
+    image, touch = StallRule.of(p, feels=False), StallRule.of(p, feels=True)
+    assert (image.arrive, image.revisit, image.passed_over) == (0.0006, 0.0004, 0.0004)
+    assert (touch.arrive, touch.revisit, touch.passed_over) == (0.00005, 0.00005, 0.0001)
+    assert image.judge((0.0005, 0.0), (0.006, 0.0), visited, None) == Stall(first=None)  # arrived
+    assert touch.judge((0.0005, 0.0), (0.006, 0.0), visited, None) is None  # a feeling policy moves on
+    assert image.judge((0.001, 0.0), (0.0031, 0.0), visited, None) == Stall(first=1)
+    assert touch.judge((0.001, 0.0), (0.0031, 0.0), visited, None) is None  # 0.1 mm away: not back for it
+    assert touch.judge((0.001, 0.0), (0.006, 0.0), visited, (0.00005, 0.0)) == Stall(first=0)
+    assert touch.judge((0.001, 0.0), (0.006, 0.0), visited, (0.009, 0.0)) == Stall(first=None)
+
+
+def test_every_phase_is_reached_and_only_centre_ends_the_set() -> None:
+    reached = {p for targets in TRANSITIONS.values() for p in targets}
+    assert set(TRANSITIONS) == set(Phase) and reached == set(Phase) - {Phase.REST}
+    assert [p for p, targets in TRANSITIONS.items() if not targets] == [Phase.CENTRE]
+    assert all(Phase.PROBE in TRANSITIONS[p] for p in Phase if p not in (Phase.PROBE, Phase.CENTRE))

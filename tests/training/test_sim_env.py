@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from behaviors._align_phases import Phase
+from behaviors.align.state import Phase
 from taskctl import cli
 from taskctl.policy.actions import DISCRETE_OFFSETS
 from taskctl.training.sim_env import SimAlignEnv

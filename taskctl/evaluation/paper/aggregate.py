@@ -33,7 +33,7 @@ from taskctl.io import MAX_MANIFEST_BYTES, load_json, read_bounded
 from taskctl.metrics import ats, time_stats, wilson_interval
 from taskctl.models import resolve
 
-#: The measured-path phase of Align's local search (behaviors._align_phases.Phase.LOCAL_SPIRAL's value).
+#: The measured-path phase of Align's local search (behaviors.align.Phase.LOCAL_SPIRAL's value).
 LOCAL_PHASE = "local spiral"
 
 

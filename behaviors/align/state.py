@@ -40,6 +40,20 @@ class Phase(Enum):
 #: The phases in which the search runs (and the peg's edge can catch the bore).
 SEARCH_PHASES = (Phase.SPIRAL, Phase.POLICY, Phase.LOCAL_SPIRAL)
 
+#: The phase set: where each phase may go next. A drop (the tool height falls ``drop_depth``
+#: below the contact) goes to PROBE from any phase but the probes' own and the recovery's lift;
+#: a run begins at REST (``initialise``).
+TRANSITIONS: dict[Phase, frozenset[Phase]] = {
+    Phase.REST: frozenset({Phase.SPIRAL, Phase.POLICY, Phase.PROBE}),
+    Phase.SPIRAL: frozenset({Phase.YIELD, Phase.PROBE}),
+    Phase.POLICY: frozenset({Phase.LOCAL_SPIRAL, Phase.YIELD, Phase.PROBE}),
+    Phase.LOCAL_SPIRAL: frozenset({Phase.POLICY, Phase.YIELD, Phase.PROBE}),
+    Phase.YIELD: frozenset({*SEARCH_PHASES, Phase.PROBE}),
+    Phase.PROBE: frozenset({Phase.CENTRE, Phase.RECOVER}),
+    Phase.CENTRE: frozenset(),
+    Phase.RECOVER: frozenset({Phase.POLICY, Phase.PROBE}),
+}
+
 
 @dataclass(frozen=True)
 class Reading:
@@ -155,10 +169,6 @@ class PolicyWalk:
         """A touch is under way (in free air, coming down or not yet at rest): the contact
         checks do not apply."""
         return self.touch is not None and self.touch.moving
-
-    def returned_to(self, here: Point, within: float = 0.4e-3) -> int | None:
-        """Index of the first visited point within ``within`` m of ``here``, if any."""
-        return next((i for i, v in enumerate(self.visited) if math.dist(here, v) < within), None)
 
     def cycle_centre(self, here: Point, first: int | None) -> tuple[Point, int]:
         """Centre of the cycle from ``visited[first]`` on (just ``here`` without a cycle), its length."""
