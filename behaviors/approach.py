@@ -23,21 +23,22 @@ from taskctl.motion.robot import tool_down
 
 @dataclass(frozen=True, kw_only=True)
 class ApproachParams:
-    f_z: float = positive(4.0)  # N, contact threshold (the paper's f_z)
-    f_max: float = positive(25.0)  # N, safety limit: above it the approach fails
-    clearance: float = positive(0.010)  # m above the estimated peg top to move to first
-    slow_zone: float = positive(0.003)  # m above the estimate where the slow guarded descent starts
-    fast_speed: float = positive(0.05)  # m/s down to the slow zone
-    travel: float = positive(0.025)  # m of descent below the start before giving up (no contact)
-    speed: float = positive(0.008, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s, descent speed (contact here is stiff: ~75 N/mm)
-    on_peg_depth: float = positive(0.0015)  # m: contact this far below the estimated peg top = the bore went over the peg
-    lift_radius: float = positive(0.04)  # m: starting below the clearance height this close to the peg, lift first
-    lift_speed: float = positive(0.02)  # m/s
-    # s held still above the peg before the F/T sensor is tared: at the instant a move's
-    # set-points end the arm is still ringing, and the wrist reads an inertial transient
-    # (measured: 6 N lateral at the end of the joint move, gone within 50 ms); a tare taken
-    # then biased every later reading by it
-    tare_settle: float = positive(0.1)
+    f_z: float = positive(4.0, unit="N", doc="the contact threshold (the paper's f_z)")
+    f_max: float = positive(25.0, unit="N", doc="the safety limit: above it the approach fails")
+    clearance: float = positive(0.010, unit="m", doc="above the estimated peg top, where the tool moves first")
+    slow_zone: float = positive(0.003, unit="m", doc="above the estimate, where the slow guarded descent starts")
+    fast_speed: float = positive(0.05, unit="m/s", doc="down to the slow zone")
+    travel: float = positive(0.025, unit="m", doc="of descent below the start before giving up (no contact)")
+    speed: float = positive(0.008, le=MAX_GUARDED_SPEED, why="a guarded speed", unit="m/s",
+                            doc="the guarded descent (contact here is stiff: about 75 N/mm)")
+    on_peg_depth: float = positive(
+        0.0015, unit="m", doc="contact this far below the estimated peg top: the bore went over the peg")
+    lift_radius: float = positive(
+        0.04, unit="m", doc="starting below the clearance height this close to the peg, lift first")
+    lift_speed: float = positive(0.02, unit="m/s", doc="of that first lift")
+    tare_settle: float = positive(
+        0.1, unit="s", doc="held still above the peg before the F/T sensor is tared: when a move's set-points "
+                           "end the arm still rings, and a tare taken then would bias every later reading")
 
 
 @register("ApproachUntilForce", params=ApproachParams)

@@ -16,12 +16,12 @@ from py_trees.common import Access, Status
 
 from behaviors.registry import NoParams, register
 from taskctl.clock import setup_clock
-from taskctl.config import nonnegative
+from taskctl.config import nonnegative, param
 
 
 @dataclass(frozen=True, kw_only=True)
 class WaitParams:
-    seconds: float = nonnegative()  # s of simulated time
+    seconds: float = nonnegative(unit="s", doc="simulated time to wait")
 
 
 @register("Wait", params=WaitParams)
@@ -78,8 +78,8 @@ class Fail(py_trees.behaviour.Behaviour):
 
 @dataclass(frozen=True, kw_only=True)
 class SetBlackboardParams:
-    key: str  # absolute blackboard key, e.g. /grasp/gear_in_hand (see taskctl.keys)
-    value: Any
+    key: str = param(unit="key", doc="absolute blackboard key, e.g. /grasp/gear_in_hand (see taskctl.keys)")
+    value: Any = param(unit="value", doc="the value written")
 
     def validate(self) -> None:
         if not self.key.strip("/"):
@@ -104,9 +104,10 @@ class SetBlackboard(py_trees.behaviour.Behaviour):
 
 @dataclass(frozen=True, kw_only=True)
 class CheckBlackboardParams:
-    key: str  # absolute blackboard key
-    expected: Any
-    tolerance: float = nonnegative(0.0)  # absolute, for numbers and numeric arrays
+    key: str = param(unit="key", doc="absolute blackboard key")
+    expected: Any = param(unit="value", doc="the value the key must hold")
+    tolerance: float = nonnegative(0.0, unit="value", doc="absolute, in the key's own unit, for numbers and "
+                                                          "numeric arrays")
 
     def validate(self) -> None:
         if not self.key.strip("/"):

@@ -11,7 +11,7 @@ from py_trees.common import Status
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
-from taskctl.config import positive
+from taskctl.config import param, positive
 from taskctl.models import resolve
 from taskctl.perception.detection import Detector, SizedDetector
 from taskctl.perception.localize import LocalizationError, localize_platform_top, peg_from_platform
@@ -19,12 +19,15 @@ from taskctl.perception.localize import LocalizationError, localize_platform_top
 
 @dataclass(frozen=True, kw_only=True)
 class DetectParams:
-    weights: str = "models/detector"  # detector folder (manifest.json + weights); models/ = shipped
-    min_confidence: float = positive(0.5)
-    peg_offset: tuple[float, float] = (-0.025, 0.0)  # m, peg axis from the platform centre, platform frame
-    platform_yaw: float = 0.0  # rad, the platform's nominal yaw (the detector gives a box, not a yaw)
-    peg_height: float = positive(0.016)  # m, peg top above the platform's top face
-    settle: float = 0.15  # s to hold still before the picture (motion blur, arm at rest)
+    weights: str = param("models/detector", unit="path",
+                         doc="the detector folder (manifest.json + weights); models/ = shipped")
+    min_confidence: float = positive(0.5, unit="1", doc="the least detection score accepted")
+    peg_offset: tuple[float, float] = param((-0.025, 0.0), unit="m",
+                                            doc="the peg axis from the platform centre, in the platform frame")
+    platform_yaw: float = param(0.0, unit="rad",
+                                doc="the platform's nominal yaw (the detector gives a box, not a yaw)")
+    peg_height: float = positive(0.016, unit="m", doc="the peg top above the platform's top face")
+    settle: float = param(0.15, unit="s", doc="held still before the picture (no motion blur, the arm at rest)")
 
 
 def load_detector(weights: str, models: dict[str, Any]) -> Detector:

@@ -15,22 +15,24 @@ from py_trees.common import Status
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
-from taskctl.config import positive
+from taskctl.config import param, positive
 from taskctl.motion.guarded import MotionStatus
 from taskctl.motion.robot import tool_down
 
 
 @dataclass(frozen=True, kw_only=True)
 class GraspParams:
-    gear: tuple[float, float, float] = (0.40, -0.30, 0.06)  # m, the gear's bottom-face centre on the tray (W)
-    yaw: float = 0.0  # rad, tool yaw for the grasp, kept through the assembly (fingers across the gear centre line)
-    approach_height: float = positive(0.04)  # m above the gear before descending
-    lift_height: float = positive(0.06)  # m to lift the gear off the tray
-    force: float = positive(20.0, le=70.0, why="the Franka Hand's continuous force")  # N, finger force
-    width: float = positive(0.022)  # m, expected finger width on the gear (its tip diameter)
-    pre_width: float = positive(0.035)  # m, open this far before descending (short close)
-    width_tolerance: float = positive(0.003)  # m
-    descend_speed: float = positive(0.1)  # m/s
+    gear: tuple[float, float, float] = param((0.40, -0.30, 0.06), unit="m",
+                                             doc="the gear's bottom-face centre on the tray (world frame)")
+    yaw: float = param(0.0, unit="rad", doc="the tool yaw for the grasp, kept through the assembly (fingers "
+                                            "across the gear centre line)")
+    approach_height: float = positive(0.04, unit="m", doc="above the gear before descending")
+    lift_height: float = positive(0.06, unit="m", doc="to lift the gear off the tray")
+    force: float = positive(20.0, le=70.0, why="the Franka Hand's continuous force", unit="N", doc="finger force")
+    width: float = positive(0.022, unit="m", doc="the expected finger width on the gear (its tip diameter)")
+    pre_width: float = positive(0.035, unit="m", doc="open this far before descending (a short close)")
+    width_tolerance: float = positive(0.003, unit="m", doc="the measured width's allowed difference from width")
+    descend_speed: float = positive(0.1, unit="m/s", doc="down onto the gear and up with it")
 
 
 @register("Grasp", params=GraspParams)
@@ -97,8 +99,8 @@ class Grasp(RobotLeaf):
 
 @dataclass(frozen=True, kw_only=True)
 class ReleaseParams:
-    width: float = positive(0.07)  # m, open to this width
-    timeout: float = positive(1.5)  # s
+    width: float = positive(0.07, unit="m", doc="open to this width")
+    timeout: float = positive(1.5, unit="s", doc="for the fingers to open")
 
 
 @register("Release", params=ReleaseParams)

@@ -47,11 +47,11 @@ class _ServoLeaf(RobotLeaf):
 
 @dataclass(frozen=True, kw_only=True)
 class LowerParams:
-    h_t: float = positive(0.0036)  # m below the peg top (the contact height)
-    speed: float = positive(0.01, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s
-    f_block: float = positive(4.0)  # N: stopped on the mounted gear's teeth before h_t (fine: rotate next)
-    f_max: float = positive(25.0)  # N
-    timeout: float = positive(3.0)  # s
+    h_t: float = positive(0.0036, unit="m", doc="below the peg top (the contact height)")
+    speed: float = positive(0.01, le=MAX_GUARDED_SPEED, why="a guarded speed", unit="m/s", doc="the guarded descent")
+    f_block: float = positive(4.0, unit="N", doc="stopped on the mounted gear's teeth before h_t (fine: rotate next)")
+    f_max: float = positive(25.0, unit="N", doc="the safety limit: above it the lowering fails")
+    timeout: float = positive(3.0, unit="s", doc="for the descent")
 
 
 @register("LowerTo", params=LowerParams)
@@ -92,18 +92,21 @@ class LowerTo(_ServoLeaf):
 
 @dataclass(frozen=True, kw_only=True)
 class RotateParams:
-    press_force: float = positive(2.0)  # N, light downward push while turning
-    sweep: float = positive(math.radians(10.0))  # rad each way (a tooth pitch is 18 deg: +-half covers every phase)
-    yaw_speed: float = positive(0.25)  # rad/s
-    mesh_depth: float = positive(0.0025)  # m below the teeth's top: the gear went into mesh
-    seat_speed: float = positive(0.006, le=MAX_GUARDED_SPEED, why="a guarded speed")  # m/s, then down the rest of the face width onto the shoulder
-    seat_depth: float = positive(0.0095)  # m below the teeth's top: fully down (face width 10 mm)
-    seat_timeout: float = positive(2.0)  # s
-    sink_depth: float = positive(0.0002)  # m: the teeth started to enter: stop turning, yield, let it drop
-    teeth_depth: float = positive(0.004)  # m from the peg top down to the mounted gear's teeth
-    comply_gain: float = positive(4.0)  # rad/(N m s), yielding to the torque of the teeth's flanks
-    drop_time: float = positive(0.5)  # s of yielding before the sweep resumes
-    f_max: float = positive(25.0)  # N
+    press_force: float = positive(2.0, unit="N", doc="the light downward push while turning")
+    sweep: float = positive(math.radians(10.0), unit="rad",
+                            doc="each way (a tooth pitch is 18 deg: +-half covers every phase)")
+    yaw_speed: float = positive(0.25, unit="rad/s", doc="of the sweep")
+    mesh_depth: float = positive(0.0025, unit="m", doc="below the teeth's top: the gear went into mesh")
+    seat_speed: float = positive(0.006, le=MAX_GUARDED_SPEED, why="a guarded speed", unit="m/s",
+                                 doc="then down the rest of the face width onto the shoulder")
+    seat_depth: float = positive(0.0095, unit="m", doc="below the teeth's top: fully down (face width 10 mm)")
+    seat_timeout: float = positive(2.0, unit="s", doc="for the seating descent")
+    sink_depth: float = positive(0.0002, unit="m",
+                                 doc="the teeth started to enter: stop turning, yield, let the gear drop")
+    teeth_depth: float = positive(0.004, unit="m", doc="from the peg top down to the mounted gear's teeth")
+    comply_gain: float = positive(4.0, unit="rad/(N m s)", doc="yielding to the torque of the teeth's flanks")
+    drop_time: float = positive(0.5, unit="s", doc="of yielding before the sweep resumes")
+    f_max: float = positive(25.0, unit="N", doc="the safety limit: above it the meshing fails")
 
 
 @register("RotateToMesh", params=RotateParams)

@@ -10,16 +10,18 @@ from py_trees.common import Status
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
 from taskctl import keys
-from taskctl.config import nonnegative, positive
+from taskctl.config import nonnegative, param, positive
 from taskctl.motion.guarded import MotionStatus
 from taskctl.motion.robot import tool_down
 
 
 @dataclass(frozen=True, kw_only=True)
 class ReturnParams:
-    view: tuple[float, float, float] = (0.55, 0.10, 0.36)  # m, tool position of the viewing pose (W)
-    xy_range: tuple[float, float] = nonnegative((0.0, 0.0))  # m, +- uniform random offset of the viewing pose (seeded)
-    yaw: float | None = None  # rad; default: keep the grasp's tool yaw
+    view: tuple[float, float, float] = param((0.55, 0.10, 0.36), unit="m",
+                                             doc="the tool position of the viewing pose (world frame)")
+    xy_range: tuple[float, float] = nonnegative((0.0, 0.0), unit="m",
+                                                doc="+- uniform random offset of the viewing pose (seeded)")
+    yaw: float | None = param(None, unit="rad", doc="the tool yaw; null: keep the grasp's")
 
 
 @register("Return", params=ReturnParams)
@@ -46,9 +48,9 @@ class Return(RobotLeaf):
 
 @dataclass(frozen=True, kw_only=True)
 class RetreatParams:
-    height: float = positive(0.05)  # m straight up
-    speed: float = positive(0.1)  # m/s
-    settle: float = nonnegative(0.1)  # s to wait before checking the part
+    height: float = positive(0.05, unit="m", doc="straight up")
+    speed: float = positive(0.1, unit="m/s", doc="of the retreat")
+    settle: float = nonnegative(0.1, unit="s", doc="to wait before checking the part")
 
 
 @register("Retreat", params=RetreatParams)

@@ -163,7 +163,7 @@ def param_group(cls: type[Any], name: str) -> str:
     """The group of field ``name``: the first docstring line of the base dataclass of ``cls``
     that declares it; ``""`` when ``cls`` declares it itself."""
     owner = next((k for k in cls.__mro__ if name in k.__dict__.get("__annotations__", {})), cls)
-    return "" if owner is cls else next(iter((owner.__doc__ or owner.__name__).strip().splitlines()), "")
+    return "" if owner is cls else next(iter((owner.__doc__ or owner.__name__).strip().splitlines()), "").rstrip(".")
 
 
 def param_docs(cls: type[Any]) -> list[ParamDoc]:
@@ -187,7 +187,7 @@ def param_docs(cls: type[Any]) -> list[ParamDoc]:
         rng = {"positive": "> 0", "nonnegative": ">= 0"}.get(str(check), "")
         bound = config.field_bound(cls, f)
         if bound is not None:
-            scale, shown = YAML_UNIT[unit][1:] if unit in YAML_UNIT else (1.0, unit)
+            scale, shown = YAML_UNIT[unit][1:] if unit in YAML_UNIT else (1.0, unit if unit in UNITS else "")
             hi = f"{bound[0] * scale:.6g}" + (f" {shown}" if shown else "")
             rng = (f"{rng}, <= {hi}" if rng else f"|x| <= {hi}") + f" ({bound[1]})"
         type_text = _type_text(tp)

@@ -4,9 +4,9 @@
 # whether the bore dropped are recorded; then a 0.1 mm grid within 1 mm of the taught centre,
 # where the 0.15 mm radial play lives (a 1 mm grid cannot say which 0.1 mm the bore is in).
 # Before each set-down the sensor is zeroed in free air (the mean of 20 raw readings, 30 ms
-# after the move) and the reading is the mean of the rest's last 20: after one tare at the
-# teach-in the drifting bias had grown to 0.1-0.55 N across the fine grid by the time it was
-# touched, larger than the contact's own 0.2-0.3 N (see the README, "Policies that feel").
+# after the move) and the reading is the mean of the rest's last 20: the sensor's bias drifts
+# over a grid's recording by more than the contact's own 0.2-0.3 N, so one tare at the
+# teach-in is not enough.
 rows: 30
 cols: 35
 pitch_mm: 1.0

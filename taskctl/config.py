@@ -627,7 +627,7 @@ def _check_bound(value: Any, bound: tuple[float, str], sub: str, unit: str, fact
     worst = max((abs(x) for x in _numbers(value)), default=0.0)
     if worst <= hi * (1 + 1e-12):
         return
-    shown = YAML_UNIT[unit][1:] if factor != 1.0 and unit in YAML_UNIT else (1.0, unit)
+    shown = YAML_UNIT[unit][1:] if factor != 1.0 and unit in YAML_UNIT else (1.0, unit if unit in UNITS else "")
     scale, name = shown
     def fmt(x: float) -> str:
         return f"{x * scale:.6g}" + (f" {name}" if name else "")

@@ -40,7 +40,7 @@ import py_trees
 from behaviors.registry import REGISTRY, NoParams, load_all
 from taskctl import config
 from taskctl.clock import SimTimeout
-from taskctl.config import positive
+from taskctl.config import param, positive
 from taskctl.errors import CONTROL, ConfigError, TreeError, shown
 
 Behaviour = py_trees.behaviour.Behaviour
@@ -50,13 +50,15 @@ Behaviour = py_trees.behaviour.Behaviour
 
 @dataclass(frozen=True, kw_only=True)
 class SequenceParams:
-    memory: bool = True  # resume the RUNNING child instead of re-ticking earlier ones
+    memory: bool = param(True, unit="flag", doc="resume the RUNNING child instead of re-ticking earlier ones")
 
 
 @dataclass(frozen=True, kw_only=True)
 class ParallelParams:
-    policy: Literal["success_on_all", "success_on_one"] = "success_on_all"
-    synchronise: bool | None = None  # success_on_all only: skip children that succeeded (default true)
+    policy: Literal["success_on_all", "success_on_one"] = param(
+        "success_on_all", unit="choice", doc="SUCCESS when all children succeed, or when one does")
+    synchronise: bool | None = param(
+        None, unit="flag", doc="success_on_all only: skip children that succeeded (null: true)")
 
     def validate(self) -> None:
         if self.policy == "success_on_one" and self.synchronise is not None:
@@ -65,17 +67,17 @@ class ParallelParams:
 
 @dataclass(frozen=True, kw_only=True)
 class TimeoutParams:
-    seconds: float = positive()  # s, simulated
+    seconds: float = positive(unit="s", doc="simulated time before the child is stopped (FAILURE)")
 
 
 @dataclass(frozen=True, kw_only=True)
 class RetryParams:
-    attempts: int = positive()  # total tries: FAILURE only after the last one fails
+    attempts: int = positive(unit="count", doc="total tries: FAILURE only after the last one fails")
 
 
 @dataclass(frozen=True, kw_only=True)
 class RepeatParams:
-    num_success: int  # successes before SUCCESS; -1 repeats forever
+    num_success: int = param(unit="count", doc="successes before SUCCESS; -1 repeats forever")
 
     def validate(self) -> None:
         if self.num_success != -1 and self.num_success < 1:
@@ -84,7 +86,8 @@ class RepeatParams:
 
 @dataclass(frozen=True, kw_only=True)
 class OneShotParams:
-    policy: Literal["on_successful_completion", "on_completion"] = "on_successful_completion"
+    policy: Literal["on_successful_completion", "on_completion"] = param(
+        "on_successful_completion", unit="choice", doc="run the child once: until it succeeds, or until it ends")
 
 
 def _parallel(name: str, p: ParallelParams, children: list[Behaviour]) -> Behaviour:

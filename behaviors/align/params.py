@@ -27,7 +27,7 @@ class PolicyParams:
         "ppo", unit="choice", doc="the alignment method: a policy (ppo, dqn) or the paper's spiral baseline")
     policy: str | None = param(
         None, unit="path", doc="the policy folder (manifest.json + weights); null: models/policies/<method>")
-    settle: float = param(0.02, unit="s", doc="at rest before each picture a policy step takes")
+    settle: float = nonnegative(0.02, unit="s", doc="at rest before each picture a policy step takes")
     max_steps: int = positive(60, unit="count", doc="policy steps before the run fails")
     max_offset: float = positive(0.006, unit="m", doc="the clip on one policy step's x/y offset")
     decode: tuple[DecodingName, ...] = param(

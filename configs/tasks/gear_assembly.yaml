@@ -90,7 +90,7 @@ tree:
               # stall (arrived, or back at a point it touched), not its first: a feeling policy's
               # touches differ enough that it often breaks a cycle by itself.
               # decode [schedule]: the step schedule of the policy's manifest between the network and
-              # the servo (each reversal shrinks the later offsets); the summary's align record counts
+              # the servo (each reversal shrinks the later offsets); the run's align record counts
               # the steps it changed and credits a hole found after them to policy+schedule
               Align: {method: ppo, policy: models/policies/ppo_touch, press_force: 3.0, local_patience: 6,
                       decode: [schedule]}

@@ -22,4 +22,4 @@ augment:
   noise: 0.03                  # max noise std, [0, 1] units
 threshold: 0.5                 # confidence threshold for the held-out metrics
 seed: 0
-threads: 1                     # 1 was faster than 2 on the shared 2-core machine
+threads: 1                     # torch threads: one per training process

@@ -1,7 +1,7 @@
 # Offline DQN training on the recorded grid (`taskctl train dqn`).
-# Settings measured to work on this task: shared/notes/rl.md (buffer 50k, learning_starts
-# 1000, exploration_fraction 0.3, target update 1000, lr 1e-4). Greedy DQN's success
-# swings between evaluations: the best exact evaluation is the one exported.
+# The DQN settings and why: shared/notes/rl.md (buffer 50k, learning_starts 1000,
+# exploration_fraction 0.3, target update 1000, lr 1e-4). A greedy DQN's success swings
+# between evaluations: the best exact evaluation is the one exported.
 algo: dqn
 grid: data/grid.npz             # written by `taskctl sample`
 out: taskctl/models/policies/dqn

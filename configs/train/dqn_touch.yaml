@@ -1,19 +1,19 @@
 # Offline DQN training on the touch records (`taskctl train dqn --config configs/train/dqn_touch.yaml`):
 # image + wrench, a continuous state, success within the 0.15 mm play (the fine +-0.2/1/5 mm table).
 # Eight cells, as the PPO's (`make touch-grids view-grids`); the ninth (seed 3) held out.
-# Settings from shared/notes/rl.md (buffer 50k, learning_starts 1000, target update 1000, lr 1e-4),
-# then measured on this task (docs/results/dqn_touch/): gamma 0.9 (a step nearer the hole is
-# worth 10 % more, not 1 %), 3-step returns, half the episodes within 2 mm, the image pooled 2 x 2,
-# and the exact evaluations scored as Align moves the policy (its step schedule, 0.7 / 0.3).
-# Greedy DQN's success swings between evaluations: the best exact evaluation is the one exported.
+# The DQN settings and why: shared/notes/rl.md (buffer 50k, learning_starts 1000, target update
+# 1000, lr 1e-4) and docs/results/dqn_touch/: gamma 0.9 (a step nearer the hole is worth a tenth
+# more), 3-step returns, half the episodes within 2 mm, the image pooled 2 x 2, and the exact
+# evaluations scored as Align moves the policy (its step schedule, 0.7 / 0.3).
+# A greedy DQN's success swings between evaluations: the best exact evaluation is the one exported.
 algo: dqn
 grid: data/touch_grid_s0.npz      # touch records: `make touch-grids` (taskctl sample --config configs/sample_touch.yaml --seed N)
 more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz, data/touch_grid_v8.npz, data/touch_grid_v9.npz,
              data/touch_grid_v10.npz, data/touch_grid_v12.npz, data/touch_grid_v18.npz]
 eval_grid: data/touch_grid_s3.npz  # a fourth cell, never trained on: the exact evaluations' (held-out cell, held-out starts)
 out: taskctl/models/policies/dqn_touch
-total_timesteps: 200000         # upper bound (the epsilon schedule spans it); the shipped run: its first 20 min (docs/results/dqn_touch/)
-seed: 1                         # the shipped models/policies/dqn_touch (the best of three in the sim: docs/results/dqn_touch/)
+total_timesteps: 200000         # upper bound (the epsilon schedule spans it)
+seed: 1                         # the shipped models/policies/dqn_touch's (its weights depend on it)
 eval_every: 10000
 target_success: 0.99
 stop_after: 3
@@ -28,7 +28,7 @@ env:
   beta: 10.0
   max_step_mm: 5.0
   noise_std: 2.0               # pixel noise (0-255) against the live images
-  jitter_px: 1                 # px (1.6 mm at 64 px, measured): beyond a cell's calibration residual (~0.6 mm); the wrench says exactly where
+  jitter_px: 1                 # px (1.6 mm at 64 px): beyond a cell's calibration residual (~0.6 mm); the wrench says exactly where
   wrench_noise: 0.05            # N of noise on each force axis, and its moment at torque_lever on each torque axis
   torque_lever_mm: 10
   play_mm: 0.15                # success: within the bore's radial play of the hole

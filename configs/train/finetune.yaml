@@ -2,8 +2,7 @@
 # (`taskctl finetune ppo|dqn`; algo, parent policy and output folder come from the command:
 # --policy defaults to taskctl/models/policies/<algo>, --out to .../<algo>_finetuned).
 # The paper fine-tunes on the real robot for about 10 minutes: max_wall_s bounds training and
-# its periodic evaluations. The feeling PPO's 1024 touches with two evaluations took 423 s
-# here (its 10 mm/s touches, one core; docs/results/finetune/), within the budget.
+# its periodic evaluations (the wall times: docs/results/finetune/).
 total_timesteps: 1024           # env steps (upper bound; PPO rounds up to whole rollouts)
 max_wall_s: 600                 # s of wall time for training + periodic evaluations
 seed: 0
@@ -45,4 +44,4 @@ dqn:                            # low exploration: the parent already solves mos
   train_freq: 4
   gradient_steps: 1
   gamma: 0.95
-  n_steps: 1                    # n-step returns (the feeling DQN trained with 3 at gamma 0.9)
+  n_steps: 1                    # n-step returns (a parent trained with 3 is tuned with --set dqn.n_steps=3)

@@ -1,6 +1,6 @@
 # Offline PPO training on the recorded grid (`taskctl train ppo`).
-# Settings measured to work on this task: shared/notes/rl.md (8 envs, n_steps 128,
-# batch 128, 10 epochs, lr 3e-4, ent_coef 0, log_std_init -1).
+# The PPO settings and why: shared/notes/rl.md (8 envs, n_steps 128, batch 128, 10 epochs,
+# lr 3e-4, ent_coef 0, log_std_init -1).
 algo: ppo
 grid: data/grid.npz             # written by `taskctl sample`
 out: taskctl/models/policies/ppo

@@ -207,7 +207,7 @@ def test_unknown_behaviour_names_file_path_and_allowed(tmp_path: Path) -> None:
         ("{memory: true}", "Root", "the node has no type key"),
         ("42", "Root", "expected a node"),
         ("{include: 7}", "Root", "expected a file name"),
-        ("{Align: {recoveries: -1}}", "Root/Align", "recoveries must be >= 0 (0 = off), got -1"),
+        ("{Align: {recoveries: -1}}", "Root/Align", "recoveries: must be >= 0, got -1"),
     ],
 )
 def test_bad_nodes(tmp_path: Path, node: str, label: str, fragment: str) -> None:
