@@ -121,7 +121,8 @@ def _add_eval(bs: Any) -> None:
     ev.add_argument("--starts", type=int, default=4, help="starts per method (default 4)")
     ev.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=["spiral", "ppo"])
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--budget-s", type=float, default=50.0, help="stage-2 budget per trial (s, default 50)")
+    ev.add_argument("--budget-s", type=float, default=None,
+                    help="stage-2 budget per trial (s; default the paper's, taskctl.training.trials.BUDGET_S)")
     ev.add_argument("--world", choices=("realistic", "ideal"), default="realistic")
     ev.add_argument("--backend", choices=("local", "ray"), default="local")
     ev.add_argument("--from-log", type=Path, default=None, metavar="DIR",
@@ -139,11 +140,13 @@ def _eval(args: argparse.Namespace) -> int:
     from taskctl.errors import ConfigError
     from taskctl.evaluation.bench_eval import bench_eval, schedule_log
     from taskctl.io import write_json
+    from taskctl.training.trials import BUDGET_S
 
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0))
     for w in args.workers:
         checks.ints(workers=(w, 1))
     checks.outputs(files={"--json": args.json})
+    args.budget_s = BUDGET_S if args.budget_s is None else args.budget_s
     if not (math.isfinite(args.budget_s) and args.budget_s > 0):
         raise ConfigError(f"--budget-s must be a positive number of seconds, got {args.budget_s}")
     if args.from_log is not None:

@@ -251,7 +251,8 @@ def _add_paper(sub: Any) -> None:
     p.add_argument("--pipeline-config", default=PaperArgs.pipeline_config)
     p.add_argument("--pipeline-policy", default=None,
                    help="Align policy for the pipeline (default: the one the task file's Align node names)")
-    p.add_argument("--budget-s", type=float, default=50.0, help="stage-2 time budget per trial (s, default 50)")
+    p.add_argument("--budget-s", type=float, default=None,
+                   help="stage-2 time budget per trial (s; default the paper's, taskctl.training.trials.BUDGET_S)")
     p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
     p.add_argument("--perturb", action="append", default=[], metavar="NAME=VALUE",
@@ -277,8 +278,10 @@ def _paper(args: argparse.Namespace) -> int:
     from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
     from taskctl.evaluation.perturbations import parse_perturbation
     from taskctl.io import output_lock
+    from taskctl.training.trials import BUDGET_S
 
     sized(args)
+    args.budget_s = BUDGET_S if args.budget_s is None else args.budget_s
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0), workers=(args.workers, 1),
                 pipeline_seeds=(args.pipeline_seeds, 0), perturb_starts=(args.perturb_starts, 1),
                 max_trials=(args.max_trials, 0))

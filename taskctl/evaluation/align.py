@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from behaviors.align import AlignParams
+from behaviors.align import AlignParams, Decoding, deployment_decoding
 from taskctl import config
 from taskctl.errors import ConfigError, shown
 from taskctl.evaluation.methods import Method, cells_seen, decoding_of, resolve_method
@@ -177,9 +177,9 @@ def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, 
     over = dict(align_overrides or {})
     if decode:
         _, manifest = read_manifest(resolve(m.policy or ""))
-        given = manifest.get("decoding") or {}
+        given = deployment_decoding(manifest, decode, Decoding())  # Align's own reader of the manifest
         if "schedule" in decode:
-            over.update(given["schedule"])
+            over.update(step_decay=given.step_decay, step_min_gain=given.step_min_gain)
         if "revisits" in decode:
             over["avoid_revisits"] = True
     other = sorted(set(over) - set(OFFLINE_ALIGN_KEYS))

@@ -39,6 +39,7 @@ from taskctl.errors import ConfigError
 from taskctl.evaluation.paper.executors import close_cells, startup_seconds
 from taskctl.evaluation.paper.runner import run_paper
 from taskctl.evaluation.paper.tasks import PaperArgs
+from taskctl.training.trials import BUDGET_S
 
 #: Fields of a record's result that may differ between worker counts (timings); the rest must not.
 TIMING_FIELDS = ("wall_s", "setup_s")
@@ -123,7 +124,7 @@ def schedule_log(folder: Path, workers: Sequence[int] = (1, 2)) -> dict[str, Any
 
 
 def bench_eval(*, workers: Sequence[int] = (1, 2), starts: int = 4, methods: Sequence[str] = ("spiral", "ppo"),
-               seed: int = 0, budget_s: float = 50.0, world: str = "realistic", backend: str = "local",
+               seed: int = 0, budget_s: float = BUDGET_S, world: str = "realistic", backend: str = "local",
                work: Path | None = None) -> dict[str, Any]:
     """Run the fixed evaluation once per worker count; runs per minute, speed-up, where the time goes."""
     if not workers or any(w < 1 for w in workers):

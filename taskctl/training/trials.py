@@ -36,6 +36,7 @@ from taskctl.motion.robot import RobotMotion
 from taskctl.runner import run_tree
 from taskctl.tree import load_tree
 
+#: s: the stage-2 time budget of one trial, the paper's (every evaluation's default, one place)
 BUDGET_S = 50.0
 GRID_X_MM = (-17.0, 17.0)
 GRID_Y_MM = (-15.0, 14.0)

@@ -26,7 +26,7 @@ from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
 from taskctl.io import MAX_WEIGHTS_BYTES, open_regular
 from taskctl.models import resolve
-from taskctl.training.trials import cell_seed, draw_starts
+from taskctl.training.trials import BUDGET_S, cell_seed, draw_starts
 from taskctl.tree import load_tree
 
 
@@ -162,7 +162,7 @@ class PaperArgs:
     pipeline_seeds: int = 20
     pipeline_config: str = "configs/gear_assembly.yaml"
     pipeline_policy: str | None = None  # None: the policy the task file's Align node names
-    budget_s: float = 50.0
+    budget_s: float = BUDGET_S
     perturb: tuple[str, ...] = ()
     perturb_starts: int = 30
     world: str = "realistic"  # the cell's world (hw.pybullet.world): "realistic" or "ideal"
@@ -209,7 +209,7 @@ class PaperArgs:
             parts += ["--pipeline-config", self.pipeline_config]
         if self.pipeline_policy:
             parts += ["--pipeline-policy", self.pipeline_policy]
-        if self.budget_s != 50.0:
+        if self.budget_s != BUDGET_S:
             parts += ["--budget-s", f"{self.budget_s:g}"]
         for p in self.perturb:
             parts += ["--perturb", p]
