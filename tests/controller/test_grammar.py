@@ -67,3 +67,19 @@ def test_align_lists_its_parameters_group_by_group() -> None:
     align = md[md.index("#### `Align`"):]
     assert align.index("**Policy:") < align.index("`press_force`") < align.index("**Drop check")
     assert "  Safety net: where a policy stops or cycles" in behaviours_text()
+
+
+def test_every_documented_align_key_can_be_set_as_the_reference_states_it() -> None:
+    """``--set Align.KEY=VALUE`` takes every key of the reference, in the unit it states."""
+    from behaviors.align import AlignParams
+    from behaviors.registry import param_docs
+    from taskctl.evaluation.align import node_overrides
+    from taskctl.grammar import _num
+
+    items = [f"Align.{key}={_num(value)}" for key, value in (d.yaml for d in param_docs(AlignParams))]
+    assert len(items) == len(dataclasses.fields(AlignParams)) >= 40
+    built, default = config.build(AlignParams, node_overrides(items), source="eval align --set"), AlignParams()
+    for f in dataclasses.fields(AlignParams):
+        want = getattr(default, f.name)
+        got = getattr(built, f.name)
+        assert got == (pytest.approx(want, rel=1e-12) if isinstance(want, float) else want), f.name
