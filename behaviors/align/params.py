@@ -3,8 +3,8 @@
 Each group is a frozen keyword-only dataclass declaring its fields' unit, range and meaning
 (:func:`taskctl.config.param`); :class:`AlignParams` is all of them, with the flat keys a task
 file gives under ``Align:`` (``press_force``, ``micro_radius_mm``, ...) and ``--set Align.KEY``.
-A part of the behaviour reads the group it belongs to; the task-file reference lists the keys
-group by group.
+The stall rule (:mod:`behaviors.align.stall`) is built from the safety net's group alone; the
+task-file reference lists the keys group by group.
 """
 
 from __future__ import annotations
