@@ -12,8 +12,9 @@ import pytest
 
 from behaviors.align import AlignParams
 from hw.kinematic import KinematicSystem
+from taskctl import config
 from taskctl.cli import main
-from taskctl.errors import MotionError
+from taskctl.errors import ConfigError, MotionError
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.safety import SafetyConfig, SafetyMonitor
 from tests.paths import CONFIGS
@@ -40,9 +41,8 @@ def test_config_and_motion_errors_give_lengths_in_mm_and_angles_in_deg() -> None
     with pytest.raises(ValueError, match=re.escape("workspace_min_mm [1000.0, 0.0, 0.0] must be below "
                                                    "workspace_max_mm [850.0, 500.0, 800.0]")):
         SafetyConfig(workspace_min=(1.0, 0.0, 0.0)).validate()
-    with pytest.raises(ValueError, match=re.escape("touch_z_speed_mm must be within [0, 50] mm/s "
-                                                   "(0 = the record's), got 100 mm/s")):
-        AlignParams(touch_z_speed=0.1).validate()
+    with pytest.raises(ConfigError, match=re.escape("touch_z_speed_mm: 100 mm/s is above 50 mm/s")):
+        config.build(AlignParams, {"touch_z_speed_mm": 100}, source="t.yaml")
     s = KinematicSystem()
     s.configure()
     s.activate()
