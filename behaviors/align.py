@@ -71,9 +71,9 @@ from behaviors._align_phases import (
 )
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
-from taskctl import keys
-from taskctl.config import MAX_GUARDED_SPEED, positive
-from taskctl.errors import ConfigError, MotionError
+from taskctl.core import keys
+from taskctl.core.config import MAX_GUARDED_SPEED, positive
+from taskctl.core.errors import ConfigError, MotionError
 from taskctl.models import resolve
 from taskctl.motion.servo import CartesianServo
 from taskctl.motion.touch import Touch, TouchParams, TouchPhase

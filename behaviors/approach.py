@@ -15,8 +15,8 @@ from py_trees.common import Status
 
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
-from taskctl import keys
-from taskctl.config import MAX_GUARDED_SPEED, positive
+from taskctl.core import keys
+from taskctl.core.config import MAX_GUARDED_SPEED, positive
 from taskctl.motion.guarded import GuardedMove, MotionStatus, force_exceeds
 from taskctl.motion.robot import tool_down
 

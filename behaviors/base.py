@@ -16,7 +16,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from hw.interface import RobotSystem
-from taskctl.errors import HardwareError
+from taskctl.core.errors import HardwareError
 from taskctl.motion.guarded import GuardedMove, MotionStatus
 from taskctl.motion.robot import RobotMotion
 from taskctl.motion.trajectory import JointReference

@@ -1,7 +1,7 @@
 """Generic leaves every task file may use: Wait, Succeed, Fail, SetBlackboard, CheckBlackboard.
 
 They touch no hardware. ``Wait`` counts simulated seconds on the clock handed to ``setup``
-(see :func:`taskctl.tree.setup_clock`), never wall time, so a run is the same on a slow machine.
+(see :func:`taskctl.bt.loader.setup_clock`), never wall time, so a run is the same on a slow machine.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviors.registry import NoParams, register
-from taskctl.clock import setup_clock
-from taskctl.config import nonnegative
+from taskctl.core.clock import setup_clock
+from taskctl.core.config import nonnegative
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -78,7 +78,7 @@ class Fail(py_trees.behaviour.Behaviour):
 
 @dataclass(frozen=True, kw_only=True)
 class SetBlackboardParams:
-    key: str  # absolute blackboard key, e.g. /grasp/gear_in_hand (see taskctl.keys)
+    key: str  # absolute blackboard key, e.g. /grasp/gear_in_hand (see taskctl.core.keys)
     value: Any
 
     def validate(self) -> None:

@@ -10,8 +10,8 @@ from py_trees.common import Status
 
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
-from taskctl import keys
-from taskctl.config import positive
+from taskctl.core import keys
+from taskctl.core.config import positive
 from taskctl.models import resolve
 from taskctl.perception.detection import Detector, SizedDetector
 from taskctl.perception.localize import LocalizationError, localize_platform_top, peg_from_platform

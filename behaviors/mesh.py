@@ -15,9 +15,9 @@ from py_trees.common import Status
 
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
-from taskctl import keys
-from taskctl.config import MAX_GUARDED_SPEED, positive
-from taskctl.errors import MotionError
+from taskctl.core import keys
+from taskctl.core.config import MAX_GUARDED_SPEED, positive
+from taskctl.core.errors import MotionError
 from taskctl.motion.servo import CartesianServo
 
 

@@ -9,8 +9,8 @@ from py_trees.common import Status
 
 from behaviors.base import RobotLeaf
 from behaviors.registry import register
-from taskctl import keys
-from taskctl.config import nonnegative, positive
+from taskctl.core import keys
+from taskctl.core.config import nonnegative, positive
 from taskctl.motion.guarded import MotionStatus
 from taskctl.motion.robot import tool_down
 

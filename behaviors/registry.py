@@ -12,10 +12,10 @@ A behaviour module registers its leaves with a decorator::
 
         def __init__(self, name: str, params: GraspParams) -> None: ...
 
-The tree loader (:mod:`taskctl.tree`) builds ``params`` from the YAML mapping with
-:func:`taskctl.config.build` (strict keys, ``_mm``/``_deg`` suffixes converted to SI) and calls
+The tree loader (:mod:`taskctl.bt.loader`) builds ``params`` from the YAML mapping with
+:func:`taskctl.core.config.build` (strict keys, ``_mm``/``_deg`` suffixes converted to SI) and calls
 ``cls(name, params)``. ``__init__`` does configuration and blackboard key registration only;
-hardware arrives later in ``setup(**kwargs)`` (see :mod:`taskctl.runner` for the kwargs).
+hardware arrives later in ``setup(**kwargs)`` (see :mod:`taskctl.run.loop` for the kwargs).
 
 The reference of every leaf comes from this code, once: :func:`param_docs` reads each
 parameter's type, default and range from the dataclass and its unit and meaning from the
@@ -42,7 +42,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 
 import py_trees
 
-from taskctl import config
+from taskctl.core import config
 
 B = TypeVar("B", bound=type[py_trees.behaviour.Behaviour])
 
@@ -73,7 +73,7 @@ REGISTRY: dict[str, LeafSpec] = {}
 def register(name: str, *, params: type[Any] = NoParams, doc: str | None = None) -> Callable[[B], B]:
     """Class decorator: make a ``Behaviour`` subclass available to task files as ``name``.
 
-    ``params`` is a frozen keyword-only dataclass (SI units, see :mod:`taskctl.config`); the
+    ``params`` is a frozen keyword-only dataclass (SI units, see :mod:`taskctl.core.config`); the
     class's ``__init__(self, name: str, params: <params>)`` receives an instance of it. ``doc``
     defaults to the first line of the class docstring. Registering a second class under a
     taken name is a programming error (``ValueError``); re-registering the same class (a

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hw.interface import COMMAND, READ, CameraIntrinsics, Mat, requires
-from taskctl.errors import HardwareError
+from taskctl.core.errors import HardwareError
 
 
 class CapabilityError(HardwareError):

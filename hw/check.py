@@ -41,7 +41,7 @@ from hw.interface import (
     Wrench,
     WrenchFault,
 )
-from taskctl.errors import HardwareError, LifecycleError
+from taskctl.core.errors import HardwareError, LifecycleError
 
 #: N: after zero(), the mean of 10 readings at rest per axis (a sensor's noise and drift allowed)
 ZERO_TOL = 0.25

@@ -44,7 +44,7 @@ from typing import Any, Generic, Protocol, TypeVar, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from taskctl.errors import HardwareError, LifecycleError
+from taskctl.core.errors import HardwareError, LifecycleError
 
 F = TypeVar("F", bound=Callable[..., Any])
 Mat = NDArray[np.float64]

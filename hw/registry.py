@@ -27,7 +27,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from hw.interface import RobotSystem
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 
 Factory = Callable[[Mapping[str, Any], str], RobotSystem]
 _FACTORIES: dict[str, Factory] = {}

@@ -26,7 +26,7 @@ import numpy as np
 
 from hw import panda
 from hw.interface import JointLimits
-from taskctl.errors import HardwareError
+from taskctl.core.errors import HardwareError
 
 DATA = Path(__file__).resolve().parent / "data"
 

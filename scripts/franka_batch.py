@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from taskctl.assembly import load_run_config, run_assembly
+from taskctl.run.assembly import load_run_config, run_assembly
 
 
 def main() -> None:

@@ -4,7 +4,7 @@ Each verb lives in ``taskctl/commands/<verb>.py`` and defines ``register(subpars
 which adds its parser and sets ``func`` (``args -> exit code``). Errors the product raises
 on purpose (:class:`TaskCtlError`) become one line on stderr and exit code 2 (usage, config,
 model, data) or 1 (a run that failed, an output that could not be written); SIGTERM and
-SIGHUP exit 143 and 129 after the robot was halted, Ctrl-C 130 (:mod:`taskctl.signals`);
+SIGHUP exit 143 and 129 after the robot was halted, Ctrl-C 130 (:mod:`taskctl.run.signals`);
 nothing prints a traceback.
 """
 
@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from taskctl import signals
-from taskctl.errors import Interrupted, TaskCtlError, shown
+from taskctl.core.errors import Interrupted, TaskCtlError, shown
+from taskctl.run import signals
 
 #: Each verb: its module and its one-line help, in the order ``taskctl --help`` lists them. The
 #: top-level parser is built from this table alone; a verb's module (and what it imports: torch,
@@ -39,9 +39,9 @@ VERBS: dict[str, tuple[str, str]] = {
     "tree": ("taskctl.commands.tree", "print a task tree (and write it as Graphviz DOT); list the behaviours"),
     "view": ("taskctl.commands.view", "summarise a run's tick log; --html a page, --mcap a Foxglove recording, --follow live"),
 }
-#: What a verb imports before its start-up is over (:func:`taskctl.signals.arm`): a signal that
+#: What a verb imports before its start-up is over (:func:`taskctl.run.signals.arm`): a signal that
 #: comes while these load is start-up's (one line, nothing run), never lost inside an import.
-PRELOAD: dict[str, tuple[str, ...]] = {"run": ("taskctl.assembly",)}
+PRELOAD: dict[str, tuple[str, ...]] = {"run": ("taskctl.run.assembly",)}
 #: The verb modules, in the order ``taskctl --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = tuple(dict.fromkeys(module for module, _ in VERBS.values()))
 
@@ -152,7 +152,7 @@ def _json_lock(args: argparse.Namespace) -> Any:
     path = getattr(args, "json", None)
     if not isinstance(path, str | Path):
         return nullcontext()
-    from taskctl.io import check_output, output_lock
+    from taskctl.core.io import check_output, output_lock
 
     check_output(path, "--json")
     return output_lock(path, "--json")

@@ -11,9 +11,9 @@ import numpy as np
 import py_trees
 import pytest
 
-from taskctl.training.detector import DetectorTrainConfig, train_detector
 from taskctl.training.grid import GridData, make_synthetic_grid, save_grid
 from taskctl.training.procedural import make_dataset
+from taskctl.training.train_detector import DetectorTrainConfig, train_detector
 
 
 @pytest.fixture(autouse=True)

@@ -1,5 +1,5 @@
 # Platform detector training (taskctl train detector). Schema:
-# taskctl.training.detector.DetectorTrainConfig. Paths are relative to the repository root.
+# taskctl.training.train_detector.DetectorTrainConfig. Paths are relative to the repository root.
 dataset: data/synth            # written by `taskctl synth` (taskctl.training.dataset format)
 out: taskctl/models/detector   # weights.safetensors + manifest.json
 input_size: [160, 128]         # network input (width, height), px; plain resize

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from hw.cell import gears
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 
 #: The gear meshes depend on the geometry code as well as on the spec: key the cache on both.
 _GEARS_CODE = hashlib.sha1(Path(gears.__file__).read_bytes()).hexdigest()[:12]

@@ -15,7 +15,7 @@ import numpy as np
 
 from hw.capabilities import Light
 from hw.cell import gears
-from taskctl.config import nonnegative, positive
+from taskctl.core.config import nonnegative, positive
 
 #: m, the mounted gear's axis from the peg's, along P's +x (pitch radii 10 + 20 mm)
 CENTRE_DISTANCE = 0.030

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hw.cell.scene import PlatformConfig
-from taskctl.config import nonnegative, positive
+from taskctl.core.config import nonnegative, positive
 
 World = Literal["realistic", "ideal"]
 

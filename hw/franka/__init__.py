@@ -14,7 +14,7 @@ from typing import Any
 from hw.franka.system import FrankaConfig, FrankaSystem
 from hw.interface import RobotSystem
 from hw.registry import register
-from taskctl import config
+from taskctl.core import config
 
 __all__ = ["FrankaConfig", "FrankaSystem"]
 

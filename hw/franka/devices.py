@@ -39,8 +39,8 @@ from hw.interface import (
     Wrench,
 )
 from hw.mujoco.model import quat_wxyz
-from taskctl.config import positive
-from taskctl.errors import ConfigError, HardwareError
+from taskctl.core.config import positive
+from taskctl.core.errors import ConfigError, HardwareError
 
 if TYPE_CHECKING:
     from hw.franka.simserver import SimServer

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hw.franka import scene as cell
-from taskctl.errors import HardwareError
+from taskctl.core.errors import HardwareError
 
 LOOPBACK = "127.0.0.1"
 ROBOT_PORT, GRIPPER_PORT = 1337, 1338

@@ -13,7 +13,7 @@
   period the controller spent longer than the robot did is recorded (``late_periods``).
 - **Errors**: a libfranka control, network or command exception (a reflex: a collision
   threshold passed, a joint limit, a communication constraint violation) becomes a
-  :class:`~taskctl.errors.SafetyError` from ``step()`` or ``command()``, which the runner
+  :class:`~taskctl.core.errors.SafetyError` from ``step()`` or ``command()``, which the runner
   turns into a safety stop; from then on the arm takes no commands (``hold()`` and ``step()``
   only wait: the robot has stopped itself) until the system is shut down.
 - **Collision thresholds** (:meth:`set_collision_limits`, from the run's ``safety:``): the
@@ -43,8 +43,8 @@ from hw.franka import devices
 from hw.franka.scene import MjSceneConfig, cell_truth
 from hw.franka.simserver import SimServer
 from hw.interface import Arm, Gripper, JointState, ReturnType, RobotSystem
-from taskctl.config import positive
-from taskctl.errors import ConfigError, HardwareError, SafetyError
+from taskctl.core.config import positive
+from taskctl.core.errors import ConfigError, HardwareError, SafetyError
 
 INSTALL = "pip install -e '.[franka]'"
 Realtime = Literal["enforce", "ignore"]

@@ -11,7 +11,7 @@ from typing import Any
 from hw.interface import RobotSystem
 from hw.kinematic.system import CellConfig, KinematicConfig, KinematicSystem
 from hw.registry import register
-from taskctl import config
+from taskctl.core import config
 
 __all__ = ["CellConfig", "KinematicConfig", "KinematicSystem"]
 

@@ -48,8 +48,8 @@ from hw.interface import (
     RobotSystem,
     Wrench,
 )
-from taskctl.config import nonnegative, positive
-from taskctl.errors import HardwareError
+from taskctl.core.config import nonnegative, positive
+from taskctl.core.errors import HardwareError
 
 
 @dataclass(frozen=True, kw_only=True)

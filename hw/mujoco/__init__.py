@@ -17,7 +17,7 @@ from hw.interface import RobotSystem  # noqa: E402
 from hw.mujoco.model import MjPhysicsConfig, MjSceneConfig  # noqa: E402
 from hw.mujoco.system import MjBackendConfig, MujocoSystem  # noqa: E402
 from hw.registry import register  # noqa: E402
-from taskctl import config  # noqa: E402
+from taskctl.core import config  # noqa: E402
 
 __all__ = ["MjBackendConfig", "MjPhysicsConfig", "MjSceneConfig", "MujocoSystem"]
 

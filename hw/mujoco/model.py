@@ -40,7 +40,7 @@ from hw.cell.scene import (
     held_gear_spec,
     mounted_gear_spec,
 )
-from taskctl.errors import ConfigError, HardwareError
+from taskctl.core.errors import ConfigError, HardwareError
 
 #: collision bits, see the module doc
 STATIC, GEAR, FINGER = 1, 2, 4

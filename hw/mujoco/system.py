@@ -85,8 +85,8 @@ from hw.mujoco.model import (
     quat_wxyz,
     rpy_matrix,
 )
-from taskctl.config import nonnegative, positive
-from taskctl.errors import ConfigError, HardwareError
+from taskctl.core.config import nonnegative, positive
+from taskctl.core.errors import ConfigError, HardwareError
 
 Resolution = Literal["native", "reader"]
 #: the grasp weld's rotational residual scale (docs/mujoco.md: tilt 0.0007 deg on the peg's top)

@@ -10,7 +10,7 @@ from hw.pybullet import _quiet  # noqa: F401 (first: pybullet imported without i
 from hw.pybullet.scene import SceneConfig
 from hw.pybullet.system import BackendConfig, PybulletSystem
 from hw.registry import register
-from taskctl import config
+from taskctl.core import config
 
 __all__ = ["BackendConfig", "PybulletSystem", "SceneConfig"]
 

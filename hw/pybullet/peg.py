@@ -20,7 +20,7 @@ import pybullet as p
 from numpy.typing import NDArray
 
 from hw.cell import assets
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 
 SEGMENTS = 96  # around the peg: the hull's flats are 0.32 mm wide on a 4.85 mm radius
 

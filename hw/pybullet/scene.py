@@ -30,8 +30,8 @@ from hw.cell.scene import (
     mounted_gear_spec,
 )
 from hw.pybullet import peg as peg_shape
-from taskctl import config
-from taskctl.config import nonnegative, positive
+from taskctl.core import config
+from taskctl.core.config import nonnegative, positive
 
 
 @dataclass(frozen=True, kw_only=True)

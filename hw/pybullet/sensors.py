@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from hw.capabilities import Light, SeededNoise, TrueMount
 from hw.interface import CameraIntrinsics, ForceTorqueSensor, RGBDCamera, RGBDFrame, Wrench
 from hw.pybullet.world import FtNoise, noisy_depth, noisy_rgb
-from taskctl.config import nonnegative, positive
+from taskctl.core.config import nonnegative, positive
 
 if TYPE_CHECKING:  # the system owns its sensors; only the type is needed here
     from hw.pybullet.system import PybulletSystem

@@ -19,7 +19,7 @@ from hw.capabilities import Light
 from hw.cell import assets, gears
 from hw.interface import CameraIntrinsics
 from hw.pybullet.scene import Cell, SceneConfig, pose_matrix, quat_from_matrix
-from taskctl.errors import HardwareError
+from taskctl.core.errors import HardwareError
 
 Mat = NDArray[np.float64]
 

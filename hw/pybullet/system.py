@@ -53,8 +53,8 @@ from hw.pybullet.sensors import CameraConfig, WristCamera, WristFT, render_image
 from hw.pybullet.staging import Stage
 from hw.pybullet.truth import CellTruth
 from hw.pybullet.world import IDEAL_DRAW, RealismConfig, World, built_scene, draw_cell, draw_mount
-from taskctl.config import positive
-from taskctl.errors import HardwareError
+from taskctl.core.config import positive
+from taskctl.core.errors import HardwareError
 
 
 @dataclass(frozen=True, kw_only=True)

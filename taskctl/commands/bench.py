@@ -68,10 +68,10 @@ def _add_train(bs: Any) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from taskctl import config as cfg
     from taskctl.commands import checks
+    from taskctl.core import config as cfg
+    from taskctl.core.io import write_json
     from taskctl.evaluation.bench_train import bench_train
-    from taskctl.io import write_json
     from taskctl.policy.networks import IMAGE_POOLS
     from taskctl.training.rl import TrainConfig
 
@@ -136,9 +136,9 @@ def _eval(args: argparse.Namespace) -> int:
     import math
 
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
+    from taskctl.core.errors import ConfigError
+    from taskctl.core.io import write_json
     from taskctl.evaluation.bench_eval import bench_eval, schedule_log
-    from taskctl.io import write_json
 
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0))
     for w in args.workers:
@@ -175,15 +175,15 @@ def _insertion(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from taskctl.commands import checks
+    from taskctl.core.io import write_json
     from taskctl.evaluation.bench_insertion import bench_insertion
-    from taskctl.io import write_json
 
     checks.ints(seed=(args.seed, 0))
     checks.outputs(files={"--json": args.json})
     make = None
     if args.backend == "mujoco":
         from hw import registry
-        from taskctl import config
+        from taskctl.core import config
 
         settings = config.apply_overrides({"type": "mujoco", "world": "ideal"}, args.overrides)
         registry.create(settings, "--set")  # a bad setting: one line, exit 2, before the grasp
@@ -191,7 +191,7 @@ def _insertion(args: argparse.Namespace) -> int:
         def make() -> Any:
             return registry.create(settings, "--set")
     elif args.overrides:
-        from taskctl.errors import ConfigError
+        from taskctl.core.errors import ConfigError
 
         raise ConfigError("bench insertion --set: only with --backend mujoco (pybullet's cell: its scene config)")
     res = bench_insertion(seed=args.seed, make=make)
@@ -223,8 +223,8 @@ def _motion(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from rich.console import Console
 
-    from taskctl.assembly import load_run_config
     from taskctl.commands import checks
+    from taskctl.core.io import atomic_write_text, write_json
     from taskctl.evaluation.bench_motion import bench_kinematics
     from taskctl.evaluation.bench_realtime import (
         PARTS,
@@ -233,7 +233,7 @@ def _motion(args: argparse.Namespace) -> int:
         markdown,
         tick_profile,
     )
-    from taskctl.io import atomic_write_text, write_json
+    from taskctl.run.assembly import load_run_config
 
     checks.ints(seed=(args.seed, 0), n=(args.n, 1))
     checks.outputs(files={"--json": args.json, "--markdown": args.markdown})

@@ -31,8 +31,8 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from hw import registry
     from hw.check import AdapterCheckError, check_adapter
-    from taskctl.assembly import backend_settings, load_run_config
     from taskctl.commands.checks import ints
+    from taskctl.run.assembly import backend_settings, load_run_config
 
     ints(seed=(args.seed, 0))
     loaded = load_run_config(args.config, args.overrides, seed=args.seed)

@@ -1,6 +1,6 @@
 """Checks every verb runs on its flags before any work: integer ranges and output paths.
 
-A bad value is one :class:`~taskctl.errors.ConfigError` line naming the flag (exit 2), so a
+A bad value is one :class:`~taskctl.core.errors.ConfigError` line naming the flag (exit 2), so a
 run never gets as far as loading a model or starting the simulator with an output it
 cannot write or a seed numpy refuses.
 """
@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from taskctl.config import MAX_INT
-from taskctl.errors import ConfigError
-from taskctl.io import check_output
+from taskctl.core.config import MAX_INT
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import check_output
 
 #: The largest value each count flag takes (the keyword as in :func:`ints`); a flag not named
 #: here is bounded by MAX_INT only (seeds). Large enough for any study, small enough that a

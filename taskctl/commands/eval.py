@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 
 def register(sub: Any) -> None:
@@ -34,7 +34,7 @@ def register(sub: Any) -> None:
 
 def _add_detector(sub: Any) -> None:
     """``taskctl eval detector --scenes N --seed S --json FILE [--weights DIR] [--yaw-range-deg D]``."""
-    from taskctl.evaluation.detector import DEFAULT_WEIGHTS
+    from taskctl.evaluation.stage1 import DEFAULT_WEIGHTS
 
     ep = sub.add_parser(
         "detector", help="stage 1 on fresh scenes: detection rate, peg x/y error, latency",
@@ -52,9 +52,9 @@ def _add_detector(sub: Any) -> None:
 
 def _detector(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
-    from taskctl.evaluation.detector import evaluate_detector
-    from taskctl.io import write_json
+    from taskctl.core.errors import ConfigError
+    from taskctl.core.io import write_json
+    from taskctl.evaluation.stage1 import evaluate_detector
 
     if args.scenes < 1:
         raise ConfigError(f"--scenes {args.scenes}: must be >= 1")
@@ -120,12 +120,12 @@ def _add_align(sub: Any) -> None:
 
 def _align(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
+    from taskctl.core.errors import ConfigError
+    from taskctl.core.io import write_json
     from taskctl.evaluation.align import eval_align_offline, eval_align_sim, node_overrides
     from taskctl.evaluation.methods import parse_decode, resolve_method
     from taskctl.evaluation.perturbations import parse_perturbation
-    from taskctl.io import write_json
-    from taskctl.training.trials import PIPELINE_CONFIGS
+    from taskctl.trials.stage2 import PIPELINE_CONFIGS
 
     if args.starts < 1:
         raise ConfigError(f"--starts must be >= 1, got {args.starts}")
@@ -183,9 +183,9 @@ def _faults(args: argparse.Namespace) -> int:
     import logging
 
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
+    from taskctl.core.errors import ConfigError
+    from taskctl.core.io import write_json
     from taskctl.evaluation.faults import evaluate_faults, fault_configs, table
-    from taskctl.io import write_json
 
     logging.disable(logging.WARNING)  # one line per run below, not the runner's chatter
     if args.seeds < 1:
@@ -271,12 +271,12 @@ def _add_paper(sub: Any) -> None:
 
 def _paper(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
+    from taskctl.core.errors import ConfigError
+    from taskctl.core.io import output_lock
     from taskctl.evaluation.paper.report import number
     from taskctl.evaluation.paper.runner import check, run_paper
     from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
     from taskctl.evaluation.perturbations import parse_perturbation
-    from taskctl.io import output_lock
 
     sized(args)
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0), workers=(args.workers, 1),
@@ -348,8 +348,8 @@ def _add_spread(sub: Any) -> None:
 
 def _spread(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
+    from taskctl.core.io import atomic_write_text, write_json
     from taskctl.evaluation.spread import seed_spread, spread_markdown
-    from taskctl.io import atomic_write_text, write_json
 
     checks.outputs(files={"--json": args.json, "--md": args.md})
     res = seed_spread(args.runs, args.labels)

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 
 def _add_rl_finetuner(sub: Any, name: str) -> None:
@@ -40,9 +40,9 @@ def _add_rl_finetuner(sub: Any, name: str) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from taskctl import config as cfg
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
+    from taskctl.core import config as cfg
+    from taskctl.core.errors import ConfigError
     from taskctl.training.finetune import FinetuneConfig, finetune
 
     overrides = list(args.overrides)

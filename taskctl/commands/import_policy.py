@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 
 def register(sub: Any) -> None:

@@ -55,12 +55,12 @@ def _paths(args: argparse.Namespace) -> tuple[Path | None, Path | None, Path | N
 def run(args: argparse.Namespace) -> int:
     from contextlib import nullcontext
 
-    from taskctl.assembly import load_run_config, run_assembly
-    from taskctl.display import Console, legend
-    from taskctl.errors import ConfigError, Interrupted, colour_ok, shown
-    from taskctl.io import check_output, output_lock, regular_target, write_json
-    from taskctl.treelog import stage_table
-    from taskctl.view import write_html
+    from taskctl.bt.display import Console, legend
+    from taskctl.core.errors import ConfigError, Interrupted, colour_ok, shown
+    from taskctl.core.io import check_output, output_lock, regular_target, write_json
+    from taskctl.run.assembly import load_run_config, run_assembly
+    from taskctl.ticklog.view import write_html
+    from taskctl.ticklog.writer import stage_table
 
     summary_path, log_path, html_path = _paths(args)
     if summary_path is not None:

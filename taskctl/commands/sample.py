@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 
 def register(sub: Any) -> None:
@@ -24,8 +24,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from taskctl import config
     from taskctl.commands import checks
+    from taskctl.core import config
     from taskctl.training.sample import SampleConfig, sample_grid
 
     checks.ints(seed=(args.seed, 0))

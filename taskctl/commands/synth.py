@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 
 def register(sub: Any) -> None:
@@ -32,9 +32,9 @@ def register(sub: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from taskctl import config
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
+    from taskctl.core import config
+    from taskctl.core.errors import ConfigError
     from taskctl.training.synth import SynthConfig, synthesize
 
     if args.count < 1:

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 
 def _add_rl_trainer(sub: Any, name: str) -> None:
@@ -35,9 +35,9 @@ def _add_rl_trainer(sub: Any, name: str) -> None:
 
 
 def _run_rl(args: argparse.Namespace) -> int:
-    from taskctl import config as cfg
     from taskctl.commands import checks
-    from taskctl.errors import ConfigError
+    from taskctl.core import config as cfg
+    from taskctl.core.errors import ConfigError
     from taskctl.training.rl import TrainConfig, train
 
     overrides = list(args.overrides)
@@ -88,7 +88,7 @@ def _add_detector_trainer(sub: Any, name: str) -> None:
         import sys
 
         from taskctl.commands import checks
-        from taskctl.training.detector import load_config, train_detector
+        from taskctl.training.train_detector import load_config, train_detector
 
         conf = load_config(args.config, args.overrides)
         checks.outputs(folders={"out": Path(conf.out)})

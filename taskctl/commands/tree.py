@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 EPILOG = """examples:
   taskctl tree configs/gear_assembly.yaml
@@ -41,12 +41,12 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from behaviors.registry import param_docs
-    from taskctl.display import legend, static_rows, to_dot, tree_lines, tree_svg
-    from taskctl.errors import ConfigError
-    from taskctl.grammar import behaviours_text, reference_markdown
-    from taskctl.io import atomic_write_text, check_output
-    from taskctl.tree import load_tree, node_info, task_file
-    from taskctl.treelog import node_paths
+    from taskctl.bt.display import legend, static_rows, to_dot, tree_lines, tree_svg
+    from taskctl.bt.grammar import behaviours_text, reference_markdown
+    from taskctl.bt.loader import load_tree, node_info, task_file
+    from taskctl.core.errors import ConfigError
+    from taskctl.core.io import atomic_write_text, check_output
+    from taskctl.ticklog.writer import node_paths
 
     if args.behaviours:
         sys.stdout.write(reference_markdown() if args.markdown else behaviours_text() + "\n")

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import shown
+from taskctl.core.errors import shown
 
 EPILOG = """examples:
   taskctl view runs/last/ticks.jsonl --html runs/last/run.html
@@ -35,10 +35,10 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from taskctl.io import check_output
-    from taskctl.view import load_log, summary_text, write_html
-    from taskctl.view.follow import follow
-    from taskctl.view.mcap import write_mcap
+    from taskctl.core.io import check_output
+    from taskctl.ticklog.view import load_log, summary_text, write_html
+    from taskctl.ticklog.view.follow import follow
+    from taskctl.ticklog.view.mcap import write_mcap
 
     if args.html is not None:
         check_output(args.html, "--html")

@@ -28,17 +28,17 @@ from typing import Any
 import numpy as np
 
 from behaviors.align import AlignParams
-from taskctl import config
-from taskctl.errors import ConfigError, shown
+from taskctl.core import config
+from taskctl.core.errors import ConfigError, shown
+from taskctl.core.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.evaluation.methods import Method, cells_seen, decoding_of, resolve_method
 from taskctl.evaluation.perturbations import Perturbation, for_trial
-from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy, read_manifest
 from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
 from taskctl.training.touch_env import evaluate_touch, touch_starts
-from taskctl.training.trials import (
+from taskctl.trials.stage2 import (
     BUDGET_S,
     PIPELINE_CONFIG,
     CellTrials,
@@ -82,7 +82,7 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
                    decode: Sequence[str] = (), budget_s: float = BUDGET_S,
                    run_config: str = PIPELINE_CONFIG) -> dict[str, Any]:
     """``starts`` trials of ``method`` (:mod:`taskctl.evaluation.methods`) in the physics sim,
-    each in its own held-out cell (:class:`~taskctl.training.trials.CellTrials`).
+    each in its own held-out cell (:class:`~taskctl.trials.stage2.CellTrials`).
 
     ``policy_only``: the network's own actions alone (no decoding, no local search); ``decode``:
     the named decodings from the policy's manifest (a row of its own, beside the raw one);

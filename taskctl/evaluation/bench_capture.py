@@ -37,7 +37,7 @@ from taskctl.evaluation.insertion_trials import (
     outcome,
 )
 from taskctl.motion.robot import RobotMotion
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 
 CAPTURE_OFFSETS_MM = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 CHAMFER = 0.5e-3  # m, the peg chamfer swept when the scene's peg is sharp (C0.5, notes/physics.md)

@@ -35,7 +35,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 from taskctl.evaluation.paper.executors import close_cells, startup_seconds
 from taskctl.evaluation.paper.runner import run_paper
 from taskctl.evaluation.paper.tasks import PaperArgs

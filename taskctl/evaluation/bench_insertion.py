@@ -27,7 +27,7 @@ import py_trees
 
 from behaviors.mesh import RotateParams, RotateToMesh
 from hw.pybullet import BackendConfig, PybulletSystem
-from taskctl import keys
+from taskctl.core import keys
 from taskctl.evaluation.bench_capture import bench_capture
 from taskctl.evaluation.insertion_trials import (
     directions,
@@ -38,7 +38,7 @@ from taskctl.evaluation.insertion_trials import (
     tool_yaw,
 )
 from taskctl.motion.robot import RobotMotion
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 
 OFFSETS_MM = (0.0, 0.05, 0.1, 0.12, 0.14, 0.15, 0.16, 0.18, 0.2, 0.25, 0.3, 0.5, 1.0, 3.0)
 SEATS_UP_TO_MM = 0.14  # every offset up to this seats

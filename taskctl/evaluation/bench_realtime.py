@@ -1,6 +1,6 @@
 """Real-time factor of the simulated cell, and where its wall time goes.
 
-Runs each task as ``taskctl run --out`` does (:func:`~taskctl.assembly.run_assembly` with a
+Runs each task as ``taskctl run --out`` does (:func:`~taskctl.run.assembly.run_assembly` with a
 tick log, the safety monitor and the backend's force reflex), in one process, one after the
 other, so that the ratios between them compare like with like on a shared machine:
 
@@ -10,7 +10,7 @@ other, so that the ratios between them compare like with like on a shared machin
   reads one) and streaming 320 x 240 at 10 Hz (``camera.mode: stream``: the continuous
   camera of this bench's earlier figure, and of the GUI).
 
-The wall time of every run is split into its parts (:mod:`taskctl.timing`, timed at the
+The wall time of every run is split into its parts (:mod:`taskctl.core.timing`, timed at the
 seams that own them, each part charged for itself only), reported as wall seconds per
 simulated second (their sum is 1 / the real-time factor):
 
@@ -40,8 +40,8 @@ from typing import Any
 
 from hw.capabilities import SimTiming, missing_capability
 from hw.interface import RGBDFrame, RobotSystem
-from taskctl.assembly import load_run_config, run_assembly
-from taskctl.timing import WallSplit
+from taskctl.core.timing import WallSplit
+from taskctl.run.assembly import load_run_config, run_assembly
 
 DEFAULT_ASSEMBLY = Path("configs/gear_assembly.yaml")
 DEFAULT_GRASP_RETURN = Path("configs/bench_grasp_return.yaml")
@@ -227,21 +227,21 @@ TICK_SEAMS: tuple[tuple[str, str, str], ...] = (
     ("  FK", "taskctl/motion/kinematics.py", "fk"),
     ("  Cartesian servo update", "taskctl/motion/servo.py", "update"),
     ("  trajectory planning", "taskctl/motion/trajectory.py", "plan"),
-    ("safety check", "taskctl/safety.py", "check"),
-    ("  contact force (F/T read)", "taskctl/safety.py", "contact_force"),
-    ("  joint and workspace checks", "taskctl/safety.py", "_arm_violation"),
-    ("tick log (emit)", "taskctl/runner.py", "emit"),
-    ("  status changes", "taskctl/treelog.py", "status_changes"),
-    ("  blackboard changes", "taskctl/treelog.py", "blackboard_changes"),
-    ("  JSON line writes", "taskctl/treelog.py", "write"),
-    ("  channel sampler", "taskctl/channels.py", "sample"),
+    ("safety check", "taskctl/run/safety.py", "check"),
+    ("  contact force (F/T read)", "taskctl/run/safety.py", "contact_force"),
+    ("  joint and workspace checks", "taskctl/run/safety.py", "_arm_violation"),
+    ("tick log (emit)", "taskctl/run/loop.py", "emit"),
+    ("  status changes", "taskctl/ticklog/writer.py", "status_changes"),
+    ("  blackboard changes", "taskctl/ticklog/writer.py", "blackboard_changes"),
+    ("  JSON line writes", "taskctl/ticklog/writer.py", "write"),
+    ("  channel sampler", "taskctl/ticklog/channels.py", "sample"),
     ("system step (control period)", "hw/pybullet/system.py", "_step"),
     ("  physics step", "~", "pybullet.stepSimulation"),
     ("  force reflex contact query", "hw/pybullet/system.py", "_watch_force"),
     ("  motor commands", "hw/pybullet/system.py", "_apply_motors"),
     ("wrist F/T read (any reader)", "hw/pybullet/sensors.py", "_read_raw"),
     ("joint state read (any reader)", "hw/pybullet/system.py", "_joint_state"),
-    ("fault injector", "taskctl/faults.py", "observe"),
+    ("fault injector", "taskctl/run/injection.py", "observe"),
     ("pybullet joint state queries", "~", "pybullet.getJointStates"),
     ("pybullet single joint queries", "~", "pybullet.getJointState>"),
     ("pybullet link state queries", "~", "pybullet.getLinkState"),

@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from taskctl import config
+from taskctl.core import config
 from taskctl.perception.detector import Detector, YoloDetector
 from taskctl.training.dataset import load_dataset
-from taskctl.training.detector import DetectorTrainConfig, train_detector
 from taskctl.training.procedural import make_dataset
+from taskctl.training.train_detector import DetectorTrainConfig, train_detector
 
 #: The detector's training config.
 DEFAULT_CONFIG = Path("configs/train/detector.yaml")

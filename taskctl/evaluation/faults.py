@@ -4,7 +4,7 @@ For every fault config (``configs/faults/*.yaml``: the base run config plus a ``
 section) and every seed, one whole assembly runs with the default task tree and its
 recovery branches. Per fault the report gives the success rate (SUCCESS and the gear in
 mesh), the recoveries the tree made (retry restarts and fallbacks, see
-:class:`taskctl.faults.RecoveryCounter`), the peak contact force the safety monitor saw,
+:class:`taskctl.run.injection.RecoveryCounter`), the peak contact force the safety monitor saw,
 whether every run ended with the robot at rest, and any crash (an exception out of the
 run: there should be none).
 """
@@ -17,8 +17,8 @@ from typing import Any
 
 import py_trees
 
-from taskctl.assembly import load_run_config, run_assembly
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
+from taskctl.run.assembly import load_run_config, run_assembly
 
 DEFAULT_BASE = Path("configs/gear_assembly.yaml")
 DEFAULT_DIR = Path("configs/faults")

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from taskctl.metrics import wilson_interval
+from taskctl.core.metrics import wilson_interval
 
 ROOT = Path(__file__).resolve().parents[2]
 FOLDER = ROOT / "docs" / "results" / "heldout_7301"

@@ -21,10 +21,10 @@ from numpy.typing import NDArray
 from behaviors.approach import ApproachParams, ApproachUntilForce
 from behaviors.grasp import Grasp, GraspParams
 from hw.pybullet import BackendConfig, PybulletSystem
-from taskctl import keys
-from taskctl.errors import RunError
+from taskctl.core import keys
+from taskctl.core.errors import RunError
 from taskctl.motion.robot import RobotMotion, tool_down
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 
 #: directions of the offsets in the platform frame P: +x (towards the mounted gear), +y, -x, -y
 DIRECTIONS_DEG = (0.0, 90.0, 180.0, 270.0)

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 from taskctl.models import MODELS_DIR, resolve
 from taskctl.policy.weights import read_manifest, training_scene_seeds
 

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from hw.capabilities import TrueMount, missing_capability
 from hw.interface import ForceTorqueSensor, RobotSystem, Wrench, WrenchFault
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 
 #: Light presets for ``light=NAME`` (LookConfig light fields); the nominal is ambient 0.6 / diffuse 0.4.
 LIGHTS: dict[str, dict[str, Any]] = {

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 
 #: what makes two eval align runs the same trials (the policy aside)
 SAME = ("method", "mode", "starts", "seed", "world", "policy_only")

@@ -18,7 +18,7 @@ import ruckig
 from numpy.typing import ArrayLike, NDArray
 
 from hw.interface import JointLimits, Wrench
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.motion.se3 import rotz
 from taskctl.motion.trajectory import JointReference, ruckig_trajectory
 

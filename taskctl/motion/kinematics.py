@@ -20,7 +20,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from hw import robots
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.motion.se3 import inverse
 
 Reference = Literal["world_aligned", "local"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from hw.interface import JointLimits
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 
 
 def scaled(limits: JointLimits, speed_scale: float) -> JointLimits:

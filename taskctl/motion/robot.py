@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 
 from hw import panda, robots
 from hw.interface import ReturnType, RobotSystem
-from taskctl.config import MAX_GUARDED_SPEED, positive
-from taskctl.errors import HardwareError, MotionError
+from taskctl.core.config import MAX_GUARDED_SPEED, positive
+from taskctl.core.errors import HardwareError, MotionError
 from taskctl.motion.kinematics import PandaKinematics
 from taskctl.motion.limits import scaled
 from taskctl.motion.se3 import rotx, rotz

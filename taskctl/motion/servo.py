@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.motion.kinematics import PandaKinematics
 from taskctl.motion.se3 import rotz
 

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from hw.interface import Wrench, mean_wrench
-from taskctl.config import positive
+from taskctl.core.config import positive
 from taskctl.motion.servo import CartesianServo
 
 

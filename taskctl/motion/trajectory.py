@@ -3,7 +3,7 @@
 Ruckig is used with point-to-point targets only: the pip wheel's intermediate waypoints call
 a cloud service and this product must work offline. Ruckig reports a ``Result`` instead of
 throwing: ``Working`` means running, ``Finished`` done, every error becomes a
-:class:`~taskctl.errors.MotionError`. Inputs are validated here first so the message names
+:class:`~taskctl.core.errors.MotionError`. Inputs are validated here first so the message names
 the bad value. Units: rad, rad/s, rad/s^2 in joint space; m, m/s, rad, rad/s in Cartesian.
 """
 
@@ -18,7 +18,7 @@ import ruckig
 from numpy.typing import ArrayLike, NDArray
 
 from hw.interface import JointLimits
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.motion.kinematics import PandaKinematics
 
 Vec = NDArray[np.float64]

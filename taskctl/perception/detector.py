@@ -31,8 +31,8 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from taskctl.errors import ModelError
-from taskctl.io import MAX_MANIFEST_BYTES, MAX_WEIGHTS_BYTES, load_json, read_bounded
+from taskctl.core.errors import ModelError
+from taskctl.core.io import MAX_MANIFEST_BYTES, MAX_WEIGHTS_BYTES, load_json, read_bounded
 from taskctl.perception.detection import Detection, Detector, SizedDetector  # noqa: F401  (their home before)
 
 #: ``manifest.json`` ``format`` value this code reads and writes.

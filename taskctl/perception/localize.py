@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hw.interface import CameraIntrinsics, RGBDFrame
-from taskctl.errors import TaskCtlError
+from taskctl.core.errors import TaskCtlError
 
 if TYPE_CHECKING:  # the detector module imports torch; localisation does not need it
     from taskctl.perception.detection import Detection

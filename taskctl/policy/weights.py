@@ -36,8 +36,8 @@ import torch
 from torch import nn
 
 import taskctl
-from taskctl.errors import ModelError
-from taskctl.io import (
+from taskctl.core.errors import ModelError
+from taskctl.core.io import (
     MAX_MANIFEST_BYTES,
     MAX_WEIGHTS_BYTES,
     atomic_write_bytes,
@@ -475,7 +475,7 @@ def _check_action(m: dict[str, Any], n_outputs: int, bad: Callable[[str, str, An
 
 def read_weights(wfile: Path, wspec: Mapping[str, Any]) -> bytes:
     """The weights file's bytes, once known to be a regular file of the manifest's
-    ``weights.bytes`` (when it states them) and at most :data:`~taskctl.io.MAX_WEIGHTS_BYTES`."""
+    ``weights.bytes`` (when it states them) and at most :data:`~taskctl.core.io.MAX_WEIGHTS_BYTES`."""
     declared = wspec.get("bytes")
     if declared is not None and not (isinstance(declared, int) and not isinstance(declared, bool)
                                      and 0 < declared <= MAX_WEIGHTS_BYTES):

@@ -28,8 +28,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from taskctl.errors import DatasetError
-from taskctl.io import atomic_write_bytes, atomic_write_text
+from taskctl.core.errors import DatasetError
+from taskctl.core.io import atomic_write_bytes, atomic_write_text
 
 #: Written in ``dataset.json``; a reader refuses any other value.
 FORMAT = "taskctl-yolo/1"

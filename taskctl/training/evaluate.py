@@ -12,7 +12,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from taskctl.metrics import ats, path_length
+from taskctl.core.metrics import ats, path_length
 from taskctl.policy.actions import DEFAULT_MAX_STEP, discrete_offsets
 from taskctl.training.grid import GridData
 from taskctl.training.offline_env import DEFAULT_BETA, DEFAULT_MAX_STEPS, transition

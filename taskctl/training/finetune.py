@@ -36,8 +36,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from behaviors.align import AlignParams
-from taskctl.config import build, nonnegative, positive, to_dict
-from taskctl.errors import ConfigError, ModelError
+from taskctl.core.config import build, nonnegative, positive, to_dict
+from taskctl.core.errors import ConfigError, ModelError
 from taskctl.models import MODELS_DIR, resolve
 from taskctl.motion.touch import TouchParams
 from taskctl.policy.weights import (
@@ -50,7 +50,7 @@ from taskctl.policy.weights import (
 )
 from taskctl.training.rl import policy_kwargs, sb3_model
 from taskctl.training.sim_env import SimAlignEnv, evaluate_sim, policy_actor
-from taskctl.training.trials import draw_starts
+from taskctl.trials.stage2 import draw_starts
 
 __all__ = [
     "FinetuneConfig",

@@ -53,8 +53,8 @@ from typing import Any
 
 import numpy as np
 
-from taskctl.errors import DatasetError
-from taskctl.io import atomic_open, load_json
+from taskctl.core.errors import DatasetError
+from taskctl.core.io import atomic_open, load_json
 
 #: Current version of the grid file format (2 adds the optional touch record; 1 still loads).
 GRID_FORMAT_VERSION = 2

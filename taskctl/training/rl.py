@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from taskctl.config import nonnegative, positive, to_dict
-from taskctl.errors import ConfigError
-from taskctl.io import sha256_file
+from taskctl.core.config import nonnegative, positive, to_dict
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import sha256_file
 from taskctl.policy.actions import DEFAULT_STEP_FLOOR, StepSchedule
 from taskctl.policy.networks import IMAGE_POOLS, AlignCNN
 from taskctl.policy.weights import export_policy

@@ -36,16 +36,16 @@ from tqdm import tqdm
 
 from hw import registry
 from hw.interface import RobotSystem
-from taskctl import config, keys
-from taskctl.config import nonnegative, positive
-from taskctl.errors import ConfigError, HardwareError, RunError
+from taskctl.bt.loader import load_tree
+from taskctl.core import config, keys
+from taskctl.core.config import nonnegative, positive
+from taskctl.core.errors import ConfigError, HardwareError, RunError
 from taskctl.motion.robot import MotionConfig, RobotMotion, tool_down
 from taskctl.motion.servo import CartesianServo
 from taskctl.motion.touch import Touch, TouchParams
 from taskctl.policy.observation import preprocess
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 from taskctl.training.grid import FineGrid, GridData, save_grid
-from taskctl.tree import load_tree
 
 #: The repository's configs/ folder (the teach-in tree's default home).
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

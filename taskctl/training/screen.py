@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taskctl.config import nonnegative, positive
-from taskctl.training.trials import BUDGET_S, AlignTrials, cell_seed, draw_starts
+from taskctl.core.config import nonnegative, positive
+from taskctl.trials.stage2 import BUDGET_S, AlignTrials, cell_seed, draw_starts
 
 __all__ = ["SCREEN_SEED_BASE", "ScreenParams", "SimScreen"]
 

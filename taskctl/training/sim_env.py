@@ -45,17 +45,17 @@ from py_trees.common import Status
 
 from behaviors.align import Align, AlignParams
 from hw.interface import ReturnType
-from taskctl.config import build
-from taskctl.errors import HardwareError, MotionError
+from taskctl.core.config import build
+from taskctl.core.errors import HardwareError, MotionError
 from taskctl.motion.touch import TouchParams
 from taskctl.policy.actions import DEFAULT_MAX_STEP, action_to_offset, discrete_offsets
 from taskctl.policy.observation import WRENCH_DIM, preprocess, wrench_features
-from taskctl.runner import setup_tree
+from taskctl.run.loop import setup_tree
 from taskctl.training.offline_env import DEFAULT_MAX_STEPS
-from taskctl.training.trials import AlignTrials, cell_seed, draw_start
+from taskctl.trials.stage2 import AlignTrials, cell_seed, draw_start
 
 if TYPE_CHECKING:
-    from taskctl.training.trials import AlignTrials
+    from taskctl.trials.stage2 import AlignTrials
 
 ActionMode = Literal["discrete", "continuous"]
 DEFAULT_REACH_MM = 15.0
@@ -264,7 +264,7 @@ def evaluate_sim(
 ) -> dict[str, Any]:
     """Run ``act`` (obs -> raw env action, deterministic) from each start offset (mm); summarise.
 
-    ``seed``: start ``i`` runs in the cell :func:`~taskctl.training.trials.cell_seed` gives
+    ``seed``: start ``i`` runs in the cell :func:`~taskctl.trials.stage2.cell_seed` gives
     ``(seed, i)`` (a realistic world's re-calibration, eval align's cell for that start), so two
     policies evaluated with the same seed meet the same cells; None: the env's own draws.
 

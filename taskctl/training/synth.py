@@ -47,10 +47,10 @@ from hw.capabilities import (
     missing_capability,
 )
 from hw.interface import CameraIntrinsics
-from taskctl import config
-from taskctl.config import nonnegative, positive
-from taskctl.errors import ConfigError, RunError
-from taskctl.io import atomic_write_bytes
+from taskctl.core import config
+from taskctl.core.config import nonnegative, positive
+from taskctl.core.errors import ConfigError, RunError
+from taskctl.core.io import atomic_write_bytes
 from taskctl.motion.robot import MotionConfig, tool_down
 from taskctl.motion.se3 import rotz
 from taskctl.training.dataset import Box, box_from_mask, write_dataset_info, write_sample

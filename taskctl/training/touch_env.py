@@ -44,8 +44,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from taskctl.errors import DatasetError
-from taskctl.metrics import ats
+from taskctl.core.errors import DatasetError
+from taskctl.core.metrics import ats
 from taskctl.policy.actions import (
     DEFAULT_MAX_STEP,
     DEFAULT_STEP_FLOOR,

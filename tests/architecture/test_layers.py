@@ -18,14 +18,13 @@ PACKAGES = ("taskctl", "behaviors", "hw")
 
 #: Lowest first; a module belongs to the longest prefix that names it.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("core", ("taskctl", "taskctl.errors", "taskctl.config", "taskctl.keys", "taskctl.io", "taskctl.timing",
-              "taskctl.models", "taskctl.metrics")),
+    ("core", ("taskctl", "taskctl.core", "taskctl.models")),
     ("hw", ("hw",)),
-    ("runtime", ("taskctl.motion", "taskctl.perception", "taskctl.policy", "taskctl.clock")),
+    ("runtime", ("taskctl.motion", "taskctl.perception", "taskctl.policy")),
     ("behaviors", ("behaviors",)),
-    ("assembly", ("taskctl.tree", "taskctl.display", "taskctl.runner", "taskctl.treelog",
-                  "taskctl.safety", "taskctl.faults", "taskctl.assembly", "taskctl.view",
-                  "taskctl.channels", "taskctl.provenance", "taskctl.grammar")),
+    ("tree", ("taskctl.bt", "taskctl.ticklog")),
+    ("run", ("taskctl.run",)),
+    ("trials", ("taskctl.trials",)),
     ("training", ("taskctl.training",)),
     ("evaluation", ("taskctl.evaluation",)),
     ("commands", ("taskctl.commands", "taskctl.cli")),
@@ -150,7 +149,7 @@ def test_driver_stacks_stay_in_their_backend(module: str) -> None:
 def test_the_walker_sees_an_upward_import(tmp_path: Path) -> None:
     """The check itself can fail: a runtime module importing the runner is caught."""
     f = tmp_path / "bad.py"
-    f.write_text("def f():\n    from taskctl.runner import run_tree\n")
+    f.write_text("def f():\n    from taskctl.run.loop import run_tree\n")
     found = imports("taskctl.motion.bad", f)
-    assert found == [("taskctl.runner", 2, True)]
-    assert layer_of("taskctl.runner") > layer_of("taskctl.motion.bad")
+    assert found == [("taskctl.run.loop", 2, True)]
+    assert layer_of("taskctl.run.loop") > layer_of("taskctl.motion.bad")

@@ -30,9 +30,9 @@ from behaviors.mesh import LowerParams, LowerTo, RotateParams, RotateToMesh
 from behaviors.move import Return, ReturnParams
 from hw import registry
 from hw.pybullet import PybulletSystem
-from taskctl import keys
+from taskctl.core import keys
 from taskctl.motion.robot import RobotMotion
-from taskctl.runner import RunResult, run_tree
+from taskctl.run.loop import RunResult, run_tree
 
 BACKEND = {"type": "pybullet", "scene": {"tray": {"gear_yaw_deg": 3}}}
 #: m, world x/y/z: the peg estimate the approach gets, off the true peg top, so that the

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from taskctl.training.trials import AlignTrials
+from taskctl.trials.stage2 import AlignTrials
 from tests.behaviors.cell import Cell
 
 

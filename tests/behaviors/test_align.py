@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taskctl import config as cfg
+from taskctl.core import config as cfg
 from taskctl.policy.weights import export_policy, load_policy
 from taskctl.training.grid import load_grid
 from taskctl.training.rl import TrainConfig, build_model
-from taskctl.training.trials import AlignTrials
+from taskctl.trials.stage2 import AlignTrials
 from tests.behaviors.test_align_fallback import ScriptedPolicy, run
 
 

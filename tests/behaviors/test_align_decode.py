@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from behaviors.align import Align, AlignParams
-from taskctl.config import build
-from taskctl.errors import ConfigError
+from taskctl.core.config import build
+from taskctl.core.errors import ConfigError
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
-from taskctl.runner import run_tree
-from taskctl.training.trials import AlignTrials
+from taskctl.run.loop import run_tree
+from taskctl.trials.stage2 import AlignTrials
 
 MM = 1e-3
 PPO_TOUCH = "models/policies/ppo_touch"

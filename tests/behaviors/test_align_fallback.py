@@ -13,8 +13,8 @@ import numpy as np
 import py_trees
 import pytest
 
-from taskctl import keys
-from taskctl.training.trials import AlignTrials, slid_off
+from taskctl.core import keys
+from taskctl.trials.stage2 import AlignTrials, slid_off
 
 
 class ScriptedPolicy:

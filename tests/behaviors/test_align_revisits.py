@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from behaviors.align import Align, AlignParams
-from taskctl.errors import ConfigError, ModelError
+from taskctl.core.errors import ConfigError, ModelError
 from taskctl.policy.weights import load_policy
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 from taskctl.training.grid import save_grid
 from taskctl.training.rl import TrainConfig, train
-from taskctl.training.trials import AlignTrials
+from taskctl.trials.stage2 import AlignTrials
 from tests.training.test_touch import touch_grid
 
 MM = 1e-3

@@ -17,13 +17,13 @@ from py_trees.common import ParallelPolicy, Status
 
 from behaviors.align import Align, AlignParams
 from hw.interface import Wrench
-from taskctl.errors import ModelError
+from taskctl.core.errors import ModelError
 from taskctl.motion.touch import Touch, TouchParams
 from taskctl.policy.weights import load_policy
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 from taskctl.training.grid import save_grid
 from taskctl.training.rl import TrainConfig, train
-from taskctl.training.trials import AlignTrials
+from taskctl.trials.stage2 import AlignTrials
 from tests.training.test_touch import touch_grid
 
 

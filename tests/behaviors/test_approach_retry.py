@@ -10,9 +10,9 @@ import pytest
 from py_trees.common import ParallelPolicy, Status
 
 from behaviors.approach import ApproachParams, ApproachUntilForce
-from taskctl import keys
-from taskctl.runner import run_tree
-from taskctl.training.trials import AlignTrials
+from taskctl.core import keys
+from taskctl.run.loop import run_tree
+from taskctl.trials.stage2 import AlignTrials
 
 
 class _Recorder(py_trees.behaviour.Behaviour):

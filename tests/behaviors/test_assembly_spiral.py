@@ -19,9 +19,9 @@ from behaviors.mesh import LowerParams, LowerTo, RotateParams, RotateToMesh
 from behaviors.move import Retreat, RetreatParams, Return, ReturnParams
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.truth import CellTruth
-from taskctl import keys
+from taskctl.core import keys
 from taskctl.motion.robot import RobotMotion
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 
 #: The perception error injected into the peg estimate (m, world x/y).
 ESTIMATE_ERROR = (1.0e-3, -0.5e-3)

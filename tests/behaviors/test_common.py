@@ -18,7 +18,7 @@ from behaviors.common import (
     WaitParams,
 )
 from behaviors.registry import REGISTRY, register
-from taskctl import keys
+from taskctl.core import keys
 from tests.backend import active_system
 
 R, S, F = Status.RUNNING, Status.SUCCESS, Status.FAILURE

@@ -9,7 +9,7 @@ import py_trees
 
 from behaviors.detect import Detect, DetectParams
 from behaviors.move import Return, ReturnParams
-from taskctl import keys
+from taskctl.core import keys
 from tests.behaviors.cell import Cell
 
 Blackboard = py_trees.blackboard.Blackboard

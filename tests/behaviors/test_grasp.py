@@ -7,7 +7,7 @@ import numpy as np
 import py_trees
 
 from behaviors.grasp import Grasp, GraspParams
-from taskctl import keys
+from taskctl.core import keys
 from tests.behaviors.cell import Cell
 
 Blackboard = py_trees.blackboard.Blackboard

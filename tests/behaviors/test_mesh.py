@@ -13,7 +13,7 @@ import py_trees
 import pytest
 
 from behaviors.mesh import LowerParams, LowerTo, RotateParams, RotateToMesh
-from taskctl import keys
+from taskctl.core import keys
 from tests.behaviors.cell import Cell, tool_yaw
 
 Blackboard = py_trees.blackboard.Blackboard

@@ -11,8 +11,8 @@ from py_trees.common import ParallelPolicy, Status
 
 from behaviors.grasp import Release, ReleaseParams
 from behaviors.move import Retreat, RetreatParams, Return, ReturnParams
-from taskctl import keys
-from taskctl.errors import MotionError
+from taskctl.core import keys
+from taskctl.core.errors import MotionError
 from tests.behaviors.cell import Cell, tool_yaw
 
 Blackboard = py_trees.blackboard.Blackboard

@@ -147,8 +147,8 @@ def test_every_help_example_runs(make_run: tuple[int, str], workdir: Path) -> No
 
 
 def test_every_override_example_in_help_and_errors_is_valid() -> None:
-    from taskctl.assembly import load_run_config
-    from taskctl.tree import load_tree
+    from taskctl.bt.loader import load_tree
+    from taskctl.run.assembly import load_run_config
 
     sub = next(a for a in build_parser()._actions if a.choices)  # noqa: SLF001
     helps = [a.help or "" for name in ("run", "tree") for a in sub.choices[name]._actions]  # type: ignore[index]
@@ -182,7 +182,7 @@ def test_every_set_example_of_the_other_commands_loads() -> None:
     """The `e.g. --set k=v` examples of sample, train, synth, finetune and eval align, applied to
     the config they name (and 1e-4, which YAML 1.1 reads as a string, is the number)."""
     from behaviors.align import AlignParams
-    from taskctl import config
+    from taskctl.core import config
     from taskctl.evaluation.align import node_overrides
     from taskctl.training.finetune import FinetuneConfig
     from taskctl.training.rl import TrainConfig

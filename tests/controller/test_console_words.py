@@ -10,9 +10,9 @@ import py_trees
 import pytest
 
 from hw.kinematic import KinematicSystem
-from taskctl.display import Console
-from taskctl.runner import run_tree
-from taskctl.tree import load_tree
+from taskctl.bt.display import Console
+from taskctl.bt.loader import load_tree
+from taskctl.run.loop import run_tree
 
 
 @pytest.fixture(autouse=True)
@@ -53,9 +53,9 @@ def test_changes_leaf_first_guards_neutral_and_retry_words(tmp_path: Path) -> No
 
 
 def test_follow_counts_down_and_fits_the_terminal(tmp_path: Path) -> None:
-    from taskctl.treelog import TickLog
-    from taskctl.view.follow import fit, frame_text
-    from taskctl.view.log import load_log
+    from taskctl.ticklog.view.follow import fit, frame_text
+    from taskctl.ticklog.view.reader import load_log
+    from taskctl.ticklog.writer import TickLog
 
     p = tmp_path / "t.yaml"
     p.write_text("tree: {sequence: Task, children: [{timeout: {seconds: 8}, name: Budget, "

@@ -15,7 +15,7 @@ import pytest
 from taskctl.cli import main
 from tests.paths import CONFIGS
 
-BAND = (0x2E, 0x9E, 0x44)  # the card's band on SUCCESS (taskctl.view.html.COLOURS["SUCCESS"])
+BAND = (0x2E, 0x9E, 0x44)  # the card's band on SUCCESS (taskctl.ticklog.view.html.COLOURS["SUCCESS"])
 
 
 @pytest.fixture(scope="module")

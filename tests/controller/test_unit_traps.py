@@ -10,11 +10,11 @@ import py_trees
 import pytest
 
 from behaviors.registry import load_all
-from taskctl import config
 from taskctl.cli import main
-from taskctl.faults import FaultsConfig
+from taskctl.core import config
 from taskctl.motion.robot import MotionConfig
-from taskctl.safety import SafetyConfig
+from taskctl.run.injection import FaultsConfig
+from taskctl.run.safety import SafetyConfig
 from tests.paths import CONFIGS
 
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from taskctl.bt.loader import load_tree
 from taskctl.evaluation.headline import BEGIN, END, table
-from taskctl.tree import load_tree
 from tests.paths import ROOT
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from taskctl.errors import ConfigError, RunError
+from taskctl.core.errors import ConfigError, RunError
+from taskctl.core.metrics import wilson_interval
 from taskctl.evaluation.paper import PaperArgs, run_paper, trial_seed
 from taskctl.evaluation.paper.aggregate import aggregate
 from taskctl.evaluation.paper.executors import _execute_pool
@@ -29,7 +30,6 @@ from taskctl.evaluation.paper.report import discussion, report_markdown
 from taskctl.evaluation.paper.summary import summary_markdown, write_summary
 from taskctl.evaluation.paper.tasks import kept_parent, policy_id, row_label, tensors_digest
 from taskctl.evaluation.perturbations import LIGHTS, parse_perturbation
-from taskctl.metrics import wilson_interval
 from taskctl.models import resolve
 from tests.evaluation.dying_task import die
 
@@ -387,7 +387,7 @@ def test_eval_align_gives_eval_papers_trials_record_for_record(serial_run: Path)
     """One cell per (seed, start, method, settings): eval align's policy-only run of the same
     starts repeats eval paper's policy-only row, and every cell is held out (a seed of its own)."""
     from taskctl.evaluation.align import eval_align_sim
-    from taskctl.training.trials import cell_seed
+    from taskctl.trials.stage2 import cell_seed
 
     res = eval_align_sim("ppo", SMALL.starts, SMALL.seed, progress=False, world="ideal", policy_only=True,
                          budget_s=SMALL.budget_s)
@@ -484,7 +484,7 @@ def test_the_feeling_dqn_manifest_names_the_schedule_it_was_chosen_through() -> 
     scored it through (configs/train/dqn_touch.yaml)."""
     from pathlib import Path
 
-    from taskctl import config as cfg
+    from taskctl.core import config as cfg
     from taskctl.policy.weights import read_manifest
     from taskctl.training.rl import TrainConfig
 

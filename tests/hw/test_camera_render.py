@@ -21,7 +21,7 @@ from hw import registry
 from hw.interface import RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.sensors import CameraConfig
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 from taskctl.motion.robot import RobotMotion, tool_down
 from tests.hw.test_sensors import looking_down
 

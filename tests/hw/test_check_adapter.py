@@ -12,7 +12,7 @@ from hw.check import AdapterCheckError, check_adapter
 from hw.interface import JointState, ReturnType, RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.sensors import CameraConfig
-from taskctl.errors import HardwareError
+from taskctl.core.errors import HardwareError
 from tests.backend import OneJointArm, SyntheticCamera, TinySystem
 
 #: Every check a conforming adapter passes (check_adapter's names, in its order).

@@ -24,7 +24,7 @@ from hw import registry, robots  # noqa: E402
 from hw.check import check_adapter  # noqa: E402
 from hw.franka.simserver import GRIPPER_PORT, LOOPBACK, ROBOT_PORT  # noqa: E402
 from hw.interface import State  # noqa: E402
-from taskctl.errors import ConfigError  # noqa: E402
+from taskctl.core.errors import ConfigError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM = {"type": "franka", "robot": "fr3", "realtime": "ignore", "ft": "mujoco", "camera": {"source": "mujoco"},
@@ -112,7 +112,7 @@ def test_a_crash_mid_run_leaves_no_server_and_binds_loopback_only() -> None:
 def test_a_lost_robot_is_a_safety_stop_not_a_traceback() -> None:
     """The robot stops answering mid-motion (the server's loop ends): step() raises SafetyError, which the
     runner turns into a safety stop; the halt that follows (hold, step) then works without the robot."""
-    from taskctl.errors import SafetyError
+    from taskctl.core.errors import SafetyError
 
     system = registry.create({**SIM, "clock_timeout": 1.0}, "test")
     system.configure()

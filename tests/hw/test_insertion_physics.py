@@ -15,7 +15,7 @@ import pytest
 
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.scene import PartsConfig, SceneConfig
-from taskctl import keys
+from taskctl.core import keys
 from taskctl.evaluation.bench_capture import capture_trial
 from taskctl.evaluation.bench_insertion import PENETRATION_MAX_MM, geometric_clearance
 from taskctl.evaluation.insertion_trials import (

@@ -16,7 +16,7 @@ import pytest
 
 from hw.interface import ReturnType, RobotSystem, State, Wrench
 from hw.pybullet import BackendConfig, PybulletSystem
-from taskctl.errors import LifecycleError
+from taskctl.core.errors import LifecycleError
 from tests.backend import MapWrench, TinySystem
 
 BACKENDS: dict[str, Callable[[], RobotSystem]] = {

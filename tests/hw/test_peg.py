@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hw.pybullet import peg
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 
 R, H, C = 4.85e-3, 16e-3, 0.5e-3
 

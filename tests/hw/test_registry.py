@@ -11,7 +11,7 @@ import pytest
 from hw import registry
 from hw.interface import RobotSystem, State
 from hw.pybullet import PybulletSystem
-from taskctl.errors import ConfigError, TaskCtlError
+from taskctl.core.errors import ConfigError, TaskCtlError
 from tests.backend import TinySystem
 
 

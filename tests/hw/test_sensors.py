@@ -19,7 +19,7 @@ from hw.interface import ReturnType, RGBDFrame, Wrench
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.scene import SceneConfig
 from taskctl.motion.robot import RobotMotion, tool_down
-from taskctl.runner import run_tree
+from taskctl.run.loop import run_tree
 from tests.backend import MapWrench
 
 G = 9.81

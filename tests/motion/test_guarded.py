@@ -8,7 +8,7 @@ import pytest
 from hw.interface import Wrench
 from hw.panda import Q_READY
 from hw.panda import limits as panda_limits
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.motion import (
     CartesianLine,
     GuardedMove,

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from hw.panda import Q_READY
 from hw.panda import limits as panda_limits
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.evaluation.bench_motion import gripper_down_targets, pybullet_hand_poses
 from taskctl.motion import PandaKinematics
 from taskctl.motion.se3 import make_pose, rotation_angle

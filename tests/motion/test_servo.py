@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.motion import PandaKinematics
 from taskctl.motion.se3 import rotz
 from taskctl.motion.servo import CartesianServo, ServoLimits

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from hw.panda import Q_READY
 from hw.panda import limits as panda_limits
-from taskctl.errors import MotionError
+from taskctl.core.errors import MotionError
 from taskctl.motion import (
     CartesianLine,
     JointTrajectory,

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from taskctl.errors import ModelError
-from taskctl.io import sha256_file
+from taskctl.core.errors import ModelError
+from taskctl.core.io import sha256_file
 from taskctl.perception.detector import (
     ArchSpec,
     Detection,

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taskctl import config as cfg
 from taskctl.cli import main
+from taskctl.core import config as cfg
 from taskctl.policy.weights import load_policy
 from taskctl.training.grid import GridData
 from taskctl.training.rl import TrainConfig

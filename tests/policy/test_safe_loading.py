@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from taskctl.errors import ModelError
+from taskctl.core.errors import ModelError
 from taskctl.perception.detector import YoloDetector
 from taskctl.policy.weights import load_policy
 from tests.paths import ROOT

@@ -12,7 +12,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load
 
-from taskctl.io import safetensors_bytes
+from taskctl.core.io import safetensors_bytes
 from taskctl.policy.weights import export_policy, load_policy
 from tests.conftest import all_images
 
@@ -37,7 +37,7 @@ def test_same_tensors_same_bytes_and_the_library_reads_them(tmp_path: Path) -> N
 
 
 def test_two_exports_of_one_model_are_byte_identical(small_grid, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    from taskctl import config as cfg
+    from taskctl.core import config as cfg
     from taskctl.training.rl import TrainConfig, build_model
 
     torch.set_num_threads(1)

@@ -83,7 +83,7 @@ def judge(case: Case, folder: Path, code: int | None, err: str, unwritten: list[
 
 @contextlib.contextmanager
 def holding_lock(path: Path) -> Iterator[None]:
-    """Another taskctl process writing ``path``: its output lock, taken the way taskctl.io takes it."""
+    """Another taskctl process writing ``path``: its output lock, taken the way taskctl.core.io takes it."""
     lock = path.with_name(f".{path.name}.lock")
     fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
     fcntl.flock(fd, fcntl.LOCK_EX)

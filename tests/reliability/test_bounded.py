@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from taskctl import io as tio
-from taskctl.errors import ConfigError, DatasetError
+from taskctl.core import io as tio
+from taskctl.core.errors import ConfigError, DatasetError
+from taskctl.ticklog.view.follow import follow
 from taskctl.training import grid
-from taskctl.view.follow import follow
 from tests.reliability.cases import grid_npz
 
 

@@ -11,9 +11,9 @@ from pathlib import Path
 import py_trees
 import pytest
 
+from taskctl.bt.display import to_dot
 from taskctl.cli import main
-from taskctl.display import to_dot
-from taskctl.errors import colour_ok, shown
+from taskctl.core.errors import colour_ok, shown
 from tests.reliability.cases import kin
 
 RAW = ("\x1b", "\r", "\x00", "\x9b", "\x07")

@@ -12,9 +12,9 @@ import pytest
 from hw.capabilities import ForceReflex, ReflexReading
 from hw.kinematic import KinematicSystem
 from taskctl.cli import main
-from taskctl.errors import SafetyError
+from taskctl.core.errors import SafetyError
 from taskctl.motion.robot import RobotMotion
-from taskctl.safety import SafetyConfig, SafetyMonitor
+from taskctl.run.safety import SafetyConfig, SafetyMonitor
 from tests.paths import CONFIGS
 
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from taskctl import io as tio
 from taskctl.cli import main
-from taskctl.errors import ConfigError
+from taskctl.core import io as tio
+from taskctl.core.errors import ConfigError
 from tests.reliability.cases import kin
 
 SECRET = "precious: do not touch\n"

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from hw.kinematic.system import KinematicSystem
-from taskctl import signals
 from taskctl.cli import main
+from taskctl.run import signals
 from tests.reliability.harness import SIGNALS, finish_signal, slow_run, start_signal
 
 

@@ -16,12 +16,12 @@ import yaml
 
 from hw.interface import JointState
 from hw.kinematic import KinematicSystem
-from taskctl import config
-from taskctl.errors import ConfigError, SafetyError
+from taskctl.core import config
+from taskctl.core.errors import ConfigError, SafetyError
+from taskctl.core.io import atomic_write_text, write_json
 from taskctl.evaluation.paper.log import append_record, open_log, problem, run_id
-from taskctl.io import atomic_write_text, write_json
 from taskctl.motion.robot import RobotMotion
-from taskctl.safety import SafetyConfig, SafetyMonitor
+from taskctl.run.safety import SafetyConfig, SafetyMonitor
 
 # -- 7. safety ------------------------------------------------------------------------------------
 
@@ -151,7 +151,7 @@ def test_a_record_reads_back_as_it_was_stamped() -> None:
 
 
 def test_a_fault_trigger_is_checked_when_the_config_is_loaded(tmp_path: Path) -> None:
-    from taskctl.assembly import load_run_config
+    from taskctl.run.assembly import load_run_config
     from tests.reliability.cases import kin
 
     cfg = kin(tmp_path, "faults: {wrench: {at: Nowhere}}\n")[1]

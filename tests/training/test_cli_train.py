@@ -53,7 +53,7 @@ def test_train_errors_are_one_line(
 
 
 def test_trainer_table_and_shipped_configs() -> None:
-    from taskctl import config as cfg
+    from taskctl.core import config as cfg
     from taskctl.training.rl import TrainConfig
 
     assert set(TRAINERS) >= {"ppo", "dqn"}
@@ -75,8 +75,8 @@ def test_a_shipped_feeling_policy_is_its_configs_run(name: str) -> None:
     where the run wrote it), its weights' checksum holds, and it loads as a feeling policy."""
     import json
 
-    from taskctl import config as cfg
-    from taskctl.io import sha256_file
+    from taskctl.core import config as cfg
+    from taskctl.core.io import sha256_file
     from taskctl.policy.weights import load_policy
     from taskctl.training.rl import TrainConfig
 
@@ -103,7 +103,7 @@ def test_every_touch_record_a_shipped_config_trains_on_has_a_make_recipe() -> No
     import shutil
     import subprocess
 
-    from taskctl import config as cfg
+    from taskctl.core import config as cfg
     from taskctl.training.rl import TrainConfig
 
     if shutil.which("make") is None:

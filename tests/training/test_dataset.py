@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from taskctl.errors import DatasetError
+from taskctl.core.errors import DatasetError
 from taskctl.training.dataset import (
     box_from_mask,
     load_dataset,

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taskctl.errors import DatasetError
+from taskctl.core.errors import DatasetError
 from taskctl.training.grid import GridData, load_grid, make_synthetic_grid, save_grid
 
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from safetensors.torch import load_file
 
-from taskctl import config as cfg
-from taskctl.errors import ModelError
+from taskctl.core import config as cfg
+from taskctl.core.errors import ModelError
 from taskctl.policy.networks import AlignCNN, CnnTrunk, count_parameters
 from taskctl.policy.weights import export_policy, load_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from taskctl import cli
-from taskctl import config as cfg
+from taskctl.core import config as cfg
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
 from taskctl.training.rl import TrainConfig, train

@@ -78,7 +78,7 @@ def test_a_seeded_evaluation_meets_the_same_cells_and_the_episode_gets_its_own_b
     (the fine-tune's parent and its child meet the same cells); a training env sharing the cell
     redraws its episode's own calibration after such an evaluation."""
     from taskctl.training.sim_env import evaluate_sim
-    from taskctl.training.trials import cell_seed
+    from taskctl.trials.stage2 import cell_seed
 
     cells = env.trials.imperfect
     assert cells is not None and env.trials.world == "realistic"

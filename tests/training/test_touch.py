@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taskctl.errors import DatasetError, ModelError
+from taskctl.core.errors import DatasetError, ModelError
 from taskctl.policy.actions import FINE_OFFSETS, discrete_offsets
 from taskctl.policy.observation import wrench_features
 from taskctl.training.grid import FineGrid, GridData, load_grid, make_synthetic_grid, save_grid
@@ -215,7 +215,7 @@ def test_the_env_replays_one_of_several_cells_records_per_episode() -> None:
 
 
 def test_train_config_takes_more_cells_and_a_held_out_cell(tmp_path: Path) -> None:
-    from taskctl import config
+    from taskctl.core import config
     from taskctl.training.rl import TrainConfig
 
     (tmp_path / "t.yaml").write_text("algo: ppo\nout: o\ngrid: a.npz\nmore_grids: [b.npz, c.npz]\neval_grid: d.npz\n"
@@ -278,7 +278,7 @@ def test_evaluate_touch_with_the_step_schedule_scores_the_policy_as_align_moves_
     assert plain["success_rate"] == 0.0 and plain["n_timeout"] == 2
     deployed = evaluate_touch(Overshoot(), g, starts=starts, max_steps=10, step_decay=0.5, step_min_gain=0.3)
     assert deployed["success_rate"] == 1.0 and deployed["mean_steps"] == 2.0
-    from taskctl import config
+    from taskctl.core import config
     from taskctl.training.rl import TrainConfig
 
     repo = Path(__file__).resolve().parents[2]

@@ -8,11 +8,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hw.interface import (Arm, ForceTorqueSensor, Gripper, JointState, ReturnType, RGBDCamera, RGBDFrame,
-                          RobotSystem, Wrench)
+from hw.interface import (
+    Arm,
+    ForceTorqueSensor,
+    Gripper,
+    JointState,
+    ReturnType,
+    RGBDCamera,
+    RGBDFrame,
+    RobotSystem,
+    Wrench,
+)
 from hw.kinematic import CellConfig, KinematicConfig, KinematicSystem
-from taskctl import config
-from taskctl.config import positive
+from taskctl.core import config
+from taskctl.core.config import positive
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -3,7 +3,7 @@
 What runs (all in the pybullet cell, the paper's "real world"; ``--world realistic``, the
 default, or ``ideal``):
 
-- Stage 2 from the SAME ``--starts`` random start offsets (:func:`taskctl.training.trials.draw_starts`)
+- Stage 2 from the SAME ``--starts`` random start offsets (:func:`taskctl.trials.stage2.draw_starts`)
   for each row: the spiral search and, for each policy (offline DQN / PPO, ``models/policies/dqn|ppo``,
   and the sim fine-tunes ``dqn_finetuned|ppo_finetuned``), a policy-only row (its offsets alone,
   ``AlignParams.local_search`` false: the paper's system) beside the assisted one (Align's local
@@ -12,7 +12,7 @@ default, or ``ideal``):
   Each trial is :meth:`AlignTrials.trial`: the grasped cell's snapshot restored, the cell
   re-calibrated from the trial seed, ApproachUntilForce from the start offset, then Align within
   the budget (50 s, the paper's); a trial whose gear slid off the peg top ends at once
-  (:func:`~taskctl.training.trials.slid_off`). ``--set Align.KEY=VALUE`` changes Align's
+  (:func:`~taskctl.trials.stage2.slid_off`). ``--set Align.KEY=VALUE`` changes Align's
   parameters everywhere.
 - The whole pipeline (``run_assembly`` on ``configs/gear_assembly.yaml``) over
   ``--pipeline-seeds`` seeds: success, sim time per stage (stage 1 = Return + Detect +

@@ -15,7 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import MAX_MANIFEST_BYTES, load_json, read_bounded
+from taskctl.core.metrics import ats, time_stats, wilson_interval
 from taskctl.evaluation.align import summarise
 from taskctl.evaluation.paper.log import RecordKey
 from taskctl.evaluation.paper.published import PAPER, STAGE1, STAGE2, TRAJ_STARTS
@@ -29,8 +31,6 @@ from taskctl.evaluation.paper.tasks import (
     row_method,
 )
 from taskctl.evaluation.perturbations import PERTURBATIONS, parse_perturbation
-from taskctl.io import MAX_MANIFEST_BYTES, load_json, read_bounded
-from taskctl.metrics import ats, time_stats, wilson_interval
 from taskctl.models import resolve
 
 #: The measured-path phase of Align's local search (behaviors._align_phases.Phase.LOCAL_SPIRAL's value).

@@ -16,12 +16,12 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
-from taskctl.assembly import load_run_config, run_assembly
-from taskctl.errors import ConfigError, RunError
+from taskctl.core.errors import ConfigError, RunError
 from taskctl.evaluation.paper.published import STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import METHODS, row_method
 from taskctl.evaluation.perturbations import Perturbation, for_trial, parse_perturbation
-from taskctl.training.trials import CellTrials, slid_off
+from taskctl.run.assembly import load_run_config, run_assembly
+from taskctl.trials.stage2 import CellTrials, slid_off
 
 #: Blackboard keys a trial reads or writes: cleared before each trial so none leaks from the last.
 _TRIAL_KEYS = ("ALIGN_PATH", "ALIGN_TIME", "ALIGN_STEPS", "CONTACT_HEIGHT", "PEG_TOP_Z")

@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from taskctl.core.io import atomic_write_bytes
 from taskctl.evaluation.paper.log import RecordKey
 from taskctl.evaluation.paper.published import PAPER, STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import row_label, row_method
-from taskctl.io import atomic_write_bytes
-from taskctl.training.trials import GRID_X_MM, GRID_Y_MM
+from taskctl.trials.stage2 import GRID_X_MM, GRID_Y_MM
 
 COLOURS = {"spiral": "tab:gray", "dqn": "tab:orange", "ppo": "tab:blue", "dqn_finetuned": "tab:red",
            "ppo_finetuned": "tab:green", "dqn_touch": "tab:brown", "ppo_touch": "tab:purple"}

@@ -21,8 +21,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
-from taskctl.errors import ConfigError
-from taskctl.io import atomic_write_text, json_text
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import atomic_write_text, json_text
 
 #: (kind, method, perturbation key, index): what identifies a run in the log.
 RecordKey = tuple[str, str, str, int]

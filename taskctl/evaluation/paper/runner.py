@@ -9,8 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from behaviors.align import AlignParams
-from taskctl import config
-from taskctl.errors import ConfigError
+from taskctl.core import config
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import atomic_write_text, open_append, write_json
 from taskctl.evaluation.paper.aggregate import aggregate
 from taskctl.evaluation.paper.executors import execute
 from taskctl.evaluation.paper.figures import write_figures
@@ -25,7 +26,6 @@ from taskctl.evaluation.paper.tasks import (
     row_method,
 )
 from taskctl.evaluation.perturbations import parse_perturbation
-from taskctl.io import atomic_write_text, open_append, write_json
 
 
 def check(args: PaperArgs, workers: int, backend: str) -> None:

@@ -13,7 +13,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import atomic_write_text
 from taskctl.evaluation.paper.published import PAPER
 from taskctl.evaluation.paper.report import (
     attribution_cells,
@@ -31,7 +32,6 @@ from taskctl.evaluation.paper.tasks import (
     policy_id,
     row_method,
 )
-from taskctl.io import atomic_write_text
 
 #: The two worlds in words (the magnitudes and their sources: hw/pybullet/world.py).
 WORLDS = ("**realistic** (the default): each trial a re-calibrated cell, drawn from its seed: hand-eye calibration "

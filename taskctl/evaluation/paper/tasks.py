@@ -19,15 +19,15 @@ import numpy as np
 from safetensors import safe_open
 
 from behaviors.align import Align
-from taskctl.assembly import load_run_config
-from taskctl.errors import ConfigError
+from taskctl.bt.loader import load_tree
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import MAX_WEIGHTS_BYTES, open_regular
 from taskctl.evaluation import methods
 from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
-from taskctl.io import MAX_WEIGHTS_BYTES, open_regular
 from taskctl.models import resolve
-from taskctl.training.trials import cell_seed, draw_starts
-from taskctl.tree import load_tree
+from taskctl.run.assembly import load_run_config
+from taskctl.trials.stage2 import cell_seed, draw_starts
 
 
 def _methods() -> dict[str, tuple[str, str | None]]:
@@ -92,7 +92,7 @@ def row_label(row: str) -> str:
 
 def trial_seed(seed: int, index: int, perturb: str = "") -> int:
     """The seed of trial ``index``'s held-out cell (shared by all rows: common random numbers):
-    eval align's :func:`~taskctl.training.trials.cell_seed`, so both give the same trial."""
+    eval align's :func:`~taskctl.trials.stage2.cell_seed`, so both give the same trial."""
     return cell_seed(seed, index, perturb)
 
 

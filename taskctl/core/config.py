@@ -1,0 +1,718 @@
+"""Typed, strict configuration loading.
+
+Schemas are frozen, keyword-only dataclasses whose float fields are in SI units (m, s, N,
+rad). YAML may state a length in millimetres or an angle in degrees by suffixing the key:
+``clearance_mm: 0.15`` fills the field ``clearance`` with 1.5e-4 m, ``yaw_deg: 90`` fills
+``yaw`` with pi/2 rad. The conversion happens here, once, on load.
+
+:func:`build` rejects unknown keys, wrong types, NaN/inf and (for fields marked
+``positive``/``nonnegative``) out-of-range values with a :class:`ConfigError` naming the
+file and the dotted key. Command-line overrides (``--set a.b=1``) are applied to the raw
+mapping before it is built.
+
+Reading is bounded: a file larger than :data:`MAX_FILE_BYTES`, YAML aliases that expand to
+more than :data:`MAX_VALUES` values (a few hundred bytes of nested aliases otherwise grow
+without bound), a recursive alias, a duplicate key, or an integer outside
++-:data:`MAX_INT` is a ConfigError. The C YAML parser is used where PyYAML has it.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import dataclasses
+import difflib
+import inspect
+import io
+import math
+import re
+import tokenize
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin
+
+import yaml
+
+from taskctl.core.errors import ConfigError
+from taskctl.core.io import open_regular
+
+T = TypeVar("T")
+
+#: Bytes a config, task or scene file may have (the shipped ones have a few kB).
+MAX_FILE_BYTES = 1 << 20
+#: Values (scalars, lists, mappings) a file may hold once its aliases are expanded.
+MAX_VALUES = 100_000
+#: Largest magnitude of an integer setting (seeds, counts, steps fit with room to spare).
+#: a float in scientific notation without a dot (``1e-4``), which YAML 1.1 leaves a string
+_YAML11_FLOAT = re.compile(r"[-+]?\d+[eE][-+]?\d+")
+MAX_INT = 2**31 - 1
+
+_BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _StrictLoader(_BaseLoader):  # type: ignore[misc,valid-type]
+    """The safe loader (C where available) that refuses duplicate keys in a mapping."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node)
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r}; give each key once", key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def _expanded_size(data: Any) -> int:
+    """Values in ``data`` counted as if every alias were copied out; raises ValueError on a cycle
+    or past :data:`MAX_VALUES`. Linear in the distinct objects (sizes are memoised by id)."""
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(data, False)]
+    while stack:
+        obj, done = stack.pop()
+        if not isinstance(obj, dict | list | tuple | set):
+            continue
+        key = id(obj)
+        children = [*obj.keys(), *obj.values()] if isinstance(obj, dict) else list(obj)
+        if done:
+            on_path.discard(key)
+            size[key] = 1 + sum(size.get(id(c), 1) for c in children)
+            if size[key] > MAX_VALUES:
+                raise ValueError(f"expands to more than {MAX_VALUES} values (YAML aliases); write the values out")
+            continue
+        if key in size:
+            continue
+        if key in on_path:
+            raise ValueError("a recursive alias (a value that contains itself)")
+        on_path.add(key)
+        stack.append((obj, True))
+        stack.extend((c, False) for c in children if isinstance(c, dict | list | tuple | set) and id(c) not in size)
+    return size.get(id(data), 1)
+
+
+def parse_yaml(text: str) -> Any:
+    """YAML text to data with the bounds of the module doc; raises yaml.YAMLError or ValueError."""
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    _expanded_size(data)
+    return data
+
+#: Key suffixes converted once on load: suffix -> factor to SI.
+UNIT_SUFFIXES: dict[str, float] = {"_mm": 1e-3, "_deg": math.pi / 180.0, "_ms": 1e-3}
+
+
+def did_you_mean(word: str, candidates: Any) -> str:
+    """``"; did you mean 'X'?"`` for the closest of ``candidates`` (case-insensitive), or ``""``."""
+    names = {str(c).lower(): str(c) for c in candidates}
+    best = difflib.get_close_matches(word.lower(), list(names), n=1, cutoff=0.6)
+    return f"; did you mean {names[best[0]]!r}?" if best and names[best[0]] != word else ""
+
+
+def _meta(check: str | None, le: float | None, why: str | None) -> dict[str, Any]:
+    meta: dict[str, Any] = {"check": check} if check else {}
+    if le is not None:
+        meta["max"] = float(le)
+        meta["why"] = why or "the bound"
+    return meta
+
+
+def positive(default: Any = dataclasses.MISSING, *, le: float | None = None, why: str | None = None,
+             **kw: Any) -> Any:
+    """A dataclass field that must be > 0 (and, with ``le``, at most ``le`` in SI; ``why`` names the bound)."""
+    return dataclasses.field(default=default, metadata=_meta("positive", le, why), **kw)
+
+
+def nonnegative(default: Any = dataclasses.MISSING, *, le: float | None = None, why: str | None = None,
+                **kw: Any) -> Any:
+    """A dataclass field that must be >= 0 (and, with ``le``, at most ``le`` in SI)."""
+    return dataclasses.field(default=default, metadata=_meta("nonnegative", le, why), **kw)
+
+
+def bounded(default: Any = dataclasses.MISSING, *, le: float, why: str, **kw: Any) -> Any:
+    """A dataclass field of either sign whose magnitude is at most ``le`` (SI)."""
+    return dataclasses.field(default=default, metadata=_meta(None, le, why), **kw)
+
+
+# -- physical units of fields --------------------------------------------------------------
+#
+# A field's unit is the first word of its trailing comment (``speed: float = positive(0.008)
+# # m/s, descent speed``): the task-file reference prints it, and the loader uses it to refuse
+# a bare key where a suffixed spelling exists and to bound the value.
+
+#: Units a field comment may start with (longest first where one is a prefix of another).
+UNITS = ("m/(N s)", "m/s^2", "m/s", "rad/s", "N m", "N", "m", "s", "rad", "px", "Hz", "DN")
+#: SI unit -> (YAML key suffix, SI-to-YAML factor, unit name as YAML states it).
+YAML_UNIT: dict[str, tuple[str, float, str]] = {
+    "m": ("_mm", 1e3, "mm"), "rad": ("_deg", 180.0 / math.pi, "deg"), "m/s": ("_mm", 1e3, "mm/s")}
+
+#: m: the largest length or position magnitude (the Panda reaches 0.855 m from its base).
+MAX_LENGTH = 1.0
+#: m/s: the fastest Cartesian speed a parameter may ask for in free space (Franka's
+#: published Cartesian limit is 1.7 m/s; the shipped straight-line moves use 0.25 m/s).
+MAX_SPEED = 0.5
+#: m/s: the fastest guarded (until-contact or in-contact) speed: at the ~75 N/mm of a
+#: stiff contact, 20 mm/s moves 0.08 mm (6 N) in one 4 ms control period.
+MAX_GUARDED_SPEED = 0.02
+#: N: a commanded or threshold force stays below the run's safety limit (SafetyConfig's
+#: default ``force_limit``, Franka's default collision thresholds are 20-30 N).
+MAX_FORCE = 30.0
+#: rad: an angle's magnitude (one full turn).
+MAX_ANGLE = 2 * math.pi
+#: rad/s: the Panda's fastest joint (joints 5-7: 2.61 rad/s).
+MAX_ANGULAR_SPEED = 2.61
+
+#: The bound a field of that unit gets when it states none: (SI value, what it is).
+UNIT_BOUNDS: dict[str, tuple[float, str]] = {
+    "m": (MAX_LENGTH, "the Panda's reach"),
+    "m/s": (MAX_SPEED, "the free-space speed limit"),
+    "N": (MAX_FORCE, "the safety limit"),
+    "rad": (MAX_ANGLE, "a full turn"),
+    "rad/s": (MAX_ANGULAR_SPEED, "the Panda's joint speed limit"),
+}
+
+
+def field_notes(cls: type[Any]) -> dict[str, str]:
+    """Field name -> its trailing comment, read from the class source (cached per class)."""
+    cached = _NOTES.get(cls)
+    if cached is not None:
+        return cached
+    out: dict[str, str] = {}
+    try:
+        src = inspect.getsource(cls)
+    except (OSError, TypeError):
+        _NOTES[cls] = out
+        return out
+    by_line: dict[int, str] = {}
+    try:
+        for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+            if tok.type == tokenize.COMMENT:
+                by_line[tok.start[0]] = tok.string.lstrip("#").strip()
+    except (tokenize.TokenError, IndentationError):
+        by_line = {}
+    for i, line in enumerate(src.splitlines(), start=1):
+        m = re.match(r"\s+(\w+)\s*:", line)
+        if m and i in by_line:
+            out.setdefault(m.group(1), by_line[i])
+    _NOTES[cls] = out
+    return out
+
+
+_NOTES: dict[type[Any], dict[str, str]] = {}
+
+
+def note_unit(note: str) -> str:
+    """The unit a field comment starts with (``"m/s"`` for ``"m/s, descent speed"``), or ``""``."""
+    return next((u for u in UNITS if note == u or re.match(re.escape(u) + r"(?=[ ,;:]|$)", note)), "")
+
+
+def field_unit(cls: type[Any], name: str) -> str:
+    """The unit of field ``name`` of dataclass ``cls`` (from its comment), or ``""``."""
+    return note_unit(field_notes(cls).get(name, ""))
+
+
+def field_bound(cls: type[Any], fld: dataclasses.Field[Any]) -> tuple[float, str] | None:
+    """(largest magnitude in SI, what the bound is) of a field: its own ``le`` or its unit's."""
+    if "max" in fld.metadata:
+        return float(fld.metadata["max"]), str(fld.metadata.get("why", "the bound"))
+    return UNIT_BOUNDS.get(field_unit(cls, fld.name))
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Read a YAML file; missing, oversized and malformed files become one-line ConfigErrors."""
+    p = Path(path)
+    return _parse_file(p, _read_text(p))
+
+
+# -- where a value was written ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Mark:
+    """A place in a YAML file (1-based line and column), printed ``file:line:col``."""
+
+    file: str
+    line: int
+    col: int
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}:{self.col}"
+
+
+#: A value's path in a file's data (mapping keys as strings, list indices as ints) -> its place.
+Marks = dict[tuple[Any, ...], Mark]
+
+
+def yaml_marks(text: str, file: str | Path) -> Marks:
+    """The place of every mapping key and list item in ``text`` (already parsed once with the
+    bounds of :func:`parse_yaml`, so its aliases expand to a bounded size)."""
+    try:
+        root = yaml.compose(text, Loader=_BaseLoader)  # noqa: S506 (composes nodes, constructs nothing)
+    except (yaml.YAMLError, RecursionError):
+        return {}
+    out: Marks = {}
+    name = str(file)
+    stack: list[tuple[Any, tuple[Any, ...]]] = [(root, ())]
+    while stack and len(out) <= MAX_VALUES:
+        node, path = stack.pop()
+        if isinstance(node, yaml.MappingNode):
+            for key_node, value_node in node.value:
+                if not isinstance(key_node, yaml.ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                sub = (*path, str(key_node.value))
+                out.setdefault(sub, Mark(name, key_node.start_mark.line + 1, key_node.start_mark.column + 1))
+                stack.append((value_node, sub))
+        elif isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                sub = (*path, i)
+                out.setdefault(sub, Mark(name, item.start_mark.line + 1, item.start_mark.column + 1))
+                stack.append((item, sub))
+    return out
+
+
+def locate(marks: Marks, path: Sequence[Any], default: str | Path) -> str:
+    """``file:line:col`` of the deepest part of ``path`` that ``marks`` knows, else ``default``."""
+    key = tuple(p if isinstance(p, int) and not isinstance(p, bool) else str(p) for p in path)
+    for n in range(len(key), 0, -1):
+        mark = marks.get(key[:n])
+        if mark is not None:
+            return str(mark)
+    return str(default)
+
+
+def error_path(exc: ConfigError) -> tuple[Any, ...]:
+    """The keys below the built mapping at which :func:`build` found ``exc`` (may be empty)."""
+    return tuple(getattr(exc, "path", ()))
+
+
+def _read_text(p: Path) -> str:
+    if not p.is_file():
+        raise ConfigError(f"{p}: {'not a regular file' if p.exists() else 'file not found'}")
+    try:
+        with open_regular(p, None, "file") as fh:  # a FIFO swapped in after the check: refused, never waited on
+            raw = fh.read(MAX_FILE_BYTES + 1)
+        if len(raw) > MAX_FILE_BYTES:
+            raise ConfigError(f"{p}: larger than {MAX_FILE_BYTES // 1024} KiB; a config file is a few kB")
+        return raw.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read file ({exc.__class__.__name__})") from None
+
+
+def load_yaml_marked(path: str | Path) -> tuple[Any, Marks]:
+    """:func:`load_yaml` and the place of every key and list item (for errors that name a line)."""
+    p = Path(path)
+    text = _read_text(p)
+    return _parse_file(p, text), yaml_marks(text, p)
+
+
+def _parse_file(p: Path, text: str) -> Any:
+    try:
+        data = parse_yaml(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ConfigError(f"{p}: malformed YAML{where}: {problem}") from None
+    except ValueError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    if data is None:
+        raise ConfigError(f"{p}: file is empty; expected a mapping of settings")
+    return data
+
+
+def _base_name(key: str) -> str:
+    return next((key[: -len(s)] for s in UNIT_SUFFIXES if key.endswith(s)), key)
+
+
+def _merge_layer(base: dict[str, Any], top: dict[str, Any], marks: Marks, top_marks: Marks,
+                 path: tuple[Any, ...], top_file: Path) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        key = str(k)
+        other = next((b for b in base if str(b) != key and _base_name(str(b)) == _base_name(key)), None)
+        if other is not None:
+            raise ConfigError(
+                f"{locate(top_marks, (*path, key), top_file)}: {'.'.join(map(str, (*path, key)))} overrides "
+                f"{'.'.join(map(str, (*path, other)))} of {locate(marks, (*path, other), 'the base')} in another "
+                f"unit; spell it {other} to override it")
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge_layer(out[k], v, marks, top_marks, (*path, key), top_file)
+        else:
+            out[k] = v
+            for m in [m for m in marks if m[: len(path) + 1] == (*path, key)]:
+                del marks[m]  # the base's places under a replaced value are gone
+        marks.update({m: mk for m, mk in top_marks.items() if m[: len(path) + 1] == (*path, key)})
+    return out
+
+
+def load_layered(path: str | Path, stack: tuple[Path, ...] = ()) -> tuple[dict[str, Any], Path, Marks]:
+    """The run config at ``path`` with its ``base:`` chain merged mapping by mapping (this file's
+    keys over its base's), the folder its ``task`` is relative to, and every key's place (in
+    the file that set it). A key that overrides the base's in another unit is refused, naming both."""
+    p = Path(path)
+    raw, marks = load_yaml_marked(p)
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{p}: expected a mapping at the top level, got {type(raw).__name__}")
+    if "base" not in raw:
+        return raw, p.parent, marks
+    base = raw.pop("base")
+    where = locate(marks, ("base",), p)
+    if not isinstance(base, str) or not base.strip():
+        raise ConfigError(f"{where}: base: expected a run config file name relative to {p.name}, got {base!r}")
+    bp = p.parent / base
+    if not bp.is_file():
+        raise ConfigError(f"{where}: base: {base!r} not found (looked for {bp})")
+    if bp.resolve() in (*stack, p.resolve()):
+        raise ConfigError(f"{where}: base: {base!r} includes itself; remove the cycle")
+    braw, task_dir, bmarks = load_layered(bp, (*stack, p.resolve()))
+    merged = _merge_layer(braw, raw, bmarks, marks, (), p)
+    return merged, p.parent if "task" in raw else task_dir, bmarks
+
+
+def build_located(cls: type[T], data: Any, *, marks: Marks, file: str | Path, at: Sequence[Any] = (),
+                  label: str = "") -> T:
+    """:func:`build`, its error led by the ``file:line:col`` of the key at fault (``data`` sits at
+    ``at`` in the file) and ``label`` (a node's name path)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{locate(marks, at, file)}: {label + ': ' if label else ''}expected a mapping, "
+                          f"got {type(data).__name__}")
+    try:
+        return typing.cast(T, _build(cls, data, ""))
+    except ConfigError as exc:
+        place = locate(marks, (*at, *error_path(exc)), file)
+        err = ConfigError(f"{place}: {label + ': ' if label else ''}{exc}")
+        err.path = error_path(exc)  # type: ignore[attr-defined]
+        raise err from None
+
+
+def parse_override(item: str) -> tuple[list[str], Any]:
+    """Parse ``a.b.c=value`` (value in YAML syntax) into (["a","b","c"], value)."""
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set seed=3")
+    key, _, raw = item.partition("=")
+    parts = [k for k in key.strip().split(".") if k]
+    if not parts:
+        raise ConfigError(f"--set {item!r}: empty key")
+    try:
+        value = parse_yaml(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    except ValueError as exc:
+        raise ConfigError(f"--set {item!r}: {exc}") from None
+    return parts, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Return a copy of ``data`` with each ``key=value`` override set (creating mappings)."""
+    out = _deepcopy(data)
+    for item in overrides:
+        parts, value = parse_override(item)
+        node = out
+        for i, k in enumerate(parts[:-1]):
+            nxt = node.get(k)
+            if nxt is None:
+                nxt = node[k] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {item!r}: {'.'.join(parts[: i + 1])} is not a mapping")
+            node = nxt
+        # Replace any unit-suffixed spelling of the same key so the override wins.
+        for suffix in UNIT_SUFFIXES:
+            node.pop(parts[-1] + suffix, None)
+            if parts[-1].endswith(suffix):
+                node.pop(parts[-1][: -len(suffix)], None)
+        node[parts[-1]] = value
+    return out
+
+
+def _deepcopy(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _deepcopy(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_deepcopy(v) for v in x]
+    return x
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    if origin in (tuple, list, Sequence):
+        return "a list"
+    if origin in (dict, Mapping):
+        return "a mapping"
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    return getattr(tp, "__name__", str(tp))
+
+
+def _scale(value: Any, factor: float) -> Any:
+    if factor == 1.0:
+        return value
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int | float):
+        try:
+            return float(value) * factor
+        except OverflowError:
+            return math.inf  # reported as not finite, with the key name
+    if isinstance(value, list):
+        return [_scale(v, factor) for v in value]
+    return value  # wrong type: reported by the converter with the key name
+
+
+def _to_float(value: Any, where: str, check: str | None) -> float:
+    """A finite float in range; YAML 1.1 reads ``1e-4`` (no dot) as a string: it means the number."""
+    if isinstance(value, str) and _YAML11_FLOAT.fullmatch(value.strip()):
+        value = float(value)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{where}: expected a number, got {value!r}")
+    try:
+        f = float(value)
+    except OverflowError:
+        f = math.inf
+    if not math.isfinite(f):
+        raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+    _check_range(f, where, check)
+    return f
+
+
+def _convert(tp: Any, value: Any, where: str, check: str | None = None) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        real = [a for a in args if a is not type(None)]
+        if len(real) == 1:  # Optional[X]: X's own message names the inner key that was wrong
+            return _convert(real[0], value, where, check)
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _convert(a, value, where, check)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+    if origin is Literal:
+        allowed = get_args(tp)
+        if value not in allowed:
+            raise ConfigError(
+                f"{where}: {value!r} is not allowed; allowed values: "
+                + ", ".join(repr(a) for a in allowed)
+            )
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__}")
+        return _build(tp, value, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if abs(value) > MAX_INT:
+            raise ConfigError(f"{where}: {value} is outside the supported range +-{MAX_INT}")
+        _check_range(value, where, check)
+        return value
+    if tp is float:
+        return _to_float(value, where, check)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if tp is Path:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a path string, got {value!r}")
+        return Path(value)
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]", check) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected a list of {len(args)} values, got {len(value)}")
+        return tuple(_convert(a, v, f"{where}[{i}]", check) for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if origin in (list, Sequence):
+        (arg,) = get_args(tp) or (Any,)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        return [_convert(arg, v, f"{where}[{i}]", check) for i, v in enumerate(value)]
+    if origin in (dict, Mapping):
+        kt, vt = get_args(tp) or (str, Any)
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        return {str(k): _convert(vt, v, f"{where}.{k}") for k, v in value.items()}
+    raise ConfigError(f"{where}: unsupported schema type {tp!r}")  # programming error
+
+
+def _check_range(v: float, where: str, check: str | None) -> None:
+    if check == "positive" and not v > 0:
+        raise ConfigError(f"{where}: must be > 0, got {v!r}")
+    if check == "nonnegative" and not v >= 0:
+        raise ConfigError(f"{where}: must be >= 0, got {v!r}")
+
+
+def _bare_key_message(sub: str, key: str, value: Any, unit: str) -> str:
+    suffix, _, name = YAML_UNIT[unit]
+    return (f"{sub}: {'a length' if unit == 'm' else 'a speed' if unit == 'm/s' else 'an angle'} needs its unit in the "
+            f"key: did you mean `{key}{suffix}: {_yaml_text(value)}`? ({key}{suffix} is in {name}; "
+            f"a bare `{key}` would be {_yaml_text(value)} {unit})")
+
+
+def _yaml_text(value: Any) -> str:
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_yaml_text(v) for v in value) + "]"
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e15:
+        return str(int(value)) if abs(value) >= 1 else repr(value)
+    return str(value)
+
+
+def _numbers(value: Any) -> list[float]:
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, int | float):
+        return [float(value)]
+    if isinstance(value, list | tuple):
+        return [x for v in value for x in _numbers(v)]
+    return []
+
+
+def _check_bound(value: Any, bound: tuple[float, str], sub: str, unit: str, factor: float) -> None:
+    """Refuse a magnitude above the field's bound, both stated in the unit the key was written in."""
+    hi, why = bound
+    worst = max((abs(x) for x in _numbers(value)), default=0.0)
+    if worst <= hi * (1 + 1e-12):
+        return
+    shown = YAML_UNIT[unit][1:] if factor != 1.0 and unit in YAML_UNIT else (1.0, unit)
+    scale, name = shown
+    def fmt(x: float) -> str:
+        return f"{x * scale:.6g}" + (f" {name}" if name else "")
+    raise ConfigError(f"{sub}: {fmt(worst)} is above {fmt(hi)}, {why}; give at most {fmt(hi)}")
+
+
+def _build(cls: Any, data: Mapping[str, Any], where: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    kwargs: dict[str, Any] = {}
+    for raw_key, raw_value in data.items():
+        key, factor = str(raw_key), 1.0
+        if key not in fields:
+            for suffix, f in UNIT_SUFFIXES.items():
+                if key.endswith(suffix) and key[: -len(suffix)] in fields:
+                    key, factor = key[: -len(suffix)], f
+                    break
+        sub = f"{where}.{raw_key}" if where else str(raw_key)
+        try:
+            if key not in fields:
+                spellings = set(fields) | {f + s for f in fields for s in UNIT_SUFFIXES}
+                raise ConfigError(
+                    f"{sub}: unknown key; allowed keys: {', '.join(sorted(fields))}"
+                    f"{did_you_mean(str(raw_key), spellings)} (SI; a _mm, _deg or _ms suffix states mm, degrees or ms)"
+                )
+            if key in kwargs:
+                raise ConfigError(f"{sub}: {key!r} is given twice (with and without a unit suffix)")
+            fld = fields[key]
+            unit = field_unit(cls, key)
+            if (factor == 1.0 and unit in YAML_UNIT and _numbers(raw_value) and not isinstance(raw_value, bool)
+                    and not _SI_INPUT.get()):
+                raise ConfigError(_bare_key_message(sub, key, raw_value, unit))  # a number: say which unit
+            scaled_value = _scale(raw_value, factor)
+            try:
+                kwargs[key] = _convert(hints[key], scaled_value, sub, fld.metadata.get("check"))
+            except ConfigError as exc:
+                if factor == 1.0:
+                    raise
+                # say the value as the user wrote it, in the unit of the key's suffix
+                raise ConfigError(str(exc).replace(f"got {scaled_value!r}", f"got {raw_value!r}")) from None
+            bound = field_bound(cls, fld)
+            if bound is not None:
+                _check_bound(kwargs[key], bound, sub, unit, factor)
+        except ConfigError as exc:
+            exc.path = (raw_key, *getattr(exc, "path", ()))  # type: ignore[attr-defined]
+            raise
+    missing = [
+        n for n, f in fields.items()
+        if n not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    if missing:
+        raise ConfigError(f"{where or 'config'}: missing required key(s): {', '.join(missing)}")
+    try:
+        obj = cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where or 'config'}: {exc}") from None
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        try:
+            validate()
+        except ValueError as exc:
+            raise ConfigError(f"{where or 'config'}: {exc}") from None
+    return obj
+
+
+#: True while building from a mapping the code made in SI (a manifest's config, a sampler's
+#: backend settings, a test's parameters): a bare length, speed or angle key is SI there. What a
+#: person wrote (a YAML file, a --set) must say its unit (:func:`_bare_key_message`).
+_SI_INPUT: contextvars.ContextVar[bool] = contextvars.ContextVar("si_input", default=False)
+
+
+def user_written(source: str | Path) -> bool:
+    """Whether ``source`` names input a person wrote: a YAML file or a command line's ``--set``."""
+    text = str(source)
+    return isinstance(source, Path) or text.endswith((".yaml", ".yml")) or ".yaml:" in text or "--set" in text
+
+
+def build(cls: type[T], data: Any, *, source: str | Path = "config", prefix: str = "") -> T:
+    """Build dataclass ``cls`` from a raw mapping; errors name ``source`` and the key. Bare
+    length, speed and angle keys are refused when ``source`` is user-written (:func:`user_written`),
+    and read as SI when the code made the mapping."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+    token = _SI_INPUT.set(not user_written(source))
+    try:
+        return typing.cast(T, _build(cls, data, prefix))
+    except ConfigError as exc:
+        err = ConfigError(f"{source}: {exc}")
+        err.path = error_path(exc)  # type: ignore[attr-defined]
+        raise err from None
+    finally:
+        _SI_INPUT.reset(token)
+
+
+def load(cls: type[T], path: str | Path, overrides: Sequence[str] = ()) -> T:
+    """Load ``path`` into ``cls`` with ``--set`` overrides applied last."""
+    data = load_yaml(path)
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return build(cls, apply_overrides(dict(data), overrides), source=path)
+
+
+def to_dict(obj: Any) -> Any:
+    """A dataclass (tree) as plain JSON-able data, in SI units."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
