@@ -26,7 +26,7 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
-    from taskctl.policy.weights import convert_sb3_zip
+    from taskctl.training.sb3 import convert_sb3_zip
 
     checks.outputs(folders={"--out": args.out})
     manifest = convert_sb3_zip(args.model, args.out, allow_pickle=args.trust_pickle)

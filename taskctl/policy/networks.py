@@ -8,8 +8,9 @@ makes any input size work; a linear layer maps the 1024 values to ``features_dim
 measured 8x slower per PPO update on 2 CPU cores for no need: 1-pixel shifts still change
 the stride-4 responses.
 
-:class:`CnnTrunk` is plain torch (used for inference without SB3); :class:`AlignCNN` wraps
-it as an SB3 ``BaseFeaturesExtractor`` for training.
+:class:`CnnTrunk` and :class:`AlignNet` are plain torch (inference needs no SB3);
+:class:`taskctl.training.sb3.AlignCNN` wraps the trunk as an SB3 ``BaseFeaturesExtractor``
+for training.
 
 A feeling policy's observation is a dict: the image, and the scaled wrench
 (:func:`taskctl.policy.observation.wrench_features`), which a small MLP
@@ -19,9 +20,7 @@ concatenated (``align_cnn_wrench_v1``).
 
 from __future__ import annotations
 
-import gymnasium as gym
 import torch
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 #: Name recorded in manifests; bump when the layer layout changes.
@@ -77,29 +76,29 @@ class WrenchNet(nn.Module):
         return self.net(w)
 
 
-class AlignCNN(BaseFeaturesExtractor):
-    """SB3 features extractor around :class:`CnnTrunk` (channels-first image spaces), and for a
-    dict space ``{"image", "wrench"}`` a :class:`WrenchNet` beside it (features concatenated)."""
+class AlignNet(nn.Module):
+    """Plain-torch inference network: CNN trunk + MLP head (+ PPO's ``log_std``)."""
 
-    def __init__(self, observation_space: gym.spaces.Box | gym.spaces.Dict,
-                 features_dim: int = DEFAULT_FEATURES_DIM, image_pool: int = 1) -> None:
-        if isinstance(observation_space, gym.spaces.Dict):
-            image, wrench = observation_space["image"], observation_space["wrench"]
-            assert wrench.shape is not None and len(wrench.shape) == 1, "AlignCNN: the wrench must be a vector"
-            wrench_dim = int(wrench.shape[0])
-        else:
-            image, wrench_dim = observation_space, 0
-        super().__init__(observation_space, features_dim + (WRENCH_HIDDEN if wrench_dim else 0))
-        shape = image.shape
-        assert shape is not None and len(shape) == 3, "AlignCNN needs an image observation space"
-        self.trunk = CnnTrunk(int(shape[0]), features_dim, image_pool)
-        self.wrench_net: WrenchNet | None = WrenchNet(wrench_dim) if wrench_dim else None
+    def __init__(
+        self, *, in_channels: int, features_dim: int, net_arch: list[int], n_outputs: int, with_log_std: bool,
+        wrench_dim: int = 0, wrench_hidden: int = 0, image_pool: int = 1,
+    ) -> None:
+        super().__init__()
+        self.features = CnnTrunk(in_channels, features_dim, image_pool)
+        self.wrench: WrenchNet | None = WrenchNet(wrench_dim, wrench_hidden) if wrench_dim else None
+        self.head = build_head(features_dim + (wrench_hidden if wrench_dim else 0), net_arch, n_outputs)
+        self.log_std: nn.Parameter | None = (
+            nn.Parameter(torch.zeros(n_outputs)) if with_log_std else None
+        )
 
-    def forward(self, observations: torch.Tensor | dict[str, torch.Tensor]) -> torch.Tensor:
-        if isinstance(observations, dict):
-            assert self.wrench_net is not None
-            return torch.cat([self.trunk(observations["image"]), self.wrench_net(observations["wrench"])], dim=1)
-        return self.trunk(observations)
+    def forward(self, x: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+        """x: float (N, C, H, W) in [0, 1] (and w: the scaled wrench (N, d) for a feeling
+        policy) -> head output (PPO mean action or DQN Q values)."""
+        f = self.features(x)
+        if self.wrench is not None:
+            assert w is not None, "this policy reads the wrench"
+            f = torch.cat([f, self.wrench(w)], dim=1)
+        return self.head(f)
 
 
 def build_head(in_dim: int, hidden: tuple[int, ...] | list[int], out_dim: int) -> nn.Sequential:

@@ -7,7 +7,7 @@ driving the real Align behaviour): reward 1 when the gear drops onto the peg, el
 - The parent policy's inference weights (safetensors export) are loaded into an SB3 model of
   the same architecture as :mod:`taskctl.training.rl` builds (AlignCNN trunk, ReLU head,
   ``net_arch`` and ``features_dim`` from the parent's manifest); a round trip through
-  :func:`~taskctl.policy.weights.inference_state` must give back the parent's tensors.
+  :func:`~taskctl.training.sb3.inference_state` must give back the parent's tensors.
 - PPO: the export has no value head, so it starts fresh, with its output layer ZEROED:
   the value starts at 0 everywhere and (the CNN being shared by the actor and the critic) no
   value-loss gradient reaches the pre-trained trunk until the head has learnt something.
@@ -40,15 +40,9 @@ from taskctl.core.config import build, nonnegative, positive, to_dict
 from taskctl.core.errors import ConfigError, ModelError
 from taskctl.models import MODELS_DIR, resolve
 from taskctl.motion.touch import TouchParams
-from taskctl.policy.weights import (
-    WEIGHTS_NAME,
-    export_policy,
-    inference_state,
-    load_policy,
-    read_manifest,
-    read_weights,
-)
+from taskctl.policy.weights import WEIGHTS_NAME, load_policy, read_manifest, read_weights
 from taskctl.training.rl import policy_kwargs, sb3_model
+from taskctl.training.sb3 import export_policy, inference_state
 from taskctl.training.sim_env import SimAlignEnv, evaluate_sim, policy_actor
 from taskctl.trials.stage2 import draw_starts
 

@@ -32,12 +32,12 @@ from taskctl.core.config import nonnegative, positive, to_dict
 from taskctl.core.errors import ConfigError
 from taskctl.core.io import sha256_file
 from taskctl.policy.actions import DEFAULT_STEP_FLOOR, StepSchedule
-from taskctl.policy.networks import IMAGE_POOLS, AlignCNN
-from taskctl.policy.weights import export_policy
+from taskctl.policy.networks import IMAGE_POOLS
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData, load_grid
 from taskctl.training.nstep import NStepDictReplayBuffer
 from taskctl.training.offline_env import OfflineGridEnv
+from taskctl.training.sb3 import AlignCNN, export_policy
 from taskctl.training.screen import SCREEN_SEED_BASE, ScreenParams, SimScreen
 from taskctl.training.touch_env import PLAY, TouchGridEnv, evaluate_touch, touch_starts
 

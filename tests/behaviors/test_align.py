@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from taskctl.core import config as cfg
-from taskctl.policy.weights import export_policy, load_policy
+from taskctl.policy.weights import load_policy
 from taskctl.training.grid import load_grid
 from taskctl.training.rl import TrainConfig, build_model
+from taskctl.training.sb3 import export_policy
 from taskctl.trials.stage2 import AlignTrials
 from tests.behaviors.test_align_fallback import ScriptedPolicy, run
 

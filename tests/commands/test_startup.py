@@ -40,3 +40,25 @@ def test_the_verb_table_is_what_the_modules_register() -> None:
     sub = next(a for a in build_parser()._actions if a.choices)  # noqa: SLF001
     registered = {a.dest: a.help for a in sub._choices_actions}  # noqa: SLF001
     assert registered == {name: help_line for name, (_module, help_line) in VERBS.items()}
+
+
+def test_running_a_tree_loads_policies_without_sb3_or_gymnasium() -> None:
+    """What ``taskctl run`` imports, and every shipped policy loaded and asked for an action,
+    pull in neither Stable-Baselines3 nor gymnasium (both are training-only)."""
+    code = ("import sys, numpy as np\n"
+            "import taskctl.commands.run, taskctl.run.assembly, behaviors.registry, hw.registry\n"
+            "from taskctl.models import MODELS_DIR\n"
+            "from taskctl.policy.weights import load_policy\n"
+            "n = 0\n"
+            "for m in sorted((MODELS_DIR / 'policies').glob('*/manifest.json')):\n"
+            "    p = load_policy(m.parent)\n"
+            "    h, w, c = p.manifest['obs_shape']\n"
+            "    img = np.zeros((h, w, c), np.uint8)\n"
+            "    wd = p.manifest.get('obs_wrench', {}).get('dim')\n"
+            "    p.predict({'image': img, 'wrench': np.zeros(wd, np.float32)} if wd else img)\n"
+            "    n += 1\n"
+            "print(n, [m for m in ('stable_baselines3', 'gymnasium') if m in sys.modules])\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    n, mods = out.stdout.split(" ", 1)
+    assert int(n) >= 2 and mods.strip() == "[]", out.stdout

@@ -13,7 +13,8 @@ from safetensors import safe_open
 from safetensors.torch import load
 
 from taskctl.core.io import safetensors_bytes
-from taskctl.policy.weights import export_policy, load_policy
+from taskctl.policy.weights import load_policy
+from taskctl.training.sb3 import export_policy
 from tests.conftest import all_images
 
 

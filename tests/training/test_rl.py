@@ -14,12 +14,13 @@ from safetensors.torch import load_file
 
 from taskctl.core import config as cfg
 from taskctl.core.errors import ModelError
-from taskctl.policy.networks import AlignCNN, CnnTrunk, count_parameters
-from taskctl.policy.weights import export_policy, load_policy
+from taskctl.policy.networks import CnnTrunk, count_parameters
+from taskctl.policy.weights import load_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData
 from taskctl.training.offline_env import OfflineGridEnv
 from taskctl.training.rl import TrainConfig, train
+from taskctl.training.sb3 import AlignCNN, export_policy
 from tests.conftest import all_images, script_offline_evaluations
 
 REPO = Path(__file__).resolve().parents[2]
