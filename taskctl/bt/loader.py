@@ -38,7 +38,7 @@ from typing import Any, Literal
 import py_trees
 
 from behaviors.registry import REGISTRY, NoParams, load_all
-from taskctl.core import config
+from taskctl.core import config, yaml_io
 from taskctl.core.clock import SimTimeout
 from taskctl.core.config import positive
 from taskctl.core.errors import CONTROL, ConfigError, TreeError, shown
@@ -252,7 +252,7 @@ class _Context:
     names: set[str]
     keys: dict[str, set[str]] = field(default_factory=dict)  # node name -> its parameter names
     nodes: int = 0  # built so far, against MAX_NODES
-    marks: dict[str, config.Marks] = field(default_factory=dict)  # file -> the place of each key in it
+    marks: dict[str, yaml_io.Marks] = field(default_factory=dict)  # file -> the place of each key in it
     stack: list[str] = field(default_factory=list)  # names of the nodes being built, root first
     depth: int = 0  # of the node being built, against MAX_DEPTH
 
@@ -262,7 +262,7 @@ class _Context:
 
     def place(self, file: Path, where: str) -> str:
         """``file:line:col`` of the tree path ``where`` (``tree/children[2]/retry``)."""
-        return config.locate(self.marks.get(str(file), {}), _where_path(where), file)
+        return yaml_io.locate(self.marks.get(str(file), {}), _where_path(where), file)
 
 
 def _one_line(msg: str) -> str:
@@ -301,7 +301,7 @@ def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
                 raise TreeError(f"{path}: --set {name}.{item}: no node is named {name!r}; "
                                 f"names: {', '.join(sorted(ctx.names))}{config.did_you_mean(name, ctx.names)}")
             have = ctx.keys.get(name, set())
-            spellings = have | {k + s for k in have for s in config.UNIT_SUFFIXES}
+            spellings = have | {k + s for k in have for s in yaml_io.UNIT_SUFFIXES}
             raise TreeError(f"{path}: --set {name}.{item}: no node named {name!r} has that parameter; "
                             f"allowed: {', '.join(sorted(have)) or 'none'}"
                             f"{config.did_you_mean(item.partition('=')[0], spellings)}")
@@ -311,7 +311,7 @@ def load_tree(path: str | Path, overrides: Sequence[str] = ()) -> Behaviour:
 def _parse_overrides(overrides: Sequence[str]) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
     for item in overrides:
-        parts, _value = config.parse_override(item)  # validates the key=value shape
+        parts, _value = yaml_io.parse_override(item)  # validates the key=value shape
         if len(parts) < 2:
             raise ConfigError(
                 f"--set {item!r}: a tree override is NODE_NAME.key=value, e.g. --set Grasp.force=30"
@@ -323,7 +323,7 @@ def _parse_overrides(overrides: Sequence[str]) -> dict[str, list[str]]:
 
 def _load_file(path: Path, ctx: _Context, stack: tuple[Path, ...]) -> Behaviour:
     try:
-        data, ctx.marks[str(path)] = config.load_yaml_marked(path)
+        data, ctx.marks[str(path)] = yaml_io.load_yaml_marked(path)
     except ConfigError as exc:
         raise TreeError(_one_line(str(exc))) from None
     if not isinstance(data, Mapping) or "tree" not in data:
@@ -418,12 +418,12 @@ def _params(cls: type[Any], raw: Any, name: str, file: Path, where: str, ctx: _C
         mine = []
         for item in ctx.overrides[name]:
             head = item.partition("=")[0].split(".")[0].strip()
-            base = next((head[: -len(sfx)] for sfx in config.UNIT_SUFFIXES if head.endswith(sfx)), head)
+            base = next((head[: -len(sfx)] for sfx in yaml_io.UNIT_SUFFIXES if head.endswith(sfx)), head)
             if head in fields_of or base in fields_of:
                 mine.append(item)
                 ctx.used.add((name, item))
         try:
-            raw = config.apply_overrides(raw, mine)
+            raw = yaml_io.apply_overrides(raw, mine)
         except ConfigError as exc:
             raise _err(ctx, file, where, str(exc)) from None
     try:
@@ -527,19 +527,19 @@ def task_file(path: str | Path) -> Path:
     """
     p = Path(path)
     try:
-        data = config.load_yaml(p)
+        data = yaml_io.load_yaml(p)
         if isinstance(data, Mapping) and "tree" in data:
             return p
         if not (isinstance(data, Mapping) and ("task" in data or "base" in data)):
             raise TreeError(f"{p}: expected a task file (key 'tree') or a run config (key 'task' naming one, "
                             "or 'base' naming a run config that does)")
-        data, task_dir, marks = config.load_layered(p)
+        data, task_dir, marks = yaml_io.load_layered(p)
     except TreeError:
         raise
     except ConfigError as exc:
         raise TreeError(_one_line(str(exc))) from None
     task = data.get("task")
-    where = config.locate(marks, ("task",), p)
+    where = yaml_io.locate(marks, ("task",), p)
     if not isinstance(task, str) or not task.strip():
         raise TreeError(f"{where}: task: expected a task file name relative to {p.name}, got {task!r}")
     target = task_dir / task

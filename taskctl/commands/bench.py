@@ -183,9 +183,9 @@ def _insertion(args: argparse.Namespace) -> int:
     make = None
     if args.backend == "mujoco":
         from hw import registry
-        from taskctl.core import config
+        from taskctl.core import yaml_io
 
-        settings = config.apply_overrides({"type": "mujoco", "world": "ideal"}, args.overrides)
+        settings = yaml_io.apply_overrides({"type": "mujoco", "world": "ideal"}, args.overrides)
         registry.create(settings, "--set")  # a bad setting: one line, exit 2, before the grasp
 
         def make() -> Any:

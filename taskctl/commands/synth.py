@@ -33,7 +33,7 @@ def register(sub: Any) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
-    from taskctl.core import config
+    from taskctl.core import config, yaml_io
     from taskctl.core.errors import ConfigError
     from taskctl.training.synth import SynthConfig, synthesize
 
@@ -45,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
         checks.empty_folder(args.out, "--out", allow=args.add, allow_flag="--add")
     base = dataclasses.asdict(SynthConfig())
     base.update(count=args.count, seed=args.seed, val_frac=args.val_frac, width=args.width, height=args.height)
-    raw = config.apply_overrides(base, args.overrides)
+    raw = yaml_io.apply_overrides(base, args.overrides)
     cfg = config.build(SynthConfig, raw, source="taskctl synth")
     res = synthesize(cfg, args.out, progress=not args.no_progress and sys.stderr.isatty())
     print(f"taskctl synth: {cfg.count} images {cfg.width}x{cfg.height} (train {res.count['train']}, "

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from behaviors.align import AlignParams
-from taskctl.core import config
+from taskctl.core import config, yaml_io
 from taskctl.core.errors import ConfigError, shown
 from taskctl.core.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.evaluation.methods import Method, cells_seen, decoding_of, resolve_method
@@ -148,12 +148,12 @@ def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
     ``_mm``/``_deg`` suffixes as in task files); any other node is a ConfigError."""
     out: dict[str, Any] = {}
     for item in items:
-        parts, value = config.parse_override(item)
+        parts, value = yaml_io.parse_override(item)
         if len(parts) != 2 or parts[0] != node:
             raise ConfigError(f"--set {item!r}: eval align takes {node}.KEY=VALUE (a parameter of the "
                               f"{node} behaviour, e.g. --set {node}.micro_radius_mm=2)")
         known = {f.name for f in dataclasses.fields(AlignParams)}
-        spelled = {f + u for f in known for u in config.UNIT_SUFFIXES}
+        spelled = {f + u for f in known for u in yaml_io.UNIT_SUFFIXES}
         if parts[1] not in known | spelled:
             raise ConfigError(f"--set {shown(item)}: {node} has no parameter {shown(parts[1])!r}; its parameters: "
                               f"{', '.join(sorted(known))}{config.did_you_mean(parts[1], sorted(known))}")

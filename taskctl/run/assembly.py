@@ -34,7 +34,7 @@ from hw import registry
 from hw.capabilities import CellImperfections, CollisionLimits
 from hw.interface import State
 from taskctl.bt.loader import load_tree
-from taskctl.core import config, keys
+from taskctl.core import config, keys, yaml_io
 from taskctl.core.config import nonnegative, positive
 from taskctl.core.errors import ConfigError, Interrupted
 from taskctl.core.timing import WallSplit
@@ -79,12 +79,12 @@ class Loaded:
     tree_overrides: tuple[str, ...]
     raw: dict[str, Any]
     overrides: tuple[str, ...] = ()  # the run-config side of --set (and --seed), for the provenance
-    marks: config.Marks = field(default_factory=dict)  # each key's file:line:col (base files included)
+    marks: yaml_io.Marks = field(default_factory=dict)  # each key's file:line:col (base files included)
 
 
 def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int | None = None) -> Loaded:
     p = Path(path)
-    raw, task_dir, marks = config.load_layered(p)
+    raw, task_dir, marks = yaml_io.load_layered(p)
     if "tree" in raw and "task" not in raw:
         raise ConfigError(f"{p}: this is a task file (key `tree:`); `taskctl run` takes a run config that names one "
                           "with `task:`, such as configs/gear_assembly.yaml (`taskctl tree` prints a task file)")
@@ -93,18 +93,18 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
     tree_side: list[str] = []
     for item in overrides:
         head = item.split("=", 1)[0].split(".", 1)[0].strip()
-        base = next((head[: -len(s)] for s in config.UNIT_SUFFIXES if head.endswith(s)), head)
+        base = next((head[: -len(s)] for s in yaml_io.UNIT_SUFFIXES if head.endswith(s)), head)
         if "=" in item and "." not in item.partition("=")[0] and head not in run_keys and base not in run_keys:
             raise ConfigError(f"--set {item!r}: unknown config key {head!r}{config.did_you_mean(head, run_keys)} "
                               f"(config keys: {', '.join(sorted(run_keys))}; a tree override is NODE.key=value)")
         (mine if head in run_keys or base in run_keys else tree_side).append(item)
     if seed is not None:
         mine.append(f"seed={seed}")
-    data = config.apply_overrides(raw, mine)
+    data = yaml_io.apply_overrides(raw, mine)
     cfg = config.build_located(RunConfig, data, marks=marks, file=p)
     task = task_dir / cfg.task
     if not task.is_file():
-        raise ConfigError(f"{config.locate(marks, ('task',), p)}: task: {cfg.task!r} not found (looked for {task})")
+        raise ConfigError(f"{yaml_io.locate(marks, ('task',), p)}: task: {cfg.task!r} not found (looked for {task})")
     if cfg.faults is not None:  # a fault's trigger must name a node of this tree: checked now, not at install
         injection.validate(cfg.faults, {n.name for n in load_tree(task, tuple(tree_side)).iterate()}, str(p))
     return Loaded(cfg, p, task, tuple(tree_side), data, tuple(mine), marks)
@@ -112,7 +112,7 @@ def load_run_config(path: str | Path, overrides: Sequence[str] = (), seed: int |
 
 def backend_settings(loaded: Loaded, gui: bool = False) -> dict[str, Any]:
     """The backend mapping with the run's seed as the scene seed (unless the config set one)."""
-    settings = config.apply_overrides(dict(loaded.cfg.backend), [])
+    settings = yaml_io.apply_overrides(dict(loaded.cfg.backend), [])
     scene = settings.setdefault("scene", {})
     if not isinstance(scene, dict):
         raise ConfigError(f"{loaded.path}: backend.scene: expected a mapping")
@@ -177,7 +177,7 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
         text, head = str(exc), f"{loaded.path}: "
         if not text.startswith(head) or not config.error_path(exc):
             raise
-        place = config.locate(loaded.marks, ("backend", *config.error_path(exc)), loaded.path)
+        place = yaml_io.locate(loaded.marks, ("backend", *config.error_path(exc)), loaded.path)
         raise ConfigError(place + ": " + text[len(head):]) from None
     prov = provenance(config_path=loaded.path, task_path=loaded.task_path, config_overrides=loaded.overrides,
                       tree_overrides=loaded.tree_overrides, root=root, backend=settings, system=system,

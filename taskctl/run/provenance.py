@@ -22,7 +22,7 @@ from behaviors.align import Align, AlignParams
 from behaviors.detect import DetectParams
 from taskctl import __version__
 from taskctl.bt.loader import node_info
-from taskctl.core import config
+from taskctl.core import yaml_io
 from taskctl.core.errors import TaskCtlError
 from taskctl.core.io import MAX_WEIGHTS_BYTES, open_regular
 from taskctl.models import resolve
@@ -69,7 +69,7 @@ def override_targets(root: Behaviour, overrides: Sequence[str]) -> list[dict[str
             info = node_info(node)
             params = info.params if info is not None else None
             fields = {f.name for f in dataclasses.fields(params)} if dataclasses.is_dataclass(params) else set()
-            spellings = fields | {f + s for f in fields for s in config.UNIT_SUFFIXES}
+            spellings = fields | {f + s for f in fields for s in yaml_io.UNIT_SUFFIXES}
             if node.name == name and key in spellings:
                 hits.append(path)
         out.append({"override": item, "nodes": hits})

@@ -28,7 +28,7 @@ from hw import registry
 from hw.capabilities import CellImperfections, SeededNoise, Snapshots, missing_capability
 from hw.interface import GroundTruth, RobotSystem
 from taskctl.bt.loader import load_tree
-from taskctl.core import config, keys
+from taskctl.core import keys, yaml_io
 from taskctl.core.clock import SimTimeout
 from taskctl.core.config import build
 from taskctl.core.errors import RunError
@@ -306,7 +306,7 @@ class Stage1:
                                f"{found[-1].__class__.__name__ if found else 'start'}: a held-out trial follows "
                                "the pipeline's Grasp, Return, Detect and ApproachUntilForce")
             found.append(leaf)
-        backend = config.apply_overrides(dict(loaded.cfg.backend), [])
+        backend = yaml_io.apply_overrides(dict(loaded.cfg.backend), [])
         return cls(backend, *(leaf.p for leaf in found))
 
 

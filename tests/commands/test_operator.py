@@ -182,7 +182,7 @@ def test_every_set_example_of_the_other_commands_loads() -> None:
     """The `e.g. --set k=v` examples of sample, train, synth, finetune and eval align, applied to
     the config they name (and 1e-4, which YAML 1.1 reads as a string, is the number)."""
     from behaviors.align import AlignParams
-    from taskctl.core import config
+    from taskctl.core import config, yaml_io
     from taskctl.evaluation.align import node_overrides
     from taskctl.training.finetune import FinetuneConfig
     from taskctl.training.rl import TrainConfig
@@ -205,7 +205,7 @@ def test_every_set_example_of_the_other_commands_loads() -> None:
         elif label.startswith("train") and label != "train detector":
             config.load(TrainConfig, CONFIGS / "train" / f"{label.split()[1]}.yaml", [item])
         elif label == "synth":
-            config.build(SynthConfig, config.apply_overrides({}, [item]), source="synth --set")
+            config.build(SynthConfig, yaml_io.apply_overrides({}, [item]), source="synth --set")
         elif label.startswith("finetune"):
             config.load(FinetuneConfig, CONFIGS / "train" / "finetune.yaml", [f"algo={label.split()[1]}", item])
         elif label == "eval align":

@@ -16,7 +16,7 @@ import yaml
 
 from hw.interface import JointState
 from hw.kinematic import KinematicSystem
-from taskctl.core import config
+from taskctl.core import config, yaml_io
 from taskctl.core.errors import ConfigError, SafetyError
 from taskctl.core.io import atomic_write_text, write_json
 from taskctl.evaluation.paper.log import append_record, open_log, problem, run_id
@@ -85,15 +85,15 @@ def test_the_data_reaches_the_disk_before_the_rename(tmp_path: Path, monkeypatch
 
 def test_duplicate_keys_are_refused_at_any_depth_and_merge_keys_still_work() -> None:
     with pytest.raises(yaml.YAMLError, match="duplicate key 'x'"):
-        config.parse_yaml("a:\n  b: {x: 1, x: 2}\n")
-    assert config.parse_yaml("base: &b {x: 1, y: 2}\nc: {<<: *b, x: 3}\n")["c"] == {"x": 3, "y": 2}
+        yaml_io.parse_yaml("a:\n  b: {x: 1, x: 2}\n")
+    assert yaml_io.parse_yaml("base: &b {x: 1, y: 2}\nc: {<<: *b, x: 3}\n")["c"] == {"x": 3, "y": 2}
 
 
 def test_shared_aliases_are_counted_as_copies() -> None:
     ok = "a: &a [" + ", ".join(["1"] * 300) + "]\nb: [" + ", ".join(["*a"] * 300) + "]\n"  # 90 000 values
-    assert len(config.parse_yaml(ok)["b"]) == 300
+    assert len(yaml_io.parse_yaml(ok)["b"]) == 300
     with pytest.raises(ValueError, match="expands to more than"):
-        config.parse_yaml(ok.replace(", ".join(["*a"] * 300), ", ".join(["*a"] * 400)))
+        yaml_io.parse_yaml(ok.replace(", ".join(["*a"] * 300), ", ".join(["*a"] * 400)))
 
 
 def test_integers_beyond_the_range_and_overflowing_floats_name_their_key() -> None:

@@ -10,7 +10,7 @@ import pytest
 
 from taskctl.bt.loader import load_tree
 from taskctl.cli import main
-from taskctl.core import config
+from taskctl.core import config, yaml_io
 from taskctl.run.assembly import load_run_config
 from taskctl.training.finetune import FinetuneConfig
 from taskctl.training.rl import TrainConfig
@@ -27,7 +27,7 @@ def clean_blackboard() -> None:
 
 
 def _kind(path: Path) -> str:
-    data = config.load_yaml(path)
+    data = yaml_io.load_yaml(path)
     if "tree" in data:
         return "task"
     if "task" in data or "base" in data:
