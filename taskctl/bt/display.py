@@ -18,7 +18,7 @@ from typing import TextIO
 import py_trees
 from py_trees.common import Status
 
-from taskctl.bt.loader import node_info, node_kind
+from taskctl.bt.nodes import node_info, node_kind
 from taskctl.core import config
 from taskctl.core.errors import shown
 from taskctl.ticklog.writer import StatusChange, node_paths

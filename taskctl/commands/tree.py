@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     from behaviors.registry import param_docs
     from taskctl.bt.display import legend, static_rows, to_dot, tree_lines, tree_svg
     from taskctl.bt.grammar import behaviours_text, reference_markdown
-    from taskctl.bt.loader import load_tree, node_info, task_file
+    from taskctl.bt.loader import load_tree, task_file
+    from taskctl.bt.nodes import node_info
     from taskctl.core.errors import ConfigError
     from taskctl.core.io import atomic_write_text, check_output
     from taskctl.ticklog.writer import node_paths

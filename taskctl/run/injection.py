@@ -44,7 +44,7 @@ from behaviors.detect import load_detector
 from hw import interface
 from hw.capabilities import HeldPart, TrueMount
 from hw.interface import RGBDFrame, RobotSystem, Wrench
-from taskctl.bt.loader import node_info
+from taskctl.bt.nodes import node_info
 from taskctl.core.config import bounded, nonnegative, positive
 from taskctl.core.errors import ConfigError
 

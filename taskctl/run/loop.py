@@ -43,7 +43,7 @@ from behaviors.align import Align
 from behaviors.detect import Detect
 from hw.interface import ReturnType, RobotSystem, State
 from taskctl.bt.display import live_rows, tree_lines
-from taskctl.bt.loader import failure_reason
+from taskctl.bt.nodes import failure_reason
 from taskctl.core import keys
 from taskctl.core.errors import ConfigError, HardwareError, LifecycleError, SafetyError
 from taskctl.core.timing import TimedModel, WallSplit
@@ -76,7 +76,7 @@ class RunResult:
 
     ``status``: SUCCESS or FAILURE; ``reason``: empty on success, else what ended the run
     (``"<Leaf> failed[ k/n]: <its feedback>"``: the tree failed, in the words of its deepest failed leaf
-    (:func:`taskctl.bt.loader.failure_reason`); ``"timeout"``: ``max_sim_time`` passed; ``"stopped"``;
+    (:func:`taskctl.bt.nodes.failure_reason`); ``"timeout"``: ``max_sim_time`` passed; ``"stopped"``;
     ``"safety: <message>"``; ``"interrupted"``; ``"error: <message>"``). ``sim_time`` and
     ``wall_time`` in s (sim time includes the settling after a halt); ``ticks``: tree ticks.
     """

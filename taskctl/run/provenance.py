@@ -21,7 +21,7 @@ import py_trees
 from behaviors.align import Align, AlignParams
 from behaviors.detect import DetectParams
 from taskctl import __version__
-from taskctl.bt.loader import node_info
+from taskctl.bt.nodes import node_info
 from taskctl.core import yaml_io
 from taskctl.core.errors import TaskCtlError
 from taskctl.core.io import MAX_WEIGHTS_BYTES, open_regular

@@ -46,7 +46,7 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
-from taskctl.bt.loader import node_info, node_kind
+from taskctl.bt.nodes import node_info, node_kind
 from taskctl.core import config, keys
 from taskctl.core.io import create_exclusive
 

@@ -9,7 +9,7 @@ import pytest
 from py_trees.behaviours import StatusQueue
 from py_trees.common import Status
 
-from taskctl.bt.loader import DECORATORS, RetryParams, TimeoutParams
+from taskctl.bt.nodes import DECORATORS, RetryParams, TimeoutParams
 from taskctl.core import keys
 from taskctl.core.clock import SimTimeout
 from taskctl.core.errors import TreeError

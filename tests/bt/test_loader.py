@@ -12,7 +12,8 @@ import pytest
 
 from behaviors.registry import REGISTRY, load_all
 from taskctl.bt.display import describe_tree, to_dot
-from taskctl.bt.loader import Retry, load_tree, node_info, task_file
+from taskctl.bt.loader import load_tree, task_file
+from taskctl.bt.nodes import Retry, node_info
 from taskctl.core.clock import SimTimeout
 from taskctl.core.errors import ConfigError, TreeError
 
