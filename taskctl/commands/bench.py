@@ -73,7 +73,7 @@ def _train(args: argparse.Namespace) -> int:
     from taskctl.core.io import write_json
     from taskctl.evaluation.bench_train import bench_train
     from taskctl.policy.networks import IMAGE_POOLS
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
 
     checks.ints(steps=(args.steps, 1))
     for t in args.threads:

@@ -38,7 +38,8 @@ def _run_rl(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
     from taskctl.core import config as cfg
     from taskctl.core.errors import ConfigError
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
 
     overrides = list(args.overrides)
     if args.steps is not None and args.steps > 0:  # <= 0: the config's own check names the key

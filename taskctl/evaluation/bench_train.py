@@ -14,7 +14,8 @@ from collections.abc import Sequence
 from typing import Any
 
 from taskctl.training.grid import load_grid
-from taskctl.training.rl import TrainConfig, build_model
+from taskctl.training.rl import build_model
+from taskctl.training.rl_config import TrainConfig
 
 
 def _timer() -> Any:

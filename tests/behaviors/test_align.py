@@ -12,7 +12,8 @@ import pytest
 from taskctl.core import config as cfg
 from taskctl.policy.weights import load_policy
 from taskctl.training.grid import load_grid
-from taskctl.training.rl import TrainConfig, build_model
+from taskctl.training.rl import build_model
+from taskctl.training.rl_config import TrainConfig
 from taskctl.training.sb3 import export_policy
 from taskctl.trials.stage2 import AlignTrials
 from tests.behaviors.test_align_fallback import ScriptedPolicy, run

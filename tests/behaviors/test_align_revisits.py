@@ -15,7 +15,8 @@ from taskctl.core.errors import ConfigError, ModelError
 from taskctl.policy.weights import load_policy
 from taskctl.run.loop import run_tree
 from taskctl.training.grid import save_grid
-from taskctl.training.rl import TrainConfig, train
+from taskctl.training.rl import train
+from taskctl.training.rl_config import TrainConfig
 from taskctl.trials.stage2 import AlignTrials
 from tests.training.test_touch import touch_grid
 

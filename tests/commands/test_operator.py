@@ -185,7 +185,7 @@ def test_every_set_example_of_the_other_commands_loads() -> None:
     from taskctl.core import config, yaml_io
     from taskctl.evaluation.align import node_overrides
     from taskctl.training.finetune import FinetuneConfig
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
     from taskctl.training.sample import SampleConfig
     from taskctl.training.synth import SynthConfig
 

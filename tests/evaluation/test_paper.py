@@ -486,7 +486,7 @@ def test_the_feeling_dqn_manifest_names_the_schedule_it_was_chosen_through() -> 
 
     from taskctl.core import config as cfg
     from taskctl.policy.weights import read_manifest
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
 
     conf = cfg.load(TrainConfig, Path(__file__).resolve().parents[2] / "configs/train/dqn_touch.yaml")
     _, manifest = read_manifest(resolve("models/policies/dqn_touch"))

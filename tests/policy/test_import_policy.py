@@ -13,7 +13,7 @@ from taskctl.cli import main
 from taskctl.core import config as cfg
 from taskctl.policy.weights import load_policy
 from taskctl.training.grid import GridData
-from taskctl.training.rl import TrainConfig
+from taskctl.training.rl_config import TrainConfig
 from tests.conftest import all_images
 
 

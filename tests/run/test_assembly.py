@@ -13,7 +13,7 @@ from taskctl.cli import main
 from taskctl.core import config, yaml_io
 from taskctl.run.assembly import load_run_config
 from taskctl.training.finetune import FinetuneConfig
-from taskctl.training.rl import TrainConfig
+from taskctl.training.rl_config import TrainConfig
 from taskctl.training.sample import SampleConfig
 from taskctl.training.train_detector import DetectorTrainConfig
 

@@ -54,7 +54,7 @@ def test_train_errors_are_one_line(
 
 def test_trainer_table_and_shipped_configs() -> None:
     from taskctl.core import config as cfg
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
 
     assert set(TRAINERS) >= {"ppo", "dqn"}
     for algo in ("ppo", "dqn"):
@@ -78,7 +78,7 @@ def test_a_shipped_feeling_policy_is_its_configs_run(name: str) -> None:
     from taskctl.core import config as cfg
     from taskctl.core.io import sha256_file
     from taskctl.policy.weights import load_policy
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
 
     folder = REPO / "taskctl" / "models" / "policies" / name
     manifest = json.loads((folder / "manifest.json").read_text())
@@ -104,7 +104,7 @@ def test_every_touch_record_a_shipped_config_trains_on_has_a_make_recipe() -> No
     import subprocess
 
     from taskctl.core import config as cfg
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
 
     if shutil.which("make") is None:
         pytest.skip("make is not installed")

@@ -19,7 +19,8 @@ from taskctl.policy.weights import load_policy
 from taskctl.training.evaluate import SB3Predictor, evaluate_offline
 from taskctl.training.grid import GridData
 from taskctl.training.offline_env import OfflineGridEnv
-from taskctl.training.rl import TrainConfig, train
+from taskctl.training.rl import train
+from taskctl.training.rl_config import TrainConfig
 from taskctl.training.sb3 import AlignCNN, export_policy
 from tests.conftest import all_images, script_offline_evaluations
 

@@ -14,7 +14,8 @@ from taskctl import cli
 from taskctl.core import config as cfg
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy
-from taskctl.training.rl import TrainConfig, train
+from taskctl.training.rl import train
+from taskctl.training.rl_config import TrainConfig
 from taskctl.training.screen import ScreenParams, SimScreen
 from tests.conftest import script_offline_evaluations
 

@@ -213,7 +213,8 @@ def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -
     from taskctl.policy.weights import load_policy
     from taskctl.training.finetune import FinetuneConfig, _read_parent, build_model
     from taskctl.training.grid import save_grid
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
     from taskctl.training.touch_env import TouchGridEnv
     from tests.training.test_touch import touch_grid
 
@@ -253,7 +254,8 @@ def test_a_feeling_dqn_parent_fine_tunes_with_its_own_n_step_targets(tmp_path: P
     from taskctl.training.finetune import FinetuneConfig, FinetuneDQN, _read_parent, build_model
     from taskctl.training.grid import save_grid
     from taskctl.training.nstep import NStepDictReplayBuffer
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
     from taskctl.training.touch_env import TouchGridEnv
     from tests.training.test_touch import touch_grid
 

@@ -176,7 +176,8 @@ def test_the_fine01_table_puts_several_lattice_points_within_the_play() -> None:
 @pytest.mark.parametrize("algo", ["ppo", "dqn"])
 def test_a_feeling_policy_exports_and_loads_as_data_and_acts_as_trained(tmp_path: Path, algo: str) -> None:
     from taskctl.policy.weights import load_policy
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
 
     grid_path = save_grid(tmp_path / "g.npz", touch_grid())
     cfg = TrainConfig(algo=algo, grid=grid_path, out=tmp_path / algo, total_timesteps=256, eval_every=256,
@@ -216,7 +217,7 @@ def test_the_env_replays_one_of_several_cells_records_per_episode() -> None:
 
 def test_train_config_takes_more_cells_and_a_held_out_cell(tmp_path: Path) -> None:
     from taskctl.core import config
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
 
     (tmp_path / "t.yaml").write_text("algo: ppo\nout: o\ngrid: a.npz\nmore_grids: [b.npz, c.npz]\neval_grid: d.npz\n"
                                      "env:\n  near_radius_mm: 3\n  near_starts: 0.5\n")
@@ -250,7 +251,8 @@ def test_dqn_n_steps_on_a_touch_record_train_through_the_dict_buffer(tmp_path: P
     import dataclasses
 
     from taskctl.training.nstep import NStepDictReplayBuffer
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
 
     grid_path = save_grid(tmp_path / "g.npz", touch_grid())
     cfg = TrainConfig(algo="dqn", grid=grid_path, out=tmp_path / "dqn", total_timesteps=256, eval_every=256,
@@ -279,7 +281,7 @@ def test_evaluate_touch_with_the_step_schedule_scores_the_policy_as_align_moves_
     deployed = evaluate_touch(Overshoot(), g, starts=starts, max_steps=10, step_decay=0.5, step_min_gain=0.3)
     assert deployed["success_rate"] == 1.0 and deployed["mean_steps"] == 2.0
     from taskctl.core import config
-    from taskctl.training.rl import TrainConfig
+    from taskctl.training.rl_config import TrainConfig
 
     repo = Path(__file__).resolve().parents[2]
     with pytest.raises(config.ConfigError, match="eval_step_decay"):
@@ -297,7 +299,8 @@ def test_eval_align_offline_scores_a_feeling_policy_through_aligns_step_schedule
 
     from taskctl.cli import main
     from taskctl.policy.weights import load_policy
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
 
     torch.set_num_threads(1)
     grid_path = save_grid(tmp_path / "g.npz", touch_grid())
