@@ -14,7 +14,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from hw.interface import Wrench
+from hw.readings import Wrench
 from taskctl.motion.touch import Touch
 from taskctl.policy.actions import StepSchedule
 from taskctl.policy.spiral import SpiralSearch

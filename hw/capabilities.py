@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hw.interface import COMMAND, READ, CameraIntrinsics, Mat, requires
+from hw.interface import COMMAND, READ, Mat, requires
+from hw.readings import CameraIntrinsics
 from taskctl.core.errors import HardwareError
 
 

@@ -31,16 +31,8 @@ from hw.capabilities import (
     Snapshots,
     TrueMount,
 )
-from hw.interface import (
-    FrameFault,
-    GroundTruth,
-    ReturnType,
-    RGBDFrame,
-    RobotSystem,
-    State,
-    Wrench,
-    WrenchFault,
-)
+from hw.interface import FrameFault, GroundTruth, ReturnType, RobotSystem, State, WrenchFault
+from hw.readings import RGBDFrame, Wrench
 from taskctl.core.errors import HardwareError, LifecycleError
 
 #: N: after zero(), the mean of 10 readings at rest per axis (a sensor's noise and drift allowed)

@@ -20,7 +20,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from hw.interface import JointLimits
+from hw.readings import JointLimits
 from taskctl.core.errors import HardwareError
 
 ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from hw import panda
-from hw.interface import JointLimits
+from hw.readings import JointLimits
 from taskctl.core.errors import HardwareError
 
 DATA = Path(__file__).resolve().parent / "data"

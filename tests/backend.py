@@ -27,18 +27,14 @@ from numpy.typing import NDArray
 
 from hw.interface import (
     Arm,
-    CameraIntrinsics,
     ForceTorqueSensor,
     Gripper,
-    JointLimits,
-    JointState,
     ReturnType,
     RGBDCamera,
-    RGBDFrame,
     RobotSystem,
-    Wrench,
     WrenchFault,
 )
+from hw.readings import CameraIntrinsics, JointLimits, JointState, RGBDFrame, Wrench
 
 
 class MapWrench(WrenchFault):

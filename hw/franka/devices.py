@@ -30,15 +30,9 @@ from numpy.typing import NDArray
 
 from hw.capabilities import TrueMount
 from hw.franka import scene as cell
-from hw.interface import (
-    CameraIntrinsics,
-    ForceTorqueSensor,
-    RGBDCamera,
-    RGBDFrame,
-    RobotSystem,
-    Wrench,
-)
+from hw.interface import ForceTorqueSensor, RGBDCamera, RobotSystem
 from hw.mujoco.model import quat_wxyz
+from hw.readings import CameraIntrinsics, RGBDFrame, Wrench
 from taskctl.core.config import positive
 from taskctl.core.errors import ConfigError, HardwareError
 

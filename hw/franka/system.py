@@ -42,7 +42,8 @@ from hw.capabilities import CollisionLimits
 from hw.franka import devices
 from hw.franka.scene import MjSceneConfig, cell_truth
 from hw.franka.simserver import SimServer
-from hw.interface import Arm, Gripper, JointState, ReturnType, RobotSystem
+from hw.interface import Arm, Gripper, ReturnType, RobotSystem
+from hw.readings import JointState
 from taskctl.core.config import positive
 from taskctl.core.errors import ConfigError, HardwareError, SafetyError
 

@@ -35,19 +35,8 @@ from numpy.typing import NDArray
 
 from hw import panda
 from hw.capabilities import Snapshots, TrueMount
-from hw.interface import (
-    Arm,
-    CameraIntrinsics,
-    ForceTorqueSensor,
-    Gripper,
-    JointLimits,
-    JointState,
-    ReturnType,
-    RGBDCamera,
-    RGBDFrame,
-    RobotSystem,
-    Wrench,
-)
+from hw.interface import Arm, ForceTorqueSensor, Gripper, ReturnType, RGBDCamera, RobotSystem
+from hw.readings import CameraIntrinsics, JointLimits, JointState, RGBDFrame, Wrench
 from taskctl.core.config import nonnegative, positive
 from taskctl.core.errors import HardwareError
 

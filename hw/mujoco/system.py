@@ -60,19 +60,7 @@ from hw.cell.world import (
     noisy_depth,
     noisy_rgb,
 )
-from hw.interface import (
-    Arm,
-    CameraIntrinsics,
-    ForceTorqueSensor,
-    Gripper,
-    JointLimits,
-    JointState,
-    ReturnType,
-    RGBDCamera,
-    RGBDFrame,
-    RobotSystem,
-    Wrench,
-)
+from hw.interface import Arm, ForceTorqueSensor, Gripper, ReturnType, RGBDCamera, RobotSystem
 from hw.mujoco.model import (
     FINGER,
     GEAR,
@@ -85,6 +73,7 @@ from hw.mujoco.model import (
     quat_wxyz,
     rpy_matrix,
 )
+from hw.readings import CameraIntrinsics, JointLimits, JointState, RGBDFrame, Wrench
 from taskctl.core.config import nonnegative, positive
 from taskctl.core.errors import ConfigError, HardwareError
 

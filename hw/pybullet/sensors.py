@@ -42,8 +42,9 @@ import pybullet as p
 from numpy.typing import NDArray
 
 from hw.capabilities import Light, SeededNoise, TrueMount
-from hw.interface import CameraIntrinsics, ForceTorqueSensor, RGBDCamera, RGBDFrame, Wrench
+from hw.interface import ForceTorqueSensor, RGBDCamera
 from hw.pybullet.world import FtNoise, noisy_depth, noisy_rgb
+from hw.readings import CameraIntrinsics, RGBDFrame, Wrench
 from taskctl.core.config import nonnegative, positive
 
 if TYPE_CHECKING:  # the system owns its sensors; only the type is needed here

@@ -17,8 +17,8 @@ from numpy.typing import NDArray
 
 from hw.capabilities import Light
 from hw.cell import assets, gears
-from hw.interface import CameraIntrinsics
 from hw.pybullet.scene import Cell, SceneConfig, pose_matrix, quat_from_matrix
+from hw.readings import CameraIntrinsics
 from taskctl.core.errors import HardwareError
 
 Mat = NDArray[np.float64]

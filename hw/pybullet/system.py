@@ -39,20 +39,13 @@ from hw.capabilities import (
     SimTiming,
     Snapshots,
 )
-from hw.interface import (
-    Arm,
-    CameraIntrinsics,
-    Gripper,
-    JointLimits,
-    JointState,
-    ReturnType,
-    RobotSystem,
-)
+from hw.interface import Arm, Gripper, ReturnType, RobotSystem
 from hw.pybullet.scene import SceneConfig, build_cell, held_gear_spec, pose_matrix, quat_from_matrix
 from hw.pybullet.sensors import CameraConfig, WristCamera, WristFT, render_image
 from hw.pybullet.staging import Stage
 from hw.pybullet.truth import CellTruth
 from hw.pybullet.world import IDEAL_DRAW, RealismConfig, World, built_scene, draw_cell, draw_mount
+from hw.readings import CameraIntrinsics, JointLimits, JointState
 from taskctl.core.config import positive
 from taskctl.core.errors import HardwareError
 

@@ -39,7 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from hw.capabilities import SimTiming, missing_capability
-from hw.interface import RGBDFrame, RobotSystem
+from hw.interface import RobotSystem
+from hw.readings import RGBDFrame
 from taskctl.core.timing import WallSplit
 from taskctl.run.assembly import load_run_config, run_assembly
 

@@ -20,7 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hw.capabilities import TrueMount, missing_capability
-from hw.interface import ForceTorqueSensor, RobotSystem, Wrench, WrenchFault
+from hw.interface import ForceTorqueSensor, RobotSystem, WrenchFault
+from hw.readings import Wrench
 from taskctl.core.errors import ConfigError
 
 #: Light presets for ``light=NAME`` (LookConfig light fields); the nominal is ambient 0.6 / diffuse 0.4.

@@ -17,7 +17,7 @@ import numpy as np
 import ruckig
 from numpy.typing import ArrayLike, NDArray
 
-from hw.interface import JointLimits, Wrench
+from hw.readings import JointLimits, Wrench
 from taskctl.core.errors import MotionError
 from taskctl.motion.se3 import rotz
 from taskctl.motion.trajectory import JointReference, ruckig_trajectory
@@ -44,7 +44,7 @@ class MotionStep:
 def force_exceeds(threshold: float, axis: int = 2) -> StopCondition:
     """Stop when ``force[axis] >= threshold`` (N), or when the reading is not finite (fail safe).
 
-    With the :class:`~hw.interface.Wrench` sign convention, pressing down onto a part gives
+    With the :class:`~hw.readings.Wrench` sign convention, pressing down onto a part gives
     a positive ``force[2]``.
     """
     if not 0 <= axis <= 2:

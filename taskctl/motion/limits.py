@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hw.interface import JointLimits
+from hw.readings import JointLimits
 from taskctl.core.errors import MotionError
 
 

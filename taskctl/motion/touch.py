@@ -39,7 +39,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from hw.interface import Wrench, mean_wrench
+from hw.readings import Wrench, mean_wrench
 from taskctl.core.config import positive
 from taskctl.motion.servo import CartesianServo
 

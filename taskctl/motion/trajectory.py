@@ -17,7 +17,7 @@ import pinocchio as pin
 import ruckig
 from numpy.typing import ArrayLike, NDArray
 
-from hw.interface import JointLimits
+from hw.readings import JointLimits
 from taskctl.core.errors import MotionError
 from taskctl.motion.kinematics import PandaKinematics
 

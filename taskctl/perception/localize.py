@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hw.interface import CameraIntrinsics, RGBDFrame
+from hw.readings import CameraIntrinsics, RGBDFrame
 from taskctl.core.errors import TaskCtlError
 
 if TYPE_CHECKING:  # the detector module imports torch; localisation does not need it

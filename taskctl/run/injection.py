@@ -43,7 +43,8 @@ from py_trees.common import Status
 from behaviors.detect import load_detector
 from hw import interface
 from hw.capabilities import HeldPart, TrueMount
-from hw.interface import RGBDFrame, RobotSystem, Wrench
+from hw.interface import RobotSystem
+from hw.readings import RGBDFrame, Wrench
 from taskctl.bt.nodes import node_info
 from taskctl.core.config import bounded, nonnegative, positive
 from taskctl.core.errors import ConfigError

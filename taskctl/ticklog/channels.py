@@ -33,7 +33,8 @@ from numpy.typing import NDArray
 
 from behaviors.align import Align
 from behaviors.detect import Detect
-from hw.interface import RGBDFrame, RobotSystem
+from hw.interface import RobotSystem
+from hw.readings import RGBDFrame
 from taskctl.core import keys
 from taskctl.core.errors import HardwareError
 from taskctl.motion.robot import RobotMotion

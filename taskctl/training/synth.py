@@ -46,7 +46,7 @@ from hw.capabilities import (
     SceneStaging,
     missing_capability,
 )
-from hw.interface import CameraIntrinsics
+from hw.readings import CameraIntrinsics
 from taskctl.core import config
 from taskctl.core.config import nonnegative, positive
 from taskctl.core.errors import ConfigError, RunError

@@ -16,7 +16,7 @@ import pytest
 from py_trees.common import ParallelPolicy, Status
 
 from behaviors.align import Align, AlignParams
-from hw.interface import Wrench
+from hw.readings import Wrench
 from taskctl.core.errors import ModelError
 from taskctl.motion.touch import Touch, TouchParams
 from taskctl.policy.weights import load_policy

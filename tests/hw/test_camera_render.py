@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from hw import registry
-from hw.interface import RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.sensors import CameraConfig
+from hw.readings import RGBDFrame
 from taskctl.core.errors import ConfigError
 from taskctl.motion.robot import RobotMotion, tool_down
 from tests.hw.test_sensors import looking_down

@@ -9,9 +9,10 @@ import pytest
 
 from hw.capabilities import Snapshots
 from hw.check import AdapterCheckError, check_adapter
-from hw.interface import JointState, ReturnType, RGBDFrame
+from hw.interface import ReturnType
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.sensors import CameraConfig
+from hw.readings import JointState, RGBDFrame
 from taskctl.core.errors import HardwareError
 from tests.backend import OneJointArm, SyntheticCamera, TinySystem
 

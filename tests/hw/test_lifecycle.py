@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hw.interface import ReturnType, RobotSystem, State, Wrench
+from hw.interface import ReturnType, RobotSystem, State
 from hw.pybullet import BackendConfig, PybulletSystem
+from hw.readings import Wrench
 from taskctl.core.errors import LifecycleError
 from tests.backend import MapWrench, TinySystem
 

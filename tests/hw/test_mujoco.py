@@ -15,10 +15,10 @@ from hw import registry  # noqa: E402
 from hw.cell import gears  # noqa: E402
 from hw.cell.scene import held_gear_spec, mounted_gear_spec  # noqa: E402
 from hw.check import check_adapter  # noqa: E402
-from hw.interface import CameraIntrinsics  # noqa: E402
 from hw.mujoco import MjBackendConfig, MujocoSystem  # noqa: E402
 from hw.pybullet import BackendConfig, PybulletSystem  # noqa: E402
 from hw.pybullet.scene import SceneConfig  # noqa: E402
+from hw.readings import CameraIntrinsics  # noqa: E402
 
 
 def _looking_down(xy: np.ndarray, z: float) -> np.ndarray:

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 from behaviors.grasp import Grasp, GraspParams
-from hw.interface import ReturnType, RGBDFrame, Wrench
+from hw.interface import ReturnType
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.scene import SceneConfig
+from hw.readings import RGBDFrame, Wrench
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.run.loop import run_tree
 from tests.backend import MapWrench

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hw.interface import Wrench
 from hw.panda import Q_READY
 from hw.panda import limits as panda_limits
+from hw.readings import Wrench
 from taskctl.core.errors import MotionError
 from taskctl.motion import (
     CartesianLine,

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hw.interface import Wrench
+from hw.readings import Wrench
 from taskctl.motion.touch import Touch, TouchParams, TouchPhase
 from tests.motion.test_servo import DT, servo
 

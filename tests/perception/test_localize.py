@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hw.interface import CameraIntrinsics, RGBDFrame
+from hw.readings import CameraIntrinsics, RGBDFrame
 from taskctl.perception.detector import Detection
 from taskctl.perception.localize import (
     OPENCV_PIXEL_OFFSET,

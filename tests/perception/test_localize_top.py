@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hw.interface import CameraIntrinsics, RGBDFrame
 from hw.pybullet import BackendConfig, PybulletSystem
 from hw.pybullet.scene import SceneConfig
+from hw.readings import CameraIntrinsics, RGBDFrame
 from taskctl.motion.robot import RobotMotion, tool_down
 from taskctl.perception.detector import Detection
 from taskctl.perception.localize import (

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import yaml
 
-from hw.interface import JointState
 from hw.kinematic import KinematicSystem
+from hw.readings import JointState
 from taskctl.core import config, yaml_io
 from taskctl.core.errors import ConfigError, SafetyError
 from taskctl.core.io import atomic_write_text, write_json

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hw.interface import Wrench
 from hw.kinematic import KinematicSystem
+from hw.readings import Wrench
 from taskctl.cli import main
 from taskctl.core.errors import SafetyError
 from taskctl.motion.robot import RobotMotion, tool_down

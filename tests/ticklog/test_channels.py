@@ -16,7 +16,7 @@ import pytest
 from py_trees.common import Status
 
 from behaviors.registry import load_all
-from hw.interface import Wrench
+from hw.readings import Wrench
 from taskctl.core.errors import SafetyError
 from taskctl.run.loop import run_tree
 from taskctl.ticklog.channels import Recorder, RobotChannels

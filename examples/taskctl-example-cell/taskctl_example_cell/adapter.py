@@ -8,18 +8,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hw.interface import (
-    Arm,
-    ForceTorqueSensor,
-    Gripper,
-    JointState,
-    ReturnType,
-    RGBDCamera,
-    RGBDFrame,
-    RobotSystem,
-    Wrench,
-)
+from hw.interface import Arm, ForceTorqueSensor, Gripper, ReturnType, RGBDCamera, RobotSystem
 from hw.kinematic import CellConfig, KinematicConfig, KinematicSystem
+from hw.readings import JointState, RGBDFrame, Wrench
 from taskctl.core import config
 from taskctl.core.config import positive
 
