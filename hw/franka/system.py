@@ -5,8 +5,8 @@
   ``servo_gain * (q - q_measured)``, lasting ``command_timeout`` (a watchdog: when no new
   target comes the motion ends and libfranka brings the arm to rest). Each new motion
   preempts the last inside libfranka's 1 kHz loop; Ruckig there keeps the velocity signal
-  within the robot's limits. (A ``JointMotion`` re-targeted every 4 ms was tried and does not
-  track: each preemption restarts its time-optimal profile and the arm ran away by 1 rad.)
+  within the robot's limits. (Not a ``JointMotion`` re-targeted every period: each preemption
+  restarts its time-optimal profile, so it does not track and the arm runs away.)
   ``hold()`` commands zero velocity; ``deactivate()`` stops the motion.
 - **Clock**: the robot's. ``step()`` sends the period's motion and waits until the robot
   state's ``time`` (the simulated cell: its server's ticks) has advanced by one control period; ``now()`` counts control periods. A

@@ -4,9 +4,9 @@ Input: an RGB image as float in [0, 1], channels first (N, 3, H, W) -- SB3 trans
 scales uint8 HWC observations this way, and :mod:`taskctl.policy.weights` repeats it.
 Convolutions of stride 4, 2, 2 take 64 x 64 to 4 x 4; an adaptive average pool to 4 x 4
 makes any input size work; a linear layer maps the 1024 values to ``features_dim``. About
-0.34 M parameters with ``features_dim=256``. A first layer of stride 2 with more layers was
-measured 8x slower per PPO update on 2 CPU cores for no need: 1-pixel shifts still change
-the stride-4 responses.
+0.34 M parameters with ``features_dim=256``. The first layer has stride 4, not 2 with more
+layers after it: that costs several times more per PPO update on a CPU for no gain, since a
+1-pixel shift still changes the stride-4 responses.
 
 :class:`CnnTrunk` and :class:`AlignNet` are plain torch (inference needs no SB3);
 :class:`taskctl.training.sb3.AlignCNN` wraps the trunk as an SB3 ``BaseFeaturesExtractor``

@@ -1,9 +1,8 @@
 """A short rehearsal in the physics sim that an offline training run must pass before it stops.
 
 The offline record cannot tell a policy that aligns in the live cell from one that dithers
-0.2-0.6 mm off the axis there: below ~150k steps, PPO exports that the held-out record passes
-99-100 % scored 68-100 % on the sim's starts (docs/results/train_speed/). A screen asks the
-cell itself, as the paper's fine-tune asked the robot: the candidate policy, exported to a
+a fraction of a millimetre off the axis there (docs/results/train_speed/ has the figures). A
+screen asks the cell itself, as the paper's fine-tune asked the robot: the candidate policy, exported to a
 scratch folder, runs the real ``Align`` behaviour policy only (no local search, the task's
 step schedule) from ``starts`` seeded starts in the realistic cell, each in its own
 re-calibrated cell, and passes when Align *reports* the drop from at least ``min_success``
@@ -11,8 +10,9 @@ of them. The decision reads the controller's own word (its measured drop), never
 simulator's truth; how many of those drops the simulator confirms on the peg is recorded
 beside it, for the audit. The screen ends at the first start that makes the pass impossible.
 
-The starts and cells come from ``seed`` (20 000 + the training seed by default), apart from
-every reported set (seed 0: the report's; 31: screening; the fine-tune's 1000 and 2000).
+The starts and cells come from ``seed`` (:data:`SCREEN_SEED_BASE` + the training seed by
+default), a range apart from the seeds of the reported evaluations, so a screen never scores a
+policy on the starts it is later reported on.
 """
 
 from __future__ import annotations
