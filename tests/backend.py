@@ -1,7 +1,7 @@
 """The one test backend: a real, tiny :class:`~hw.interface.RobotSystem` with one revolute
 joint, a gripper, an F/T sensor and a camera that returns a synthetic frame.
 
-The interface tests (``tests/hw``) and the tree and runner tests (``tests/controller``)
+The interface tests (``tests/hw``) and the tree and run tests (``tests/bt``, ``tests/run``)
 share it. It has no lifecycle or argument checks of its own: every refusal a test sees
 comes from the base classes in :mod:`hw.interface`. It records what reaches its hooks, so a
 test can show that a refused call never got there and what the runner last commanded.
