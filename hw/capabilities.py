@@ -33,8 +33,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hw.interface import COMMAND, READ, CameraIntrinsics, Mat, requires
-from taskctl.errors import HardwareError
+from hw.interface import COMMAND, READ, Mat, requires
+from hw.readings import CameraIntrinsics
+from taskctl.core.errors import HardwareError
 
 
 class CapabilityError(HardwareError):

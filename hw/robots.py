@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from hw import panda
-from hw.interface import JointLimits
-from taskctl.errors import HardwareError
+from hw.readings import JointLimits
+from taskctl.core.errors import HardwareError
 
 DATA = Path(__file__).resolve().parent / "data"
 

@@ -14,8 +14,8 @@ from behaviors.align.params import AlignParams
 from behaviors.align.search import SearchPhases
 from behaviors.align.state import Phase, Point, PolicyWalk, Reading, Run, SpiralRun
 from behaviors.registry import register
-from taskctl import keys
-from taskctl.errors import ConfigError
+from taskctl.core import keys
+from taskctl.core.errors import ConfigError
 from taskctl.motion.touch import TouchParams
 from taskctl.policy.spiral import SpiralSearch
 

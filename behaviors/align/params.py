@@ -1,7 +1,7 @@
 """Align's parameters, in the groups the behaviour's concerns fall into.
 
 Each group is a frozen keyword-only dataclass declaring its fields' unit, range and meaning
-(:func:`taskctl.config.param`); :class:`AlignParams` is all of them, with the flat keys a task
+(:func:`taskctl.core.config.param`); :class:`AlignParams` is all of them, with the flat keys a task
 file gives under ``Align:`` (``press_force``, ``micro_radius_mm``, ...) and ``--set Align.KEY``.
 The stall rule (:mod:`behaviors.align.stall`) is built from the safety net's group alone; the
 task-file reference lists the keys group by group.
@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from taskctl.config import MAX_GUARDED_SPEED, nonnegative, param, positive
+from taskctl.core.config import MAX_GUARDED_SPEED, nonnegative, param, positive
 from taskctl.policy.actions import DEFAULT_STEP_FLOOR
 
 #: The decodings a policy's manifest may give for its deployment (``decoding`` in manifest.json).

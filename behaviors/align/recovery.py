@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from py_trees.common import Status
 
-from behaviors.align.base import AlignBase
+from behaviors.align.machine import AlignBase
 from behaviors.align.state import Phase, Point, PolicyWalk, Reading, slide_back_point
 from taskctl.motion.touch import Touch, TouchParams, TouchPhase
 

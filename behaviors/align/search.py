@@ -8,7 +8,7 @@ import math
 import numpy as np
 from py_trees.common import Status
 
-from behaviors.align.base import AlignBase
+from behaviors.align.machine import AlignBase
 from behaviors.align.stall import Stall, StallRule
 from behaviors.align.state import (
     SEARCH_PHASES,
@@ -19,7 +19,7 @@ from behaviors.align.state import (
     Yielding,
     edge_force,
 )
-from taskctl import keys
+from taskctl.core import keys
 from taskctl.policy.actions import pick_unvisited
 from taskctl.policy.observation import preprocess, wrench_features
 from taskctl.policy.spiral import SpiralSearch

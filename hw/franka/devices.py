@@ -30,17 +30,11 @@ from numpy.typing import NDArray
 
 from hw.capabilities import TrueMount
 from hw.franka import scene as cell
-from hw.interface import (
-    CameraIntrinsics,
-    ForceTorqueSensor,
-    RGBDCamera,
-    RGBDFrame,
-    RobotSystem,
-    Wrench,
-)
+from hw.interface import ForceTorqueSensor, RGBDCamera, RobotSystem
 from hw.mujoco.model import quat_wxyz
-from taskctl.config import positive
-from taskctl.errors import ConfigError, HardwareError
+from hw.readings import CameraIntrinsics, RGBDFrame, Wrench
+from taskctl.core.config import positive
+from taskctl.core.errors import ConfigError, HardwareError
 
 if TYPE_CHECKING:
     from hw.franka.simserver import SimServer

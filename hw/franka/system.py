@@ -5,15 +5,15 @@
   ``servo_gain * (q - q_measured)``, lasting ``command_timeout`` (a watchdog: when no new
   target comes the motion ends and libfranka brings the arm to rest). Each new motion
   preempts the last inside libfranka's 1 kHz loop; Ruckig there keeps the velocity signal
-  within the robot's limits. (A ``JointMotion`` re-targeted every 4 ms was tried and does not
-  track: each preemption restarts its time-optimal profile and the arm ran away by 1 rad.)
+  within the robot's limits. (Not a ``JointMotion`` re-targeted every period: each preemption
+  restarts its time-optimal profile, so it does not track and the arm runs away.)
   ``hold()`` commands zero velocity; ``deactivate()`` stops the motion.
 - **Clock**: the robot's. ``step()`` sends the period's motion and waits until the robot
   state's ``time`` (the simulated cell: its server's ticks) has advanced by one control period; ``now()`` counts control periods. A
   period the controller spent longer than the robot did is recorded (``late_periods``).
 - **Errors**: a libfranka control, network or command exception (a reflex: a collision
   threshold passed, a joint limit, a communication constraint violation) becomes a
-  :class:`~taskctl.errors.SafetyError` from ``step()`` or ``command()``, which the runner
+  :class:`~taskctl.core.errors.SafetyError` from ``step()`` or ``command()``, which the runner
   turns into a safety stop; from then on the arm takes no commands (``hold()`` and ``step()``
   only wait: the robot has stopped itself) until the system is shut down.
 - **Collision thresholds** (:meth:`set_collision_limits`, from the run's ``safety:``): the
@@ -42,9 +42,10 @@ from hw.capabilities import CollisionLimits
 from hw.franka import devices
 from hw.franka.scene import MjSceneConfig, cell_truth
 from hw.franka.simserver import SimServer
-from hw.interface import Arm, Gripper, JointState, ReturnType, RobotSystem
-from taskctl.config import positive
-from taskctl.errors import ConfigError, HardwareError, SafetyError
+from hw.interface import Arm, Gripper, ReturnType, RobotSystem
+from hw.readings import JointState
+from taskctl.core.config import positive
+from taskctl.core.errors import ConfigError, HardwareError, SafetyError
 
 INSTALL = "pip install -e '.[franka]'"
 Realtime = Literal["enforce", "ignore"]

@@ -35,21 +35,10 @@ from numpy.typing import NDArray
 
 from hw import panda
 from hw.capabilities import Snapshots, TrueMount
-from hw.interface import (
-    Arm,
-    CameraIntrinsics,
-    ForceTorqueSensor,
-    Gripper,
-    JointLimits,
-    JointState,
-    ReturnType,
-    RGBDCamera,
-    RGBDFrame,
-    RobotSystem,
-    Wrench,
-)
-from taskctl.config import nonnegative, positive
-from taskctl.errors import HardwareError
+from hw.interface import Arm, ForceTorqueSensor, Gripper, ReturnType, RGBDCamera, RobotSystem
+from hw.readings import CameraIntrinsics, JointLimits, JointState, RGBDFrame, Wrench
+from taskctl.core.config import nonnegative, positive
+from taskctl.core.errors import HardwareError
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -60,19 +60,7 @@ from hw.cell.world import (
     noisy_depth,
     noisy_rgb,
 )
-from hw.interface import (
-    Arm,
-    CameraIntrinsics,
-    ForceTorqueSensor,
-    Gripper,
-    JointLimits,
-    JointState,
-    ReturnType,
-    RGBDCamera,
-    RGBDFrame,
-    RobotSystem,
-    Wrench,
-)
+from hw.interface import Arm, ForceTorqueSensor, Gripper, ReturnType, RGBDCamera, RobotSystem
 from hw.mujoco.model import (
     FINGER,
     GEAR,
@@ -85,8 +73,9 @@ from hw.mujoco.model import (
     quat_wxyz,
     rpy_matrix,
 )
-from taskctl.config import nonnegative, positive
-from taskctl.errors import ConfigError, HardwareError
+from hw.readings import CameraIntrinsics, JointLimits, JointState, RGBDFrame, Wrench
+from taskctl.core.config import nonnegative, positive
+from taskctl.core.errors import ConfigError, HardwareError
 
 Resolution = Literal["native", "reader"]
 #: the grasp weld's rotational residual scale (docs/mujoco.md: tilt 0.0007 deg on the peg's top)

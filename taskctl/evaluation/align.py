@@ -28,17 +28,17 @@ from typing import Any
 import numpy as np
 
 from behaviors.align import AlignParams, Decoding, deployment_decoding
-from taskctl import config
-from taskctl.errors import ConfigError, shown
+from taskctl.core import config, yaml_io
+from taskctl.core.errors import ConfigError, shown
+from taskctl.core.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.evaluation.methods import Method, cells_seen, decoding_of, resolve_method
 from taskctl.evaluation.perturbations import Perturbation, for_trial
-from taskctl.metrics import Trial, ats, time_stats, wilson_interval
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy, read_manifest
 from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
 from taskctl.training.touch_env import evaluate_touch, touch_starts
-from taskctl.training.trials import (
+from taskctl.trials.stage2 import (
     BUDGET_S,
     PIPELINE_CONFIG,
     CellTrials,
@@ -82,7 +82,7 @@ def eval_align_sim(method: str, starts: int, seed: int, policy: str | None = Non
                    decode: Sequence[str] = (), budget_s: float = BUDGET_S,
                    run_config: str = PIPELINE_CONFIG) -> dict[str, Any]:
     """``starts`` trials of ``method`` (:mod:`taskctl.evaluation.methods`) in the physics sim,
-    each in its own held-out cell (:class:`~taskctl.training.trials.CellTrials`).
+    each in its own held-out cell (:class:`~taskctl.trials.stage2.CellTrials`).
 
     ``policy_only``: the network's own actions alone (no decoding, no local search); ``decode``:
     the named decodings from the policy's manifest (a row of its own, beside the raw one);
@@ -148,12 +148,12 @@ def node_overrides(items: Sequence[str], node: str = "Align") -> dict[str, Any]:
     ``_mm``/``_deg`` suffixes as in task files); any other node is a ConfigError."""
     out: dict[str, Any] = {}
     for item in items:
-        parts, value = config.parse_override(item)
+        parts, value = yaml_io.parse_override(item)
         if len(parts) != 2 or parts[0] != node:
             raise ConfigError(f"--set {item!r}: eval align takes {node}.KEY=VALUE (a parameter of the "
                               f"{node} behaviour, e.g. --set {node}.micro_radius_mm=2)")
         known = {f.name for f in dataclasses.fields(AlignParams)}
-        spelled = {f + u for f in known for u in config.UNIT_SUFFIXES}
+        spelled = {f + u for f in known for u in yaml_io.UNIT_SUFFIXES}
         if parts[1] not in known | spelled:
             raise ConfigError(f"--set {shown(item)}: {node} has no parameter {shown(parts[1])!r}; its parameters: "
                               f"{', '.join(sorted(known))}{config.did_you_mean(parts[1], sorted(known))}")

@@ -35,11 +35,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from taskctl.errors import ConfigError
+from taskctl.core.errors import ConfigError
 from taskctl.evaluation.paper.executors import close_cells, startup_seconds
 from taskctl.evaluation.paper.runner import run_paper
 from taskctl.evaluation.paper.tasks import PaperArgs
-from taskctl.training.trials import BUDGET_S
+from taskctl.trials.stage2 import BUDGET_S
 
 #: Fields of a record's result that may differ between worker counts (timings); the rest must not.
 TIMING_FIELDS = ("wall_s", "setup_s")

@@ -14,9 +14,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hw.interface import ReturnType, RobotSystem, State, Wrench
+from hw.interface import ReturnType, RobotSystem, State
 from hw.pybullet import BackendConfig, PybulletSystem
-from taskctl.errors import LifecycleError
+from hw.readings import Wrench
+from taskctl.core.errors import LifecycleError
 from tests.backend import MapWrench, TinySystem
 
 BACKENDS: dict[str, Callable[[], RobotSystem]] = {

@@ -12,8 +12,9 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load
 
-from taskctl.io import safetensors_bytes
-from taskctl.policy.weights import export_policy, load_policy
+from taskctl.core.io import safetensors_bytes
+from taskctl.policy.weights import load_policy
+from taskctl.training.sb3 import export_policy
 from tests.conftest import all_images
 
 
@@ -37,8 +38,9 @@ def test_same_tensors_same_bytes_and_the_library_reads_them(tmp_path: Path) -> N
 
 
 def test_two_exports_of_one_model_are_byte_identical(small_grid, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    from taskctl import config as cfg
-    from taskctl.training.rl import TrainConfig, build_model
+    from taskctl.core import config as cfg
+    from taskctl.training.rl import build_model
+    from taskctl.training.rl_config import TrainConfig
 
     torch.set_num_threads(1)
     conf = cfg.build(TrainConfig, {"algo": "ppo", "out": str(tmp_path / "a"), "net_arch": [16], "features_dim": 32,

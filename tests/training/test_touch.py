@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from taskctl.errors import DatasetError, ModelError
+from taskctl.core.errors import DatasetError, ModelError
 from taskctl.policy.actions import FINE_OFFSETS, discrete_offsets
 from taskctl.policy.observation import wrench_features
 from taskctl.training.grid import FineGrid, GridData, load_grid, make_synthetic_grid, save_grid
@@ -195,7 +195,8 @@ def test_a_quadratic_policy_moves_the_same_in_training_and_when_loaded(tmp_path:
 
     from taskctl.policy.weights import load_policy
     from taskctl.training.evaluate import SB3Predictor
-    from taskctl.training.rl import EnvParams, TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import EnvParams, TrainConfig
 
     grid_path = save_grid(tmp_path / "g.npz", touch_grid())
     cfg = TrainConfig(algo="ppo", grid=grid_path, out=tmp_path / "ppo", total_timesteps=128, eval_every=128,
@@ -235,7 +236,8 @@ def test_the_fine01_table_puts_several_lattice_points_within_the_play() -> None:
 @pytest.mark.parametrize("algo", ["ppo", "dqn"])
 def test_a_feeling_policy_exports_and_loads_as_data_and_acts_as_trained(tmp_path: Path, algo: str) -> None:
     from taskctl.policy.weights import load_policy
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
 
     grid_path = save_grid(tmp_path / "g.npz", touch_grid())
     cfg = TrainConfig(algo=algo, grid=grid_path, out=tmp_path / algo, total_timesteps=256, eval_every=256,
@@ -274,8 +276,8 @@ def test_the_env_replays_one_of_several_cells_records_per_episode() -> None:
 
 
 def test_train_config_takes_more_cells_and_a_held_out_cell(tmp_path: Path) -> None:
-    from taskctl import config
-    from taskctl.training.rl import TrainConfig
+    from taskctl.core import config
+    from taskctl.training.rl_config import TrainConfig
 
     (tmp_path / "t.yaml").write_text("algo: ppo\nout: o\ngrid: a.npz\nmore_grids: [b.npz, c.npz]\neval_grid: d.npz\n"
                                      "env:\n  near_radius_mm: 3\n  near_starts: 0.5\n")
@@ -309,7 +311,8 @@ def test_dqn_n_steps_on_a_touch_record_train_through_the_dict_buffer(tmp_path: P
     import dataclasses
 
     from taskctl.training.nstep import NStepDictReplayBuffer
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
 
     grid_path = save_grid(tmp_path / "g.npz", touch_grid())
     cfg = TrainConfig(algo="dqn", grid=grid_path, out=tmp_path / "dqn", total_timesteps=256, eval_every=256,
@@ -337,8 +340,8 @@ def test_evaluate_touch_with_the_step_schedule_scores_the_policy_as_align_moves_
     assert plain["success_rate"] == 0.0 and plain["n_timeout"] == 2
     deployed = evaluate_touch(Overshoot(), g, starts=starts, max_steps=10, step_decay=0.5, step_min_gain=0.3)
     assert deployed["success_rate"] == 1.0 and deployed["mean_steps"] == 2.0
-    from taskctl import config
-    from taskctl.training.rl import TrainConfig
+    from taskctl.core import config
+    from taskctl.training.rl_config import TrainConfig
 
     repo = Path(__file__).resolve().parents[2]
     with pytest.raises(config.ConfigError, match="eval_step_decay"):
@@ -356,7 +359,8 @@ def test_eval_align_offline_scores_a_feeling_policy_through_aligns_step_schedule
 
     from taskctl.cli import main
     from taskctl.policy.weights import load_policy
-    from taskctl.training.rl import TrainConfig, train
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import TrainConfig
 
     torch.set_num_threads(1)
     grid_path = save_grid(tmp_path / "g.npz", touch_grid())
