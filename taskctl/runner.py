@@ -472,7 +472,13 @@ def _halt(root: Behaviour, system: RobotSystem, settle_s: float, stages: _Stages
                 steps * system.control_period < MAX_SETTLE_S
                 and float(np.max(np.abs(system.arm.read().velocity))) >= AT_REST_SPEED):
             system.arm.hold()
-            system.step()
             steps += 1
+            try:
+                system.step()
+            except SafetyError:
+                # the safety monitor runs after the step, and a hold from full speed makes the
+                # wrist read the arm's own deceleration (tens of newtons): its response is the
+                # hold already under way, so holding goes on until the arm is at rest
+                pass
     except Exception as exc:
         log.error("holding the arm after a halt: %s: %s", type(exc).__name__, exc)

@@ -232,6 +232,7 @@ def finish_signal(s: SignalScenario, folder: Path, p: subprocess.Popen[str], tim
             if f" {s.when} -> RUNNING" in line or f"{s.when} [*]" in line:
                 break
         time.sleep(0.2)
+    ended = p.poll()
     p.send_signal(s.sig)
     try:
         _, rest = p.communicate(timeout=timeout - (time.monotonic() - t0))
@@ -241,6 +242,8 @@ def finish_signal(s: SignalScenario, folder: Path, p: subprocess.Popen[str], tim
     text = "".join(err) + rest
     lines = _lines(text)
     out = Outcome(s.id, "signals", p.returncode, lines[-1:])
+    if ended is not None:
+        out.problems.append(f"the run had ended (exit {ended}) before its signal was sent")
     if p.returncode != s.code:
         out.problems.append(f"exit {p.returncode}, expected {s.code}")
     if "Traceback" in text:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ import pytest
 from hw.kinematic.system import KinematicSystem
 from taskctl import signals
 from taskctl.cli import main
-from tests.reliability.harness import SIGNALS, finish_signal, slow_run, start_signal
+from tests.reliability.harness import SIGNALS, run_signal, slow_run
 
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
@@ -39,10 +40,11 @@ def test_signal_while_the_arm_moves_halts_it_at_rest(sig: int, code: int, tmp_pa
 
     monkeypatch.setattr(KinematicSystem, "_step", step)
     # a signal inherited as ignored (the tests started under nohup) stays ignored by design
-    # (test_nohup_is_respected): give this run the default disposition
+    # (test_sighup_under_nohup_is_ignored): give this run the default disposition
     inherited = signal.signal(sig, signal.SIG_DFL)
     try:
         code_got = main([*slow_run(tmp_path), "--quiet"])
+        handed_back = signal.getsignal(sig)
     finally:
         signal.signal(sig, inherited)
     err = capsys.readouterr().err.strip().splitlines()
@@ -56,7 +58,7 @@ def test_signal_while_the_arm_moves_halts_it_at_rest(sig: int, code: int, tmp_pa
     end = json.loads((tmp_path / "ticks.jsonl").read_text().splitlines()[-1])
     assert end["event"] == "end" and end["reason"] == "stopped"
     assert not [p for p in tmp_path.iterdir() if p.name.endswith((".tmp", ".lock"))]
-    assert signal.getsignal(sig) is signal.SIG_DFL  # handed back after the command
+    assert handed_back is signal.SIG_DFL  # the disposition the command found, handed back
 
 
 def test_outside_the_cli_nothing_is_taken_over() -> None:
@@ -76,27 +78,49 @@ def test_nohup_is_respected() -> None:
         signal.signal(signal.SIGHUP, old)
 
 
+def test_sighup_under_nohup_is_ignored(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """A run started under ``nohup`` (SIGHUP inherited as ignored) goes on through a SIGHUP, as
+    nohup promises; a SIGTERM still stops it (143, at rest). Passes under nohup and without."""
+    inner = KinematicSystem._step
+    steps = {"n": 0}
+
+    def step(self: KinematicSystem) -> object:
+        steps["n"] += 1
+        if steps["n"] == 500:
+            os.kill(os.getpid(), signal.SIGHUP)
+        if steps["n"] == 1000:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return inner(self)
+
+    monkeypatch.setattr(KinematicSystem, "_step", step)
+    hup, term = signal.signal(signal.SIGHUP, signal.SIG_IGN), signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        code = main([*slow_run(tmp_path), "--quiet"])
+        handed_back = signal.getsignal(signal.SIGHUP)
+    finally:
+        signal.signal(signal.SIGHUP, hup)
+        signal.signal(signal.SIGTERM, term)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 143, err
+    assert err[-1].startswith("taskctl: interrupted by SIGTERM") and "at rest" in err[-1]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["reason"] == "interrupted by SIGTERM" and summary["at_rest"]
+    assert steps["n"] > 1000  # the SIGHUP at step 500 stopped nothing
+    assert handed_back is signal.SIG_IGN
+
+
 def test_signals_to_real_processes(tmp_path: Path) -> None:
-    """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run: side by side."""
+    """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run: side by side,
+    each watched by its own thread, so that every signal comes at its scenario's moment (watched
+    one after another, a background run's 600 s Wait could end before its turn: exit 0)."""
     chosen = [s for s in SIGNALS if s.id != "sighup-while-moving"]  # SIGHUP: in-process above
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    started = []
     for s in chosen:
         (tmp_path / s.id).mkdir()
-        started.append((s, start_signal(s, tmp_path / s.id, env=env)))
-    outcomes = [finish_signal(s, tmp_path / s.id, p) for s, p in started]
-    # A scenario that failed side by side runs once more alone: on the full suite's loaded machine
-    # one SIGINT scenario in about two runs ended with exit 0 and no further output (not seen
-    # alone, in 6 runs; open in the closing note of 2026-12-25). It must pass alone.
-    bad = []
-    for o, (s, _) in zip(outcomes, started, strict=True):
-        if o.handled:
-            continue
-        again = tmp_path / f"{s.id}-again"
-        again.mkdir()
-        second = finish_signal(s, again, start_signal(s, again, env=env))
-        if not second.handled:
-            bad.append((o.id, o.problems, o.lines, "alone:", second.problems, second.lines))
+    with ThreadPoolExecutor(max_workers=len(chosen)) as pool:
+        outcomes = list(pool.map(lambda s: run_signal(s, tmp_path / s.id, env=env), chosen))
+    bad = [(o.id, o.problems, o.lines) for o in outcomes if not o.handled]
     assert not bad, bad
 
 
