@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from taskctl import signals
-from taskctl.errors import Interrupted, TaskCtlError, shown
+from taskctl.errors import Interrupted, TaskCtlError, escaped_diagnostics, shown
 
 #: Each verb: its module and its one-line help, in the order ``taskctl --help`` lists them. The
 #: top-level parser is built from this table alone; a verb's module (and what it imports: torch,
@@ -164,7 +164,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     saved = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Forgiving(sys.stdout), _Forgiving(sys.stderr)  # type: ignore[assignment]
     try:
-        return _main(argv)
+        with escaped_diagnostics():
+            return _main(argv)
     finally:
         for stream in (sys.stdout, sys.stderr):
             stream.flush()

@@ -6,8 +6,12 @@ line and exits with ``exit_code``.
 
 from __future__ import annotations
 
+import logging
 import os
 import re
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any, TextIO
 
 #: What a terminal acts on: C0 controls (tab kept), DEL, C1 controls, the Unicode line separators.
@@ -24,6 +28,35 @@ def shown(text: object) -> str:
     ``\\xNN`` / ``\\n`` escapes (tab kept), lone surrogates of an undecodable file name as
     ``\\udcNN``: for echoing user text (file names, ``--set`` values, node names) to a terminal."""
     return CONTROL.sub(_escape, str(text)).encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+@contextmanager
+def escaped_diagnostics() -> Iterator[None]:
+    """For a command's duration: every ``logging`` record's message and every ``warnings``
+    message (with its file name) is printed through :func:`shown`, whichever library logs it,
+    so user text inside them (a node name, a file name, ``--set`` text in an exception's
+    words) cannot drive the terminal. Restored after (library use is left alone)."""
+    make, formatwarning = logging.getLogRecordFactory(), warnings.formatwarning
+
+    def record(*args: Any, **kwargs: Any) -> logging.LogRecord:
+        rec = make(*args, **kwargs)
+        raw = rec.getMessage()
+        text = shown(raw)
+        if text != raw:
+            rec.msg, rec.args = text, None
+        return rec
+
+    def warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                line: str | None = None) -> str:
+        return formatwarning(shown(message), category, shown(filename), lineno, line)
+
+    logging.setLogRecordFactory(record)
+    warnings.formatwarning = warning
+    try:
+        yield
+    finally:
+        logging.setLogRecordFactory(make)
+        warnings.formatwarning = formatwarning
 
 
 def colour_ok(stream: TextIO) -> bool:

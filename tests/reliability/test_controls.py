@@ -74,3 +74,58 @@ def test_shown_and_colour(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("NO_COLOR", "1")
     assert not colour_ok(Tty())
     assert not colour_ok(io.StringIO())
+
+
+def test_logged_words_are_escaped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """A halted leaf whose terminate fails is logged with its exception's words (here naming the
+    run's config file, whose name holds ESC and CR): through ``logging``, escaped in the record
+    itself, so every handler (the run's stderr one, pytest's here) prints it escaped."""
+    from behaviors.move import Return
+
+    def terminate(self: Return, new_status: object) -> None:
+        raise RuntimeError(f"cannot stop {self.name} of {cfg.name}")
+
+    monkeypatch.setattr(Return, "terminate", terminate)
+    argv = kin(tmp_path, "max_sim_time: 0.5\n")
+    cfg = Path(argv[1]).rename(tmp_path / "cell\x1b[2J\r.yaml")
+    argv[1] = str(cfg)
+    assert main(argv) == 1
+    _clean(capsys.readouterr().err)
+    assert "halting the tree: RuntimeError: cannot stop Return of cell\\x1b[2J\\r.yaml" in caplog.messages
+    _clean(caplog.text)
+
+
+def test_warnings_and_third_party_logs_are_escaped(capsys: pytest.CaptureFixture[str]) -> None:
+    import logging
+    import warnings
+
+    from taskctl.errors import escaped_diagnostics
+
+    handler = logging.StreamHandler()  # to the capsys stderr of this moment
+    other = logging.getLogger("some.library")
+    other.addHandler(handler)
+    try:
+        with escaped_diagnostics():
+            other.warning("loaded %s", "grid\x1b]8;;http://x\x07.npz")
+            # what Python's warnings printer writes (pytest records warnings instead of printing)
+            shown_warning = warnings.formatwarning("bad \x9b31m value", UserWarning, "conf\r.yaml", 3, "")
+        other.warning("after: %s", "untouched\x07")
+    finally:
+        other.removeHandler(handler)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "loaded grid\\x1b]8;;http://x\\x07.npz"
+    assert shown_warning.startswith("conf\\r.yaml:3: UserWarning: bad \\x9b31m value")
+    assert lines[-1] == "after: untouched\x07"  # outside a command: library use is left alone
+    _clean("\n".join([*lines[:-1], shown_warning]))
+
+
+def test_the_paper_logs_warning_escapes_its_file_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from taskctl.evaluation.paper.log import open_log
+
+    path = tmp_path / "trials\x1b[2J.jsonl"
+    path.write_text(json.dumps({"header": {"a": 1}}, sort_keys=True) + "\nnot json\n")
+    assert open_log(path, {"a": 1}, fresh=False) == {}
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "trials\\x1b[2J.jsonl: 1 line(s)" in err, err
+    _clean(err)

@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
-from taskctl.errors import ConfigError
+from taskctl.errors import ConfigError, shown
 from taskctl.io import atomic_write_text, json_text
 
 #: (kind, method, perturbation key, index): what identifies a run in the log.
@@ -97,7 +97,7 @@ def problem(rec: Any, rid: str) -> str:
 
 
 def _warn(message: str) -> None:
-    print(f"taskctl: warning: {message}", file=sys.stderr, flush=True)
+    print(f"taskctl: warning: {shown(message)}", file=sys.stderr, flush=True)  # it names the file
 
 
 def open_log(path: Path, header: dict[str, Any], fresh: bool,
