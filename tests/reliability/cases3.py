@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tests.paths import CONFIGS
 from tests.reliability.cases import Case, align, grid_npz, kin, policy_dir, train_on
 
 SECRET = "precious: do not touch\n"
@@ -156,6 +157,31 @@ def _insert(record: dict) -> Callable[[list[dict]], list[str]]:
     return lambda recs: [json.dumps(r) for r in recs[:3]] + [json.dumps(record)] + [json.dumps(r) for r in recs[3:]]
 
 
+def _follow_then(folder: Path, change: Callable[[Path], object]) -> list[str]:
+    """``view --follow`` of a live run's log (start line, no end line); ``change`` done to it 5 s
+    after the command is built (the command starts within that time)."""
+    log = log_lines(folder, lambda recs: [json.dumps(r) for r in recs if r.get("event") != "end"][:20])
+    timer = threading.Timer(5.0, change, [log])
+    timer.daemon = True
+    timer.start()
+    return ["view", str(log), "--follow", "--timeout", "60"]
+
+
+def _fast_return(folder: Path, extra: str) -> list[str]:
+    """A pybullet run of one fast Return (the arm up to 1.3 rad/s), with ``extra`` YAML."""
+    (folder / "task.yaml").write_text("tree:\n  sequence: Fast\n  children:\n    - Return: {view_mm: [400, -250, 250]}\n")
+    cfg = folder / "fast.yaml"
+    cfg.write_text(f"base: {CONFIGS / 'gear_assembly.yaml'}\ntask: task.yaml\nmax_sim_time: 10\n{extra}")
+    return ["run", str(cfg), "--quiet", "--summary", str(folder / "summary.json")]
+
+
+def _at_rest(folder: Path) -> str:
+    s = json.loads((folder / "summary.json").read_text()) if (folder / "summary.json").exists() else {}
+    if not s.get("reason", "").startswith("safety"):
+        return f"not a safety stop: {s.get('reason')!r}"
+    return "" if s.get("at_rest") is True else f"the arm was not at rest ({s.get('final_joint_speed')} rad/s)"
+
+
 def view_all(t: Path, log: Path) -> list[str]:
     return ["view", str(log), "--html", str(t / "page.html"), "--mcap", str(t / "rec.mcap")]
 
@@ -237,6 +263,13 @@ CASES3: list[Case] = [
                                                    "--set", "Align.__class__=1", "--json", str(t / "a.json")],
          "__class__"),
     Case("set-dunder-class-run", "bounds3", lambda t: [*kin(t), "--set", "Return.__class__=1"], "__class__"),
+    # -- 3b. view --follow stops when the followed log goes away or shrinks ---------------------------------
+    Case("follow-a-log-deleted", "unbounded", lambda t: _follow_then(t, lambda log: log.unlink()), "was deleted"),
+    Case("follow-a-log-truncated", "unbounded", lambda t: _follow_then(t, lambda log: log.write_text("")),
+         "was truncated"),
+    # -- 7. a safety stop in fast motion ends with the arm at rest (physics) ---------------------------------
+    Case("safety-stop-in-fast-motion", "at-rest", lambda t: _fast_return(t, "safety: {velocity_factor: 0.3}\n"),
+         "", code=1, after=_at_rest),
     # -- 6. view and the exports survive any log line ---------------------------------------------------
     *[Case(f"log-{name}", "logs", (lambda e: lambda t: view_all(t, log_lines(t, e)))(edit), "were skipped", code=0,
            after=_written("page.html", "rec.mcap"))

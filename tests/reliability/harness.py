@@ -19,6 +19,7 @@ import resource
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -175,6 +176,7 @@ class SignalScenario:
     code: int
     needle: str
     background: bool = False  # started as a script's `taskctl ... &` (SIGINT inherited as ignored)
+    physics: bool = False  # the pybullet approach run (approach_run), signalled as soon as its line shows
 
 
 SIGNALS: list[SignalScenario] = [
@@ -183,7 +185,20 @@ SIGNALS: list[SignalScenario] = [
     SignalScenario("sigterm-while-moving", signal.SIGTERM, "Return", 143, "interrupted by SIGTERM"),
     SignalScenario("sighup-while-moving", signal.SIGHUP, "Return", 129, "interrupted by SIGHUP"),
     SignalScenario("sigint-to-a-background-run", signal.SIGINT, "Wait", 130, "interrupted", background=True),
+    SignalScenario("sigterm-as-the-approach-moves", signal.SIGTERM, "ApproachUntilForce", 143,
+                   "interrupted by SIGTERM", physics=True),
 ]
+
+
+def approach_run(folder: Path) -> list[str]:
+    """A pybullet run that moves straight into ApproachUntilForce (its move above the peg
+    estimate reaches ~0.9 rad/s within 0.2 s): the arm moves fast as the node's line shows."""
+    task = write(folder, "approach_task.yaml", "tree:\n  sequence: Approach\n  children:\n"
+                 "    - SetBlackboard: {key: /perception/peg_position, value: [0.525, 0.100, 0.036]}\n"
+                 "      name: PegEstimate\n    - ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}\n")
+    cfg = write(folder, "approach.yaml", f"base: {ROOT / 'configs' / 'gear_assembly.yaml'}\ntask: {task}\n"
+                "max_sim_time: 10\n")
+    return ["run", str(cfg), "--summary", str(folder / "summary.json"), "--log", str(folder / "ticks.jsonl")]
 
 
 def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
@@ -192,7 +207,8 @@ def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
         if s.background:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    return subprocess.Popen([*command(python), *slow_run(folder)], stdout=subprocess.DEVNULL,
+    argv = approach_run(folder) if s.physics else slow_run(folder)
+    return subprocess.Popen([*command(python), *argv], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, cwd=cwd, env=env, preexec_fn=pre)
 
 
@@ -231,14 +247,19 @@ def finish_signal(s: SignalScenario, folder: Path, p: subprocess.Popen[str], tim
             # the console's first line with that node RUNNING (compact, or the --verbose tree)
             if f" {s.when} -> RUNNING" in line or f"{s.when} [*]" in line:
                 break
-        time.sleep(0.2)
+        if not s.physics:  # the physics run: at once, while its first move speeds up
+            time.sleep(0.2)
     ended = p.poll()
     p.send_signal(s.sig)
+    # the rest through the same reader as the lines above (communicate() reads the descriptor and
+    # would miss what that reader has buffered already); a run still going at the limit is killed
+    killer = threading.Timer(max(0.0, timeout - (time.monotonic() - t0)), p.kill)
+    killer.start()
     try:
-        _, rest = p.communicate(timeout=timeout - (time.monotonic() - t0))
-    except subprocess.TimeoutExpired:
-        p.kill()
-        _, rest = p.communicate()
+        rest = p.stderr.read()
+        p.wait()
+    finally:
+        killer.cancel()
     text = "".join(err) + rest
     lines = _lines(text)
     out = Outcome(s.id, "signals", p.returncode, lines[-1:])

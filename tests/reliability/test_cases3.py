@@ -12,7 +12,7 @@ from tests.reliability.cases import Case
 from tests.reliability.cases3 import CASES3
 from tests.reliability.harness import run_inline
 
-PARTS3 = ("links", "controls", "unbounded", "bounds3", "outputs3", "logs")
+PARTS3 = ("links", "controls", "unbounded", "bounds3", "outputs3", "logs", "at-rest")
 
 
 def test_every_class_of_issue_34_has_cases() -> None:
