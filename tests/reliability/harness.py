@@ -176,7 +176,7 @@ class SignalScenario:
     code: int
     needle: str
     background: bool = False  # started as a script's `taskctl ... &` (SIGINT inherited as ignored)
-    physics: bool = False  # the pybullet approach run (approach_run), signalled as soon as its line shows
+    physics: bool = False  # the pybullet run of fast Returns (fast_run) instead of the kinematic slow_run
 
 
 SIGNALS: list[SignalScenario] = [
@@ -185,18 +185,17 @@ SIGNALS: list[SignalScenario] = [
     SignalScenario("sigterm-while-moving", signal.SIGTERM, "Return", 143, "interrupted by SIGTERM"),
     SignalScenario("sighup-while-moving", signal.SIGHUP, "Return", 129, "interrupted by SIGHUP"),
     SignalScenario("sigint-to-a-background-run", signal.SIGINT, "Wait", 130, "interrupted", background=True),
-    SignalScenario("sigterm-as-the-approach-moves", signal.SIGTERM, "ApproachUntilForce", 143,
-                   "interrupted by SIGTERM", physics=True),
+    SignalScenario("sigterm-in-fast-motion", signal.SIGTERM, "Go2", 143, "interrupted by SIGTERM", physics=True),
 ]
 
 
-def approach_run(folder: Path) -> list[str]:
-    """A pybullet run that moves straight into ApproachUntilForce (its move above the peg
-    estimate reaches ~0.9 rad/s within 0.2 s): the arm moves fast as the node's line shows."""
-    task = write(folder, "approach_task.yaml", "tree:\n  sequence: Approach\n  children:\n"
-                 "    - SetBlackboard: {key: /perception/peg_position, value: [0.525, 0.100, 0.036]}\n"
-                 "      name: PegEstimate\n    - ApproachUntilForce: {f_z: 4.0, f_max: 25.0, speed_mm: 4}\n")
-    cfg = write(folder, "approach.yaml", f"base: {ROOT / 'configs' / 'gear_assembly.yaml'}\ntask: {task}\n"
+def fast_run(folder: Path) -> list[str]:
+    """A pybullet run of four Returns back and forth (each ~0.7 s of simulated time, the arm up
+    to 1.3 rad/s): 3 s of almost unbroken fast motion to signal into."""
+    goes = "".join(f"    - Return: {{view_mm: {v}}}\n      name: Go{i}\n"
+                   for i, v in enumerate(["[400, -250, 250]", "[550, 150, 360]"] * 2, start=1))
+    task = write(folder, "fast_task.yaml", f"tree:\n  sequence: Go\n  children:\n{goes}")
+    cfg = write(folder, "fast.yaml", f"base: {ROOT / 'configs' / 'gear_assembly.yaml'}\ntask: {task}\n"
                 "max_sim_time: 10\n")
     return ["run", str(cfg), "--summary", str(folder / "summary.json"), "--log", str(folder / "ticks.jsonl")]
 
@@ -207,7 +206,7 @@ def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
         if s.background:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    argv = approach_run(folder) if s.physics else slow_run(folder)
+    argv = fast_run(folder) if s.physics else slow_run(folder)
     return subprocess.Popen([*command(python), *argv], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, cwd=cwd, env=env, preexec_fn=pre)
 
@@ -247,8 +246,7 @@ def finish_signal(s: SignalScenario, folder: Path, p: subprocess.Popen[str], tim
             # the console's first line with that node RUNNING (compact, or the --verbose tree)
             if f" {s.when} -> RUNNING" in line or f"{s.when} [*]" in line:
                 break
-        if not s.physics:  # the physics run: at once, while its first move speeds up
-            time.sleep(0.2)
+        time.sleep(0.2)
     ended = p.poll()
     p.send_signal(s.sig)
     # the rest through the same reader as the lines above (communicate() reads the descriptor and
