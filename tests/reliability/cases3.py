@@ -157,6 +157,16 @@ def _insert(record: dict) -> Callable[[list[dict]], list[str]]:
     return lambda recs: [json.dumps(r) for r in recs[:3]] + [json.dumps(record)] + [json.dumps(r) for r in recs[3:]]
 
 
+def _log_whole(folder: Path) -> str:
+    """A run that failed in set-up: its log (if written) has its start line first and its end line last."""
+    log = folder / "ticks.jsonl"
+    if not log.exists():
+        return ""
+    lines = log.read_text().splitlines()
+    events = [json.loads(ln).get("event") for ln in lines[:1] + lines[-1:]] if lines else []
+    return "" if events == ["start", "end"] else f"the log's first and last lines are {events}"
+
+
 def _follow_then(folder: Path, change: Callable[[Path], object]) -> list[str]:
     """``view --follow`` of a live run's log (start line, no end line); ``change`` done to it 5 s
     after the command is built (the command starts within that time)."""
@@ -206,6 +216,10 @@ CASES3: list[Case] = [
     Case("json-another-writer", "outputs3", lambda t: ["eval", "align", "--method", "ppo", "--offline", "--grid",
                                                        str(grid_npz(t)), "--starts", "1", "--json", str(t / "a.json")],
          "another taskctl process", hold_lock="a.json", old_code_ok=False),
+    Case("failed-set-up-log-whole", "outputs3", lambda t: kin(t, task="tree:\n  sequence: T\n  children:\n"
+                                                                 "    - Return: {view_mm: [550, 100, 360]}\n"
+                                                                 "    - Align: {method: ppo, policy: nowhere}\n"),
+         "policy manifest not found", after=_log_whole),
     # -- 2. control characters --------------------------------------------------------------------------
     Case("esc-in-a-node-name", "controls", lambda t: kin(t, task="tree:\n  sequence: T\n  children:\n"
                                                              "    - Succeed: {}\n      name: \"a\\e[2Jb\"\n"),
