@@ -47,6 +47,7 @@ class Case:
     limit_fsize: int | None = None  # bytes: run with RLIMIT_FSIZE (a disk that fills up)
     hold_lock: str | None = None  # a file (in the folder) whose output lock another process holds
     old_code_ok: bool = True  # False: hangs or exhausts memory on code without the fixes (not run there)
+    inline_ok: bool = True  # False: needs a second process (the red-team script runs it; pytest does not inline)
 
 
 def write(folder: Path, name: str, text: str) -> Path:

@@ -13,6 +13,7 @@ import io
 import json
 import os
 import threading
+import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -167,13 +168,44 @@ def _log_whole(folder: Path) -> str:
     return "" if events == ["start", "end"] else f"the log's first and last lines are {events}"
 
 
+def _read_whole(pid: str, target: str, size: int) -> bool:
+    """Whether process ``pid`` holds ``target`` open with its position at ``size`` (read it all)."""
+    try:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            if os.readlink(f"/proc/{pid}/fd/{fd}") == target:
+                pos = Path(f"/proc/{pid}/fdinfo/{fd}").read_text().split("\n", 1)[0].split()
+                if pos[:1] == ["pos:"] and int(pos[1]) >= size:
+                    return True
+    except (OSError, ValueError, IndexError):
+        pass
+    return False
+
+
+def _opened(path: Path, timeout: float = 120.0) -> bool:
+    """Whether a process (this one, or the command started beside it) opened ``path`` and read
+    it to its end within ``timeout`` s (Linux: its descriptors in /proc); elsewhere, True after 5 s."""
+    target, size, t0 = str(path.resolve()), path.stat().st_size, time.monotonic()
+    if not Path("/proc/self/fd").exists():
+        time.sleep(5.0)
+        return True
+    while time.monotonic() - t0 < timeout:
+        if any(_read_whole(pid, target, size) for pid in os.listdir("/proc") if pid.isdigit()):
+            return True
+        time.sleep(0.1)
+    return False
+
+
 def _follow_then(folder: Path, change: Callable[[Path], object]) -> list[str]:
-    """``view --follow`` of a live run's log (start line, no end line); ``change`` done to it 5 s
-    after the command is built (the command starts within that time)."""
+    """``view --follow`` of a live run's log (start line, no end line); ``change`` done to it once
+    the follower has the log open (so the change comes while it is followed, under any load)."""
     log = log_lines(folder, lambda recs: [json.dumps(r) for r in recs if r.get("event") != "end"][:20])
-    timer = threading.Timer(5.0, change, [log])
-    timer.daemon = True
-    timer.start()
+
+    def later() -> None:
+        if _opened(log):
+            time.sleep(0.3)
+            change(log)
+
+    threading.Thread(target=later, daemon=True).start()
     return ["view", str(log), "--follow", "--timeout", "60"]
 
 
@@ -278,9 +310,10 @@ CASES3: list[Case] = [
          "__class__"),
     Case("set-dunder-class-run", "bounds3", lambda t: [*kin(t), "--set", "Return.__class__=1"], "__class__"),
     # -- 3b. view --follow stops when the followed log goes away or shrinks ---------------------------------
-    Case("follow-a-log-deleted", "unbounded", lambda t: _follow_then(t, lambda log: log.unlink()), "was deleted"),
+    Case("follow-a-log-deleted", "unbounded", lambda t: _follow_then(t, lambda log: log.unlink()), "was deleted",
+         inline_ok=False),
     Case("follow-a-log-truncated", "unbounded", lambda t: _follow_then(t, lambda log: log.write_text("")),
-         "was truncated"),
+         "was truncated", inline_ok=False),
     # -- 7. a safety stop in fast motion ends with the arm at rest (physics) ---------------------------------
     Case("safety-stop-in-fast-motion", "at-rest", lambda t: _fast_return(t, "safety: {velocity_factor: 0.3}\n"),
          "", code=1, after=_at_rest),

@@ -21,7 +21,12 @@ def test_every_class_of_issue_34_has_cases() -> None:
         assert sum(c.part == part for c in CASES3) >= 1, part
 
 
-@pytest.mark.parametrize("case", CASES3, ids=[c.id for c in CASES3])
+#: In this process: all but the cases that need a second process to follow (``view --follow`` of a
+#: log changed under it; in process: test_bounded.py's test_follow_notices_a_deleted_or_truncated_log)
+INLINE3 = [c for c in CASES3 if c.inline_ok]
+
+
+@pytest.mark.parametrize("case", INLINE3, ids=[c.id for c in INLINE3])
 def test_case_is_handled(case: Case, tmp_path: Path) -> None:
     out = run_inline(case, tmp_path)
     assert out.handled, f"{case.id}: {out.problems} (stderr: {out.lines[-2:]})"
