@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from taskctl.core.errors import Interrupted, TaskCtlError, shown
+from taskctl.core.errors import Interrupted, TaskCtlError, escaped_diagnostics, shown
 from taskctl.run import signals
 
 #: Each verb: its module and its one-line help, in the order ``taskctl --help`` lists them. The
@@ -164,7 +164,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     saved = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Forgiving(sys.stdout), _Forgiving(sys.stderr)  # type: ignore[assignment]
     try:
-        return _main(argv)
+        with escaped_diagnostics():
+            return _main(argv)
     finally:
         for stream in (sys.stdout, sys.stderr):
             stream.flush()

@@ -13,12 +13,14 @@ import io
 import json
 import os
 import threading
+import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from tests.paths import CONFIGS
 from tests.reliability.cases import Case, align, grid_npz, kin, policy_dir, train_on
 
 SECRET = "precious: do not touch\n"
@@ -156,6 +158,72 @@ def _insert(record: dict) -> Callable[[list[dict]], list[str]]:
     return lambda recs: [json.dumps(r) for r in recs[:3]] + [json.dumps(record)] + [json.dumps(r) for r in recs[3:]]
 
 
+def _log_whole(folder: Path) -> str:
+    """A run that failed in set-up: its log (if written) has its start line first and its end line last."""
+    log = folder / "ticks.jsonl"
+    if not log.exists():
+        return ""
+    lines = log.read_text().splitlines()
+    events = [json.loads(ln).get("event") for ln in lines[:1] + lines[-1:]] if lines else []
+    return "" if events == ["start", "end"] else f"the log's first and last lines are {events}"
+
+
+def _read_whole(pid: str, target: str, size: int) -> bool:
+    """Whether process ``pid`` holds ``target`` open with its position at ``size`` (read it all)."""
+    try:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            if os.readlink(f"/proc/{pid}/fd/{fd}") == target:
+                pos = Path(f"/proc/{pid}/fdinfo/{fd}").read_text().split("\n", 1)[0].split()
+                if pos[:1] == ["pos:"] and int(pos[1]) >= size:
+                    return True
+    except (OSError, ValueError, IndexError):
+        pass
+    return False
+
+
+def _opened(path: Path, timeout: float = 120.0) -> bool:
+    """Whether a process (this one, or the command started beside it) opened ``path`` and read
+    it to its end within ``timeout`` s (Linux: its descriptors in /proc); elsewhere, True after 5 s."""
+    target, size, t0 = str(path.resolve()), path.stat().st_size, time.monotonic()
+    if not Path("/proc/self/fd").exists():
+        time.sleep(5.0)
+        return True
+    while time.monotonic() - t0 < timeout:
+        if any(_read_whole(pid, target, size) for pid in os.listdir("/proc") if pid.isdigit()):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _follow_then(folder: Path, change: Callable[[Path], object]) -> list[str]:
+    """``view --follow`` of a live run's log (start line, no end line); ``change`` done to it once
+    the follower has the log open (so the change comes while it is followed, under any load)."""
+    log = log_lines(folder, lambda recs: [json.dumps(r) for r in recs if r.get("event") != "end"][:20])
+
+    def later() -> None:
+        if _opened(log):
+            time.sleep(0.3)
+            change(log)
+
+    threading.Thread(target=later, daemon=True).start()
+    return ["view", str(log), "--follow", "--timeout", "60"]
+
+
+def _fast_return(folder: Path, extra: str) -> list[str]:
+    """A pybullet run of one fast Return (the arm up to 1.3 rad/s), with ``extra`` YAML."""
+    (folder / "task.yaml").write_text("tree:\n  sequence: Fast\n  children:\n    - Return: {view_mm: [400, -250, 250]}\n")
+    cfg = folder / "fast.yaml"
+    cfg.write_text(f"base: {CONFIGS / 'gear_assembly.yaml'}\ntask: task.yaml\nmax_sim_time: 10\n{extra}")
+    return ["run", str(cfg), "--quiet", "--summary", str(folder / "summary.json")]
+
+
+def _at_rest(folder: Path) -> str:
+    s = json.loads((folder / "summary.json").read_text()) if (folder / "summary.json").exists() else {}
+    if not s.get("reason", "").startswith("safety"):
+        return f"not a safety stop: {s.get('reason')!r}"
+    return "" if s.get("at_rest") is True else f"the arm was not at rest ({s.get('final_joint_speed')} rad/s)"
+
+
 def view_all(t: Path, log: Path) -> list[str]:
     return ["view", str(log), "--html", str(t / "page.html"), "--mcap", str(t / "rec.mcap")]
 
@@ -180,6 +248,10 @@ CASES3: list[Case] = [
     Case("json-another-writer", "outputs3", lambda t: ["eval", "align", "--method", "ppo", "--offline", "--grid",
                                                        str(grid_npz(t)), "--starts", "1", "--json", str(t / "a.json")],
          "another taskctl process", hold_lock="a.json", old_code_ok=False),
+    Case("failed-set-up-log-whole", "outputs3", lambda t: kin(t, task="tree:\n  sequence: T\n  children:\n"
+                                                                 "    - Return: {view_mm: [550, 100, 360]}\n"
+                                                                 "    - Align: {method: ppo, policy: nowhere}\n"),
+         "policy manifest not found", after=_log_whole),
     # -- 2. control characters --------------------------------------------------------------------------
     Case("esc-in-a-node-name", "controls", lambda t: kin(t, task="tree:\n  sequence: T\n  children:\n"
                                                              "    - Succeed: {}\n      name: \"a\\e[2Jb\"\n"),
@@ -237,6 +309,14 @@ CASES3: list[Case] = [
                                                    "--set", "Align.__class__=1", "--json", str(t / "a.json")],
          "__class__"),
     Case("set-dunder-class-run", "bounds3", lambda t: [*kin(t), "--set", "Return.__class__=1"], "__class__"),
+    # -- 3b. view --follow stops when the followed log goes away or shrinks ---------------------------------
+    Case("follow-a-log-deleted", "unbounded", lambda t: _follow_then(t, lambda log: log.unlink()), "was deleted",
+         inline_ok=False),
+    Case("follow-a-log-truncated", "unbounded", lambda t: _follow_then(t, lambda log: log.write_text("")),
+         "was truncated", inline_ok=False),
+    # -- 7. a safety stop in fast motion ends with the arm at rest (physics) ---------------------------------
+    Case("safety-stop-in-fast-motion", "at-rest", lambda t: _fast_return(t, "safety: {velocity_factor: 0.3}\n"),
+         "", code=1, after=_at_rest),
     # -- 6. view and the exports survive any log line ---------------------------------------------------
     *[Case(f"log-{name}", "logs", (lambda e: lambda t: view_all(t, log_lines(t, e)))(edit), "were skipped", code=0,
            after=_written("page.html", "rec.mcap"))

@@ -19,6 +19,7 @@ import resource
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -175,6 +176,7 @@ class SignalScenario:
     code: int
     needle: str
     background: bool = False  # started as a script's `taskctl ... &` (SIGINT inherited as ignored)
+    physics: bool = False  # the pybullet run of fast Returns (fast_run) instead of the kinematic slow_run
 
 
 SIGNALS: list[SignalScenario] = [
@@ -183,7 +185,19 @@ SIGNALS: list[SignalScenario] = [
     SignalScenario("sigterm-while-moving", signal.SIGTERM, "Return", 143, "interrupted by SIGTERM"),
     SignalScenario("sighup-while-moving", signal.SIGHUP, "Return", 129, "interrupted by SIGHUP"),
     SignalScenario("sigint-to-a-background-run", signal.SIGINT, "Wait", 130, "interrupted", background=True),
+    SignalScenario("sigterm-in-fast-motion", signal.SIGTERM, "Go2", 143, "interrupted by SIGTERM", physics=True),
 ]
+
+
+def fast_run(folder: Path) -> list[str]:
+    """A pybullet run of four Returns back and forth (each ~0.7 s of simulated time, the arm up
+    to 1.3 rad/s): 3 s of almost unbroken fast motion to signal into."""
+    goes = "".join(f"    - Return: {{view_mm: {v}}}\n      name: Go{i}\n"
+                   for i, v in enumerate(["[400, -250, 250]", "[550, 150, 360]"] * 2, start=1))
+    task = write(folder, "fast_task.yaml", f"tree:\n  sequence: Go\n  children:\n{goes}")
+    cfg = write(folder, "fast.yaml", f"base: {ROOT / 'configs' / 'gear_assembly.yaml'}\ntask: {task}\n"
+                "max_sim_time: 10\n")
+    return ["run", str(cfg), "--summary", str(folder / "summary.json"), "--log", str(folder / "ticks.jsonl")]
 
 
 def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
@@ -192,7 +206,8 @@ def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
         if s.background:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    return subprocess.Popen([*command(python), *slow_run(folder)], stdout=subprocess.DEVNULL,
+    argv = fast_run(folder) if s.physics else slow_run(folder)
+    return subprocess.Popen([*command(python), *argv], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, cwd=cwd, env=env, preexec_fn=pre)
 
 
@@ -232,15 +247,22 @@ def finish_signal(s: SignalScenario, folder: Path, p: subprocess.Popen[str], tim
             if f" {s.when} -> RUNNING" in line or f"{s.when} [*]" in line:
                 break
         time.sleep(0.2)
+    ended = p.poll()
     p.send_signal(s.sig)
+    # the rest through the same reader as the lines above (communicate() reads the descriptor and
+    # would miss what that reader has buffered already); a run still going at the limit is killed
+    killer = threading.Timer(max(0.0, timeout - (time.monotonic() - t0)), p.kill)
+    killer.start()
     try:
-        _, rest = p.communicate(timeout=timeout - (time.monotonic() - t0))
-    except subprocess.TimeoutExpired:
-        p.kill()
-        _, rest = p.communicate()
+        rest = p.stderr.read()
+        p.wait()
+    finally:
+        killer.cancel()
     text = "".join(err) + rest
     lines = _lines(text)
     out = Outcome(s.id, "signals", p.returncode, lines[-1:])
+    if ended is not None:
+        out.problems.append(f"the run had ended (exit {ended}) before its signal was sent")
     if p.returncode != s.code:
         out.problems.append(f"exit {p.returncode}, expected {s.code}")
     if "Traceback" in text:
