@@ -103,11 +103,17 @@ def jsonable(value: Any) -> Any:
                 summary.update(min=jsonable(value.min()), max=jsonable(value.max()),
                                mean=jsonable(value.astype(float).mean()))
             return summary
+        # a numeric array's list holds only Python ints, bools and (here finite) floats, which
+        # are their own JSON form: no walk over its elements (the blackboard is read every tick)
+        kind = value.dtype.kind
+        if kind in "biu" or (kind == "f" and np.isfinite(value).all()):
+            return value.tolist()
         return jsonable(value.tolist())
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
+    # lists and dicts before the Mapping ABC's (slower) isinstance: neither is the other
     if isinstance(value, list | tuple | set | frozenset):
         return [jsonable(v) for v in value]
+    if isinstance(value, dict | Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, enum.Enum):
         return jsonable(value.value)
     if isinstance(value, Path):

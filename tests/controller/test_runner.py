@@ -344,6 +344,17 @@ def test_tick_log_is_atomic_and_jsonable(tmp_path: Path) -> None:
     assert jsonable(Status.SUCCESS) == "SUCCESS"
 
 
+def test_jsonable_arrays_match_their_elements_json() -> None:
+    """A small array's JSON is that of its elements, whichever dtype (NaN and inf as None)."""
+    for a in (np.array([0.1, -2.5, 3.0]), np.arange(6).reshape(3, 2), np.array([True, False]),
+              np.array([1.5, np.nan, np.inf], dtype=np.float32), np.array([[0.25, np.nan]]), np.zeros(0),
+              np.float64(2.0) * np.ones(()), np.array([1, 2], dtype=np.uint8), np.array(["a", "b"])):
+        got, want = jsonable(a), jsonable([jsonable(x) for x in a.tolist()]) if a.ndim else jsonable(a.item())
+        assert got == want and json.dumps(got) == json.dumps(want), a
+    assert jsonable(np.array([[1.0, np.nan]])) == [[1.0, None]]
+    assert jsonable({"a": (1, np.array([2.0]))}) == {"a": [1, [2.0]]}
+
+
 def test_stage_table_text() -> None:
     from taskctl.treelog import StageRecord
 
