@@ -91,7 +91,10 @@ class SafetyMonitor:
     def contact_force(self) -> float:
         """|raw force - free-air reference| (N); NaN when the sensor reads NaN."""
         f = self.system.ft.read_raw().force
-        return float(np.linalg.norm(f - self.reference)) if np.isfinite(f).all() else math.nan
+        if not np.isfinite(f).all():
+            return math.nan
+        d = f - self.reference
+        return math.sqrt(float(d.dot(d)))  # np.linalg.norm's own sum for a vector, without its overhead
 
     def check(self) -> None:
         """Raise SafetyError (after holding the arm) when a limit is violated."""
@@ -112,8 +115,8 @@ class SafetyMonitor:
                 why = f"wrist force reading {f:.1f} N above the limit {c.force_limit:g} N"
                 if self.reflex is not None:  # the sensor's reading and the physics' contact force, told apart
                     why += f" (physical contact force {self.reflex.force_reflex().run_peak:.1f} N at most)"
-        if self.reflex is not None and self.reflex.force_reflex().tripped:
-            r = self.reflex.force_reflex()
+        r = self.reflex.force_reflex() if self.reflex is not None else None
+        if r is not None and r.tripped:
             why = (f"contact force {r.period_peak:.1f} N above the limit {c.force_limit:g} N (held within one "
                    "physics step)")
         if not why:
