@@ -138,13 +138,21 @@ class RGBDFrame:
     X_WC: NDArray[np.float64] | None = None  # 4x4 camera pose at capture, if the backend knows it
 
 
+#: whether a class guarded by :func:`requires` is a :class:`RobotSystem` (else a device with ``.system``)
+_IS_SYSTEM: dict[type, bool] = {}
+
+
 def requires(*states: State) -> Callable[[F], F]:
     """Guard a public method of a :class:`RobotSystem` (or a device bound to one)."""
 
     def deco(fn: F) -> F:
         @functools.wraps(fn)
         def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
-            system = self if isinstance(self, RobotSystem) else self.system
+            cls = type(self)
+            is_system = _IS_SYSTEM.get(cls)
+            if is_system is None:  # the ABC's isinstance once per class: this guards every read and command
+                is_system = _IS_SYSTEM[cls] = isinstance(self, RobotSystem)
+            system = self if is_system else self.system
             if system.state not in states:
                 allowed = " or ".join(s.name for s in states)
                 hint = {State.UNCONFIGURED: "call configure() first", State.INACTIVE: "call activate() first"}.get(
