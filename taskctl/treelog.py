@@ -211,10 +211,12 @@ class TreeObserver:
     def status_changes(self) -> list[StatusChange]:
         """Each node whose status differs from the previous call, in tree order."""
         changed = []
+        last = self._status
         for path, node in self.nodes:
-            if node.status != self._status[path]:
-                changed.append(StatusChange(path, node, self._status[path]))
-                self._status[path] = node.status
+            status = node.status
+            if status is not last[path]:  # enum members are singletons: identity is equality
+                changed.append(StatusChange(path, node, last[path]))
+                last[path] = status
         return changed
 
     def blackboard_changes(self) -> dict[str, Any]:
