@@ -256,12 +256,12 @@ class Arm(Device):
         (``ReturnType.ERROR``, the previous target is held).
         """
         q = np.asarray(position, dtype=float)
-        if q.shape != (self.dof,) or not np.all(np.isfinite(q)):
+        if q.shape != (self.dof,) or not np.isfinite(q).all():
             return ReturnType.ERROR
-        if np.any(q < self.limits.lower - 1e-9) or np.any(q > self.limits.upper + 1e-9):
+        if (q < self.limits.lower - 1e-9).any() or (q > self.limits.upper + 1e-9).any():
             return ReturnType.ERROR
         v = np.zeros(self.dof) if velocity is None else np.asarray(velocity, dtype=float)
-        if v.shape != (self.dof,) or not np.all(np.isfinite(v)):
+        if v.shape != (self.dof,) or not np.isfinite(v).all():
             return ReturnType.ERROR
         v = np.clip(v, -self.limits.velocity, self.limits.velocity)
         return self._command(q, v)

@@ -25,6 +25,8 @@ from taskctl.motion.se3 import inverse
 
 Reference = Literal["world_aligned", "local"]
 _REFERENCE = {"world_aligned": pin.LOCAL_WORLD_ALIGNED, "local": pin.LOCAL}
+_EYE6 = np.eye(6)  # read only: the IK's damping term (one solve per control cycle when servoing)
+_EYE6.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -109,7 +111,7 @@ class PandaKinematics:
     # -- kinematics -----------------------------------------------------------------------
     def _q(self, q: ArrayLike) -> NDArray[np.float64]:
         arr = np.asarray(q, dtype=float)
-        if arr.shape != (self.dof,) or not np.all(np.isfinite(arr)):
+        if arr.shape != (self.dof,) or not np.isfinite(arr).all():
             raise MotionError(f"q must be a finite {self.dof}-vector (rad), got {np.asarray(q).shape}")
         return arr
 
@@ -183,7 +185,7 @@ class PandaKinematics:
         """
         fid = self.frame_id(frame)
         X = np.asarray(X_WT, dtype=float)
-        if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+        if X.shape != (4, 4) or not np.isfinite(X).all():
             raise MotionError(f"ik: target X_WT must be a finite 4x4 pose, got shape {X.shape}")
         X_BT_h = self._X_BW @ X
         X_BT = pin.SE3(X_BT_h[:3, :3], X_BT_h[:3, 3])
@@ -210,7 +212,7 @@ class PandaKinematics:
              max_iter: int, posture: NDArray[np.float64] | None, posture_gain: float) -> IKResult:
         """One damped-least-squares solve from q (see :meth:`ik`); target in the base frame."""
         model, data = self.model, self.data
-        eye6 = np.eye(6)
+        eye6 = _EYE6
         pos_err = rot_err = best = float("inf")
         it = last_gain = 0
         while True:
