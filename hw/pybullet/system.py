@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -288,7 +289,11 @@ class PybulletSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging
                     fy += fn * n[1] + f1 * d1[1] + f2 * d2[1]
                     fz += fn * n[2] + f1 * d1[2] + f2 * d2[2]
                     touching = True
-        f = float(np.linalg.norm((fx, fy, fz))) if touching else 0.0
+        if touching:  # np.linalg.norm's own sum for a vector (dot, then sqrt), without its dispatch
+            v = np.array((fx, fy, fz))
+            f = math.sqrt(float(v.dot(v)))
+        else:
+            f = 0.0
         self._reflex_period, self._reflex_peak = max(self._reflex_period, f), max(self._reflex_peak, f)
         if f > limit and not self._reflex_tripped:  # hold here, not at the end of the control period
             self._reflex_tripped = True
