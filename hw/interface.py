@@ -65,13 +65,20 @@ class ReturnType(enum.Enum):
     ERROR = "error"
 
 
+#: whether a class guarded by :func:`requires` is a :class:`RobotSystem` (else a device with ``.system``)
+_IS_SYSTEM: dict[type, bool] = {}
+
 def requires(*states: State) -> Callable[[F], F]:
     """Guard a public method of a :class:`RobotSystem` (or a device bound to one)."""
 
     def deco(fn: F) -> F:
         @functools.wraps(fn)
         def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
-            system = self if isinstance(self, RobotSystem) else self.system
+            cls = type(self)
+            is_system = _IS_SYSTEM.get(cls)
+            if is_system is None:  # the ABC's isinstance once per class: this guards every read and command
+                is_system = _IS_SYSTEM[cls] = isinstance(self, RobotSystem)
+            system = self if is_system else self.system
             if system.state not in states:
                 allowed = " or ".join(s.name for s in states)
                 hint = {State.UNCONFIGURED: "call configure() first", State.INACTIVE: "call activate() first"}.get(
@@ -175,12 +182,12 @@ class Arm(Device):
         (``ReturnType.ERROR``, the previous target is held).
         """
         q = np.asarray(position, dtype=float)
-        if q.shape != (self.dof,) or not np.all(np.isfinite(q)):
+        if q.shape != (self.dof,) or not np.isfinite(q).all():
             return ReturnType.ERROR
-        if np.any(q < self.limits.lower - 1e-9) or np.any(q > self.limits.upper + 1e-9):
+        if (q < self.limits.lower - 1e-9).any() or (q > self.limits.upper + 1e-9).any():
             return ReturnType.ERROR
         v = np.zeros(self.dof) if velocity is None else np.asarray(velocity, dtype=float)
-        if v.shape != (self.dof,) or not np.all(np.isfinite(v)):
+        if v.shape != (self.dof,) or not np.isfinite(v).all():
             return ReturnType.ERROR
         v = np.clip(v, -self.limits.velocity, self.limits.velocity)
         return self._command(q, v)

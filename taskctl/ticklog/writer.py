@@ -103,11 +103,17 @@ def jsonable(value: Any) -> Any:
                 summary.update(min=jsonable(value.min()), max=jsonable(value.max()),
                                mean=jsonable(value.astype(float).mean()))
             return summary
+        # a numeric array's list holds only Python ints, bools and (here finite) floats, which
+        # are their own JSON form: no walk over its elements (the blackboard is read every tick)
+        kind = value.dtype.kind
+        if kind in "biu" or (kind == "f" and np.isfinite(value).all()):
+            return value.tolist()
         return jsonable(value.tolist())
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
+    # lists and dicts before the Mapping ABC's (slower) isinstance: neither is the other
     if isinstance(value, list | tuple | set | frozenset):
         return [jsonable(v) for v in value]
+    if isinstance(value, dict | Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, enum.Enum):
         return jsonable(value.value)
     if isinstance(value, Path):
@@ -205,10 +211,12 @@ class TreeObserver:
     def status_changes(self) -> list[StatusChange]:
         """Each node whose status differs from the previous call, in tree order."""
         changed = []
+        last = self._status
         for path, node in self.nodes:
-            if node.status != self._status[path]:
-                changed.append(StatusChange(path, node, self._status[path]))
-                self._status[path] = node.status
+            status = node.status
+            if status is not last[path]:  # enum members are singletons: identity is equality
+                changed.append(StatusChange(path, node, last[path]))
+                last[path] = status
         return changed
 
     def blackboard_changes(self) -> dict[str, Any]:
