@@ -246,6 +246,9 @@ def _run(loaded: Loaded, gui: bool, log_path: Path | None, display: Callable[[st
             **{k: got[k] for k in ("recoveries", "recovery_events", "peak_force_n", "peak_contact_force_n", "faults",
                                    "fault_events", "final_joint_speed", "at_rest")},
             "provenance": prov,
+            # the robot driver's own record of the run (the franka backend: libfranka faults, tracking,
+            # the simulated robot's missed command packets), where the backend keeps one
+            "driver_record": system.driver_record() if hasattr(system, "driver_record") else None,
         }
     finally:
         system.shutdown()

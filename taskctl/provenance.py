@@ -127,6 +127,14 @@ def built_methods(root: Behaviour) -> list[dict[str, Any]]:
     return out
 
 
+def _mapped_libfranka() -> list[str]:
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return []
+    return sorted({line.split()[-1] for line in maps.splitlines() if "libfranka" in line and ".so." in line})
+
+
 def driver_versions(backend: Mapping[str, Any]) -> dict[str, Any] | None:
     """The robot driver stack a backend runs on (the ``franka`` backend: franky-control, the
     libfranka it bundles, franky-sim when simulated), from the installed packages' metadata."""
@@ -140,11 +148,14 @@ def driver_versions(backend: Mapping[str, Any]) -> dict[str, Any] | None:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:
             out[dist] = None
-    try:  # libfranka ships inside franky-control's wheel as libfranka-<hash>.so.<version>
-        libs = [str(f) for f in metadata.files("franky-control") or [] if "libfranka" in str(f)]
-        out["libfranka"] = libs[0].split(".so.")[-1] if libs else None
+    # libfranka ships inside franky-control's wheel as libfranka-<hash>.so.<version>: the one this
+    # process mapped (a run has loaded franky), else the wheel's
+    libs = _mapped_libfranka()
+    try:
+        libs = libs or [str(f) for f in metadata.files("franky-control") or [] if "libfranka" in str(f)]
     except metadata.PackageNotFoundError:
-        out["libfranka"] = None
+        pass
+    out["libfranka"] = libs[0].split(".so.")[-1] if libs else None
     sim = backend.get("sim")
     out["simulated"] = bool(sim.get("enabled")) if isinstance(sim, Mapping) else False
     return out

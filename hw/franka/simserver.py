@@ -1,8 +1,9 @@
 """franky-sim in this process: the MuJoCo FR3 and the gear cell behind the libfranka protocol.
 
-The server binds 127.0.0.1 only: its TCP command ports (1337 robot, 1338 gripper) are bound
-there by franky-sim, and its UDP state sockets, which franky-sim 1.0.4 binds on 0.0.0.0, are
-bound on 127.0.0.1 here (:class:`_LoopbackUDP`). Its 1 kHz loop runs in one daemon thread of
+The server binds one loopback address only (127.0.0.1 unless the config names another
+127.x.y.z, so that several simulated cells can serve on one machine): its TCP command ports
+(1337 robot, 1338 gripper) are bound there by franky-sim, and its UDP state sockets, which
+franky-sim 1.0.4 binds on 0.0.0.0, are bound on that address here. Its 1 kHz loop runs in one daemon thread of
 this process (so a crash or a signal that ends the process leaves nothing behind), paced to
 the wall clock times ``realtime_factor`` (a tick every 1 ms / factor at most; on a loaded
 machine it runs slower, and the adapter's clock is the robot's, so nothing depends on the
@@ -57,15 +58,16 @@ class TickStats:
 
 
 def _loopback_classes() -> tuple[type, type]:
-    """franky-sim's robot and gripper servers with their UDP sockets on 127.0.0.1."""
+    """franky-sim's robot and gripper servers with their UDP sockets on their loopback address."""
+    from franky_sim.franka_gripper_protocol import GripperCommandStatus
     from franky_sim.franka_gripper_server import FrankaGripperServer
     from franky_sim.franka_robot_server import FrankaRobotServer
-    from franky_sim.franka_server import NonBlockingReceiver
+    from franky_sim.franka_server import BaseCommand, NonBlockingReceiver
 
     def setup_udp(self: Any, network_udp_port: int) -> None:
         # franky-sim 1.0.4's FrankaServer._setup_udp_connection, bound on the loopback address
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind((LOOPBACK, 0))
+        sock.bind((self.hostname or LOOPBACK, 0))
         sock.setblocking(False)
         self._FrankaServer__client_udp_port = network_udp_port
         self._FrankaServer__udp_socket = sock
@@ -73,7 +75,34 @@ def _loopback_classes() -> tuple[type, type]:
         self._FrankaServer__message_id = 0
 
     class LoopbackGripperServer(FrankaGripperServer):  # type: ignore[misc]
+        """franky-sim's gripper server, answering every command it takes.
+
+        franky-sim 1.0.4 forgets a running move or grasp when a new command or a stop replaces
+        it, without a reply; libfranka's call for it then waits for that reply forever (and
+        franky's next asynchronous gripper command waits for that call, so the controller hangs).
+        Here the replaced command is answered ``kAborted``, as the protocol's status for it says,
+        and so is one still running when the server closes."""
+
         _setup_udp_connection = setup_udp
+
+        def abort_pending(self) -> None:
+            me: Any = self  # franky-sim's attributes are untyped
+            if me._pending_command_id is not None and me._pending_tcp_socket is not None:
+                BaseCommand.send_response(me._pending_tcp_socket, me._pending_command_type,
+                                          me._pending_command_id, GripperCommandStatus.kAborted,
+                                          command_type_struct="H", status_type_struct="H")
+                self.aborted += 1
+            me._pending_command_id = me._pending_tcp_socket = me._pending_command_type = None
+
+        def _start_motion(self, *args: Any, **kwargs: Any) -> None:
+            self.abort_pending()
+            super()._start_motion(*args, **kwargs)
+
+        def stop(self, command_id: int, tcp_socket: socket.socket) -> None:
+            self.abort_pending()
+            super().stop(command_id, tcp_socket)
+
+        aborted = 0  # commands answered kAborted (replaced, stopped, or running at close)
 
     class LoopbackRobotServer(FrankaRobotServer):  # type: ignore[misc]
         _setup_udp_connection = setup_udp
@@ -122,10 +151,12 @@ class _FlangeSensor:
 
 
 class SimServer:
-    """One franky-sim MuJoCo FR3 with the gear cell, served on 127.0.0.1 from a thread of this process."""
+    """One franky-sim MuJoCo FR3 with the gear cell, served on ``host`` (a loopback address) from a thread of
+    this process."""
 
     def __init__(self, cell_cfg: cell.MjSceneConfig, q_start: tuple[float, ...], X_HC: np.ndarray, fovy_deg: float,
-                 realtime_factor: float = 1.0, gripper_width: float = 0.04, ft_window: int = 4) -> None:
+                 realtime_factor: float = 1.0, gripper_width: float = 0.04, ft_window: int = 4,
+                 host: str = LOOPBACK) -> None:
         from franky_sim.mujoco_simulator import MujocoSimulator
 
         logging.getLogger("franky_sim").setLevel(logging.WARNING)  # it logs every protocol message at INFO
@@ -145,7 +176,8 @@ class SimServer:
             raise HardwareError("franky-sim's FR3 has no body robot0_hand: not the franky-sim 1.0.4 scene")
         cell.add_wrist_devices(self.sim.scene, hand, X_HC, fovy_deg)
         robot_server_cls, _ = _loopback_classes()
-        self.server = robot_server_cls(self.robot, [LOOPBACK])
+        self.host = host
+        self.server = robot_server_cls(self.robot, [host])
         self._started = False
         try:
             self.server.init()
@@ -155,7 +187,7 @@ class SimServer:
             self.ft = _FlangeSensor(self.sim.model, self.sim.data, ft_window)
         except OSError as exc:
             self.close()
-            raise HardwareError(f"franky-sim could not bind {LOOPBACK}:{ROBOT_PORT}/{GRIPPER_PORT} ({exc}); "
+            raise HardwareError(f"franky-sim could not bind {host}:{ROBOT_PORT}/{GRIPPER_PORT} ({exc}); "
                                 "is another simulated or real robot server running on this machine?") from None
 
     @property
@@ -216,8 +248,10 @@ class SimServer:
             self._thread.join(timeout=5.0)
         self._thread = None
         try:
-            self.server.reset_state()  # the client's TCP and UDP sockets
             gripper = self.server.gripper_server
+            if gripper is not None:
+                gripper.abort_pending()  # libfranka's call for a command still running returns
+            self.server.reset_state()  # the client's TCP and UDP sockets
             if gripper is not None:
                 gripper.reset_state()
             self.server.cleanup()  # the listening sockets (the gripper's too)

@@ -22,13 +22,14 @@
 - **F/T, camera**: :mod:`hw.franka.devices` (MuJoCo sensor and renderer in the simulated
   cell; the robot's wrench estimate or a RealSense on a real one).
 - **Simulated cell** (``sim: true``): franky-sim's FR3 with the gear cell in its MuJoCo scene,
-  served on 127.0.0.1 from a thread of this process (:mod:`hw.franka.simserver`), started in
+  served on a loopback address (127.0.0.1 by default) from a thread of this process (:mod:`hw.franka.simserver`), started in
   ``configure()`` and stopped in ``shutdown()``.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import ipaddress
 import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -57,7 +58,7 @@ MOTION_MAX_VELOCITY = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 
 @dataclass(frozen=True, kw_only=True)
 class SimConfig:
-    """franky-sim (``backend.sim``): the simulated cell on 127.0.0.1."""
+    """franky-sim (``backend.sim``): the simulated cell on a loopback address (``host``)."""
 
     enabled: bool = False
     realtime_factor: float = positive(1.0)  # the server's pace: at most this x real time
@@ -67,13 +68,14 @@ class SimConfig:
 @dataclass(frozen=True, kw_only=True)
 class FrankaConfig:
     robot: str = "fr3"  # which arm (hw.robots): fr3 or panda (franky-sim simulates an fr3)
-    host: str = "127.0.0.1"  # the robot's FCI address (the simulated cell: 127.0.0.1 only)
+    host: str = "127.0.0.1"  # the robot's FCI address (the simulated cell: a loopback address, 127.x.y.z)
     realtime: Realtime = "enforce"  # libfranka's RealtimeConfig: "ignore" without a real-time kernel
     control_period: float = positive(0.004)  # s
     q_start: tuple[float, ...] = robots.FR3.q_ready  # rad: the simulated robot's start (a real one is where it is)
     servo_gain: float = positive(20.0)  # 1/s: velocity per rad of position error
     command_timeout: float = positive(0.04)  # s each velocity command lasts when no new one comes
     clock_timeout: float = positive(5.0)  # s without a state from the robot before the run stops (safety)
+    gripper_timeout: float = positive(5.0)  # s (robot time) a gripper command may run before the run stops (safety)
     dynamics_factor: float = positive(1.0)  # franky's relative dynamics factor (the product scales its own limits)
     collision_torque: tuple[float, ...] = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)  # N m per joint
     collision_cartesian_torque: float = positive(25.0)  # N m
@@ -89,10 +91,19 @@ class FrankaConfig:
         if len(self.q_start) != 7 or len(self.collision_torque) != 7:
             raise ValueError("q_start and collision_torque: expected 7 values (one per joint)")
         if self.sim.enabled:
-            if self.host != "127.0.0.1":
-                raise ValueError(f"host: the simulated cell serves on 127.0.0.1 only, got {self.host!r}")
+            if not _is_loopback(self.host):
+                raise ValueError(f"host: the simulated cell serves on a loopback address (127.x.y.z) only, "
+                                 f"got {self.host!r}")
             if self.robot != "fr3":
                 raise ValueError(f"robot: franky-sim simulates an fr3, got {self.robot!r}")
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        addr = ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return addr.version == 4 and addr.is_loopback
 
 
 def require_franky(source: str, sim: bool) -> None:
@@ -128,46 +139,113 @@ class FrankaArm(Arm):
 
 
 class FrankaHand(Gripper):
-    """The Franka Hand through ``franky.Gripper``: moves and grasps run asynchronously."""
+    """The Franka Hand through ``franky.Gripper``: one command at a time, never a wait without a bound.
+
+    libfranka's gripper runs one command per call and its call returns only with the hand's reply;
+    franky's asynchronous ``move_async`` / ``grasp_async`` first wait, without a bound, for the
+    call before them. So a command given while one runs is queued here (the latest replaces an
+    earlier queued one) and sent by :meth:`poll`, every control period, once the running call has
+    returned. A call running longer than ``timeout`` s of robot time is the hand not answering:
+    :meth:`poll` raises the safety stop naming it. ``is_moving()`` is true while one runs or waits.
+    """
 
     max_width = 0.08
 
-    def __init__(self, system: FrankaSystem, gripper: Any, epsilon: float) -> None:
+    def __init__(self, system: FrankaSystem, gripper: Any, epsilon: float, timeout: float) -> None:
         super().__init__(system)
-        self._g, self._eps = gripper, epsilon
-        self._future: Any = None
+        self._g, self._eps, self._timeout = gripper, epsilon, timeout
+        self._sys = system
+        self._future: Any = None  # libfranka's running call
+        self._running: tuple[Any, ...] = ()
+        self._t_sent = 0.0  # s, robot time the running call was sent
+        self._queued: tuple[Any, ...] | None = None
+        #: what the hand did: commands sent, queued behind a running one, their replies' errors
+        self.record: dict[str, Any] = {"sent": 0, "queued": 0, "errors": []}
 
     def _width(self) -> float:
-        return float(self._g.width)
+        try:
+            return float(self._g.width)
+        except _franky_errors() as exc:  # no gripper state within libfranka's 1 s
+            raise self._sys._fail(exc, "gripper state") from None
 
     def _move(self, width: float, speed: float) -> ReturnType:
-        self._future = self._g.move_async(width, min(speed, 0.1))
-        return ReturnType.OK
+        return self._submit(("move", width, min(speed, 0.1)))
 
     def _grasp(self, width: float, force: float, speed: float) -> ReturnType:
-        self._future = self._g.grasp_async(width, min(speed, 0.1), force, self._eps, self._eps)
+        return self._submit(("grasp", width, min(speed, 0.1), force))
+
+    def _submit(self, cmd: tuple[Any, ...]) -> ReturnType:
+        if self._busy():
+            self.record["queued"] += 1
+        self._queued = cmd
+        self.poll()
         return ReturnType.OK
 
-    def _is_moving(self) -> bool:
+    def _busy(self) -> bool:
         return self._future is not None and not self._future.wait(0.0)
 
-    def close(self, timeout: float = 3.0) -> None:
-        """Stop a running move and let its asynchronous call finish before franky's Gripper is freed
-        (freeing it under a running call crashes the process)."""
-        if self._g is None:
+    def poll(self) -> None:
+        """Send the queued command once the running call has returned; a call past its bound is a safety stop."""
+        if self._busy():
+            waited = self._sys._now() - self._t_sent
+            if waited > self._timeout:
+                self._queued = None
+                raise self._sys._fail(RuntimeError(
+                    f"the gripper did not answer its {self._running[0]} for {waited:.2f} s "
+                    f"(backend.gripper_timeout {self._timeout:g} s)"), "gripper")
             return
-        pending = [f for f in (self._future,) if f is not None and not f.wait(0.0)]
-        if pending:
-            try:
-                pending.append(self._g.stop_async())
-            except _franky_errors():
-                pass
+        if self._future is not None:
+            self._collect()
+        if self._queued is None:
+            return
+        cmd, self._queued = self._queued, None
+        try:
+            if cmd[0] == "move":
+                self._future = self._g.move_async(cmd[1], cmd[2])
+            else:
+                self._future = self._g.grasp_async(cmd[1], cmd[2], cmd[3], self._eps, self._eps)
+        except _franky_errors() as exc:
+            raise self._sys._fail(exc, f"gripper {cmd[0]}") from None
+        self._running, self._t_sent = cmd, self._sys._now()
+        self.record["sent"] += 1
+
+    def _collect(self) -> None:
+        """The returned call's result: a refused or aborted command is the behaviour's to judge (it reads
+        the width); a lost connection is a safety stop."""
+        f, self._future = self._future, None
+        try:
+            f.get()
+        except franky_command_errors() as exc:
+            self.record["errors"].append(f"{self._running[0]}: {exc}")
+        except _franky_errors() as exc:
+            raise self._sys._fail(exc, f"gripper {self._running[0]}") from None
+
+    def _is_moving(self) -> bool:
+        return self._queued is not None or self._busy()
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Drop the queued command and wait up to ``timeout`` s (wall) for the running call to return."""
+        self._queued = None
         deadline = time.monotonic() + timeout
-        while any(not f.wait(0.0) for f in pending) and time.monotonic() < deadline:
+        while self._busy() and time.monotonic() < deadline:
             time.sleep(0.01)  # the simulated server runs in this process: let it answer
-        if all(f.wait(0.0) for f in pending):
-            self._g = self._future = None
-        # else: keep the references (a leaked connection, never a freed object under a running call)
+        return not self._busy()
+
+    def free(self) -> bool:
+        """Free franky's Gripper (its connection) once no call runs: freeing it under a running call
+        blocks until that call returns. False (and the references kept) while one still runs."""
+        if self._g is None:
+            return True
+        if self._busy():
+            return False
+        self._g = self._future = None
+        return True
+
+
+def franky_command_errors() -> tuple[type[BaseException], ...]:
+    import franky
+
+    return (franky.CommandException,)
 
 
 class FrankaSystem(RobotSystem, CollisionLimits):
@@ -205,7 +283,8 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         try:
             if cfg.sim.enabled:
                 self.server = SimServer(cfg.scene, cfg.q_start, devices.mount(cfg.camera), cfg.camera.fovy_deg,
-                                        cfg.sim.realtime_factor, ft_window=max(1, round(cfg.control_period / 1e-3)))
+                                        cfg.sim.realtime_factor, ft_window=max(1, round(cfg.control_period / 1e-3)),
+                                        host=cfg.host)
                 self.server.start()
             rt = franky.RealtimeConfig.Enforce if cfg.realtime == "enforce" else franky.RealtimeConfig.Ignore
             self._robot = self._connect(lambda: franky.Robot(cfg.host, realtime_config=rt))
@@ -221,7 +300,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         self._t_robot = self._robot_time()
         self._ticks = 0
         self.arm = FrankaArm(self, self.description)
-        self.gripper = FrankaHand(self, gripper, cfg.grasp_epsilon)
+        self.gripper = FrankaHand(self, gripper, cfg.grasp_epsilon, cfg.gripper_timeout)
         clock = self._now
         if cfg.ft == "mujoco":
             if self.server is None:
@@ -279,6 +358,10 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             pass  # "Move command preempted": the stop itself
 
     def _close(self) -> None:
+        hand = getattr(self, "gripper", None)
+        if isinstance(hand, FrankaHand):
+            # a running gripper call returns with the hand's reply (not when the hand is what went silent)
+            hand.wait_idle(0.0 if self._fault is not None and "(gripper)" in self._fault else 3.0)
         self._stop_motion()
         cam = getattr(self, "camera", None)
         if cam is not None and hasattr(cam, "close"):
@@ -289,13 +372,15 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         # franky's Robot and Gripper close their libfranka connections when freed: drop every reference
         # now (the devices and the system reference each other, so the garbage collector would be late)
         self._robot = None
-        gripper = getattr(self, "gripper", None)
-        if isinstance(gripper, FrankaHand):
-            gripper.close()
+        if isinstance(hand, FrankaHand) and hand.free():
+            hand = None
         if self.server is not None:
-            self.server.close()
+            self.server.close()  # answers a gripper command still running (kAborted)
             self._server_stats = self.server.stats.as_dict()
             self.server = None
+        if hand is not None and not (hand.wait_idle(2.0) and hand.free()):
+            # a real hand that never answers: keep the connection (freeing it would block on the call)
+            self.record["faults"].append({"t": round(self._now(), 4), "error": "gripper call still running at shutdown"})
 
     # -- collision thresholds ----------------------------------------------------------------
     def _set_collision_limits(self, force: float) -> None:
@@ -318,7 +403,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         try:
             return float(self._robot.state.time.to_sec())
         except _franky_errors() as exc:  # the robot stopped answering
-            raise self._fail(exc) from None
+            raise self._fail(exc, "robot state") from None
 
     def _joint_state(self) -> JointState:
         """The measured joints; after a fault, the last reading (the robot has stopped itself)."""
@@ -326,7 +411,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             try:
                 js = self._robot.current_joint_state
             except _franky_errors() as exc:  # the robot stopped answering
-                raise self._fail(exc) from None
+                raise self._fail(exc, "joint state") from None
             self._last_js = (np.array(js.position, dtype=float), np.array(js.velocity, dtype=float))
         q, v = self._last_js
         return JointState(q.copy(), v.copy() if self._fault is None else np.zeros_like(v), self._now())
@@ -341,9 +426,12 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         return self._ticks * self.control_period
 
     # -- control cycle ---------------------------------------------------------------------
-    def _fail(self, exc: BaseException) -> SafetyError:
-        self._fault = f"libfranka: {exc}"
-        self.record["faults"].append({"t": round(self._now(), 4), "error": str(exc)})
+    def _fail(self, exc: BaseException, where: str) -> SafetyError:
+        """The robot stopped (a reflex, a lost connection, a call past its bound): the runner's safety stop.
+        ``where``: the call that reported it (robot state, motion, gripper ...), for the record."""
+        self._fault = f"libfranka ({where}): {exc}"
+        self.record["faults"].append({"t": round(self._now(), 4), "where": where, "error": str(exc),
+                                      "type": type(exc).__name__})
         self._target = None
         return SafetyError(f"{self._fault}; the robot stopped itself (reflex or communication error)")
 
@@ -355,7 +443,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             self._ticks += 1
             return ReturnType.OK
         if self.server is not None and self.server.error is not None:
-            raise self._fail(RuntimeError(f"franky-sim's server loop stopped: {self.server.error!r}"))
+            raise self._fail(RuntimeError(f"franky-sim's server loop stopped: {self.server.error!r}"), "simulator")
         if self._target is not None:
             q_t, v_t = self._target
             q = self._joint_state().position
@@ -366,10 +454,16 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             try:
                 self._robot.move(franky.JointVelocityMotion(dq, duration=franky.Duration(ms)), asynchronous=True)
             except _franky_errors() as exc:
-                raise self._fail(exc) from None
+                raise self._fail(exc, "motion") from None
         self._wait_period()
-        if self._robot.has_errors:
-            raise self._fail(RuntimeError(str(self._robot.state.current_errors)))
+        try:
+            errors = str(self._robot.state.current_errors) if self._robot.has_errors else None
+        except _franky_errors() as exc:
+            raise self._fail(exc, "robot state") from None
+        if errors is not None:
+            raise self._fail(RuntimeError(errors), "robot errors")
+        if isinstance(self.gripper, FrankaHand):
+            self.gripper.poll()
         if self._target is not None:
             err = float(np.max(np.abs(self._joint_state().position - self._target[0])))
             r = self.record
@@ -391,7 +485,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         while t < target:
             if time.monotonic() > deadline:
                 raise self._fail(RuntimeError(f"the robot's clock did not advance for {self.cfg.clock_timeout:g} s "
-                                              "(no state from the robot)"))
+                                              "(no state from the robot)"), "clock")
             time.sleep(2e-4)
             t = self._robot_time()
         self._t_robot = max(self._t_robot + self.control_period, t)
@@ -402,4 +496,14 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         n = r.pop("tracking_n")
         r["tracking_mean_rad"] = r.pop("tracking_sum_rad") / n if n else None
         r["server"] = self.server.stats.as_dict() if self.server is not None else self._server_stats
+        hand = getattr(self, "gripper", None)
+        r["gripper"] = dict(hand.record) if isinstance(hand, FrankaHand) else None
+        if self.server is not None:
+            r["gripper_commands_aborted_by_server"] = self.server.server.gripper_server.aborted
+        return r
+
+    def driver_record(self) -> dict[str, Any]:
+        """What the run's summary keeps of the driver (``driver_record``): :meth:`timing`."""
+        r = self.timing()
+        r["host"] = self.cfg.host
         return r

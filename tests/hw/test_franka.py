@@ -133,8 +133,46 @@ def test_a_lost_robot_is_a_safety_stop_not_a_traceback() -> None:
     _no_server_left()
 
 
+def test_gripper_commands_queue_and_a_silent_hand_is_a_safety_stop() -> None:
+    """franky's asynchronous gripper call waits, without a bound, for the call before it: a command given
+    while one runs is queued (the control loop goes on), and a hand that never answers stops the run
+    after gripper_timeout (robot time), named; at shutdown the simulated hand answers the running call
+    (kAborted), so franky's Gripper is freed and nothing is left behind."""
+    import time
+
+    from taskctl.errors import SafetyError
+
+    system = registry.create({**SIM, "gripper_timeout": 0.4}, "test")
+    system.configure()
+    system.activate()
+    try:
+        g, q = system.gripper, system.arm.read().position
+        g.move(0.05)  # from 40 mm
+        t0 = time.monotonic()
+        g.move(0.045)  # the first still runs
+        assert time.monotonic() - t0 < 0.5 and g.is_moving() and g.record["queued"] == 1
+        for _ in range(500):
+            system.arm.command(q)
+            system.step()
+            if not g.is_moving():
+                break
+        assert not g.is_moving() and abs(g.width() - 0.045) < 2e-3, g.width()
+        gs = system.server.server.gripper_server
+        gs._check_motion_state = lambda: None  # the hand goes silent: it never replies
+        g.move(0.04)
+        with pytest.raises(SafetyError, match="gripper did not answer its move"):
+            for _ in range(150):  # 0.6 s of robot time
+                system.arm.command(q)
+                system.step()
+        assert system.record["faults"][-1]["where"] == "gripper"
+    finally:
+        system.shutdown()
+    assert gs.aborted == 1 and system.gripper._g is None  # answered at close, then freed
+    _no_server_left()
+
+
 def test_bad_franka_settings_are_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
-    with pytest.raises(ConfigError, match="127.0.0.1 only"):
+    with pytest.raises(ConfigError, match=r"loopback address \(127.x.y.z\) only"):
         registry.create({**SIM, "host": "10.0.0.2"}, "cfg.yaml")
     import importlib.util
 
