@@ -134,9 +134,18 @@ class SimCamera(RGBDCamera, TrueMount):
             d.qvel[:] = 0.0
             stamp = self._stamp()
         mujoco.mj_forward(m, d)
+        rgb, depth = self._render(d)
+        K = self.intrinsics
+        depth[(depth < K.near) | (depth > K.far) | ~np.isfinite(depth)] = 0.0
+        X_WC = self._hand_pose() @ self.X_HC
+        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=K, stamp=stamp, X_WC=X_WC)
+
+    def _render(self, d: Any) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        import mujoco
+
         if self._renderer is None:
             try:
-                self._renderer = mujoco.Renderer(m, self._cfg.height, self._cfg.width)
+                self._renderer = mujoco.Renderer(self._server.model, self._cfg.height, self._cfg.width)
             except Exception as exc:  # no GL context: say which one to set, not a traceback
                 raise HardwareError(f"the simulated wrist camera needs an offscreen OpenGL context ({exc}); "
                                     "set MUJOCO_GL=egl (a GPU) or MUJOCO_GL=osmesa (CPU)") from None
@@ -147,10 +156,20 @@ class SimCamera(RGBDCamera, TrueMount):
         r.update_scene(d, camera=self._cam)
         depth = np.array(r.render(), dtype=np.float32)
         r.disable_depth_rendering()
-        K = self.intrinsics
-        depth[(depth < K.near) | (depth > K.far) | ~np.isfinite(depth)] = 0.0
-        X_WC = self._hand_pose() @ self.X_HC
-        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=K, stamp=stamp, X_WC=X_WC)
+        return rgb, depth
+
+    def warm(self) -> None:
+        """Build the GL context and render once, before any motion. MuJoCo's render holds the GIL, and
+        the simulated robot's server is a thread of this process: the first render (context, shader
+        compilation; 0.7 s and more on this loaded machine) stalls it, and a stall over libfranka's 1 s
+        UDP timeout ends the connection mid-motion. Later renders stall it about 0.15-0.2 s (its clock
+        stops with it)."""
+        import mujoco
+
+        with self._server.lock:
+            self._scratch.qpos[:] = self._server.data.qpos
+        mujoco.mj_forward(self._server.model, self._scratch)
+        self._render(self._scratch)
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import struct
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -34,6 +35,7 @@ from hw.franka import scene as cell
 from taskctl.errors import HardwareError
 
 LOOPBACK = "127.0.0.1"
+COMM_LIMIT = 20  # consecutive ticks without a command packet after which a real Franka stops
 ROBOT_PORT, GRIPPER_PORT = 1337, 1338
 
 
@@ -45,6 +47,11 @@ class TickStats:
     motion_ticks: int = 0  # ticks with a motion running
     missed: int = 0  # of those, ticks without a new command packet
     longest_miss_run: int = 0  # the most consecutive such ticks
+    #: runs of COMM_LIMIT consecutive such ticks: where a real Franka stops with
+    #: communication_constraints_violation (libfranka's system requirements: "after 20 consecutively
+    #: dropped packets, your robot will stop")
+    comm_violations: int = 0
+    first_violation_tick: int | None = None
     tick_wall_max: float = 0.0  # s, the longest tick
     tick_wall_sum: float = 0.0
     _run: int = field(default=0, repr=False)
@@ -52,6 +59,8 @@ class TickStats:
     def as_dict(self) -> dict[str, Any]:
         return {"ticks": self.ticks, "motion_ticks": self.motion_ticks, "missed_commands": self.missed,
                 "longest_miss_run": self.longest_miss_run,
+                "communication_constraint_violations": self.comm_violations,
+                "first_violation_s": None if self.first_violation_tick is None else self.first_violation_tick * 1e-3,
                 "command_success_rate": round(1 - self.missed / self.motion_ticks, 5) if self.motion_ticks else None,
                 "tick_wall_mean_ms": round(self.tick_wall_sum / self.ticks * 1e3, 4) if self.ticks else None,
                 "tick_wall_max_ms": round(self.tick_wall_max * 1e3, 3)}
@@ -226,6 +235,10 @@ class SimServer:
                     s._run = 0 if got else s._run + 1
                     s.missed += 0 if got else 1
                     s.longest_miss_run = max(s.longest_miss_run, s._run)
+                    if s._run == COMM_LIMIT:
+                        s.comm_violations += 1
+                        if s.first_violation_tick is None:
+                            s.first_violation_tick = s.ticks
                 next_t = max(next_t + period, time.perf_counter() - period)
                 wait = next_t - time.perf_counter()
                 if wait > 0:
@@ -251,6 +264,10 @@ class SimServer:
             gripper = self.server.gripper_server
             if gripper is not None:
                 gripper.abort_pending()  # libfranka's call for a command still running returns
+            for srv in (self.server, gripper):
+                tcp = srv._tcp_socket if srv is not None else None
+                if tcp is not None:  # close with a reset: a libfranka call waiting for a reply gets an error
+                    tcp.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
             self.server.reset_state()  # the client's TCP and UDP sockets
             if gripper is not None:
                 gripper.reset_state()

@@ -122,6 +122,10 @@ def _franky_errors() -> tuple[type[BaseException], ...]:
             franky.InvalidOperationException, franky.RealtimeException, RuntimeError)
 
 
+#: franky Robots whose control loop never ended (a real robot silent mid-motion): freeing one blocks
+_UNFREED: list[Any] = []
+
+
 class FrankaArm(Arm):
     def __init__(self, system: FrankaSystem, robot: robots.RobotDescription) -> None:
         super().__init__(system)
@@ -313,6 +317,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
                 raise HardwareError("backend.camera.source: mujoco renders the simulated cell; set sim.enabled "
                                     "or source: realsense")
             self.camera = devices.SimCamera(self, self.server, cfg.camera, clock, self.hand_pose)
+            self.camera.warm()  # the first render's stall, before any motion
         else:
             self.camera = devices.RealSenseCamera(self, cfg.camera, clock, self.hand_pose)
         self.truth = None if self.server is None else cell_truth(self.server.model, self.server.data,
@@ -349,13 +354,22 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         self._close()
 
     def _stop_motion(self) -> None:
-        if self._robot is None:
+        """Bring the arm to rest: a zero-velocity motion (franky ramps to it within the robot's limits),
+        joined for at most 2 s. Not libfranka's ``stop()``: its StopMove waits for the robot's reply
+        without a bound (a silent robot would hang the shutdown). After a fault nothing is sent: the
+        robot stopped itself and its connection may be gone."""
+        import franky
+
+        if self._robot is None or self._fault is not None:
             return
+        ms = max(1, int(round(self.cfg.command_timeout * 1e3)))
         try:
-            self._robot.stop()
-            self._robot.join_motion(1.0)
+            self._robot.move(franky.JointVelocityMotion(np.zeros(7), duration=franky.Duration(ms)), asynchronous=True)
+            if not self._robot.join_motion(2.0):
+                self.record["faults"].append({"t": round(self._now(), 4), "where": "stop",
+                                              "error": "the arm's stopping motion did not end within 2 s"})
         except _franky_errors():
-            pass  # "Move command preempted": the stop itself
+            pass  # the robot refused (a reflex meanwhile): it has stopped itself
 
     def _close(self) -> None:
         hand = getattr(self, "gripper", None)
@@ -370,17 +384,39 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             except Exception:
                 pass
         # franky's Robot and Gripper close their libfranka connections when freed: drop every reference
-        # now (the devices and the system reference each other, so the garbage collector would be late)
+        # now (the devices and the system reference each other, so the garbage collector would be late).
+        # Freeing the Robot while its control loop runs sends libfranka's StopMove, which waits for the
+        # reply without a bound: first let a loop that lost its robot end (libfranka's 1 s UDP timeout)
+        # (libfranka 0.21.2 waits for a Move or StopMove reply without a bound, so a robot that went silent
+        # mid-motion can hold its control loop there: the simulated cell's server then closes its connection
+        # with a reset, which ends those waits with an error)
+        if self._robot is not None and not self._control_ended(3.0) and self.server is not None:
+            self._close_server()
+            self._control_ended(3.0)
+        if self._robot is not None and self._robot.is_in_control:  # a real robot gone silent: never block on it
+            _UNFREED.append(self._robot)
+            self.record["faults"].append({"t": round(self._now(), 4), "where": "shutdown",
+                                          "error": "libfranka's control loop still waits for the robot; not freed"})
         self._robot = None
         if isinstance(hand, FrankaHand) and hand.free():
             hand = None
+        self._close_server()
+        if hand is not None and not (hand.wait_idle(2.0) and hand.free()):
+            # a real hand that never answers: keep the connection (freeing it would block on the call)
+            self.record["faults"].append({"t": round(self._now(), 4), "error": "gripper call still running at shutdown"})
+
+    def _control_ended(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s (wall) for franky's control loop to end; whether it did."""
+        deadline = time.monotonic() + timeout
+        while self._robot.is_in_control and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return not self._robot.is_in_control
+
+    def _close_server(self) -> None:
         if self.server is not None:
             self.server.close()  # answers a gripper command still running (kAborted)
             self._server_stats = self.server.stats.as_dict()
             self.server = None
-        if hand is not None and not (hand.wait_idle(2.0) and hand.free()):
-            # a real hand that never answers: keep the connection (freeing it would block on the call)
-            self.record["faults"].append({"t": round(self._now(), 4), "error": "gripper call still running at shutdown"})
 
     # -- collision thresholds ----------------------------------------------------------------
     def _set_collision_limits(self, force: float) -> None:
@@ -430,6 +466,10 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         """The robot stopped (a reflex, a lost connection, a call past its bound): the runner's safety stop.
         ``where``: the call that reported it (robot state, motion, gripper ...), for the record."""
         self._fault = f"libfranka ({where}): {exc}"
+        stall = self.server.stats.tick_wall_max if self.server is not None else 0.0
+        if stall > 1.0:  # libfranka's UDP timeout (1 s) ends the connection: say why the robot went silent
+            self._fault += (f" (the simulated robot's server thread stalled {stall:.2f} s, over libfranka's 1 s "
+                            "UDP timeout)")
         self.record["faults"].append({"t": round(self._now(), 4), "where": where, "error": str(exc),
                                       "type": type(exc).__name__})
         self._target = None

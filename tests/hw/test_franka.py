@@ -158,6 +158,19 @@ def test_gripper_commands_queue_and_a_silent_hand_is_a_safety_stop() -> None:
                 break
         assert not g.is_moving() and abs(g.width() - 0.045) < 2e-3, g.width()
         gs = system.server.server.gripper_server
+        # franky-sim 1.0.4 drops a running command that a stop or a new command replaces, without a reply
+        # (libfranka's call would wait forever): here it is answered kAborted
+        import franky
+
+        call = g._g.move_async(0.06, 0.02)
+        t0 = time.monotonic()
+        while gs._pending_command_id is None and time.monotonic() - t0 < 10:
+            time.sleep(0.005)
+        with system.server.lock:
+            gs.stop(60000, gs._pending_tcp_socket)  # what franky-sim does when a stop or a new command arrives
+        assert call.wait(5.0)
+        with pytest.raises(franky.CommandException, match="aborted"):
+            call.get()
         gs._check_motion_state = lambda: None  # the hand goes silent: it never replies
         g.move(0.04)
         with pytest.raises(SafetyError, match="gripper did not answer its move"):
@@ -167,7 +180,7 @@ def test_gripper_commands_queue_and_a_silent_hand_is_a_safety_stop() -> None:
         assert system.record["faults"][-1]["where"] == "gripper"
     finally:
         system.shutdown()
-    assert gs.aborted == 1 and system.gripper._g is None  # answered at close, then freed
+    assert gs.aborted == 2 and system.gripper._g is None  # the stop's, then at close; franky's Gripper freed
     _no_server_left()
 
 
@@ -235,3 +248,15 @@ def test_grasp_return_approach_through_franky_sim(tmp_path: Path) -> None:
     assert stages["Grasp"] == stages["Return"] == stages["ApproachUntilForce"] == "SUCCESS", stages
     assert summary["provenance"]["world"]["backend"] == "franka"
     assert summary["peak_force_n"] > 4.0  # the approach felt the peg top
+    # provenance: the robot model, franky-control and franky-sim as installed, the libfranka the run mapped
+    from importlib import metadata
+
+    import franky
+
+    driver = summary["provenance"]["driver"]
+    bundled = sorted(p.name for p in (Path(franky.__file__).parents[1] / "franky_control.libs").glob("libfranka-*"))
+    assert driver == {"robot": "fr3", "franky-control": metadata.version("franky-control"),
+                      "franky-sim": metadata.version("franky-sim"), "libfranka": bundled[0].split(".so.")[-1],
+                      "simulated": True}, driver
+    rec = summary["driver_record"]  # the adapter's own record: no fault, every gripper call answered
+    assert rec["faults"] == [] and rec["gripper"]["sent"] >= 2 and rec["tracking_max_rad"] < 0.1
