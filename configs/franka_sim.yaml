@@ -1,5 +1,6 @@
 # The gear cell through the real driver stack: franky-control / libfranka against franky-sim's
-# MuJoCo FR3 (served on 127.0.0.1 from this process, started and stopped by the backend).
+# MuJoCo FR3 (served on 127.0.0.1 from this process, started and stopped by the backend; another
+# loopback address with --set backend.host=127.0.0.2, to run several at once).
 # The whole assembly (tasks/gear_assembly.yaml, as configs/gear_assembly_mujoco.yaml runs it):
 # `taskctl run configs/franka_sim.yaml --seed S`; needs `pip install -e '.[franka]'`;
 # MUJOCO_GL=egl for the wrist camera's offscreen renders. configs/franka_sim_short.yaml: grasp,
