@@ -23,7 +23,9 @@ backend:
   camera: {source: mujoco}
   sim:
     enabled: true
-    realtime_factor: 1.0
+    realtime_factor: 0.25       # the server paced at 1 ms per 4 ms: on 2 loaded cores it then keeps the pace
+                               # (unpaced at 1.0 it reached 0.02-0.04 x real time, its loop and the controller
+                               # fighting for the GIL; docs/results/franka/README.md)
   scene:                       # the shared cell (hw/cell), as configs/gear_assembly_mujoco.yaml builds it
     platform:
       centre_mm: [550, 100]

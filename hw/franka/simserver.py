@@ -173,6 +173,8 @@ class SimServer:
         self.stats = TickStats()
         self.realtime_factor = realtime_factor
         self._stop = threading.Event()
+        self._ticked = threading.Condition()
+        self._wake_at: int | None = None  # a waiter's tick count (wait_ticks)
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self.sim = MujocoSimulator()
@@ -228,6 +230,10 @@ class SimServer:
                     self.server.send_state()
                 dt = time.perf_counter() - t0
                 s.ticks += 1
+                if self._wake_at is not None and s.ticks >= self._wake_at:
+                    with self._ticked:
+                        self._wake_at = None
+                        self._ticked.notify_all()
                 s.tick_wall_sum += dt
                 s.tick_wall_max = max(s.tick_wall_max, dt)
                 if moving:
@@ -245,6 +251,16 @@ class SimServer:
                     time.sleep(wait)
         except BaseException as exc:  # the client sees the robot stop answering; the adapter reports it
             self._error = exc
+
+    def wait_ticks(self, ticks: int, timeout: float) -> None:
+        """Block (the GIL released) until the server has run ``ticks`` ticks, at most ``timeout`` s. The
+        controller waits so, not by polling: in one interpreter a poll every 0.2 ms takes the GIL from
+        the server's loop each time (measured: the server reached 0.02 x real time that way at load 20)."""
+        with self._ticked:
+            if self.stats.ticks >= ticks:
+                return
+            self._wake_at = ticks
+            self._ticked.wait(timeout)
 
     @property
     def error(self) -> BaseException | None:

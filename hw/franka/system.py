@@ -526,7 +526,10 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             if time.monotonic() > deadline:
                 raise self._fail(RuntimeError(f"the robot's clock did not advance for {self.cfg.clock_timeout:g} s "
                                               "(no state from the robot)"), "clock")
-            time.sleep(2e-4)
+            if self.server is not None:  # woken by the server's tick (polling would take the GIL from it)
+                self.server.wait_ticks(int(np.ceil(target * 1e3)), max(0.0, deadline - time.monotonic()))
+            else:
+                time.sleep(2e-4)
             t = self._robot_time()
         self._t_robot = max(self._t_robot + self.control_period, t)
 
