@@ -28,7 +28,7 @@ from taskctl.errors import ConfigError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM = {"type": "franka", "robot": "fr3", "realtime": "ignore", "ft": "mujoco", "camera": {"source": "mujoco"},
-       "sim": {"enabled": True}}
+       "sim": {"enabled": True, "realtime_factor": 0.25}}  # as configs/franka_sim.yaml: paced, so the server keeps up
 
 
 def _own_sockets() -> list[tuple[str, str]]:
