@@ -32,7 +32,9 @@ def one(summary: dict[str, Any], index: dict[str, Any]) -> dict[str, Any]:
         "stages": {s["name"]: s["status"] for s in summary["stages"]},
         "tracking_mean_mrad": None if mean is None else round(mean * 1e3, 3),
         "tracking_max_mrad": None if mx is None else round(mx * 1e3, 2),
-        "libfranka_faults": rec.get("faults", []),
+        # faults of the run (a safety stop's cause); the shutdown's own notes apart (the stopping motion's bound)
+        "libfranka_faults": [f for f in rec.get("faults", []) if f.get("where") not in ("stop", "shutdown")],
+        "shutdown_notes": [f for f in rec.get("faults", []) if f.get("where") in ("stop", "shutdown")],
         "late_periods": rec.get("late_periods"),
         "missed_command_ticks": srv.get("missed_commands"), "motion_ticks": srv.get("motion_ticks"),
         "command_success_rate": srv.get("command_success_rate"), "longest_miss_run": srv.get("longest_miss_run"),
@@ -80,7 +82,8 @@ def markdown(doc: dict[str, Any]) -> str:
                     f"{r['wall_time_s']:.0f} | {r['tracking_mean_mrad']} / {r['tracking_max_mrad']} | {faults} | "
                     f"{r['command_success_rate']} | {r['longest_miss_run']} | {r['communication_constraint_violations']} | "
                     f"{r['server_tick_mean_ms']} / {r['server_tick_max_ms']} | "
-                    f"{r['processes_left']} processes, {r['ports_still_bound']} ports | {r['reason'] or '-'} |")
+                    f"{r['processes_left']} processes, {r['ports_still_bound']} ports | {r['reason'] or '-'}"
+                    + "".join(f" (at shutdown: {n['error']})" for n in r["shutdown_notes"]) + " |")
     for m in doc["not_finished"]:
         rows.append(f"| {m['seed']} | (no summary) | | | | {m.get('wall_s')} | | | | | | | | exit {m.get('rc')} |")
     return "\n".join(rows)
