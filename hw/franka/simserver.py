@@ -1,8 +1,9 @@
 """franky-sim in this process: the MuJoCo FR3 and the gear cell behind the libfranka protocol.
 
-The server binds 127.0.0.1 only: its TCP command ports (1337 robot, 1338 gripper) are bound
-there by franky-sim, and its UDP state sockets, which franky-sim 1.0.4 binds on 0.0.0.0, are
-bound on 127.0.0.1 here (:class:`_LoopbackUDP`). Its 1 kHz loop runs in one daemon thread of
+The server binds one loopback address only (127.0.0.1 unless the config names another
+127.x.y.z, so that several simulated cells can serve on one machine): its TCP command ports
+(1337 robot, 1338 gripper) are bound there by franky-sim, and its UDP state sockets, which
+franky-sim 1.0.4 binds on 0.0.0.0, are bound on that address here. Its 1 kHz loop runs in one daemon thread of
 this process (so a crash or a signal that ends the process leaves nothing behind), paced to
 the wall clock times ``realtime_factor`` (a tick every 1 ms / factor at most; on a loaded
 machine it runs slower, and the adapter's clock is the robot's, so nothing depends on the
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import struct
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -33,6 +35,7 @@ from hw.franka import scene as cell
 from taskctl.core.errors import HardwareError
 
 LOOPBACK = "127.0.0.1"
+COMM_LIMIT = 20  # consecutive ticks without a command packet after which a real Franka stops
 ROBOT_PORT, GRIPPER_PORT = 1337, 1338
 
 
@@ -44,6 +47,11 @@ class TickStats:
     motion_ticks: int = 0  # ticks with a motion running
     missed: int = 0  # of those, ticks without a new command packet
     longest_miss_run: int = 0  # the most consecutive such ticks
+    #: runs of COMM_LIMIT consecutive such ticks: where a real Franka stops with
+    #: communication_constraints_violation (libfranka's system requirements: "after 20 consecutively
+    #: dropped packets, your robot will stop")
+    comm_violations: int = 0
+    first_violation_tick: int | None = None
     tick_wall_max: float = 0.0  # s, the longest tick
     tick_wall_sum: float = 0.0
     _run: int = field(default=0, repr=False)
@@ -51,21 +59,24 @@ class TickStats:
     def as_dict(self) -> dict[str, Any]:
         return {"ticks": self.ticks, "motion_ticks": self.motion_ticks, "missed_commands": self.missed,
                 "longest_miss_run": self.longest_miss_run,
+                "communication_constraint_violations": self.comm_violations,
+                "first_violation_s": None if self.first_violation_tick is None else self.first_violation_tick * 1e-3,
                 "command_success_rate": round(1 - self.missed / self.motion_ticks, 5) if self.motion_ticks else None,
                 "tick_wall_mean_ms": round(self.tick_wall_sum / self.ticks * 1e3, 4) if self.ticks else None,
                 "tick_wall_max_ms": round(self.tick_wall_max * 1e3, 3)}
 
 
 def _loopback_classes() -> tuple[type, type]:
-    """franky-sim's robot and gripper servers with their UDP sockets on 127.0.0.1."""
+    """franky-sim's robot and gripper servers with their UDP sockets on their loopback address."""
+    from franky_sim.franka_gripper_protocol import GripperCommandStatus
     from franky_sim.franka_gripper_server import FrankaGripperServer
     from franky_sim.franka_robot_server import FrankaRobotServer
-    from franky_sim.franka_server import NonBlockingReceiver
+    from franky_sim.franka_server import BaseCommand, NonBlockingReceiver
 
     def setup_udp(self: Any, network_udp_port: int) -> None:
         # franky-sim 1.0.4's FrankaServer._setup_udp_connection, bound on the loopback address
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind((LOOPBACK, 0))
+        sock.bind((self.hostname or LOOPBACK, 0))
         sock.setblocking(False)
         self._FrankaServer__client_udp_port = network_udp_port
         self._FrankaServer__udp_socket = sock
@@ -73,7 +84,34 @@ def _loopback_classes() -> tuple[type, type]:
         self._FrankaServer__message_id = 0
 
     class LoopbackGripperServer(FrankaGripperServer):  # type: ignore[misc]
+        """franky-sim's gripper server, answering every command it takes.
+
+        franky-sim 1.0.4 forgets a running move or grasp when a new command or a stop replaces
+        it, without a reply; libfranka's call for it then waits for that reply forever (and
+        franky's next asynchronous gripper command waits for that call, so the controller hangs).
+        Here the replaced command is answered ``kAborted``, as the protocol's status for it says,
+        and so is one still running when the server closes."""
+
         _setup_udp_connection = setup_udp
+
+        def abort_pending(self) -> None:
+            me: Any = self  # franky-sim's attributes are untyped
+            if me._pending_command_id is not None and me._pending_tcp_socket is not None:
+                BaseCommand.send_response(me._pending_tcp_socket, me._pending_command_type,
+                                          me._pending_command_id, GripperCommandStatus.kAborted,
+                                          command_type_struct="H", status_type_struct="H")
+                self.aborted += 1
+            me._pending_command_id = me._pending_tcp_socket = me._pending_command_type = None
+
+        def _start_motion(self, *args: Any, **kwargs: Any) -> None:
+            self.abort_pending()
+            super()._start_motion(*args, **kwargs)
+
+        def stop(self, command_id: int, tcp_socket: socket.socket) -> None:
+            self.abort_pending()
+            super().stop(command_id, tcp_socket)
+
+        aborted = 0  # commands answered kAborted (replaced, stopped, or running at close)
 
     class LoopbackRobotServer(FrankaRobotServer):  # type: ignore[misc]
         _setup_udp_connection = setup_udp
@@ -122,10 +160,12 @@ class _FlangeSensor:
 
 
 class SimServer:
-    """One franky-sim MuJoCo FR3 with the gear cell, served on 127.0.0.1 from a thread of this process."""
+    """One franky-sim MuJoCo FR3 with the gear cell, served on ``host`` (a loopback address) from a thread of
+    this process."""
 
     def __init__(self, cell_cfg: cell.MjSceneConfig, q_start: tuple[float, ...], X_HC: np.ndarray, fovy_deg: float,
-                 realtime_factor: float = 1.0, gripper_width: float = 0.04, ft_window: int = 4) -> None:
+                 realtime_factor: float = 1.0, gripper_width: float = 0.04, ft_window: int = 4,
+                 host: str = LOOPBACK) -> None:
         from franky_sim.mujoco_simulator import MujocoSimulator
 
         logging.getLogger("franky_sim").setLevel(logging.WARNING)  # it logs every protocol message at INFO
@@ -133,6 +173,8 @@ class SimServer:
         self.stats = TickStats()
         self.realtime_factor = realtime_factor
         self._stop = threading.Event()
+        self._ticked = threading.Condition()
+        self._wake_at: int | None = None  # a waiter's tick count (wait_ticks)
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self.sim = MujocoSimulator()
@@ -145,7 +187,8 @@ class SimServer:
             raise HardwareError("franky-sim's FR3 has no body robot0_hand: not the franky-sim 1.0.4 scene")
         cell.add_wrist_devices(self.sim.scene, hand, X_HC, fovy_deg)
         robot_server_cls, _ = _loopback_classes()
-        self.server = robot_server_cls(self.robot, [LOOPBACK])
+        self.host = host
+        self.server = robot_server_cls(self.robot, [host])
         self._started = False
         try:
             self.server.init()
@@ -155,7 +198,7 @@ class SimServer:
             self.ft = _FlangeSensor(self.sim.model, self.sim.data, ft_window)
         except OSError as exc:
             self.close()
-            raise HardwareError(f"franky-sim could not bind {LOOPBACK}:{ROBOT_PORT}/{GRIPPER_PORT} ({exc}); "
+            raise HardwareError(f"franky-sim could not bind {host}:{ROBOT_PORT}/{GRIPPER_PORT} ({exc}); "
                                 "is another simulated or real robot server running on this machine?") from None
 
     @property
@@ -187,6 +230,10 @@ class SimServer:
                     self.server.send_state()
                 dt = time.perf_counter() - t0
                 s.ticks += 1
+                if self._wake_at is not None and s.ticks >= self._wake_at:
+                    with self._ticked:
+                        self._wake_at = None
+                        self._ticked.notify_all()
                 s.tick_wall_sum += dt
                 s.tick_wall_max = max(s.tick_wall_max, dt)
                 if moving:
@@ -194,12 +241,26 @@ class SimServer:
                     s._run = 0 if got else s._run + 1
                     s.missed += 0 if got else 1
                     s.longest_miss_run = max(s.longest_miss_run, s._run)
+                    if s._run == COMM_LIMIT:
+                        s.comm_violations += 1
+                        if s.first_violation_tick is None:
+                            s.first_violation_tick = s.ticks
                 next_t = max(next_t + period, time.perf_counter() - period)
                 wait = next_t - time.perf_counter()
                 if wait > 0:
                     time.sleep(wait)
         except BaseException as exc:  # the client sees the robot stop answering; the adapter reports it
             self._error = exc
+
+    def wait_ticks(self, ticks: int, timeout: float) -> None:
+        """Block (the GIL released) until the server has run ``ticks`` ticks, at most ``timeout`` s. The
+        controller waits so, not by polling: in one interpreter a poll every 0.2 ms takes the GIL from
+        the server's loop each time (measured: the server reached 0.02 x real time that way at load 20)."""
+        with self._ticked:
+            if self.stats.ticks >= ticks:
+                return
+            self._wake_at = ticks
+            self._ticked.wait(timeout)
 
     @property
     def error(self) -> BaseException | None:
@@ -216,8 +277,14 @@ class SimServer:
             self._thread.join(timeout=5.0)
         self._thread = None
         try:
-            self.server.reset_state()  # the client's TCP and UDP sockets
             gripper = self.server.gripper_server
+            if gripper is not None:
+                gripper.abort_pending()  # libfranka's call for a command still running returns
+            for srv in (self.server, gripper):
+                tcp = srv._tcp_socket if srv is not None else None
+                if tcp is not None:  # close with a reset: a libfranka call waiting for a reply gets an error
+                    tcp.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+            self.server.reset_state()  # the client's TCP and UDP sockets
             if gripper is not None:
                 gripper.reset_state()
             self.server.cleanup()  # the listening sockets (the gripper's too)

@@ -28,7 +28,7 @@ from taskctl.core.errors import ConfigError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM = {"type": "franka", "robot": "fr3", "realtime": "ignore", "ft": "mujoco", "camera": {"source": "mujoco"},
-       "sim": {"enabled": True}}
+       "sim": {"enabled": True, "realtime_factor": 0.25}}  # as configs/franka_sim.yaml: paced, so the server keeps up
 
 
 def _own_sockets() -> list[tuple[str, str]]:
@@ -133,8 +133,59 @@ def test_a_lost_robot_is_a_safety_stop_not_a_traceback() -> None:
     _no_server_left()
 
 
+def test_gripper_commands_queue_and_a_silent_hand_is_a_safety_stop() -> None:
+    """franky's asynchronous gripper call waits, without a bound, for the call before it: a command given
+    while one runs is queued (the control loop goes on), and a hand that never answers stops the run
+    after gripper_timeout (robot time), named; at shutdown the simulated hand answers the running call
+    (kAborted), so franky's Gripper is freed and nothing is left behind."""
+    import time
+
+    from taskctl.errors import SafetyError
+
+    system = registry.create({**SIM, "gripper_timeout": 0.4}, "test")
+    system.configure()
+    system.activate()
+    try:
+        g, q = system.gripper, system.arm.read().position
+        g.move(0.05)  # from 40 mm
+        t0 = time.monotonic()
+        g.move(0.045)  # the first still runs
+        assert time.monotonic() - t0 < 0.5 and g.is_moving() and g.record["queued"] == 1
+        for _ in range(500):
+            system.arm.command(q)
+            system.step()
+            if not g.is_moving():
+                break
+        assert not g.is_moving() and abs(g.width() - 0.045) < 2e-3, g.width()
+        gs = system.server.server.gripper_server
+        # franky-sim 1.0.4 drops a running command that a stop or a new command replaces, without a reply
+        # (libfranka's call would wait forever): here it is answered kAborted
+        import franky
+
+        call = g._g.move_async(0.06, 0.02)
+        t0 = time.monotonic()
+        while gs._pending_command_id is None and time.monotonic() - t0 < 10:
+            time.sleep(0.005)
+        with system.server.lock:
+            gs.stop(60000, gs._pending_tcp_socket)  # what franky-sim does when a stop or a new command arrives
+        assert call.wait(5.0)
+        with pytest.raises(franky.CommandException, match="aborted"):
+            call.get()
+        gs._check_motion_state = lambda: None  # the hand goes silent: it never replies
+        g.move(0.04)
+        with pytest.raises(SafetyError, match="gripper did not answer its move"):
+            for _ in range(150):  # 0.6 s of robot time
+                system.arm.command(q)
+                system.step()
+        assert system.record["faults"][-1]["where"] == "gripper"
+    finally:
+        system.shutdown()
+    assert gs.aborted == 2 and system.gripper._g is None  # the stop's, then at close; franky's Gripper freed
+    _no_server_left()
+
+
 def test_bad_franka_settings_are_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
-    with pytest.raises(ConfigError, match="127.0.0.1 only"):
+    with pytest.raises(ConfigError, match=r"loopback address \(127.x.y.z\) only"):
         registry.create({**SIM, "host": "10.0.0.2"}, "cfg.yaml")
     import importlib.util
 
@@ -197,3 +248,15 @@ def test_grasp_return_approach_through_franky_sim(tmp_path: Path) -> None:
     assert stages["GraspGear"] == stages["Return"] == stages["ApproachTimeout"] == "SUCCESS", stages
     assert summary["provenance"]["world"]["backend"] == "franka"
     assert summary["peak_force_n"] > 4.0  # the approach felt the peg top
+    # provenance: the robot model, franky-control and franky-sim as installed, the libfranka the run mapped
+    from importlib import metadata
+
+    import franky
+
+    driver = summary["provenance"]["driver"]
+    bundled = sorted(p.name for p in (Path(franky.__file__).parents[1] / "franky_control.libs").glob("libfranka-*"))
+    assert driver == {"robot": "fr3", "franky-control": metadata.version("franky-control"),
+                      "franky-sim": metadata.version("franky-sim"), "libfranka": bundled[0].split(".so.")[-1],
+                      "simulated": True}, driver
+    rec = summary["driver_record"]  # the adapter's own record: no fault, every gripper call answered
+    assert rec["faults"] == [] and rec["gripper"]["sent"] >= 2 and rec["tracking_max_rad"] < 0.1
