@@ -28,7 +28,7 @@ import numpy as np
 
 from hw.franka.devices import CameraConfig
 from hw.franka.system import FrankaConfig, FrankaSystem, SimConfig
-from taskctl.provenance import driver_versions
+from taskctl.run.provenance import driver_versions
 
 
 def follow(seconds: float, factor: float, host: str) -> dict[str, Any]:

@@ -140,7 +140,7 @@ def test_gripper_commands_queue_and_a_silent_hand_is_a_safety_stop() -> None:
     (kAborted), so franky's Gripper is freed and nothing is left behind."""
     import time
 
-    from taskctl.errors import SafetyError
+    from taskctl.core.errors import SafetyError
 
     system = registry.create({**SIM, "gripper_timeout": 0.4}, "test")
     system.configure()
