@@ -156,7 +156,7 @@ def _stage2(results: Mapping[str, Any]) -> list[str]:
             "drop: policy moves, local searches, yielding, everything) over the straight distance to the peg axis, "
             "mean over the successes (all of them; then over those of the first 12 starts, the paper's). ATS "
             "set-points: the same on the set-points Align records, which leave the local searches' and the servo's "
-            "motion out (the number this report used to give). Found by: which search was running at the drop, "
+            "motion out (a lower bound on the measured one). Found by: which search was running at the drop, "
             "over the successes. Local-search share: the measured travel in local-search phases over all measured "
             "travel (every trial). Slid off: failures stopped at once because the gear had left the peg top (the "
             "simulator's truth, read by the evaluation only), in the rows whose Align does not recover from there "
