@@ -528,18 +528,27 @@ class MujocoSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, 
                 r0 = time.perf_counter()
                 self._watch_force(self._reflex)
                 reflex += time.perf_counter() - r0
-        mujoco.mj_forward(m, d)  # the readings at the end of the period (sensors, poses)
+        # the readings at the end of the period (sensors, poses), with the arm's set-points of
+        # this instant: the last substep's would lag the moving joints by one step, and the
+        # servo's force on that lag (kp v dt: 6 N m at 0.25 rad/s on the wrist joint) would
+        # read as a wrench on the tool (the hand's acceleration-stage sensors see it)
+        self._arm_controls()
+        mujoco.mj_forward(m, d)
         self.wall["physics_s"] += time.perf_counter() - t0 - reflex
         self.wall["reflex_s"] += reflex
         self.wall["steps"] += self._substeps
         return ReturnType.OK
 
-    def _apply_controls(self) -> None:
+    def _arm_controls(self) -> None:
+        """The arm's servo set-points now: the command interpolated over its control period."""
         t = min(self._time - self._t_cmd, self.control_period)
         q_ref = self._q_cmd + self._v_cmd * t
         pc = self.cfg.panda
         # kp (q_ref - q) + kv (v_ref - qdot) = kp (q_ref + kv / kp v_ref - q) - kv qdot
         self.data.ctrl[self._arm_act] = q_ref + (pc.kv / pc.kp) * self._v_cmd
+
+    def _apply_controls(self) -> None:
+        self._arm_controls()
         goal, speed, force, _ = self._finger_goal
         step = speed / 2 * self.model.opt.timestep
         self._finger_pos += float(np.clip(goal - self._finger_pos, -step, step))
