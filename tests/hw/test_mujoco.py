@@ -111,6 +111,28 @@ def test_the_wrist_wrench_reads_the_hands_weight_and_a_known_push() -> None:
         s.shutdown()
 
 
+def test_a_steady_turn_of_the_wrist_reads_no_wrench() -> None:
+    """Nothing touches the tool while the wrist turns at a steady 0.25 rad/s: the wrench is the
+    tool's weight alone (the period's readings use that instant's servo set-points; the last
+    substep's read 4.5 N m about z, which held the rotary search's gear on a flank)."""
+    s = MujocoSystem(MjBackendConfig(world="ideal"))
+    s.configure()
+    s.activate()
+    try:
+        q = np.array(s.arm.read().position, dtype=float)
+        v = np.zeros(7)
+        v[6] = -0.25
+        for k in range(30):
+            q[6] += v[6] * s.control_period
+            s.arm.command(q.copy(), v.copy())
+            s.step()
+            if k >= 20:  # past the start's transient (the URDF's 0.1 kg m^2 placeholder inertias)
+                w = s.ft.read_raw()
+                assert abs(w.torque[2]) < 0.01 and w.force[2] == pytest.approx(-1.01 * 9.81, abs=0.01)
+    finally:
+        s.shutdown()
+
+
 @pytest.mark.slow
 def test_the_contact_contract_on_each_side_of_the_play() -> None:
     """The real Grasp and guarded descent on the MuJoCo cell: 0.14 mm off the peg's axis seats at
