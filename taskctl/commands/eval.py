@@ -15,6 +15,9 @@ from typing import Any
 
 from taskctl.errors import shown
 
+#: The physics engines an evaluation's cell can run in (``--backend``).
+BACKENDS = ("pybullet", "mujoco")
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("eval", help="evaluate the detector, the alignment methods, the paper's experiments",
@@ -46,6 +49,8 @@ def _add_detector(sub: Any) -> None:
                     help=f"detector folder (default {DEFAULT_WEIGHTS}, the shipped model)")
     ep.add_argument("--yaw-range-deg", type=float, default=0.0,
                     help="platform yaw randomisation +- deg (default 0, the scene's default)")
+    ep.add_argument("--backend", choices=BACKENDS, default="pybullet",
+                    help="the physics engine whose cell renders the scenes (the same cell in both)")
     ep.add_argument("--no-progress", action="store_true", help="no progress bar")
     ep.set_defaults(func=_detector)
 
@@ -64,11 +69,11 @@ def _detector(args: argparse.Namespace) -> int:
         raise ConfigError(f"--yaw-range-deg {args.yaw_range_deg}: must be a finite angle >= 0")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     res = evaluate_detector(args.weights, args.scenes, args.seed, math.radians(args.yaw_range_deg),
-                            progress=not args.no_progress and sys.stderr.isatty())
+                            progress=not args.no_progress and sys.stderr.isatty(), backend=args.backend)
     write_json(args.json, res)
     e = res["peg_error_mm"]
     b, c = res["paper_recipe_peg_error_mm"], res["box_centre_peg_error_mm"]
-    print(f"taskctl eval detector: {res['scenes']} scenes (seed {args.seed}, yaw +-{args.yaw_range_deg:g} deg): "
+    print(f"taskctl eval detector: {res['scenes']} {args.backend} scenes (seed {args.seed}, yaw +-{args.yaw_range_deg:g} deg): "
           f"detection rate {res['detection_rate']:.3f}; peg x/y error mm mean {e['mean']:.2f} / p95 {e['p95']:.2f} / "
           f"max {e['max']:.2f} (paper recipe: p95 {b['p95']:.2f}, max {b['max']:.2f}; box centre on the plane: "
           f"p95 {c['p95']:.2f}, max {c['max']:.2f}); box IoU mean "
@@ -96,7 +101,7 @@ def _add_align(sub: Any) -> None:
     p.add_argument("--grid", default="data/grid.npz", help="grid file for --offline")
     p.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
                    help="the cell: a real cell's residual errors and sensor noise (default), or none")
-    p.add_argument("--backend", choices=("pybullet", "mujoco"), default="pybullet",
+    p.add_argument("--backend", choices=BACKENDS, default="pybullet",
                    help="the physics engine of the cell (the same cell and realistic draw in both): the trials "
                         "follow configs/gear_assembly.yaml or configs/gear_assembly_mujoco.yaml")
     p.add_argument("--policy-only", action="store_true",

@@ -66,9 +66,10 @@ def _view_pose(rng: np.random.Generator, xy_range: tuple[float, float]) -> np.nd
 
 
 def evaluate_scene(detector: Detector, seed: int, xy_range: tuple[float, float], yaw_range: float,
-                   params: DetectParams) -> dict[str, Any]:
-    """One fresh scene: detection, peg error (m), latencies (s), box IoU with the mask."""
-    system = registry.create({"type": "pybullet", "scene": {"seed": seed, "platform": {"yaw_range": yaw_range}}},
+                   params: DetectParams, backend: str = "pybullet") -> dict[str, Any]:
+    """One fresh scene of the ``backend`` engine's cell: detection, peg error (m), latencies (s),
+    box IoU with the mask."""
+    system = registry.create({"type": backend, "scene": {"seed": seed, "platform": {"yaw_range": yaw_range}}},
                              "eval detector")
     if not isinstance(system, SceneStaging):
         raise missing_capability(system, SceneStaging, "eval detector")
@@ -88,7 +89,7 @@ def evaluate_scene(detector: Detector, seed: int, xy_range: tuple[float, float],
         X_WC = robot.hand_pose() @ system.camera.X_HC  # extrinsics via kinematics, as Detect
         off = frame.intrinsics.pixel_offset
         peg_P = (*params.peg_offset, params.peg_height)
-        assert system.truth is not None  # the pybullet backend always has ground truth
+        assert system.truth is not None  # a simulated cell always has ground truth
         truth = system.truth.peg_top()
         t0 = time.perf_counter()
         det = detector.predict(frame.rgb)
@@ -125,8 +126,9 @@ def evaluate_scene(detector: Detector, seed: int, xy_range: tuple[float, float],
 
 def evaluate_detector(weights: str | Path = DEFAULT_WEIGHTS, scenes: int = 100, seed: int = 1,
                       yaw_range: float = 0.0, xy_range: tuple[float, float] = (0.05, 0.05),
-                      progress: bool = True) -> dict[str, Any]:
-    """Stage 1 on ``scenes`` fresh scenes; the summary dict written by ``taskctl eval detector``."""
+                      progress: bool = True, backend: str = "pybullet") -> dict[str, Any]:
+    """Stage 1 on ``scenes`` fresh scenes of the ``backend`` engine (``pybullet``, ``mujoco``);
+    the summary dict written by ``taskctl eval detector``."""
     from tqdm import tqdm
 
 
@@ -135,7 +137,7 @@ def evaluate_detector(weights: str | Path = DEFAULT_WEIGHTS, scenes: int = 100, 
     detector.predict(np.zeros((240, 320, 3), np.uint8))  # first call pays one-off set-up
     rows = []
     for i in tqdm(range(scenes), desc="eval detector", unit="scene", disable=not progress, leave=False):
-        rows.append(evaluate_scene(detector, scene_seed(seed, i), xy_range, yaw_range, params))
+        rows.append(evaluate_scene(detector, scene_seed(seed, i), xy_range, yaw_range, params, backend))
     ok = [r for r in rows if r["detected"]]
 
     def mm(key: str) -> dict[str, float]:
@@ -148,6 +150,7 @@ def evaluate_detector(weights: str | Path = DEFAULT_WEIGHTS, scenes: int = 100, 
     ious = [r["box_iou"] for r in ok if "box_iou" in r]
     return {
         "scenes": scenes,
+        "backend": backend,
         "detection_rate": len(ok) / scenes if scenes else float("nan"),
         "peg_error_mm": mm("peg_error"),
         "detector_ms_median": median_ms("detector_s"),
