@@ -36,10 +36,14 @@ def register(sub: Any) -> None:
     mo.add_argument("--markdown", type=Path, default=None, help="write the real-time table here (markdown)")
     mo.add_argument("--n", type=int, default=1000, help="random configurations / targets (default 1000)")
     mo.add_argument("--seed", type=int, default=0)
-    mo.add_argument("--config", type=Path, default=Path("configs/gear_assembly.yaml"),
-                    help="the whole assembly's run config (default: make run's)")
-    mo.add_argument("--grasp-config", type=Path, default=Path("configs/bench_grasp_return.yaml"),
-                    help="the grasp + return run config")
+    mo.add_argument("--backend", choices=tuple(MOTION_CONFIGS), default="pybullet",
+                    help="the physics engine of the real-time runs (their default configs); mujoco's camera "
+                         "renders on demand only (no streaming runs)")
+    mo.add_argument("--config", type=Path, default=None,
+                    help="the whole assembly's run config (default: make run's, configs/gear_assembly.yaml, or "
+                         "the --backend's)")
+    mo.add_argument("--grasp-config", type=Path, default=None,
+                    help="the grasp + return run config (default configs/bench_grasp_return[_mujoco].yaml)")
     mo.add_argument("--runs", choices=("grasp_return", "assembly", "both"), default="both",
                     help="which real-time runs (default both)")
     mo.add_argument("--no-profile", action="store_true",
@@ -219,6 +223,11 @@ def _insertion(args: argparse.Namespace) -> int:
     return 0 if k["ok"] else 1
 
 
+#: Each engine's (whole assembly, grasp + return) run configs for ``bench motion``.
+MOTION_CONFIGS = {"pybullet": (Path("configs/gear_assembly.yaml"), Path("configs/bench_grasp_return.yaml")),
+                  "mujoco": (Path("configs/gear_assembly_mujoco.yaml"), Path("configs/bench_grasp_return_mujoco.yaml"))}
+
+
 def _motion(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from rich.console import Console
@@ -237,14 +246,22 @@ def _motion(args: argparse.Namespace) -> int:
 
     checks.ints(seed=(args.seed, 0), n=(args.n, 1))
     checks.outputs(files={"--json": args.json, "--markdown": args.markdown})
+    args.config = args.config or MOTION_CONFIGS[args.backend][0]
+    args.grasp_config = args.grasp_config or MOTION_CONFIGS[args.backend][1]
     for cfg in (args.config, args.grasp_config):  # a bad config fails now, not after the kinematics
-        load_run_config(cfg)
+        engine = load_run_config(cfg).cfg.backend.get("type", "pybullet")
+        if engine != args.backend:
+            from taskctl.errors import ConfigError
+
+            raise ConfigError(f"{cfg}: its backend.type is {engine}, not --backend {args.backend}")
     res: dict[str, Any] = dict(bench_kinematics(n=args.n, seed=args.seed))
     c = Console()
     c.print(f"FK max error {res['fk_max_error_m']:.2e} m; IK success {res['ik_success_rate'] * 100:.1f} %, "
             f"median {res['ik_median_ms']:.3f} ms, p99 {res['ik_p99_ms']:.3f} ms; Ruckig median "
             f"{res['ruckig_median_ms']:.4f} ms")
-    rt = bench_realtime(args.config, args.grasp_config, RUNS if args.runs == "both" else (args.runs,))
+    rt = bench_realtime(args.config, args.grasp_config, RUNS if args.runs == "both" else (args.runs,),
+                        stream=args.backend == "pybullet")
+    rt["backend"] = args.backend
     res["realtime"] = rt
     for r in rt["runs"]:
         split = ", ".join(f"{k} {r['wall_s_per_sim_s'][k]:.3f}" for k in PARTS)

@@ -178,7 +178,11 @@ def _add_faults(sub: Any) -> None:
                                    "peak force and whether the robot ended at rest.")
     p.add_argument("--json", type=Path, required=True, help="write the results here (atomically)")
     p.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 per fault (default 3)")
-    p.add_argument("--base", type=Path, default=DEFAULT_BASE, help="the fault-free run config")
+    p.add_argument("--backend", choices=BACKENDS, default="pybullet",
+                   help="the physics engine: mujoco runs each fault config's faults: section over "
+                        "configs/gear_assembly_mujoco.yaml (or --base) instead of the file's own base")
+    p.add_argument("--base", type=Path, default=None,
+                   help=f"the fault-free run config (default {DEFAULT_BASE}, or the --backend's run config)")
     p.add_argument("--faults", type=Path, default=DEFAULT_DIR, help="folder of fault configs")
     p.add_argument("--only", action="append", default=None, metavar="NAME", help="only this fault (repeatable)")
     p.set_defaults(func=_faults)
@@ -187,9 +191,10 @@ def _add_faults(sub: Any) -> None:
 def _faults(args: argparse.Namespace) -> int:
     import logging
 
+    from taskctl.assembly import load_run_config
     from taskctl.commands import checks
     from taskctl.errors import ConfigError
-    from taskctl.evaluation.faults import evaluate_faults, fault_configs, table
+    from taskctl.evaluation.faults import BACKEND_BASES, evaluate_faults, fault_configs, table
     from taskctl.io import write_json
 
     logging.disable(logging.WARNING)  # one line per run below, not the runner's chatter
@@ -197,11 +202,16 @@ def _faults(args: argparse.Namespace) -> int:
         raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
     checks.ints(seeds=(args.seeds, 1))
     checks.outputs(files={"--json": args.json})
-    if not args.base.is_file():
-        raise ConfigError(f"--base {args.base}: file not found")
+    base = args.base or BACKEND_BASES[args.backend]
+    if not base.is_file():
+        raise ConfigError(f"--base {base}: file not found")
+    engine = load_run_config(base).cfg.backend.get("type", "pybullet")
+    if engine != args.backend:
+        raise ConfigError(f"--base {base}: its backend.type is {engine}, not --backend {args.backend}")
     fault_configs(args.faults, args.only)  # fail fast, before the first run
-    res = evaluate_faults(args.base, args.faults, args.seeds, args.only,
-                          log=lambda s: print(s, file=sys.stderr, flush=True))
+    res = evaluate_faults(base, args.faults, args.seeds, args.only,
+                          log=lambda s: print(s, file=sys.stderr, flush=True), rebase=args.backend != "pybullet")
+    res["backend"] = args.backend
     write_json(args.json, res)
     print(table(res))
     print(f"wrote {shown(args.json)}")
@@ -221,6 +231,21 @@ def sized(args: argparse.Namespace) -> argparse.Namespace:
         if getattr(args, k) is None:
             setattr(args, k, v)
     return args
+
+
+def engine_and_executor(args: argparse.Namespace) -> tuple[str, str]:
+    """eval paper's ``--backend`` names the engine (pybullet, mujoco) or, as it did before there
+    were two engines, the executor (local, ray); ``--executor`` names the executor."""
+    from taskctl.errors import ConfigError
+
+    engine, executor = "pybullet", args.executor
+    if args.backend in ("local", "ray"):
+        if executor is not None and executor != args.backend:
+            raise ConfigError(f"--backend {args.backend} and --executor {executor}: two executors; give one")
+        executor = args.backend
+    elif args.backend is not None:
+        engine = args.backend
+    return engine, executor or "local"
 
 
 def _add_paper(sub: Any) -> None:
@@ -246,14 +271,18 @@ def _add_paper(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the starts, the trial seeds and the pipeline seeds")
     p.add_argument("--workers", type=int, default=1,
                    help="worker processes (local) or CPUs of a local Ray instance (not used with --address)")
-    p.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="local: multiprocessing (spawn); ray: a Ray cluster (--address) or a local instance")
+    p.add_argument("--backend", choices=(*BACKENDS, "local", "ray"), default=None,
+                   help="the physics engine of the trials' cells and the pipeline runs (pybullet, the default, or "
+                        "mujoco: configs/gear_assembly_mujoco.yaml); local or ray: the executor (--executor)")
+    p.add_argument("--executor", choices=("local", "ray"), default=None,
+                   help="local (default): multiprocessing (spawn); ray: a Ray cluster (--address) or a local instance")
     p.add_argument("--address", "--ray-address", dest="ray_address", default=None, metavar="ADDR",
-                   help="with --backend ray: the cluster (HOST:PORT, or auto: $RAY_ADDRESS or the one `ray start` "
+                   help="with --executor ray: the cluster (HOST:PORT, or auto: $RAY_ADDRESS or the one `ray start` "
                         "started here); default: start a local instance of --workers CPUs")
     p.add_argument("--methods", nargs="+", choices=tuple(METHODS), default=list(METHODS))
     p.add_argument("--pipeline-seeds", type=int, default=None, help="whole-pipeline runs (0: none; default 20)")
-    p.add_argument("--pipeline-config", default=PaperArgs.pipeline_config)
+    p.add_argument("--pipeline-config", default=None,
+                   help=f"the whole runs' config (default {PaperArgs.pipeline_config}, or the --backend's)")
     p.add_argument("--pipeline-policy", default=None,
                    help="Align policy for the pipeline (default: the one the task file's Align node names)")
     p.add_argument("--budget-s", type=float, default=50.0, help="stage-2 time budget per trial (s, default 50)")
@@ -282,22 +311,25 @@ def _paper(args: argparse.Namespace) -> int:
     from taskctl.evaluation.paper.tasks import METHODS, PaperArgs
     from taskctl.evaluation.perturbations import parse_perturbation
     from taskctl.io import output_lock
+    from taskctl.training.trials import PIPELINE_CONFIGS
 
     sized(args)
+    engine, executor = engine_and_executor(args)
     checks.ints(starts=(args.starts, 1), seed=(args.seed, 0), workers=(args.workers, 1),
                 pipeline_seeds=(args.pipeline_seeds, 0), perturb_starts=(args.perturb_starts, 1),
                 max_trials=(args.max_trials, 0))
     checks.outputs(folders={"--out": args.out})
     pa = PaperArgs(starts=args.starts, seed=args.seed, methods=tuple(m for m in METHODS if m in args.methods),
-                   pipeline_seeds=args.pipeline_seeds, pipeline_config=args.pipeline_config,
+                   pipeline_seeds=args.pipeline_seeds,
+                   pipeline_config=args.pipeline_config or PIPELINE_CONFIGS[engine], engine=engine,
                    pipeline_policy=args.pipeline_policy, budget_s=args.budget_s,
                    perturb=tuple(parse_perturbation(p).key for p in args.perturb), perturb_starts=args.perturb_starts,
                    world=args.world, policy_only=args.policy_only, align_set=tuple(args.overrides))
-    check(pa, args.workers, args.backend)  # before the lock creates --out
-    if args.ray_address and args.backend != "ray":
-        raise ConfigError(f"--address {args.ray_address}: only with --backend ray")
+    check(pa, args.workers, executor)  # before the lock creates --out
+    if args.ray_address and executor != "ray":
+        raise ConfigError(f"--address {args.ray_address}: only with --backend ray (--executor ray)")
     with output_lock(Path(args.out) / "trials.jsonl", "--out"):  # two evaluations never append to one log
-        res = run_paper(pa, args.out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
+        res = run_paper(pa, args.out, workers=args.workers, backend=executor, ray_address=args.ray_address,
                         fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)
     for s in res["methods"].values():
         if s.get("n"):

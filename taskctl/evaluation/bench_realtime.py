@@ -133,6 +133,7 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
     return {
         "name": name or config.stem,
         "config": str(config),
+        "backend": summary["provenance"]["world"]["backend"],
         "camera": f"stream {size} at {cam.get('rate_hz', 10.0):g} Hz" if mode == "stream"
         else f"on demand, {cam.get('resolution', 'native')} resolution ({size} configured)",
         "status": summary["status"],
@@ -171,18 +172,20 @@ def bench_run(config: Path, camera: Mapping[str, Any] | None = None, name: str =
 
 
 def bench_realtime(assembly: Path = DEFAULT_ASSEMBLY, grasp_return: Path = DEFAULT_GRASP_RETURN,
-                   runs: Iterable[str] = RUNS) -> dict[str, Any]:
-    """Each of ``runs`` with the streaming camera, then on demand; their ratios."""
+                   runs: Iterable[str] = RUNS, stream: bool = True) -> dict[str, Any]:
+    """Each of ``runs`` with the streaming camera (``stream``: a backend whose camera streams),
+    then on demand; their ratios."""
     configs = {"grasp_return": grasp_return, "assembly": assembly}
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     out: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "load_avg_1min_at_start": load}, "runs": [],
                            "on_demand_speedup": {}}
     t0 = time.perf_counter()
     for run in runs:
-        stream = bench_run(configs[run], STREAM, f"{run}, stream camera")
+        streamed = bench_run(configs[run], STREAM, f"{run}, stream camera") if stream else None
         demand = bench_run(configs[run], None, f"{run}, on demand")
-        out["runs"] += [stream, demand]
-        out["on_demand_speedup"][run] = round(demand["realtime_factor"] / stream["realtime_factor"], 3)
+        out["runs"] += [demand] if streamed is None else [streamed, demand]
+        if streamed is not None:
+            out["on_demand_speedup"][run] = round(demand["realtime_factor"] / streamed["realtime_factor"], 3)
     out["bench_wall_s"] = round(time.perf_counter() - t0, 1)
     return out
 

@@ -7,6 +7,9 @@ mesh), the recoveries the tree made (retry restarts and fallbacks, see
 :class:`taskctl.faults.RecoveryCounter`), the peak contact force the safety monitor saw,
 whether every run ended with the robot at rest, and any crash (an exception out of the
 run: there should be none).
+
+In another engine (``--backend mujoco``) each fault config's ``faults:`` section runs over that
+engine's run config (``configs/gear_assembly_mujoco.yaml``) instead of the file's own ``base:``.
 """
 
 from __future__ import annotations
@@ -17,11 +20,14 @@ from typing import Any
 
 import py_trees
 
+from taskctl import config
 from taskctl.assembly import load_run_config, run_assembly
 from taskctl.errors import ConfigError
 
 DEFAULT_BASE = Path("configs/gear_assembly.yaml")
 DEFAULT_DIR = Path("configs/faults")
+#: The fault-free run config of each engine (``--backend``).
+BACKEND_BASES = {"pybullet": DEFAULT_BASE, "mujoco": Path("configs/gear_assembly_mujoco.yaml")}
 
 
 def fault_configs(directory: Path, only: list[str] | None = None) -> list[Path]:
@@ -41,11 +47,23 @@ def fault_configs(directory: Path, only: list[str] | None = None) -> list[Path]:
     return paths
 
 
-def run_one(path: Path, seed: int) -> dict[str, Any]:
-    """One whole assembly of run config ``path`` at ``seed``; a crash is recorded, not raised."""
+def fault_section(path: Path) -> str:
+    """A fault config's ``faults:`` section as a ``--set faults=...`` value (YAML flow)."""
+    import yaml
+
+    raw, _, _ = config.load_layered(path)
+    if not isinstance(raw.get("faults"), dict):
+        raise ConfigError(f"{path}: no faults: section to run over another engine's run config")
+    return "faults=" + yaml.safe_dump(raw["faults"], default_flow_style=True, width=10**6).strip()
+
+
+def run_one(path: Path, seed: int, onto: Path | None = None) -> dict[str, Any]:
+    """One whole assembly of run config ``path`` at ``seed`` (``onto``: its faults over that run
+    config instead); a crash is recorded, not raised."""
 
     py_trees.blackboard.Blackboard.clear()
-    loaded = load_run_config(path, seed=seed)
+    loaded = load_run_config(path, seed=seed) if onto is None else load_run_config(onto, (fault_section(path),),
+                                                                                     seed=seed)
     t0 = time.perf_counter()
     try:
         s = run_assembly(loaded)
@@ -54,6 +72,7 @@ def run_one(path: Path, seed: int) -> dict[str, Any]:
                 "wall_time_s": round(time.perf_counter() - t0, 2)}
     return {
         "seed": seed, "success": s["status"] == "SUCCESS" and bool(s["result"]["meshed"]), "crashed": False,
+        "backend": s["provenance"]["world"]["backend"],
         "status": s["status"], "reason": s["reason"], "sim_time_s": s["sim_time_s"],
         "wall_time_s": s["wall_time_s"], "recoveries": s["recoveries"], "recovery_events": s["recovery_events"],
         "peak_force_n": s["peak_force_n"], "peak_contact_force_n": s.get("peak_contact_force_n"),
@@ -83,8 +102,9 @@ def summarise(name: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def evaluate_faults(base: Path, directory: Path, seeds: int, only: list[str] | None = None,
-                    log: Any = None) -> dict[str, Any]:
-    """Run ``base`` (no fault) and every fault config for seeds ``0 .. seeds-1``."""
+                    log: Any = None, rebase: bool = False) -> dict[str, Any]:
+    """Run ``base`` (no fault) and every fault config for seeds ``0 .. seeds-1``; ``rebase``:
+    each fault config's ``faults:`` over ``base`` (another engine's run config)."""
     if seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {seeds}")
     configs = [("none", base)] + [(p.stem, p) for p in fault_configs(directory, only)]
@@ -92,7 +112,7 @@ def evaluate_faults(base: Path, directory: Path, seeds: int, only: list[str] | N
     for name, path in configs:
         runs = []
         for seed in range(seeds):
-            r = run_one(path, seed)
+            r = run_one(path, seed, base if rebase and name != "none" else None)
             runs.append(r)
             if log is not None:
                 log(f"{name:22s} seed {seed}: " + ("CRASH " + r["error"] if r["crashed"] else
@@ -100,7 +120,7 @@ def evaluate_faults(base: Path, directory: Path, seeds: int, only: list[str] | N
                     f"peak {r['peak_force_n']:.1f} N, {r['sim_time_s']:.1f} s sim"
                     + (f" ({r['reason']})" if r["reason"] else "")))
         results.append(summarise(name, runs))
-    return {"base": str(base), "seeds": seeds, "faults": results}
+    return {"base": str(base), "rebased": rebase, "seeds": seeds, "faults": results}
 
 
 def table(res: dict[str, Any]) -> str:

@@ -21,7 +21,7 @@ from taskctl.errors import ConfigError, RunError
 from taskctl.evaluation.paper.published import STAGE1, STAGE2, TRAJ_STARTS
 from taskctl.evaluation.paper.tasks import METHODS, row_method
 from taskctl.evaluation.perturbations import Perturbation, for_trial, parse_perturbation
-from taskctl.training.trials import CellTrials, slid_off
+from taskctl.training.trials import PIPELINE_CONFIGS, CellTrials, Stage1, slid_off
 
 #: Blackboard keys a trial reads or writes: cleared before each trial so none leaks from the last.
 _TRIAL_KEYS = ("ALIGN_PATH", "ALIGN_TIME", "ALIGN_STEPS", "CONTACT_HEIGHT", "PEG_TOP_Z")
@@ -30,17 +30,18 @@ _CELLS: dict[str, CellTrials] = {}  # per worker process: backend key (world, sc
 _MAX_CELLS = 4
 
 
-def _cells(pert: Perturbation | None, world: str = "realistic") -> CellTrials:
-    """This process's held-out cells for the world and scene perturbation (each trial's cell is
-    built from the trial's seed; a few stay prepared, so the rows of one start share theirs)."""
+def _cells(pert: Perturbation | None, world: str = "realistic", engine: str = "pybullet") -> CellTrials:
+    """This process's held-out cells for the engine, world and scene perturbation (each trial's
+    cell is built from the trial's seed; a few stay prepared, so the rows of one start share theirs)."""
     backend = pert.backend() if pert is not None else {}
-    key = json.dumps({**backend, "world": world}, sort_keys=True)
+    key = json.dumps({**backend, "world": world, "engine": engine}, sort_keys=True)
     if key in _CELLS:
         _CELLS[key] = _CELLS.pop(key)  # most recently used last
     else:
         while len(_CELLS) >= _MAX_CELLS:
             _CELLS.pop(next(iter(_CELLS))).close()
-        _CELLS[key] = CellTrials(world=world, backend=backend, source="eval paper")
+        _CELLS[key] = CellTrials(Stage1.from_run_config(PIPELINE_CONFIGS[engine]), world=world, backend=backend,
+                                 source="eval paper")
     return _CELLS[key]
 
 
@@ -80,7 +81,7 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
 def _align_trial(task: Mapping[str, Any]) -> tuple[dict[str, Any], float]:
     """The trial's result, and the seconds spent building its cell for it (0: prepared already)."""
     pert = parse_perturbation(task["perturb"]) if task["perturb"] else None
-    cells = _cells(pert, str(task.get("world", "realistic")))
+    cells = _cells(pert, str(task.get("world", "realistic")), str(task.get("engine", "pybullet")))
     method = METHODS[row_method(task["method"])]
     seed = int(task["seed"])
     built0 = cells.built_s

@@ -26,7 +26,7 @@ from taskctl.evaluation.align import node_overrides
 from taskctl.evaluation.perturbations import parse_perturbation
 from taskctl.io import MAX_WEIGHTS_BYTES, open_regular
 from taskctl.models import resolve
-from taskctl.training.trials import cell_seed, draw_starts
+from taskctl.training.trials import PIPELINE_CONFIGS, cell_seed, draw_starts
 from taskctl.tree import load_tree
 
 
@@ -168,13 +168,15 @@ class PaperArgs:
     world: str = "realistic"  # the cell's world (hw.pybullet.world): "realistic" or "ideal"
     policy_only: bool = True  # each policy also policy-only (no local search), beside the assisted row
     align_set: tuple[str, ...] = ()  # Align.KEY=VALUE overrides, for every trial and pipeline run
+    engine: str = "pybullet"  # the physics engine of the trials' cells (training.trials.PIPELINE_CONFIGS)
 
     def header(self) -> dict[str, Any]:
         return {"starts": self.starts, "seed": self.seed, "methods": list(self.methods),
                 "pipeline_seeds": self.pipeline_seeds, "pipeline_config": self.pipeline_config,
                 "pipeline_policy": self.pipeline_policy, "budget_s": self.budget_s,
                 "perturb": list(self.perturb), "perturb_starts": self.perturb_starts, "world": self.world,
-                "policy_only": self.policy_only, "align_set": list(self.align_set)}
+                "policy_only": self.policy_only, "align_set": list(self.align_set)} | (
+                    {"engine": self.engine} if self.engine != "pybullet" else {})  # pybullet's logs resume as before
 
     def rows(self) -> list[str]:
         """The report's rows in its order: for each policy its policy-only row (when asked for)
@@ -203,9 +205,11 @@ class PaperArgs:
     def command(self, out: str | Path, workers: int, backend: str) -> str:
         """The ``taskctl eval paper`` command line that reproduces (or resumes) this evaluation."""
         parts = ["taskctl", "eval", "paper", "--out", str(out), "--starts", str(self.starts), "--seed",
-                 str(self.seed), "--workers", str(workers), "--backend", backend, "--methods", *self.methods,
+                 str(self.seed), "--workers", str(workers), "--executor", backend, "--methods", *self.methods,
                  "--pipeline-seeds", str(self.pipeline_seeds)]
-        if self.pipeline_config != PaperArgs.pipeline_config:
+        if self.engine != "pybullet":
+            parts += ["--backend", self.engine]
+        if self.pipeline_config != PIPELINE_CONFIGS[self.engine]:
             parts += ["--pipeline-config", self.pipeline_config]
         if self.pipeline_policy:
             parts += ["--pipeline-policy", self.pipeline_policy]
@@ -259,7 +263,7 @@ def build_tasks(args: PaperArgs, available: Mapping[str, str]) -> list[dict[str,
                 tasks.append({"kind": "trial", "method": row, "perturb": perturb, "index": i,
                               "start_mm": [round(float(v), 6) for v in starts[i]],
                               "seed": trial_seed(args.seed, i, perturb), "budget_s": args.budget_s,
-                              "policy_id": available[row_method(row)], "world": args.world,
+                              "policy_id": available[row_method(row)], "world": args.world, "engine": args.engine,
                               "align": args.align_overrides(row)})
     if args.pipeline_seeds:
         pol = pipeline_policy(args)
