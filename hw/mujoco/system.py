@@ -180,7 +180,11 @@ def build_model(cfg: MjBackendConfig, scene: MjSceneConfig) -> tuple[mujoco.MjMo
     add_panda(spec, cfg.panda.render_robot, 1.0, ph.contact)
     info = build_cell(spec, scene)
     hand = spec.body(panda.HAND_LINK)
-    hand.add_site(name="ft_site", pos=[0, 0, 0])
+    # the wrench's reference point: the hand link's inertial origin (URDF: 40 mm down the hand's
+    # axis from the flange), where pybullet's hand-joint reaction reports it (measured: a 2 N
+    # side push at the gear's bottom reads 2 N x 75.9 mm there, 115.9 mm below the flange): the
+    # same sensor in both engines, so the torques a touch policy reads mean the same
+    hand.add_site(name="ft_site", pos=[float(v) for v in hand.ipos])
     spec.add_sensor(name="ft_force", type=mujoco.mjtSensor.mjSENS_FORCE, objtype=mujoco.mjtObj.mjOBJ_SITE,
                     objname="ft_site")
     spec.add_sensor(name="ft_torque", type=mujoco.mjtSensor.mjSENS_TORQUE, objtype=mujoco.mjtObj.mjOBJ_SITE,

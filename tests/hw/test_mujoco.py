@@ -107,6 +107,16 @@ def test_the_wrist_wrench_reads_the_hands_weight_and_a_known_push() -> None:
         for _ in range(25):
             s.step()
         assert s.ft.read().force == pytest.approx((0.0, 0.0, 5.0), abs=0.02)
+        # 2 N sideways at the gear's bottom (the tool point, 115.9 mm below the flange): the torque
+        # about the hand's inertial origin 40 mm down the axis, where pybullet's sensor reports it
+        gear_bottom = s.data.xpos[hand] + s.data.xmat[hand].reshape(3, 3) @ (0.0, 0.0, 0.1159)
+        push = np.array([2.0, 0.0, 0.0])  # xfrc_applied acts at the body's centre of mass: add its moment
+        s.data.xfrc_applied[hand] = (*push, *np.cross(gear_bottom - s.data.xipos[hand], push))
+        for _ in range(25):
+            s.step()
+        w = s.ft.read()
+        assert w.force[0] == pytest.approx(2.0, abs=0.05)
+        assert abs(w.torque[1]) == pytest.approx(2.0 * (0.1159 - 0.04), abs=0.005)
     finally:
         s.shutdown()
 
