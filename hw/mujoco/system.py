@@ -9,11 +9,15 @@
 - The gripper's fingers are position servos whose force is limited to the commanded grasp
   force; once both fingers squeeze the gear and stop, a weld holds the gear at the pose it
   was gripped in (grasp offsets are real) and the fingers stop colliding with it.
-- The wrist F/T is a ``force`` and a ``torque`` sensor at a site on the flange (the hand's
-  mount, the point pybullet's joint reaction is taken at), re-expressed as the wrench the
+- The wrist F/T is a ``force`` and a ``torque`` sensor at a site at the hand's inertial origin
+  (the point pybullet's hand-joint reaction is reported at), re-expressed as the wrench the
   environment applies to the tool in world-aligned axes (``frame = "hand_world_aligned"``).
 - The wrist RGB-D camera renders offscreen with ``mujoco.Renderer`` (EGL) at the pybullet
   camera's intrinsics (D415, 320 x 240 by default); depth from the depth buffer.
+
+Modules: the settings (:mod:`hw.mujoco.config`), the compiled model (:mod:`hw.mujoco.build`),
+the devices and the ground truth (:mod:`hw.mujoco.devices`), the system and its control cycle
+(here).
 
 Capabilities (:mod:`hw.capabilities`): snapshots, the held part, rendering from any pose with
 segmentation, scene staging, the force reflex, wall-time counters, the cell's imperfections;
@@ -26,8 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -43,359 +46,42 @@ from hw.capabilities import (
     ReflexReading,
     SceneRender,
     SceneStaging,
-    SeededNoise,
     SimTiming,
     Snapshots,
-    TrueMount,
 )
 from hw.cell.scene import held_gear_spec
 from hw.cell.world import (
     IDEAL_DRAW,
-    FtNoise,
-    RealismConfig,
-    World,
     built_scene,
     draw_cell,
     draw_mount,
-    noisy_depth,
-    noisy_rgb,
 )
 from hw.interface import (
-    Arm,
     CameraIntrinsics,
-    ForceTorqueSensor,
-    Gripper,
-    JointLimits,
     JointState,
     ReturnType,
-    RGBDCamera,
-    RGBDFrame,
     RobotSystem,
-    Wrench,
 )
+from hw.mujoco.build import build_model
+from hw.mujoco.config import (
+    ENUMS,
+    PARKED,
+    WELD_TORQUESCALE,
+    MjBackendConfig,
+    MjCameraConfig,
+    MjPandaConfig,
+    mj_enum,
+)
+from hw.mujoco.devices import MjArm, MjGripper, MjTruth, MjWristCamera, MjWristFT
 from hw.mujoco.model import (
     FINGER,
     GEAR,
     HIDDEN,
     STATIC,
     MjCell,
-    MjSceneConfig,
-    add_panda,
-    build_cell,
     quat_wxyz,
-    rpy_matrix,
 )
-from taskctl.config import nonnegative, positive
 from taskctl.errors import ConfigError, HardwareError
-
-Resolution = Literal["native", "reader"]
-#: the grasp weld's rotational residual scale (docs/mujoco.md: tilt 0.0007 deg on the peg's top)
-WELD_TORQUESCALE = 30.0
-#: Where a platform out of view is put.
-PARKED = (3.0, 3.0, -2.0)
-
-
-@dataclass(frozen=True, kw_only=True)
-class MjCameraConfig:
-    """RealSense D415 colour intrinsics at 640 x 480 (fx = fy = 615), scaled to ``width`` x ``height``
-    (the pybullet camera's, :class:`hw.pybullet.sensors.CameraConfig`)."""
-
-    width: int = positive(320)
-    height: int = positive(240)
-    fx: float = positive(615.0)  # px at 640 x 480
-    fy: float = positive(615.0)
-    cx: float = positive(320.0)
-    cy: float = positive(240.0)
-    near: float = positive(0.05)  # m
-    far: float = positive(2.0)  # m
-    mount_xyz: tuple[float, float, float] = (0.065, 0.0, 0.03)  # m, optical centre in the hand frame
-    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, optical frame w.r.t. the hand
-    depth_noise: float = nonnegative(0.0)  # m, std of Gaussian depth noise
-    rgb_noise: float = nonnegative(0.0)  # std of Gaussian pixel noise (0-255)
-    resolution: Resolution = "native"  # native: width x height; reader: the size the reader asks for
-
-
-@dataclass(frozen=True, kw_only=True)
-class MjPandaConfig:
-    q_start: tuple[float, ...] = panda.Q_READY  # rad
-    kp: float = positive(100000.0)  # N m / rad, the joint servos' stiffness (40000 left a 40 um lag at the gear)
-    kv: float = positive(1000.0)  # N m s / rad, their damping
-    finger_kp: float = positive(5000.0)  # N / m
-    finger_kv: float = positive(50.0)  # N s / m
-    finger_force: float = positive(20.0)  # N per finger
-    render_robot: bool = False  # draw the arm in camera images (the wrist camera rarely sees it)
-
-
-@dataclass(frozen=True, kw_only=True)
-class MjBackendConfig:
-    control_period: float = positive(0.004)  # s
-    camera: MjCameraConfig = field(default_factory=MjCameraConfig)
-    panda: MjPandaConfig = field(default_factory=MjPandaConfig)
-    scene: MjSceneConfig = field(default_factory=MjSceneConfig)
-    # "realistic": a real cell's residual errors and sensor noise drawn from the scene seed
-    # (hw/cell/world.py, the same draw as pybullet's); "ideal": exact calibration, noiseless sensors
-    world: World = "realistic"
-    realism: RealismConfig = field(default_factory=RealismConfig)
-
-
-_ENUMS = {
-    "solver": {"PGS": mujoco.mjtSolver.mjSOL_PGS, "CG": mujoco.mjtSolver.mjSOL_CG, "Newton": mujoco.mjtSolver.mjSOL_NEWTON},
-    "cone": {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC},
-    "integrator": {"Euler": mujoco.mjtIntegrator.mjINT_EULER, "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
-                   "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST, "RK4": mujoco.mjtIntegrator.mjINT_RK4},
-}
-
-
-def _enum(key: str, value: str) -> Any:
-    table = _ENUMS[key]
-    if value not in table:
-        raise ConfigError(f"backend.scene.physics.{key}: {value!r} is not one of {', '.join(table)}")
-    return table[value]
-
-
-def build_model(cfg: MjBackendConfig, scene: MjSceneConfig) -> tuple[mujoco.MjModel, dict[str, object]]:
-    """Compile the cell (``scene``: the built one, the draw applied) into an MjModel."""
-    ph = scene.physics
-    spec = mujoco.MjSpec()
-    spec.modelname = "gear_cell"
-    spec.compiler.degree = False  # angles in radians, as the URDF and the config give them
-    opt = spec.option
-    opt.timestep = ph.time_step
-    opt.gravity = [0.0, 0.0, -ph.gravity]
-    opt.solver = _enum("solver", ph.solver)
-    opt.cone = _enum("cone", ph.cone)
-    opt.integrator = _enum("integrator", ph.integrator)
-    opt.iterations = ph.iterations
-    opt.impratio = ph.impratio
-    opt.noslip_iterations = ph.noslip_iterations
-    if not ph.multiccd:  # on by default in MuJoCo 4
-        opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
-    spec.stat.extent = 1.0  # so that the clip planes below are in metres
-    spec.stat.center = [0.4, 0.0, 0.2]
-    vis = spec.visual
-    vis.global_.offwidth, vis.global_.offheight = 1280, 960
-    vis.headlight.active = 0
-    vis.map.znear, vis.map.zfar = cfg.camera.near, cfg.camera.far
-    vis.quality.shadowsize = 0
-    add_panda(spec, cfg.panda.render_robot, 1.0, ph.contact)
-    info = build_cell(spec, scene)
-    hand = spec.body(panda.HAND_LINK)
-    # the wrench's reference point: the hand link's inertial origin (URDF: 40 mm down the hand's
-    # axis from the flange), where pybullet's hand-joint reaction reports it (measured: a 2 N
-    # side push at the gear's bottom reads 2 N x 75.9 mm there, 115.9 mm below the flange): the
-    # same sensor in both engines, so the torques a touch policy reads mean the same
-    hand.add_site(name="ft_site", pos=[float(v) for v in hand.ipos])
-    spec.add_sensor(name="ft_force", type=mujoco.mjtSensor.mjSENS_FORCE, objtype=mujoco.mjtObj.mjOBJ_SITE,
-                    objname="ft_site")
-    spec.add_sensor(name="ft_torque", type=mujoco.mjtSensor.mjSENS_TORQUE, objtype=mujoco.mjtObj.mjOBJ_SITE,
-                    objname="ft_site")
-    limits = panda.limits()
-    pc = cfg.panda
-    for name, effort in zip(panda.ARM_JOINTS, limits.effort, strict=True):
-        a = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        a.gaintype, a.biastype = mujoco.mjtGain.mjGAIN_FIXED, mujoco.mjtBias.mjBIAS_AFFINE
-        a.gainprm = [pc.kp] + [0.0] * 9
-        a.biasprm = [0.0, -pc.kp, -pc.kv] + [0.0] * 7
-        a.forcelimited, a.forcerange = mujoco.mjtLimited.mjLIMITED_TRUE, [-float(effort), float(effort)]
-    for name in panda.FINGER_JOINTS:
-        a = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        a.gaintype, a.biastype = mujoco.mjtGain.mjGAIN_FIXED, mujoco.mjtBias.mjBIAS_AFFINE
-        a.gainprm = [pc.finger_kp] + [0.0] * 9
-        a.biasprm = [0.0, -pc.finger_kp, -pc.finger_kv] + [0.0] * 7
-        a.forcelimited, a.forcerange = mujoco.mjtLimited.mjLIMITED_TRUE, [-pc.finger_force, pc.finger_force]
-    weld = spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                             name1=panda.HAND_LINK, name2="gear")
-    weld.active = False
-    # the weld: MuJoCo's default impedance in translation (it cushions an impact as a grip does: a
-    # rigid one gave 100-235 N contact peaks at 8 mm/s), stiff in rotation (WELD_TORQUESCALE): with
-    # torquescale 1 the gear tilted 0.11-0.16 deg in the hand on the peg's top (26 um of the play)
-    weld.solref = [2 * ph.time_step, 1.0]
-    look = scene.look
-    light = spec.worldbody.add_light(name="sun", pos=[0.4, 0.0, 2.0])
-    light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
-    d = np.array(look.light_direction, dtype=float)
-    light.dir = (-d / np.linalg.norm(d)).tolist()
-    light.castshadow = False
-    light.ambient, light.diffuse, light.specular = [look.ambient] * 3, [look.diffuse] * 3, [look.specular] * 3
-    spec.worldbody.add_camera(name="render_cam", pos=[0, 0, 1])
-    try:
-        model = spec.compile()
-    except ValueError as exc:
-        raise HardwareError(f"mujoco backend: the cell's model does not compile ({exc})") from None
-    return model, info
-
-
-class MjArm(Arm):
-    joint_names = panda.ARM_JOINTS
-
-    def __init__(self, system: MujocoSystem, limits: JointLimits) -> None:
-        super().__init__(system)
-        self.limits = limits
-        self._sys = system
-
-    def _read(self) -> JointState:
-        return self._sys._joint_state()
-
-    def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType:
-        dt = self._sys.control_period
-        v = np.clip(v, (self.limits.lower - q) / dt, (self.limits.upper - q) / dt)
-        s = self._sys
-        s._q_cmd, s._v_cmd, s._t_cmd = q.copy(), v.copy(), s._time
-        return ReturnType.OK
-
-
-class MjGripper(Gripper):
-    max_width = 0.08
-
-    def __init__(self, system: MujocoSystem) -> None:
-        super().__init__(system)
-        self._sys = system
-
-    def _width(self) -> float:
-        s = self._sys
-        return float(s.data.qpos[s._finger_qpos].sum())
-
-    def _move(self, width: float, speed: float) -> ReturnType:
-        s = self._sys
-        s._release()
-        s._finger_goal = (width / 2, speed, s.cfg.panda.finger_force * 3, False)
-        return ReturnType.OK
-
-    def _grasp(self, width: float, force: float, speed: float) -> ReturnType:
-        self._sys._finger_goal = (width / 2, speed, force, True)
-        return ReturnType.OK
-
-    def _is_moving(self) -> bool:
-        s = self._sys
-        return float(np.abs(s.data.qvel[s._finger_dof]).sum()) > 1e-3
-
-    def holding(self) -> bool:
-        """Whether the grasp's weld holds the gear (the simulator's view)."""
-        return self._sys._attached
-
-
-class MjWristFT(ForceTorqueSensor, SeededNoise):
-    frame = "hand_world_aligned"
-
-    def __init__(self, system: MujocoSystem) -> None:
-        super().__init__(system)
-        self._sys = system
-        self._noise = FtNoise(system.cfg.realism, np.random.default_rng([system.cfg.scene.seed, 29])) \
-            if system.world == "realistic" else None
-
-    def _seed_noise(self, seed: int | Sequence[int]) -> None:
-        if self._noise is not None:
-            self._noise = FtNoise(self._noise.cfg, np.random.default_rng(seed))
-
-    def _read_raw(self) -> Wrench:
-        s = self._sys
-        R = s.data.site_xmat[s._ft_site].reshape(3, 3)
-        # the sensors give the force the parent (the flange) applies on the hand, in the site's
-        # frame: the environment's force on the tool is its opposite
-        f = -(R @ s.data.sensordata[s._ft_force:s._ft_force + 3])
-        t = -(R @ s.data.sensordata[s._ft_torque:s._ft_torque + 3])
-        if self._noise is not None:
-            f, t = self._noise(f, t, s._time)
-        return Wrench(force=f, torque=t, frame=self.frame, stamp=s._time)
-
-
-class MjWristCamera(RGBDCamera, TrueMount, SeededNoise):
-    def __init__(self, system: MujocoSystem, cfg: MjCameraConfig) -> None:
-        super().__init__(system)
-        self._sys = system
-        self.cfg = cfg
-        s = cfg.width / 640.0
-        self.intrinsics = CameraIntrinsics(cfg.width, cfg.height, cfg.fx * s, cfg.fy * cfg.height / 480.0,
-                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far,
-                                           pixel_offset=(0.5, 0.5))  # OpenGL samples pixel centres (measured)
-        X = np.eye(4)
-        X[:3, :3] = rpy_matrix(cfg.mount_rpy)
-        X[:3, 3] = cfg.mount_xyz
-        self.X_HC = X
-        self._rng = np.random.default_rng(system.cfg.scene.seed + 17)
-        self._realism = system.cfg.realism if system.world == "realistic" else None
-        self._X_cell = system.draw.X_mount.copy()
-
-    def set_cell_mount(self, X_err: NDArray[np.float64]) -> None:
-        self._X_cell = np.array(X_err, dtype=float)
-
-    def cell_mount_error(self) -> NDArray[np.float64]:
-        return self._X_cell.copy()
-
-    def render_mount(self) -> NDArray[np.float64]:
-        return self.X_HC @ self._X_cell if self._X_HC_true is None else self._X_HC_true
-
-    def pose(self) -> NDArray[np.float64]:
-        return self._sys.hand_pose() @ self.render_mount()
-
-    def _seed_noise(self, seed: int | Sequence[int]) -> None:
-        self._rng = np.random.default_rng(seed)
-
-    def _capture_at(self, size: tuple[int, int] | None) -> RGBDFrame | None:
-        K = self.intrinsics
-        if size is not None and self.cfg.resolution == "reader" and size != (K.height, K.width):
-            K = K.scaled(size[1], size[0])
-        X_WC = self.pose()
-        rgb, depth, _ = self._sys._render(X_WC, K, False, None)
-        if self._realism is not None:
-            rgb = noisy_rgb(rgb, self._realism, self._rng)
-            depth = noisy_depth(depth, self._realism, self._rng)
-        if self.cfg.rgb_noise > 0:
-            rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
-        if self.cfg.depth_noise > 0:
-            depth = np.where(depth > 0, depth + self._rng.normal(0, self.cfg.depth_noise, depth.shape),
-                             0).astype(np.float32)
-        return RGBDFrame(rgb=rgb, depth=depth, intrinsics=K, stamp=self._sys._time, X_WC=X_WC)
-
-    def _capture(self) -> RGBDFrame | None:
-        return self._capture_at(None)
-
-
-class MjTruth:
-    """The held gear and the peg as the simulator knows them (world frame W, metres)."""
-
-    def __init__(self, system: MujocoSystem) -> None:
-        self._sys = system
-
-    @property
-    def cell(self) -> MjCell:
-        return self._sys.cell
-
-    def gear_pose(self) -> NDArray[np.float64]:
-        s = self._sys
-        q = s.data.qpos[s._gear_qpos:s._gear_qpos + 7]
-        X = np.eye(4)
-        R = np.zeros(9)
-        mujoco.mju_quat2Mat(R, q[3:7] / np.linalg.norm(q[3:7]))
-        X[:3, :3] = R.reshape(3, 3)
-        X[:3, 3] = q[:3]
-        return X
-
-    def peg_top(self) -> NDArray[np.float64]:
-        c = self._sys.cell
-        return np.array([c.peg_axis_xy[0], c.peg_axis_xy[1], c.peg_top_z])
-
-    def lateral_error(self) -> float:
-        return float(np.linalg.norm(self.gear_pose()[:2, 3] - self._sys.cell.peg_axis_xy))
-
-    def on_peg(self) -> bool:
-        return self.lateral_error() < 0.35e-3 and self.gear_pose()[2, 3] < self._sys.cell.peg_top_z - 0.5e-3
-
-    def seated(self) -> bool:
-        return self.lateral_error() < 0.5e-3 and self.gear_pose()[2, 3] < self._sys.cell.peg_top_z - 2e-3
-
-    def meshed(self) -> bool:
-        X = self.gear_pose()
-        return self.seated() and X[2, 3] < self._sys.cell.shoulder_top_z + 1e-3 and abs(X[2, 2]) > 0.999
-
-    def gear_yaw_error(self) -> float:
-        X = self.gear_pose()
-        yaw = math.atan2(X[1, 0], X[0, 0])
-        pitch = self._sys.gear_spec.pitch_angle
-        return float((yaw - self._sys.cell.mesh_phase + pitch / 2) % pitch - pitch / 2)
-
-    def mesh_pitch(self) -> float:
-        return float(self._sys.gear_spec.pitch_angle)
 
 
 class MujocoSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, SimTiming, CellImperfections,
@@ -420,8 +106,8 @@ class MujocoSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, 
         if ph.contact.solref[0] > 0 and ph.contact.solref[0] < 2 * ph.time_step - 1e-12:
             raise ConfigError(f"backend.scene.physics.contact.solref: the time constant {ph.contact.solref[0]} s must "
                               f"be at least two time steps ({2 * ph.time_step} s)")
-        for key in _ENUMS:  # a misspelt solver name: one line now, not at configure
-            _enum(key, getattr(ph, key))
+        for key in ENUMS:  # a misspelt solver name: one line now, not at configure
+            mj_enum(key, getattr(ph, key))
         self._substeps = int(round(n))
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
 
@@ -808,4 +494,5 @@ class MujocoSystem(RobotSystem, Snapshots, HeldPart, SceneRender, SceneStaging, 
                 "peg_offset_error_m": self.draw.peg_offset.round(7).tolist()}
 
 
-__all__ = ["HIDDEN", "MjBackendConfig", "MjCameraConfig", "MjPandaConfig", "MujocoSystem"]
+__all__ = ["HIDDEN", "MjArm", "MjBackendConfig", "MjCameraConfig", "MjGripper", "MjPandaConfig", "MjTruth",
+           "MjWristCamera", "MjWristFT", "MujocoSystem", "build_model"]
