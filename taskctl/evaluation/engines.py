@@ -56,11 +56,11 @@ def align_row(res: dict[str, Any], name: str) -> str:
 
 
 def detector_row(res: dict[str, Any]) -> str:
-    e = res["peg_error_mm"]
-    return (f"| detector (the shipped model), {res['scenes']} scenes, seed {res['seed']} | detection "
+    e, engine = res["peg_error_mm"], res.get("backend", "pybullet")
+    return (f"| detector (the shipped model) in {engine}, {res['scenes']} scenes, seed {res['seed']} | detection "
             f"{res['detection_rate'] * 100:.0f} %, peg error mean {e['mean']:.2f} / p95 {e['p95']:.2f} / max "
-            f"{e['max']:.2f} mm | `taskctl eval detector --backend mujoco --scenes {res['scenes']} --seed {res['seed']} "
-            f"--json docs/results/engines/detector_mujoco.json` |")
+            f"{e['max']:.2f} mm | `taskctl eval detector --backend {engine} --scenes {res['scenes']} --seed "
+            f"{res['seed']} --json docs/results/engines/detector_{engine}.json` |")
 
 
 def whole_row(res: dict[str, Any]) -> str:
@@ -74,14 +74,15 @@ def whole_row(res: dict[str, Any]) -> str:
 
 
 def block() -> str:
-    rows = ["| figure (MuJoCo 4.2.0) | result | command |", "| --- | --- | --- |"]
+    rows = ["| figure (MuJoCo 4.2.0 unless named) | result | command |", "| --- | --- | --- |"]
     if (r := _load("bench_insertion_mujoco")) is not None:
         rows.append(contract_row(r))
     for name in ("zero_shot_ppo", "zero_shot_dqn"):
         if (r := _load(name)) is not None:
             rows.append(align_row(r, name))
-    if (r := _load("detector_mujoco")) is not None:
-        rows.append(detector_row(r))
+    for name in ("detector_mujoco", "detector_pybullet"):
+        if (r := _load(name)) is not None:
+            rows.append(detector_row(r))
     if (r := _load("whole_runs_mujoco")) is not None:
         rows.append(whole_row(r))
     return "\n".join([BEGIN, *rows, END])
