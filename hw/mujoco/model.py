@@ -232,9 +232,17 @@ def add_panda(spec: mujoco.MjSpec, render_robot: bool, finger_friction: float, c
 # -- the cell ---------------------------------------------------------------------------------
 
 
+def part_friction(mu: float) -> float:
+    """The sliding friction a part's geoms get here, for two parts of coefficient ``mu`` to touch
+    with the friction they have in pybullet's cell: Bullet combines two bodies' coefficients by
+    their product (0.3 and 0.3: 0.09), MuJoCo by their maximum. (With 0.3 here, a press on the
+    peg's top held 24-29 % of the press sideways against the arm's compliance, pybullet's 1-9 %.)"""
+    return mu * mu
+
+
 def _static(g: mujoco.MjsGeom, friction: float, contact: ContactConfig) -> None:
     g.contype, g.conaffinity = STATIC, STATIC | GEAR | FINGER
-    g.friction = [friction, 0.005, 0.0001]
+    g.friction = [part_friction(friction), 0.005, 0.0001]
     g.solref, g.solimp = list(contact.solref), list(contact.solimp)
     g.margin, g.gap = contact.margin, contact.gap
 
@@ -357,7 +365,7 @@ def build_cell(spec: mujoco.MjSpec, cfg: MjSceneConfig) -> dict[str, object]:
     for name in pieces:
         g = gb.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, group=HIDDEN)
         g.contype, g.conaffinity = GEAR, STATIC
-        g.friction = [parts.friction, 0.005, 0.0001]
+        g.friction = [part_friction(parts.friction), 0.005, 0.0001]
         g.solref, g.solimp = list(contact.solref), list(contact.solimp)
         g.margin, g.gap = contact.margin, contact.gap
         g.density = 0.0
