@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -15,6 +14,7 @@ from hw.capabilities import (
     SeededNoise,
     TrueMount,
 )
+from hw.cell.truth import CellGroundTruth
 from hw.cell.world import (
     FtNoise,
     noisy_depth,
@@ -167,10 +167,11 @@ class MjWristCamera(RGBDCamera, TrueMount, SeededNoise):
         return self._capture_at(None)
 
 
-class MjTruth:
+class MjTruth(CellGroundTruth):
     """The held gear and the peg as the simulator knows them (world frame W, metres)."""
 
     def __init__(self, system: MujocoSystem) -> None:
+        super().__init__(system)
         self._sys = system
 
     @property
@@ -186,29 +187,3 @@ class MjTruth:
         X[:3, :3] = R.reshape(3, 3)
         X[:3, 3] = q[:3]
         return X
-
-    def peg_top(self) -> NDArray[np.float64]:
-        c = self._sys.cell
-        return np.array([c.peg_axis_xy[0], c.peg_axis_xy[1], c.peg_top_z])
-
-    def lateral_error(self) -> float:
-        return float(np.linalg.norm(self.gear_pose()[:2, 3] - self._sys.cell.peg_axis_xy))
-
-    def on_peg(self) -> bool:
-        return self.lateral_error() < 0.35e-3 and self.gear_pose()[2, 3] < self._sys.cell.peg_top_z - 0.5e-3
-
-    def seated(self) -> bool:
-        return self.lateral_error() < 0.5e-3 and self.gear_pose()[2, 3] < self._sys.cell.peg_top_z - 2e-3
-
-    def meshed(self) -> bool:
-        X = self.gear_pose()
-        return self.seated() and X[2, 3] < self._sys.cell.shoulder_top_z + 1e-3 and abs(X[2, 2]) > 0.999
-
-    def gear_yaw_error(self) -> float:
-        X = self.gear_pose()
-        yaw = math.atan2(X[1, 0], X[0, 0])
-        pitch = self._sys.gear_spec.pitch_angle
-        return float((yaw - self._sys.cell.mesh_phase + pitch / 2) % pitch - pitch / 2)
-
-    def mesh_pitch(self) -> float:
-        return float(self._sys.gear_spec.pitch_angle)
