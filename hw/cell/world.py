@@ -136,6 +136,17 @@ def noisy_depth(depth: NDArray[np.float32], cfg: RealismConfig, rng: np.random.G
     return np.where(valid, depth + noise, 0.0).astype(np.float32)
 
 
+def gaussian_noise(rgb: NDArray[np.uint8], depth: NDArray[np.float32], rgb_std: float, depth_std: float,
+                   rng: np.random.Generator) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """A camera config's own white noise (``rgb_noise`` in 0-255, ``depth_noise`` in m), on top of
+    the realistic world's: drawn RGB first, then depth; invalid depth pixels (0) stay invalid."""
+    if rgb_std > 0:
+        rgb = np.clip(rgb + rng.normal(0, rgb_std, rgb.shape), 0, 255).astype(np.uint8)
+    if depth_std > 0:
+        depth = np.where(depth > 0, depth + rng.normal(0, depth_std, depth.shape), 0).astype(np.float32)
+    return rgb, depth
+
+
 class FtNoise:
     """White noise and a random-walk bias on a wrench, advanced by the reading's time stamp.
 

@@ -15,11 +15,7 @@ from hw.capabilities import (
     TrueMount,
 )
 from hw.cell.truth import CellGroundTruth
-from hw.cell.world import (
-    FtNoise,
-    noisy_depth,
-    noisy_rgb,
-)
+from hw.cell.world import FtNoise, gaussian_noise, noisy_depth, noisy_rgb
 from hw.interface import (
     Arm,
     CameraIntrinsics,
@@ -156,11 +152,7 @@ class MjWristCamera(RGBDCamera, TrueMount, SeededNoise):
         if self._realism is not None:
             rgb = noisy_rgb(rgb, self._realism, self._rng)
             depth = noisy_depth(depth, self._realism, self._rng)
-        if self.cfg.rgb_noise > 0:
-            rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
-        if self.cfg.depth_noise > 0:
-            depth = np.where(depth > 0, depth + self._rng.normal(0, self.cfg.depth_noise, depth.shape),
-                             0).astype(np.float32)
+        rgb, depth = gaussian_noise(rgb, depth, self.cfg.rgb_noise, self.cfg.depth_noise, self._rng)
         return RGBDFrame(rgb=rgb, depth=depth, intrinsics=K, stamp=self._sys._time, X_WC=X_WC)
 
     def _capture(self) -> RGBDFrame | None:

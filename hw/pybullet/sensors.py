@@ -42,6 +42,7 @@ import pybullet as p
 from numpy.typing import NDArray
 
 from hw.capabilities import Light, SeededNoise, TrueMount
+from hw.cell.world import gaussian_noise
 from hw.interface import CameraIntrinsics, ForceTorqueSensor, RGBDCamera, RGBDFrame, Wrench
 from hw.pybullet.world import FtNoise, noisy_depth, noisy_rgb
 from taskctl.config import nonnegative, positive
@@ -218,11 +219,7 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
             depth = np.ascontiguousarray(depth[oy::m, ox::m][:K.height, :K.width])
         if self._realism is not None:
             depth = noisy_depth(depth, self._realism, self._rng)
-        if self.cfg.rgb_noise > 0:
-            rgb = np.clip(rgb + self._rng.normal(0, self.cfg.rgb_noise, rgb.shape), 0, 255).astype(np.uint8)
-        if self.cfg.depth_noise > 0:
-            valid = depth > 0
-            depth = np.where(valid, depth + self._rng.normal(0, self.cfg.depth_noise, depth.shape), 0).astype(np.float32)
+        rgb, depth = gaussian_noise(rgb, depth, self.cfg.rgb_noise, self.cfg.depth_noise, self._rng)
         return RGBDFrame(rgb=rgb, depth=depth, intrinsics=K, stamp=self._sys._time, X_WC=X_WC)
 
 
