@@ -18,7 +18,7 @@
   only wait: the robot has stopped itself) until the system is shut down.
 - **Collision thresholds** (:meth:`set_collision_limits`, from the run's ``safety:``): the
   Cartesian force threshold is the run's force limit; joint torque thresholds from the config.
-- **Gripper**: ``franky.Gripper`` (Franka Hand), asynchronous moves and grasps.
+- **Gripper**: ``franky.Gripper`` (Franka Hand), asynchronous moves and grasps (:mod:`hw.franka.hand`).
 - **F/T, camera**: :mod:`hw.franka.devices` (MuJoCo sensor and renderer in the simulated
   cell; the robot's wrench estimate or a RealSense on a real one).
 - **Simulated cell** (``sim: true``): franky-sim's FR3 with the gear cell in its MuJoCo scene,
@@ -41,9 +41,10 @@ from numpy.typing import NDArray
 from hw import robots
 from hw.capabilities import CollisionLimits
 from hw.franka import devices
+from hw.franka.hand import FrankaHand, franky_errors
 from hw.franka.scene import MjSceneConfig, cell_truth
 from hw.franka.simserver import SimServer
-from hw.interface import Arm, Gripper, ReturnType, RobotSystem
+from hw.interface import Arm, ReturnType, RobotSystem
 from hw.readings import JointState
 from taskctl.core.config import positive
 from taskctl.core.errors import ConfigError, HardwareError, SafetyError
@@ -115,14 +116,6 @@ def require_franky(source: str, sim: bool) -> None:
         raise ConfigError(f"{source}: backend.type: franka needs {', '.join(missing)} (the franka extra): {INSTALL}")
 
 
-def _franky_errors() -> tuple[type[BaseException], ...]:
-    import franky
-
-    # RuntimeError: franky also raises plain "Net Exception"s from its network layer
-    return (franky.ControlException, franky.NetworkException, franky.CommandException, franky.ProtocolException,
-            franky.InvalidOperationException, franky.RealtimeException, RuntimeError)
-
-
 #: franky Robots whose control loop never ended (a real robot silent mid-motion): freeing one blocks
 _UNFREED: list[Any] = []
 
@@ -141,116 +134,6 @@ class FrankaArm(Arm):
     def _command(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> ReturnType:
         self._sys._target = (q.copy(), v.copy())
         return ReturnType.OK
-
-
-class FrankaHand(Gripper):
-    """The Franka Hand through ``franky.Gripper``: one command at a time, never a wait without a bound.
-
-    libfranka's gripper runs one command per call and its call returns only with the hand's reply;
-    franky's asynchronous ``move_async`` / ``grasp_async`` first wait, without a bound, for the
-    call before them. So a command given while one runs is queued here (the latest replaces an
-    earlier queued one) and sent by :meth:`poll`, every control period, once the running call has
-    returned. A call running longer than ``timeout`` s of robot time is the hand not answering:
-    :meth:`poll` raises the safety stop naming it. ``is_moving()`` is true while one runs or waits.
-    """
-
-    max_width = 0.08
-
-    def __init__(self, system: FrankaSystem, gripper: Any, epsilon: float, timeout: float) -> None:
-        super().__init__(system)
-        self._g, self._eps, self._timeout = gripper, epsilon, timeout
-        self._sys = system
-        self._future: Any = None  # libfranka's running call
-        self._running: tuple[Any, ...] = ()
-        self._t_sent = 0.0  # s, robot time the running call was sent
-        self._queued: tuple[Any, ...] | None = None
-        #: what the hand did: commands sent, queued behind a running one, their replies' errors
-        self.record: dict[str, Any] = {"sent": 0, "queued": 0, "errors": []}
-
-    def _width(self) -> float:
-        try:
-            return float(self._g.width)
-        except _franky_errors() as exc:  # no gripper state within libfranka's 1 s
-            raise self._sys._fail(exc, "gripper state") from None
-
-    def _move(self, width: float, speed: float) -> ReturnType:
-        return self._submit(("move", width, min(speed, 0.1)))
-
-    def _grasp(self, width: float, force: float, speed: float) -> ReturnType:
-        return self._submit(("grasp", width, min(speed, 0.1), force))
-
-    def _submit(self, cmd: tuple[Any, ...]) -> ReturnType:
-        if self._busy():
-            self.record["queued"] += 1
-        self._queued = cmd
-        self.poll()
-        return ReturnType.OK
-
-    def _busy(self) -> bool:
-        return self._future is not None and not self._future.wait(0.0)
-
-    def poll(self) -> None:
-        """Send the queued command once the running call has returned; a call past its bound is a safety stop."""
-        if self._busy():
-            waited = self._sys._now() - self._t_sent
-            if waited > self._timeout:
-                self._queued = None
-                raise self._sys._fail(RuntimeError(
-                    f"the gripper did not answer its {self._running[0]} for {waited:.2f} s "
-                    f"(backend.gripper_timeout {self._timeout:g} s)"), "gripper")
-            return
-        if self._future is not None:
-            self._collect()
-        if self._queued is None:
-            return
-        cmd, self._queued = self._queued, None
-        try:
-            if cmd[0] == "move":
-                self._future = self._g.move_async(cmd[1], cmd[2])
-            else:
-                self._future = self._g.grasp_async(cmd[1], cmd[2], cmd[3], self._eps, self._eps)
-        except _franky_errors() as exc:
-            raise self._sys._fail(exc, f"gripper {cmd[0]}") from None
-        self._running, self._t_sent = cmd, self._sys._now()
-        self.record["sent"] += 1
-
-    def _collect(self) -> None:
-        """The returned call's result: a refused or aborted command is the behaviour's to judge (it reads
-        the width); a lost connection is a safety stop."""
-        f, self._future = self._future, None
-        try:
-            f.get()
-        except franky_command_errors() as exc:
-            self.record["errors"].append(f"{self._running[0]}: {exc}")
-        except _franky_errors() as exc:
-            raise self._sys._fail(exc, f"gripper {self._running[0]}") from None
-
-    def _is_moving(self) -> bool:
-        return self._queued is not None or self._busy()
-
-    def wait_idle(self, timeout: float) -> bool:
-        """Drop the queued command and wait up to ``timeout`` s (wall) for the running call to return."""
-        self._queued = None
-        deadline = time.monotonic() + timeout
-        while self._busy() and time.monotonic() < deadline:
-            time.sleep(0.01)  # the simulated server runs in this process: let it answer
-        return not self._busy()
-
-    def free(self) -> bool:
-        """Free franky's Gripper (its connection) once no call runs: freeing it under a running call
-        blocks until that call returns. False (and the references kept) while one still runs."""
-        if self._g is None:
-            return True
-        if self._busy():
-            return False
-        self._g = self._future = None
-        return True
-
-
-def franky_command_errors() -> tuple[type[BaseException], ...]:
-    import franky
-
-    return (franky.CommandException,)
 
 
 class FrankaSystem(RobotSystem, CollisionLimits):
@@ -296,7 +179,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             self._robot.relative_dynamics_factor = cfg.dynamics_factor
             self._robot.recover_from_errors()
             gripper = self._connect(lambda: franky.Gripper(cfg.host))
-        except _franky_errors() as exc:
+        except franky_errors() as exc:
             self._close()
             raise HardwareError(f"backend.host {cfg.host}: libfranka could not connect ({exc})") from None
         except BaseException:
@@ -335,7 +218,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         while True:
             try:
                 return make()
-            except _franky_errors():
+            except franky_errors():
                 if time.monotonic() >= deadline:
                     raise
                 time.sleep(0.1)
@@ -369,7 +252,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             if not self._robot.join_motion(2.0):
                 self.record["faults"].append({"t": round(self._now(), 4), "where": "stop",
                                               "error": "the arm's stopping motion did not end within 2 s"})
-        except _franky_errors():
+        except franky_errors():
             pass  # the robot refused (a reflex meanwhile): it has stopped itself
 
     def _close(self) -> None:
@@ -426,7 +309,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         cart = [force] * 3 + [c.collision_cartesian_torque] * 3
         try:
             self._robot.set_collision_behavior(torque, torque, cart, cart)
-        except _franky_errors() as exc:
+        except franky_errors() as exc:
             raise HardwareError(f"libfranka refused the collision thresholds ({exc})") from None
         self.record["collision"] = {"joint_torque_nm": torque, "cartesian": cart}
 
@@ -439,7 +322,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             return self.server.stats.ticks * 1e-3
         try:
             return float(self._robot.state.time.to_sec())
-        except _franky_errors() as exc:  # the robot stopped answering
+        except franky_errors() as exc:  # the robot stopped answering
             raise self._fail(exc, "robot state") from None
 
     def _joint_state(self) -> JointState:
@@ -447,7 +330,7 @@ class FrankaSystem(RobotSystem, CollisionLimits):
         if self._fault is None or self._last_js is None:
             try:
                 js = self._robot.current_joint_state
-            except _franky_errors() as exc:  # the robot stopped answering
+            except franky_errors() as exc:  # the robot stopped answering
                 raise self._fail(exc, "joint state") from None
             self._last_js = (np.array(js.position, dtype=float), np.array(js.velocity, dtype=float))
         q, v = self._last_js
@@ -494,12 +377,12 @@ class FrankaSystem(RobotSystem, CollisionLimits):
             ms = max(1, int(round(self.cfg.command_timeout * 1e3)))
             try:
                 self._robot.move(franky.JointVelocityMotion(dq, duration=franky.Duration(ms)), asynchronous=True)
-            except _franky_errors() as exc:
+            except franky_errors() as exc:
                 raise self._fail(exc, "motion") from None
         self._wait_period()
         try:
             errors = str(self._robot.state.current_errors) if self._robot.has_errors else None
-        except _franky_errors() as exc:
+        except franky_errors() as exc:
             raise self._fail(exc, "robot state") from None
         if errors is not None:
             raise self._fail(RuntimeError(errors), "robot errors")

@@ -27,9 +27,7 @@ from tests.architecture.test_layers import MODULES, ROOT, imports
 
 MAX_LINES = 500
 #: Files over the limit that another change splits, with the reason; remove an entry when it lands.
-TOO_LONG = {
-    "hw/mujoco/system.py": "being split by the MuJoCo backend's own change",
-}
+TOO_LONG: dict[str, str] = {}
 MAX_LOOSE = 8
 #: The shared core: ``taskctl`` itself (its ``__init__``) and these packages.
 CORE = ("taskctl.core", "taskctl.models", "taskctl.motion", "taskctl.perception", "taskctl.policy")
@@ -38,6 +36,8 @@ SAME_IDEA = {
     "registry.py": "a registry by name: of behaviour types, of hardware backends",
     "metrics.py": "the scores of a stage: trials (success, time, ATS) and detections (IoU, rates)",
     "system.py": "each backend's RobotSystem",
+    "devices.py": "each backend's devices (arm, gripper, sensors, camera)",
+    "truth.py": "the simulator's ground truth (scoring only): the engines' shared reader, and pybullet's queries",
     "scene.py": "each simulator's scene",
     "world.py": "the cell's world: drawn once, built by each engine",
 }

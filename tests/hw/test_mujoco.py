@@ -107,6 +107,38 @@ def test_the_wrist_wrench_reads_the_hands_weight_and_a_known_push() -> None:
         for _ in range(25):
             s.step()
         assert s.ft.read().force == pytest.approx((0.0, 0.0, 5.0), abs=0.02)
+        # 2 N sideways at the gear's bottom (the tool point, 115.9 mm below the flange): the torque
+        # about the hand's inertial origin 40 mm down the axis, where pybullet's sensor reports it
+        gear_bottom = s.data.xpos[hand] + s.data.xmat[hand].reshape(3, 3) @ (0.0, 0.0, 0.1159)
+        push = np.array([2.0, 0.0, 0.0])  # xfrc_applied acts at the body's centre of mass: add its moment
+        s.data.xfrc_applied[hand] = (*push, *np.cross(gear_bottom - s.data.xipos[hand], push))
+        for _ in range(25):
+            s.step()
+        w = s.ft.read()
+        assert w.force[0] == pytest.approx(2.0, abs=0.05)
+        assert abs(w.torque[1]) == pytest.approx(2.0 * (0.1159 - 0.04), abs=0.005)
+    finally:
+        s.shutdown()
+
+
+def test_a_steady_turn_of_the_wrist_reads_no_wrench() -> None:
+    """Nothing touches the tool while the wrist turns at a steady 0.25 rad/s: the wrench is the
+    tool's weight alone (the period's readings use that instant's servo set-points; the last
+    substep's read 4.5 N m about z, which held the rotary search's gear on a flank)."""
+    s = MujocoSystem(MjBackendConfig(world="ideal"))
+    s.configure()
+    s.activate()
+    try:
+        q = np.array(s.arm.read().position, dtype=float)
+        v = np.zeros(7)
+        v[6] = -0.25
+        for k in range(30):
+            q[6] += v[6] * s.control_period
+            s.arm.command(q.copy(), v.copy())
+            s.step()
+            if k >= 20:  # past the start's transient (the URDF's 0.1 kg m^2 placeholder inertias)
+                w = s.ft.read_raw()
+                assert abs(w.torque[2]) < 0.01 and w.force[2] == pytest.approx(-1.01 * 9.81, abs=0.01)
     finally:
         s.shutdown()
 
