@@ -160,11 +160,12 @@ def run_process(case: Case, folder: Path, python: str = sys.executable, env: dic
 
 
 def slow_run(folder: Path) -> list[str]:
-    """A kinematic run whose Return takes some 13 s of simulated time (about a second of wall time),
-    then a long Wait: there is time to signal it while the arm moves and after."""
+    """A kinematic run whose Return takes some 13 s of simulated time (under a second of wall time
+    on an idle machine), then a Wait of 3000 s (a minute or more of wall time: a signal held back
+    by a loaded machine still finds the run going), within the runs' 3600 s limit."""
     task = write(folder, "slow_task.yaml", "tree:\n  sequence: Slow\n  children:\n"
-                 "    - Return: {view_mm: [550, 100, 360]}\n    - Wait: {seconds: 600}\n")
-    cfg = write(folder, "slow.yaml", f"base: {KIN}\ntask: {task}\nmax_sim_time: 900\nmotion: {{speed_scale: 0.05}}\n")
+                 "    - Return: {view_mm: [550, 100, 360]}\n    - Wait: {seconds: 3000}\n")
+    cfg = write(folder, "slow.yaml", f"base: {KIN}\ntask: {task}\nmax_sim_time: 3600\nmotion: {{speed_scale: 0.05}}\n")
     return ["run", str(cfg), "--summary", str(folder / "summary.json"), "--log", str(folder / "ticks.jsonl")]
 
 
@@ -203,6 +204,9 @@ def fast_run(folder: Path) -> list[str]:
 def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
                  env: dict[str, str] | None = None, cwd: Path = ROOT) -> subprocess.Popen[str]:
     def pre() -> None:
+        # a SIGHUP inherited as ignored (the suite or the red team started under nohup) stays
+        # ignored by design (tests/reliability/test_signals.py): the scenarios start from the default
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
         if s.background:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 

@@ -113,7 +113,7 @@ def test_sighup_under_nohup_is_ignored(tmp_path: Path, monkeypatch: pytest.Monke
 def test_signals_to_real_processes(tmp_path: Path) -> None:
     """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run: side by side,
     each watched by its own thread, so that every signal comes at its scenario's moment (watched
-    one after another, a background run's 600 s Wait could end before its turn: exit 0)."""
+    one after another, a background run's long Wait could end before its turn: exit 0)."""
     # SIGHUP: in-process above; the physics one: in-process in test_at_rest.py, at a fixed control step
     chosen = [s for s in SIGNALS if s.id != "sighup-while-moving" and not s.physics]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
