@@ -69,6 +69,9 @@ class ContactParams:
     f_lost: float = positive(
         1.0, unit="N", doc="the push's contact force below this: the bore is over the hole and the gear begins "
                            "to fall, so the sideways move yields (moving on, the bore strikes the peg's side)")
+    lost_time: float = nonnegative(
+        0.008, unit="s", doc="the push's force stays below f_lost this long before it counts as lost: a "
+                             "contact's one-tick chatter as a slide begins (stick to slip) is not the hole")
     f_catch: float = positive(
         10.0, unit="N", doc="lateral, in the local spiral: caught on the peg's edge (sliding friction stays lower)")
     f_deadband: float = positive(1.5, unit="N", doc="lateral force (friction) not yielded to")

@@ -56,7 +56,7 @@ class SearchPhases(AlignBase):
         if self.phase is Phase.POLICY and self._walk.touching():
             return self._plans[self.phase](r)  # lifted, moving or coming down: nothing to catch on
         local = self.phase is Phase.LOCAL_SPIRAL
-        lost = float(r.force[2]) < self.p.f_lost  # the push found nothing to press on: over the hole
+        lost = self._push_lost(r)  # the push found nothing to press on: over the hole
         if z_rest - r.z > self.p.sink_depth or (local and r.f_lat > self.p.f_catch) or lost:
             self._yield = Yielding(r.now + self.p.comply_time, r.now, r.depth, self.phase, self._clock())
             self._enter(Phase.YIELD)
@@ -64,6 +64,10 @@ class SearchPhases(AlignBase):
             self.run.record(self._here())
             return self._yield_tick(r)
         return self._plans[self.phase](r)
+
+    def _push_lost(self, r: Reading) -> bool:
+        """The push's force has stayed below ``f_lost`` for ``lost_time``: the bore is over the hole."""
+        return self.run.push.lasting(float(r.force[2]), self.p.f_lost, r.now, self.p.lost_time)
 
     def _yield_tick(self, r: Reading) -> Status | None:
         """Yield to the lateral force above friction's; at the window's end resume the search

@@ -68,6 +68,23 @@ class Reading:
 
 
 @dataclass
+class LowForce:
+    """How long a force has read below a threshold: a debounce, so that one tick's contact
+    chatter (a slide's first instants, stick to slip) is not taken for a lost contact."""
+
+    since: float | None = None  # s: below the threshold since then (None: it is not)
+
+    def lasting(self, force: float, threshold: float, now: float, duration: float) -> bool:
+        """Whether ``force`` has read below ``threshold`` at every reading for ``duration`` s."""
+        if force >= threshold:
+            self.since = None
+            return False
+        if self.since is None:
+            self.since = now
+        return now - self.since >= duration - 1e-9
+
+
+@dataclass
 class Run:
     """What an Align run reports at its end: the x/y path, the step count, its start time."""
 
@@ -83,6 +100,7 @@ class Run:
     recoveries: int = 0  # times the gear slid off the peg's edge and was set back on it
     revisits_avoided: int = 0  # policy steps that took a DQN's next-best action (AlignParams.avoid_revisits)
     scheduled: int = 0  # policy steps whose offset the step schedule shrank (AlignParams.step_decay)
+    push: LowForce = field(default_factory=LowForce)  # how long the push has read too light
 
     def attribution(self, spiral: bool) -> dict[str, object]:
         """Who found the hole, and what it took (for the evaluations' per-trial records).

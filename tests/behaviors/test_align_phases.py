@@ -7,6 +7,7 @@ import pytest
 
 from behaviors.align import TRANSITIONS, AlignParams, Stall, StallRule
 from behaviors.align.state import (
+    LowForce,
     Phase,
     PolicyWalk,
     Probing,
@@ -55,6 +56,20 @@ def test_yielding_extends_while_the_gear_sinks() -> None:
     assert y.until == 1.4
     y.extend_if_sinking(1.4, 0.0005, still_sinking=0.0001, window=0.4)  # sank 0.2 mm: yield on
     assert (y.until, y.depth0) == (pytest.approx(1.8), 0.0005)
+
+
+def test_a_lost_push_is_one_that_stays_light_not_one_ticks_chatter() -> None:
+    low = LowForce()
+    period, f_lost, lasting = 0.004, 1.0, 0.008
+    # MuJoCo's slide from rest (the teach-in's spiral): one tick at 0.6 N between 3 N readings
+    chatter = [3.0, 3.0, 0.6, 4.7, 2.7, 3.0]
+    assert not any(low.lasting(f, f_lost, k * period, lasting) for k, f in enumerate(chatter))
+    # over the hole the push finds nothing: lost at the third light tick (8 ms), not before
+    over_hole = [3.0, 0.4, 0.3, 0.2, 0.2]
+    said = [low.lasting(f, f_lost, 1.0 + k * period, lasting) for k, f in enumerate(over_hole)]
+    assert said == [False, False, False, True, True]
+    assert not low.lasting(3.0, f_lost, 2.0, lasting) and low.since is None  # contact again: reset
+    assert LowForce().lasting(0.5, f_lost, 0.0, 0.0)  # lost_time 0: the first light reading
 
 
 def test_a_paused_spiral_resumes_where_it_stopped() -> None:
