@@ -119,6 +119,10 @@ class LocalSearchParams:
     refine_estimate: bool = param(
         True, unit="flag", doc="each local spiral's centre becomes the peg estimate's x/y for a fallback's "
                                "re-approach (seen from just above the peg: less camera calibration error)")
+    refine_radius: float = positive(
+        0.003, unit="m", doc="a local spiral's centre refines the estimate only this close to where the approach set "
+                             "the gear down (the camera's estimate, whose p95 error is under 3.2 mm in either engine): "
+                             "a policy that walked further off is no better an estimate than the camera")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -212,7 +212,8 @@ class SearchPhases(AlignBase):
         radius = min(self.p.micro_radius * self.p.micro_growth ** walk.local_runs, self.p.micro_radius_max)
         walk.local = SpiralRun(SpiralSearch(self.p.micro_pitch, radius, self.p.micro_speed, centre=centre), now)
         walk.moved_from = centre
-        if self.p.refine_estimate and self.bb.exists(keys.PEG_POSITION):
+        near = math.dist(centre, self.run.path[0]) <= self.p.refine_radius  # path[0]: the approach's x/y
+        if self.p.refine_estimate and near and self.bb.exists(keys.PEG_POSITION):
             z = float(np.asarray(self.bb.get(keys.PEG_POSITION))[2])
             self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
         walk.local_runs += 1

@@ -104,8 +104,9 @@ tree:
                 name: AlignSpiral
                 child:
                   # half the baseline's speed: at 12 mm/s the bore crosses the hole (0.3 mm of
-                  # play) in 25 ms, often too short to drop; the re-approach goes to where the
-                  # policy stopped (Align's refine_estimate), usually within 2 mm of the peg
+                  # play) in 25 ms, often too short to drop; the re-approach goes to the policy's
+                  # last local search when it is within 3 mm of the camera's estimate (Align's
+                  # refine_estimate, refine_radius), else back to the camera's estimate
                   Align: {method: spiral, press_force: 3.0, spiral_speed_mm: 6}
                   name: SpiralSearch
       - LowerTo: {h_t_mm: 3.6}
