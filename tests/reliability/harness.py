@@ -39,6 +39,7 @@ class Outcome:
     code: int | None
     lines: list[str]
     problems: list[str] = field(default_factory=list)
+    signalled: bool = True  # False: the run had ended before the signal could be sent (nothing was tested)
 
     @property
     def handled(self) -> bool:
@@ -266,6 +267,7 @@ def finish_signal(s: SignalScenario, folder: Path, p: subprocess.Popen[str], tim
     lines = _lines(text)
     out = Outcome(s.id, "signals", p.returncode, lines[-1:])
     if ended is not None:
+        out.signalled = False
         out.problems.append(f"the run had ended (exit {ended}) before its signal was sent")
     if p.returncode != s.code:
         out.problems.append(f"exit {p.returncode}, expected {s.code}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -121,6 +122,15 @@ def test_signals_to_real_processes(tmp_path: Path) -> None:
         (tmp_path / s.id).mkdir()
     with ThreadPoolExecutor(max_workers=len(chosen)) as pool:
         outcomes = list(pool.map(lambda s: run_signal(s, tmp_path / s.id, env=env), chosen))
+    # a run that ended before its signal was sent tested nothing (seen once in a full suite on a
+    # loaded machine: exit 0 in the Wait): that scenario once more, alone; a run that got its
+    # signal and mishandled it is never rerun
+    for k, (s, o) in enumerate(zip(chosen, outcomes, strict=True)):
+        if not o.signalled:
+            warnings.warn(f"{s.id}: ended before its signal ({o.problems}, last line {o.lines}): run again alone",
+                          stacklevel=1)
+            (tmp_path / f"{s.id}-again").mkdir()
+            outcomes[k] = run_signal(s, tmp_path / f"{s.id}-again", env=env)
     bad = [(o.id, o.problems, o.lines) for o in outcomes if not o.handled]
     assert not bad, bad
 
