@@ -51,6 +51,14 @@ WHOLE = (
 )
 
 
+#: (path under docs/results, label, kind) of the cross-engine rows (``docs/results/engines/``), last:
+#: the same tree and the same shipped policies in MuJoCo, the second engine.
+ENGINES = (
+    ("engines/zero_shot_ppo.json", "MuJoCo: feeling PPO, policy only (trained on pybullet records)", "align"),
+    ("engines/whole_runs_mujoco.json", "MuJoCo whole runs: the shipped tree, the pybullet-trained policy", "whole"),
+)
+
+
 def whole_row(res: dict[str, Any], label: str, training: frozenset[int]) -> str:
     n, ok = res["runs"], res["seated_and_meshed"]
     lo, hi = wilson_interval(ok, n)
@@ -73,6 +81,11 @@ def table(folder: Path = FOLDER) -> str:
         path = folder / f"{stem}.json"
         if path.is_file():
             lines.append(whole_row(json.loads(path.read_text(encoding="utf-8")), label, training))
+    for rel, label, kind in ENGINES:
+        path = ROOT / "docs" / "results" / rel
+        if path.is_file():
+            res = json.loads(path.read_text(encoding="utf-8"))
+            lines.append(row(res, label) if kind == "align" else whole_row(res, label, training))
     return "\n".join([*lines, END])
 
 
