@@ -63,8 +63,9 @@ def whole_row(res: dict[str, Any], label: str, training: frozenset[int]) -> str:
     n, ok = res["runs"], res["seated_and_meshed"]
     lo, hi = wilson_interval(ok, n)
     seen = sum(int(r["seed"]) in training for r in res["per_run"])
+    t = res["mean_stages_1_2_s"]
     return (f"| {label} | {ok}/{n} seated and meshed [{lo * 100:.0f}, {hi * 100:.0f}] | "
-            f"{res['mean_stages_1_2_s']:.1f} s (stages 1 + 2) | - | {_found(res.get('found_by') or {})} | "
+            f"{'-' if t is None else f'{t:.1f} s (stages 1 + 2)'} | - | {_found(res.get('found_by') or {})} | "
             f"{seen} of {n} |")
 
 
