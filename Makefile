@@ -50,6 +50,11 @@ data/touch_grid_v%.npz: configs/sample_touch.yaml | $(STAMP)
 
 view-grids: $(VIEW_GRIDS)
 
+# The same cell recorded in MuJoCo by the same teach-in and sampler (about 25 min a cell on 2 cores):
+# the records of the both-engines feeling PPO (configs/train/ppo_touch_engines.yaml)
+data/touch_grid_mj%.npz: configs/sample_touch.yaml | $(STAMP)
+	MUJOCO_GL=egl $(VENV)/bin/taskctl sample --config configs/sample_touch.yaml --seed $* --out $@ --set backend.type=mujoco
+
 touch-policies: $(TOUCH_GRIDS) $(VIEW_GRIDS)
 	$(VENV)/bin/taskctl train ppo --config configs/train/ppo_touch.yaml
 	$(VENV)/bin/taskctl train dqn --config configs/train/dqn_touch.yaml

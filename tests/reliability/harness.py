@@ -205,9 +205,14 @@ def fast_run(folder: Path) -> list[str]:
 def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
                  env: dict[str, str] | None = None, cwd: Path = ROOT) -> subprocess.Popen[str]:
     def pre() -> None:
-        # a SIGHUP inherited as ignored (the suite or the red team started under nohup) stays
-        # ignored by design (tests/reliability/test_signals.py): the scenarios start from the default
-        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+        # the scenarios start from a fresh shell's state, whatever the process that starts them
+        # holds: a signal ignored or blocked there (the suite under nohup; a test, a library or a
+        # thread of a long pytest process) would be inherited through exec, and a run that never
+        # sees its signal tests nothing. A SIGHUP inherited as ignored stays ignored by design
+        # (tests/reliability/test_signals.py), so it too is reset here.
+        for sig in (signal.SIGHUP, signal.SIGINT, signal.SIGTERM, signal.SIGQUIT):
+            signal.signal(sig, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_SETMASK, set())
         if s.background:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 

@@ -118,5 +118,5 @@ def test_every_touch_record_a_shipped_config_trains_on_has_a_make_recipe() -> No
                              text=True, timeout=60)
         assert out.returncode == 0, f"{grid}: {out.stderr.strip()}"
         recipe = next((line for line in out.stdout.splitlines() if "taskctl sample" in line), out.stdout)
-        seed = grid.stem.rsplit("_", 1)[1][1:]
+        seed = grid.stem.rsplit("_", 1)[1].lstrip("abcdefghijklmnopqrstuvwxyz")  # s0, v9, mj0 -> the scene seed
         assert f"taskctl sample --config configs/sample_touch.yaml --seed {seed} --out {grid}" in recipe, recipe
