@@ -42,17 +42,29 @@ def contract_row(res: dict[str, Any]) -> str:
             f"`taskctl bench insertion --backend mujoco --json docs/results/engines/bench_insertion_mujoco.json` |")
 
 
-def align_row(res: dict[str, Any], name: str) -> str:
+def align_row(res: dict[str, Any], name: str, label: str) -> str:
     n = int(res["starts"])
     ok = round(res["success_rate"] * n)
     t = res.get("time_s") or {}
     ats = res.get("ats_measured")
-    policy_only = "policy-only" if res.get("policy_only", "policy" in str(res.get("mode", ""))) else ""
-    return (f"| zero-shot {res['method']} {policy_only} (trained on pybullet records), seed {res.get('seed')} | "
+    engine = (res.get("backend") or {}).get("type", "pybullet")
+    policy = str(res.get("policy") or "")
+    folder = "" if policy.startswith("models/") else f" --policy {policy}"  # a folder the command trains
+    mode = " --policy-only" if res.get("policy_only") else ""
+    return (f"| {label} {res['method']}{mode.replace(' --', ' ')} in {engine}, seed {res.get('seed')} | "
             f"SR {_sr(ok, n)}" + (f", time mean {t['mean']:.1f} s" if t else "")
-            + f", measured ATS {'-' if ats is None else f'{ats:.2f}'} | `taskctl eval align --backend mujoco "
-            f"--method {res['method']} --policy-only --starts {n} --seed {res.get('seed')} --json "
+            + f", measured ATS {'-' if ats is None else f'{ats:.2f}'} | `taskctl eval align --backend {engine} "
+            f"--method {res['method']}{folder}{mode} --starts {n} --seed {res.get('seed')} --json "
             f"docs/results/engines/{name}.json` |")
+
+
+#: the stage-2 rows: (file stem, what the policy was trained on)
+ALIGN_ROWS = (
+    ("zero_shot_ppo", "zero-shot (trained on pybullet records):"),
+    ("zero_shot_dqn", "zero-shot (trained on pybullet records):"),
+    ("engines_ppo_mujoco", "trained on both engines' records (`configs/train/ppo_touch_engines.yaml`):"),
+    ("engines_ppo_pybullet", "trained on both engines' records (`configs/train/ppo_touch_engines.yaml`):"),
+)
 
 
 def detector_row(res: dict[str, Any]) -> str:
@@ -77,9 +89,9 @@ def block() -> str:
     rows = ["| figure (MuJoCo 4.2.0 unless named) | result | command |", "| --- | --- | --- |"]
     if (r := _load("bench_insertion_mujoco")) is not None:
         rows.append(contract_row(r))
-    for name in ("zero_shot_ppo", "zero_shot_dqn"):
+    for name, label in ALIGN_ROWS:
         if (r := _load(name)) is not None:
-            rows.append(align_row(r, name))
+            rows.append(align_row(r, name, label))
     for name in ("detector_mujoco", "detector_pybullet"):
         if (r := _load(name)) is not None:
             rows.append(detector_row(r))

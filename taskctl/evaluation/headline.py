@@ -55,6 +55,7 @@ WHOLE = (
 #: the same tree and the same shipped policies in MuJoCo, the second engine.
 ENGINES = (
     ("engines/zero_shot_ppo.json", "MuJoCo: feeling PPO, policy only (trained on pybullet records)", "align"),
+    ("engines/engines_ppo_mujoco.json", "MuJoCo: feeling PPO trained on both engines' records, policy only", "align"),
     ("engines/whole_runs_mujoco.json", "MuJoCo whole runs: the shipped tree, the pybullet-trained policy", "whole"),
 )
 
