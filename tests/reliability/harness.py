@@ -9,6 +9,7 @@ moves, SIGINT to a run a script started in the background (which inherits SIGINT
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import io
 import json
@@ -22,6 +23,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -308,6 +310,37 @@ def run_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
     return finish_signal(s, folder, start_signal(s, folder, python, env, cwd))
 
 
+def run_signal_scenarios(ids: list[str], folder: Path, env: dict[str, str] | None = None) -> list[Outcome]:
+    """The scenarios ``ids`` side by side, each watched by its own thread (watched one after
+    another, a background run's long Wait could end before its turn); one whose run ended
+    before its signal was sent tested nothing and runs once more, alone. A run that got its
+    signal is never rerun."""
+    chosen = [s for s in SIGNALS if s.id in ids]
+    for s in chosen:
+        (folder / s.id).mkdir()
+    with ThreadPoolExecutor(max_workers=len(chosen)) as pool:
+        outcomes = list(pool.map(lambda s: run_signal(s, folder / s.id, env=env), chosen))
+    for k, (s, o) in enumerate(zip(chosen, outcomes, strict=True)):
+        if not o.signalled:
+            print(f"{s.id}: ended before its signal ({o.problems}, last line {o.lines}): run again alone",
+                  file=sys.stderr)
+            (folder / f"{s.id}-again").mkdir()
+            outcomes[k] = run_signal(s, folder / f"{s.id}-again", env=env)
+    return outcomes
+
+
+def clean_env() -> dict[str, str]:
+    """A fresh login's environment: what a long test process set (a library's variables, a
+    fixture's) is not handed to the scenarios' runs."""
+    keep = ("PATH", "HOME", "LANG", "LC_ALL", "TMPDIR", "USER", "SHELL")
+    return {**{k: os.environ[k] for k in keep if k in os.environ}, "PYTHONPATH": str(ROOT)}
+
+
+if __name__ == "__main__":  # python -m tests.reliability.harness FOLDER ID [ID ...]: JSON outcomes
+    out = run_signal_scenarios(sys.argv[2:], Path(sys.argv[1]), env=clean_env())
+    print(json.dumps([dataclasses.asdict(o) for o in out]))
+
+
 __all__ = ["SIGNALS", "Outcome", "SignalScenario", "finish_signal", "judge", "run_inline", "run_process",
-           "run_signal", "start_signal"]
+           "run_signal", "run_signal_scenarios", "start_signal"]
 

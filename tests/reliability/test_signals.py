@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import os
 import signal
-import warnings
-from concurrent.futures import ThreadPoolExecutor
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,8 @@ import pytest
 from hw.kinematic.system import KinematicSystem
 from taskctl.cli import main
 from taskctl.run import signals
-from tests.reliability.harness import SIGNALS, run_signal, slow_run
+from tests.paths import ROOT
+from tests.reliability.harness import SIGNALS, clean_env, slow_run
 
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
@@ -112,27 +113,21 @@ def test_sighup_under_nohup_is_ignored(tmp_path: Path, monkeypatch: pytest.Monke
 
 
 def test_signals_to_real_processes(tmp_path: Path) -> None:
-    """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run: side by side,
-    each watched by its own thread, so that every signal comes at its scenario's moment (watched
-    one after another, a background run's long Wait could end before its turn: exit 0)."""
+    """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run, as real
+    processes started side by side from a fresh interpreter with a fresh login's environment
+    (`python -m tests.reliability.harness`, as `make redteam` starts them): what this long test
+    process holds (its libraries' threads and variables, a fixture's settings) is not theirs. In
+    the full suite, started from here, two of them printed their last line and then did not exit
+    within 120 s (killed: exit -9); from a fresh interpreter they never did."""
     # SIGHUP: in-process above; the physics one: in-process in test_at_rest.py, at a fixed control step
-    chosen = [s for s in SIGNALS if s.id != "sighup-while-moving" and not s.physics]
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    for s in chosen:
-        (tmp_path / s.id).mkdir()
-    with ThreadPoolExecutor(max_workers=len(chosen)) as pool:
-        outcomes = list(pool.map(lambda s: run_signal(s, tmp_path / s.id, env=env), chosen))
-    # a run that ended before its signal was sent tested nothing (seen once in a full suite on a
-    # loaded machine: exit 0 in the Wait): that scenario once more, alone; a run that got its
-    # signal and mishandled it is never rerun
-    for k, (s, o) in enumerate(zip(chosen, outcomes, strict=True)):
-        if not o.signalled:
-            warnings.warn(f"{s.id}: ended before its signal ({o.problems}, last line {o.lines}): run again alone",
-                          stacklevel=1)
-            (tmp_path / f"{s.id}-again").mkdir()
-            outcomes[k] = run_signal(s, tmp_path / f"{s.id}-again", env=env)
-    bad = [(o.id, o.problems, o.lines) for o in outcomes if not o.handled]
-    assert not bad, bad
+    chosen = [s.id for s in SIGNALS if s.id != "sighup-while-moving" and not s.physics]
+    p = subprocess.run([sys.executable, "-m", "tests.reliability.harness", str(tmp_path), *chosen],
+                       capture_output=True, text=True, timeout=900, env=clean_env(), cwd=ROOT, start_new_session=True)
+    assert p.returncode == 0, p.stderr[-3000:]
+    outcomes = json.loads(p.stdout.strip().splitlines()[-1])
+    assert [o["id"] for o in outcomes] == chosen
+    bad = [(o["id"], o["problems"], o["lines"]) for o in outcomes if o["problems"]]
+    assert not bad, (bad, p.stderr[-2000:])
 
 
 def test_sigterm_as_the_approach_begins_ends_at_rest(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
