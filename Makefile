@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml requirements.lock Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q torch==2.13.0
-	$(VENV)/bin/pip install -q -c requirements.lock -e '.[dev,ray,mujoco,franka]'  # ray: the Ray backend's test runs on a local 2-node cluster; franka: hw/franka against franky-sim
+	$(VENV)/bin/pip install -q -c requirements.lock -e '.[dev,train,plot,ray,mujoco,franka]'  # train, plot: training and eval paper's figures; ray: the Ray backend's test runs on a local 2-node cluster; franka: hw/franka against franky-sim
 	$(VENV)/bin/pip install -q -c requirements.lock -e examples/taskctl-example-cell  # an out-of-tree backend (entry point taskctl.backends)
 	touch $(STAMP)
 

@@ -55,10 +55,10 @@ def register(sub: Any) -> None:
 
 
 def _add_train(bs: Any) -> None:
-    from taskctl.evaluation import bench_train
-
     tr = bs.add_parser("train", help="offline training's env steps/s by image_pool and torch threads, one run",
-                       description=bench_train.__doc__)
+                       description="Offline training throughput: environment steps per second of a PPO/DQN "
+                       "training config on its own records, for each (image_pool, torch threads) variant, all "
+                       "measured in one run, the first variant the baseline. Needs the 'train' extra.")
     tr.add_argument("--config", type=Path, default=Path("configs/train/ppo_touch.yaml"),
                     help="training config (default configs/train/ppo_touch.yaml)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
@@ -74,7 +74,10 @@ def _add_train(bs: Any) -> None:
 def _train(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
     from taskctl.core import config as cfg
+    from taskctl.core.extras import require
     from taskctl.core.io import write_json
+
+    require("train", "taskctl bench train")
     from taskctl.evaluation.bench_train import bench_train
     from taskctl.policy.networks import IMAGE_POOLS
     from taskctl.training.rl_config import TrainConfig

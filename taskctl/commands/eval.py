@@ -330,9 +330,15 @@ def _paper(args: argparse.Namespace) -> int:
     check(pa, args.workers, executor)  # before the lock creates --out
     if args.ray_address and executor != "ray":
         raise ConfigError(f"--address {args.ray_address}: only with --backend ray (--executor ray)")
+    from taskctl.core import extras
+
+    figures = not extras.missing("plot")
+    if not figures:
+        print(f"eval paper: no PNG figures (results.json and report.md as ever): {extras.install_hint('plot')}")
     with output_lock(Path(args.out) / "trials.jsonl", "--out"):  # two evaluations never append to one log
         res = run_paper(pa, args.out, workers=args.workers, backend=executor, ray_address=args.ray_address,
-                        fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress)
+                        fresh=args.fresh, max_trials=args.max_trials, progress=not args.no_progress,
+                        figures=figures)
     for s in res["methods"].values():
         if s.get("n"):
             lo, hi = s["success_ci95"]

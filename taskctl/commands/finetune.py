@@ -43,6 +43,9 @@ def _run(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
     from taskctl.core import config as cfg
     from taskctl.core.errors import ConfigError
+    from taskctl.core.extras import require
+
+    require("train", f"taskctl finetune {args.algo}")
     from taskctl.training.finetune import FinetuneConfig, finetune
 
     overrides = list(args.overrides)

@@ -26,6 +26,9 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
+    from taskctl.core.extras import require
+
+    require("train", "taskctl import-policy")  # reading an SB3 zip takes SB3
     from taskctl.training.sb3 import convert_sb3_zip
 
     checks.outputs(folders={"--out": args.out})

@@ -38,6 +38,9 @@ def _run_rl(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
     from taskctl.core import config as cfg
     from taskctl.core.errors import ConfigError
+    from taskctl.core.extras import require
+
+    require("train", f"taskctl train {args.algo}")
     from taskctl.training.rl import train
     from taskctl.training.rl_config import TrainConfig
 

@@ -35,9 +35,7 @@ from taskctl.evaluation.methods import Method, cells_seen, decoding_of, resolve_
 from taskctl.evaluation.perturbations import Perturbation, for_trial
 from taskctl.models import resolve
 from taskctl.policy.weights import load_policy, read_manifest
-from taskctl.training.evaluate import evaluate_offline
 from taskctl.training.grid import load_grid
-from taskctl.training.touch_env import evaluate_touch, touch_starts
 from taskctl.trials.stage2 import (
     BUDGET_S,
     PIPELINE_CONFIG,
@@ -173,6 +171,12 @@ def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, 
     may set Align's step schedule and a DQN's revisit rule: the policy scored as Align moves it."""
     if method == "spiral":
         raise ConfigError("eval align --offline: the offline grid env evaluates policies (ppo, dqn), not spiral")
+    from taskctl.core.extras import require
+
+    require("train", "taskctl eval align --offline")  # the offline envs are gymnasium's
+    from taskctl.training.evaluate import evaluate_offline
+    from taskctl.training.touch_env import evaluate_touch, touch_starts
+
     m = resolve_method(method, policy)
     over = dict(align_overrides or {})
     if decode:
