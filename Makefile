@@ -22,8 +22,11 @@ $(STAMP): pyproject.toml requirements.lock Makefile
 run: $(STAMP)
 	$(VENV)/bin/taskctl run configs/gear_assembly.yaml --out runs/last
 
+# The tests on both cores (a test file per worker), then the serial ones alone: those timed against
+# a live server (franky-sim) or sending signals to real processes would feel the other worker's load
 test: $(STAMP)
-	$(VENV)/bin/pytest
+	$(VENV)/bin/pytest -n 2 --dist loadfile -m 'not serial'
+	$(VENV)/bin/pytest -m serial
 
 redteam: $(STAMP)  # every bad input of issues 14 and 34 as a real process: handled/total
 	$(PY) scripts/redteam.py

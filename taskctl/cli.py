@@ -188,9 +188,11 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"taskctl: error: {shown(exc)}", file=sys.stderr)
             return exc.exit_code
         except Interrupted as exc:
+            _ended_by_signal.append(exc.exit_code)
             print(f"taskctl: {shown(exc)}", file=sys.stderr)
             return exc.exit_code
         except KeyboardInterrupt:
+            _ended_by_signal.append(130)
             print("taskctl: interrupted", file=sys.stderr)
             return 130
         except OSError as exc:  # an output the product did not foresee (a log on a full disk)
@@ -199,5 +201,26 @@ def _main(argv: Sequence[str] | None) -> int:
             return 1
 
 
+#: Set when a signal ended the command (its exit code), for :func:`entry`.
+_ended_by_signal: list[int] = []
+
+
+def entry() -> NoReturn:
+    """The ``taskctl`` program: :func:`main`, then exit. A command a signal ended has closed its
+    files and held the arm by the time :func:`main` returns; its process then leaves at once
+    (``os._exit``), so a supervisor's SIGTERM is never held up by the native libraries' teardown
+    at interpreter exit."""
+    del _ended_by_signal[:]
+    code = main()
+    if _ended_by_signal:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -127,7 +127,7 @@ def _align(args: argparse.Namespace) -> int:
     from taskctl.commands import checks
     from taskctl.core.errors import ConfigError
     from taskctl.core.io import write_json
-    from taskctl.evaluation.align import eval_align_offline, eval_align_sim, node_overrides
+    from taskctl.evaluation.align import eval_align_sim, node_overrides
     from taskctl.evaluation.methods import parse_decode, resolve_method
     from taskctl.evaluation.perturbations import parse_perturbation
     from taskctl.trials.stage2 import PIPELINE_CONFIGS
@@ -146,6 +146,11 @@ def _align(args: argparse.Namespace) -> int:
         raise ConfigError(f"--set {', '.join('Align.' + k for k in decoding_keys)}: --policy-only and --decode say "
                           "what stands between the network and the servo; give one or the other")
     if args.offline:
+        from taskctl.core.extras import require
+
+        require("train", "taskctl eval align --offline")  # the offline envs are gymnasium's
+        from taskctl.evaluation.align_offline import eval_align_offline
+
         res = eval_align_offline(args.method, args.starts, args.seed, args.policy, args.grid, overrides, decode)
     else:
         pert = parse_perturbation(args.perturb) if args.perturb else None

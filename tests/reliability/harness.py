@@ -204,23 +204,31 @@ def fast_run(folder: Path) -> list[str]:
     return ["run", str(cfg), "--summary", str(folder / "summary.json"), "--log", str(folder / "ticks.jsonl")]
 
 
+#: The scenario's process as a fresh shell would start it: SIGHUP, SIGINT, SIGTERM and SIGQUIT at
+#: their defaults and none blocked, whatever the process that starts it holds (a signal ignored or
+#: blocked there, as in a suite under nohup or a thread of a long pytest process, would be
+#: inherited through exec, and a run that never sees its signal tests nothing; a SIGHUP inherited
+#: as ignored stays ignored by design, so it too is reset); a background run's SIGINT ignored, as
+#: a script's `taskctl ... &` leaves it. Done by a small Python that then execs the run, not by a
+#: ``preexec_fn``: the scenarios start side by side from threads, and Python code between fork and
+#: exec in a threaded parent can deadlock (the subprocess documentation's warning).
+EXEC_AS_FRESH_SHELL = (
+    "import os, signal, sys\n"
+    "for s in (signal.SIGHUP, signal.SIGINT, signal.SIGTERM, signal.SIGQUIT):\n"
+    "    signal.signal(s, signal.SIG_DFL)\n"
+    "signal.pthread_sigmask(signal.SIG_SETMASK, set())\n"
+    "if sys.argv[1] == 'background':\n"
+    "    signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+    "os.execv(sys.argv[2], sys.argv[2:])\n"
+)
+
+
 def start_signal(s: SignalScenario, folder: Path, python: str = sys.executable,
                  env: dict[str, str] | None = None, cwd: Path = ROOT) -> subprocess.Popen[str]:
-    def pre() -> None:
-        # the scenarios start from a fresh shell's state, whatever the process that starts them
-        # holds: a signal ignored or blocked there (the suite under nohup; a test, a library or a
-        # thread of a long pytest process) would be inherited through exec, and a run that never
-        # sees its signal tests nothing. A SIGHUP inherited as ignored stays ignored by design
-        # (tests/reliability/test_signals.py), so it too is reset here.
-        for sig in (signal.SIGHUP, signal.SIGINT, signal.SIGTERM, signal.SIGQUIT):
-            signal.signal(sig, signal.SIG_DFL)
-        signal.pthread_sigmask(signal.SIG_SETMASK, set())
-        if s.background:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-
     argv = fast_run(folder) if s.physics else slow_run(folder)
-    return subprocess.Popen([*command(python), *argv], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, cwd=cwd, env=env, preexec_fn=pre)
+    launcher = [python, "-c", EXEC_AS_FRESH_SHELL, "background" if s.background else "foreground"]
+    return subprocess.Popen([*launcher, *command(python), *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, cwd=cwd, env=env)
 
 
 #: Native libraries a run maps while it starts (the CLI imports a verb's modules only when that

@@ -25,6 +25,8 @@ from taskctl.run import signals
 from tests.paths import ROOT
 from tests.reliability.harness import SIGNALS, clean_env, slow_run
 
+pytestmark = pytest.mark.serial  # signals to real processes within time limits: run alone (see the Makefile's test target)
+
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_signal_while_the_arm_moves_halts_it_at_rest(sig: int, code: int, tmp_path: Path,
