@@ -30,7 +30,10 @@ from __future__ import annotations
 
 import importlib.util
 import ipaddress
+import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -57,6 +60,27 @@ Realtime = Literal["enforce", "ignore"]
 #: them: "Waypoint velocity ... exceeds maximum velocity"), below the FR3 datasheet's for joints
 #: 1-4; each period's command stays under the smaller of the two (5 % margin)
 MOTION_MAX_VELOCITY = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+
+
+@contextmanager
+def scheduling_kept(keep: bool) -> Iterator[None]:
+    """The calling thread's scheduling policy as it was, after the block (``keep``).
+
+    libfranka raises the thread that connects to SCHED_FIFO 99 whenever it may (as root), also
+    under ``RealtimeConfig.Ignore``; every process that thread starts afterwards inherits it (a
+    busy child at FIFO 99 on a 2-core machine starves the threads that would handle its signals).
+    ``realtime: ignore`` asks for no real-time scheduling, so it gets none; ``enforce`` keeps
+    libfranka's choice, as on a real-time kernel driving a real arm."""
+    if not keep or not hasattr(os, "sched_getscheduler"):
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        if (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) != (policy, param.sched_priority):
+            os.sched_setscheduler(0, policy, param)
+
 
 @dataclass(frozen=True, kw_only=True)
 class SimConfig:
@@ -165,6 +189,10 @@ class FrankaSystem(RobotSystem, CollisionLimits):
 
     # -- lifecycle ----------------------------------------------------------------------
     def _on_configure(self) -> None:
+        with scheduling_kept(self.cfg.realtime == "ignore"):
+            self._connect_all()
+
+    def _connect_all(self) -> None:
         import franky
 
         cfg = self.cfg

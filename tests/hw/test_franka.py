@@ -80,9 +80,14 @@ def test_the_fr3_description_and_its_kinematics() -> None:
 
 
 def test_check_adapter_against_franky_sim_and_nothing_left() -> None:
+    policy = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
     passed = check_adapter(lambda: registry.create(dict(SIM), "test"))
     assert "arm tracks a small joint target" in passed and "zero() removes the bias" in passed
     _no_server_left()
+    # `realtime: ignore` leaves this thread's scheduling as it was: libfranka raised it to
+    # SCHED_FIFO 99 (as root), and every process this test process started afterwards ran at
+    # FIFO 99; two busy ones held both cores and the signals sent to them were never handled
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == policy
 
 
 def test_a_crash_mid_run_leaves_no_server_and_binds_loopback_only() -> None:

@@ -205,7 +205,8 @@ def fast_run(folder: Path) -> list[str]:
 
 
 #: The scenario's process as a fresh shell would start it: SIGHUP, SIGINT, SIGTERM and SIGQUIT at
-#: their defaults and none blocked, whatever the process that starts it holds (a signal ignored or
+#: their defaults and none blocked, normal (not real-time) scheduling, whatever the process that
+#: starts it holds (a thread that libfranka raised to SCHED_FIFO 99 hands that on; a signal ignored or
 #: blocked there, as in a suite under nohup or a thread of a long pytest process, would be
 #: inherited through exec, and a run that never sees its signal tests nothing; a SIGHUP inherited
 #: as ignored stays ignored by design, so it too is reset); a background run's SIGINT ignored, as
@@ -217,6 +218,8 @@ EXEC_AS_FRESH_SHELL = (
     "for s in (signal.SIGHUP, signal.SIGINT, signal.SIGTERM, signal.SIGQUIT):\n"
     "    signal.signal(s, signal.SIG_DFL)\n"
     "signal.pthread_sigmask(signal.SIG_SETMASK, set())\n"
+    "if os.sched_getscheduler(0) != os.SCHED_OTHER:\n"
+    "    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
     "if sys.argv[1] == 'background':\n"
     "    signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
     "os.execv(sys.argv[2], sys.argv[2:])\n"
