@@ -188,11 +188,9 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"taskctl: error: {shown(exc)}", file=sys.stderr)
             return exc.exit_code
         except Interrupted as exc:
-            _ended_by_signal.append(exc.exit_code)
             print(f"taskctl: {shown(exc)}", file=sys.stderr)
             return exc.exit_code
         except KeyboardInterrupt:
-            _ended_by_signal.append(130)
             print("taskctl: interrupted", file=sys.stderr)
             return 130
         except OSError as exc:  # an output the product did not foresee (a log on a full disk)
@@ -201,18 +199,13 @@ def _main(argv: Sequence[str] | None) -> int:
             return 1
 
 
-#: Set when a signal ended the command (its exit code), for :func:`entry`.
-_ended_by_signal: list[int] = []
-
-
 def entry() -> NoReturn:
-    """The ``taskctl`` program: :func:`main`, then exit. A command a signal ended has closed its
-    files and held the arm by the time :func:`main` returns; its process then leaves at once
-    (``os._exit``), so a supervisor's SIGTERM is never held up by the native libraries' teardown
-    at interpreter exit."""
-    del _ended_by_signal[:]
+    """The ``taskctl`` program: :func:`main`, then exit. A command a signal ended (exit code 128 +
+    the signal, the shell's convention; every other exit is below 128) has closed its files and
+    held the arm by the time :func:`main` returns; its process then leaves at once (``os._exit``),
+    so a supervisor's SIGTERM is never held up by the native libraries' teardown at exit."""
     code = main()
-    if _ended_by_signal:
+    if code >= 128:
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()

@@ -266,8 +266,4 @@ def test_grasp_return_approach_through_franky_sim(tmp_path: Path) -> None:
                       "franky-sim": metadata.version("franky-sim"), "libfranka": bundled[0].split(".so.")[-1],
                       "simulated": True}, driver
     rec = summary["driver_record"]  # the adapter's own record: no fault, every gripper call answered
-    assert rec["faults"] == [] and rec["gripper"]["sent"] >= 2
-    # the arm followed its targets: on average within 0.03 rad; at worst within 0.25 rad, the lag
-    # of a server that the machine's load held back for a few periods (0.14 rad seen on a loaded
-    # CI machine, with late periods in the record)
-    assert rec["tracking_mean_rad"] < 0.03 and rec["tracking_max_rad"] < 0.25, rec
+    assert rec["faults"] == [] and rec["gripper"]["sent"] >= 2 and rec["tracking_max_rad"] < 0.1, rec

@@ -9,7 +9,6 @@ moves, SIGINT to a run a script started in the background (which inherits SIGINT
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import fcntl
 import io
 import json
@@ -205,8 +204,7 @@ def fast_run(folder: Path) -> list[str]:
 
 
 #: The scenario's process as a fresh shell would start it: SIGHUP, SIGINT, SIGTERM and SIGQUIT at
-#: their defaults and none blocked, normal (not real-time) scheduling, whatever the process that
-#: starts it holds (a thread that libfranka raised to SCHED_FIFO 99 hands that on; a signal ignored or
+#: their defaults and none blocked, whatever the process that starts it holds (a signal ignored or
 #: blocked there, as in a suite under nohup or a thread of a long pytest process, would be
 #: inherited through exec, and a run that never sees its signal tests nothing; a SIGHUP inherited
 #: as ignored stays ignored by design, so it too is reset); a background run's SIGINT ignored, as
@@ -218,8 +216,6 @@ EXEC_AS_FRESH_SHELL = (
     "for s in (signal.SIGHUP, signal.SIGINT, signal.SIGTERM, signal.SIGQUIT):\n"
     "    signal.signal(s, signal.SIG_DFL)\n"
     "signal.pthread_sigmask(signal.SIG_SETMASK, set())\n"
-    "if os.sched_getscheduler(0) != os.SCHED_OTHER:\n"
-    "    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
     "if sys.argv[1] == 'background':\n"
     "    signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
     "os.execv(sys.argv[2], sys.argv[2:])\n"
@@ -338,18 +334,6 @@ def run_signal_scenarios(ids: list[str], folder: Path, env: dict[str, str] | Non
             (folder / f"{s.id}-again").mkdir()
             outcomes[k] = run_signal(s, folder / f"{s.id}-again", env=env)
     return outcomes
-
-
-def clean_env() -> dict[str, str]:
-    """A fresh login's environment: what a long test process set (a library's variables, a
-    fixture's) is not handed to the scenarios' runs."""
-    keep = ("PATH", "HOME", "LANG", "LC_ALL", "TMPDIR", "USER", "SHELL")
-    return {**{k: os.environ[k] for k in keep if k in os.environ}, "PYTHONPATH": str(ROOT)}
-
-
-if __name__ == "__main__":  # python -m tests.reliability.harness FOLDER ID [ID ...]: JSON outcomes
-    out = run_signal_scenarios(sys.argv[2:], Path(sys.argv[1]), env=clean_env())
-    print(json.dumps([dataclasses.asdict(o) for o in out]))
 
 
 __all__ = ["SIGNALS", "Outcome", "SignalScenario", "finish_signal", "judge", "run_inline", "run_process",

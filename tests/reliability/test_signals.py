@@ -12,8 +12,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +21,7 @@ from hw.kinematic.system import KinematicSystem
 from taskctl.cli import main
 from taskctl.run import signals
 from tests.paths import ROOT
-from tests.reliability.harness import SIGNALS, clean_env, slow_run
+from tests.reliability.harness import SIGNALS, run_signal_scenarios, slow_run
 
 pytestmark = pytest.mark.serial  # signals to real processes within time limits: run alone (see the Makefile's test target)
 
@@ -115,21 +113,15 @@ def test_sighup_under_nohup_is_ignored(tmp_path: Path, monkeypatch: pytest.Monke
 
 
 def test_signals_to_real_processes(tmp_path: Path) -> None:
-    """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run, as real
-    processes started side by side from a fresh interpreter with a fresh login's environment
-    (`python -m tests.reliability.harness`, as `make redteam` starts them): what this long test
-    process holds (its libraries' threads and variables, a fixture's settings) is not theirs. In
-    the full suite, started from here, two of them printed their last line and then did not exit
-    within 120 s (killed: exit -9); from a fresh interpreter they never did."""
+    """Start-up SIGTERM and SIGINT, SIGTERM while moving, SIGINT to a background run: side by side,
+    each watched by its own thread, so that every signal comes at its scenario's moment."""
     # SIGHUP: in-process above; the physics one: in-process in test_at_rest.py, at a fixed control step
     chosen = [s.id for s in SIGNALS if s.id != "sighup-while-moving" and not s.physics]
-    p = subprocess.run([sys.executable, "-m", "tests.reliability.harness", str(tmp_path), *chosen],
-                       capture_output=True, text=True, timeout=900, env=clean_env(), cwd=ROOT, start_new_session=True)
-    assert p.returncode == 0, p.stderr[-3000:]
-    outcomes = json.loads(p.stdout.strip().splitlines()[-1])
-    assert [o["id"] for o in outcomes] == chosen
-    bad = [(o["id"], o["problems"], o["lines"]) for o in outcomes if o["problems"]]
-    assert not bad, (bad, p.stderr[-2000:])
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    outcomes = run_signal_scenarios(chosen, tmp_path, env=env)
+    assert [o.id for o in outcomes] == chosen
+    bad = [(o.id, o.problems, o.lines) for o in outcomes if not o.handled]
+    assert not bad, bad
 
 
 def test_sigterm_as_the_approach_begins_ends_at_rest(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
