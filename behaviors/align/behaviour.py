@@ -26,11 +26,14 @@ class Align(SearchPhases, DropPhases):
 
     ``agent_obs_shape`` (H, W, 3): the policy is outside (see :mod:`behaviors.align`:
     :attr:`awaiting`, :meth:`act`); no policy is loaded and ``params.policy`` is not used.
+    ``agent_history``: that agent also reads its own last step after the wrench.
     """
 
     def __init__(self, name: str, params: AlignParams, *,
-                 agent_obs_shape: tuple[int, int, int] | None = None, agent_touch: TouchParams | None = None) -> None:
-        super().__init__(name, params, agent_obs_shape=agent_obs_shape, agent_touch=agent_touch)
+                 agent_obs_shape: tuple[int, int, int] | None = None, agent_touch: TouchParams | None = None,
+                 agent_history: bool = False) -> None:
+        super().__init__(name, params, agent_obs_shape=agent_obs_shape, agent_touch=agent_touch,
+                         agent_history=agent_history)
         self._handlers = {
             Phase.REST: self._rest, Phase.SPIRAL: self._search_tick, Phase.POLICY: self._search_tick,
             Phase.LOCAL_SPIRAL: self._search_tick, Phase.YIELD: self._yield_tick,
@@ -77,6 +80,13 @@ class Align(SearchPhases, DropPhases):
         """The observation a policy step waits on (the image, uint8, or for an agent that feels
         ``{"image", "wrench"}``); None when not waiting."""
         return self._awaiting
+
+    @property
+    def last_step(self) -> Point | None:
+        """The policy's last step as commanded (after any schedule), None before its first and
+        after a local spiral: what a step-history policy reads beside the wrench."""
+        walk = self._search
+        return walk.last_step if isinstance(walk, PolicyWalk) else None
 
     def act(self, offset: Point) -> None:
         """Answer the waiting policy step with ``offset`` (m, x/y; clipped to ``max_offset``):

@@ -45,7 +45,8 @@ class AlignBase(RobotLeaf):
     """Align's configuration and run state; no phase logic (see the module doc)."""
 
     def __init__(self, name: str, params: AlignParams, *,
-                 agent_obs_shape: tuple[int, int, int] | None = None, agent_touch: TouchParams | None = None) -> None:
+                 agent_obs_shape: tuple[int, int, int] | None = None, agent_touch: TouchParams | None = None,
+                 agent_history: bool = False) -> None:
         super().__init__(name)
         self.p = params
         self.keys(read=(keys.PEG_TOP_Z, keys.CONTACT_HEIGHT),
@@ -53,6 +54,7 @@ class AlignBase(RobotLeaf):
                          keys.PEG_POSITION))
         self.agent_obs_shape = agent_obs_shape
         self.agent_touch = agent_touch  # the outside agent feels: it steps by touches and reads the wrench
+        self.agent_history = agent_history  # ... and its own last step after the wrench (a step-history policy's)
         self.policy: AlignPolicy | None = None
         self.decoding = Decoding(params.step_decay, params.step_min_gain, params.avoid_revisits)
         self.servo: CartesianServo | None = None
@@ -81,6 +83,11 @@ class AlignBase(RobotLeaf):
         """Whether a slide off the peg's edge is recovered from (the safety net's, see
         ``AlignParams.recoveries``), rather than the end of the run."""
         return self.p.local_search and self.p.method != "spiral" and self.p.recoveries > 0
+
+    @property
+    def reads_history(self) -> bool:
+        """Whether the policy (or the outside agent) reads its own last step beside the wrench."""
+        return self.policy.history if self.policy is not None else self.agent_history
 
     @property
     def feels(self) -> bool:

@@ -21,7 +21,7 @@ from behaviors.align.state import (
 )
 from taskctl.core import keys
 from taskctl.policy.actions import pick_unvisited
-from taskctl.policy.observation import preprocess, wrench_features
+from taskctl.policy.observation import history_features, preprocess, wrench_features
 from taskctl.policy.spiral import SpiralSearch
 
 #: m the spiral baseline travels between two points of its recorded path
@@ -154,6 +154,7 @@ class SearchPhases(AlignBase):
                     return None
         walk.visited.append(here)
         walk.moved_from = here
+        walk.last_step = (dx, dy)
         touch = self.touch_params
         if touch is not None:
             assert self.run.z_rest is not None
@@ -175,7 +176,10 @@ class SearchPhases(AlignBase):
             w, self._walk.reading = self._walk.reading, None  # the last touch's own (averaged) reading, if any
             force, torque = (r.force, r.torque) if w is None else (w.force, w.torque)
             assert torque is not None
-            obs = {"image": image, "wrench": wrench_features(force, torque)}
+            wrench = wrench_features(force, torque)
+            if self.reads_history:  # the policy reads its own last step too
+                wrench = np.concatenate([wrench, history_features(self._walk.last_step)]).astype(np.float32)
+            obs = {"image": image, "wrench": wrench}
         if self.policy is not None and self.decoding.avoid_revisits:
             raw = self._unvisited(np.clip(self.policy.ranked_offsets(obs), -self.p.max_offset, self.p.max_offset))
         elif self.policy is not None:
@@ -218,6 +222,7 @@ class SearchPhases(AlignBase):
             self.bb.set(keys.PEG_POSITION, np.array([centre[0], centre[1], z]))
         walk.local_runs += 1
         walk.stalls = 0
+        walk.last_step = None
         self.run.local_searches += 1
         walk.visited.clear()
         self._enter(Phase.LOCAL_SPIRAL)

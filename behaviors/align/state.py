@@ -158,6 +158,9 @@ class PolicyWalk:
     # where the policy's best action would have sent the gear back to, when avoid_revisits took
     # another: for the local search that is a return (a stall), as it would have been without the rule
     wanted_back: Point | None = None
+    # the policy's last step as commanded (after any schedule): a policy with a step history reads
+    # it beside the wrench; None at the walk's first step and after a local spiral (a fresh start)
+    last_step: Point | None = None
 
     @property
     def gain(self) -> float:

@@ -61,7 +61,7 @@ def eval_align_offline(method: str, starts: int, seed: int, policy: str | None, 
             raise ConfigError(f"eval align --offline --set Align.avoid_revisits: ranks a DQN's actions; "
                               f"this is a {pol.algo} policy")
         tres = evaluate_touch(pol, g, starts=starts_m, step_decay=params.step_decay, step_min_gain=params.step_min_gain,
-                              avoid_revisits=params.avoid_revisits)
+                              avoid_revisits=params.avoid_revisits, history=pol.history)
         return {"method": method, "mode": "offline", "starts": len(starts_m), "seed": seed, "held_out": True,
                 "step_decay": params.step_decay, "step_min_gain": params.step_min_gain,
                 "avoid_revisits": params.avoid_revisits,

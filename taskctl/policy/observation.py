@@ -1,5 +1,7 @@
 """The policy's observation: the wrist RGB image shrunk to the policy's input size, and (for
-policies that feel) the wrist wrench at rest under the push, scaled.
+policies that feel) the wrist wrench at rest under the push, scaled; a policy trained with a
+step history (``env.history: true``, manifest ``obs_wrench.history: "last_step"``) also reads
+its own last step (over 5 mm, the PPO's largest step and the DQN tables' largest), after the wrench.
 
 One function each, used both when the grid is sampled and when a policy runs live, so the two
 see the same pixels and the same numbers. Area interpolation averages whole pixels (a 1 mm step moves the
@@ -36,3 +38,21 @@ def wrench_features(force: NDArray[np.float64], torque: NDArray[np.float64]) -> 
     if not np.all(np.isfinite(w)):
         raise ValueError(f"the wrench is not finite: {w.tolist()}")
     return np.clip(w / WRENCH_SCALE, -WRENCH_CLIP, WRENCH_CLIP).astype(np.float32)
+
+
+#: The step history's input: the last step's (dx, dy) over this (m) and clipped to [-1, 1].
+HISTORY_DIM = 2
+HISTORY_SCALE = 0.005
+#: The manifest's name for that input (``obs_wrench.history``).
+HISTORY_LAST_STEP = "last_step"
+
+
+def history_features(last_step: tuple[float, float] | NDArray[np.float64] | None) -> NDArray[np.float32]:
+    """The last step the policy's offset moved the gear (m; None before its first step) as the
+    policy reads it: (2,) float32, divided by :data:`HISTORY_SCALE` and clipped to [-1, 1]."""
+    if last_step is None:
+        return np.zeros(HISTORY_DIM, dtype=np.float32)
+    v = np.asarray(last_step, dtype=np.float64).reshape(HISTORY_DIM)
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"the last step is not finite: {v.tolist()}")
+    return np.clip(v / HISTORY_SCALE, -1.0, 1.0).astype(np.float32)

@@ -46,7 +46,7 @@ from taskctl.core.io import (
 )
 from taskctl.policy.actions import CURVES, DEFAULT_MAX_STEP, DISCRETE_OFFSETS, continuous_offsets
 from taskctl.policy.networks import ARCHITECTURE, ARCHITECTURE_WRENCH, IMAGE_POOLS, AlignNet
-from taskctl.policy.observation import WRENCH_DIM
+from taskctl.policy.observation import HISTORY_DIM, HISTORY_LAST_STEP, WRENCH_DIM
 
 MANIFEST_NAME = "manifest.json"
 WEIGHTS_NAME = "policy.safetensors"
@@ -70,7 +70,8 @@ class AlignPolicy:
     """A loaded alignment policy: observation in, (dx, dy) gear offset in metres out.
 
     ``predict(obs)`` takes one uint8 (H, W, 3) RGB image of ``obs_shape`` or, for a feeling
-    policy (:attr:`wrench_dim` > 0), ``{"image": ..., "wrench": (6,) float32}``. DQN returns
+    policy (:attr:`wrench_dim` > 0), ``{"image": ..., "wrench": (6,) float32}`` (``(8,)``, the
+    wrench then the last step, for one with :attr:`history`). DQN returns
     the step of its argmax action (always greedy); PPO its mean action clipped to [-1, 1]
     times ``max_step`` (or, with ``deterministic=False``, a seeded sample of its Gaussian).
     :attr:`touch` holds the touch a feeling policy's readings were recorded with (lift m,
@@ -87,6 +88,9 @@ class AlignPolicy:
         self.touch: dict[str, float] | None = (
             {k: float(v) for k, v in ow["touch"].items() if k in TOUCH_KEYS}
             if self.wrench_dim and isinstance(ow, dict) else None)
+        #: the policy reads its own last step after the wrench (``obs_wrench.history``; its caller
+        #: appends :func:`taskctl.policy.observation.history_features` to the wrench features)
+        self.history = bool(self.wrench_dim and isinstance(ow, dict) and ow.get("history") == HISTORY_LAST_STEP)
         action = manifest["action"]
         self.max_step = float(action.get("max_step_m", DEFAULT_MAX_STEP))
         self.curve = str(action.get("curve", "linear"))
@@ -97,11 +101,14 @@ class AlignPolicy:
         if self.wrench_dim:
             if not isinstance(obs, Mapping) or "image" not in obs or "wrench" not in obs:
                 raise ModelError("this policy reads the wrench: its input is {'image': uint8 (H, W, 3), "
-                                 "'wrench': float32 (6,)}")
+                                 f"'wrench': float32 ({self.wrench_dim},)}}")
             img, wr = np.asarray(obs["image"]), np.asarray(obs["wrench"], dtype=np.float32)
             want = (img.shape[0], self.wrench_dim) if batched else (self.wrench_dim,)
             if wr.shape != want or not np.all(np.isfinite(wr)):
-                raise ModelError(f"policy wrench input must be finite float32 {want}, got {wr.shape}")
+                what = " (the wrench features, then the last step: history_features)" if self.history else ""
+                got = "a value that is not finite" if wr.shape == want else f"shape {tuple(wr.shape)}"
+                raise ModelError(f"policy wrench input must be finite float32 ({self.wrench_dim},){what} an "
+                                 f"observation, got {got}")
             w_t: torch.Tensor | None = torch.as_tensor(wr if batched else wr[None])
         else:
             if isinstance(obs, Mapping):
@@ -243,9 +250,15 @@ def _check_fields(mpath: Path, m: dict[str, Any]) -> None:
         for key in ("wrench_dim", "wrench_hidden"):
             if not _int(arch.get(key), 1, MAX_WIDTH):
                 raise bad(f"architecture.{key}", f"an integer in [1, {MAX_WIDTH}]", arch.get(key))
-        if arch["wrench_dim"] != WRENCH_DIM:
-            raise bad("architecture.wrench_dim", f"{WRENCH_DIM} (force and torque)", arch["wrench_dim"])
-        touch = m.get("obs_wrench", {}).get("touch", {}) if isinstance(m.get("obs_wrench"), dict) else None
+        ow = m.get("obs_wrench")
+        history = ow.get("history") if isinstance(ow, dict) else None
+        if history not in (None, HISTORY_LAST_STEP):
+            raise bad("obs_wrench.history", f"{HISTORY_LAST_STEP!r} (the policy's last step) or absent", history)
+        want_dim = WRENCH_DIM + (HISTORY_DIM if history else 0)
+        if arch["wrench_dim"] != want_dim:
+            what = "force and torque, then the last step" if history else "force and torque"
+            raise bad("architecture.wrench_dim", f"{want_dim} ({what})", arch["wrench_dim"])
+        touch = ow.get("touch", {}) if isinstance(ow, dict) else None
         if not isinstance(touch, dict) or not all(_number(touch.get(k)) and touch[k] > 0
                                                   for k in ("lift", "press_force", "rest_time")):
             raise bad("obs_wrench.touch", "an object with lift (m), press_force (N) and rest_time (s) > 0", touch)

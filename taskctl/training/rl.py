@@ -45,7 +45,8 @@ def make_env(grid: GridData, config: TrainConfig, more: Sequence[GridData] = ())
                             wrench_noise=e.wrench_noise, play=e.play, near_starts=e.near_starts,
                             near_radius=e.near_radius, torque_lever=e.torque_lever, progress=e.progress,
                             gamma=config.dqn.gamma if config.algo == "dqn" else config.ppo.gamma,
-                            table=e.action_table, rotate=e.rotate, travel=e.travel, curve=e.action_curve)
+                            table=e.action_table, rotate=e.rotate, travel=e.travel, curve=e.action_curve,
+                            history=e.history)
     return OfflineGridEnv(
         grid,
         action_mode="discrete" if config.algo == "dqn" else "continuous",
@@ -258,7 +259,7 @@ class _BestKeeper:
         if self.starts is not None:
             metrics = evaluate_touch(predictor, self.grid, starts=self.starts, max_steps=config.env.max_steps,
                                      play=config.env.play, step_decay=config.env.eval_step_decay,
-                                     step_min_gain=config.env.eval_step_min_gain)
+                                     step_min_gain=config.env.eval_step_min_gain, history=config.env.history)
         else:
             metrics = evaluate_offline(predictor, self.grid, max_steps=config.env.max_steps, beta=config.env.beta)
         row = {
@@ -274,7 +275,7 @@ class _BestKeeper:
             # beside the score as deployed, the policy's own offsets (what the stop rule read before)
             row["success_rate_plain"] = evaluate_touch(predictor, self.grid, starts=self.starts,
                                                        max_steps=config.env.max_steps,
-                                                       play=config.env.play)["success_rate"]
+                                                       play=config.env.play, history=config.env.history)["success_rate"]
         self.history.append(row)
         self.eval_time += row["eval_s"]
         improved = _better(metrics, self.best)
@@ -359,7 +360,7 @@ class _BestKeeper:
         config = self.config
         return export_policy(
             self.model, config.out if out is None else out, max_step=config.env.max_step, config=self.cfg_dict, seed=config.seed,
-            curve=config.env.action_curve,
+            curve=config.env.action_curve, history=config.env.history,
             grid_path=config.grid, grid_meta=self.train_meta,
             metrics={k: v for k, v in (metrics or {}).items() if k != "failed_starts"},
             action_table=config.env.action_table if self.grid.touched else "paper",

@@ -91,6 +91,9 @@ class EnvParams:
     progress: float = nonnegative(0.0)  # touch grids: potential-based reward per mm closed on the hole (0 = off)
     travel: float = nonnegative(0.0)  # touch grids: reward paid per mm the gear moved (0 = off)
     action_curve: Literal["linear", "quadratic"] = "linear"  # PPO: the action's per-axis curve (taskctl.policy.actions)
+    # touch grids: the policy also reads its own last step (taskctl.policy.observation.history_features),
+    # to learn the step schedule instead of having one imposed (manifest obs_wrench.history)
+    history: bool = False
     action_table: Literal["fine", "fine01"] = "fine"  # touch grids, DQN: the discrete table (taskctl.policy.actions)
     rotate: float = nonnegative(0.0)  # rad (YAML rotate_deg), touch grids: an episode's view turned within +-this
     # touch grids: the exact evaluations move by the policy's offsets through Align's step-size

@@ -34,6 +34,7 @@ from taskctl.policy.networks import (
     CnnTrunk,
     WrenchNet,
 )
+from taskctl.policy.observation import HISTORY_LAST_STEP
 from taskctl.policy.weights import MANIFEST_FORMAT, MANIFEST_NAME, MANIFEST_VERSION, WEIGHTS_NAME
 
 
@@ -122,6 +123,7 @@ def export_policy(
     *,
     max_step: float = DEFAULT_MAX_STEP,
     curve: str = "linear",
+    history: bool = False,
     config: Mapping[str, Any] | None = None,
     seed: int | None = None,
     grid_path: str | Path | None = None,
@@ -138,6 +140,8 @@ def export_policy(
     ``training_cells``: the scene seeds of the records it was trained and chosen on (an
     evaluation counts its cells among them); ``decoding``: the hand-written decodings it was
     scored through (Align's ``decode``: ``{"schedule": {...}, "revisits": bool}``).
+
+    ``history``: the policy reads its last step after the wrench (manifest ``obs_wrench.history``).
 
     ``max_step`` (metres) scales PPO's [-1, 1] actions through ``curve``
     (:func:`~taskctl.policy.actions.continuous_offsets`); DQN uses :data:`DISCRETE_OFFSETS`.
@@ -174,7 +178,10 @@ def export_policy(
         "obs_dtype": "uint8",
         "obs_layout": "HWC RGB, scaled to [0, 1] and transposed to CHW inside the network",
         **({"obs_wrench": {"dim": int(arch["wrench_dim"]), "features": "taskctl.policy.observation.wrench_features",
-                           "touch": dict(touch or {})}} if "wrench_dim" in arch else {}),
+                           "touch": dict(touch or {}),
+                           **({"history": HISTORY_LAST_STEP,
+                               "history_features": "taskctl.policy.observation.history_features"} if history else {})}}
+           if "wrench_dim" in arch else {}),
         "action": action,
         "weights": {"file": WEIGHTS_NAME, "sha256": hashlib.sha256(payload).hexdigest(), "bytes": len(payload)},
         "seed": seed,

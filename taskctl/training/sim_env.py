@@ -49,7 +49,13 @@ from taskctl.core.config import build
 from taskctl.core.errors import HardwareError, MotionError
 from taskctl.motion.touch import TouchParams
 from taskctl.policy.actions import DEFAULT_MAX_STEP, action_to_offset, discrete_offsets
-from taskctl.policy.observation import WRENCH_DIM, preprocess, wrench_features
+from taskctl.policy.observation import (
+    HISTORY_DIM,
+    WRENCH_DIM,
+    history_features,
+    preprocess,
+    wrench_features,
+)
 from taskctl.run.loop import setup_tree
 from taskctl.training.offline_env import DEFAULT_MAX_STEPS
 from taskctl.trials.stage2 import AlignTrials, cell_seed, draw_start
@@ -89,6 +95,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         feel: TouchParams | None = None,
         action_table: str = "paper",
         curve: str = "linear",
+        history: bool = False,
         source: str = "SimAlignEnv",
     ) -> None:
         if action_mode not in ("discrete", "continuous"):
@@ -110,7 +117,11 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         self.feel, self.action_table = feel, action_table
         image = gym.spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8)
         self.observation_space: gym.spaces.Space[Any] = image if feel is None else gym.spaces.Dict(
-            {"image": image, "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM,), dtype=np.float32)})
+            {"image": image, "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM + (HISTORY_DIM if history else 0),),
+                                                      dtype=np.float32)})
+        if history and feel is None:
+            raise ValueError("SimAlignEnv: a step history (history=True) is read beside the wrench: it needs feel")
+        self.history = bool(history)
         self.action_space: gym.spaces.Space[Any]
         if action_mode == "discrete":
             self.action_space = gym.spaces.Discrete(len(discrete_offsets(action_table)))
@@ -122,7 +133,8 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         self.system = self.trials.system
         params = build(AlignParams, {"method": algo, "max_steps": self.max_steps + 1, **(align_overrides or {})},
                        source="SimAlignEnv align_overrides")
-        self.align = Align("Align", params, agent_obs_shape=(h, w, 3), agent_touch=feel)  # the agent decides
+        self.align = Align("Align", params, agent_obs_shape=(h, w, 3), agent_touch=feel,  # the agent decides
+                           agent_history=self.history)
         setup_tree(self.align, self.system, {"robot": self.trials.robot})
         self._start_mm = (0.0, 0.0)
         self._steps = 0
@@ -143,7 +155,10 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         if self.feel is None:
             return image
         w = self.system.ft.read()
-        return {"image": image, "wrench": wrench_features(w.force, w.torque)}
+        wrench = wrench_features(w.force, w.torque)
+        if self.history:
+            wrench = np.concatenate([wrench, history_features(self.align.last_step)]).astype(np.float32)
+        return {"image": image, "wrench": wrench}
 
     def _advance(self) -> tuple[str, Any]:
         """Tick Align until it waits for an offset ("obs", image), ends ("done") or overruns ("stuck")."""

@@ -27,6 +27,10 @@ the paper's term moves by about 0.003 over a 0.2 mm step, too little for a discr
 value estimates to tell the fine moves apart. With ``travel`` > 0 each step also pays
 ``travel`` per millimetre it moved the gear (the path a traveling score divides by the straight
 distance): a walk that overshoots and comes back, or creeps, costs more than a straight one.
+With ``history`` the observation's ``wrench`` also carries the episode's last step
+(:func:`~taskctl.policy.observation.history_features`: zeros at the first, then the offset the
+last action moved the gear, over 5 mm), so the policy can shrink its steps after a reversal
+itself instead of a hand-written schedule doing it (``wrench`` is then (8,)).
 
 Starts are drawn uniformly over the grid's region where the gear rests on the peg top, at
 least ``min_start`` from the hole (off the nodes: every start is a held-out position); with
@@ -59,7 +63,13 @@ from taskctl.policy.actions import (
     discrete_offsets,
     pick_unvisited,
 )
-from taskctl.policy.observation import WRENCH_DIM, WRENCH_SCALE, wrench_features
+from taskctl.policy.observation import (
+    HISTORY_DIM,
+    WRENCH_DIM,
+    WRENCH_SCALE,
+    history_features,
+    wrench_features,
+)
 from taskctl.training.evaluate import episode_counts, lockstep
 from taskctl.training.grid import GridData
 
@@ -155,7 +165,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
                  noise_std: float = 0.0, wrench_noise: float = 0.0, jitter_px: int = 0, play: float = PLAY,
                  near_starts: float = 0.0, near_radius: float = 0.002, torque_lever: float = TORQUE_LEVER,
                  progress: float = 0.0, gamma: float = 0.99, table: str = "fine", rotate: float = 0.0,
-                 travel: float = 0.0, curve: str = "linear", render_mode: str | None = None) -> None:
+                 travel: float = 0.0, curve: str = "linear", history: bool = False,
+                 render_mode: str | None = None) -> None:
         if action_mode not in ("discrete", "continuous"):
             raise ValueError(f"action_mode must be 'discrete' or 'continuous', got {action_mode!r}")
         if max_steps < 1 or max_step <= 0 or beta < 0 or noise_std < 0 or wrench_noise < 0 or play <= 0:
@@ -173,6 +184,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         if curve not in CURVES:
             raise ValueError(f"curve must be one of {', '.join(CURVES)}, got {curve!r}")
         self.travel, self.curve = float(travel), curve
+        self.history = bool(history)
+        self._last: tuple[float, float] | None = None
         if table not in FEELING_TABLES:
             raise ValueError(f"table must be one of {', '.join(FEELING_TABLES)}, got {table!r}")
         self.table = table
@@ -198,7 +211,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
         h, w, _ = grids[0].image_shape
         self.observation_space = gym.spaces.Dict({  # type: ignore[assignment]
             "image": gym.spaces.Box(0, 255, shape=(h, w, 3), dtype=np.uint8),
-            "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM,), dtype=np.float32)})
+            "wrench": gym.spaces.Box(-np.inf, np.inf, shape=(WRENCH_DIM + (HISTORY_DIM if self.history else 0),),
+                                     dtype=np.float32)})
         self.action_space: gym.spaces.Space[Any] = (
             gym.spaces.Discrete(len(discrete_offsets(table))) if action_mode == "discrete"
             else gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32))
@@ -229,6 +243,8 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
             # measured, two touches at one place differ by about 0.1 N and 0.01 N m
             sigma = self.wrench_noise * np.r_[np.ones(3), np.full(3, self.torque_lever)] / WRENCH_SCALE
             w = (w + self.np_random.normal(0.0, 1.0, WRENCH_DIM) * sigma).astype(np.float32)
+        if self.history:
+            w = np.concatenate([w, history_features(self._last)]).astype(np.float32)
         return {"image": img, "wrench": w}
 
     def _info(self, out: bool = False) -> dict[str, Any]:
@@ -250,12 +266,13 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
             self._xy = np.array([float(start[0]), float(start[1])])
             if not self.record.inside(self._xy):
                 raise ValueError(f"start {self._xy.tolist()} m is outside the grid's region")
-        self._path, self._steps = [(float(self._xy[0]), float(self._xy[1]))], 0
+        self._path, self._steps, self._last = [(float(self._xy[0]), float(self._xy[1]))], 0, None
         return self._obs(), self._info()
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         dx, dy = self.action_to_offset(action)
         self._steps += 1
+        self._last = (dx, dy)
         new = self._xy + (dx, dy)
         rec = self.record
         if not rec.inside(new) or rec.missed(new):  # off the grid, or beside the peg: the episode fails
@@ -309,7 +326,7 @@ def touch_starts(grid: GridData, n: int, seed: int) -> np.ndarray:
 def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[float]] | np.ndarray,
                    max_steps: int = DEFAULT_MAX_STEPS, play: float = PLAY, batch_size: int = 512,
                    step_decay: float = 1.0, step_min_gain: float = DEFAULT_STEP_FLOOR,
-                   avoid_revisits: bool = False) -> dict[str, Any]:
+                   avoid_revisits: bool = False, history: bool = False) -> dict[str, Any]:
     """Deterministic episodes from ``starts`` (m) in lock-step with batched inference.
 
     ``step_decay`` < 1 moves each episode by its offsets through Align's step-size schedule
@@ -318,7 +335,11 @@ def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[
     ``ranked_offsets_batch``) takes, as Align's rule of that name does, the policy's best offset
     that does not return to a point the episode was at (:func:`~taskctl.policy.actions.pick_unvisited`).
 
-    ``predictor.predict_batch({"image": (N, H, W, 3), "wrench": (N, 6)})`` -> (N, 2) offsets (m).
+    ``history``: the policy reads its last step after the wrench (a policy trained with
+    ``env.history``): each episode's last offset as the gear moved it, zeros at its first step.
+
+    ``predictor.predict_batch({"image": (N, H, W, 3), "wrench": (N, 6)})`` -> (N, 2) offsets (m)
+    (``wrench`` (N, 8) with ``history``).
     Returns ``success_rate``, ``n_starts``, ``n_success``, ``n_out_of_bounds``, ``n_timeout``,
     ``mean_steps`` (successes), ``ats`` (path length over the straight distance to the hole),
     ``median_final_error_mm`` (failures: how far from the hole they ended).
@@ -330,10 +351,14 @@ def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[
         raise ValueError("evaluate_touch: no starts")
     paths = [[tuple(p)] for p in xy]
     schedules = [StepSchedule(step_decay, step_min_gain) for _ in range(n)]
+    last: list[tuple[float, float] | None] = [None] * n
 
     def observe(idx: np.ndarray) -> dict[str, np.ndarray]:
         obs = [rec.observe(xy[i]) for i in idx]
-        return {"image": np.stack([o[0] for o in obs]), "wrench": np.stack([o[1] for o in obs])}
+        wrench = np.stack([o[1] for o in obs])
+        if history:
+            wrench = np.concatenate([wrench, np.stack([history_features(last[i]) for i in idx])], axis=1)
+        return {"image": np.stack([o[0] for o in obs]), "wrench": wrench.astype(np.float32)}
 
     class Ranked:
         def predict_batch(self, obs: Any, deterministic: bool = True) -> np.ndarray:
@@ -343,7 +368,9 @@ def evaluate_touch(predictor: Any, grid: GridData, *, starts: Sequence[Sequence[
         if d.ndim == 2:  # ranked (avoid_revisits)
             here = (float(xy[i][0]), float(xy[i][1]))
             d = d[pick_unvisited(d, here, paths[i], schedules[i])]
-        new = xy[i] + schedules[i]((float(d[0]), float(d[1])))
+        step = schedules[i]((float(d[0]), float(d[1])))
+        last[i] = step
+        new = xy[i] + step
         if not rec.inside(new) or rec.missed(new):
             return "out"
         xy[i] = new

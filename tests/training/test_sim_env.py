@@ -244,6 +244,27 @@ def test_a_feeling_parent_loads_into_sb3_and_its_sim_env_feels(tmp_path: Path) -
         sim.close()
 
 
+def test_a_step_history_agent_reads_the_last_step_align_commanded_beside_the_wrench() -> None:
+    """The live cell's Align hands a step-history policy its own last step after the wrench
+    (zeros before the first), as the touch env trains it to read it."""
+    from taskctl.motion.touch import TouchParams
+
+    sim = SimAlignEnv(action_mode="continuous", obs_size=(16, 16), feel=TouchParams(), history=True,
+                      backend={"type": "pybullet", "world": "ideal"})
+    try:
+        assert sim.observation_space["wrench"].shape == (8,)
+        o, _ = sim.reset(seed=0, options={"start_mm": (3.0, 0.0)})
+        assert o["wrench"].shape == (8,) and np.array_equal(o["wrench"][6:], [0.0, 0.0])
+        o, *_ = sim.step(np.array([-0.2, 0.1]))  # 1 mm towards the axis, 0.5 mm across
+        assert o["wrench"][6:] == pytest.approx([-0.2, 0.1]) and sim.align.last_step == pytest.approx((-1e-3, 5e-4))
+        o, _ = sim.reset(seed=1, options={"start_mm": (3.0, 0.0)})
+        assert np.array_equal(o["wrench"][6:], [0.0, 0.0])  # a new walk has no last step
+    finally:
+        sim.close()
+    with pytest.raises(ValueError, match="needs feel"):
+        SimAlignEnv(action_mode="continuous", obs_size=(16, 16), history=True, backend={"type": "kinematic"})
+
+
 def test_a_feeling_dqn_parent_fine_tunes_with_its_own_n_step_targets(tmp_path: Path) -> None:
     """``dqn.n_steps`` reaches the fine-tune's replay buffer (the feeling DQN's dict observations
     need the n-step dict buffer), with the config's gamma."""

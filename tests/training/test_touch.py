@@ -389,3 +389,82 @@ def test_eval_align_offline_scores_a_feeling_policy_through_aligns_step_schedule
                  str(grid_path), "--set", "Align.avoid_revisits=true"]) == 2
     err = capsys.readouterr().err
     assert "avoid_revisits" in err and "ppo policy" in err and "Traceback" not in err
+
+
+def test_a_step_history_env_shows_the_last_step_it_moved_after_the_wrench() -> None:
+    from taskctl.policy.observation import HISTORY_SCALE, history_features
+
+    g = touch_grid()
+    plain, hist = TouchGridEnv(g, action_mode="continuous"), TouchGridEnv(g, action_mode="continuous", history=True)
+    assert hist.observation_space["wrench"].shape == (8,) and plain.observation_space["wrench"].shape == (6,)
+    o0, _ = hist.reset(seed=0, options={"start": (3.0e-3, 0.5e-3)})
+    p0, _ = plain.reset(seed=0, options={"start": (3.0e-3, 0.5e-3)})
+    assert np.array_equal(o0["wrench"][:6], p0["wrench"]) and np.array_equal(o0["wrench"][6:], [0.0, 0.0])
+    o1, *_ = hist.step(np.array([-0.2, 0.1], np.float32))  # 1 mm in -x, 0.5 mm in +y
+    assert o1["wrench"][6:] == pytest.approx([-1e-3 / HISTORY_SCALE, 0.5e-3 / HISTORY_SCALE])
+    o2, _ = hist.reset(seed=1, options={"start": (3.0e-3, 0.5e-3)})
+    assert np.array_equal(o2["wrench"][6:], [0.0, 0.0])  # a new episode has no last step
+    assert np.array_equal(history_features((1.0, -1.0)), [1.0, -1.0])  # clipped
+    with pytest.raises(ValueError, match="finite"):
+        history_features((math.nan, 0.0))
+
+
+def test_evaluate_touch_feeds_a_history_policy_each_episodes_own_last_step() -> None:
+    """An oracle that steps 1 mm towards the hole only after a first 0.5 mm step: it reads its
+    last step (zeros before the first) from the history, as the env shows it."""
+    g = touch_grid()
+    seen: list[np.ndarray] = []
+
+    class Oracle:
+        def predict_batch(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
+            w = obs["wrench"]
+            assert w.shape[1] == 8
+            seen.append(w[:, 6:].copy())
+            away = w[:, :2] / np.maximum(np.linalg.norm(w[:, :2], axis=1, keepdims=True), 1e-9)
+            first = np.all(w[:, 6:] == 0.0, axis=1, keepdims=True)
+            d = np.linalg.norm(w[:, :2] * 10.0, axis=1, keepdims=True)  # N (the wrench's scale is 10 N)
+            step = np.where(first, 5e-4, np.minimum(1e-3, d))
+            return -away * step
+
+    starts = np.array([[2.0e-3, 0.0], [-2.0e-3, 1.0e-3]])
+    evaluate_touch(Oracle(), g, starts=starts, max_steps=3, history=True)
+    assert np.array_equal(seen[0], np.zeros((2, 2)))
+    assert np.all(np.abs(np.linalg.norm(seen[1], axis=1) - 0.5e-3 / 5e-3) < 1e-6)  # each its own first step
+
+
+def test_a_history_policy_trains_exports_and_loads_and_acts_as_trained(tmp_path: Path) -> None:
+    import dataclasses
+    import json
+
+    from taskctl.policy.weights import load_policy
+    from taskctl.training.evaluate import SB3Predictor
+    from taskctl.training.rl import train
+    from taskctl.training.rl_config import EnvParams, TrainConfig
+
+    grid_path = save_grid(tmp_path / "g.npz", touch_grid())
+    cfg = TrainConfig(algo="ppo", grid=grid_path, out=tmp_path / "ppo", total_timesteps=128, eval_every=128,
+                      net_arch=(16,), features_dim=32, env=EnvParams(history=True))
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, n_envs=2, n_steps=64, batch_size=64, n_epochs=1))
+    res = train(cfg, progress=False)
+    manifest = json.loads((res.out_dir / "manifest.json").read_text())
+    assert manifest["obs_wrench"]["history"] == "last_step" and manifest["architecture"]["wrench_dim"] == 8
+    pol = load_policy(res.out_dir)
+    assert pol.history and pol.wrench_dim == 8
+    rec = TouchRecord(touch_grid())
+    obs = [rec.observe(np.array([x, 0.0])) for x in (-2e-3, 3e-4, 2e-3)]
+    hist = np.array([[0.0, 0.0], [-0.3, 0.1], [1.0, -1.0]], np.float32)
+    batch = {"image": np.stack([o[0] for o in obs]),
+             "wrench": np.concatenate([np.stack([o[1] for o in obs]), hist], axis=1)}
+    trained = SB3Predictor(res.model, cfg.env.max_step).predict_batch(batch)
+    assert np.allclose(pol.predict_batch(batch), trained, atol=1e-7)
+    with pytest.raises(ModelError, match=r"\(8,\)"):
+        pol.predict({"image": batch["image"][0], "wrench": batch["wrench"][0, :6]})
+    for key, value, match in (("history", "last_two", "obs_wrench.history"), ("history", None, "architecture.wrench_dim")):
+        bad = json.loads(json.dumps(manifest))
+        if value is None:
+            del bad["obs_wrench"][key]
+        else:
+            bad["obs_wrench"][key] = value
+        (res.out_dir / "manifest.json").write_text(json.dumps(bad))
+        with pytest.raises(ModelError, match=match):
+            load_policy(res.out_dir)
