@@ -120,3 +120,19 @@ def test_every_touch_record_a_shipped_config_trains_on_has_a_make_recipe() -> No
         recipe = next((line for line in out.stdout.splitlines() if "taskctl sample" in line), out.stdout)
         seed = grid.stem.rsplit("_", 1)[1].lstrip("abcdefghijklmnopqrstuvwxyz")  # s0, v9, mj0 -> the scene seed
         assert f"taskctl sample --config configs/sample_touch.yaml --seed {seed} --out {grid}" in recipe, recipe
+
+
+def test_the_step_history_config_is_the_shipped_feeling_ppos_but_for_its_three_changes() -> None:
+    """configs/train/ppo_touch_history.yaml: the same records, seed and PPO settings as
+    ppo_touch.yaml; only the history, the travel term and the curve (and its out folder) differ."""
+    import dataclasses
+
+    from taskctl.core import config as cfg
+    from taskctl.training.rl_config import TrainConfig
+
+    base = cfg.load(TrainConfig, REPO / "configs/train/ppo_touch.yaml")
+    hist = cfg.load(TrainConfig, REPO / "configs/train/ppo_touch_history.yaml")
+    assert (hist.env.history, hist.env.travel, hist.env.action_curve) == (True, 0.02, "quadratic")
+    assert not base.env.history
+    same_env = dataclasses.replace(hist.env, history=False, travel=0.0, action_curve="linear")
+    assert dataclasses.replace(hist, env=same_env, out=base.out) == base
