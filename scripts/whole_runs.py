@@ -3,7 +3,7 @@ into one JSON record.
 
     python scripts/whole_runs.py --json OUT.json SUMMARY.json [SUMMARY.json ...]
     python scripts/whole_runs.py --json OUT.json --config configs/gear_assembly_mujoco.yaml \
-        --seeds 3101-3120 --out DIR [--workers 2]
+        --seeds 3101-3120 --out DIR [--workers 2] [--set Align.policy=runs/candidate ...]
 
 With ``--seeds`` each seed runs ``taskctl run CONFIG --seed S --summary DIR/seed_S.json --quiet``
 (its output in DIR/seed_S.log; a summary already in DIR is kept, so an interrupted batch
@@ -67,14 +67,16 @@ def seeds(text: str) -> list[int]:
     return out
 
 
-def run_seed(config: Path, seed: int, out: Path) -> Path:
-    """One whole run in its own process; its summary (kept if already there)."""
+def run_seed(config: Path, seed: int, out: Path, overrides: list[str] | None = None) -> Path:
+    """One whole run in its own process (``overrides``: its ``--set`` arguments); its summary
+    (kept if already there)."""
     summary = out / f"seed_{seed}.json"
     if not summary.is_file():
         env = dict(os.environ, PYTHONPATH=os.environ.get("PYTHONPATH", str(Path(__file__).resolve().parents[1])))
         with open(out / f"seed_{seed}.log", "w", encoding="utf-8") as log:
             subprocess.run([str(Path(sys.executable).with_name("taskctl")), "run", str(config), "--seed", str(seed),
-                            "--summary", str(summary), "--quiet"], stdout=log, stderr=subprocess.STDOUT, env=env,
+                            "--summary", str(summary), "--quiet",
+                            *[a for kv in (overrides or []) for a in ("--set", kv)]], stdout=log, stderr=subprocess.STDOUT, env=env,
                            check=False)
     return summary
 
@@ -86,6 +88,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--seeds", default=None, help="run these seeds first: 3101-3120 or 1,4,7")
     ap.add_argument("--out", type=Path, default=None, help="with --seeds: the folder for the summaries and logs")
     ap.add_argument("--workers", type=int, default=1, help="with --seeds: runs at a time (default 1)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="with --seeds: an override every run takes (taskctl run --set)")
     ap.add_argument("summaries", type=Path, nargs="*")
     args = ap.parse_args(argv)
     paths = list(args.summaries)
@@ -94,7 +98,7 @@ def main(argv: list[str]) -> int:
             ap.error("--seeds needs --config (an existing run config) and --out")
         args.out.mkdir(parents=True, exist_ok=True)
         with ThreadPoolExecutor(max(1, args.workers)) as pool:
-            done = list(pool.map(lambda s: run_seed(args.config, s, args.out), seeds(args.seeds)))
+            done = list(pool.map(lambda s: run_seed(args.config, s, args.out, args.set), seeds(args.seeds)))
         missing = [p for p in done if not p.is_file()]
         for p in missing:
             print(f"{p}: no summary (the run crashed: see {p.with_suffix('.log')})", file=sys.stderr)
@@ -104,6 +108,8 @@ def main(argv: list[str]) -> int:
     out = aggregate(paths)
     if args.config is not None:
         out["config"] = str(args.config)
+    if args.set:
+        out["overrides"] = list(args.set)
     args.json.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     print(f"{out['seated_and_meshed']}/{out['runs']} seated and meshed, stages 1 + 2 {out['mean_stages_1_2_s']} s, "
           f"found by {out['found_by']}")
