@@ -14,15 +14,13 @@ from hw.capabilities import (
     SeededNoise,
     TrueMount,
 )
+from hw.cell.camera import lens_intrinsics, lens_mount
 from hw.cell.truth import CellGroundTruth
 from hw.cell.world import FtNoise, gaussian_noise, noisy_depth, noisy_rgb
 from hw.interface import Arm, ForceTorqueSensor, Gripper, ReturnType, RGBDCamera
-from hw.mujoco.model import (
-    MjCell,
-    rpy_matrix,
-)
+from hw.mujoco.model import MjCell
 from hw.mujoco.settings import MjCameraConfig
-from hw.readings import CameraIntrinsics, JointLimits, JointState, RGBDFrame, Wrench
+from hw.readings import JointLimits, JointState, RGBDFrame, Wrench
 
 if TYPE_CHECKING:  # the system owns its devices; only the type is needed here
     from hw.mujoco.system import MujocoSystem
@@ -106,14 +104,8 @@ class MjWristCamera(RGBDCamera, TrueMount, SeededNoise):
         super().__init__(system)
         self._sys = system
         self.cfg = cfg
-        s = cfg.width / 640.0
-        self.intrinsics = CameraIntrinsics(cfg.width, cfg.height, cfg.fx * s, cfg.fy * cfg.height / 480.0,
-                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far,
-                                           pixel_offset=(0.5, 0.5))  # OpenGL samples pixel centres (measured)
-        X = np.eye(4)
-        X[:3, :3] = rpy_matrix(cfg.mount_rpy)
-        X[:3, 3] = cfg.mount_xyz
-        self.X_HC = X
+        self.intrinsics = lens_intrinsics(cfg, pixel_offset=(0.5, 0.5))  # OpenGL samples pixel centres (measured)
+        self.X_HC = lens_mount(cfg)
         self._rng = np.random.default_rng(system.cfg.scene.seed + 17)
         self._realism = system.cfg.realism if system.world == "realistic" else None
         self._X_cell = system.draw.X_mount.copy()

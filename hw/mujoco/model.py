@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from hw import panda
 from hw.cell import assets, gears
+from hw.cell.camera import rpy_matrix
 from hw.cell.scene import (
     CENTRE_DISTANCE,
     LookConfig,
@@ -46,15 +47,6 @@ from taskctl.core.errors import ConfigError, HardwareError
 STATIC, GEAR, FINGER = 1, 2, 4
 #: geom groups: 0 what the cameras see, 3 collision pieces (never rendered)
 VISIBLE, HIDDEN = 0, 3
-
-
-def rpy_matrix(rpy: tuple[float, float, float] | NDArray[np.float64]) -> NDArray[np.float64]:
-    """URDF roll-pitch-yaw (fixed axes x, y, z) -> rotation matrix."""
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def quat_wxyz(R: NDArray[np.float64]) -> NDArray[np.float64]:

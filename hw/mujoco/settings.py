@@ -8,6 +8,7 @@ from typing import Any, Literal
 import mujoco
 
 from hw import panda
+from hw.cell.camera import LensConfig
 from hw.cell.world import (
     RealismConfig,
     World,
@@ -15,7 +16,7 @@ from hw.cell.world import (
 from hw.mujoco.model import (
     MjSceneConfig,
 )
-from taskctl.core.config import nonnegative, positive
+from taskctl.core.config import positive
 from taskctl.core.errors import ConfigError
 
 Resolution = Literal["native", "reader"]
@@ -26,22 +27,10 @@ PARKED = (3.0, 3.0, -2.0)
 
 
 @dataclass(frozen=True, kw_only=True)
-class MjCameraConfig:
-    """RealSense D415 colour intrinsics at 640 x 480 (fx = fy = 615), scaled to ``width`` x ``height``
-    (the pybullet camera's, :class:`hw.pybullet.sensors.CameraConfig`)."""
+class MjCameraConfig(LensConfig):
+    """The shared lens and mount (:class:`hw.cell.camera.LensConfig`, as pybullet's camera has
+    them), rendered offscreen by ``mujoco.Renderer``."""
 
-    width: int = positive(320)
-    height: int = positive(240)
-    fx: float = positive(615.0)  # px at 640 x 480
-    fy: float = positive(615.0)
-    cx: float = positive(320.0)
-    cy: float = positive(240.0)
-    near: float = positive(0.05)  # m
-    far: float = positive(2.0)  # m
-    mount_xyz: tuple[float, float, float] = (0.065, 0.0, 0.03)  # m, optical centre in the hand frame
-    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, optical frame w.r.t. the hand
-    depth_noise: float = nonnegative(0.0)  # m, std of Gaussian depth noise
-    rgb_noise: float = nonnegative(0.0)  # std of Gaussian pixel noise (0-255)
     resolution: Resolution = "native"  # native: width x height; reader: the size the reader asks for
 
 

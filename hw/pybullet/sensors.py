@@ -42,11 +42,12 @@ import pybullet as p
 from numpy.typing import NDArray
 
 from hw.capabilities import Light, SeededNoise, TrueMount
+from hw.cell.camera import LensConfig, lens_intrinsics, lens_mount
 from hw.cell.world import gaussian_noise
 from hw.interface import ForceTorqueSensor, RGBDCamera
 from hw.pybullet.world import FtNoise, noisy_depth, noisy_rgb
 from hw.readings import CameraIntrinsics, RGBDFrame, Wrench
-from taskctl.core.config import nonnegative, positive
+from taskctl.core.config import positive
 
 if TYPE_CHECKING:  # the system owns its sensors; only the type is needed here
     from hw.pybullet.system import PybulletSystem
@@ -57,29 +58,13 @@ Resolution = Literal["native", "reader"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class CameraConfig:
-    """RealSense D415 colour intrinsics at 640 x 480 (fx = fy = 615), scaled to ``width`` x ``height``."""
+class CameraConfig(LensConfig):
+    """The shared lens and mount (:class:`hw.cell.camera.LensConfig`), and how pybullet renders it."""
 
-    width: int = positive(320)
-    height: int = positive(240)
-    fx: float = positive(615.0)  # px at 640 x 480
-    fy: float = positive(615.0)
-    cx: float = positive(320.0)
-    cy: float = positive(240.0)
-    near: float = positive(0.05)  # m
-    far: float = positive(2.0)  # m
-    mount_xyz: tuple[float, float, float] = (0.065, 0.0, 0.03)  # m, optical centre in the hand frame
-    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad, optical frame w.r.t. the hand
-    depth_noise: float = nonnegative(0.0)  # m, std of Gaussian depth noise
-    rgb_noise: float = nonnegative(0.0)  # std of Gaussian pixel noise (0-255)
     mode: CameraMode = "on_demand"  # on_demand: render when read; stream: every 1 / rate_hz s (module doc)
     rate_hz: float = positive(10.0)  # Hz of simulated time, the stream's frame rate (mode: stream)
     resolution: Resolution = "native"  # on_demand: native = width x height; reader = the size the reader asks for
     supersample: int = positive(3)  # resolution reader: render at this many times the reader's size, then average
-
-
-def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
-    return np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(rpy))).reshape(3, 3)
 
 
 class WristFT(ForceTorqueSensor, SeededNoise):
@@ -130,14 +115,8 @@ class WristCamera(RGBDCamera, TrueMount, SeededNoise):
         super().__init__(system)
         self._sys = system
         self.cfg = cfg
-        s = cfg.width / 640.0
-        self.intrinsics = CameraIntrinsics(cfg.width, cfg.height, cfg.fx * s, cfg.fy * cfg.height / 480.0,
-                                           cfg.cx * s, cfg.cy * cfg.height / 480.0, cfg.near, cfg.far,
-                                           pixel_offset=(0.0, 1.0))  # see notes/motion.md
-        X = np.eye(4)
-        X[:3, :3] = _rpy_matrix(cfg.mount_rpy)
-        X[:3, 3] = cfg.mount_xyz
-        self.X_HC = X
+        self.intrinsics = lens_intrinsics(cfg, pixel_offset=(0.0, 1.0))  # see notes/motion.md
+        self.X_HC = lens_mount(cfg)
         self._rng = np.random.default_rng(system.cfg.scene.seed + 17)
         self._realism = system.cfg.realism if system.world == "realistic" else None
         #: the cell's hand-eye residual: the images come from X_HC @ this unless a fault or a
