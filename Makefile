@@ -60,6 +60,7 @@ data/touch_grid_mj%.npz: configs/sample_touch.yaml | $(STAMP)
 
 touch-policies: $(TOUCH_GRIDS) $(VIEW_GRIDS)
 	$(VENV)/bin/taskctl train ppo --config configs/train/ppo_touch.yaml
+	$(VENV)/bin/taskctl train ppo --config configs/train/ppo_touch_history.yaml
 	$(VENV)/bin/taskctl train dqn --config configs/train/dqn_touch.yaml
 
 lint: $(STAMP)

@@ -9,7 +9,7 @@ grid: data/touch_grid_s0.npz      # touch records: `make touch-grids` (taskctl s
 more_grids: [data/touch_grid_s1.npz, data/touch_grid_s2.npz, data/touch_grid_v8.npz, data/touch_grid_v9.npz,
              data/touch_grid_v10.npz, data/touch_grid_v12.npz, data/touch_grid_v18.npz]
 eval_grid: data/touch_grid_s3.npz  # a fourth cell, never trained on: the exact evaluations' (held-out cell, held-out starts)
-out: runs/ppo_touch_history     # a candidate: shipped only by a held-out evaluation (docs/results/ppo_history/)
+out: taskctl/models/policies/ppo_touch_history  # shipped after its held-out evaluation (docs/results/ppo_history/)
 total_timesteps: 300000         # upper bound; stops early once solved
 seed: 1                         # the shipped ppo_touch's
 eval_every: 8192                # env steps between exact evaluations over all start cells

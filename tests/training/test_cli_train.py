@@ -69,8 +69,8 @@ def test_trainer_table_and_shipped_configs() -> None:
     assert dqn.learning_rate == pytest.approx(1e-4)
 
 
-@pytest.mark.parametrize("name", ["ppo_touch", "dqn_touch"])
-def test_a_shipped_feeling_policy_is_its_configs_run(name: str) -> None:
+@pytest.mark.parametrize("name, wrench_dim", [("ppo_touch", 6), ("dqn_touch", 6), ("ppo_touch_history", 8)])
+def test_a_shipped_feeling_policy_is_its_configs_run(name: str, wrench_dim: int) -> None:
     """The shipped feeling policies: each manifest's config is its config file's (but ``out``,
     where the run wrote it), its weights' checksum holds, and it loads as a feeling policy."""
     import json
@@ -88,7 +88,7 @@ def test_a_shipped_feeling_policy_is_its_configs_run(name: str) -> None:
     assert ran == conf
     assert manifest["weights"]["sha256"] == sha256_file(folder / "policy.safetensors")
     pol = load_policy(folder)
-    assert pol.algo == conf.algo and pol.wrench_dim == 6
+    assert pol.algo == conf.algo and pol.wrench_dim == wrench_dim and pol.history == (wrench_dim == 8)
 
 
 def test_unknown_trainer_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:

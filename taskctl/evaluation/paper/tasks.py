@@ -44,7 +44,8 @@ def _methods() -> dict[str, tuple[str, str | None]]:
 METHODS: dict[str, tuple[str, str | None]] = _methods()
 LABELS = {"spiral": "Spiral search", "dqn": "Offline DQN", "ppo": "Offline PPO",
           "dqn_finetuned": "Fine-tuned DQN", "ppo_finetuned": "Fine-tuned PPO",
-          "dqn_touch": "Feeling DQN (image + wrench)", "ppo_touch": "Feeling PPO (image + wrench)"}
+          "dqn_touch": "Feeling DQN (image + wrench)", "ppo_touch": "Feeling PPO (image + wrench)",
+          "ppo_touch_history": "Feeling PPO with a step history (image + wrench + its last step)"}
 #: A fine-tuned method -> the method whose weights it started from.
 PARENT = {"dqn_finetuned": "dqn", "ppo_finetuned": "ppo"}
 #: The suffix of a policy's policy-only row: the network's own actions alone (no decoding, no
