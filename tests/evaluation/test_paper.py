@@ -538,7 +538,9 @@ def test_quick_is_every_row_on_fewer_starts_and_fits_its_budget(tmp_path: Path) 
     first = {(t["method"], t["index"]): t["start_mm"] for t in f_tasks if t["kind"] == "trial"}
     assert all(first[(t["method"], t["index"])] == t["start_mm"] for t in q_tasks if t["kind"] == "trial")
     # projected wall time: each run's measured wall time in the committed 100-start run (a
-    # fine-tune's row priced as its parent's), shared by the workers, plus their start-up
+    # fine-tune's row priced as its parent's, the step-history PPO's as the feeling PPO's: the same
+    # network and touch, and its trials shorter on held-out cells, 5.5 s against 7.5 s), shared by
+    # the workers, plus their start-up
     log = Path("docs/results/realistic/trials.jsonl")
     wall = {(r["method"], r["index"]): float(r["result"]["wall_s"])
             for r in (json.loads(line) for line in log.read_text().splitlines()[1:] if line.strip())}
@@ -547,6 +549,7 @@ def test_quick_is_every_row_on_fewer_starts_and_fits_its_budget(tmp_path: Path) 
         row = t["method"].replace("_decoded", "_policy_only")  # the same run without the local search
         for ft, parent in PARENT.items():
             row = row.replace(ft, parent)
+        row = row.replace("ppo_touch_history", "ppo_touch")
         return wall[(row, t["index"])]
 
     # each held-out cell is built and its stage 1 (grasp, return, detect) run once for all its
