@@ -21,7 +21,7 @@ from behaviors.align.state import (
 )
 from taskctl.core import keys
 from taskctl.policy.actions import pick_unvisited
-from taskctl.policy.observation import history_features, preprocess, wrench_features
+from taskctl.policy.observation import preprocess, with_history, wrench_features
 from taskctl.policy.spiral import SpiralSearch
 
 #: m the spiral baseline travels between two points of its recorded path
@@ -178,7 +178,7 @@ class SearchPhases(AlignBase):
             assert torque is not None
             wrench = wrench_features(force, torque)
             if self.reads_history:  # the policy reads its own last step too
-                wrench = np.concatenate([wrench, history_features(self._walk.last_step)]).astype(np.float32)
+                wrench = with_history(wrench, self._walk.last_step)
             obs = {"image": image, "wrench": wrench}
         if self.policy is not None and self.decoding.avoid_revisits:
             raw = self._unvisited(np.clip(self.policy.ranked_offsets(obs), -self.p.max_offset, self.p.max_offset))

@@ -25,8 +25,8 @@ ROWS = (
     ("ppo_touch_raw", "feeling PPO, policy only"),
     ("ppo_touch_decoded", "feeling PPO, policy + schedule"),
     ("ppo_touch_assisted", "feeling PPO + schedule + local search"),
-    ("../ppo_history/heldout_7311_history", "feeling PPO with a step history (ppo_touch_history), policy only, seed 7311"),
-    ("../ppo_history/heldout_7311_shipped", "feeling PPO, policy only, the same 100 cells (seed 7311)"),
+    ("ppo_history/heldout_7311_history", "feeling PPO with a step history (ppo_touch_history), policy only, seed 7311"),
+    ("ppo_history/heldout_7311_shipped", "feeling PPO, policy only, the same 100 cells (seed 7311)"),
     ("dqn_touch_raw", "feeling DQN, policy only"),
     ("dqn_touch_decoded", "feeling DQN, policy + schedule + revisits"),
     ("dqn_touch_assisted", "feeling DQN + schedule + revisits + local search"),
@@ -46,11 +46,12 @@ def row(res: dict[str, Any], label: str) -> str:
             f"{res['cells_seen_in_training']} of {res['starts']} |")
 
 
-#: (file stem, label) of the whole runs' records (``scripts/whole_runs.py``), after the stage-2 rows.
+#: (file stem, label) of the whole runs' records (``scripts/whole_runs.py``), after the stage-2 rows
+#: (a stem with a slash, as in ROWS).
 WHOLE = (
     ("whole_runs", "whole runs: the shipped tree (schedule + local search)"),
     ("whole_runs_raw", "whole runs: the network without decodings (+ local search)"),
-    ("../ppo_history/whole_runs_7312", "whole runs: the step-history PPO without decodings (+ local search), seed 7312"),
+    ("ppo_history/whole_runs_7312", "whole runs: the step-history PPO without decodings (+ local search), seed 7312"),
 )
 
 
@@ -76,14 +77,17 @@ def whole_row(res: dict[str, Any], label: str, training: frozenset[int]) -> str:
 def table(folder: Path = FOLDER) -> str:
     lines = [BEGIN, "| row | success | mean time | measured ATS | found by | training cells |",
              "| --- | --- | --- | --- | --- | --- |"]
+    def source(stem: str) -> Path:
+        return ROOT / "docs" / "results" / f"{stem}.json" if "/" in stem else folder / f"{stem}.json"
+
     for stem, label in ROWS:
-        path = folder / f"{stem}.json"
+        path = source(stem)
         if path.is_file():
             lines.append(row(json.loads(path.read_text(encoding="utf-8")), label))
     manifest = json.loads((ROOT / "taskctl" / "models" / "policies" / "ppo_touch" / "manifest.json").read_text())
     training = frozenset(int(v) for v in manifest.get("training_cells", {}).get("scene_seeds", []))
     for stem, label in WHOLE:
-        path = folder / f"{stem}.json"
+        path = source(stem)
         if path.is_file():
             lines.append(whole_row(json.loads(path.read_text(encoding="utf-8")), label, training))
     for rel, label, kind in ENGINES:

@@ -56,3 +56,15 @@ def history_features(last_step: tuple[float, float] | NDArray[np.float64] | None
     if not np.all(np.isfinite(v)):
         raise ValueError(f"the last step is not finite: {v.tolist()}")
     return np.clip(v / HISTORY_SCALE, -1.0, 1.0).astype(np.float32)
+
+
+def with_history(wrench: NDArray[np.float32], last_step: tuple[float, float] | NDArray[np.float64] | None
+                 ) -> NDArray[np.float32]:
+    """A step-history policy's wrench input: the wrench features, then :func:`history_features`."""
+    return np.concatenate([wrench, history_features(last_step)]).astype(np.float32)
+
+
+def reads_history(manifest: object) -> bool:
+    """Whether a policy manifest's network reads its last step after the wrench (``obs_wrench.history``)."""
+    ow = manifest.get("obs_wrench") if isinstance(manifest, dict) else None
+    return isinstance(ow, dict) and ow.get("history") == HISTORY_LAST_STEP

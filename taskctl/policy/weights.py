@@ -46,7 +46,7 @@ from taskctl.core.io import (
 )
 from taskctl.policy.actions import CURVES, DEFAULT_MAX_STEP, DISCRETE_OFFSETS, continuous_offsets
 from taskctl.policy.networks import ARCHITECTURE, ARCHITECTURE_WRENCH, IMAGE_POOLS, AlignNet
-from taskctl.policy.observation import HISTORY_DIM, HISTORY_LAST_STEP, WRENCH_DIM
+from taskctl.policy.observation import HISTORY_DIM, HISTORY_LAST_STEP, WRENCH_DIM, reads_history
 
 MANIFEST_NAME = "manifest.json"
 WEIGHTS_NAME = "policy.safetensors"
@@ -90,7 +90,7 @@ class AlignPolicy:
             if self.wrench_dim and isinstance(ow, dict) else None)
         #: the policy reads its own last step after the wrench (``obs_wrench.history``; its caller
         #: appends :func:`taskctl.policy.observation.history_features` to the wrench features)
-        self.history = bool(self.wrench_dim and isinstance(ow, dict) and ow.get("history") == HISTORY_LAST_STEP)
+        self.history = bool(self.wrench_dim) and reads_history(self.manifest)
         action = manifest["action"]
         self.max_step = float(action.get("max_step_m", DEFAULT_MAX_STEP))
         self.curve = str(action.get("curve", "linear"))

@@ -40,7 +40,7 @@ from taskctl.core.config import build, nonnegative, positive, to_dict
 from taskctl.core.errors import ConfigError, ModelError
 from taskctl.models import MODELS_DIR, resolve
 from taskctl.motion.touch import TouchParams
-from taskctl.policy.observation import HISTORY_LAST_STEP
+from taskctl.policy.observation import reads_history
 from taskctl.policy.weights import WEIGHTS_NAME, load_policy, read_manifest, read_weights
 from taskctl.training.rl import policy_kwargs, sb3_model
 from taskctl.training.sb3 import export_policy, inference_state
@@ -295,7 +295,7 @@ def finetune(
         return SimAlignEnv(action_mode=mode, max_steps=e.max_steps, max_step=max_step, obs_size=(h, w),
                            reach_mm=e.reach * 1e3, step_time_limit=e.step_time_limit, trials=trials,
                            feel=feel, action_table=table, curve=str(manifest["action"].get("curve", "linear")),
-                           history=isinstance(ow, dict) and ow.get("history") == HISTORY_LAST_STEP,
+                           history=reads_history(manifest),
                            align_overrides=config.align,
                            backend={**config.backend, "type": "pybullet"}, source=source)
 
@@ -348,8 +348,8 @@ class _FinetuneRun:
         self.cfg_dict.update(policy=str(parent), out=str(out))
         self.action_table = str(manifest["action"].get("table", "paper"))
         self.curve = str(manifest["action"].get("curve", "linear"))
+        self.reads_history = reads_history(manifest)
         ow = manifest.get("obs_wrench")
-        self.reads_history = isinstance(ow, dict) and ow.get("history") == HISTORY_LAST_STEP
         self.touch = dict(ow["touch"]) if isinstance(ow, dict) else None
         self.parent_info = {
             "path": str(parent), "sha256": parent_sha, "algo": manifest["algo"],

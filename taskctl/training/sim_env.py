@@ -52,8 +52,8 @@ from taskctl.policy.actions import DEFAULT_MAX_STEP, action_to_offset, discrete_
 from taskctl.policy.observation import (
     HISTORY_DIM,
     WRENCH_DIM,
-    history_features,
     preprocess,
+    with_history,
     wrench_features,
 )
 from taskctl.run.loop import setup_tree
@@ -157,7 +157,7 @@ class SimAlignEnv(gym.Env[np.ndarray, Any]):
         w = self.system.ft.read()
         wrench = wrench_features(w.force, w.torque)
         if self.history:
-            wrench = np.concatenate([wrench, history_features(self.align.last_step)]).astype(np.float32)
+            wrench = with_history(wrench, self.align.last_step)
         return {"image": image, "wrench": wrench}
 
     def _advance(self) -> tuple[str, Any]:

@@ -68,6 +68,7 @@ from taskctl.policy.observation import (
     WRENCH_DIM,
     WRENCH_SCALE,
     history_features,
+    with_history,
     wrench_features,
 )
 from taskctl.training.evaluate import episode_counts, lockstep
@@ -244,7 +245,7 @@ class TouchGridEnv(gym.Env[dict[str, np.ndarray], Any]):
             sigma = self.wrench_noise * np.r_[np.ones(3), np.full(3, self.torque_lever)] / WRENCH_SCALE
             w = (w + self.np_random.normal(0.0, 1.0, WRENCH_DIM) * sigma).astype(np.float32)
         if self.history:
-            w = np.concatenate([w, history_features(self._last)]).astype(np.float32)
+            w = with_history(w, self._last)
         return {"image": img, "wrench": w}
 
     def _info(self, out: bool = False) -> dict[str, Any]:
